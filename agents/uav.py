@@ -1,0 +1,510 @@
+"""The UAV agent: one entity of the swarm in W worlds, as a non-blocking state machine.
+
+The same object runs in its own OS process (``agents.process``, over Zenoh) and, beside its
+peers, in the single-process debug mode (``coordinator.debug``, on the in-memory bus): the
+caller calls :meth:`UavAgent.step` until it returns ``False`` (nothing more to do without new
+messages), then waits on the inbox. Nothing here blocks, so a scheduler can drive a whole swarm
+in one thread and get exactly what separate processes get.
+
+One tick ``t`` (DESIGN.md, "The world"):
+1. publish the state message of tick t: own truth ``s_i(t)``, the action ``a_i(t-1)`` that led
+   there, and the arrival observation ``ô_i(t-1)`` (what the critics' targets need of us);
+2. wait until every member's message of tick t is here (the physical barrier);
+3. referee: ``judge(S(t-1), S(t), A(t-1))`` on the joint truth — every process gets the same
+   rewards, ends and resets without asking anyone;
+4. episode bookkeeping, resets of ended worlds (next episode number, same seed rule everywhere);
+5. view of the others through the fault models, observation, action, own dynamics;
+6. the learner gets the transition of tick t-2 (complete now that the peers' arrival
+   observations of t-1 are in), learns on its schedule; federation rounds at deterministic ticks.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+
+from agents.view import ViewTracker
+from fedmarl import keys, wire
+
+# How long a stalled barrier waits before re-sending our last two state messages (wall
+# seconds). Messages published before a peer's subscription was known are lost by Zenoh;
+# this is what makes start-up and rejoin robust without a handshake per tick.
+RETRANSMIT_S = 0.25
+
+
+@dataclass
+class AgentSpec:
+    """What one agent process needs to know, all derived from the resolved config."""
+
+    run_id: str
+    uav: str  # entity name, e.g. "defender_0"
+    seed: int
+    worlds: int
+    episodes_budget: int  # stop once this many world-episodes completed (0 = no limit)
+    max_ticks: int  # stop at this tick (0 = no limit)
+    group: str | None  # federation group, None when not federated / scripted
+    round_every: float  # episodes per world between rounds
+    deadline_ticks: int  # a round's updates count if they arrive within this many ticks
+    fed_params: tuple[str, ...]  # which parameter groups take part in FedAvg
+    critic_input: str  # "truth" (CTDE default) or "view"
+    learn: bool  # False: act with a frozen policy or a scripted one
+    explore: bool = True
+
+
+@dataclass
+class EpisodeTally:
+    """Per-world running returns and lengths of the episodes in flight."""
+
+    returns: np.ndarray  # [W, E]
+    lengths: np.ndarray  # [W]
+
+    @classmethod
+    def zeros(cls, w: int, e: int) -> "EpisodeTally":
+        return cls(np.zeros((w, e)), np.zeros(w, dtype=np.int64))
+
+    def clear(self, mask: np.ndarray) -> None:
+        self.returns[mask] = 0.0
+        self.lengths[mask] = 0
+
+
+@dataclass
+class Pending:
+    """The transition of one tick, completed over the next two ticks."""
+
+    obs: np.ndarray
+    state: np.ndarray
+    action: np.ndarray
+    reward: np.ndarray | None = None
+    joint_action: np.ndarray | None = None
+    next_obs: np.ndarray | None = None
+    next_state: np.ndarray | None = None
+    terminated: np.ndarray | None = None
+    truncated: np.ndarray | None = None
+
+
+@dataclass
+class Progress:
+    """Swarm-wide counters every member agrees on (restored on resume)."""
+
+    tick: int = 0
+    epoch: int = 0
+    e_done: int = 0  # completed world-episodes
+    next_round: int = 1
+    next_episode: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+
+
+class UavAgent:
+    """One UAV (learning or scripted) as a state machine over a :class:`fedmarl.bus.Bus`.
+
+    Args:
+        spec: the agent's settings.
+        scenario: a ``sim`` Scenario object.
+        bus: an open bus (Zenoh or in-memory).
+        learner: a learner (``agents.learners``) or ``None`` for a scripted UAV.
+        policy: ``policy(obs) -> actions`` used when there is no learner and the entity is not
+            scripted (evaluation of a checkpoint), else ``None``.
+        fault_model: ``fedmarl.faults.FaultModel`` or ``None`` for perfect links.
+        saver: ``saver(learner)`` keeps the learner's full state (at each round and at the end),
+            so a stopped run resumes where it was.
+        clock: wall clock (injectable for tests).
+    """
+
+    WAIT_START, RUN, HALTED, DONE = "wait_start", "run", "halted", "done"
+
+    def __init__(self, spec: AgentSpec, scenario, bus, learner=None, policy=None, fault_model=None,
+                 saver: Callable[[Any], None] | None = None, clock: Callable[[], float] = time.monotonic):
+        self.spec = spec
+        self.sc = scenario
+        self.bus = bus
+        self.learner = learner
+        self.policy = policy
+        self.faults = fault_model
+        self.saver = saver
+        self.clock = clock
+        self.ents: list[str] = list(scenario.entities)
+        if spec.uav not in self.ents:
+            raise ValueError(f"unknown UAV {spec.uav!r}; this scenario has {self.ents}")
+        self.e = self.ents.index(spec.uav)
+        self.team = scenario.teams[self.e]
+        self.obs_dim = scenario.observation_space(self.e).shape[0]
+        self.scripted = self.e not in scenario.learning and learner is None and policy is None
+        # Peers of the critic: the learning entities of our team, ego first.
+        team_learners = [j for j in scenario.learning if scenario.teams[j] == self.team]
+        self.peers = [self.e] + [j for j in team_learners if j != self.e] if self.e in team_learners else [self.e]
+        W = spec.worlds
+        self.phase = self.WAIT_START
+        self.members: list[int] = []
+        self.prog = Progress(next_episode=np.zeros(W, dtype=np.int64))
+        self.tally = EpisodeTally.zeros(W, len(self.ents))
+        self.rng = np.random.default_rng(np.random.SeedSequence([spec.seed, 7, self.e]))
+        link_class = [None if j == self.e else ("team" if scenario.teams[j] == self.team else "sense")
+                      for j in range(len(self.ents))]
+        self.tracker = ViewTracker(self.ents, self.e, link_class, fault_model, scenario.dt)
+        self.inbox = bus.subscribe(keys.run_prefix(spec.run_id) + "/**")
+        self.token = bus.declare_token(keys.alive(spec.run_id, spec.uav))
+        self.alive_watch = bus.watch_tokens(keys.alive(spec.run_id, "*"))
+        self._alive: set[str] = set()
+        self._states: dict[int, dict[int, Any]] = {}  # tick -> sender index -> StateMsg
+        self._sizes: dict[int, dict[int, int]] = {}
+        self._sent: dict[int, bytes] = {}  # our last two encoded state messages
+        self._published_tick = -1
+        self._last_progress = clock()
+        self._globals: dict[int, Any] = {}  # round -> GlobalModel
+        self._round_wait: list[tuple[int, int]] = []  # (round, tick at which its global is due)
+        self._adopt: dict[int, Any] = {}  # tick -> params to adopt
+        self._samples_since_round = 0
+        self._control: list[Any] = []
+        self._early: list[tuple[str, bytes]] = []  # taken off the inbox by wait()
+        self.stop_reason: str | None = None
+        self.bye = False  # the coordinator has what we reported; safe to close the session
+        self.coordinator_gone = False
+        self.bad_messages = 0
+        self.stats: dict[str, float] = {}
+
+    # ------------------------------------------------------------------ plumbing
+    def _publish(self, key: str, msg) -> bytes:
+        data = wire.encode(msg)
+        self.bus.publish(key, data)
+        return data
+
+    def _ctl(self, kind: str, **data) -> None:
+        self._publish(keys.ctl(self.spec.run_id, kind),
+                      wire.Control(run=self.spec.run_id, sender=self.spec.uav, kind=kind, data=data))
+
+    def wait(self, timeout: float) -> None:
+        """Block until a message arrives or ``timeout`` passes (used by the process loop)."""
+        item = self.inbox.recv(timeout)
+        if item is not None:
+            self._early.append(item)
+
+    def abort(self, reason: str) -> None:
+        """Leave the swarm on our own (the process was told to stop)."""
+        self.stop_reason = reason
+        self._finish("stopped")
+
+    def _drain(self) -> None:
+        while self._early or (item := self.inbox.try_recv()) is not None:
+            if self._early:
+                item = self._early.pop(0)
+            key, data = item
+            try:
+                msg = wire.decode(data)
+            except wire.WireError:
+                self.bad_messages += 1
+                continue
+            if msg.run != self.spec.run_id or msg.sender == self.spec.uav:
+                continue
+            if isinstance(msg, wire.StateMsg):
+                if msg.sender in self.ents and msg.epoch == self.prog.epoch and msg.tick >= self.prog.tick:
+                    j = self.ents.index(msg.sender)
+                    self._states.setdefault(msg.tick, {})[j] = msg
+                    self._sizes.setdefault(msg.tick, {})[j] = len(data)
+            elif isinstance(msg, wire.GlobalModel):
+                if msg.group == self.spec.group:
+                    self._globals[msg.round] = msg
+            elif isinstance(msg, wire.Control):
+                self._control.append(msg)
+        while (ev := self.alive_watch.try_recv()) is not None:
+            key, alive = ev
+            name = key.rsplit("/", 1)[-1]
+            (self._alive.add if alive else self._alive.discard)(name)
+            if not alive and self.phase == self.RUN and name in {self.ents[j] for j in self.members}:
+                self._halt(f"lost {name}")
+            if not alive and name == "coordinator":
+                self.coordinator_gone = True
+                if self.phase != self.DONE:
+                    self.stop_reason = "coordinator gone"
+                    self._finish("coordinator_lost")
+        controls, self._control = self._control, []
+        for msg in controls:
+            self._on_control(msg)
+
+    def _on_control(self, msg) -> None:
+        d = msg.data
+        if msg.kind == "start" and self.spec.uav in d.get("members", []):
+            fresh = self.phase == self.WAIT_START or int(d["epoch"]) > self.prog.epoch
+            if self.phase in (self.WAIT_START, self.HALTED) and fresh:
+                self._begin_epoch(d)
+            if self.phase == self.RUN and int(d["epoch"]) == self.prog.epoch:
+                self._ctl("started", uav=self.spec.uav, epoch=self.prog.epoch)  # (re-)acknowledge
+        elif msg.kind == "pause" and self.phase == self.RUN:
+            self._halt(d.get("reason", "pause"))
+        elif msg.kind == "stop" and self.phase != self.DONE:
+            self.stop_reason = d.get("reason", "stop")
+            self._finish("stopped")
+        elif msg.kind == "bye":
+            self.bye = True
+        elif msg.kind == "poll" and self.phase in (self.WAIT_START, self.HALTED):
+            # The coordinator asks who is here and where they stand (start and resume handshake).
+            self._ctl("ready" if self.phase == self.WAIT_START else "halted", **self._where())
+
+    def _where(self) -> dict:
+        return {"uav": self.spec.uav, "epoch": self.prog.epoch, "tick": self.prog.tick,
+                "e_done": self.prog.e_done, "next_round": self.prog.next_round,
+                "next_episode": self.prog.next_episode.tolist()}
+
+    # ------------------------------------------------------------------ epochs
+    def _begin_epoch(self, d: dict) -> None:
+        """Start (or restart after a membership change) every world from fresh episodes."""
+        W = self.spec.worlds
+        self.prog = Progress(tick=int(d["tick"]), epoch=int(d["epoch"]), e_done=int(d["e_done"]),
+                             next_round=int(d["next_round"]),
+                             next_episode=np.asarray(d["next_episode"], dtype=np.int64).copy())
+        self.members = sorted(self.ents.index(m) for m in d["members"])
+        self.reporter = self.ents[min(j for j in self.members if j in self.sc.learning)] \
+            if any(j in self.sc.learning for j in self.members) else self.ents[self.members[0]]
+        self.active = np.zeros(len(self.ents), dtype=bool)
+        self.active[self.members] = True
+        worlds = np.arange(W)
+        self.world = self._members_only(self.sc.reset(self.spec.seed, worlds, self.prog.next_episode.copy()))
+        self.prog.next_episode += 1
+        self.episode_start = np.full(W, self.prog.tick, dtype=np.int64)
+        self.episode_index = self.prog.next_episode - 1
+        self.tally = EpisodeTally.zeros(W, len(self.ents))
+        self.prev_world = None
+        self.prev_actions = np.zeros((W, len(self.ents), self.sc.act_dim), dtype=np.float32)
+        self.own_arrival_obs = np.zeros((W, self.obs_dim), dtype=np.float32)
+        self._pend_p: Pending | None = None  # tick t-1: obs/state/action
+        self._pend_q: Pending | None = None  # tick t-2: waiting for peers' arrival obs
+        self.tracker.reset_links()
+        self._states = {k: v for k, v in self._states.items() if k >= self.prog.tick}
+        self._sizes = {k: v for k, v in self._sizes.items() if k >= self.prog.tick}
+        self._round_wait.clear()
+        self._adopt.clear()
+        self._epoch_start_tick = self.prog.tick
+        if d.get("global") is not None and self.learner is not None:
+            g = self._globals.get(int(d["global"]))
+            if g is not None:
+                self.learner.set_params(dict(g.params))
+        self.phase = self.RUN
+        self._published_tick = -1
+
+    def _members_only(self, world):
+        """Entities whose process is not in the swarm stay inactive (judge and observe skip them)."""
+        if self.active.all():
+            return world
+        return world.replace(active=np.broadcast_to(self.active, world.ent.shape[:2]).copy())
+
+    def _halt(self, reason: str) -> None:
+        self.phase = self.HALTED
+        self._ctl("halted", reason=reason, **self._where())
+
+    def _finish(self, status: str) -> None:
+        if self.phase == self.DONE:
+            return
+        self.phase = self.DONE
+        self.status = status
+        self._save()
+        rows = self.tracker.comm_rows()
+        self._ctl("done", status=status, comm=rows, bad_messages=self.bad_messages, **self._where())
+
+    def _save(self) -> None:
+        if self.learner is not None and self.saver is not None:
+            self.saver(self.learner)
+
+    # ------------------------------------------------------------------ the tick
+    def step(self) -> bool:
+        """Do whatever can be done now; ``False`` when waiting for messages (or done)."""
+        self._drain()
+        if self.phase != self.RUN:
+            return False
+        t = self.prog.tick
+        if self._published_tick < t:
+            self._publish_state(t)
+            return True
+        got = self._states.get(t, {})
+        need = [j for j in self.members if j != self.e]
+        if any(j not in got for j in need):
+            if self.clock() - self._last_progress > RETRANSMIT_S:
+                for data in self._sent.values():
+                    self.bus.publish(keys.state(self.spec.run_id, self.spec.uav), data)
+                self._last_progress = self.clock()
+            return False
+        for rnd, due in self._round_wait:
+            if due == t and rnd not in self._globals:
+                return False  # the round's result must be here before this tick runs
+        self._advance(t, got)
+        self._last_progress = self.clock()
+        return True
+
+    def _publish_state(self, t: int) -> None:
+        own = self.world.ent[:, self.e]
+        msg = wire.StateMsg(run=self.spec.run_id, sender=self.spec.uav, tick=t, epoch=self.prog.epoch,
+                            state=np.ascontiguousarray(own, dtype=np.float64),
+                            action=np.ascontiguousarray(self.prev_actions[:, self.e]),
+                            obs=self.own_arrival_obs)
+        data = self._publish(keys.state(self.spec.run_id, self.spec.uav), msg)
+        self._sent[t] = data
+        self._sent.pop(t - 2, None)
+        self._published_tick = t
+
+    def _advance(self, t: int, got: dict) -> None:
+        sc, W = self.sc, self.spec.worlds
+        self._states.pop(t, None)
+        sizes = self._sizes.pop(t, {})
+        # The joint truth S(t) and the joint action A(t-1) that led to it.
+        ent = self.world.ent.copy()
+        actions = self.prev_actions
+        peer_arrival = {self.e: self.own_arrival_obs}
+        for j, m in got.items():
+            ent[:, j] = m.state
+            actions[:, j] = m.action
+            peer_arrival[j] = m.obs
+        now = self.world.replace(ent=ent)
+        first = t == self._epoch_start_tick
+        ended = np.zeros(W, dtype=bool)
+        if not first:
+            now = now.replace(t=self.prev_world.t + 1)
+            j_ = sc.judge(self.prev_world, now, actions)
+            now = j_.world
+            ended = j_.terminated | j_.truncated
+            self.tally.returns += j_.rewards
+            self.tally.lengths += 1
+            self._close_episodes(t, j_, ended)
+        # The transition of t-2 is complete: the peers' arrival observations of t-1 are in.
+        self._learn_transition(peer_arrival)
+        # Views and observations before and after the resets of ended worlds.
+        self.tracker.record(t, now.ent, list(got), [sizes.get(j, 0) for j in got],
+                            started=np.full(W, first))
+        view, age = self.tracker.view(t, now.ent, self.episode_start)
+        pre_view = now.replace(ent=view)
+        arrival_obs = sc.observe(pre_view, self.e, age)
+        next_state = self._global_state(now, pre_view)
+        if ended.any():
+            idx = np.nonzero(ended)[0]
+            fresh = sc.reset(self.spec.seed, idx, self.prog.next_episode[idx])
+            now = now.put(idx, self._members_only(fresh))
+            self.episode_index[idx] = self.prog.next_episode[idx]
+            self.prog.next_episode[idx] += 1
+            self.episode_start[idx] = t
+            self.tally.clear(ended)
+            self.tracker.record(t, now.ent, [], [], started=ended)
+            view, age = self.tracker.view(t, now.ent, self.episode_start)
+        view_world = now.replace(ent=view)
+        obs = sc.observe(view_world, self.e, age)
+        self._adopt_globals(t)
+        act = self._act(obs, view_world)
+        if self.learner is not None and self.spec.learn:
+            q = self._pend_p
+            self._pend_q = None
+            if q is not None and not first:
+                q.reward = j_.rewards[:, self.e].astype(np.float32)
+                q.joint_action = actions[:, self.peers].copy()
+                q.next_obs = arrival_obs
+                q.next_state = next_state
+                q.terminated = j_.terminated.copy()
+                q.truncated = j_.truncated.copy()
+                self._pend_q = q
+            self._pend_p = Pending(obs=obs, state=self._global_state(now, view_world), action=act)
+            self.stats = self.learner.update() or self.stats
+        self.own_arrival_obs = arrival_obs
+        # Own dynamics only: the others step themselves in their own processes.
+        nxt = sc.step_entities(now.ent[:, [self.e]], np.array([self.e]), act[:, None, :], now)
+        self.prev_world = now
+        self.prev_actions = np.zeros_like(actions)
+        self.prev_actions[:, self.e] = act
+        self.world = now.replace(ent=now.ent.copy())
+        self.world.ent[:, self.e] = nxt[:, 0]
+        self._federate(t)
+        done = (self.spec.episodes_budget and self.prog.e_done >= self.spec.episodes_budget) or \
+               (self.spec.max_ticks and t + 1 >= self.spec.max_ticks)
+        self.prog.tick = t + 1
+        if done:
+            self._finish("completed")
+
+    def _global_state(self, truth, view_world) -> np.ndarray:
+        """The critic's input: the joint truth (CTDE, default) or this UAV's view."""
+        src = view_world if self.spec.critic_input == "view" else truth
+        return np.asarray(self.sc.global_state(src, self.e), dtype=np.float32)
+
+    def _act(self, obs: np.ndarray, view_world) -> np.ndarray:
+        if self.learner is not None:
+            return np.asarray(self.learner.act(obs, explore=self.spec.explore and self.spec.learn), dtype=np.float32)
+        if self.policy is not None:
+            return np.asarray(self.policy(obs), dtype=np.float32)
+        return np.asarray(self.sc.scripted_policy(view_world, self.e, self.rng), dtype=np.float32)
+
+    def _learn_transition(self, peer_arrival: dict) -> None:
+        q = self._pend_q
+        self._pend_q = None
+        if q is None or self.learner is None or not self.spec.learn:
+            return
+        W = self.spec.worlds
+        nxt = np.zeros((W, len(self.peers), self.obs_dim), dtype=np.float32)
+        for k, j in enumerate(self.peers):
+            if j in peer_arrival and self.active[j]:
+                nxt[:, k] = peer_arrival[j]
+        nxt[:, 0] = q.next_obs
+        from agents.learners import Transition  # torch-free module; imported lazily for scripted UAVs
+
+        self.learner.observe(Transition(obs=q.obs, state=q.state, action=q.action, joint_action=q.joint_action,
+                                        reward=q.reward, next_obs=q.next_obs, next_joint_obs=nxt,
+                                        next_state=q.next_state, terminated=q.terminated, truncated=q.truncated))
+        self._samples_since_round += W
+
+    def _close_episodes(self, t: int, j_, ended: np.ndarray) -> None:
+        if not ended.any():
+            return
+        self.prog.e_done += int(ended.sum())
+        if self.spec.uav != self.reporter:
+            return
+        rows = []
+        learners = [j for j in self.sc.learning if self.active[j]]
+        for w in np.nonzero(ended)[0]:
+            row = {"world": int(w), "episode": int(self.episode_index[w]), "status": "done",
+                   "end_tick": t, "length": int(self.tally.lengths[w]),
+                   "terminated": bool(j_.terminated[w]), "truncated": bool(j_.truncated[w]),
+                   "mean_return": float(np.mean(self.tally.returns[w, learners])) if learners else 0.0}
+            for k in self.sc.outcome_keys:
+                row[k] = float(j_.outcome[k][w])
+            for j in self.sc.learning:
+                row[f"return_{self.ents[j]}"] = float(self.tally.returns[w, j])
+            rows.append(row)
+        self._publish(keys.episodes(self.spec.run_id),
+                      wire.EpisodeReport(run=self.spec.run_id, sender=self.spec.uav, rows=rows))
+
+    # ------------------------------------------------------------------ federation
+    def _federate(self, t: int) -> None:
+        if self.spec.group is None or self.learner is None or not self.spec.learn:
+            return
+        threshold = self.prog.next_round * self.spec.round_every * self.spec.worlds
+        if self.prog.e_done >= threshold and self.spec.round_every > 0:
+            rnd = self.prog.next_round
+            self.prog.next_round += 1
+            params = self.learner.get_params(self.spec.fed_params)
+            self._publish(keys.fed_up(self.spec.run_id, self.spec.group, self.spec.uav),
+                          wire.LocalUpdate(run=self.spec.run_id, sender=self.spec.uav, group=self.spec.group,
+                                           round=rnd, tick=t, samples=int(self._samples_since_round),
+                                           params=params))
+            self._samples_since_round = 0
+            self._save()
+            self._round_wait.append((rnd, t + max(self.spec.deadline_ticks, 1)))
+
+    def _adopt_globals(self, t: int) -> None:
+        """At a round's due tick its result is here (step() waited for it): schedule adoption
+        after the downlink's simulated delay, or drop it as the fault model says; then adopt
+        whatever is due now, before acting."""
+        for rnd, due in list(self._round_wait):
+            if due != t:
+                continue
+            self._round_wait.remove((rnd, due))
+            g = self._globals.pop(rnd)
+            if not g.params:
+                continue  # quorum not met: keep the local model
+            lag = 0
+            if self.faults is not None:
+                d = self.faults.decide("coordinator", self.spec.uav, "fed", rnd, due * self.sc.dt,
+                                       sum(a.nbytes for a in g.params.values()))
+                if d.dropped is not None:
+                    continue
+                lag = math.ceil(d.delay_s / self.sc.dt - 1e-9) if d.delay_s > 0 else 0
+            self._adopt[due + lag] = dict(g.params)
+        params = self._adopt.pop(t, None)
+        if params is not None and self.learner is not None:
+            self.learner.set_params(params)
+

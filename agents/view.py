@@ -1,0 +1,119 @@
+"""What one UAV knows of the others: the *view*, built from the joint truth through the fault models.
+
+Every process receives every member's state message of every tick (the physical barrier needs
+them to run the referee on the joint truth). What the *policy* may use is decided separately,
+in simulated time, by the fault model: a message of tick ``k`` from ``j`` becomes visible to
+``i`` at tick ``k + ceil(delay / dt)``, or never if the model drops it. The decision is a pure
+function of (run seed, link, message index = tick, send time), so every process — and the
+single-process debug mode — builds exactly the same view.
+
+The tracker keeps the last ``history`` ticks of the joint truth; the row of ``j`` in the view
+is the truth of the newest tick of ``j`` that is visible, but never older than the start of
+the current episode of that world (before its first message of an episode arrives, a UAV knows
+the others' spawn points from the mission plan, i.e. the episode seed).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from fedmarl.faults import FaultModel
+
+
+class ViewTracker:
+    """Builds entity ``ego``'s view of the other entities, tick by tick.
+
+    Args:
+        entities: names of all entities (index = entity index).
+        ego: index of the viewing entity.
+        link_class: ``link_class[j]`` is the fault class of the link j → ego (``team`` for a
+            teammate, ``sense`` for anyone else); ``None`` for ego itself.
+        fault_model: a ``fedmarl.faults.FaultModel`` (its per-link shapers keep queueing state
+            and the counters of comm.csv); ``None`` means perfect links.
+        dt: seconds per tick.
+        history: ticks of joint truth kept; a message whose delay exceeds it counts as expired.
+    """
+
+    def __init__(self, entities, ego, link_class, fault_model, dt, history=256):
+        self.entities = list(entities)
+        self.ego = ego
+        self.link_class = list(link_class)
+        self.dt = float(dt)
+        self.history = int(history)
+        self._ring: np.ndarray | None = None  # [H, W, E, D] truth by tick % H
+        self._last_seen: np.ndarray | None = None  # [W, E, D] newest visible truth per sender
+        self._start: np.ndarray | None = None  # [W, E, D] spawn state of each world's episode
+        n = len(self.entities)
+        self.visible_tick = np.full(n, -1, dtype=np.int64)  # newest visible tick per sender
+        self._pending: list[list[tuple[int, int]]] = [[] for _ in range(n)]  # (arrival, tick)
+        model = fault_model if fault_model is not None else FaultModel(0, None)
+        self.links = {j: model.link(self.entities[j], self.entities[ego], self.link_class[j])
+                      for j in range(n) if j != ego}
+        self.expired = 0  # delivered later than the history reaches: treated as lost
+
+    def comm_rows(self) -> list[dict]:
+        """This receiver's rows of comm.csv (one per incoming link)."""
+        return [self.links[j].counters.row() for j in sorted(self.links)]
+
+    def reset_links(self) -> None:
+        """Forget everything in flight (used when the swarm halts and resumes)."""
+        self.visible_tick[:] = -1
+        for p in self._pending:
+            p.clear()
+
+    def record(self, tick: int, ent: np.ndarray, senders, sizes, started=None) -> None:
+        """Store the joint truth of ``tick`` and pass each sender's message through the faults.
+
+        ``ent`` is the world state used for acting at ``tick`` ([W, E, D], after the referee and
+        resets). ``senders`` are the entity indices whose message for ``tick`` was received,
+        ``sizes`` their payload sizes in bytes. ``started`` [W] bool marks the worlds whose
+        episode begins at ``tick`` (their spawn state is what a UAV knows before any message).
+        """
+        if self._ring is None or self._ring.shape[1:] != ent.shape:
+            self._ring = np.zeros((self.history,) + ent.shape, dtype=ent.dtype)
+            self._last_seen = ent.copy()
+            self._start = ent.copy()
+        if started is not None and started.any():
+            self._start[started] = ent[started]
+        self._ring[tick % self.history] = ent
+        for j, size in zip(senders, sizes):
+            if j == self.ego:
+                continue
+            d = self.links[j].send(tick, tick * self.dt, size)
+            if d.dropped is not None or d.corrupt:
+                continue  # a corrupted copy would fail to decode: the policy never sees it
+            lag = math.ceil(d.delay_s / self.dt - 1e-9) if d.delay_s > 0 else 0
+            if lag >= self.history:
+                self.expired += 1
+                continue
+            self._pending[j].append((tick + lag, tick))
+
+    def view(self, tick: int, ent: np.ndarray, episode_start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The view at ``tick``: ([W, E, D] states, [W, E] age in ticks).
+
+        ``ent`` is the truth at ``tick`` (the own row is always exact); ``episode_start`` [W] is
+        the tick at which each world's current episode began.
+        """
+        for j, pend in enumerate(self._pending):
+            if not pend:
+                continue
+            keep = []
+            newest = self.visible_tick[j]
+            for arrival, sent_tick in pend:
+                if arrival <= tick:
+                    newest = max(newest, sent_tick)
+                else:
+                    keep.append((arrival, sent_tick))
+            self._pending[j] = keep
+            if newest > self.visible_tick[j]:
+                # lag < history, so the ring still holds that tick.
+                self.visible_tick[j] = newest
+                self._last_seen[:, j] = self._ring[newest % self.history][:, j]
+        fresh = self.visible_tick[None, :] >= episode_start[:, None]  # [W, E]
+        view = np.where(fresh[:, :, None], self._last_seen, self._start)
+        age = np.where(fresh, tick - self.visible_tick[None, :], tick - episode_start[:, None])
+        view[:, self.ego] = ent[:, self.ego]
+        age[:, self.ego] = 0
+        return view, age.astype(np.int64)

@@ -1,0 +1,327 @@
+"""From a config to running objects: validate everything, then build agents and coordinator.
+
+All validation happens in :func:`plan_new` — an unknown key or bad value anywhere (the
+scenario's and the learner's own keys included) fails here, naming the key, before any
+process starts.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+import sim
+from coordinator.runfiles import RunFiles
+from fedmarl import config as fconfig
+from fedmarl.config import Config, ConfigError
+from fedmarl.faults import FaultModel
+from fedmarl.schema import build_dataclass
+
+# `[learner]` keys read by the runtime rather than by the learner itself.
+RUNTIME_LEARNER_KEYS = {
+    "critic_input": ("truth", "view"),  # what the centralized critic sees (CTDE default: truth)
+}
+
+
+@dataclass
+class Plan:
+    """A validated run: the config and everything derived from it once."""
+
+    config: Config
+    run_dir: Path | None
+    run_id: str
+    scenario: object
+    entities: list[str]
+    learning: list[str]
+    groups: dict[str, list[str]]
+    learner_params: dict
+    critic_input: str
+    rundir: RunFiles | None = None
+    resume: dict | None = None
+    mode: str = "run"
+    episode_columns: list[str] = field(default_factory=list)
+
+    @property
+    def dt(self) -> float:
+        return float(self.scenario.dt)
+
+    @property
+    def deadline_ticks(self) -> int:
+        return max(1, math.ceil(self.config.fed.deadline_ms / 1000.0 / self.dt - 1e-9))
+
+    def group_of(self, uav: str) -> str | None:
+        for g, members in self.groups.items():
+            if uav in members:
+                return g
+        return None
+
+
+def _validate_scenario(cfg: Config):
+    name = cfg.scenario.name
+    reg = sim.registry()
+    if name not in reg:
+        raise ConfigError("scenario.name", f"unknown scenario {name!r}; known: {', '.join(sorted(reg))}")
+    spec = reg[name]
+    params = dict(cfg.scenario.params)
+    sc_cfg = build_dataclass(spec.config_cls, params, "scenario")
+    try:
+        return spec.scenario_cls(sc_cfg)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError("scenario", str(exc)) from None
+
+
+def _validate_learner(cfg: Config) -> tuple[dict, str]:
+    params = dict(cfg.learner.params)
+    critic_input = params.pop("critic_input", "truth")
+    if critic_input not in RUNTIME_LEARNER_KEYS["critic_input"]:
+        raise ConfigError("learner.critic_input", f"expected one of {RUNTIME_LEARNER_KEYS['critic_input']}, "
+                                                  f"got {critic_input!r}")
+    from agents.learners import learner_config_cls  # torch: only where learners are built
+
+    try:
+        cls = learner_config_cls(cfg.learner.algo)
+    except (KeyError, ValueError) as exc:
+        raise ConfigError("learner.algo", str(exc).strip("'\"")) from None
+    built = build_dataclass(cls, params, "learner")
+    return {k: getattr(built, k) for k in params}, critic_input
+
+
+def _groups(cfg: Config, scenario) -> dict[str, list[str]]:
+    learning = [scenario.entities[e] for e in scenario.learning]
+    if not cfg.fed.enabled or not learning:
+        return {}
+    if cfg.fed.groups:
+        groups = {g: list(m) for g, m in cfg.fed.groups.items()}
+        for g, members in groups.items():
+            for m in members:
+                if m not in learning:
+                    raise ConfigError(f"fed.groups.{g}", f"{m!r} is not a learning UAV; those are {learning}")
+        return groups
+    if cfg.fed.grouping == "all":
+        return {"all": learning}
+    groups: dict[str, list[str]] = {}
+    for e in scenario.learning:
+        groups.setdefault(scenario.teams[e], []).append(scenario.entities[e])
+    return groups
+
+
+def _run_id(name: str) -> str:
+    rid = re.sub(r"[^A-Za-z0-9_-]+", "-", name).strip("-")
+    return rid or "run"
+
+
+def plan_from_config(cfg: Config, run_dir: Path | None, mode: str, run_id: str | None = None) -> Plan:
+    scenario = _validate_scenario(cfg)
+    learner_params, critic_input = _validate_learner(cfg)
+    groups = _groups(cfg, scenario)
+    entities = list(scenario.entities)
+    learning = [entities[e] for e in scenario.learning]
+    rid = run_id or _run_id(run_dir.name if run_dir is not None else cfg.run.name)
+    cols = ["world", "episode", "status", "end_tick", "length", "terminated", "truncated", "mean_return",
+            *scenario.outcome_keys, *[f"return_{u}" for u in learning]]
+    plan = Plan(config=cfg, run_dir=run_dir, run_id=rid, scenario=scenario, entities=entities, learning=learning,
+                groups=groups, learner_params=learner_params, critic_input=critic_input, mode=mode,
+                episode_columns=cols)
+    if run_dir is not None:
+        plan.rundir = RunFiles(run_dir, episode_columns=cols)
+    return plan
+
+
+def plan_new(source, sets, out, mode: str, run_id: str | None = None, zenoh_config: str | None = None) -> Plan:
+    """Validate a config and create its run directory (not for `agent`, which writes no rows)."""
+    if zenoh_config:
+        sets = list(sets) + [f'transport.zenoh_config="{zenoh_config}"']
+    cfg = fconfig.load_config(source, sets)
+    if mode == "agent":
+        return plan_from_config(cfg, None, mode, run_id=run_id)
+    if out:
+        run_dir = Path(out)
+    else:
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        run_dir = Path(cfg.run.out) / f"{cfg.run.name}-{stamp}"
+        k = 1
+        while run_dir.exists():
+            run_dir = Path(cfg.run.out) / f"{cfg.run.name}-{stamp}-{k}"
+            k += 1
+    if (run_dir / "episodes.csv").exists():
+        raise ConfigError("--out", f"{run_dir} already holds a run; use --resume {run_dir} to continue it")
+    plan = plan_from_config(cfg, run_dir, mode)
+    plan.rundir.write_text("config.toml", fconfig.dump_toml(cfg))
+    return plan
+
+
+def plan_existing(run_dir: Path) -> Plan:
+    """The plan of a run directory (its resolved config.toml), e.g. for its agent processes."""
+    path = run_dir / "config.toml"
+    if not path.is_file():
+        raise FileNotFoundError(f"{run_dir} is not a run directory (no config.toml)")
+    return plan_from_config(fconfig.load_config(path), run_dir, "run")
+
+
+def plan_resume(run_dir: Path, sets) -> Plan:
+    if sets:
+        raise ConfigError("--set", "a resumed run keeps its config; start a new run to change it")
+    plan = plan_existing(run_dir)
+    plan.resume = plan.rundir.read_resume() or {}
+    plan.rundir.event("resume", state=bool(plan.resume))
+    return plan
+
+
+# --------------------------------------------------------------------------- building
+
+
+def open_bus(cfg: Config, listen, connect, zenoh_config=None):
+    if cfg.transport.bus == "memory":
+        raise ConfigError("transport.bus", "the in-memory bus joins processes of one interpreter only: "
+                                           "use `fedmarl debug` for it")
+    from fedmarl.zenoh_bus import ZenohBus
+
+    return ZenohBus(listen=list(listen), connect=list(connect),
+                    zenoh_config=zenoh_config or cfg.transport.zenoh_config,
+                    shared_memory=cfg.transport.shared_memory, lease_ms=cfg.transport.lease_ms,
+                    mode=cfg.transport.mode)
+
+
+def fault_model(plan: Plan) -> FaultModel:
+    return FaultModel(plan.config.run.seed, plan.config.faults)
+
+
+def learner_seed(plan: Plan, uav: str) -> int:
+    e = plan.entities.index(uav)
+    return int(np.random.SeedSequence([plan.config.run.seed, 11, e]).generate_state(1)[0])
+
+
+def build_learner(plan: Plan, uav: str):
+    import torch
+
+    from agents.learners import make_learner
+
+    torch.set_num_threads(plan.config.run.threads)
+    sc = plan.scenario
+    e = plan.entities.index(uav)
+    team = sc.teams[e]
+    peers = [j for j in sc.learning if sc.teams[j] == team]
+    return make_learner(plan.config.learner.algo, obs_dim=sc.observation_space(e).shape[0], action_space=sc.action_space(e),
+                        state_dim=sc.state_dim, n_agents=len(peers), seed=learner_seed(plan, uav),
+                        **plan.learner_params)
+
+
+def build_agent(plan: Plan, uav: str, bus):
+    """The UAV state machine for ``uav``: a learner for learning entities, else scripted."""
+    from agents.uav import AgentSpec, UavAgent
+
+    cfg = plan.config
+    if uav not in plan.entities:
+        raise ConfigError("--uav", f"no UAV {uav!r} in this scenario; UAVs are {plan.entities}")
+    learning = uav in plan.learning
+    learner = None
+    if learning:
+        learner = build_learner(plan, uav)
+        if plan.rundir is not None:
+            saved = plan.rundir.latest_agent_checkpoint(uav)
+            if saved is not None:
+                from agents.learners import load_learner
+
+                learner = load_learner(saved)
+    group = plan.group_of(uav)
+    spec = AgentSpec(run_id=plan.run_id, uav=uav, seed=cfg.run.seed, worlds=cfg.scenario.worlds,
+                     episodes_budget=cfg.run.episodes, max_ticks=cfg.run.max_ticks or 0, group=group,
+                     round_every=cfg.fed.round_every, deadline_ticks=plan.deadline_ticks,
+                     fed_params=tuple(cfg.fed.params), critic_input=plan.critic_input, learn=learning)
+    saver = plan.rundir.agent_saver(uav) if (plan.rundir is not None and learning) else None
+    return UavAgent(spec, plan.scenario, bus, learner=learner, fault_model=fault_model(plan), saver=saver)
+
+
+def build_coordinator(plan: Plan, bus, on_progress=None):
+    from coordinator.coordinator import Coordinator, CoordinatorSpec
+
+    cfg = plan.config
+    kwargs = {"fedavgm": {"server_lr": cfg.fed.server_lr, "momentum": cfg.fed.momentum},
+              "trimmed_mean": {"trim_ratio": cfg.fed.trim_ratio}}.get(cfg.fed.strategy, {})
+    spec = CoordinatorSpec(run_id=plan.run_id, expected=list(plan.entities), groups=plan.groups,
+                           worlds=cfg.scenario.worlds, episodes_budget=cfg.run.episodes, dt=plan.dt,
+                           strategy=cfg.fed.strategy, strategy_kwargs=kwargs, quorum=cfg.fed.quorum,
+                           deadline_s=cfg.fed.deadline_ms / 1000.0, checkpoint_every=cfg.run.checkpoint_every)
+    return Coordinator(spec, bus, plan.rundir, fault_model=fault_model(plan), resume=plan.resume,
+                       on_progress=on_progress)
+
+
+# --------------------------------------------------------------------------- runners
+
+
+def run_debug(plan: Plan, show_progress: bool = True) -> int:
+    """Everything in this process on the in-memory bus (`fedmarl debug`)."""
+    import signal
+
+    from coordinator.debug import drive
+    from coordinator.progress import Progress
+    from coordinator.summary import write_summary
+    from fedmarl.bus import MemoryBus, MemoryHub
+
+    hub = MemoryHub()  # one medium; one bus handle per simulated process, as with Zenoh sessions
+    buses = [MemoryBus(hub) for _ in range(len(plan.entities) + 1)]
+    progress = Progress(enabled=show_progress)
+    t0 = time.monotonic()
+    coord = build_coordinator(plan, buses[0], on_progress=progress)
+    agents = [build_agent(plan, u, b) for u, b in zip(plan.entities, buses[1:])]
+    plan.rundir.write_json("processes.json", {"coordinator_endpoint": "memory", "processes": [
+        {"role": "debug", "uav": None, "pid": __import__("os").getpid(), "endpoint": "memory"}]})
+    interrupted = []
+    old = signal.signal(signal.SIGINT, lambda *a: interrupted.append(1))
+    try:
+        drive(coord, agents, stop_check=lambda: bool(interrupted))
+    finally:
+        signal.signal(signal.SIGINT, old)
+        for b in buses:
+            b.close()
+    progress.close(coord.progress())
+    write_summary(plan, coord, wall_s=time.monotonic() - t0)
+    return 130 if coord.status == "stopped" else 0
+
+
+def run_agent(plan: Plan, uav: str, listen, connect, zenoh_config=None) -> int:
+    """One UAV process (`fedmarl agent`)."""
+    from agents.process import serve
+
+    bus = open_bus(plan.config, listen, connect, zenoh_config)
+    try:
+        agent = build_agent(plan, uav, bus)
+        status = serve(agent)
+    finally:
+        bus.close()
+    print(f"{uav}: {status}", file=sys.stderr)
+    return 0 if status in ("completed", "stopped") else 1
+
+
+def run_coordinator_only(plan: Plan, listen, connect, show_progress: bool = True) -> int:
+    """The coordinator without launching agents (`fedmarl coordinator`; agents are started by hand)."""
+    from coordinator.progress import Progress
+    from coordinator.summary import write_summary
+
+    bus = open_bus(plan.config, listen, connect)
+    progress = Progress(enabled=show_progress)
+    t0 = time.monotonic()
+    try:
+        coord = build_coordinator(plan, bus, on_progress=progress)
+        coord.spec.start_timeout_s = 3600.0
+        try:
+            while coord.phase != coord.DONE:
+                if not coord.step():
+                    coord.wait(0.05)
+        except KeyboardInterrupt:
+            coord.request_stop("interrupted")
+            deadline = time.monotonic() + 30
+            while coord.phase != coord.DONE and time.monotonic() < deadline:
+                if not coord.step():
+                    coord.wait(0.05)
+    finally:
+        bus.close()
+    progress.close(coord.progress())
+    write_summary(plan, coord, wall_s=time.monotonic() - t0)
+    return 130 if coord.status == "stopped" else 0

@@ -1,0 +1,394 @@
+"""The coordinator: membership, the run's schedule and stop, federation rounds, the run directory.
+
+It never steps UAV dynamics and is not part of the per-tick barrier: the UAVs referee
+themselves (every process runs the same ``judge`` on the same joint truth). The coordinator
+starts and restarts epochs (fresh episodes for every world after a membership change),
+aggregates the federation rounds, and writes what the UAVs report. Like the agent, it is a
+non-blocking state machine (:meth:`Coordinator.step`) so the debug mode can drive it in the
+same thread as the swarm.
+
+Everything written to ``episodes.csv`` and ``rounds.csv`` is a simulation fact decided in
+simulated time (fault decisions included), so ``fedmarl run`` and ``fedmarl debug`` write the
+same bytes; wall-clock figures go to ``events.jsonl`` and ``summary.json``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from fedmarl import keys, strategies, wire
+
+POLL_S = 0.2  # how often start / resume handshakes are repeated (wall seconds)
+
+from coordinator.runfiles import EPISODE_KEY
+
+ROUND_KEY = ("group", "round")
+
+
+@dataclass
+class RoundState:
+    """Updates of one federation round of one group, as they come in."""
+
+    group: str
+    round: int
+    tick: int = -1
+    updates: dict[str, object] = field(default_factory=dict)
+
+
+@dataclass
+class CoordinatorSpec:
+    run_id: str
+    expected: list[str]  # every entity that has a process
+    groups: dict[str, list[str]]  # federation group -> member UAVs
+    worlds: int
+    episodes_budget: int
+    dt: float
+    strategy: str
+    strategy_kwargs: dict
+    quorum: float
+    deadline_s: float
+    checkpoint_every: int
+    start_timeout_s: float = 60.0
+
+
+class Coordinator:
+    """Drives one run. ``step()`` returns False when it has nothing to do until messages arrive."""
+
+    GATHER, STARTING, RUNNING, PAUSING, FINISHING, DONE = (
+        "gather", "starting", "running", "pausing", "finishing", "done")
+
+    def __init__(self, spec: CoordinatorSpec, bus, rundir, fault_model=None, resume: dict | None = None,
+                 clock: Callable[[], float] = time.monotonic, on_progress: Callable[[dict], None] | None = None):
+        self.spec = spec
+        self.bus = bus
+        self.rd = rundir
+        self.faults = fault_model
+        self.clock = clock
+        self.on_progress = on_progress
+        self.inbox = bus.subscribe(keys.run_prefix(spec.run_id) + "/**")
+        self.token = bus.declare_token(keys.alive(spec.run_id, "coordinator"))
+        self.watch = bus.watch_tokens(keys.alive(spec.run_id, "*"))
+        self.alive: set[str] = set()
+        self.phase = self.GATHER
+        self.members: list[str] = []
+        self.epoch = -1
+        self.t0 = clock()
+        self._last_poll = -1e9
+        self._acks: dict[str, dict] = {}
+        self._early: list[tuple[str, bytes]] = []
+        self._started: set[str] = set()
+        self._done: dict[str, dict] = {}
+        self.rounds: dict[tuple[str, int], RoundState] = {}
+        self.globals: dict[str, tuple[int, dict]] = {}  # group -> (round, params)
+        self.server_state: dict[str, dict] = {}  # group -> strategy state (FedAvgM velocity)
+        self.stop_reason: str | None = None
+        self.status = "running"
+        W = spec.worlds
+        # What the rows on disk say: the next episode index per world and episodes done.
+        self.next_episode = np.zeros(W, dtype=np.int64)
+        self.e_done = 0
+        self.successes: list[float] = []
+        self.returns: list[float] = []
+        self.rounds_done = 0
+        self.next_round = 1
+        self.last_tick = 0
+        self.start_tick = 0
+        self._restore(resume)
+        self.rd.event("start", members_expected=spec.expected, resume=resume is not None)
+
+    # ------------------------------------------------------------------ resume
+    def _restore(self, resume: dict | None) -> None:
+        """Continue from what the run directory holds: rows on disk decide the counters."""
+        for row in self.rd.read_csv("episodes.csv"):
+            w, k = int(row["world"]), int(row["episode"])
+            self.next_episode[w] = max(self.next_episode[w], k + 1)
+            if row["status"] == "done":
+                self.e_done += 1
+                self.successes.append(float(row.get("success", 0) or 0))
+                self.returns.append(float(row["mean_return"]))
+            self.last_tick = max(self.last_tick, int(row["end_tick"]))
+        for row in self.rd.read_csv("rounds.csv"):
+            self.next_round = max(self.next_round, int(row["round"]) + 1)
+            self.rounds_done += 1
+        if resume:
+            self.start_tick = int(resume.get("tick", self.last_tick + 1))
+            for g, (rnd, params) in resume.get("globals", {}).items():
+                self.globals[g] = (rnd, params)
+        elif self.e_done or self.rounds_done:
+            self.start_tick = self.last_tick + 1
+
+    # ------------------------------------------------------------------ plumbing
+    def _ctl(self, kind: str, **data) -> None:
+        self.bus.publish(keys.ctl(self.spec.run_id, kind),
+                         wire.encode(wire.Control(run=self.spec.run_id, sender="coordinator", kind=kind, data=data)))
+
+    def request_stop(self, reason: str = "interrupted") -> None:
+        """Ask the swarm to stop at its next tick (Ctrl-C); the run directory stays resumable."""
+        if self.phase in (self.FINISHING, self.DONE):
+            return
+        self.stop_reason = reason
+        self.status = "stopped"
+        self._ctl("stop", reason=reason)
+        self.rd.event("stop", reason=reason)
+        self._enter_finishing()
+
+    def _enter_finishing(self) -> None:
+        self.phase = self.FINISHING
+        self._finish_deadline = self.clock() + 30.0
+
+    def wait(self, timeout: float) -> None:
+        """Block until a message arrives or ``timeout`` passes (the process loop's idle wait)."""
+        item = self.inbox.recv(timeout)
+        if item is not None:
+            self._early.append(item)
+
+    def _drain(self) -> bool:
+        busy = False
+        while self._early or (item := self.inbox.try_recv()) is not None:
+            if self._early:
+                item = self._early.pop(0)
+            busy = True
+            _key, data = item
+            try:
+                msg = wire.decode(data)
+            except wire.WireError:
+                continue
+            if msg.run != self.spec.run_id or msg.sender == "coordinator":
+                continue
+            if isinstance(msg, wire.EpisodeReport):
+                self._on_episodes(msg.rows)
+            elif isinstance(msg, wire.LocalUpdate):
+                self._on_update(msg)
+            elif isinstance(msg, wire.Control):
+                self._on_control(msg)
+        while (ev := self.watch.try_recv()) is not None:
+            busy = True
+            key, is_alive = ev
+            name = key.rsplit("/", 1)[-1]
+            if name == "coordinator":
+                continue
+            if is_alive:
+                self.alive.add(name)
+                self.rd.event("join", uav=name)
+                if self.phase == self.RUNNING and name in self.spec.expected and name not in self.members:
+                    self.rd.event("rejoin", uav=name)
+                    self._pause(f"rejoin {name}")
+            else:
+                self.alive.discard(name)
+                self.rd.event("loss", uav=name)
+                if name in self.members and self.phase in (self.RUNNING, self.PAUSING, self.STARTING):
+                    self._pause(f"lost {name}")
+                elif self.phase == self.FINISHING and name not in self._done:
+                    self._done[name] = {"status": "lost"}
+        return busy
+
+    # ------------------------------------------------------------------ control
+    def _on_control(self, msg) -> None:
+        d = dict(msg.data)
+        if msg.kind in ("ready", "halted"):
+            self._acks[msg.sender] = d
+        elif msg.kind == "started" and int(d.get("epoch", -1)) == self.epoch:
+            self._started.add(msg.sender)
+        elif msg.kind == "done":
+            self._done[msg.sender] = d
+            if self.phase == self.RUNNING and d.get("status") == "completed":
+                self._enter_finishing()
+
+    def _pause(self, reason: str) -> None:
+        self.members = [m for m in self.members if m in self.alive]
+        self.phase = self.PAUSING
+        self._acks = {}
+        self._ctl("pause", reason=reason)
+        self.rd.event("pause", reason=reason)
+        self._last_poll = -1e9
+
+    def _begin(self, members: list[str], counters: dict) -> None:
+        self.epoch += 1
+        self.members = sorted(members)
+        tick = int(counters["tick"])
+        nxt = np.asarray(counters["next_episode"], dtype=np.int64)
+        # Episodes that were in flight when the swarm halted are recorded, not lost.
+        self._write_aborted(nxt)
+        self.next_episode = np.maximum(self.next_episode, nxt)
+        g = {grp: rnd for grp, (rnd, _) in self.globals.items()}
+        for grp, (rnd, params) in self.globals.items():
+            self.bus.publish(keys.fed_global(self.spec.run_id, grp), wire.encode(wire.GlobalModel(
+                run=self.spec.run_id, sender="coordinator", group=grp, round=rnd, params=params,
+                participants=[], adopt_tick=tick)))
+        self._start_msg = dict(epoch=self.epoch, members=self.members, tick=tick,
+                               e_done=int(counters["e_done"]), next_round=int(counters["next_round"]),
+                               next_episode=self.next_episode.tolist(),
+                               **({"global": next(iter(g.values()))} if g else {}))
+        self._started: set[str] = set()
+        self.phase = self.STARTING
+        self._last_poll = -1e9
+        self.rd.event("epoch", epoch=self.epoch, members=self.members, tick=tick)
+
+    def _write_aborted(self, nxt: np.ndarray) -> None:
+        rows = []
+        for w in range(self.spec.worlds):
+            for k in range(int(self.next_episode[w]), int(nxt[w])):
+                rows.append({"world": w, "episode": k, "status": "aborted"})
+        if rows:
+            self.rd.append_csv("episodes.csv", rows, key=EPISODE_KEY)
+
+    # ------------------------------------------------------------------ episodes and rounds
+    def _on_episodes(self, rows: list[dict]) -> None:
+        fresh = self.rd.append_csv("episodes.csv", rows, key=EPISODE_KEY)
+        for row in fresh:
+            w, k = int(row["world"]), int(row["episode"])
+            self.next_episode[w] = max(self.next_episode[w], k + 1)
+            if row.get("status") == "done":
+                self.e_done += 1
+                self.successes.append(float(row.get("success", 0.0)))
+                self.returns.append(float(row["mean_return"]))
+                self.last_tick = max(self.last_tick, int(row["end_tick"]))
+        self._progress()
+
+    def _on_update(self, msg) -> None:
+        key = (msg.group, int(msg.round))
+        rs = self.rounds.setdefault(key, RoundState(msg.group, int(msg.round)))
+        rs.tick = int(msg.tick)
+        rs.updates[msg.sender] = msg
+
+    def _try_rounds(self) -> bool:
+        busy = False
+        for key in sorted(self.rounds):
+            rs = self.rounds[key]
+            members = [m for m in self.spec.groups.get(rs.group, []) if m in self.members]
+            if not members or any(m not in rs.updates for m in members):
+                continue
+            self._aggregate(rs, members)
+            del self.rounds[key]
+            busy = True
+        return busy
+
+    def _aggregate(self, rs: RoundState, members: list[str]) -> None:
+        """Decide in simulated time which updates made the deadline, aggregate, publish."""
+        accepted, dropped, late, reasons = [], 0, 0, []
+        send_time = rs.tick * self.spec.dt
+        for m in sorted(members):
+            up = rs.updates[m]
+            if self.faults is not None:
+                size = sum(a.nbytes for a in up.params.values())
+                d = self.faults.decide(m, "coordinator", "fed", rs.round, send_time, size)
+                if d.dropped is not None:
+                    dropped += 1
+                    continue
+                if d.delay_s > self.spec.deadline_s + 1e-12:
+                    late += 1
+                    continue
+            accepted.append(m)
+        need = max(1, math.ceil(self.spec.quorum * len(members) - 1e-9))
+        params: dict = {}
+        rejected = 0
+        if len(accepted) >= need:
+            ups = [strategies.Update(params=dict(rs.updates[m].params), weight=float(max(rs.updates[m].samples, 1)),
+                                     sender=m) for m in accepted]
+            prev = self.globals.get(rs.group)
+            result = strategies.aggregate(self.spec.strategy, ups, current=prev[1] if prev else None,
+                                          state=self.server_state.get(rs.group), **self.spec.strategy_kwargs)
+            params = result.params or {}
+            rejected = len(result.rejected)
+            if result.state is not None:
+                self.server_state[rs.group] = result.state
+            if params:
+                self.globals[rs.group] = (rs.round, params)
+        self.bus.publish(keys.fed_global(self.spec.run_id, rs.group), wire.encode(wire.GlobalModel(
+            run=self.spec.run_id, sender="coordinator", group=rs.group, round=rs.round, params=params,
+            participants=accepted, adopt_tick=rs.tick)))
+        self.rd.append_csv("rounds.csv", [{
+            "group": rs.group, "round": rs.round, "tick": rs.tick, "members": len(members),
+            "accepted": len(accepted) - rejected, "dropped": dropped, "late": late, "rejected": rejected,
+            "quorum_met": int(bool(params)), "participants": " ".join(accepted)}], key=ROUND_KEY)
+        self.rounds_done += 1
+        self.next_round = max(self.next_round, rs.round + 1)
+        if params and self.spec.checkpoint_every and rs.round % self.spec.checkpoint_every == 0:
+            path = self.rd.save_checkpoint(rs.round, rs.group, params)
+            self.rd.event("checkpoint", group=rs.group, round=rs.round, path=str(path))
+        self._progress()
+
+    def _progress(self) -> None:
+        if self.on_progress is not None:
+            self.on_progress(self.progress())
+
+    def progress(self) -> dict:
+        recent = self.successes[-100:]
+        return {"episodes": self.e_done, "budget": self.spec.episodes_budget,
+                "success_rate": float(np.mean(recent)) if recent else 0.0,
+                "mean_return": float(np.mean(self.returns[-100:])) if self.returns else 0.0,
+                "rounds": self.rounds_done, "tick": self.last_tick, "members": len(self.members),
+                "wall_s": self.clock() - self.t0, "phase": self.phase}
+
+    # ------------------------------------------------------------------ the loop
+    def step(self) -> bool:
+        busy = self._drain()
+        now = self.clock()
+        if self.phase == self.GATHER:
+            if now - self._last_poll > POLL_S:
+                self._ctl("poll")
+                self._last_poll = now
+            ready = [m for m in self.spec.expected if m in self._acks]
+            if len(ready) == len(self.spec.expected):
+                self._begin(ready, {"tick": self.start_tick, "next_episode": self.next_episode.tolist(),
+                                    "e_done": self.e_done, "next_round": self.next_round})
+                busy = True
+            elif now - self.t0 > self.spec.start_timeout_s:
+                missing = [m for m in self.spec.expected if m not in self._acks]
+                raise TimeoutError(f"agents never came up: {', '.join(missing)}")
+        elif self.phase == self.STARTING:
+            if now - self._last_poll > POLL_S:
+                self._ctl("start", **self._start_msg)
+                self._last_poll = now
+            if all(m in self._started for m in self.members):
+                self.phase = self.RUNNING
+                busy = True
+        elif self.phase == self.PAUSING:
+            if now - self._last_poll > POLL_S:
+                self._ctl("poll")
+                self._last_poll = now
+            here = [m for m in self.members if m in self._acks]
+            joiners = [m for m in self.spec.expected if m in self.alive and m not in self.members and m in self._acks]
+            if self.members and len(here) == len(self.members):
+                acks = [self._acks[m] for m in here + joiners]
+                counters = {
+                    "tick": max(int(a["tick"]) for a in acks) + 1,
+                    "next_episode": np.max([a["next_episode"] for a in acks], axis=0).tolist(),
+                    "e_done": max(int(a["e_done"]) for a in acks),
+                    "next_round": max(int(a["next_round"]) for a in acks),
+                }
+                self.e_done = max(self.e_done, counters["e_done"])
+                self._begin(self.members + joiners, counters)
+                busy = True
+            elif not self.members:
+                self.status = "failed"
+                self.rd.event("failed", reason="every UAV is gone")
+                self._close()
+        elif self.phase == self.RUNNING:
+            busy |= self._try_rounds()
+        elif self.phase == self.FINISHING:
+            busy |= self._try_rounds()
+            if all(m in self._done for m in self.members) or now > self._finish_deadline:
+                self._close()
+                busy = True
+        return busy
+
+    def _close(self) -> None:
+        comm = []
+        for m in sorted(self._done):
+            comm.extend(self._done[m].get("comm", []))
+        if comm:
+            self.rd.write_csv("comm.csv", comm)
+        nxt = [d["next_episode"] for d in self._done.values() if "next_episode" in d]
+        if self.status == "stopped" and nxt:
+            self._write_aborted(np.max(nxt, axis=0))
+        ticks = [int(d["tick"]) for d in self._done.values() if "tick" in d]
+        self.final_tick = max(ticks) if ticks else self.last_tick
+        self.phase = self.DONE
+        self._ctl("bye", status=self.status)  # the agents may close their sessions now
+        self.rd.event("done", status=self.status)

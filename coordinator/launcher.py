@@ -1,0 +1,148 @@
+"""`fedmarl run`: the coordinator in this process, one OS process per UAV, over Zenoh.
+
+Every UAV process opens its own Zenoh session in peer mode on an explicit loopback endpoint
+and connects to the coordinator and to every UAV started before it (a full mesh; no
+multicast needed). The children run in their own session (process group), so a Ctrl-C on
+the terminal reaches only this launcher, which stops the swarm in order: the UAVs save their
+learners, in-flight episodes are written as aborted, and the run directory stays resumable.
+A second Ctrl-C kills everything.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from coordinator.assemble import Plan, build_coordinator, open_bus
+from coordinator.progress import Progress
+from coordinator.summary import write_summary
+
+
+def free_ports(n: int, host: str = "127.0.0.1") -> list[int]:
+    """``n`` distinct TCP ports that are free right now (bound, read, released together)."""
+    socks = []
+    try:
+        for _ in range(n):
+            s = socket.socket()
+            s.bind((host, 0))
+            socks.append(s)
+        return [s.getsockname()[1] for s in socks]
+    finally:
+        for s in socks:
+            s.close()
+
+
+def agent_command(plan: Plan, uav: str, listen: str, connect: list[str]) -> list[str]:
+    cmd = [sys.executable, "-m", "coordinator.cli", "agent", "--uav", uav, "--run-dir", str(plan.run_dir),
+           "--listen", listen, "--supervised"]
+    for c in connect:
+        cmd += ["--connect", c]
+    if plan.config.transport.zenoh_config:
+        cmd += ["--zenoh-config", str(plan.config.transport.zenoh_config)]
+    return cmd
+
+
+class Launcher:
+    """Starts and supervises the UAV processes of one run."""
+
+    def __init__(self, plan: Plan, show_progress: bool = True):
+        self.plan = plan
+        self.children: dict[str, subprocess.Popen] = {}
+        self.progress = Progress(enabled=show_progress)
+        self._interrupts = 0
+
+    def _on_sigint(self, signum, frame) -> None:
+        self._interrupts += 1
+        if self._interrupts >= 2:
+            self.kill_all()
+            raise KeyboardInterrupt
+
+    def kill_all(self) -> None:
+        for p in self.children.values():
+            if p.poll() is None:
+                try:
+                    os.killpg(p.pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+
+    def run(self) -> int:
+        plan = self.plan
+        host = plan.config.transport.host
+        uavs = list(plan.entities)
+        ports = free_ports(len(uavs) + 1, host)
+        coord_ep = f"tcp/{host}:{ports[0]}"
+        eps = {u: f"tcp/{host}:{p}" for u, p in zip(uavs, ports[1:])}
+        bus = open_bus(plan.config, listen=[coord_ep], connect=[])
+        old = signal.signal(signal.SIGINT, self._on_sigint)
+        logs = plan.run_dir / "logs"
+        logs.mkdir(exist_ok=True)
+        t0 = time.monotonic()
+        coord = None
+        try:
+            coord = build_coordinator(plan, bus, on_progress=self.progress)
+            procs = [{"role": "coordinator", "uav": None, "pid": os.getpid(), "endpoint": coord_ep}]
+            for k, u in enumerate(uavs):
+                connect = [coord_ep] + [eps[v] for v in uavs[:k]]
+                log = open(logs / f"{u}.log", "ab")
+                self.children[u] = subprocess.Popen(
+                    agent_command(plan, u, eps[u], connect), stdout=log, stderr=subprocess.STDOUT,
+                    stdin=subprocess.DEVNULL, start_new_session=True, cwd=os.getcwd(),
+                    env={**os.environ, "PYTHONUNBUFFERED": "1"})
+                log.close()
+                procs.append({"role": "agent", "uav": u, "pid": self.children[u].pid, "endpoint": eps[u]})
+            plan.rundir.write_json("processes.json", {"coordinator_endpoint": coord_ep, "processes": procs})
+            stopping = False
+            while coord.phase != coord.DONE:
+                if self._interrupts and not stopping:
+                    stopping = True
+                    coord.request_stop("interrupted")
+                if not coord.step():
+                    coord.wait(0.05)
+                if coord.phase in (coord.GATHER, coord.STARTING):
+                    dead = {u: p.returncode for u, p in self.children.items() if p.poll() is not None}
+                    if dead:
+                        raise RuntimeError("UAV processes exited before the run started: " + ", ".join(
+                            f"{u} (exit {rc}; see {logs / (u + '.log')})" for u, rc in dead.items()))
+                if all(p.poll() is not None for p in self.children.values()) and coord.phase != coord.DONE:
+                    # Nobody left to report: close what we have.
+                    coord.request_stop("all UAV processes exited")
+                    coord.step()
+                    coord._close()
+                    break
+            self.progress.close(coord.progress())
+            self._reap(timeout=20.0)
+            status = coord.status
+            write_summary(plan, coord, wall_s=time.monotonic() - t0)
+            failed = {u: p.returncode for u, p in self.children.items() if p.returncode not in (0, None)}
+            if status == "stopped":
+                print(f"stopped; resume with: fedmarl run --resume {plan.run_dir}", file=sys.stderr)
+                return 130
+            if failed and status != "completed":
+                print("UAV processes failed: " + ", ".join(f"{u} (exit {rc})" for u, rc in failed.items()),
+                      file=sys.stderr)
+                return 1
+            return 0
+        finally:
+            self.kill_all() if any(p.poll() is None for p in self.children.values()) and self._interrupts >= 2 else None
+            self._reap(timeout=10.0)
+            signal.signal(signal.SIGINT, old)
+            bus.close()
+
+    def _reap(self, timeout: float) -> None:
+        deadline = time.monotonic() + timeout
+        for p in self.children.values():
+            left = max(deadline - time.monotonic(), 0.0)
+            try:
+                p.wait(timeout=left)
+            except subprocess.TimeoutExpired:
+                try:
+                    os.killpg(p.pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+                p.wait()

@@ -1,0 +1,114 @@
+"""The files of one run directory, in the runtime's own terms, on top of `fedmarl.rundir.RunDir`.
+
+    config.toml        the resolved config
+    episodes.csv       one row per (world, episode): simulation facts only
+    rounds.csv         one row per (group, round): simulation facts only
+    comm.csv           per-link counters (receiver side)
+    events.jsonl       joins, losses, rejoins, pauses, checkpoints, stop — with wall time
+    processes.json     role, UAV id and pid of every OS process, the coordinator's endpoint
+    checkpoints/       round_NNNNNN/<group>.safetensors (global models), latest.json,
+                       agents/<uav>/ (each learner's full state, replaced atomically)
+    summary.json       totals at the end
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+import shutil
+import time
+from pathlib import Path
+
+from fedmarl.rundir import RunDir
+
+EPISODE_KEY = ("world", "episode")
+
+
+class RunFiles:
+    """Typed access to a run directory; every write is append-only or atomic."""
+
+    def __init__(self, path: Path, episode_columns: list[str]):
+        self.path = Path(path)
+        self.rd = RunDir(self.path)
+        self.episode_columns = list(episode_columns)
+
+    # ------------------------------------------------------------------ rows
+    def read_csv(self, name: str) -> list[dict]:
+        p = self.path / name
+        if not p.exists():
+            return []
+        with p.open(newline="", encoding="utf-8") as f:
+            return list(csv.DictReader(f))
+
+    def append_csv(self, name: str, rows: list[dict], key) -> list[dict]:
+        """Append rows not written before (by ``key``); returns the rows that were new."""
+        if name == "episodes.csv":
+            # Fixed columns: an aborted row (few facts) may be the first one written.
+            rows = [{c: row.get(c) for c in self.episode_columns} for row in rows]
+        return [row for row in rows if self.rd.append_csv(name, [row], key=key)]
+
+    def write_csv(self, name: str, rows: list[dict]) -> None:
+        """Replace a whole CSV atomically (comm.csv, written once at the end)."""
+        cols: list[str] = []
+        for r in rows:
+            cols.extend(c for c in r if c not in cols)
+        out = io.StringIO()
+        w = csv.DictWriter(out, fieldnames=cols, lineterminator="\n")
+        w.writeheader()
+        w.writerows(rows)
+        self.rd.write_text_atomic(name, out.getvalue())
+
+    def event(self, kind: str, **fields) -> None:
+        self.rd.append_jsonl("events.jsonl", [{"time": round(time.time(), 6), "event": kind, **fields}])
+
+    def write_json(self, name: str, obj) -> None:
+        self.rd.write_json_atomic(name, obj)
+
+    def write_text(self, name: str, text: str) -> None:
+        self.rd.write_text_atomic(name, text)
+
+    # ------------------------------------------------------------------ checkpoints
+    def save_checkpoint(self, rnd: int, group: str, params: dict) -> Path:
+        """The global model of a round (safetensors), then the pointer to it (JSON), both atomic."""
+        name = f"checkpoints/round_{rnd:06d}/{group}.safetensors"
+        path = self.rd.save_tensors_atomic(name, params, metadata={"round": rnd, "group": group})
+        latest = self.rd.read_json("checkpoints/latest.json") if self.rd.exists("checkpoints/latest.json") else {}
+        latest[group] = {"round": rnd, "file": name}
+        self.rd.write_json_atomic("checkpoints/latest.json", latest)
+        return path
+
+    def read_resume(self) -> dict:
+        """What a resumed coordinator starts from: the latest global model of each group."""
+        if not self.rd.exists("checkpoints/latest.json"):
+            return {}
+        latest = self.rd.read_json("checkpoints/latest.json")
+        return {"globals": {g: (int(v["round"]), self.rd.load_tensors(v["file"])) for g, v in latest.items()}}
+
+    def _agent_dir(self, uav: str) -> Path:
+        return self.path / "checkpoints" / "agents" / uav
+
+    def agent_saver(self, uav: str):
+        """``save(learner)``: the learner's full state, swapped in so a crash leaves old or new."""
+        final = self._agent_dir(uav)
+
+        def save(learner) -> None:
+            final.parent.mkdir(parents=True, exist_ok=True)
+            tmp = final.with_name(f".{uav}.tmp-{os.getpid()}")
+            old = final.with_name(f".{uav}.old")
+            shutil.rmtree(tmp, ignore_errors=True)
+            learner.save(tmp)
+            if final.exists():
+                shutil.rmtree(old, ignore_errors=True)
+                os.replace(final, old)
+            os.replace(tmp, final)
+            shutil.rmtree(old, ignore_errors=True)
+
+        return save
+
+    def latest_agent_checkpoint(self, uav: str) -> Path | None:
+        d = self._agent_dir(uav)
+        if d.is_dir():
+            return d
+        old = d.with_name(f".{uav}.old")  # a crash between the two renames
+        return old if old.is_dir() else None

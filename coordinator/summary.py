@@ -1,0 +1,39 @@
+"""`summary.json`: the run's totals, written atomically when the run ends (or stops)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def write_summary(plan, coord, wall_s: float) -> dict:
+    """Totals from the rows on disk (so a resumed run counts its whole history)."""
+    rows = plan.rundir.read_csv("episodes.csv")
+    done = [r for r in rows if r.get("status") == "done"]
+    success = [float(r.get("success") or 0.0) for r in done]
+    returns = [float(r["mean_return"]) for r in done]
+    ticks = int(getattr(coord, "final_tick", coord.last_tick)) + 1
+    W = plan.config.scenario.worlds
+    world_steps = ticks * W  # every world steps once per tick
+    session_steps = (ticks - coord.start_tick) * W  # what this invocation ran (a resumed run starts late)
+    summary = {
+        "run": plan.run_id,
+        "scenario": plan.config.scenario.name,
+        "algo": plan.config.learner.algo,
+        "status": coord.status if coord.status != "running" else "completed",
+        "episodes": len(done),
+        "aborted": sum(1 for r in rows if r.get("status") == "aborted"),
+        "success_rate": float(np.mean(success)) if success else 0.0,
+        "mean_return": float(np.mean(returns)) if returns else 0.0,
+        "last_100_return": float(np.mean(returns[-100:])) if returns else 0.0,
+        "last_100_success": float(np.mean(success[-100:])) if success else 0.0,
+        "rounds": coord.rounds_done,
+        "members": list(coord.members),
+        "ticks": int(ticks),
+        "worlds": W,
+        "world_steps": world_steps,
+        "wall_s": round(float(wall_s), 3),
+        "world_steps_per_s": round(session_steps / wall_s, 3) if wall_s > 0 else 0.0,
+        "ticks_per_s": round(session_steps / W / wall_s, 3) if wall_s > 0 else 0.0,
+    }
+    plan.rundir.write_json("summary.json", summary)
+    return summary

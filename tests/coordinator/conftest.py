@@ -1,0 +1,59 @@
+import csv
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+
+# A run small enough for a test: 2 worlds, short episodes, learning from the first batch.
+TINY = [
+    "scenario.worlds=2",
+    "scenario.max_steps=40",
+    "run.episodes=8",
+    "learner.batch_size=32",
+    "learner.learning_starts=64",
+    "learner.buffer_size=4096",
+    "fed.round_every=1",
+    "fed.deadline_ms=100",
+]
+
+# Faults on every class the determinism promise covers: team latency, loss and blackouts, fed loss.
+FAULTY = [
+    "faults.team.latency_ms=60",
+    "faults.team.jitter_ms=30",
+    "faults.team.loss_p=0.2",
+    "faults.team.blackout_every_s=1.0",
+    "faults.team.blackout_duration_s=0.2",
+    "faults.fed.loss_p=0.3",
+]
+
+
+def sets(*groups):
+    out = []
+    for g in groups:
+        for s in g:
+            out += ["--set", s]
+    return out
+
+
+def fedmarl(*args, timeout=240, check=True, **kw):
+    """Run the CLI as a subprocess (the way a user does), from the repo root."""
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    p = subprocess.run([sys.executable, "-m", "coordinator.cli", *args], cwd=ROOT, env=env, capture_output=True,
+                       text=True, timeout=timeout, **kw)
+    if check and p.returncode != 0:
+        raise AssertionError(f"fedmarl {' '.join(args)} exited {p.returncode}\n{p.stdout}\n{p.stderr}")
+    return p
+
+
+def rows(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.fixture
+def tiny():
+    return list(TINY)

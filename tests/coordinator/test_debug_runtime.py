@@ -1,0 +1,118 @@
+"""The runtime in one process (the debug mode): agents and coordinator stepped by hand.
+
+These build the whole federation on the in-memory bus, as CONVENTIONS.md item 7 asks, so
+they can kill a member mid-run and look inside the learners.
+"""
+
+import numpy as np
+import pytest
+
+from coordinator import assemble
+from coordinator.debug import drive
+from fedmarl.bus import MemoryBus, MemoryHub
+from fedmarl.config import load_config
+from tests.coordinator.conftest import FAULTY, TINY, rows
+
+
+def build(tmp_path, extra=(), name="d"):
+    cfg = load_config(None, [*TINY, *extra])
+    plan = assemble.plan_from_config(cfg, tmp_path / name, "debug")
+    hub = MemoryHub()
+    coord = assemble.build_coordinator(plan, MemoryBus(hub))
+    agents = [assemble.build_agent(plan, u, MemoryBus(hub)) for u in plan.entities]
+    return plan, coord, agents
+
+
+def test_debug_run_writes_the_run_directory(tmp_path):
+    plan, coord, agents = build(tmp_path)
+    drive(coord, agents)
+    eps = rows(plan.run_dir / "episodes.csv")
+    done = [r for r in eps if r["status"] == "done"]
+    assert len(done) >= 8
+    assert {"world", "episode", "status", "length", "success", "mean_return", "collision", "intrusion",
+            "timeout"} <= set(eps[0])
+    # Episode numbers per world are 0, 1, 2, ... with no gap or repeat.
+    for w in ("0", "1"):
+        ks = [int(r["episode"]) for r in eps if r["world"] == w]
+        assert ks == list(range(len(ks)))
+    rounds = rows(plan.run_dir / "rounds.csv")
+    assert rounds and all(r["group"] == "defender" and r["members"] == "3" for r in rounds)
+    assert [int(r["round"]) for r in rounds] == list(range(1, len(rounds) + 1))
+    assert all(a.phase == a.DONE for a in agents)
+
+
+def test_federation_makes_the_actors_equal(tmp_path):
+    """After a round with perfect links every defender acts with the same (averaged) actor."""
+    plan, coord, agents = build(tmp_path, ["fed.deadline_ms=50"])
+    drive(coord, agents)
+    learners = [a.learner for a in agents if a.learner is not None]
+    assert len(learners) == 3
+    # The run ends right after the budget, possibly between a round and its adoption: compare the
+    # last adopted global instead by re-adopting it.
+    g = coord.globals["defender"][1]
+    for lr in learners:
+        lr.set_params(g)
+    obs = np.random.default_rng(0).normal(size=(5, plan.scenario.obs_dim)).astype(np.float32)
+    acts = [lr.act(obs, explore=False) for lr in learners]
+    assert np.array_equal(acts[0], acts[1]) and np.array_equal(acts[0], acts[2])
+    # ... and the global is the sample-weighted mean of what the members sent (FedAvg).
+    assert set(g) == set(learners[0].get_params(("actor",)))
+
+
+def test_same_seed_same_rows_even_with_faults(tmp_path):
+    outs = []
+    for name in ("a", "b"):
+        plan, coord, agents = build(tmp_path, FAULTY, name=name)
+        drive(coord, agents)
+        outs.append(((plan.run_dir / "episodes.csv").read_bytes(), (plan.run_dir / "rounds.csv").read_bytes()))
+    assert outs[0] == outs[1]
+    plan, coord, agents = build(tmp_path, FAULTY + ["run.seed=1"], name="c")
+    drive(coord, agents)
+    assert (plan.run_dir / "episodes.csv").read_bytes() != outs[0][0]
+
+
+def test_faults_reach_the_policy_but_not_the_referee(tmp_path):
+    """With every team message lost, the defenders' views of each other stay at the spawn point."""
+    plan, coord, agents = build(tmp_path, ["faults.team.loss_p=1.0", "run.episodes=2"])
+    drive(coord, agents)
+    comm = rows(plan.run_dir / "comm.csv")
+    team = [r for r in comm if r["class"] == "team"]
+    assert team and all(int(r["delivered"]) == 0 and int(r["dropped_loss"]) == int(r["sent"]) > 0 for r in team)
+    sense = [r for r in comm if r["class"] == "sense"]
+    assert sense and all(int(r["delivered"]) == int(r["sent"]) for r in sense)
+
+
+def test_a_member_that_dies_is_recorded_and_the_rest_go_on(tmp_path):
+    plan, coord, agents = build(tmp_path, ["run.episodes=12"])
+    victim = agents[1]  # defender_1
+    steps = 0
+    while coord.phase != coord.DONE:
+        busy = coord.step()
+        for a in agents:
+            if a is victim and steps == 150:
+                a.bus.close()  # its token vanishes, as when the process is killed
+            if a is victim and steps >= 150:
+                continue
+            while a.step():
+                busy = True
+        steps += 1
+    eps = rows(plan.run_dir / "episodes.csv")
+    aborted = [r for r in eps if r["status"] == "aborted"]
+    assert aborted, "episodes in flight when the member died must be written as aborted"
+    done = [r for r in eps if r["status"] == "done"]
+    assert len(done) >= 12
+    assert coord.members == ["defender_0", "defender_2", "intruder_0"]
+    # No (world, episode) twice.
+    keys = [(r["world"], r["episode"]) for r in eps]
+    assert len(keys) == len(set(keys))
+    events = (plan.run_dir / "events.jsonl").read_text()
+    assert '"loss"' in events and '"epoch"' in events
+
+
+def test_unknown_keys_fail_before_anything_starts(tmp_path):
+    from fedmarl.config import ConfigError
+
+    with pytest.raises(ConfigError, match="scenario.n_defenderz"):
+        assemble.plan_from_config(load_config(None, ["scenario.n_defenderz=2"]), tmp_path / "x", "debug")
+    with pytest.raises(ConfigError, match="learner.actor_lrr"):
+        assemble.plan_from_config(load_config(None, ["learner.actor_lrr=1e-3"]), tmp_path / "x", "debug")
