@@ -163,6 +163,8 @@ class UavAgent:
         self.stop_reason: str | None = None
         self.bye = False  # the coordinator has what we reported; safe to close the session
         self.coordinator_gone = False
+        self._t_first: float | None = None  # wall time of our first tick (steady-state speed)
+        self.ticks_run = 0
         self.bad_messages = 0
         self.stats: dict[str, float] = {}
 
@@ -301,7 +303,11 @@ class UavAgent:
         self.status = status
         self._save()
         rows = self.tracker.comm_rows()
-        self._ctl("done", status=status, comm=rows, bad_messages=self.bad_messages, **self._where())
+        if self.faults is not None and self.spec.group is not None:
+            rows += [r for r in self.faults.counter_rows() if r["class"] == "fed"]  # our downlink
+        busy_s = self.clock() - self._t_first if self._t_first is not None else 0.0
+        self._ctl("done", status=status, comm=rows, bad_messages=self.bad_messages, ticks_run=self.ticks_run,
+                  run_wall_s=busy_s, **self._where())
 
     def _save(self) -> None:
         if self.learner is not None and self.saver is not None:
@@ -345,6 +351,9 @@ class UavAgent:
 
     def _advance(self, t: int, got: dict) -> None:
         sc, W = self.sc, self.spec.worlds
+        if self._t_first is None:
+            self._t_first = self.clock()
+        self.ticks_run += 1
         self._states.pop(t, None)
         sizes = self._sizes.pop(t, {})
         # The joint truth S(t) and the joint action A(t-1) that led to it.
@@ -498,8 +507,8 @@ class UavAgent:
                 continue  # quorum not met: keep the local model
             lag = 0
             if self.faults is not None:
-                d = self.faults.decide("coordinator", self.spec.uav, "fed", rnd, due * self.sc.dt,
-                                       sum(a.nbytes for a in g.params.values()))
+                d = self.faults.link("coordinator", self.spec.uav, "fed").send(
+                    rnd, due * self.sc.dt, sum(a.nbytes for a in g.params.values()))
                 if d.dropped is not None:
                     continue
                 lag = math.ceil(d.delay_s / self.sc.dt - 1e-9) if d.delay_s > 0 else 0

@@ -23,6 +23,9 @@ from fedmarl.config import Config, ConfigError
 from fedmarl.faults import FaultModel
 from fedmarl.schema import build_dataclass
 
+# `learner.algo` for UAVs that act uniformly at random and learn nothing (baselines, benchmarks).
+NO_LEARNER = "random"
+
 # `[learner]` keys read by the runtime rather than by the learner itself.
 RUNTIME_LEARNER_KEYS = {
     "critic_input": ("truth", "view"),  # what the centralized critic sees (CTDE default: truth)
@@ -76,12 +79,20 @@ def _validate_scenario(cfg: Config):
         raise ConfigError("scenario", str(exc)) from None
 
 
-def _validate_learner(cfg: Config) -> tuple[dict, str]:
+def _validate_learner(cfg: Config, needed: bool = True) -> tuple[dict, str]:
+    """The learner's own keys, validated against its config class; ``needed=False`` (a scripted
+    UAV's process, whose run was validated when it was created) skips the torch import."""
     params = dict(cfg.learner.params)
     critic_input = params.pop("critic_input", "truth")
     if critic_input not in RUNTIME_LEARNER_KEYS["critic_input"]:
         raise ConfigError("learner.critic_input", f"expected one of {RUNTIME_LEARNER_KEYS['critic_input']}, "
                                                   f"got {critic_input!r}")
+    if cfg.learner.algo == NO_LEARNER:
+        if params:
+            raise ConfigError(f"learner.{next(iter(params))}", f"learner.algo = {NO_LEARNER!r} takes no keys")
+        return {}, critic_input
+    if not needed:
+        return params, critic_input
     from agents.learners import learner_config_cls  # torch: only where learners are built
 
     try:
@@ -116,9 +127,12 @@ def _run_id(name: str) -> str:
     return rid or "run"
 
 
-def plan_from_config(cfg: Config, run_dir: Path | None, mode: str, run_id: str | None = None) -> Plan:
+def plan_from_config(cfg: Config, run_dir: Path | None, mode: str, run_id: str | None = None,
+                     uav: str | None = None) -> Plan:
+    """Validate ``cfg``; ``uav`` names the one UAV a process is for (a scripted one needs no torch)."""
     scenario = _validate_scenario(cfg)
-    learner_params, critic_input = _validate_learner(cfg)
+    needed = uav is None or uav in [scenario.entities[e] for e in scenario.learning]
+    learner_params, critic_input = _validate_learner(cfg, needed)
     groups = _groups(cfg, scenario)
     entities = list(scenario.entities)
     learning = [entities[e] for e in scenario.learning]
@@ -133,13 +147,14 @@ def plan_from_config(cfg: Config, run_dir: Path | None, mode: str, run_id: str |
     return plan
 
 
-def plan_new(source, sets, out, mode: str, run_id: str | None = None, zenoh_config: str | None = None) -> Plan:
+def plan_new(source, sets, out, mode: str, run_id: str | None = None, zenoh_config: str | None = None,
+             uav: str | None = None) -> Plan:
     """Validate a config and create its run directory (not for `agent`, which writes no rows)."""
     if zenoh_config:
         sets = list(sets) + [f'transport.zenoh_config="{zenoh_config}"']
     cfg = fconfig.load_config(source, sets)
     if mode == "agent":
-        return plan_from_config(cfg, None, mode, run_id=run_id)
+        return plan_from_config(cfg, None, mode, run_id=run_id, uav=uav)
     if out:
         run_dir = Path(out)
     else:
@@ -156,12 +171,12 @@ def plan_new(source, sets, out, mode: str, run_id: str | None = None, zenoh_conf
     return plan
 
 
-def plan_existing(run_dir: Path) -> Plan:
+def plan_existing(run_dir: Path, uav: str | None = None) -> Plan:
     """The plan of a run directory (its resolved config.toml), e.g. for its agent processes."""
     path = run_dir / "config.toml"
     if not path.is_file():
         raise FileNotFoundError(f"{run_dir} is not a run directory (no config.toml)")
-    return plan_from_config(fconfig.load_config(path), run_dir, "run")
+    return plan_from_config(fconfig.load_config(path), run_dir, "run", uav=uav)
 
 
 def plan_resume(run_dir: Path, sets) -> Plan:
@@ -219,8 +234,11 @@ def build_agent(plan: Plan, uav: str, bus):
     cfg = plan.config
     if uav not in plan.entities:
         raise ConfigError("--uav", f"no UAV {uav!r} in this scenario; UAVs are {plan.entities}")
-    learning = uav in plan.learning
+    learning = uav in plan.learning and cfg.learner.algo != NO_LEARNER
     learner = None
+    policy = None
+    if uav in plan.learning and not learning:
+        policy = random_policy(plan, uav)
     if learning:
         learner = build_learner(plan, uav)
         if plan.rundir is not None:
@@ -235,7 +253,18 @@ def build_agent(plan: Plan, uav: str, bus):
                      round_every=cfg.fed.round_every, deadline_ticks=plan.deadline_ticks,
                      fed_params=tuple(cfg.fed.params), critic_input=plan.critic_input, learn=learning)
     saver = plan.rundir.agent_saver(uav) if (plan.rundir is not None and learning) else None
-    return UavAgent(spec, plan.scenario, bus, learner=learner, fault_model=fault_model(plan), saver=saver)
+    return UavAgent(spec, plan.scenario, bus, learner=learner, policy=policy, fault_model=fault_model(plan),
+                    saver=saver)
+
+
+def random_policy(plan: Plan, uav: str):
+    """Uniform random actions from the UAV's action space, seeded per UAV (``learner.algo = "random"``)."""
+    space = plan.scenario.action_space(plan.entities.index(uav))
+    rng = np.random.default_rng(np.random.SeedSequence([plan.config.run.seed, 13, plan.entities.index(uav)]))
+    if hasattr(space, "n"):
+        return lambda obs: rng.integers(0, space.n, size=(len(obs), 1)).astype(np.float32)
+    lo, hi = space.low.astype(np.float32), space.high.astype(np.float32)
+    return lambda obs: rng.uniform(lo, hi, size=(len(obs),) + lo.shape).astype(np.float32)
 
 
 def build_coordinator(plan: Plan, bus, on_progress=None):

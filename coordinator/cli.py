@@ -127,10 +127,10 @@ def cmd_agent(args) -> int:
 
     ignore_sigint_when_supervised(args.supervised)
     if args.run_dir:
-        plan = assemble.plan_existing(Path(args.run_dir))
+        plan = assemble.plan_existing(Path(args.run_dir), uav=args.uav)
     else:
         plan = assemble.plan_new(args.config, args.sets, None, mode="agent", run_id=args.run_id,
-                                 zenoh_config=args.zenoh_config)
+                                 zenoh_config=args.zenoh_config, uav=args.uav)
     return assemble.run_agent(plan, args.uav, listen=args.listen, connect=args.connect,
                               zenoh_config=args.zenoh_config)
 

@@ -276,7 +276,7 @@ class Coordinator:
             up = rs.updates[m]
             if self.faults is not None:
                 size = sum(a.nbytes for a in up.params.values())
-                d = self.faults.decide(m, "coordinator", "fed", rs.round, send_time, size)
+                d = self.faults.link(m, "coordinator", "fed").send(rs.round, send_time, size)
                 if d.dropped is not None:
                     dropped += 1
                     continue
@@ -382,6 +382,8 @@ class Coordinator:
         comm = []
         for m in sorted(self._done):
             comm.extend(self._done[m].get("comm", []))
+        if self.faults is not None:
+            comm.extend(self.faults.counter_rows())  # the uplinks of the federation
         if comm:
             self.rd.write_csv("comm.csv", comm)
         nxt = [d["next_episode"] for d in self._done.values() if "next_episode" in d]

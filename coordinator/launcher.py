@@ -104,7 +104,7 @@ class Launcher:
                     coord.request_stop("interrupted")
                 if not coord.step():
                     coord.wait(0.05)
-                if coord.phase in (coord.GATHER, coord.STARTING):
+                if coord.epoch < 0 or (coord.epoch == 0 and coord.phase == coord.STARTING):
                     dead = {u: p.returncode for u, p in self.children.items() if p.poll() is not None}
                     if dead:
                         raise RuntimeError("UAV processes exited before the run started: " + ", ".join(

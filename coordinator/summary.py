@@ -35,5 +35,13 @@ def write_summary(plan, coord, wall_s: float) -> dict:
         "world_steps_per_s": round(session_steps / wall_s, 3) if wall_s > 0 else 0.0,
         "ticks_per_s": round(session_steps / W / wall_s, 3) if wall_s > 0 else 0.0,
     }
+    # Steady state, start-up excluded: each UAV timed its own ticks from first to last.
+    per_uav = [d["ticks_run"] / d["run_wall_s"] for d in getattr(coord, "_done", {}).values()
+               if d.get("run_wall_s") and d.get("ticks_run")]
+    if per_uav:
+        tps = float(np.median(per_uav))
+        summary["steady_ticks_per_s"] = round(tps, 3)
+        summary["steady_world_steps_per_s"] = round(tps * W, 3)
+        summary["tick_ms"] = round(1e3 / tps, 4)
     plan.rundir.write_json("summary.json", summary)
     return summary

@@ -18,6 +18,7 @@ TINY = [
     "learner.buffer_size=4096",
     "fed.round_every=1",
     "fed.deadline_ms=100",
+    "run.checkpoint_every=1",
 ]
 
 # Faults on every class the determinism promise covers: team latency, loss and blackouts, fed loss.

@@ -52,7 +52,7 @@ def test_federation_makes_the_actors_equal(tmp_path):
     g = coord.globals["defender"][1]
     for lr in learners:
         lr.set_params(g)
-    obs = np.random.default_rng(0).normal(size=(5, plan.scenario.obs_dim)).astype(np.float32)
+    obs = np.random.default_rng(0).normal(size=(5, agents[0].obs_dim)).astype(np.float32)
     acts = [lr.act(obs, explore=False) for lr in learners]
     assert np.array_equal(acts[0], acts[1]) and np.array_equal(acts[0], acts[2])
     # ... and the global is the sample-weighted mean of what the members sent (FedAvg).

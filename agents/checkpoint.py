@@ -1,0 +1,98 @@
+"""Checkpoint files: one safetensors file of named arrays plus one small JSON document.
+
+A checkpoint directory holds ``state.safetensors`` (every array: parameters, optimizer
+moments, RNG states, optionally the replay buffer) and ``meta.json`` (algorithm, config,
+spaces, counters, numpy RNG state). Nothing is pickled and nothing is loaded with
+``torch.load``. Each file is written to a temporary name and renamed, so a crash never
+leaves a half-written file under the real name.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from safetensors import safe_open
+from safetensors.numpy import save_file
+
+FORMAT = "fedmarl.agents.checkpoint"
+VERSION = 1
+TENSORS = "state.safetensors"
+META = "meta.json"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint directory is missing, malformed or of another format/version."""
+
+
+def _atomic_write(path: Path, write) -> None:
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    write(tmp)
+    os.replace(tmp, path)
+
+
+def write_checkpoint(directory: str | os.PathLike, arrays: Mapping[str, np.ndarray], meta: Mapping[str, Any]) -> Path:
+    """Write ``arrays`` and ``meta`` (JSON-serialisable) into ``directory`` (created)."""
+    d = Path(directory)
+    d.mkdir(parents=True, exist_ok=True)
+    flat = {k: np.ascontiguousarray(v) for k, v in arrays.items()}
+    _atomic_write(d / TENSORS, lambda p: save_file(flat, str(p)))
+    doc = {"format": FORMAT, "version": VERSION, **meta}
+    text = json.dumps(doc, indent=1, sort_keys=True)
+    _atomic_write(d / META, lambda p: p.write_text(text))
+    return d
+
+
+def read_meta(directory: str | os.PathLike) -> dict[str, Any]:
+    """The JSON document of a checkpoint, checked for format and version."""
+    path = Path(directory) / META
+    try:
+        doc = json.loads(path.read_text())
+    except FileNotFoundError as e:
+        raise CheckpointError(f"no checkpoint at {directory}: {path.name} missing") from e
+    except json.JSONDecodeError as e:
+        raise CheckpointError(f"{path}: not valid JSON ({e})") from e
+    if doc.get("format") != FORMAT or doc.get("version") != VERSION:
+        raise CheckpointError(f"{path}: format {doc.get('format')!r} v{doc.get('version')!r}, expected {FORMAT!r} v{VERSION}")
+    return doc
+
+
+def read_arrays(directory: str | os.PathLike, prefixes: Iterable[str] | None = None) -> dict[str, np.ndarray]:
+    """Arrays of a checkpoint; with ``prefixes``, only the names starting with one of them."""
+    path = Path(directory) / TENSORS
+    if not path.exists():
+        raise CheckpointError(f"no checkpoint at {directory}: {path.name} missing")
+    pre = tuple(prefixes) if prefixes is not None else None
+    out: dict[str, np.ndarray] = {}
+    with safe_open(str(path), framework="numpy") as f:
+        for k in f.keys():
+            if pre is None or k.startswith(pre):
+                out[k] = f.get_tensor(k)
+    return out
+
+
+def space_to_json(space: gym.Space) -> dict[str, Any]:
+    """A JSON description of a Box, Discrete or MultiDiscrete action space."""
+    if isinstance(space, gym.spaces.Box):
+        return {"type": "Box", "low": space.low.tolist(), "high": space.high.tolist(), "shape": list(space.shape)}
+    if isinstance(space, gym.spaces.Discrete):
+        return {"type": "Discrete", "n": int(space.n), "start": int(space.start)}
+    if isinstance(space, gym.spaces.MultiDiscrete):
+        return {"type": "MultiDiscrete", "nvec": space.nvec.tolist()}
+    raise CheckpointError(f"cannot describe action space {space!r}")
+
+
+def space_from_json(doc: Mapping[str, Any]) -> gym.Space:
+    kind = doc.get("type")
+    if kind == "Box":
+        return gym.spaces.Box(np.asarray(doc["low"], np.float32), np.asarray(doc["high"], np.float32), dtype=np.float32)
+    if kind == "Discrete":
+        return gym.spaces.Discrete(int(doc["n"]), start=int(doc.get("start", 0)))
+    if kind == "MultiDiscrete":
+        return gym.spaces.MultiDiscrete(np.asarray(doc["nvec"], dtype=np.int64))
+    raise CheckpointError(f"unknown action space description {doc!r}")

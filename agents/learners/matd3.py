@@ -1,0 +1,236 @@
+"""MATD3 (000 §2.2) and MADDPG, its baseline, as two settings of one code path.
+
+One agent's learner: a deterministic actor ``μ(o_i)`` on the local observation and critics
+``Q(s, a)`` on the ego-first global state and joint action (this agent's action first).
+
+Per gradient step, on a uniform minibatch of the replay buffer:
+
+1. target joint action ``ã'_j = μ'(o'_j) [+ clip(N(0, σ̃²), −c, c)]`` clamped to [−1, 1];
+2. ``y = r + γ (1 − terminated) · min(Q1'(s', ã'), Q2'(s', ã'))`` (one critic: ``Q1'`` only);
+3. critics minimise ``(Q_k(s, a) − y)²``;
+4. every ``policy_delay`` critic updates: the actor ascends ``Q1(s, [μ(o_i), a_−i])`` (the others'
+   actions from the buffer), then every target network is Polyak-averaged with ``τ``.
+
+MADDPG is ``twin_critics=False, policy_delay=1, target_noise=0`` of the same code: the
+comparison differs in nothing else (same networks, initialisation order, sampling, updates).
+
+Homogeneous-team approximation: in the distributed runtime an agent cannot evaluate the
+other agents' target actors, so step 1 applies THIS agent's target actor to every agent's
+next observation. For a homogeneous team whose actors are federated (FedAvg over the
+``actor``/``target`` groups) the actors coincide and the approximation becomes exact.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Mapping
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from agents.buffers import ReplayBuffer
+from agents.learners.base import Learner, MATD3Config, Transition, adam, check_transition
+from agents.networks import mlp, soft_update
+from agents.noise import make_noise
+from agents.policy import Policy, build_actor
+
+
+class MATD3Learner(Learner):
+    """MATD3 / MADDPG learner of one agent (see the module docstring)."""
+
+    config: MATD3Config
+
+    def __init__(self, config: MATD3Config, **kw: Any) -> None:
+        super().__init__(config, **kw)
+        space = self.action_space
+        if not isinstance(space, gym.spaces.Box) or len(space.shape) != 1:
+            raise ValueError(f"{self.algo} needs a 1-D Box action space, got {space!r}")
+        if not (np.all(space.low == -1.0) and np.all(space.high == 1.0)):
+            raise ValueError(f"{self.algo}: action space bounds must be [-1, 1] (the scenario rescales), got {space!r}")
+        if self.state_dim < 1:
+            raise ValueError(f"{self.algo}: the centralized critic needs state_dim >= 1, got {self.state_dim}")
+        c, g = config, self.torch_gen
+        self.act_dim = int(space.shape[0])
+        spec = {
+            "kind": "deterministic",
+            "obs_dim": self.obs_dim,
+            "act_dim": self.act_dim,
+            "hidden": list(c.actor_hidden),
+            "prefix": "actor.",
+        }
+        # Creation order fixes the draws from `g`: actor, critic1, critic2. MADDPG skips only
+        # the last, so both algorithms start from the same actor and first critic.
+        self.actor = build_actor(spec, g)
+        critic_in = self.state_dim + self.n_agents * self.act_dim
+        self.critics = [mlp(critic_in, c.critic_hidden, 1, g) for _ in range(2 if c.twin_critics else 1)]
+        self.target_actor = copy.deepcopy(self.actor)
+        self.target_critics = [copy.deepcopy(q) for q in self.critics]
+        for net in (self.target_actor, *self.target_critics):
+            net.requires_grad_(False)
+        self.nets = {"actor": self.actor}
+        self.nets.update({f"critic{k + 1}": q for k, q in enumerate(self.critics)})
+        self.nets["target_actor"] = self.target_actor
+        self.nets.update({f"target_critic{k + 1}": q for k, q in enumerate(self.target_critics)})
+        self.groups = {
+            "actor": ("actor",),
+            "critic": tuple(f"critic{k + 1}" for k in range(len(self.critics))),
+            "target": ("target_actor", *(f"target_critic{k + 1}" for k in range(len(self.critics)))),
+        }
+        self.policy = Policy(spec, self.actor)
+        self.actor_params = list(self.actor.parameters())
+        self.critic_params = [p for q in self.critics for p in q.parameters()]
+        self.optimizers = {
+            "actor": adam(self.actor_params, c.actor_lr, c.adam_impl),
+            "critic": adam(self.critic_params, c.critic_lr, c.adam_impl),
+        }
+        self._target_pairs = (
+            [p for n in (self.target_actor, *self.target_critics) for p in n.parameters()],
+            [p for n in (self.actor, *self.critics) for p in n.parameters()],
+        )
+        n, a, o, s = self.n_agents, self.act_dim, self.obs_dim, self.state_dim
+        # state and joint_action are adjacent, so the critic input (s, a) is a view of the sampled rows.
+        self.buffer = ReplayBuffer(
+            c.buffer_size,
+            {"obs": o, "state": s, "joint_action": n * a, "reward": 1, "terminated": 1, "next_state": s, "next_joint_obs": n * o},
+        )
+        cols = self.buffer.cols
+        self._sa = slice(cols["state"].start, cols["joint_action"].stop)
+        self.noise = make_noise(c.exploration, self.act_dim, sigma=c.noise_sigma, theta=c.noise_theta)
+        self.ticks = 0
+        self.last_train_tick = 0
+        self.critic_updates = 0
+        self.actor_updates = 0
+
+    # -- acting --------------------------------------------------------------------------
+
+    def act(self, obs: np.ndarray, explore: bool) -> np.ndarray:
+        """Actor actions in [-1, 1]; with ``explore``, plus OU/Gaussian noise, clipped."""
+        x = self._obs(obs)
+        a = self.policy.act_tensor(torch.from_numpy(x)).numpy()
+        if explore:
+            a = np.clip(a + self.noise.sample(len(a), self.np_rng), -1.0, 1.0, dtype=np.float32)
+        return a
+
+    def observe(self, batch: Transition) -> None:
+        """Store B transitions; needs the centralized fields; resets noise rows whose episode ended."""
+        n = check_transition(
+            batch,
+            obs_dim=self.obs_dim,
+            act_dim=self.act_dim,
+            state_dim=self.state_dim,
+            n_agents=self.n_agents,
+            need=("state", "joint_action", "next_state", "next_joint_obs"),
+        )
+        ja = np.asarray(batch.joint_action, dtype=np.float32)
+        if not np.array_equal(ja[:, 0], np.asarray(batch.action, dtype=np.float32)):
+            raise ValueError("Transition.joint_action[:, 0] must be this agent's action (ego first)")
+        self.buffer.add(
+            obs=batch.obs,
+            state=batch.state,
+            joint_action=ja.reshape(n, -1),
+            reward=batch.reward,
+            terminated=np.asarray(batch.terminated, dtype=np.float32),
+            next_state=batch.next_state,
+            next_joint_obs=np.asarray(batch.next_joint_obs, dtype=np.float32).reshape(n, -1),
+        )
+        self.noise.reset(np.logical_or(batch.terminated, batch.truncated))
+        self.ticks += 1
+
+    # -- learning ------------------------------------------------------------------------
+
+    def update(self) -> dict[str, float]:
+        """``gradient_steps`` steps once per ``train_every`` ticks after warm-up; else ``{}``."""
+        c = self.config
+        if len(self.buffer) < max(c.learning_starts, 1) or self.ticks - self.last_train_tick < c.train_every:
+            return {}
+        self.last_train_tick = self.ticks
+        stats: dict[str, float] = {}
+        for _ in range(c.gradient_steps):
+            stats = self._step()
+        return stats
+
+    def target_actions(self, next_joint_obs: torch.Tensor) -> torch.Tensor:
+        """``[B, n·act]`` target joint action: this agent's target actor on every agent's next
+        observation (homogeneous-team approximation), plus clipped smoothing noise (MATD3)."""
+        c = self.config
+        b = next_joint_obs.shape[0]
+        with torch.no_grad():
+            na = self.target_actor(next_joint_obs.reshape(b * self.n_agents, self.obs_dim)).reshape(b, -1)
+            if c.target_noise > 0:
+                eps = torch.randn(na.shape, generator=self.torch_gen).mul_(c.target_noise)
+                na = na.add_(eps.clamp_(-c.target_noise_clip, c.target_noise_clip)).clamp_(-1.0, 1.0)
+            return na
+
+    def td_target(
+        self, reward: torch.Tensor, terminated: torch.Tensor, next_state: torch.Tensor, next_joint_obs: torch.Tensor
+    ) -> torch.Tensor:
+        """``y = r + γ(1 − term)·min_k Q_k'(s', ã')`` for ``[B, 1]`` reward/terminated (no grad)."""
+        c = self.config
+        with torch.no_grad():
+            x = torch.cat((next_state, self.target_actions(next_joint_obs)), dim=1)
+            q = self.target_critics[0](x)
+            for tq in self.target_critics[1:]:
+                q = torch.minimum(q, tq(x))
+            return reward + c.gamma * (1.0 - terminated) * q
+
+    def _step(self) -> dict[str, float]:
+        c = self.config
+        rows = torch.from_numpy(self.buffer.sample_rows(c.batch_size, self.np_rng))
+        f = self.buffer.split(rows)
+        y = self.td_target(f["reward"], f["terminated"], f["next_state"], f["next_joint_obs"])
+
+        sa = rows[:, self._sa]
+        qs = [q(sa) for q in self.critics]
+        critic_loss = sum(F.mse_loss(q, y) for q in qs)
+        opt = self.optimizers["critic"]
+        opt.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        if c.max_grad_norm > 0:
+            for q in self.critics:
+                torch.nn.utils.clip_grad_norm_(q.parameters(), c.max_grad_norm, foreach=True)
+        opt.step()
+        self.critic_updates += 1
+        stats = {"critic_loss": critic_loss.item(), "q1": qs[0].detach().mean().item()}
+
+        if self.critic_updates % c.policy_delay == 0:
+            a = self.actor(f["obs"])
+            x = torch.cat((f["state"], a, f["joint_action"][:, self.act_dim :]), dim=1)
+            actor_loss = -self.critics[0](x).mean()
+            opt = self.optimizers["actor"]
+            opt.zero_grad(set_to_none=True)
+            actor_loss.backward(inputs=self.actor_params)  # no gradients into the critic
+            if c.max_grad_norm > 0:
+                torch.nn.utils.clip_grad_norm_(self.actor_params, c.max_grad_norm, foreach=True)
+            opt.step()
+            soft_update(*self._target_pairs, c.tau)
+            self.actor_updates += 1
+            stats["actor_loss"] = actor_loss.item()
+        return stats
+
+    # -- checkpoint hooks ------------------------------------------------------------------
+
+    def _counters(self) -> dict[str, Any]:
+        return {
+            "ticks": self.ticks,
+            "last_train_tick": self.last_train_tick,
+            "critic_updates": self.critic_updates,
+            "actor_updates": self.actor_updates,
+        }
+
+    def _load_counters(self, counters: Mapping[str, Any]) -> None:
+        for k in ("ticks", "last_train_tick", "critic_updates", "actor_updates"):
+            setattr(self, k, int(counters[k]))
+
+    def _extra_arrays(self, include_buffer: bool) -> dict[str, np.ndarray]:
+        out = {f"noise.{k}": v for k, v in self.noise.state_arrays().items()}
+        if include_buffer:
+            out.update({f"buffer.{k}": v for k, v in self.buffer.state_arrays().items()})
+        return out
+
+    def _load_extra_arrays(self, arrays: Mapping[str, np.ndarray], has_buffer: bool) -> None:
+        self.noise.load_state_arrays({k[6:]: v for k, v in arrays.items() if k.startswith("noise.")})
+        if has_buffer:
+            self.buffer.load_state_arrays({k[7:]: v for k, v in arrays.items() if k.startswith("buffer.")})

@@ -1,0 +1,117 @@
+"""The acting policy, separate from the learning algorithm.
+
+A UAV that only flies a trained policy loads it with ``Policy.load(checkpoint_dir)``: this
+builds the actor network alone from the checkpoint's ``policy`` spec and its ``actor.*``
+(or ``q.*``) tensors, without the learner, its critics, optimizers or buffers. Learners act
+greedily through the very same ``Policy`` object wrapped around their live network, so
+``Policy.load(d).act(obs)`` equals ``learner.act(obs, explore=False)`` exactly.
+
+Kinds of policy (``spec["kind"]``):
+- ``deterministic``: MATD3 / MADDPG actor, ``tanh`` output in [-1, 1];
+- ``q_argmax``: DQN family, the index of the largest Q-value (one column, as float32);
+- ``gaussian_tanh``: PPO continuous, the squashed mean ``tanh(μ(o))``;
+- ``categorical``: PPO discrete, the most likely index of each branch (one column per branch).
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from agents.checkpoint import CheckpointError, read_arrays, read_meta
+from agents.networks import QNetwork, mlp
+
+KINDS = ("deterministic", "q_argmax", "gaussian_tanh", "categorical")
+
+
+class GaussianActor(nn.Module):
+    """Mean network and a state-independent log standard deviation (``mean.*``, ``log_std``)."""
+
+    def __init__(self, mean: nn.Module, act_dim: int, init_log_std: float) -> None:
+        super().__init__()
+        self.mean = mean
+        self.log_std = nn.Parameter(torch.full((act_dim,), float(init_log_std)))
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.mean(obs)
+
+
+def build_actor(spec: dict[str, Any], gen: torch.Generator) -> nn.Module:
+    """The acting network described by ``spec`` (see ``Policy``), initialised from ``gen``."""
+    kind = spec["kind"]
+    obs_dim, hidden = int(spec["obs_dim"]), tuple(int(h) for h in spec["hidden"])
+    if kind == "deterministic":
+        return mlp(obs_dim, hidden, int(spec["act_dim"]), gen, out_activation="tanh")
+    if kind == "q_argmax":
+        return QNetwork(obs_dim, hidden, int(spec["n_actions"]), gen, dueling=bool(spec["dueling"]))
+    if kind == "gaussian_tanh":
+        mean = mlp(obs_dim, hidden, int(spec["act_dim"]), gen, activation=spec["activation"], init="orthogonal", out_gain=0.01)
+        return GaussianActor(mean, int(spec["act_dim"]), spec.get("init_log_std", 0.0))
+    if kind == "categorical":
+        n_out = int(sum(spec["nvec"]))
+        return mlp(obs_dim, hidden, n_out, gen, activation=spec["activation"], init="orthogonal", out_gain=0.01)
+    raise ValueError(f"unknown policy kind {kind!r}; expected one of {KINDS}")
+
+
+class Policy:
+    """Greedy action of a trained network: ``act(obs [B, obs_dim]) -> [B, act_dim] float32``.
+
+    Args:
+        spec: JSON-able description: ``kind``, ``obs_dim``, ``act_dim``, ``hidden``, ``prefix``
+            (the parameter-name prefix in checkpoints) and per kind ``n_actions`` / ``dueling``,
+            ``activation``, ``nvec``.
+        net: the network (a learner passes its live actor; ``load`` builds a fresh one).
+    """
+
+    def __init__(self, spec: dict[str, Any], net: nn.Module) -> None:
+        if spec.get("kind") not in KINDS:
+            raise ValueError(f"unknown policy kind {spec.get('kind')!r}; expected one of {KINDS}")
+        self.spec, self.net = spec, net
+        self.obs_dim, self.act_dim = int(spec["obs_dim"]), int(spec["act_dim"])
+        if spec["kind"] == "categorical":
+            self._nvec = [int(n) for n in spec["nvec"]]
+
+    @classmethod
+    def load(cls, directory: str | os.PathLike) -> Policy:
+        """Build the actor from a learner checkpoint directory, without the learner."""
+        meta = read_meta(directory)
+        spec = meta.get("policy")
+        if not isinstance(spec, dict):
+            raise CheckpointError(f"{directory}: checkpoint has no policy spec")
+        prefix = spec["prefix"]
+        net = build_actor(spec, torch.Generator().manual_seed(0))
+        arrays = read_arrays(directory, prefixes=[prefix])
+        state = {k[len(prefix) :]: torch.from_numpy(v) for k, v in arrays.items()}
+        try:
+            net.load_state_dict(state, strict=True)
+        except RuntimeError as e:
+            raise CheckpointError(f"{directory}: policy tensors do not match the spec: {e}") from e
+        net.eval()
+        return cls(spec, net)
+
+    @torch.no_grad()
+    def act_tensor(self, obs: torch.Tensor) -> torch.Tensor:
+        kind = self.spec["kind"]
+        if kind == "deterministic":
+            return self.net(obs)
+        if kind == "gaussian_tanh":
+            return torch.tanh(self.net(obs))
+        out = self.net(obs)
+        if kind == "q_argmax":
+            return out.argmax(dim=-1, keepdim=True).to(torch.float32)
+        return torch.stack([b.argmax(dim=-1) for b in out.split(self._nvec, dim=-1)], dim=-1).to(torch.float32)
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """Greedy actions for a batch of observations ``[B, obs_dim]`` (a single ``[obs_dim]`` too)."""
+        x = np.asarray(obs, dtype=np.float32)
+        single = x.ndim == 1
+        if single:
+            x = x[None]
+        if x.ndim != 2 or x.shape[1] != self.obs_dim:
+            raise ValueError(f"obs: expected shape [B, {self.obs_dim}], got {np.shape(obs)}")
+        a = self.act_tensor(torch.from_numpy(x)).numpy()
+        return a[0] if single else a

@@ -1,0 +1,126 @@
+"""Runtime benchmark (issue 5): per-tick synchronization cost, run vs debug, scaling in UAV processes.
+
+    python benchmarks/bench_runtime.py [--quick]
+
+(a) per-tick cost of 4 UAV processes (encircle 3v1, W = 1, learning off: `learner.algo=random`)
+    beside the raw Zenoh round trip of a state-sized message between two processes, same run;
+(b) world-steps/s of the default config (3 MATD3 defenders + APF intruder) as `run` and as
+    `debug`, steady state (each UAV times its own ticks, start-up excluded);
+(c) per-tick cost from 2 to 16 UAV processes (1..15 defenders + 1 intruder, W = 1, random).
+
+Figures are medians; the machine is shared and noisy, so ratios matter more than absolutes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+ECHO = r"""
+import sys, time
+from fedmarl.zenoh_bus import ZenohBus
+bus = ZenohBus(listen=[sys.argv[1]], connect=[])
+sub = bus.subscribe("bench/ping")
+bus.declare_token("bench/alive/echo")
+n = int(sys.argv[2])
+for _ in range(n):
+    item = sub.recv(30.0)
+    if item is None:
+        break
+    bus.publish("bench/pong", item[1])
+bus.close()
+"""
+
+
+def zenoh_rtt(n: int = 2000, size: int = 200) -> float:
+    """Median round trip (µs) of a ``size``-byte message between two OS processes over tcp/127.0.0.1."""
+    from fedmarl.zenoh_bus import ZenohBus, free_tcp_ports
+
+    port = free_tcp_ports(1)[0]
+    ep = f"tcp/127.0.0.1:{port}"
+    echo = subprocess.Popen([sys.executable, "-c", ECHO, ep, str(n + 200)], cwd=ROOT)
+    bus = ZenohBus(listen=[], connect=[ep])
+    try:
+        watch = bus.watch_tokens("bench/alive/*")
+        deadline = time.monotonic() + 30
+        while watch.recv(0.1) is None and time.monotonic() < deadline:
+            pass
+        sub = bus.subscribe("bench/pong")
+        time.sleep(0.3)  # let the subscriptions propagate both ways
+        payload = b"x" * size
+        rtts = []
+        for i in range(n + 200):
+            t0 = time.perf_counter()
+            bus.publish("bench/ping", payload)
+            if sub.recv(5.0) is None:
+                raise RuntimeError("echo did not answer")
+            if i >= 200:  # warm-up
+                rtts.append(time.perf_counter() - t0)
+        return 1e6 * statistics.median(rtts)
+    finally:
+        bus.close()
+        echo.wait(timeout=30)
+
+
+def fedmarl(verb: str, out: Path, sets: list[str], config: str | None = None) -> dict:
+    cmd = [sys.executable, "-m", "coordinator.cli", verb, "--quiet", "--out", str(out)]
+    if config:
+        cmd.insert(4, config)
+    for s in sets:
+        cmd += ["--set", s]
+    subprocess.run(cmd, cwd=ROOT, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return json.loads((out / "summary.json").read_text())
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true", help="smaller budgets (a first look, not the figures)")
+    ap.add_argument("--repeats", type=int, default=3)
+    args = ap.parse_args()
+    ticks = 600 if args.quick else 2000
+    tmp = Path(tempfile.mkdtemp(prefix="bench-runtime-"))
+
+    print("(a) per-tick cost, 4 UAV processes, W=1, learning off, vs raw Zenoh round trip")
+    rtts, ticks_ms = [], []
+    for r in range(args.repeats):
+        rtts.append(zenoh_rtt(1000 if args.quick else 3000))
+        s = fedmarl("run", tmp / f"a{r}", ["learner.algo=random", "scenario.worlds=1", f"run.max_ticks={ticks}",
+                                           "run.episodes=1000000", "fed.enabled=false"])
+        ticks_ms.append(s["tick_ms"])
+    rtt, tick = statistics.median(rtts), statistics.median(ticks_ms)
+    print(f"    zenoh round trip p50 {rtt:8.1f} us   (runs: {', '.join(f'{x:.0f}' for x in rtts)})")
+    print(f"    tick (4 procs)   p50 {1e3 * tick:8.1f} us   (runs: {', '.join(f'{1e3 * x:.0f}' for x in ticks_ms)})")
+    print(f"    ratio tick / round trip = {1e3 * tick / rtt:.2f}  (bar: <= 3)")
+
+    print("(b) default config: run (one process per UAV) vs debug (one process), steady state")
+    budget = ["run.episodes=48"] if args.quick else []
+    run_s, dbg_s = [], []
+    for r in range(1 if args.quick else 2):
+        run_s.append(fedmarl("run", tmp / f"b_run{r}", budget)["steady_world_steps_per_s"])
+        dbg_s.append(fedmarl("debug", tmp / f"b_dbg{r}", budget)["steady_world_steps_per_s"])
+    rs, ds = statistics.median(run_s), statistics.median(dbg_s)
+    print(f"    run   {rs:9.1f} world-steps/s   (runs: {', '.join(f'{x:.0f}' for x in run_s)})")
+    print(f"    debug {ds:9.1f} world-steps/s   (runs: {', '.join(f'{x:.0f}' for x in dbg_s)})")
+    print(f"    ratio run / debug = {rs / ds:.2f}  (bar: >= 1.2)")
+
+    print("(c) per-tick cost vs number of UAV processes (W=1, learning off)")
+    for n in (2, 4, 8, 12, 16):
+        s = fedmarl("run", tmp / f"c{n}", ["learner.algo=random", "scenario.worlds=1", f"scenario.n_defenders={n - 1}",
+                                           f"run.max_ticks={ticks // 2}", "run.episodes=1000000",
+                                           "fed.enabled=false"])
+        print(f"    {n:2d} processes: {1e3 * s['tick_ms']:8.1f} us per tick")
+    print(f"(run directories under {tmp})")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,278 @@
+"""The bus: publish/subscribe of bytes by key, and liveliness tokens — as a Protocol with two implementations.
+
+:class:`ZenohBus` (``fedmarl.zenoh_bus``) talks to a real Zenoh session; :class:`MemoryBus`
+does the same in one process (the debug mode and fast tests). Both deliver a publication to
+every subscription whose key expression intersects the key (a session hears itself, as in
+Zenoh), and both put what arrives into a bounded :class:`Subscription` queue that sheds the
+oldest item when full and counts it, so nothing grows without limit under a flood.
+
+``recv(timeout)`` waits on a condition variable: it releases the GIL while it waits and a
+Ctrl-C interrupts it (unlike a blocking Zenoh channel ``recv``).
+"""
+
+from __future__ import annotations
+
+import collections
+import threading
+from typing import Any, Callable, Generic, Protocol, TypeVar, runtime_checkable
+
+from fedmarl.keyexpr import intersects, validate
+
+__all__ = ["Bus", "Subscription", "Token", "BusClosed", "MemoryHub", "MemoryBus", "DEFAULT_MAXLEN"]
+
+DEFAULT_MAXLEN = 4096
+
+T = TypeVar("T")
+
+
+class BusClosed(RuntimeError):
+    """An operation on a bus (or subscription) that was closed."""
+
+
+class Subscription(Generic[T]):
+    """A bounded receive queue: items are ``(key, payload)`` (or ``(key, alive)`` for a token watch).
+
+    When full, the oldest item is dropped to make room and :attr:`shed` counts it.
+    """
+
+    def __init__(self, key_expr: str, maxlen: int = DEFAULT_MAXLEN, on_close: Callable[[], None] | None = None):
+        if maxlen < 1:
+            raise ValueError(f"maxlen must be >= 1, got {maxlen}")
+        self.key_expr = key_expr
+        self.maxlen = maxlen
+        self.shed = 0
+        """Items dropped because the queue was full."""
+        self.received = 0
+        """Items that arrived (including shed ones)."""
+        self._q: collections.deque = collections.deque()
+        self._cond = threading.Condition(threading.Lock())
+        self._closed = False
+        self._on_close = on_close
+
+    def _push(self, item: T) -> None:
+        with self._cond:
+            if self._closed:
+                return
+            self.received += 1
+            if len(self._q) >= self.maxlen:
+                self._q.popleft()
+                self.shed += 1
+            self._q.append(item)
+            self._cond.notify()
+
+    def try_recv(self) -> T | None:
+        """The oldest item, or ``None`` if there is none now."""
+        with self._cond:
+            return self._q.popleft() if self._q else None
+
+    def recv(self, timeout: float | None = None) -> T | None:
+        """The oldest item, waiting up to ``timeout`` seconds (``None``: until one comes or the queue closes)."""
+        with self._cond:
+            if not self._q and not self._closed:
+                self._cond.wait_for(lambda: self._q or self._closed, timeout)
+            return self._q.popleft() if self._q else None
+
+    def drain(self) -> list[T]:
+        """Everything queued now, oldest first."""
+        with self._cond:
+            items = list(self._q)
+            self._q.clear()
+            return items
+
+    def __len__(self) -> int:
+        return len(self._q)
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def close(self) -> None:
+        """Stop receiving (undeclares the subscriber) and wake any waiting :meth:`recv`."""
+        with self._cond:
+            if self._closed:
+                return
+            self._closed = True
+            self._cond.notify_all()
+        if self._on_close is not None:
+            self._on_close()
+
+    def __enter__(self) -> "Subscription[T]":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+
+class Token(Protocol):
+    """A declared liveliness token."""
+
+    key: str
+
+    def undeclare(self) -> None: ...
+
+
+@runtime_checkable
+class Bus(Protocol):
+    """What the runtime needs of a transport."""
+
+    def publish(self, key: str, payload: bytes) -> None:
+        """Send ``payload`` on the concrete key ``key`` (to every intersecting subscription)."""
+
+    def subscribe(self, key_expr: str, maxlen: int = DEFAULT_MAXLEN) -> Subscription[tuple[str, bytes]]:
+        """A queue of ``(key, payload)`` for every publication matching ``key_expr``."""
+
+    def declare_token(self, key: str) -> Token:
+        """Announce liveliness at ``key`` until ``undeclare()``, :meth:`close`, or the process dies."""
+
+    def watch_tokens(self, key_expr: str, maxlen: int = DEFAULT_MAXLEN) -> Subscription[tuple[str, bool]]:
+        """A queue of ``(key, alive)``: first the tokens alive now, then every appearance and disappearance."""
+
+    def close(self) -> None:
+        """Undeclare everything and release the session; idempotent."""
+
+
+# --------------------------------------------------------------------------- in-memory
+
+
+class _MemoryToken:
+    def __init__(self, bus: "MemoryBus", key: str):
+        self.key = key
+        self._bus = bus
+        self._alive = True
+
+    def undeclare(self) -> None:
+        if self._alive:
+            self._alive = False
+            self._bus._hub._drop_token(self)
+            self._bus._tokens.discard(self)
+
+
+class MemoryHub:
+    """The shared medium of several :class:`MemoryBus` handles (one per simulated process)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.RLock()
+        self._subs: list[Subscription] = []
+        self._watches: list[Subscription] = []
+        self._tokens: dict[str, int] = {}  # key -> number of live tokens declared on it
+        self._route: dict[str, list[Subscription]] = {}  # key -> matching subscriptions (cache)
+
+    def _publish(self, key: str, payload: bytes) -> None:
+        route = self._route.get(key)
+        if route is None:
+            with self._lock:
+                validate(key)
+                route = self._route[key] = [s for s in self._subs if intersects(s.key_expr, key)]
+        item = (key, payload)
+        for s in route:
+            s._push(item)
+
+    def _add_sub(self, s: Subscription) -> None:
+        with self._lock:
+            self._subs.append(s)
+            self._route.clear()
+
+    def _remove_sub(self, s: Subscription) -> None:
+        with self._lock:
+            if s in self._subs:
+                self._subs.remove(s)
+                self._route.clear()
+
+    def _add_token(self, t: _MemoryToken) -> None:
+        with self._lock:
+            n = self._tokens.get(t.key, 0)
+            self._tokens[t.key] = n + 1
+            if n == 0:
+                self._notify(t.key, True)
+
+    def _drop_token(self, t: _MemoryToken) -> None:
+        with self._lock:
+            n = self._tokens.get(t.key, 0) - 1
+            if n <= 0:
+                self._tokens.pop(t.key, None)
+                self._notify(t.key, False)
+            else:
+                self._tokens[t.key] = n
+
+    def _notify(self, key: str, alive: bool) -> None:
+        for w in self._watches:
+            if intersects(w.key_expr, key):
+                w._push((key, alive))
+
+    def _add_watch(self, w: Subscription) -> None:
+        with self._lock:
+            for key in sorted(self._tokens):
+                if intersects(w.key_expr, key):
+                    w._push((key, True))
+            self._watches.append(w)
+
+    def _remove_watch(self, w: Subscription) -> None:
+        with self._lock:
+            if w in self._watches:
+                self._watches.remove(w)
+
+
+class MemoryBus:
+    """An in-process bus with Zenoh's semantics; give several the same :class:`MemoryHub` to
+    simulate several processes (closing one makes its tokens vanish for the others)."""
+
+    def __init__(self, hub: MemoryHub | None = None):
+        self._hub = hub if hub is not None else MemoryHub()
+        self._subs: set[Subscription] = set()
+        self._tokens: set[_MemoryToken] = set()
+        self._closed = False
+
+    @property
+    def hub(self) -> MemoryHub:
+        return self._hub
+
+    def _check(self) -> None:
+        if self._closed:
+            raise BusClosed("this MemoryBus is closed")
+
+    def publish(self, key: str, payload: bytes) -> None:
+        self._check()
+        if type(payload) is not bytes:
+            payload = bytes(payload)  # a bytearray could change under the receivers
+        self._hub._publish(key, payload)
+
+    def subscribe(self, key_expr: str, maxlen: int = DEFAULT_MAXLEN) -> Subscription[tuple[str, bytes]]:
+        self._check()
+        validate(key_expr)
+        s: Subscription = Subscription(key_expr, maxlen)
+        s._on_close = lambda: (self._hub._remove_sub(s), self._subs.discard(s))
+        self._subs.add(s)
+        self._hub._add_sub(s)
+        return s
+
+    def declare_token(self, key: str) -> _MemoryToken:
+        self._check()
+        validate(key)
+        t = _MemoryToken(self, key)
+        self._tokens.add(t)
+        self._hub._add_token(t)
+        return t
+
+    def watch_tokens(self, key_expr: str, maxlen: int = DEFAULT_MAXLEN) -> Subscription[tuple[str, bool]]:
+        self._check()
+        validate(key_expr)
+        w: Subscription = Subscription(key_expr, maxlen)
+        w._on_close = lambda: (self._hub._remove_watch(w), self._subs.discard(w))
+        self._subs.add(w)
+        self._hub._add_watch(w)
+        return w
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        for t in list(self._tokens):
+            t.undeclare()
+        for s in list(self._subs):
+            s.close()
+
+    def __enter__(self) -> "MemoryBus":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()

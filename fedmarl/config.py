@@ -1,0 +1,311 @@
+"""The run config: frozen keyword-only dataclasses, loaded from TOML, overridden with ``--set``.
+
+``load_config(None)`` is the packaged ``default.toml`` (encircle_v0, three MATD3 defenders in
+one federation group against a scripted APF intruder); ``load_config("name")`` a packaged
+``fedmarl/configs/<name>.toml``; ``load_config("path/to/file.toml")`` a file. Overrides are
+``"a.b=value"`` strings whose value is read as a TOML literal and coerced to the field's type
+(``run.seed=3``, ``fed.params=actor,critic``, ``faults.team=degraded``,
+``faults.team.latency_ms=80``). ``[scenario]`` and ``[learner]`` take free keys, collected in
+``params`` and validated later against the scenario's or learner's own config class with
+:func:`build_dataclass`. :func:`dump_toml` writes a config back; loading that text gives an
+equal config.
+
+To add a setting: add a field with a default and a docstring to the right dataclass below;
+loading, ``--set``, validation and dumping follow from the type annotation.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any, Iterable, Literal
+
+import tomllib
+
+from fedmarl.faults import FaultsConfig
+from fedmarl.schema import ConfigError, Override, build_dataclass, dumps_toml, parse_literal, to_plain
+
+__all__ = [
+    "ConfigError",
+    "build_dataclass",
+    "Config",
+    "ScenarioConfig",
+    "LearnerConfig",
+    "FedConfig",
+    "TransportConfig",
+    "FaultsConfig",
+    "RunConfig",
+    "load_config",
+    "loads_config",
+    "dump_toml",
+    "list_configs",
+    "shipped_configs",
+]
+
+_NAME = re.compile(r"^[A-Za-z0-9_.-]+$")
+
+
+def _positive(name: str, x: float) -> None:
+    if not x > 0:
+        raise ConfigError(name, f"expected a number > 0, got {x!r}")
+
+
+def _at_least(name: str, x: int, lo: int) -> None:
+    if x < lo:
+        raise ConfigError(name, f"expected an integer >= {lo}, got {x!r}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class ScenarioConfig:
+    """``[scenario]``: which world to simulate."""
+
+    name: str = "encircle_v0"
+    """Registered scenario (``sim.registry()``)."""
+    worlds: int = 8
+    """W: independent worlds every process steps at once (one message per tick carries all W)."""
+    params: dict[str, Any] = field(default_factory=dict, metadata={"free": True})
+    """The scenario's own keywords (``n_defenders = 3``), written beside the keys above."""
+
+    def __post_init__(self) -> None:
+        _at_least("worlds", self.worlds, 1)
+
+
+@dataclass(frozen=True, kw_only=True)
+class LearnerConfig:
+    """``[learner]``: the learning algorithm of the learning UAVs."""
+
+    algo: str = "matd3"
+    """Learner name (``agents.learners``): matd3, maddpg, d3qn, ppo, ..."""
+    params: dict[str, Any] = field(default_factory=dict, metadata={"free": True})
+    """The learner's own keywords (``lr_actor = 1e-4``), written beside ``algo``."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class FedConfig:
+    """``[fed]``: federated averaging within groups of homogeneous learners."""
+
+    enabled: bool = True
+    """Run federation rounds at all (False: every UAV learns alone)."""
+    grouping: Literal["team", "all"] = "team"
+    """One group per team of learning UAVs, named after the team (``defender``), or one group ``all``."""
+    groups: dict[str, tuple[str, ...]] = field(default_factory=dict)
+    """Explicit groups ``{name = [entities]}``; when given, replaces ``grouping``."""
+    round_every: float = 1.0
+    """Episodes per world between rounds."""
+    strategy: Literal["fedavg", "fedavgm", "median", "trimmed_mean"] = "fedavg"
+    """Aggregation (``fedmarl.strategies``)."""
+    server_lr: float = 1.0
+    """FedAvgM server learning rate."""
+    momentum: float = 0.9
+    """FedAvgM server momentum."""
+    trim_ratio: float = 0.1
+    """Trimmed mean: fraction cut from each end per coordinate, in [0, 0.5)."""
+    quorum: float = 1.0
+    """Fraction of a group's members whose updates must arrive by the deadline, in (0, 1]."""
+    deadline_ms: float = 1000.0
+    """Simulated time after a round opens within which updates count."""
+    params: tuple[str, ...] = ("actor",)
+    """Which parameter groups are averaged: ``["actor"]``, ``["actor", "critic"]``, ..."""
+    staleness: Literal["drop", "weight"] = "drop"
+    """Updates computed from an older global model: dropped, or down-weighted by ``staleness_decay``."""
+    staleness_decay: float = 0.5
+    """Weight factor per round of staleness when ``staleness = "weight"``."""
+    max_staleness: int = 2
+    """Updates staler than this many rounds are dropped either way."""
+
+    def __post_init__(self) -> None:
+        _positive("round_every", self.round_every)
+        _positive("deadline_ms", self.deadline_ms)
+        _positive("server_lr", self.server_lr)
+        if not 0.0 <= self.momentum < 1.0:
+            raise ConfigError("momentum", f"expected a number in [0, 1), got {self.momentum!r}")
+        if not 0.0 <= self.trim_ratio < 0.5:
+            raise ConfigError("trim_ratio", f"expected a number in [0, 0.5), got {self.trim_ratio!r}")
+        if not 0.0 < self.quorum <= 1.0:
+            raise ConfigError("quorum", f"expected a fraction in (0, 1], got {self.quorum!r}")
+        if not 0.0 < self.staleness_decay <= 1.0:
+            raise ConfigError("staleness_decay", f"expected a number in (0, 1], got {self.staleness_decay!r}")
+        _at_least("max_staleness", self.max_staleness, 0)
+        if not self.params:
+            raise ConfigError("params", "expected at least one parameter group, e.g. [\"actor\"]")
+        for name, members in self.groups.items():
+            if not _NAME.match(name):
+                raise ConfigError(f"groups.{name}", "group names may hold only letters, digits, '_', '.', '-'")
+            if not members:
+                raise ConfigError(f"groups.{name}", "expected at least one member")
+
+
+@dataclass(frozen=True, kw_only=True)
+class TransportConfig:
+    """``[transport]``: how processes talk."""
+
+    bus: Literal["zenoh", "memory"] = "zenoh"
+    """Zenoh between processes, or the in-memory bus (single-process debug mode only)."""
+    mode: Literal["peer", "client"] = "peer"
+    """Zenoh session mode; ``client`` to go through a router (multi-host star)."""
+    listen: tuple[str, ...] = ()
+    """Zenoh endpoints this process listens on, e.g. ``["tcp/0.0.0.0:7447"]`` (empty: the launcher picks)."""
+    connect: tuple[str, ...] = ()
+    """Zenoh endpoints to connect to (a router or the coordinator)."""
+    zenoh_config: str | None = None
+    """Path to your own Zenoh JSON5 config, passed through (then multicast scouting is yours to set)."""
+    shared_memory: bool = False
+    """Zenoh shared memory for large messages on one host."""
+    lease_ms: int = 1000
+    """Zenoh link lease: how soon a frozen peer is declared gone."""
+    base_port: int = 0
+    """First TCP port the launcher hands out on ``host`` (0 = free ports chosen at start)."""
+    host: str = "127.0.0.1"
+    """Address the launcher's processes listen on."""
+
+    def __post_init__(self) -> None:
+        _at_least("lease_ms", self.lease_ms, 1)
+        if not 0 <= self.base_port <= 65535:
+            raise ConfigError("base_port", f"expected a TCP port in [0, 65535], got {self.base_port}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class RunConfig:
+    """``[run]``: identity, budget and outputs of one run."""
+
+    name: str = "default"
+    """Run id: the run directory's name and the key prefix ``fedmarl/<name>/`` on the bus."""
+    seed: int = 0
+    """Seed of everything: episodes, learners, fault decisions."""
+    episodes: int = 64
+    """Budget in world-episodes, counted over all worlds (0 = no limit)."""
+    max_ticks: int | None = None
+    """Optional budget in ticks."""
+    out: str = "runs"
+    """Directory that holds run directories (``<out>/<name>/``)."""
+    checkpoint_every: int = 10
+    """Federation rounds between checkpoints (0 = only at the end)."""
+    log_every: int = 10
+    """World-episodes between progress lines."""
+    threads: int = 1
+    """Torch threads per learner process."""
+
+    def __post_init__(self) -> None:
+        if not _NAME.match(self.name):
+            raise ConfigError("name", f"may hold only letters, digits, '_', '.', '-', got {self.name!r}")
+        _at_least("seed", self.seed, 0)
+        _at_least("episodes", self.episodes, 0)
+        if self.max_ticks is not None:
+            _at_least("max_ticks", self.max_ticks, 1)
+        _at_least("checkpoint_every", self.checkpoint_every, 0)
+        _at_least("log_every", self.log_every, 1)
+        _at_least("threads", self.threads, 1)
+
+    @property
+    def dir(self) -> Path:
+        """The run directory ``<out>/<name>``."""
+        return Path(self.out) / self.name
+
+
+@dataclass(frozen=True, kw_only=True)
+class Config:
+    """A whole run."""
+
+    scenario: ScenarioConfig = field(default_factory=ScenarioConfig)
+    """What world to simulate."""
+    learner: LearnerConfig = field(default_factory=LearnerConfig)
+    """How the learning UAVs learn."""
+    fed: FedConfig = field(default_factory=FedConfig)
+    """Federation rounds."""
+    transport: TransportConfig = field(default_factory=TransportConfig)
+    """Bus and Zenoh settings."""
+    faults: FaultsConfig = field(default_factory=FaultsConfig)
+    """Link-fault models."""
+    run: RunConfig = field(default_factory=RunConfig)
+    """Run identity, budget and outputs."""
+
+
+# --------------------------------------------------------------------------- loading
+
+
+def list_configs() -> list[str]:
+    """Names of the packaged configs (``fedmarl run <name>``)."""
+    root = resources.files("fedmarl") / "configs"
+    return sorted(p.name[: -len(".toml")] for p in root.iterdir() if p.name.endswith(".toml"))
+
+
+def shipped_configs() -> dict[str, str]:
+    """Packaged config names with the first line of their leading comment (for ``fedmarl configs``)."""
+    root = resources.files("fedmarl") / "configs"
+    out = {}
+    for name in list_configs():
+        first = next((ln for ln in (root / f"{name}.toml").read_text(encoding="utf-8").splitlines()
+                      if ln.strip()), "")
+        out[name] = first.lstrip("#").strip() if first.lstrip().startswith("#") else ""
+    return out
+
+
+def _read_source(source: str | Path | None) -> tuple[str, str]:
+    if source is None:
+        source = "default"
+    text_path = str(source)
+    if isinstance(source, Path) or "/" in text_path or text_path.endswith(".toml") or Path(text_path).is_file():
+        p = Path(source)
+        if not p.is_file():
+            raise ConfigError("", f"config file not found: {p}")
+        return p.read_text(encoding="utf-8"), str(p)
+    res = resources.files("fedmarl") / "configs" / f"{text_path}.toml"
+    if not res.is_file():
+        raise ConfigError("", f"no packaged config named {text_path!r}; known: {', '.join(list_configs())} "
+                              "(or give a path to a .toml file)")
+    return res.read_text(encoding="utf-8"), f"fedmarl/configs/{text_path}.toml"
+
+
+def load_config(source: str | Path | None = None, overrides: Iterable[str] = ()) -> Config:
+    """Load a config from a packaged name, a TOML file path, or ``None`` (the default), then apply overrides.
+
+    Raises:
+        ConfigError: unknown key, wrong type or bad value, naming the dotted path.
+    """
+    text, origin = _read_source(source)
+    return loads_config(text, overrides, origin=origin)
+
+
+def loads_config(text: str, overrides: Iterable[str] = (), origin: str = "<string>") -> Config:
+    """:func:`load_config` from TOML text."""
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError("", f"{origin}: invalid TOML: {e}") from None
+    for item in overrides:
+        apply_override(raw, item)
+    return build_dataclass(Config, raw, "")
+
+
+def apply_override(raw: dict[str, Any], item: str) -> None:
+    """Set ``a.b.c=value`` in the raw table ``raw`` (the value kept as an :class:`Override`)."""
+    key, sep, value = item.partition("=")
+    key = key.strip()
+    if not sep or not key:
+        raise ConfigError("", f"override {item!r}: expected KEY=VALUE, e.g. run.seed=3")
+    parts = key.split(".")
+    if any(not p for p in parts):
+        raise ConfigError(key, f"override {item!r}: empty key part")
+    node = raw
+    for i, p in enumerate(parts[:-1]):
+        nxt = node.get(p)
+        if isinstance(nxt, Override):
+            nxt = nxt.parsed
+        if nxt is None:
+            nxt = {}
+        elif isinstance(nxt, str):
+            nxt = {"preset": nxt}  # `faults.team = "degraded"` then `faults.team.latency_ms=80`
+        elif not isinstance(nxt, dict):
+            raise ConfigError(".".join(parts[: i + 1]), f"is a value ({nxt!r}), not a table; cannot set {key}")
+        node[p] = nxt
+        node = nxt
+    value = value.strip()
+    node[parts[-1]] = Override(value, parse_literal(value))
+
+
+def dump_toml(config: Config) -> str:
+    """The resolved config as TOML text; :func:`loads_config` of it gives an equal config."""
+    body = dumps_toml(to_plain(config))
+    return "# fedmarl resolved config\n" + body + "\n"

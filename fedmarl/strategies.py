@@ -1,0 +1,214 @@
+"""Aggregation strategies: pure functions over named float32 arrays with sample weights.
+
+Each strategy takes ``list[Update]`` and returns an :class:`Aggregate` ``(params, accepted,
+rejected, state)``. Every update is first checked against a reference layout (the current
+global model if given, else the most common layout among the updates): a missing or extra
+tensor, a shape or dtype mismatch, NaN/Inf, or a bad weight rejects that update with a reason;
+it is never averaged in. Accepted updates are combined in order of ``(sender, index)``, so the
+result is bit-identical whatever order they arrived in. ``params`` is ``None`` when nothing was
+accepted (keep the previous global model).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass
+from typing import Any, Callable, Mapping, NamedTuple
+
+import numpy as np
+
+__all__ = ["Update", "Aggregate", "validate", "fedavg", "fedavgm", "median", "trimmed_mean", "aggregate",
+           "staleness_weight", "STRATEGIES"]
+
+_F32 = np.dtype(np.float32)
+
+
+@dataclass(frozen=True)
+class Update:
+    """One member's contribution."""
+
+    params: Mapping[str, np.ndarray]
+    """Named float32 tensors."""
+    weight: float
+    """Sample count (or staleness-discounted count); must be finite and > 0."""
+    sender: str = ""
+    """Who sent it; fixes the order of summation."""
+
+
+class Aggregate(NamedTuple):
+    params: dict[str, np.ndarray] | None
+    """The new global parameters (float32), or ``None`` if no update was accepted."""
+    accepted: list[int]
+    """Indices (into the input list) of the updates used, in the order they were combined."""
+    rejected: list[tuple[int, str]]
+    """``(index, reason)`` of every update left out."""
+    state: dict[str, np.ndarray] | None = None
+    """Server state carried to the next round (FedAvgM velocity), else ``None``."""
+
+
+def _layout(p: Mapping[str, np.ndarray]) -> tuple:
+    return tuple(sorted((k, tuple(np.shape(v))) for k, v in p.items()))
+
+
+def _problem(u: Any, ref: dict[str, tuple]) -> str | None:
+    """Why update ``u`` cannot be averaged against layout ``ref``, or ``None``."""
+    if not isinstance(u, Update):
+        return f"not an Update ({type(u).__name__})"
+    w = u.weight
+    if isinstance(w, bool) or not isinstance(w, (int, float, np.integer, np.floating)) or not math.isfinite(w) or w <= 0:
+        return f"weight must be a finite number > 0, got {w!r}"
+    names = set(u.params)
+    missing, extra = sorted(set(ref) - names), sorted(names - set(ref))
+    if missing:
+        return f"missing tensors: {', '.join(missing)}"
+    if extra:
+        return f"unexpected tensors: {', '.join(extra)}"
+    for k in sorted(ref):
+        a = u.params[k]
+        if not isinstance(a, np.ndarray):
+            return f"tensor {k!r} is {type(a).__name__}, not a numpy array"
+        if a.dtype != _F32:
+            return f"tensor {k!r} has dtype {a.dtype}, expected float32"
+        if a.shape != ref[k]:
+            return f"tensor {k!r} has shape {a.shape}, expected {ref[k]}"
+        if not np.isfinite(a).all():
+            return f"tensor {k!r} has NaN or Inf values"
+    return None
+
+
+def validate(updates: list[Update], reference: Mapping[str, np.ndarray] | None = None
+             ) -> tuple[list[int], list[tuple[int, str]]]:
+    """Accepted indices in summation order ``(sender, index)``, and ``(index, reason)`` of the rejected."""
+    if reference is not None:
+        ref = {k: tuple(np.shape(v)) for k, v in reference.items()}
+    else:
+        layouts = Counter(_layout(u.params) for u in updates if isinstance(u, Update))
+        if not layouts:
+            ref = {}
+        else:
+            # Most common layout; ties go to the layout of the first in summation order.
+            order = sorted((i for i, u in enumerate(updates) if isinstance(u, Update)),
+                           key=lambda i: (updates[i].sender, i))
+            best = max(layouts.values())
+            first = next(_layout(updates[i].params) for i in order if layouts[_layout(updates[i].params)] == best)
+            ref = dict(first)
+    accepted, rejected = [], []
+    for i, u in enumerate(updates):
+        why = _problem(u, ref)
+        if why is None and not ref:
+            why = "no tensors"
+        (rejected.append((i, why)) if why else accepted.append(i))
+    accepted.sort(key=lambda i: (updates[i].sender, i))
+    return accepted, rejected
+
+
+def _stack(updates: list[Update], idx: list[int], name: str) -> np.ndarray:
+    return np.stack([updates[i].params[name] for i in idx])
+
+
+def fedavg(updates: list[Update], reference: Mapping[str, np.ndarray] | None = None) -> Aggregate:
+    """Sample-weighted mean (McMahan et al.): Σ wᵢ xᵢ / Σ wᵢ, accumulated in float64."""
+    acc, rej = validate(updates, reference)
+    if not acc:
+        return Aggregate(None, acc, rej)
+    w = np.array([float(updates[i].weight) for i in acc])
+    w = w / w.sum()
+    out = {}
+    for name in sorted(updates[acc[0]].params):
+        total = np.zeros(updates[acc[0]].params[name].shape, dtype=np.float64)
+        for wi, i in zip(w, acc):
+            total += wi * updates[i].params[name]
+        out[name] = total.astype(np.float32)
+    return Aggregate(out, acc, rej)
+
+
+def fedavgm(updates: list[Update], current: Mapping[str, np.ndarray], velocity: Mapping[str, np.ndarray] | None = None,
+            server_lr: float = 1.0, momentum: float = 0.9) -> Aggregate:
+    """FedAvg with server momentum (Hsu et al. 2019).
+
+    Δ = current − fedavg(updates); v ← momentum·v + Δ; new = current − server_lr·v. With
+    ``momentum = 0`` and ``server_lr = 1`` this is FedAvg. ``state`` is the new velocity.
+    """
+    avg = fedavg(updates, current)
+    if avg.params is None:
+        return Aggregate(None, avg.accepted, avg.rejected, dict(velocity) if velocity is not None else None)
+    new, vel = {}, {}
+    for name in sorted(current):
+        cur = np.asarray(current[name], dtype=np.float64)
+        delta = cur - avg.params[name].astype(np.float64)
+        v = delta if velocity is None or name not in velocity else momentum * np.asarray(velocity[name], np.float64) + delta
+        vel[name] = v.astype(np.float32)
+        new[name] = (cur - server_lr * v).astype(np.float32)
+    return Aggregate(new, avg.accepted, avg.rejected, vel)
+
+
+def median(updates: list[Update], reference: Mapping[str, np.ndarray] | None = None) -> Aggregate:
+    """Coordinate-wise median (unweighted; robust to a minority of bad updates)."""
+    acc, rej = validate(updates, reference)
+    if not acc:
+        return Aggregate(None, acc, rej)
+    out = {name: np.median(_stack(updates, acc, name), axis=0).astype(np.float32)
+           for name in sorted(updates[acc[0]].params)}
+    return Aggregate(out, acc, rej)
+
+
+def trimmed_mean(updates: list[Update], trim_ratio: float = 0.1, reference: Mapping[str, np.ndarray] | None = None
+                 ) -> Aggregate:
+    """Coordinate-wise trimmed mean: drop ``floor(trim_ratio·n)`` lowest and highest values, average the rest."""
+    if not 0.0 <= trim_ratio < 0.5:
+        raise ValueError(f"trim_ratio must be in [0, 0.5), got {trim_ratio}")
+    acc, rej = validate(updates, reference)
+    if not acc:
+        return Aggregate(None, acc, rej)
+    n = len(acc)
+    k = int(math.floor(trim_ratio * n))
+    out = {}
+    for name in sorted(updates[acc[0]].params):
+        s = np.sort(_stack(updates, acc, name).astype(np.float64), axis=0)
+        out[name] = s[k : n - k].mean(axis=0).astype(np.float32)
+    return Aggregate(out, acc, rej)
+
+
+def staleness_weight(samples: float, staleness: int, mode: str = "drop", decay: float = 0.5,
+                     max_staleness: int = 2) -> float | None:
+    """The weight of an update ``staleness`` rounds old, or ``None`` to drop it.
+
+    ``drop``: only fresh updates (staleness 0) count; ``weight``: ``samples · decay**staleness``
+    up to ``max_staleness`` rounds.
+    """
+    if staleness < 0:
+        raise ValueError(f"staleness must be >= 0, got {staleness}")
+    if staleness == 0:
+        return float(samples)
+    if mode == "drop" or staleness > max_staleness:
+        return None
+    if mode != "weight":
+        raise ValueError(f"unknown staleness mode {mode!r}; expected 'drop' or 'weight'")
+    return float(samples) * decay**staleness
+
+
+STRATEGIES: dict[str, Callable[..., Aggregate]] = {
+    "fedavg": fedavg, "fedavgm": fedavgm, "median": median, "trimmed_mean": trimmed_mean,
+}
+
+
+def aggregate(strategy: str, updates: list[Update], current: Mapping[str, np.ndarray] | None = None,
+              state: Mapping[str, np.ndarray] | None = None, *, server_lr: float = 1.0, momentum: float = 0.9,
+              trim_ratio: float = 0.1) -> Aggregate:
+    """One round with the strategy named in ``fed.strategy`` (knobs as in ``[fed]``).
+
+    ``current`` is the previous global model (the reference layout; FedAvgM needs it — with
+    none yet, FedAvgM falls back to FedAvg); ``state`` the previous round's ``Aggregate.state``.
+    """
+    if strategy == "fedavg":
+        return fedavg(updates, current)
+    if strategy == "fedavgm":
+        if current is None:
+            return fedavg(updates)
+        return fedavgm(updates, current, state, server_lr=server_lr, momentum=momentum)
+    if strategy == "median":
+        return median(updates, current)
+    if strategy == "trimmed_mean":
+        return trimmed_mean(updates, trim_ratio, current)
+    raise ValueError(f"unknown strategy {strategy!r}; expected one of {', '.join(STRATEGIES)}")

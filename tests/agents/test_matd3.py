@@ -1,0 +1,191 @@
+"""MATD3 / MADDPG: the clipped double-Q target, and that the two differ only where they should."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from agents.learners import Transition, make_learner
+from tests.agents.conftest import BOX1, random_transition, small_learner
+
+
+def tiny(algo: str, **kw):
+    """obs 1, act 1, state 1, 2 agents, one hidden unit: outputs computable by hand."""
+    return make_learner(
+        algo, obs_dim=1, action_space=BOX1, state_dim=1, n_agents=2, seed=0,
+        actor_hidden=(1,), critic_hidden=(1,), gamma=0.95, **kw,
+    )
+
+
+def set_tiny_targets(learner):
+    p = {
+        # target actor: a = tanh(1 * relu(1 * o))
+        "target_actor.0.weight": [[1.0]], "target_actor.0.bias": [0.0],
+        "target_actor.2.weight": [[1.0]], "target_actor.2.bias": [0.0],
+        # target critic 1: Q1' = 2 * relu(s' + a0 + a1)
+        "target_critic1.0.weight": [[1.0, 1.0, 1.0]], "target_critic1.0.bias": [0.0],
+        "target_critic1.2.weight": [[2.0]], "target_critic1.2.bias": [0.0],
+    }
+    if "target_critic2.0.weight" in learner.get_params():
+        # target critic 2: Q2' = relu(s') + 0.5
+        p.update({
+            "target_critic2.0.weight": [[1.0, 0.0, 0.0]], "target_critic2.0.bias": [0.0],
+            "target_critic2.2.weight": [[1.0]], "target_critic2.2.bias": [0.5],
+        })
+    learner.set_params({k: np.asarray(v, np.float32) for k, v in p.items()})
+
+
+def test_clipped_double_q_target_by_hand():
+    learner = tiny("matd3", target_noise=0.0)
+    set_tiny_targets(learner)
+    r = torch.tensor([[1.0], [0.0], [1.0]])
+    term = torch.tensor([[0.0], [0.0], [1.0]])
+    s_next = torch.tensor([[0.3], [0.1], [0.3]])
+    o_next = torch.tensor([[[0.5], [-1.0]], [[0.0], [0.0]], [[0.5], [-1.0]]])
+    y = learner.td_target(r, term, s_next, o_next)
+    # row 0: a' = (tanh .5, tanh 0); Q1' = 2 (0.3 + 0.46212) = 1.52423, Q2' = 0.8 -> min 0.8 -> y = 1 + 0.95 * 0.8
+    # row 1: a' = (0, 0); Q1' = 0.2, Q2' = 0.6 -> min 0.2 -> y = 0 + 0.95 * 0.2
+    # row 2: terminated -> y = r
+    assert y[:, 0].tolist() == pytest.approx([1.76, 0.19, 1.0], abs=1e-6)
+
+
+def test_maddpg_target_uses_the_single_critic_by_hand():
+    learner = tiny("maddpg")
+    set_tiny_targets(learner)
+    y = learner.td_target(torch.tensor([[1.0]]), torch.tensor([[0.0]]), torch.tensor([[0.3]]), torch.tensor([[[0.5], [-1.0]]]))
+    assert y.item() == pytest.approx(1.0 + 0.95 * 2.0 * (0.3 + math.tanh(0.5)), abs=1e-6)
+
+
+def test_target_policy_smoothing_is_clipped_noise():
+    learner = tiny("matd3", target_noise=10.0, target_noise_clip=0.1)
+    set_tiny_targets(learner)
+    o_next = torch.full((4000, 2, 1), 0.2)
+    clean = math.tanh(0.2)
+    na = learner.target_actions(o_next)
+    d = na - clean
+    assert d.abs().max() <= 0.1 + 1e-6
+    assert (d.abs() > 0.0999).float().mean() > 0.98  # sigma >> clip: nearly every draw is clipped
+    assert 0.4 < (d > 0).float().mean() < 0.6
+    off = tiny("matd3", target_noise=0.0)
+    set_tiny_targets(off)
+    assert torch.allclose(off.target_actions(o_next), torch.full((4000, 2), clean))
+
+
+def test_homogeneous_target_uses_own_target_actor_on_every_agent():
+    learner = small_learner("matd3", target_noise=0.0)
+    o = torch.randn(5, 3, 6)
+    na = learner.target_actions(o)
+    with torch.no_grad():
+        expected = torch.cat([learner.target_actor(o[:, j]) for j in range(3)], dim=1)
+    assert torch.allclose(na, expected)
+
+
+def feed(learners, n_ticks, seed=7):
+    rng = np.random.default_rng(seed)
+    probe = learners[0]
+    batches = [random_transition(rng, probe, b=16, explore=False) for _ in range(n_ticks)]
+    for tr in batches:
+        for lrn in learners:
+            lrn.observe(tr)
+
+
+def test_maddpg_and_matd3_share_the_start_and_differ_only_in_the_switches():
+    td3, ddpg = small_learner("matd3", seed=5), small_learner("maddpg", seed=5)
+    pt, pd = td3.get_params(), ddpg.get_params()
+    assert set(pd) == {k for k in pt if "critic2" not in k}
+    for k in pd:
+        assert np.array_equal(pt[k], pd[k]), k
+    cfg_t, cfg_d = td3.config.to_dict(), ddpg.config.to_dict()
+    assert {k for k in cfg_t if cfg_t[k] != cfg_d[k]} == {"twin_critics", "policy_delay", "target_noise"}
+
+
+def test_matd3_with_switches_off_equals_maddpg_bit_for_bit():
+    # twin critics kept but made identical (critic2 := critic1), no delay, no smoothing:
+    # min(Q, Q) = Q, so every remaining difference would be a bug in the shared code path.
+    td3 = small_learner("matd3", seed=5, policy_delay=1, target_noise=0.0)
+    ddpg = small_learner("maddpg", seed=5)
+    p = td3.get_params()
+    td3.set_params({k.replace("critic1", "critic2"): v for k, v in p.items() if "critic1" in k})
+    feed([td3, ddpg], 4)
+    for _ in range(6):
+        assert td3.update() and ddpg.update()
+        feed([td3, ddpg], 1, seed=_)
+    pt, pd = td3.get_params(), ddpg.get_params()
+    for k in pd:
+        assert np.array_equal(pt[k], pd[k]), k
+
+
+def test_policy_delay_and_target_updates():
+    td3 = small_learner("matd3", seed=1)
+    ddpg = small_learner("maddpg", seed=1)
+    feed([td3, ddpg], 4)
+    a0, t0 = td3.get_params(("actor", "target")), ddpg.get_params(("actor", "target"))
+    td3.update(), ddpg.update()
+    a1, t1 = td3.get_params(("actor", "target")), ddpg.get_params(("actor", "target"))
+    # MATD3 (d = 2): the first update touches critics only; MADDPG moves actor and targets at once
+    assert all(np.array_equal(a0[k], a1[k]) for k in a0)
+    assert not np.array_equal(t0["actor.0.weight"], t1["actor.0.weight"])
+    assert not np.array_equal(t0["target_actor.0.weight"], t1["target_actor.0.weight"])
+    feed([td3], 1)
+    td3.update()
+    a2 = td3.get_params(("actor", "target"))
+    assert not np.array_equal(a1["actor.0.weight"], a2["actor.0.weight"])
+    # soft update: target moved by tau toward the (updated) online net
+    tau = td3.config.tau
+    expected = (1 - tau) * a1["target_actor.0.weight"] + tau * a2["actor.0.weight"]
+    assert np.allclose(a2["target_actor.0.weight"], expected, atol=1e-6)
+    assert td3.critic_updates == 2 and td3.actor_updates == 1
+
+
+def test_critic_regresses_on_the_reward_and_actor_ascends_q():
+    # gamma = 0: the target is the reward itself, a fixed regression problem for the critics.
+    td3 = small_learner("matd3", seed=2, gamma=0.0, critic_lr=3e-3, actor_lr=3e-3)
+    rng = np.random.default_rng(0)
+    for _ in range(8):
+        tr = random_transition(rng, td3, b=32, explore=False)
+        # reward depends on the joint action: the actor should learn to push a_0 towards +1
+        td3.observe(Transition(**{**tr.__dict__, "reward": tr.joint_action[:, 0, 0].astype(np.float32)}))
+    first = td3.update()["critic_loss"]
+    for _ in range(300):
+        td3._step()
+    last = td3._step()["critic_loss"]
+    assert last < 0.2 * first
+    obs = rng.normal(size=(256, 6)).astype(np.float32)
+    assert td3.act(obs, explore=False)[:, 0].mean() > 0.5
+
+
+def test_observe_checks_ego_first_and_required_fields(rng):
+    learner = small_learner("matd3")
+    tr = random_transition(rng, learner)
+    bad = Transition(**{**tr.__dict__, "joint_action": tr.joint_action[:, ::-1].copy()})
+    with pytest.raises(ValueError, match="ego first"):
+        learner.observe(bad)
+    with pytest.raises(ValueError, match="Transition.state is required"):
+        learner.observe(Transition(**{**tr.__dict__, "state": None}))
+    with pytest.raises(ValueError, match=r"Transition.next_joint_obs: expected shape \[8, 3, 6\]"):
+        learner.observe(Transition(**{**tr.__dict__, "next_joint_obs": tr.next_joint_obs[:, :2]}))
+
+
+def test_exploration_noise_is_bounded_and_reset_on_episode_end(rng):
+    learner = small_learner("matd3", noise_sigma=0.5)
+    obs = rng.normal(size=(4, 6)).astype(np.float32)
+    greedy = learner.act(obs, explore=False)
+    noisy = learner.act(obs, explore=True)
+    assert noisy.dtype == np.float32 and noisy.shape == (4, 2)
+    assert np.all(np.abs(noisy) <= 1.0) and not np.array_equal(noisy, greedy)
+    tr = random_transition(rng, learner, b=4)
+    tr = Transition(**{**tr.__dict__, "terminated": np.array([True, False, False, False]), "truncated": np.zeros(4, bool)})
+    learner.observe(tr)
+    assert np.all(learner.noise.x[0] == 0) and np.any(learner.noise.x[1] != 0)
+
+
+def test_bad_action_space_is_refused():
+    import gymnasium as gym
+
+    with pytest.raises(ValueError, match=r"\[-1, 1\]"):
+        make_learner("matd3", obs_dim=3, action_space=gym.spaces.Box(-2, 2, (1,)), state_dim=3, n_agents=1, seed=0)
+    with pytest.raises(ValueError, match="Box"):
+        make_learner("maddpg", obs_dim=3, action_space=gym.spaces.Discrete(3), state_dim=3, n_agents=1, seed=0)
+    with pytest.raises(ValueError, match="state_dim"):
+        make_learner("matd3", obs_dim=3, action_space=BOX1, state_dim=0, n_agents=1, seed=0)

@@ -1,0 +1,153 @@
+"""PPO / IPPO / MAPPO: GAE, log-probabilities, rollout schedule, centralized value, LR decay."""
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from agents.learners import Transition, learner_config_cls, make_learner
+from agents.learners.ppo import clipped_surrogate, gae
+from tests.agents.conftest import random_transition, small_learner
+
+
+def test_gae_by_hand():
+    gamma, lam = 0.9, 0.8
+    r = np.array([[1.0, 1.0], [1.0, 0.0], [1.0, 2.0]])
+    v = np.array([[0.5, 1.0], [0.5, 1.0], [0.5, 1.0]])
+    nv = np.array([[0.5, 2.0], [0.5, 3.0], [0.5, 1.0]])
+    term = np.array([[0, 0], [0, 0], [1, 0]])
+    cut = np.array([[0, 0], [0, 1], [1, 1]])  # stream 0 terminates at t=2; stream 1 is truncated at t=1
+    adv, ret = gae(r, v, nv, term, cut, gamma, lam)
+    # stream 0: d = [0.95, 0.95, 0.5]; A2 = 0.5, A1 = 0.95 + 0.72*0.5 = 1.31, A0 = 0.95 + 0.72*1.31 = 1.8932
+    # stream 1: d = [1.8, 1.7, 1.9];   A2 = 1.9, A1 = 1.7 (chain cut),     A0 = 1.8 + 0.72*1.7 = 3.024
+    assert adv[:, 0].tolist() == pytest.approx([1.8932, 1.31, 0.5])
+    assert adv[:, 1].tolist() == pytest.approx([3.024, 1.7, 1.9])
+    assert np.allclose(ret, adv + v)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    t=st.integers(1, 12), b=st.integers(1, 3), gamma=st.floats(0, 1), lam=st.floats(0, 1), seed=st.integers(0, 10_000)
+)
+def test_gae_equals_the_sum_of_discounted_deltas(t, b, gamma, lam, seed):
+    rng = np.random.default_rng(seed)
+    r, v, nv = rng.normal(size=(3, t, b))
+    term = rng.random((t, b)) < 0.2
+    cut = term | (rng.random((t, b)) < 0.2)
+    cut[-1] = True
+    adv, _ = gae(r, v, nv, term, cut, gamma, lam)
+    delta = r + gamma * (1 - term) * nv - v
+    for j in range(b):
+        for i in range(t):
+            total, k = 0.0, i
+            while True:
+                total += (gamma * lam) ** (k - i) * delta[k, j]
+                if cut[k, j]:
+                    break
+                k += 1
+            assert adv[i, j] == pytest.approx(total, abs=1e-4)
+
+
+def test_clipped_surrogate_by_hand():
+    ratio = torch.tensor([1.5, 0.5, 0.5, 1.1], requires_grad=True)
+    adv = torch.tensor([1.0, 1.0, -1.0, 2.0])
+    loss = clipped_surrogate(ratio, adv, 0.2)
+    # per row: min(1.5, 1.2) = 1.2; min(0.5, 0.8) = 0.5; min(-0.5, -0.8) = -0.8; min(2.2, 2.2) = 2.2
+    assert loss.item() == pytest.approx(-(1.2 + 0.5 - 0.8 + 2.2) / 4)
+    loss.backward()
+    # clipped rows (0 and 2) give no gradient; the others give -adv / 4
+    assert ratio.grad.tolist() == pytest.approx([0.0, -0.25, 0.0, -0.5])
+
+
+def test_categorical_log_prob_and_entropy_match_torch():
+    learner = small_learner("mappo")  # MultiDiscrete [3, 4]
+    obs = torch.randn(10, 6)
+    act = torch.stack([torch.randint(0, 3, (10,)), torch.randint(0, 4, (10,))], dim=1).float()
+    logp, ent = learner.log_prob_entropy(obs, act)
+    logits = learner.actor(obs)
+    d1, d2 = torch.distributions.Categorical(logits=logits[:, :3]), torch.distributions.Categorical(logits=logits[:, 3:])
+    assert torch.allclose(logp, d1.log_prob(act[:, 0].long()) + d2.log_prob(act[:, 1].long()), atol=1e-5)
+    assert torch.allclose(ent, d1.entropy() + d2.entropy(), atol=1e-5)
+
+
+def test_gaussian_log_prob_is_pre_squash_density():
+    learner = small_learner("ppo", init_log_std=-0.5)
+    obs = torch.randn(10, 6)
+    act = torch.rand(10, 2) * 1.8 - 0.9
+    logp, ent = learner.log_prob_entropy(obs, act)
+    d = torch.distributions.Normal(learner.actor(obs), math.exp(-0.5))
+    assert torch.allclose(logp, d.log_prob(torch.atanh(act)).sum(-1), atol=1e-5)
+    assert torch.allclose(ent, d.entropy().sum(-1), atol=1e-5)
+
+
+def test_exploring_actions_are_sampled_from_the_policy(rng):
+    learner = small_learner("ippo")  # Discrete(5)
+    obs = np.repeat(rng.normal(size=(1, 6)).astype(np.float32), 20_000, axis=0)
+    a = learner.act(obs, explore=True)
+    freq = np.bincount(a[:, 0].astype(int), minlength=5) / len(a)
+    probs = torch.softmax(learner.actor(torch.from_numpy(obs[:1])), -1)[0].detach().numpy()
+    assert np.allclose(freq, probs, atol=0.015)
+    greedy = learner.act(obs[:3], explore=False)
+    assert greedy[:, 0].tolist() == [float(np.argmax(probs))] * 3
+    cont = small_learner("ppo")
+    c = cont.act(rng.normal(size=(1000, 6)).astype(np.float32), explore=True)
+    assert c.dtype == np.float32 and np.all(np.abs(c) < 1) and c.std() > 0.3
+
+
+def test_update_waits_for_a_full_rollout_and_clears_it(rng):
+    learner = small_learner("ppo", buffer_size=40)  # 8 streams -> 5 ticks
+    for i in range(4):
+        learner.observe(random_transition(rng, learner))
+        assert learner.update() == {}
+    before = learner.get_params()
+    learner.observe(random_transition(rng, learner))
+    stats = learner.update()
+    assert {"policy_loss", "value_loss", "entropy", "approx_kl", "clip_frac", "lr"} <= set(stats)
+    assert stats["gradient_steps"] == 2 * 3  # 2 epochs x ceil(40 / 16)
+    assert not np.array_equal(before["actor.mean.0.weight"], learner.get_params()["actor.mean.0.weight"])
+    assert learner.rollout.t == 0 and learner.update() == {}
+    with pytest.raises(ValueError, match="streams"):
+        learner.observe(random_transition(rng, learner, b=3))
+
+
+def test_last_step_and_time_horizon_cut_the_chain(rng):
+    learner = small_learner("ppo", buffer_size=8 * 6, time_horizon=4)
+    for _ in range(6):
+        tr = random_transition(rng, learner)
+        learner.observe(Transition(**{**tr.__dict__, "terminated": np.zeros(8, bool), "truncated": np.zeros(8, bool)}))
+    cut = learner.rollout.field("cut")[..., 0]
+    assert cut.all(axis=1).tolist() == [False, False, False, True, False, True]
+
+
+def test_mappo_value_is_on_the_state():
+    mappo, ippo = small_learner("mappo"), small_learner("ippo")
+    assert mappo.get_params()["critic.0.weight"].shape[1] == 9  # state_dim
+    assert ippo.get_params()["critic.0.weight"].shape[1] == 6  # obs_dim
+    rng = np.random.default_rng(0)
+    tr = random_transition(rng, mappo)
+    with pytest.raises(ValueError, match="Transition.state is required"):
+        mappo.observe(Transition(**{**tr.__dict__, "state": None}))
+    assert learner_config_cls("mappo")().centralized_value and not learner_config_cls("ippo")().centralized_value
+
+
+def test_learning_rate_decays_linearly(rng):
+    learner = small_learner("ppo", buffer_size=16, lr=1e-3, lr_decay_steps=64)
+    lrs = []
+    for _ in range(8):
+        learner.observe(random_transition(rng, learner))
+        if s := learner.update():
+            lrs.append(s["lr"])
+    assert lrs == pytest.approx([1e-3 * (1 - 16 / 64), 1e-3 * (1 - 32 / 64), 1e-3 * (1 - 48 / 64), 0.0])
+
+
+def test_paper_defaults():
+    c = learner_config_cls("ppo")()
+    assert (c.minibatch_size, c.buffer_size, c.lr, c.entropy_coef, c.clip, c.gae_lambda, c.epochs, c.hidden, c.gamma, c.time_horizon) == (
+        4096, 40_960, 2.5e-4, 3e-3, 0.18, 0.96, 4, (512, 512, 512), 0.995, 512
+    )
+    with pytest.raises(ValueError, match=r"\[-1, 1\]"):
+        make_learner("ppo", obs_dim=3, action_space=gym.spaces.Box(-2, 2, (1,)), seed=0)

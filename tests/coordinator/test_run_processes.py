@@ -1,0 +1,155 @@
+"""`fedmarl run` for real: one OS process per UAV, each with its own Zenoh session on loopback."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections import Counter
+
+import pytest
+
+from tests.coordinator.conftest import FAULTY, ROOT, TINY, fedmarl, rows, sets
+
+
+def _alive(pid):
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:  # a zombie is dead for our purposes
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split()[2] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def _events(run_dir):
+    p = run_dir / "events.jsonl"
+    if not p.exists():
+        return []
+    return [json.loads(line) for line in p.read_text().splitlines() if line.strip()]
+
+
+def _wait_for(cond, timeout, what):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if cond():
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def _launch(run_dir, extra):
+    return subprocess.Popen([sys.executable, "-m", "coordinator.cli", "run", "--quiet", "--out", str(run_dir),
+                             *sets(TINY, extra)], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True)
+
+
+def _done_rows(run_dir):
+    p = run_dir / "episodes.csv"
+    return [r for r in rows(p) if r["status"] == "done"] if p.exists() else []
+
+
+def test_smoke_each_uav_is_its_own_process(tmp_path):
+    out = tmp_path / "smoke"
+    fedmarl("run", "--quiet", "--out", str(out), *sets(TINY))
+    for name in ("config.toml", "episodes.csv", "rounds.csv", "comm.csv", "events.jsonl", "processes.json",
+                 "summary.json"):
+        assert (out / name).is_file(), name
+    procs = json.loads((out / "processes.json").read_text())
+    agents = [p for p in procs["processes"] if p["role"] == "agent"]
+    assert sorted(p["uav"] for p in agents) == ["defender_0", "defender_1", "defender_2", "intruder_0"]
+    pids = [p["pid"] for p in procs["processes"]]
+    assert len(set(pids)) == len(pids) == 5
+    assert procs["coordinator_endpoint"].startswith("tcp/127.0.0.1:")
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["episodes"] >= 8 and summary["status"] == "completed"
+    for k in ("episodes", "success_rate", "mean_return", "rounds", "members", "world_steps", "wall_s",
+              "world_steps_per_s"):
+        assert k in summary
+    assert len(list((out / "checkpoints").glob("round_*/defender.safetensors"))) >= 1
+    comm = rows(out / "comm.csv")
+    assert {(r["src"], r["dst"]) for r in comm} >= {("defender_0", "defender_1"), ("intruder_0", "defender_2")}
+
+
+def test_run_and_debug_write_the_same_rows_with_faults_on(tmp_path):
+    fedmarl("run", "--quiet", "--out", str(tmp_path / "run"), *sets(TINY, FAULTY))
+    fedmarl("debug", "--quiet", "--out", str(tmp_path / "debug"), *sets(TINY, FAULTY))
+    for name in ("episodes.csv", "rounds.csv"):
+        a, b = (tmp_path / "run" / name).read_bytes(), (tmp_path / "debug" / name).read_bytes()
+        assert a == b, name
+    rounds = rows(tmp_path / "run" / "rounds.csv")
+    assert any(int(r["dropped"]) for r in rounds), "fed loss 0.3 should drop some updates"
+
+
+def test_sigkill_of_a_uav_is_seen_and_the_run_completes_and_it_rejoins(tmp_path):
+    out = tmp_path / "kill"
+    proc = _launch(out, ["run.episodes=40", "scenario.max_steps=60"])
+    try:
+        _wait_for(lambda: len(_done_rows(out)) >= 2, 120, "the first episodes")
+        procs = json.loads((out / "processes.json").read_text())
+        victim = next(p for p in procs["processes"] if p["uav"] == "defender_1")
+        t_kill = time.time()
+        os.kill(victim["pid"], signal.SIGKILL)
+        _wait_for(lambda: any(e["event"] == "loss" and e.get("uav") == "defender_1" for e in _events(out)), 10,
+                  "the loss event")
+        loss = next(e for e in _events(out) if e["event"] == "loss" and e.get("uav") == "defender_1")
+        delay = loss["time"] - t_kill
+        print(f"token of the killed UAV seen gone after {1e3 * delay:.1f} ms")
+        assert delay <= 2.0
+        # Restart it by hand: it rejoins at the next epoch with the latest global model.
+        others = [p["endpoint"] for p in procs["processes"] if p["uav"] not in ("defender_1",)]
+        rejoin = subprocess.Popen([sys.executable, "-m", "coordinator.cli", "agent", "--uav", "defender_1",
+                                   "--run-dir", str(out), "--listen", victim["endpoint"],
+                                   *sum((["--connect", e] for e in others), [])], cwd=ROOT,
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        output, _ = proc.communicate(timeout=180)
+        assert proc.returncode == 0, output
+        rejoin.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    eps = rows(out / "episodes.csv")
+    assert any(r["status"] == "aborted" for r in eps)
+    keys = Counter((r["world"], r["episode"]) for r in eps)
+    assert max(keys.values()) == 1
+    assert len([r for r in eps if r["status"] == "done"]) >= 40
+    kinds = [e["event"] for e in _events(out)]
+    assert "rejoin" in kinds
+    summary = json.loads((out / "summary.json").read_text())
+    assert "defender_1" in summary["members"]
+
+
+def test_ctrl_c_leaves_no_orphans_and_resume_continues_without_duplicates(tmp_path):
+    out = tmp_path / "resume"
+    proc = _launch(out, ["run.episodes=30", "scenario.max_steps=60"])
+    try:
+        _wait_for(lambda: len(_done_rows(out)) >= 4, 120, "the first episodes")
+        procs = json.loads((out / "processes.json").read_text())
+        proc.send_signal(signal.SIGINT)
+        output, _ = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, output
+    assert "--resume" in output
+    pids = [p["pid"] for p in procs["processes"] if p["role"] == "agent"]
+    _wait_for(lambda: not any(_alive(p) for p in pids), 10, "every UAV process to exit")
+    before = rows(out / "episodes.csv")
+    assert json.loads((out / "summary.json").read_text())["status"] == "stopped"
+    assert (out / "checkpoints" / "agents" / "defender_0").is_dir()
+    fedmarl("run", "--quiet", "--resume", str(out))
+    after = rows(out / "episodes.csv")
+    assert after[: len(before)] == before  # append-only
+    keys = Counter((r["world"], r["episode"]) for r in after)
+    assert max(keys.values()) == 1
+    assert len([r for r in after if r["status"] == "done"]) >= 30
+
+
+def test_unknown_key_fails_before_any_process_starts(tmp_path):
+    p = fedmarl("run", "--out", str(tmp_path / "bad"), "--set", "scenario.n_defenderz=2", check=False)
+    assert p.returncode == 2
+    assert "scenario.n_defenderz" in p.stderr
+    assert not (tmp_path / "bad" / "processes.json").exists()

@@ -1,0 +1,177 @@
+"""The Bus contract, run against MemoryBus and ZenohBus alike (two handles = two "processes")."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+
+from fedmarl.bus import Bus, BusClosed, MemoryBus, MemoryHub, Subscription
+from fedmarl.zenoh_bus import ZenohBus, free_tcp_ports, make_zenoh_config, tcp_endpoint
+
+
+class Pair:
+    """Two connected bus handles and how long to let declarations propagate."""
+
+    def __init__(self, kind: str):
+        self.kind = kind
+        if kind == "memory":
+            hub = MemoryHub()
+            self.a, self.b = MemoryBus(hub), MemoryBus(hub)
+            self.settle_s = 0.0
+        else:
+            (port,) = free_tcp_ports(1)
+            self.a = ZenohBus(listen=[tcp_endpoint(port)])
+            self.b = ZenohBus(connect=[tcp_endpoint(port)])
+            assert self.a.wait_for_peers(1, 10) and self.b.wait_for_peers(1, 10)
+            self.settle_s = 0.3
+
+    def settle(self) -> None:
+        time.sleep(self.settle_s)
+
+    def close(self) -> None:
+        self.a.close()
+        self.b.close()
+
+
+@pytest.fixture(params=["memory", "zenoh"])
+def pair(request):
+    p = Pair(request.param)
+    yield p
+    p.close()
+
+
+def _collect(sub: Subscription, n: int, timeout: float = 5.0) -> list:
+    out, deadline = [], time.monotonic() + timeout
+    while len(out) < n and time.monotonic() < deadline:
+        item = sub.recv(timeout=0.05)
+        if item is not None:
+            out.append(item)
+    return out
+
+
+def test_both_implement_the_protocol(pair):
+    assert isinstance(pair.a, Bus) and isinstance(pair.b, Bus)
+
+
+def test_publish_reaches_matching_subscriptions_only(pair):
+    s_all = pair.a.subscribe("fedmarl/r/**")
+    s_state = pair.a.subscribe("fedmarl/r/state/*")
+    s_other = pair.a.subscribe("fedmarl/other/**")
+    pair.settle()
+    pair.b.publish("fedmarl/r/state/u1", b"one")
+    pair.b.publish("fedmarl/r/ctl/stop", b"two")
+    assert _collect(s_all, 2) == [("fedmarl/r/state/u1", b"one"), ("fedmarl/r/ctl/stop", b"two")]
+    assert _collect(s_state, 1) == [("fedmarl/r/state/u1", b"one")]
+    assert s_other.recv(timeout=0.2) is None
+
+
+def test_a_session_hears_itself(pair):
+    s = pair.a.subscribe("fedmarl/r/state/*")
+    pair.a.publish("fedmarl/r/state/me", b"x")
+    assert _collect(s, 1) == [("fedmarl/r/state/me", b"x")]
+
+
+def test_order_is_kept_per_publisher(pair):
+    s = pair.a.subscribe("fedmarl/r/state/u")
+    pair.settle()
+    for i in range(200):
+        pair.b.publish("fedmarl/r/state/u", i.to_bytes(2, "little"))
+    got = [int.from_bytes(p, "little") for _, p in _collect(s, 200)]
+    assert got == list(range(200))
+
+
+def test_queue_is_bounded_and_counts_what_it_sheds(pair):
+    s = pair.a.subscribe("fedmarl/r/flood", maxlen=16)
+    pair.settle()
+    n = 5000
+    for i in range(n):
+        pair.b.publish("fedmarl/r/flood", i.to_bytes(4, "little"))
+    deadline = time.monotonic() + 10
+    while s.received < n and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert s.received == n
+    assert len(s) == 16 and s.shed == n - 16
+    # The newest survive.
+    assert [int.from_bytes(p, "little") for _, p in s.drain()] == list(range(n - 16, n))
+
+
+def test_recv_blocks_until_a_message_and_times_out(pair):
+    s = pair.a.subscribe("fedmarl/r/x")
+    pair.settle()
+    t0 = time.monotonic()
+    assert s.recv(timeout=0.1) is None
+    assert time.monotonic() - t0 >= 0.09
+    threading.Timer(0.1, lambda: pair.b.publish("fedmarl/r/x", b"late")).start()
+    assert s.recv(timeout=5) == ("fedmarl/r/x", b"late")
+    assert s.try_recv() is None
+
+
+def test_closing_a_subscription_wakes_recv_and_stops_delivery(pair):
+    s = pair.a.subscribe("fedmarl/r/y")
+    threading.Timer(0.1, s.close).start()
+    assert s.recv(timeout=5) is None and s.closed
+    pair.b.publish("fedmarl/r/y", b"after")
+    time.sleep(pair.settle_s)
+    assert s.try_recv() is None
+
+
+def test_tokens_history_appear_and_vanish(pair):
+    t1 = pair.b.declare_token("fedmarl/r/alive/u1")
+    pair.settle()
+    w = pair.a.watch_tokens("fedmarl/r/alive/*")
+    assert w.recv(timeout=5) == ("fedmarl/r/alive/u1", True)  # already present: history
+    t2 = pair.b.declare_token("fedmarl/r/alive/u2")
+    assert w.recv(timeout=5) == ("fedmarl/r/alive/u2", True)
+    pair.b.declare_token("fedmarl/r/other/u3")  # not watched
+    t1.undeclare()
+    assert w.recv(timeout=5) == ("fedmarl/r/alive/u1", False)
+    pair.b.close()  # closing the owner makes its tokens vanish
+    assert w.recv(timeout=5) == ("fedmarl/r/alive/u2", False)
+    assert w.recv(timeout=0.3) is None
+    t2.undeclare()  # harmless after close
+
+
+def test_closed_bus_refuses_work_and_close_is_idempotent(pair):
+    pair.b.close()
+    pair.b.close()
+    with pytest.raises(BusClosed):
+        pair.b.publish("fedmarl/r/x", b"x")
+    with pytest.raises(BusClosed):
+        pair.b.subscribe("fedmarl/r/x")
+
+
+def test_invalid_key_expressions_are_rejected(pair):
+    with pytest.raises(ValueError):
+        pair.a.subscribe("fedmarl//x")
+    with pytest.raises(ValueError):
+        pair.a.declare_token("a/**/**")
+
+
+def test_memory_bus_delivers_across_threads():
+    bus = MemoryBus()
+    s = bus.subscribe("k/*")
+    got = []
+    t = threading.Thread(target=lambda: got.extend(_collect(s, 100)))
+    t.start()
+    for i in range(100):
+        bus.publish(f"k/{i}", b"p")
+    t.join(5)
+    assert len(got) == 100
+    bus.close()
+
+
+def test_zenoh_config_defaults_and_pass_through(tmp_path):
+    import json
+
+    conf = make_zenoh_config(listen=["tcp/127.0.0.1:1"], lease_ms=700)
+    assert json.loads(conf.get_json("mode")) == "peer"
+    assert json.loads(conf.get_json("scouting/multicast/enabled")) is False
+    assert json.loads(conf.get_json("transport/link/tx/lease")) == 700
+    assert json.loads(conf.get_json("transport/shared_memory/enabled")) is False
+    user = tmp_path / "z.json5"
+    user.write_text('{ mode: "peer", scouting: { multicast: { enabled: true } } }')
+    conf = make_zenoh_config(zenoh_config=str(user), shared_memory=True)
+    assert json.loads(conf.get_json("scouting/multicast/enabled")) is True  # the user's choice stands
+    assert json.loads(conf.get_json("transport/shared_memory/enabled")) is True
