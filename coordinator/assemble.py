@@ -227,17 +227,20 @@ def build_learner(plan: Plan, uav: str):
                         **plan.learner_params)
 
 
-def build_agent(plan: Plan, uav: str, bus):
-    """The UAV state machine for ``uav``: a learner for learning entities, else scripted."""
+def build_agent(plan: Plan, uav: str, bus, policy=None):
+    """The UAV state machine for ``uav``: a learner for learning entities, else scripted.
+
+    ``policy(obs) -> actions`` replaces the learner (evaluation of a trained policy: nothing
+    is learned, nothing federated).
+    """
     from agents.uav import AgentSpec, UavAgent
 
     cfg = plan.config
     if uav not in plan.entities:
         raise ConfigError("--uav", f"no UAV {uav!r} in this scenario; UAVs are {plan.entities}")
-    learning = uav in plan.learning and cfg.learner.algo != NO_LEARNER
+    learning = uav in plan.learning and cfg.learner.algo != NO_LEARNER and policy is None
     learner = None
-    policy = None
-    if uav in plan.learning and not learning:
+    if uav in plan.learning and not learning and policy is None:
         policy = random_policy(plan, uav)
     if learning:
         learner = build_learner(plan, uav)
@@ -247,7 +250,7 @@ def build_agent(plan: Plan, uav: str, bus):
                 from agents.learners import load_learner
 
                 learner = load_learner(saved)
-    group = plan.group_of(uav)
+    group = plan.group_of(uav) if learning else None
     spec = AgentSpec(run_id=plan.run_id, uav=uav, seed=cfg.run.seed, worlds=cfg.scenario.worlds,
                      episodes_budget=cfg.run.episodes, max_ticks=cfg.run.max_ticks or 0, group=group,
                      round_every=cfg.fed.round_every, deadline_ticks=plan.deadline_ticks,

@@ -111,7 +111,7 @@ class Coordinator:
                 self.e_done += 1
                 self.successes.append(float(row.get("success", 0) or 0))
                 self.returns.append(float(row["mean_return"]))
-            self.last_tick = max(self.last_tick, int(row["end_tick"]))
+                self.last_tick = max(self.last_tick, int(row["end_tick"]))
         for row in self.rd.read_csv("rounds.csv"):
             self.next_round = max(self.next_round, int(row["round"]) + 1)
             self.rounds_done += 1
@@ -379,6 +379,8 @@ class Coordinator:
         return busy
 
     def _close(self) -> None:
+        if self.status == "running":
+            self.status = "completed"
         comm = []
         for m in sorted(self._done):
             comm.extend(self._done[m].get("comm", []))
