@@ -295,8 +295,13 @@ def to_plain(obj: Any) -> Any:
 _BARE = re.compile(r"^[A-Za-z0-9_-]+$")
 
 
+def _toml_string(s: str) -> str:
+    # JSON escapes are TOML escapes, but JSON leaves DEL (0x7f) raw, which TOML forbids.
+    return json.dumps(s, ensure_ascii=False).replace("\x7f", "\\u007f")
+
+
 def _key(k: str) -> str:
-    return k if _BARE.match(k) else json.dumps(k, ensure_ascii=False)
+    return k if _BARE.match(k) else _toml_string(k)
 
 
 def _value(v: Any) -> str:
@@ -311,7 +316,7 @@ def _value(v: Any) -> str:
             return "inf" if v > 0 else "-inf"
         return repr(v)
     if isinstance(v, str):
-        return json.dumps(v, ensure_ascii=False)
+        return _toml_string(v)
     if isinstance(v, list):
         return "[" + ", ".join(_value(x) for x in v) + "]"
     if isinstance(v, dict):

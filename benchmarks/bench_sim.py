@@ -1,0 +1,177 @@
+"""Throughput of encircle_v0 (3v1, random defender actions, APF intruder) beside its peers.
+
+    .venv/bin/python benchmarks/bench_sim.py            # all four, medians of 5 repeats
+    .venv/bin/python benchmarks/bench_sim.py --check    # exit 1 if a bar is missed
+
+(a) `sim.make` ParallelEnv, one world, vs mpe2 `simple_tag_v3` (3 adversaries, 1 good agent,
+    2 obstacles, continuous actions) as a ParallelEnv: steps per second. Bar: >= 5x mpe2.
+(b) `sim.make_vec` with W = 4096 on one thread vs VMAS `simple_tag` (same teams) with W = 4096
+    on one torch thread: world-steps per second. Bar: >= 2x VMAS.
+
+All runs are in this process, interleaved repeat by repeat so machine load hits them alike;
+each figure is the median over repeats of units per CPU-second. Actions are drawn before timing from a pool, so the
+timing is the simulator's (resets included where episodes end). mpe2 and VMAS are the
+optional `bench` extra; a missing one is reported and skipped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+# One thread everywhere, before numpy / torch load their thread pools.
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS"):
+    os.environ[_var] = "1"
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+
+import sim  # noqa: E402
+
+POOL = 256
+
+
+def _timed(run, min_seconds: float) -> float:
+    """Units per CPU-second of `run(k) -> units`, growing k until one call lasts min_seconds.
+
+    CPU time of this process (one thread), not wall time: other jobs on a shared machine
+    then do not count against whichever run they happened to overlap.
+    """
+    k = 16
+    while True:
+        t0 = time.process_time()
+        units = run(k)
+        dt = time.process_time() - t0
+        if dt >= min_seconds:
+            return units / dt
+        k *= 2 if dt < min_seconds / 4 else 1
+        k = max(k, int(k * min_seconds / max(dt, 1e-9)))
+
+
+def bench_sim_parallel(seed: int):
+    env = sim.make("encircle_v0", n_defenders=3, n_intruders=1)
+    rng = np.random.default_rng(seed)
+    pool = [{a: rng.uniform(-1, 1, 2).astype(np.float32) for a in env.possible_agents} for _ in range(POOL)]
+    env.reset(seed=seed)
+
+    def run(k):
+        for i in range(k):
+            if not env.agents:
+                env.reset()
+            env.step(pool[i % POOL])
+        return k
+
+    return run
+
+
+def bench_mpe2(seed: int):
+    from mpe2 import simple_tag_v3
+
+    env = simple_tag_v3.parallel_env(num_good=1, num_adversaries=3, num_obstacles=2, max_cycles=300, continuous_actions=True)
+    env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    pool = [
+        {a: rng.uniform(0, 1, env.action_space(a).shape).astype(np.float32) for a in env.possible_agents} for _ in range(POOL)
+    ]
+
+    def run(k):
+        for i in range(k):
+            if not env.agents:
+                env.reset()
+            env.step(pool[i % POOL])
+        return k
+
+    return run
+
+
+def bench_sim_vec(seed: int, worlds: int):
+    venv = sim.make_vec("encircle_v0", num_worlds=worlds, n_defenders=3, n_intruders=1)
+    venv.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    pool = [rng.uniform(-1, 1, (worlds, venv.n_agents, venv.act_dim)).astype(np.float32) for _ in range(8)]
+
+    def run(k):
+        for i in range(k):
+            venv.step(pool[i % 8])
+        return k * worlds
+
+    return run
+
+
+def bench_vmas(seed: int, worlds: int):
+    import torch
+
+    torch.set_num_threads(1)
+    import vmas
+
+    env = vmas.make_env(
+        "simple_tag", num_envs=worlds, device="cpu", continuous_actions=True, seed=seed,
+        num_good_agents=1, num_adversaries=3,
+    )
+    env.reset()
+    gen = torch.Generator().manual_seed(seed)
+    pool = [[torch.rand(worlds, 2, generator=gen) * 2 - 1 for _ in env.agents] for _ in range(8)]
+
+    def run(k):
+        with torch.no_grad():
+            for i in range(k):
+                env.step(pool[i % 8])
+        return k * worlds
+
+    return run
+
+
+def _maybe(factory, *args):
+    try:
+        return factory(*args)
+    except ImportError as exc:
+        print(f"  skipped {factory.__name__}: {exc}")
+        return None
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--seconds", type=float, default=1.0, help="minimum duration of one timed run")
+    ap.add_argument("--worlds", type=int, default=4096)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--check", action="store_true", help="exit 1 when a bar is missed")
+    args = ap.parse_args(argv)
+
+    print(f"numpy {np.__version__}, one thread, W={args.worlds}, {args.repeats} repeats of >= {args.seconds:.1f} CPU-s")
+    runs = {
+        "sim ParallelEnv W=1": bench_sim_parallel(args.seed),
+        "mpe2 simple_tag_v3": _maybe(bench_mpe2, args.seed),
+        f"sim make_vec W={args.worlds}": bench_sim_vec(args.seed, args.worlds),
+        f"VMAS simple_tag W={args.worlds}": _maybe(bench_vmas, args.seed, args.worlds),
+    }
+    rates: dict[str, list[float]] = {k: [] for k, v in runs.items() if v is not None}
+    for r in range(args.repeats):
+        for name in rates:
+            rates[name].append(_timed(runs[name], args.seconds))
+    med = {k: float(np.median(v)) for k, v in rates.items()}
+    unit = {k: ("world-steps/s" if "W=" in k and "W=1" not in k else "steps/s") for k in med}
+    for k, v in med.items():
+        spread = f"[{min(rates[k]):,.0f} .. {max(rates[k]):,.0f}]"
+        print(f"  {k:32s} {v:14,.0f} {unit[k]:14s} {spread}")
+
+    ok = True
+    for label, ours, peer, bar in (
+        ("(a) ParallelEnv / mpe2", "sim ParallelEnv W=1", "mpe2 simple_tag_v3", 5.0),
+        ("(b) make_vec / VMAS", f"sim make_vec W={args.worlds}", f"VMAS simple_tag W={args.worlds}", 2.0),
+    ):
+        if peer not in med:
+            print(f"  {label}: peer not installed, no ratio")
+            continue
+        ratio = med[ours] / med[peer]
+        passed = ratio >= bar
+        ok &= passed
+        print(f"  {label}: {ratio:6.2f}x  (bar {bar:.0f}x: {'met' if passed else 'MISSED'})")
+    return 0 if ok or not args.check else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

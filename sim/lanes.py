@@ -1,0 +1,175 @@
+"""One code path for one world (Python floats) or W worlds (numpy `[W]` arrays): "lanes".
+
+Scenario math is written per entity, over values that are either a Python float (W = 1) or
+a float64 array `[W]` (one lane per world), through the small set of operations below.
+Both kinds give the same bits, so the ParallelEnv (W = 1, where numpy's per-call overhead
+would dominate) and the vectorized core (W = 4096) agree exactly, by construction:
+
+* `+ - * /`, comparisons and `sqrt` are IEEE-754 correctly rounded in both Python and numpy;
+* `where`, `minimum`, `maximum`, `clip` are written as the same selections in both;
+* sums over entities are explicit left-to-right folds in the scenario code (never numpy
+  reductions, whose order depends on the array layout);
+* transcendental functions (`cos`, `sin`, `arctan2`) always go through numpy, also for one
+  world (a batched call on the gathered values), so both kinds use the same implementation.
+
+Division by zero raises in Python, so scenario code floors every divisor.
+"""
+
+from __future__ import annotations
+
+import math
+import operator
+from functools import reduce
+
+import numpy as np
+
+
+class ScalarLanes:
+    """One world: values are Python floats and bools."""
+
+    kind = "scalar"
+    sqrt = staticmethod(math.sqrt)
+    absolute = staticmethod(abs)
+    # The builtins select exactly as ArrayLanes does: min(a, b) is a unless b < a,
+    # max(a, b) is a unless b > a.
+    minimum = staticmethod(min)
+    maximum = staticmethod(max)
+
+    @staticmethod
+    def where(cond, a, b):
+        return a if cond else b
+
+    @staticmethod
+    def clip(x, lo, hi):
+        return lo if x < lo else (hi if x > hi else x)
+
+    @staticmethod
+    def clip_unit(u):
+        """Clip to [-1, 1], reading NaN as 0 (a null command)."""
+        return -1.0 if u < -1.0 else (1.0 if u > 1.0 else (u if u == u else 0.0))
+
+    @staticmethod
+    def rint(x):
+        return float(round(x))  # round half to even, as np.rint
+
+    @staticmethod
+    def sign(x):
+        return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
+
+    @staticmethod
+    def not_(b):
+        return not b
+
+    @staticmethod
+    def any_(bs):
+        return any(bs)
+
+    @staticmethod
+    def all_(bs):
+        return all(bs)
+
+    @staticmethod
+    def cos_sin(angles: list) -> tuple[list, list]:
+        a = np.array(angles, dtype=np.float64)
+        return np.cos(a).tolist(), np.sin(a).tolist()
+
+    @staticmethod
+    def arctan2(ys: list, xs: list) -> list:
+        if len(ys) == 1:  # numpy's ufunc on a Python float runs the same loop as on an array
+            return [float(np.arctan2(ys[0], xs[0]))]
+        a = np.array((ys, xs), dtype=np.float64)
+        return np.arctan2(a[0], a[1]).tolist()
+
+    @staticmethod
+    def split(a: np.ndarray) -> list:
+        """`[1, ...]` array to nested lists of floats (the lane axis dropped)."""
+        return a[0].tolist()
+
+    @staticmethod
+    def split_f64(a: np.ndarray) -> list:
+        """As `split`, reading any float array as float64 (tolist gives exact Python floats)."""
+        return a[0].tolist()
+
+    @staticmethod
+    def pack(values, dtype=np.float64) -> np.ndarray:
+        """Nested lists of lane values (any depth) to an array with the lane axis first."""
+        return np.array([values], dtype=dtype)
+
+
+class ArrayLanes:
+    """W worlds: values are numpy `[W]` arrays (constants may stay Python floats)."""
+
+    kind = "array"
+    sqrt = staticmethod(np.sqrt)
+    absolute = staticmethod(np.abs)
+    where = staticmethod(np.where)
+    rint = staticmethod(np.rint)
+
+    @staticmethod
+    def minimum(a, b):
+        return np.where(b < a, b, a)
+
+    @staticmethod
+    def maximum(a, b):
+        return np.where(b > a, b, a)
+
+    @staticmethod
+    def clip(x, lo, hi):
+        return np.where(x < lo, lo, np.where(x > hi, hi, x))
+
+    @staticmethod
+    def clip_unit(u):
+        return np.where(u < -1.0, -1.0, np.where(u > 1.0, 1.0, np.where(u == u, u, 0.0)))
+
+    @staticmethod
+    def sign(x):
+        return np.where(x > 0.0, 1.0, np.where(x < 0.0, -1.0, 0.0))
+
+    @staticmethod
+    def not_(b):
+        return np.logical_not(b)
+
+    @staticmethod
+    def any_(bs):
+        return reduce(operator.or_, bs)
+
+    @staticmethod
+    def all_(bs):
+        return reduce(operator.and_, bs)
+
+    @staticmethod
+    def cos_sin(angles: list) -> tuple[list, list]:
+        return [np.cos(a) for a in angles], [np.sin(a) for a in angles]
+
+    @staticmethod
+    def arctan2(ys: list, xs: list) -> list:
+        return [np.arctan2(y, x) for y, x in zip(ys, xs)]
+
+    @staticmethod
+    def split(a: np.ndarray):
+        """`[W, ...]` array to an indexable of `[W]` lanes (lane axis moved last, contiguous)."""
+        return np.ascontiguousarray(np.moveaxis(a, 0, -1))
+
+    @staticmethod
+    def split_f64(a: np.ndarray):
+        """As `split`, converting to float64 first (so float32 actions compute in float64)."""
+        return np.ascontiguousarray(np.moveaxis(a.astype(np.float64), 0, -1))
+
+    @staticmethod
+    def pack(values, dtype=np.float64) -> np.ndarray:
+        """Nested lists of `[W]` lanes (or constants) to an array with the lane axis first."""
+        a = _stack_lanes(values, dtype)
+        return a.transpose((a.ndim - 1,) + tuple(range(a.ndim - 1)))
+
+
+def _stack_lanes(values, dtype):
+    if isinstance(values, (list, tuple)):
+        parts = [_stack_lanes(v, dtype) for v in values]
+        w = max(p.shape[-1] for p in parts)
+        return np.stack([np.broadcast_to(p, p.shape[:-1] + (w,)) for p in parts])
+    return np.atleast_1d(np.asarray(values, dtype=dtype))
+
+
+def lanes_for(num_worlds: int):
+    """ScalarLanes for one world, ArrayLanes for more."""
+    return ScalarLanes if num_worlds == 1 else ArrayLanes

@@ -1,0 +1,170 @@
+"""A PettingZoo `ParallelEnv` over any `Scenario`: one world, all rows in this process.
+
+Seeding: `reset(seed=s)` starts episode 0 of world `world_index` (default 0) of run seed
+`s`; each later `reset()` without a seed starts the next episode number (1, 2, ...), which is
+exactly what the vectorized core's auto-reset does for that world. `reset()` with no seed
+ever given draws a fresh run seed from the OS.
+
+Scripted entities (the APF intruder) act from the truth before each tick; agents that are
+not alive or not active are dropped from `agents`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from gymnasium import logger
+from pettingzoo import ParallelEnv
+
+from sim.core import Scenario, World
+
+
+class ScenarioParallelEnv(ParallelEnv):
+    """PettingZoo ParallelEnv of `scenario`; see the scenario module for its card."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 20, "is_parallelizable": True}
+
+    def __init__(self, scenario: Scenario, render_mode: str | None = None, world_index: int = 0):
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode={render_mode!r}: expected None or one of {self.metadata['render_modes']}")
+        if isinstance(world_index, bool) or not isinstance(world_index, (int, np.integer)) or world_index < 0:
+            raise ValueError(f"world_index={world_index!r}: expected an int >= 0")
+        self.core = scenario
+        self.metadata = {**type(self).metadata, "name": scenario.name}
+        self.render_mode = render_mode
+        self.world_index = int(world_index)
+        self.possible_agents = list(scenario.agents)
+        self.agents: list[str] = []
+        self._ent = {a: scenario.entity_index(a) for a in self.possible_agents}
+        self.observation_spaces = {a: scenario.observation_space(e) for a, e in self._ent.items()}
+        self.action_spaces = {a: scenario.action_space(e) for a, e in self._ent.items()}
+        self.state_space = scenario.state_space
+        self._scripted = scenario.scripted
+        self._info_keys = list(scenario.info_keys)
+        self._inactive: set[int] = set()
+        # Agents that share an observation space are observed in one batched call.
+        groups: dict[int, list[str]] = {}
+        for a in self.possible_agents:
+            groups.setdefault(id(self.observation_spaces[a]), []).append(a)
+        self._groups = [(g, np.array([self._ent[a] for a in g])) for g in groups.values()]
+        self._seed: int | None = None
+        self._episode = -1
+        self.world: World | None = None
+        self._history: list[dict] = []
+        self._act_buf = np.zeros((1, scenario.n_entities, scenario.act_dim), dtype=np.float32)
+
+    def observation_space(self, agent):
+        return self.observation_spaces[agent]
+
+    def action_space(self, agent):
+        return self.action_spaces[agent]
+
+    # -- episode ------------------------------------------------------------------------------
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        if seed is not None:
+            self._seed, self._episode = int(seed), 0
+        elif self._seed is None:
+            self._seed, self._episode = int(np.random.SeedSequence().entropy), 0
+        else:
+            self._episode += 1
+        world = self.core.reset(self._seed, [self.world_index], [self._episode])
+        for e in self._inactive:
+            world = world.with_active(e, False)
+        self.world = world
+        self.agents = self._live(self.possible_agents)
+        zeros = dict.fromkeys(self._info_keys, 0.0)
+        infos = {a: dict(zeros) for a in self.agents}
+        self._history = [self.core.snapshot(world, 0)] if self.render_mode else []
+        return self._observe(self.agents), infos
+
+    def step(self, actions: dict):
+        agents = self.agents
+        if not agents:
+            raise RuntimeError("step() with no live agents: the episode is over, call reset()")
+        core, world, ent = self.core, self.world, self._ent
+        full = self._act_buf.copy()
+        for a in agents:
+            try:
+                full[0, ent[a]] = actions[a]
+            except KeyError:
+                raise ValueError(f"no action for live agent {a!r}") from None
+        if np.isnan(full).any():
+            bad = [a for a in agents if np.isnan(full[0, ent[a]]).any()]
+            raise ValueError(f"NaN in the action of {', '.join(bad)}")
+        for e in self._scripted:
+            full[:, e] = core.scripted_policy(world, e, None)
+        j = core.tick(world, full)
+        self.world = now = j.world
+        obs = self._observe(agents)
+        rew = j.rewards[0].tolist()
+        term_w, trunc_w = bool(j.terminated[0]), bool(j.truncated[0])
+        keys = self._info_keys
+        if j.info_array is not None:
+            info_rows = j.info_array[:, 0].T.tolist()
+        else:
+            info_rows = np.stack([j.info[k][0] for k in keys], axis=1).tolist()
+        gone = None
+        if core.mortal or not now.all_active:
+            gone = (~(core.alive(now)[0] & now.active[0])).tolist()
+        idx = [ent[a] for a in agents]
+        rewards = dict(zip(agents, [rew[e] for e in idx]))
+        if gone is None:
+            terms = dict.fromkeys(agents, term_w)
+        else:
+            terms = {a: term_w or gone[e] for a, e in zip(agents, idx)}
+        truncs = dict.fromkeys(agents, trunc_w)
+        infos = {a: dict(zip(keys, info_rows[e])) for a, e in zip(agents, idx)}
+        self.agents = [] if (term_w or trunc_w) else [a for a in agents if not terms[a]]
+        if self.render_mode:
+            self._history.append(core.snapshot(now, 0))
+        return obs, rewards, terms, truncs, infos
+
+    def _live(self, names):
+        ok = self.core.alive(self.world)[0] & self.world.active[0]
+        return [a for a in names if ok[self._ent[a]]]
+
+    def _observe(self, names) -> dict:
+        obs = {}
+        everyone = len(names) == len(self.possible_agents)
+        want = None if everyone else set(names)
+        for group, idx in self._groups:
+            if not everyone:
+                sel = [i for i, a in enumerate(group) if a in want]
+                if not sel:
+                    continue
+                group, idx = [group[i] for i in sel], idx[sel]
+            obs.update(zip(group, self.core.observe_many(self.world, idx)[0]))
+        return obs
+
+    # -- extras ---------------------------------------------------------------------------
+    def state(self) -> np.ndarray:
+        """The global state `[state_dim]` float32 for centralized critics (entity order)."""
+        return self.core.global_state(self.world, None)[0]
+
+    def snapshot(self) -> dict[str, np.ndarray]:
+        """Every entity now: `pos [E, 2]`, `speed`, `heading`, `omega`, `team`, `name`, ..."""
+        return self.core.snapshot(self.world, 0)
+
+    def set_active(self, name: str, flag: bool) -> None:
+        """Mark entity `name` as having left (False) or rejoined (True) the swarm.
+
+        Inactive entities are not stepped, are ignored by the referee and are zero-padded in
+        others' observations; the mark holds across resets. A departed agent leaves `agents`
+        at once; a returning one comes back at the next reset.
+        """
+        e = self.core.entity_index(name)
+        (self._inactive.discard if flag else self._inactive.add)(e)
+        if self.world is not None:
+            self.world = self.world.with_active(e, flag)
+            if not flag:
+                self.agents = [a for a in self.agents if a != name]
+
+    def render(self):
+        if self.render_mode is None:
+            logger.warn("render() without render_mode: make the env with render_mode='rgb_array'")
+            return None
+        from sim.render import render_frame
+
+        return render_frame(self._history)
+
+    def close(self):
+        self._history = []

@@ -1,0 +1,1 @@
+"""The registered scenarios, one versioned module each (its docstring is its card)."""

@@ -1,0 +1,562 @@
+"""encircle_v0: expel and encircle an intruder (paper 000_939dcc44f54af687).
+
+| | |
+|---|---|
+| Agents | `defender_0 … defender_{N-1}` (learning); `intruder_0 …` scripted (APF) unless `intruders_as_agents=True` |
+| Entities | N defenders then M intruders (defaults N=3, M=1; the paper's cases are 2v1 and 3v1) |
+| Entity row | `x, y, v, psi, omega` (m, m, m/s, rad, rad/s), float64; arena centred on the asset at the origin |
+| Action | `Box(-1, 1, (2,), float32)`: `[ã, α̃]` → `a ∈ [a_min, a_max]`, `α ∈ [-α_max, α_max]` (§2.3) |
+| Observation (defender) | `Box(-1, 1, (5 + 3(N-1) + 4M + 1,), float32)`, 16 for 3v1, 13 for 2v1 (§2.3, below) |
+| Observation (intruder) | `Box(-1, 1, (5 + 3(M-1) + 4N + 1,), float32)` (the same layout from its side) |
+| State | `Box(-1, 1, (7E,), float32)`: per entity `x/h, y/h, vx/v_max, vy/v_max, cos ψ, sin ψ, ω/ω_max`, ego first |
+| Episode | ends on capture (success), collision or intrusion (terminated), or after 300 ticks (truncated) |
+
+**Kinematics** (§1.2, `sim.kinematics`): explicit Euler at Δt = 0.05 s; defender v_max 6 m/s,
+a ∈ [-1.5, 1.5] m/s², |ω| ≤ 1.5 rad/s, |α| ≤ 3 rad/s²; intruder v_max 8 m/s, a ∈ [-3, 3] m/s²,
+|ω| ≤ 2.5 rad/s, |α| ≤ 6 rad/s² (the angular limits and a_min are ours; see the config).
+The 100 m × 100 m arena is walled: positions are clamped to it (the paper does not say what
+happens at the edge; a wall keeps the observations bounded and the task on the map).
+
+**Spawn**: defenders on a ring of radius [5, 12] m around the asset, one angular sector
+each (so they never start closer than 2·d_saf), at rest, random heading. Intruders at
+[38, 45] m, one sector each, heading to the asset ± 0.5 rad, speed U(0, 4) m/s. Deterministic
+from (seed, world, episode) through `sim.rng`.
+
+**Observation of defender i** (all normalized to [-1, 1]; h = 50 m half-size, diag = 100√2 m):
+own `x/h, y/h, vx/v_max, vy/v_max, ψ/π`; for each teammate j in entity order
+`d_ij/diag, β_ij/π, (v_j - v_i)/v_max` (β the bearing of j relative to i's heading); for each
+intruder a `d_ia/diag, β_ia/π` and the intruder's velocity relative to i, in i's body frame,
+over (v_max,i + v_max,a); finally the distance to the nearest wall over h. A teammate or
+intruder that is inactive, or never heard of in the view (`age < 0`), is all zeros.
+
+**Rewards** (Table 2), per defender i, summed:
+R1 = -λ1·min_a d(i,a); R2 = -λ2·(d_safe_zone - d(a,0)) while the intruder is inside the
+zone (the paper prints the factor with the opposite sign, which would reward intrusion; we
+keep its stated purpose, a penalty); R3 = +λ3 / max(d(a, wall), 1 m) while it is outside;
+R4 = -λ4·Var_g d(g,a) + λ5·min(min_j d(i,j), 2·d_cap) (the spread term saturates where
+spacing no longer helps encircle); R5 = +R_capture on success, -R_collision to each defender
+in a collision, -R_intrusion to all on intrusion. With several intruders R2–R4 are summed
+over them. An intruder agent gets -λ_int·d(a,0) + R_intrusion on intrusion - R_capture on
+capture - R_collision if it collides. Inactive entities get 0.
+
+**Events** (on the state after the tick, over active entities only): capture of intruder a
+when every active defender has d_saf ≤ d(g,a) ≤ d_cap (8 m, 2 m); success when every active
+intruder is captured at once and nothing failed; collision when a defender pair or a
+defender–intruder pair is closer than d_saf; intrusion when an intruder is within r_asset
+(2 m) of the asset.
+
+**Info per agent** (keys fixed from reset): `success, collision, intrusion, timeout` (the
+world's outcome this tick, except `collision` which is this agent's own), `captured`
+(intruder: it is encircled; defender: it is in the capture ring of every intruder), and the
+reward terms `r1 … r5`. **Outcome per episode**: `success, collision, intrusion, timeout,
+capture_time` (seconds; NaN unless success).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from gymnasium import spaces
+
+from sim import rng as _rng
+from sim.core import Judgement, Scenario, World, check_fields, require
+from sim.kinematics import OMEGA, PSI, UNICYCLE_DIM, V, X, Y, UnicycleLimits, step_rows, step_unicycle
+from sim.lanes import ArrayLanes, lanes_for
+from sim.policies import ApfParams, apf_force, force_to_action, random_action
+
+_PI = np.pi
+_TWO_PI = 2.0 * np.pi
+_F32 = np.float32
+
+
+@dataclass(frozen=True, kw_only=True)
+class EncircleConfig:
+    """Every keyword `sim.make("encircle_v0", ...)` accepts. Paper numbers are Table 3's."""
+
+    n_defenders: int = 3
+    """Defenders (the learning team); the paper's 3v1 case, 2v1 is the other it reports."""
+    n_intruders: int = 1
+    """Intruders; the paper uses one, more are allowed (R2–R4 then sum over them)."""
+    intruders_as_agents: bool = False
+    """Expose intruders as agents `intruder_i` (a learning or external intruder) instead of scripting them."""
+    intruder_policy: str = "apf"
+    """Scripted intruder controller: "apf" (§1.3) or "random" (uniform actions)."""
+
+    arena_size: float = 100.0
+    """Side of the square arena in m (Table 3)."""
+    d_safe_zone: float = 15.0
+    """Radius of the protected zone around the asset in m (Table 3)."""
+    d_cap: float = 8.0
+    """Capture radius in m: every defender within it (and not closer than d_saf) encircles (Table 3)."""
+    d_saf: float = 2.0
+    """Collision / safety distance in m (Table 3)."""
+    r_asset: float = 2.0
+    """Intrusion radius in m; the paper says "reaches the asset" — we use the safety distance as its size."""
+    dt: float = 0.05
+    """Seconds per tick (Table 3)."""
+    max_steps: int = 300
+    """Episode limit in ticks, 15 s simulated (Table 3)."""
+
+    defender_v_max: float = 6.0
+    """Defender top speed in m/s (Table 3)."""
+    defender_a_max: float = 1.5
+    """Defender top acceleration in m/s² (Table 3)."""
+    defender_a_min: float = -1.5
+    """Defender hardest braking in m/s²; chosen equal to a_max, the paper gives none."""
+    defender_omega_max: float = 1.5
+    """Defender turn-rate limit in rad/s; chosen: a 4 m turn radius at top speed, lower than the intruder's (Table 1)."""
+    defender_alpha_max: float = 3.0
+    """Defender angular-acceleration limit in rad/s²; chosen so full turn rate is reached in 0.5 s."""
+    intruder_v_max: float = 8.0
+    """Intruder top speed in m/s (Table 3)."""
+    intruder_a_max: float = 3.0
+    """Intruder top acceleration in m/s² (Table 3)."""
+    intruder_a_min: float = -3.0
+    """Intruder hardest braking in m/s²; chosen equal to a_max."""
+    intruder_omega_max: float = 2.5
+    """Intruder turn-rate limit in rad/s; chosen higher than the defenders' (Table 1): 3.2 m radius at top speed."""
+    intruder_alpha_max: float = 6.0
+    """Intruder angular-acceleration limit in rad/s²; chosen so full turn rate is reached in ~0.4 s."""
+
+    defender_spawn_r_min: float = 5.0
+    """Inner radius in m of the defenders' spawn ring: near the asset, inside the zone (§1.1)."""
+    defender_spawn_r_max: float = 12.0
+    """Outer radius in m of the defenders' spawn ring."""
+    intruder_spawn_r_min: float = 38.0
+    """Inner radius in m of the intruders' spawn ring: "relatively distant from the center" (§1.1)."""
+    intruder_spawn_r_max: float = 45.0
+    """Outer radius in m of the intruders' spawn ring (5 m inside the walls at most)."""
+    intruder_spawn_heading_noise: float = 0.5
+    """Intruders start heading at the asset ± this many rad."""
+    intruder_spawn_speed_max: float = 4.0
+    """Intruders start with a speed uniform in [0, this] m/s (half of top speed: already on its way)."""
+
+    apf_k_attr: float = 120.0
+    """APF attraction gain in m²/s²: 3 m/s² (the intruder's a_max) at 40 m from the asset, saturating nearer."""
+    apf_k_rep: float = 400.0
+    """APF repulsion gain in m³/s²: 16 m/s² at 5 m from a defender, beating the attraction from there in."""
+    apf_d_rep: float = 15.0
+    """Defenders nearer than this many m repel the intruder (§1.3's d_rep_thresh); about its braking distance plus margin."""
+    apf_k_bound: float = 50.0
+    """APF wall-repulsion gain in m³/s²: 2 m/s² at 5 m from a wall, so it does not leave the map early."""
+    apf_k_heading: float = 4.0
+    """Heading-loop gain in 1/s turning the force direction into a turn-rate set-point."""
+    apf_k_omega: float = 10.0
+    """Turn-rate loop gain in 1/s (k·dt = 0.5: fast and stable at Δt = 0.05 s)."""
+    apf_d_min: float = 0.5
+    """Every APF distance is floored at this many m so no force is infinite."""
+
+    lambda1: float = 0.005
+    """R1 pursuit weight per m: -0.2 per tick at 40 m, a small dense pull toward the intruder."""
+    lambda2: float = 0.05
+    """R2 expulsion weight per m of intrusion depth: up to -0.75 per tick at the asset."""
+    lambda3: float = 0.5
+    """R3 boundary-drive weight in m: +0.1 per tick with the intruder 5 m from a wall."""
+    lambda4: float = 0.01
+    """R4 formation weight per m²: -0.25 per tick for a 5 m spread of distances to the intruder."""
+    lambda5: float = 0.01
+    """R4 spacing weight per m: +0.1 per tick for teammates 10 m apart."""
+    R_capture: float = 100.0
+    """R5 reward to every defender on a successful encirclement."""
+    R_collision: float = 50.0
+    """R5 penalty to each defender involved in a collision."""
+    R_intrusion: float = 100.0
+    """R5 penalty to every defender when the intruder reaches the asset."""
+    r3_d_min: float = 1.0
+    """R3 uses max(distance to wall, this many m), so the reward stays finite at the wall."""
+    r4_spread_cap: float = 16.0
+    """R4's spacing term saturates at this many m (2·d_cap: wider spacing cannot encircle)."""
+    intruder_lambda: float = 0.005
+    """Dense weight per m pulling an intruder agent to the asset (only when intruders_as_agents)."""
+
+    def __post_init__(self):
+        check_fields(self)
+        require(self.n_defenders >= 1, self, "n_defenders", "need at least one defender")
+        require(self.n_intruders >= 1, self, "n_intruders", "need at least one intruder")
+        require(self.intruder_policy in ("apf", "random"), self, "intruder_policy", 'expected "apf" or "random"')
+        for name in ("arena_size", "d_safe_zone", "d_cap", "d_saf", "r_asset", "dt"):
+            require(getattr(self, name) > 0, self, name, "must be > 0")
+        require(self.max_steps >= 1, self, "max_steps", "must be >= 1")
+        require(self.d_saf < self.d_cap, self, "d_saf", "must be smaller than d_cap")
+        half = self.arena_size / 2
+        for team in ("defender", "intruder"):
+            require(getattr(self, f"{team}_v_max") > 0, self, f"{team}_v_max", "must be > 0")
+            require(getattr(self, f"{team}_a_max") > 0, self, f"{team}_a_max", "must be > 0")
+            require(getattr(self, f"{team}_a_min") < getattr(self, f"{team}_a_max"), self, f"{team}_a_min", "must be < a_max")
+            require(getattr(self, f"{team}_alpha_max") > 0, self, f"{team}_alpha_max", "must be > 0")
+            om = getattr(self, f"{team}_omega_max")
+            require(0 < om * self.dt < _PI, self, f"{team}_omega_max", "needs 0 < omega_max*dt < pi")
+        require(0 < self.defender_spawn_r_min <= self.defender_spawn_r_max, self, "defender_spawn_r_min", "needs 0 < r_min <= r_max")
+        require(self.intruder_spawn_r_min <= self.intruder_spawn_r_max, self, "intruder_spawn_r_min", "must be <= intruder_spawn_r_max")
+        require(self.intruder_spawn_r_max < half, self, "intruder_spawn_r_max", f"must be inside the arena (< {half})")
+        require(
+            self.intruder_spawn_r_min - self._defender_r_lo() >= 2 * self.d_saf,
+            self,
+            "intruder_spawn_r_min",
+            "intruders must spawn at least 2*d_saf beyond the defenders' ring",
+        )
+        require(self.defender_spawn_r_max < half, self, "defender_spawn_r_max", f"must be inside the arena (< {half})")
+        require(self.intruder_spawn_speed_max >= 0, self, "intruder_spawn_speed_max", "must be >= 0")
+        require(self.intruder_spawn_heading_noise >= 0, self, "intruder_spawn_heading_noise", "must be >= 0")
+        for name in ("apf_k_attr", "apf_k_rep", "apf_d_rep", "apf_k_bound", "apf_k_heading", "apf_k_omega", "apf_d_min", "r3_d_min"):
+            require(getattr(self, name) > 0, self, name, "must be > 0")
+        for name in ("lambda1", "lambda2", "lambda3", "lambda4", "lambda5", "R_capture", "R_collision", "R_intrusion", "intruder_lambda", "r4_spread_cap"):
+            require(getattr(self, name) >= 0, self, name, "must be >= 0")
+
+    def _defender_r_lo(self) -> float:
+        """Inner spawn radius that keeps sector-spawned defenders >= 2*d_saf apart."""
+        sep = self.d_saf / np.sin(_PI / (2 * self.n_defenders)) if self.n_defenders > 1 else 0.0
+        return max(self.defender_spawn_r_min, float(sep))
+
+
+class _Geom:
+    """Quantities of one World that judge, observe and the APF all use, in lanes (computed once).
+
+    Per entity e: `x, y, v, psi, om, c, s, vx, vy, r2, r, gap, act` (lists over e); per pair
+    the distance `d[i][j]` (lists of lists, symmetric: the same bits both ways).
+    """
+
+    __slots__ = ("L", "rows", "x", "y", "v", "psi", "om", "c", "s", "vx", "vy", "d", "r2", "r", "gap", "act", "all_act")
+
+    def __init__(self, world: World, half: float):
+        self.L = L = lanes_for(world.ent.shape[0])
+        self.rows = rows = L.split(world.ent)
+        E = world.ent.shape[1]
+        cols = [list(col) for col in zip(*rows)]
+        self.x, self.y, self.v, self.psi, self.om = cols[X], cols[Y], cols[V], cols[PSI], cols[OMEGA]
+        x, y, v = self.x, self.y, self.v
+        self.c, self.s = L.cos_sin(self.psi)
+        self.vx = [ve * ce for ve, ce in zip(v, self.c)]
+        self.vy = [ve * se for ve, se in zip(v, self.s)]
+        d = [[0.0] * E for _ in range(E)]
+        sqrt = L.sqrt
+        for i in range(E):
+            xi, yi, di = x[i], y[i], d[i]
+            for j in range(i + 1, E):
+                dx, dy = x[j] - xi, y[j] - yi
+                di[j] = d[j][i] = sqrt(dx * dx + dy * dy)
+        self.d = d
+        self.r2 = r2 = [xe * xe + ye * ye for xe, ye in zip(x, y)]  # to the asset at the origin
+        self.r = [sqrt(q) for q in r2]
+        ab, mx = L.absolute, L.maximum
+        self.gap = [half - mx(ab(xe), ab(ye)) for xe, ye in zip(x, y)]  # to the nearest wall
+        self.all_act = world.all_active
+        if self.all_act:
+            self.act = [True] * E
+        elif L is ArrayLanes:
+            self.act = [world.active[:, e] for e in range(E)]
+        else:
+            self.act = world.active[0].tolist()
+
+
+def _fold_add(values):
+    """Left-to-right sum (the same order for one world and for W)."""
+    total = values[0]
+    for v in values[1:]:
+        total = total + v
+    return total
+
+
+class Encircle(Scenario):
+    """encircle_v0 as pure functions; see the module docstring for the card."""
+
+    name = "encircle_v0"
+    config_cls = EncircleConfig
+
+    def __init__(self, config: EncircleConfig):
+        super().__init__(config)
+        c = config
+        n, m = c.n_defenders, c.n_intruders
+        E = n + m
+        self.n_def, self.n_int = n, m
+        self.entities = [f"defender_{i}" for i in range(n)] + [f"intruder_{j}" for j in range(m)]
+        self.teams = ["defender"] * n + ["intruder"] * m
+        self.learning = list(range(E)) if c.intruders_as_agents else list(range(n))
+        self.entity_dim = UNICYCLE_DIM
+        self.act_dim = 2
+        self.dt = c.dt
+        self.max_steps = c.max_steps
+        self.outcome_keys = ["success", "collision", "intrusion", "timeout", "capture_time"]
+        self.info_keys = ["success", "collision", "intrusion", "timeout", "captured", "r1", "r2", "r3", "r4", "r5"]
+
+        self.half = c.arena_size / 2
+        self.diag = c.arena_size * np.sqrt(2.0)
+        d_lim = (c.defender_v_max, c.defender_a_min, c.defender_a_max, c.defender_omega_max, c.defender_alpha_max)
+        i_lim = (c.intruder_v_max, c.intruder_a_min, c.intruder_a_max, c.intruder_omega_max, c.intruder_alpha_max)
+        self.lim = UnicycleLimits.of([d_lim] * n + [i_lim] * m)
+        self._lim_rows = self.lim.rows()
+        self._vmax = [float(v) for v in self.lim.v_max]
+        self._omax = [float(v) for v in self.lim.omega_max]
+        self.def_idx = list(range(n))
+        self.int_idx = list(range(n, E))
+        # Who each entity observes: teammates (entity order, self skipped), then opponents.
+        self._mates = [[j for j in (self.def_idx if e < n else self.int_idx) if j != e] for e in range(E)]
+        self._opps = [self.int_idx if e < n else self.def_idx for e in range(E)]
+        self._seen = [self._mates[e] + self._opps[e] for e in range(E)]
+
+        box = lambda k: spaces.Box(-1.0, 1.0, (k,), np.float32)  # noqa: E731
+        obs_def, obs_int = box(5 + 3 * (n - 1) + 4 * m + 1), box(5 + 3 * (m - 1) + 4 * n + 1)
+        act_def, act_int = box(2), box(2)
+        self._obs_spaces = [obs_def] * n + [obs_int] * m
+        self._act_spaces = [act_def] * n + [act_int] * m
+        self.state_space = box(7 * E)
+        self._coll_pairs = [(i, j) for i in range(n) for j in range(i + 1, E)]
+        self._ego_order = [[e] + [j for j in range(E) if j != e] for e in range(E)]
+        self._apf = ApfParams(
+            half_extent=self.half, k_attr=c.apf_k_attr, k_rep=c.apf_k_rep, d_rep=c.apf_d_rep,
+            k_bound=c.apf_k_bound, d_min=c.apf_d_min, a_min=c.intruder_a_min, a_max=c.intruder_a_max,
+            omega_max=c.intruder_omega_max, alpha_max=c.intruder_alpha_max, k_heading=c.apf_k_heading,
+            k_omega=c.apf_k_omega,
+        )
+
+    # -- reset ---------------------------------------------------------------------------------
+    def reset(self, seed: int, worlds, episodes) -> World:
+        """Fresh episodes for worlds `worlds[k]` at episode numbers `episodes[k]` (vectorized)."""
+        c, n, m = self.config, self.n_def, self.n_int
+        worlds = np.atleast_1d(np.asarray(worlds, dtype=np.int64))
+        episodes = np.broadcast_to(np.asarray(episodes, dtype=np.int64), worlds.shape)
+        keys = _rng.world_keys(seed, worlds, episodes)
+        u = _rng.uniforms(keys, 2 + 3 * n + 4 * m)
+        k = len(worlds)
+        ent = np.zeros((k, n + m, UNICYCLE_DIM))
+
+        r_lo = c._defender_r_lo()
+        r_hi = max(c.defender_spawn_r_max, r_lo)
+        sector = _TWO_PI / n
+        jitter = (u[:, 1:1 + n] - 0.5) * (0.5 * sector)  # |jitter| <= sector/4: sectors never overlap
+        theta = u[:, :1] * _TWO_PI + np.arange(n) * sector + jitter
+        r = r_lo + u[:, 1 + n:1 + 2 * n] * (r_hi - r_lo)
+        ent[:, :n, X] = r * np.cos(theta)
+        ent[:, :n, Y] = r * np.sin(theta)
+        ent[:, :n, PSI] = u[:, 1 + 2 * n:1 + 3 * n] * _TWO_PI - _PI
+
+        o = 1 + 3 * n
+        sector = _TWO_PI / m
+        phi = u[:, o:o + 1] * _TWO_PI + np.arange(m) * sector + (u[:, o + 1:o + 1 + m] - 0.5) * (0.5 * sector)
+        r = c.intruder_spawn_r_min + u[:, o + 1 + m:o + 1 + 2 * m] * (c.intruder_spawn_r_max - c.intruder_spawn_r_min)
+        ent[:, n:, X] = r * np.cos(phi)
+        ent[:, n:, Y] = r * np.sin(phi)
+        head = phi + _PI + (2 * u[:, o + 1 + 2 * m:o + 1 + 3 * m] - 1) * c.intruder_spawn_heading_noise
+        ent[:, n:, PSI] = np.mod(head + _PI, _TWO_PI) - _PI
+        ent[:, n:, V] = u[:, o + 1 + 3 * m:o + 1 + 4 * m] * c.intruder_spawn_speed_max
+        return World(ent, np.zeros(k, dtype=np.int64), {"key": keys}, np.ones((k, n + m), dtype=bool))
+
+    # -- dynamics ------------------------------------------------------------------------------
+    def step_entities(self, ent: np.ndarray, idx, actions: np.ndarray, world: World) -> np.ndarray:
+        """Own dynamics of entities `idx`: `ent [W, k, 5]`, `actions [W, k, 2]` -> `[W, k, 5]`."""
+        lims = self._lim_rows if idx is self._all_idx else [self._lim_rows[int(i)] for i in idx]
+        g = world.cache.get("encircle") if ent is world.ent and idx is self._all_idx else None
+        if g is not None:  # the same rows as the world's: reuse its cos/sin (same values)
+            return step_rows(g.L, g.rows, actions, lims, self.dt, self.half, g.c, g.s)
+        return step_unicycle(ent, actions, lims, self.dt, self.half)
+
+    def _geom(self, world: World) -> _Geom:
+        g = world.cache.get("encircle")
+        if g is None:
+            g = world.cache["encircle"] = _Geom(world, self.half)
+        return g
+
+    # -- referee -------------------------------------------------------------------------------
+    def judge(self, prev: World, now: World, actions: np.ndarray) -> Judgement:
+        """Rewards, events and ends on the joint truth `now` (after the tick from `prev`).
+
+        Inactive entities are masked out; with everyone active the masks are skipped (a
+        mask of True selects the same value, so both give the same bits).
+        """
+        c, n, m = self.config, self.n_def, self.n_int
+        g = self._geom(now)
+        L, d, act, full = g.L, g.d, g.act, g.all_act
+        where, not_, minimum, inf = L.where, L.not_, L.minimum, np.inf
+        d_saf, d_cap, E = c.d_saf, c.d_cap, n + m
+        D, I = self.def_idx, self.int_idx
+
+        # Collisions: defender pairs and defender-intruder pairs (intruders do not collide).
+        coll = [False] * E
+        for i, j in self._coll_pairs:
+            h = d[i][j] < d_saf
+            if not full:
+                h = h & act[i] & act[j]
+            coll[i] = coll[i] | h
+            coll[j] = coll[j] | h
+
+        # Per defender: its ring test against each intruder, R1 (nearest intruder) and the
+        # spacing part of R4 (nearest teammate), folded left to right.
+        ring, r1s, spreads = [], [], []
+        for i in D:
+            di = d[i]
+            ri, nearest, spread = [], inf, inf
+            for a in I:
+                ri.append((di[a] >= d_saf) & (di[a] <= d_cap))
+                nearest = minimum(nearest, di[a] if full else where(act[a], di[a], inf))
+            for j in D:
+                if j != i:
+                    spread = minimum(spread, di[j] if full else where(act[j], di[j], inf))
+            ring.append(ri)
+            r1s.append(where(nearest < inf, nearest, 0.0) * -c.lambda1)
+            spreads.append(where(spread < inf, minimum(spread, c.r4_spread_cap), 0.0) * c.lambda5)
+
+        # Capture: every active defender within [d_saf, d_cap] of every active intruder.
+        if full:
+            captured = [L.all_([ring[i][k] for i in D]) for k in range(m)]
+            in_ring = [L.all_(r) for r in ring]
+            success_cap = L.all_(captured)
+        else:
+            any_d, any_i = L.any_([act[i] for i in D]), L.any_([act[a] for a in I])
+            captured = [L.all_([ring[i][k] | not_(act[i]) for i in D]) & act[a] & any_d for k, a in enumerate(I)]
+            in_ring = [L.all_([ring[i][k] | not_(act[a]) for k, a in enumerate(I)]) & act[i] & any_i for i in D]
+            success_cap = L.all_([captured[k] | not_(act[a]) for k, a in enumerate(I)]) & any_i
+        collision = L.any_(coll[:n])
+        intrusion = False
+        for a in I:
+            intrusion = intrusion | ((g.r[a] <= c.r_asset) if full else (g.r[a] <= c.r_asset) & act[a])
+        success = success_cap & not_(collision | intrusion)
+        terminated = success | collision | intrusion
+        t = now.t if L is ArrayLanes else int(now.t[0])
+        truncated = (t >= self.max_steps) & not_(terminated)
+
+        # Team terms summed over (active) intruders: R2, R3 and the variance part of R4.
+        cnt = float(n) if full else L.maximum(_fold_add([where(act[i], 1.0, 0.0) for i in D]), 1.0)
+        r2 = r3 = var = 0.0
+        for a in I:
+            da = [d[i][a] for i in D]
+            mean = _fold_add(da if full else [where(act[i], q, 0.0) for i, q in zip(D, da)]) / cnt
+            sq = [(q - mean) * (q - mean) for q in da]
+            var_a = _fold_add(sq if full else [where(act[i], q, 0.0) for i, q in zip(D, sq)]) / cnt
+            deep = L.maximum(c.d_safe_zone - g.r[a], 0.0)
+            drive = where(g.r[a] > c.d_safe_zone, 1.0 / L.maximum(g.gap[a], c.r3_d_min), 0.0)
+            if not full:
+                var_a, deep, drive = where(act[a], var_a, 0.0), where(act[a], deep, 0.0), where(act[a], drive, 0.0)
+            var, r2, r3 = var + var_a, r2 + deep, r3 + drive
+        r2 = r2 * -c.lambda2
+        r3 = r3 * c.lambda3
+        r4_team = var * -c.lambda4
+        team5 = where(success, c.R_capture, 0.0) - where(intrusion, c.R_intrusion, 0.0)
+        r4s = [r4_team + sp for sp in spreads] + [0.0] * m
+        r5s = [team5 - where(coll[i], c.R_collision, 0.0) for i in D]
+        r2s, r3s = [r2] * n + [0.0] * m, [r3] * n + [0.0] * m
+        if c.intruders_as_agents:
+            team5i = where(intrusion, c.R_intrusion, 0.0) - where(success, c.R_capture, 0.0)
+            r1s += [g.r[a] * -c.intruder_lambda for a in I]
+            r5s += [team5i - where(coll[a], c.R_collision, 0.0) for a in I]
+        else:
+            r1s += [0.0] * m
+            r5s += [0.0] * m
+        if not full:
+            r1s, r2s, r3s, r4s, r5s = ([where(a, r, 0.0) for a, r in zip(act, rs)] for rs in (r1s, r2s, r3s, r4s, r5s))
+        rew = [a + b + c_ + d_ + e for a, b, c_, d_, e in zip(r1s, r2s, r3s, r4s, r5s)]
+
+        # One conversion for everything: rewards, info (K rows of E), outcome (5), terminated.
+        flat = rew + [success] * E + coll + [intrusion] * E + [truncated] * E + in_ring + captured
+        flat += r1s + r2s + r3s + r4s + r5s
+        flat += [success, collision, intrusion, truncated, where(success, t * self.dt, np.nan), terminated]
+        arr = L.pack(flat)  # [W, E + K*E + 6]
+        K, o = len(self.info_keys), E + len(self.info_keys) * E
+        info_arr = arr[:, E:o].reshape(-1, K, E).transpose(1, 0, 2)  # [K, W, E]
+        return Judgement(
+            now, arr[:, :E], arr[:, o + 5] > 0.5, arr[:, o + 3] > 0.5, dict(zip(self.outcome_keys, arr[:, o:o + 5].T)),
+            dict(zip(self.info_keys, info_arr)), info_arr,
+        )
+
+    # -- observation ---------------------------------------------------------------------------
+    def observe(self, view: World, e: int, age: np.ndarray | None = None) -> np.ndarray:
+        """`[W, obs_dim_e]` float32: what entity `e` sees, from `view` only (see the card)."""
+        return self.observe_many(view, [e], age)[:, 0]
+
+    def observe_many(self, view: World, es, age: np.ndarray | None = None) -> np.ndarray:
+        """`[W, k, obs_dim]` for entities `es` of one team, all from the same `view`."""
+        es = [int(e) for e in es]
+        if len({e < self.n_def for e in es}) != 1:
+            raise ValueError("observe_many needs entities of one team")
+        g = self._geom(view)
+        L = g.L
+        known = g.act
+        if age is not None:
+            age = np.asarray(age)
+            heard = [age[:, j] >= 0 for j in range(age.shape[1])] if L is ArrayLanes else (age[0] >= 0).tolist()
+            known = [k & h for k, h in zip(known, heard)]
+        # All bearings in one batched call: atan2(lateral, forward) in the observer's frame.
+        ys, xs = [], []
+        x, y = g.x, g.y
+        for i in es:
+            ci, si, xi, yi = g.c[i], g.s[i], x[i], y[i]
+            for j in self._seen[i]:
+                dx, dy = x[j] - xi, y[j] - yi
+                ys.append(ci * dy - si * dx)
+                xs.append(ci * dx + si * dy)
+        bearings = L.arctan2(ys, xs)
+        inv_h, inv_diag, inv_pi = 1.0 / self.half, 1.0 / self.diag, 1.0 / _PI
+        mask = not (g.all_act and age is None)  # with everyone known, masks select the same value
+        where = L.where
+        rows, b = [], 0
+        for i in es:
+            ci, si, vmax, di, vxi, vyi = g.c[i], g.s[i], self._vmax[i], g.d[i], g.vx[i], g.vy[i]
+            f = [g.x[i] * inv_h, g.y[i] * inv_h, vxi / vmax, vyi / vmax, g.psi[i] * inv_pi]
+            for j in self._mates[i]:
+                feats = (di[j] * inv_diag, bearings[b] * inv_pi, (g.v[j] - g.v[i]) / vmax)
+                f += [where(known[j], q, 0.0) for q in feats] if mask else feats
+                b += 1
+            for j in self._opps[i]:
+                dvx, dvy = g.vx[j] - vxi, g.vy[j] - vyi
+                vn = vmax + self._vmax[j]
+                feats = (di[j] * inv_diag, bearings[b] * inv_pi, (ci * dvx + si * dvy) / vn, (ci * dvy - si * dvx) / vn)
+                f += [where(known[j], q, 0.0) for q in feats] if mask else feats
+                b += 1
+            f.append(g.gap[i] * inv_h)
+            rows.append(f)
+        # Rounding to float32 is monotonic and keeps ±1, so clipping after it is the same.
+        out = L.pack(rows, dtype=_F32)
+        np.minimum(out, 1.0, out=out)
+        return np.maximum(out, -1.0, out=out)
+
+    def global_state(self, world: World, ego: int | None = None) -> np.ndarray:
+        """`[W, 7E]` float32, per entity `x/h, y/h, vx/v_max, vy/v_max, cos ψ, sin ψ, ω/ω_max`.
+
+        Entity `ego` comes first, then the others in entity order (ego=None: entity order).
+        Inactive entities are zeros.
+        """
+        g = self._geom(world)
+        L, inv_h = g.L, 1.0 / self.half
+        order = range(len(self.entities)) if ego is None else self._ego_order[ego]
+        f = []
+        for e in order:
+            a = g.act[e]
+            f += [L.where(a, q, 0.0) for q in (g.x[e] * inv_h, g.y[e] * inv_h, g.vx[e] / self._vmax[e],
+                                                 g.vy[e] / self._vmax[e], g.c[e], g.s[e], g.om[e] / self._omax[e])]
+        out = L.pack(f)
+        return np.minimum(np.maximum(out, -1.0), 1.0).astype(_F32)
+
+    # -- scripted intruder ---------------------------------------------------------------------
+    def scripted_policy(self, view: World, e: int, rng: np.random.Generator | None = None) -> np.ndarray:
+        """The intruder's action `[W, 2]` from its view: APF (§1.3) or uniform random.
+
+        The APF senses the defenders that are active in the view. The random policy draws
+        from `rng` when given, else from the world's key and the tick (counter-based:
+        identical in one process or many).
+        """
+        if self.config.intruder_policy == "random":
+            if rng is not None:
+                return rng.uniform(-1.0, 1.0, (view.ent.shape[0], self.act_dim)).astype(_F32)
+            return random_action(view.static["key"], view.t, e, self.act_dim)
+        g = self._geom(view)
+        L = g.L
+        x, y, d, act = g.x, g.y, g.d, g.act
+        threats = [(x[e] - x[i], y[e] - y[i], d[i][e], act[i]) for i in self.def_idx]
+        fx, fy = apf_force(L, g.x[e], g.y[e], g.r2[e], threats, self._apf)
+        u0, u1 = force_to_action(L, fx, fy, g.c[e], g.s[e], g.om[e], self._apf)
+        return L.pack([u0, u1], dtype=_F32)
+
+    # -- drawing -------------------------------------------------------------------------------
+    def render_info(self, world: World, w: int) -> dict[str, np.ndarray]:
+        c, h = self.config, self.half
+        circles = [(0.0, 0.0, c.d_safe_zone), (0.0, 0.0, c.r_asset)]
+        kinds = ["zone", "asset"]
+        for j in self.int_idx:
+            if world.active[w, j]:
+                circles.append((world.ent[w, j, X], world.ent[w, j, Y], c.d_cap))
+                kinds.append("capture")
+        return {
+            "arena": np.array([-h, -h, h, h]),
+            "circles": np.array(circles, dtype=np.float64),
+            "circle_kind": np.array(kinds),
+        }

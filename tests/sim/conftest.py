@@ -1,0 +1,13 @@
+"""Fixtures for the sim tests."""
+
+from __future__ import annotations
+
+import pytest
+
+import sim
+
+
+@pytest.fixture
+def core3():
+    """3 defenders, 1 intruder, default config."""
+    return sim.make_core("encircle_v0")
