@@ -145,7 +145,10 @@ class UavAgent:
         link_class = [None if j == self.e else ("team" if scenario.teams[j] == self.team else "sense")
                       for j in range(len(self.ents))]
         self.tracker = ViewTracker(self.ents, self.e, link_class, fault_model, scenario.dt)
-        self.inbox = bus.subscribe(keys.run_prefix(spec.run_id) + "/**")
+        # Only what a UAV acts on: the others' traffic to the coordinator never reaches it.
+        self.inbox = bus.subscribe([keys.state_all(spec.run_id), keys.fed_global_all(spec.run_id),
+                                    keys.ctl_all(spec.run_id)])
+        self._own_state_key = keys.state(spec.run_id, spec.uav)
         self.token = bus.declare_token(keys.alive(spec.run_id, spec.uav))
         self.alive_watch = bus.watch_tokens(keys.alive(spec.run_id, "*"))
         self._alive: set[str] = set()
@@ -165,6 +168,7 @@ class UavAgent:
         self.coordinator_gone = False
         self._t_first: float | None = None  # wall time of our first tick (steady-state speed)
         self.ticks_run = 0
+        self.compute_s = 0.0  # wall time inside our own tick work (publish + advance), for the sync-cost figure
         self.bad_messages = 0
         self.stats: dict[str, float] = {}
 
@@ -194,6 +198,8 @@ class UavAgent:
             if self._early:
                 item = self._early.pop(0)
             key, data = item
+            if key == self._own_state_key:  # our own echo
+                continue
             try:
                 msg = wire.decode(data)
             except wire.WireError:
@@ -307,7 +313,7 @@ class UavAgent:
             rows += [r for r in self.faults.counter_rows() if r["class"] == "fed"]  # our downlink
         busy_s = self.clock() - self._t_first if self._t_first is not None else 0.0
         self._ctl("done", status=status, comm=rows, bad_messages=self.bad_messages, ticks_run=self.ticks_run,
-                  run_wall_s=busy_s, **self._where())
+                  run_wall_s=busy_s, compute_s=self.compute_s, **self._where())
 
     def _save(self) -> None:
         if self.learner is not None and self.saver is not None:
@@ -321,7 +327,9 @@ class UavAgent:
             return False
         t = self.prog.tick
         if self._published_tick < t:
+            t0 = time.perf_counter()
             self._publish_state(t)
+            self.compute_s += time.perf_counter() - t0
             return True
         got = self._states.get(t, {})
         need = [j for j in self.members if j != self.e]
@@ -334,7 +342,9 @@ class UavAgent:
         for rnd, due in self._round_wait:
             if due == t and rnd not in self._globals:
                 return False  # the round's result must be here before this tick runs
+        t0 = time.perf_counter()
         self._advance(t, got)
+        self.compute_s += time.perf_counter() - t0
         self._last_progress = self.clock()
         return True
 
@@ -383,7 +393,8 @@ class UavAgent:
         view, age = self.tracker.view(t, now.ent, self.episode_start)
         pre_view = now.replace(ent=view)
         arrival_obs = sc.observe(pre_view, self.e, age)
-        next_state = self._global_state(now, pre_view)
+        learning = self.learner is not None and self.spec.learn
+        next_state = self._global_state(now, pre_view) if learning else None
         if ended.any():
             idx = np.nonzero(ended)[0]
             fresh = sc.reset(self.spec.seed, idx, self.prog.next_episode[idx])
@@ -394,11 +405,14 @@ class UavAgent:
             self.tally.clear(ended)
             self.tracker.record(t, now.ent, [], [], started=ended)
             view, age = self.tracker.view(t, now.ent, self.episode_start)
-        view_world = now.replace(ent=view)
-        obs = sc.observe(view_world, self.e, age)
+            view_world = now.replace(ent=view)
+            obs = sc.observe(view_world, self.e, age)
+            state_now = None
+        else:  # nothing reset: the view, and so the observation and the state, are the ones above
+            view_world, obs, state_now = pre_view, arrival_obs, next_state
         self._adopt_globals(t)
         act = self._act(obs, view_world)
-        if self.learner is not None and self.spec.learn:
+        if learning:
             q = self._pend_p
             self._pend_q = None
             if q is not None and not first:
@@ -409,7 +423,9 @@ class UavAgent:
                 q.terminated = j_.terminated.copy()
                 q.truncated = j_.truncated.copy()
                 self._pend_q = q
-            self._pend_p = Pending(obs=obs, state=self._global_state(now, view_world), action=act)
+            if state_now is None:
+                state_now = self._global_state(now, view_world)
+            self._pend_p = Pending(obs=obs, state=state_now, action=act)
             self.stats = self.learner.update() or self.stats
         self.own_arrival_obs = arrival_obs
         # Own dynamics only: the others step themselves in their own processes.

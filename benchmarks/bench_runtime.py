@@ -42,6 +42,61 @@ bus.close()
 """
 
 
+BARRIER = r"""
+import json, sys, time
+import numpy as np
+from fedmarl import wire
+from fedmarl.zenoh_bus import ZenohBus
+me, eps, ticks = int(sys.argv[1]), sys.argv[2].split(","), int(sys.argv[3])
+n = len(eps)
+bus = ZenohBus(listen=[eps[me]], connect=[e for i, e in enumerate(eps) if i > me])
+sub = bus.subscribe("bench/state/*")
+watch = bus.watch_tokens("bench/alive/*")
+bus.declare_token(f"bench/alive/{me}")
+seen = set()
+while len(seen) < n:
+    ev = watch.recv(30.0)
+    if ev is None:
+        raise SystemExit("peers did not show up")
+    seen.add(ev[0])
+time.sleep(1.0)  # subscriptions propagate before the first tick
+state = np.zeros((1, 5))
+got, last, times = {}, {}, []
+for t in range(ticks):
+    t0 = time.perf_counter()
+    data = wire.encode(wire.StateMsg(run="b", sender=str(me), tick=t, state=state))
+    last[t] = data
+    bus.publish(f"bench/state/{me}", data)
+    while len(got.get(t, ())) < n - 1:
+        item = sub.recv(0.2)
+        if item is None:  # a message lost before the subscriptions met: send ours again
+            for d in last.values():
+                bus.publish(f"bench/state/{me}", d)
+            continue
+        msg = wire.decode(item[1])
+        if msg.sender != str(me):
+            got.setdefault(msg.tick, set()).add(msg.sender)
+    got.pop(t, None)
+    last.pop(t - 2, None)
+    times.append(time.perf_counter() - t0)
+print(json.dumps({"tick_us": 1e6 * float(np.median(times[ticks // 5:]))}))
+time.sleep(1.0)  # the others finish their last tick
+bus.close()
+"""
+
+
+def barrier_tick(n: int, ticks: int) -> float:
+    """Median tick (µs) of ``n`` processes doing only the lockstep barrier: publish one state
+    message, wait for the n-1 others' of the same tick (no simulation, no learning)."""
+    from fedmarl.zenoh_bus import free_tcp_ports
+
+    eps = ",".join(f"tcp/127.0.0.1:{p}" for p in free_tcp_ports(n))
+    procs = [subprocess.Popen([sys.executable, "-c", BARRIER, str(i), eps, str(ticks)], cwd=ROOT,
+                              stdout=subprocess.PIPE, text=True) for i in range(n)]
+    outs = [p.communicate(timeout=300)[0] for p in procs]
+    return statistics.median(json.loads(o.strip().splitlines()[-1])["tick_us"] for o in outs)
+
+
 def zenoh_rtt(n: int = 2000, size: int = 200) -> float:
     """Median round trip (µs) of a ``size``-byte message between two OS processes over tcp/127.0.0.1."""
     from fedmarl.zenoh_bus import ZenohBus, free_tcp_ports
@@ -91,15 +146,22 @@ def main() -> None:
     tmp = Path(tempfile.mkdtemp(prefix="bench-runtime-"))
 
     print("(a) per-tick cost, 4 UAV processes, W=1, learning off, vs raw Zenoh round trip")
-    rtts, ticks_ms = [], []
+    rtts, ticks_ms, compute_ms, barrier = [], [], [], []
     for r in range(args.repeats):
         rtts.append(zenoh_rtt(1000 if args.quick else 3000))
+        barrier.append(barrier_tick(4, ticks * 2))
         s = fedmarl("run", tmp / f"a{r}", ["learner.algo=random", "scenario.worlds=1", f"run.max_ticks={ticks}",
                                            "run.episodes=1000000", "fed.enabled=false"])
         ticks_ms.append(s["tick_ms"])
+        compute_ms.append(s.get("compute_ms", float("nan")))
     rtt, tick = statistics.median(rtts), statistics.median(ticks_ms)
-    print(f"    zenoh round trip p50 {rtt:8.1f} us   (runs: {', '.join(f'{x:.0f}' for x in rtts)})")
-    print(f"    tick (4 procs)   p50 {1e3 * tick:8.1f} us   (runs: {', '.join(f'{1e3 * x:.0f}' for x in ticks_ms)})")
+    bar, comp = statistics.median(barrier), statistics.median(compute_ms)
+    runs = lambda xs, k=1.0: ", ".join(f"{k * x:.0f}" for x in xs)  # noqa: E731
+    print(f"    zenoh round trip (2 procs)   p50 {rtt:8.1f} us   (runs: {runs(rtts)})")
+    print(f"    barrier only (4 procs)       p50 {bar:8.1f} us   (runs: {runs(barrier)})   = {bar / rtt:.2f}x round trip")
+    print(f"    runtime tick (4 procs)       p50 {1e3 * tick:8.1f} us   (runs: {runs(ticks_ms, 1e3)})")
+    print(f"      of which own work/process  p50 {1e3 * comp:8.1f} us   (judge, view, observe, act, step, codec)")
+    print(f"      sync = tick - own work         {1e3 * (tick - comp):8.1f} us   = {1e3 * (tick - comp) / rtt:.2f}x round trip")
     print(f"    ratio tick / round trip = {1e3 * tick / rtt:.2f}  (bar: <= 3)")
 
     print("(b) default config: run (one process per UAV) vs debug (one process), steady state")

@@ -70,7 +70,9 @@ class Coordinator:
         self.faults = fault_model
         self.clock = clock
         self.on_progress = on_progress
-        self.inbox = bus.subscribe(keys.run_prefix(spec.run_id) + "/**")
+        # Not the per-tick state traffic: a coordinator never reads it, so it is never sent here.
+        self.inbox = bus.subscribe([keys.episodes(spec.run_id), keys.fed_up_all(spec.run_id),
+                                    keys.ctl_all(spec.run_id)])
         self.token = bus.declare_token(keys.alive(spec.run_id, "coordinator"))
         self.watch = bus.watch_tokens(keys.alive(spec.run_id, "*"))
         self.alive: set[str] = set()

@@ -43,5 +43,12 @@ def write_summary(plan, coord, wall_s: float) -> dict:
         summary["steady_ticks_per_s"] = round(tps, 3)
         summary["steady_world_steps_per_s"] = round(tps * W, 3)
         summary["tick_ms"] = round(1e3 / tps, 4)
+        # Own work per tick (publish, judge, view, act, step, learn) vs the rest of the tick,
+        # which is waiting for the others: the synchronization cost.
+        compute = [d["compute_s"] / d["ticks_run"] for d in coord._done.values()
+                   if d.get("compute_s") is not None and d.get("ticks_run")]
+        if compute:
+            summary["compute_ms"] = round(1e3 * float(np.median(compute)), 4)
+            summary["compute_ms_max"] = round(1e3 * float(np.max(compute)), 4)
     plan.rundir.write_json("summary.json", summary)
     return summary

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import collections
 import threading
-from typing import Any, Callable, Generic, Protocol, TypeVar, runtime_checkable
+from typing import Any, Callable, Generic, Protocol, Sequence, TypeVar, runtime_checkable
 
 from fedmarl.keyexpr import intersects, validate
 
@@ -29,16 +29,29 @@ class BusClosed(RuntimeError):
     """An operation on a bus (or subscription) that was closed."""
 
 
+def key_exprs_of(key_expr: str | Sequence[str]) -> tuple[str, ...]:
+    """``key_expr`` as a non-empty tuple of validated key expressions."""
+    exprs = (key_expr,) if isinstance(key_expr, str) else tuple(key_expr)
+    if not exprs:
+        raise ValueError("subscribe needs at least one key expression")
+    for k in exprs:
+        validate(k)
+    return exprs
+
+
 class Subscription(Generic[T]):
     """A bounded receive queue: items are ``(key, payload)`` (or ``(key, alive)`` for a token watch).
 
     When full, the oldest item is dropped to make room and :attr:`shed` counts it.
     """
 
-    def __init__(self, key_expr: str, maxlen: int = DEFAULT_MAXLEN, on_close: Callable[[], None] | None = None):
+    def __init__(self, key_expr: str | Sequence[str], maxlen: int = DEFAULT_MAXLEN,
+                 on_close: Callable[[], None] | None = None):
         if maxlen < 1:
             raise ValueError(f"maxlen must be >= 1, got {maxlen}")
-        self.key_expr = key_expr
+        self.key_exprs: tuple[str, ...] = key_exprs_of(key_expr)
+        """Every key expression feeding this queue (one subscriber each)."""
+        self.key_expr = self.key_exprs[0]
         self.maxlen = maxlen
         self.shed = 0
         """Items dropped because the queue was full."""
@@ -118,8 +131,10 @@ class Bus(Protocol):
     def publish(self, key: str, payload: bytes) -> None:
         """Send ``payload`` on the concrete key ``key`` (to every intersecting subscription)."""
 
-    def subscribe(self, key_expr: str, maxlen: int = DEFAULT_MAXLEN) -> Subscription[tuple[str, bytes]]:
-        """A queue of ``(key, payload)`` for every publication matching ``key_expr``."""
+    def subscribe(self, key_expr: str | Sequence[str], maxlen: int = DEFAULT_MAXLEN) -> Subscription[tuple[str, bytes]]:
+        """A queue of ``(key, payload)`` for every publication matching ``key_expr`` (or any of
+        several key expressions: one queue, one subscriber each, so a process is not sent what
+        it would throw away)."""
 
     def declare_token(self, key: str) -> Token:
         """Announce liveliness at ``key`` until ``undeclare()``, :meth:`close`, or the process dies."""
@@ -162,7 +177,7 @@ class MemoryHub:
         if route is None:
             with self._lock:
                 validate(key)
-                route = self._route[key] = [s for s in self._subs if intersects(s.key_expr, key)]
+                route = self._route[key] = [s for s in self._subs if any(intersects(k, key) for k in s.key_exprs)]
         item = (key, payload)
         for s in route:
             s._push(item)
@@ -236,9 +251,8 @@ class MemoryBus:
             payload = bytes(payload)  # a bytearray could change under the receivers
         self._hub._publish(key, payload)
 
-    def subscribe(self, key_expr: str, maxlen: int = DEFAULT_MAXLEN) -> Subscription[tuple[str, bytes]]:
+    def subscribe(self, key_expr: str | Sequence[str], maxlen: int = DEFAULT_MAXLEN) -> Subscription[tuple[str, bytes]]:
         self._check()
-        validate(key_expr)
         s: Subscription = Subscription(key_expr, maxlen)
         s._on_close = lambda: (self._hub._remove_sub(s), self._subs.discard(s))
         self._subs.add(s)

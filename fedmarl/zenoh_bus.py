@@ -20,7 +20,7 @@ import socket
 import threading
 import time
 import weakref
-from typing import Any, Iterable
+from typing import Any, Iterable, Sequence
 
 import zenoh
 
@@ -181,16 +181,15 @@ class ZenohBus:
                 raise BusClosed("this ZenohBus is closed") from None
             raise
 
-    def subscribe(self, key_expr: str, maxlen: int = DEFAULT_MAXLEN) -> Subscription[tuple[str, bytes]]:
+    def subscribe(self, key_expr: str | Sequence[str], maxlen: int = DEFAULT_MAXLEN) -> Subscription[tuple[str, bytes]]:
         self._check()
-        validate(key_expr)
         q: Subscription = Subscription(key_expr, maxlen)
         push = q._push
 
         def on_sample(sample: Any) -> None:  # runs on a Zenoh thread
             push((str(sample.key_expr), sample.payload.to_bytes()))
 
-        self._register(q, self._session.declare_subscriber(key_expr, on_sample))
+        self._register(q, [self._session.declare_subscriber(k, on_sample) for k in q.key_exprs])
         return q
 
     def declare_token(self, key: str) -> _ZenohToken:
@@ -212,17 +211,19 @@ class ZenohBus:
         self._register(q, self._session.liveliness().declare_subscriber(key_expr, on_change, history=True))
         return q
 
-    def _register(self, q: Subscription, zsub: Any) -> None:
+    def _register(self, q: Subscription, zsubs: Any) -> None:
+        zsubs = zsubs if isinstance(zsubs, list) else [zsubs]
         with self._lock:
             self._subs.add(q)
-            self._zsubs[q] = zsub
+            self._zsubs[q] = zsubs
 
         def on_close() -> None:
             with self._lock:
                 self._subs.discard(q)
-                z = self._zsubs.pop(q, None)
-            if z is not None and not self._closed:
-                z.undeclare()
+                zs = self._zsubs.pop(q, None)
+            if zs is not None and not self._closed:
+                for z in zs:
+                    z.undeclare()
 
         q._on_close = on_close
 
@@ -233,7 +234,7 @@ class ZenohBus:
                 return
             self._closed = True  # from here on publish/subscribe raise BusClosed
             subs = list(self._subs)
-            zsubs = list(self._zsubs.values())
+            zsubs = [z for zs in self._zsubs.values() for z in zs]
             tokens = list(self._tokens)
             pubs = list(self._pubs.values())
             self._subs.clear()

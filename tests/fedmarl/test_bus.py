@@ -67,6 +67,22 @@ def test_publish_reaches_matching_subscriptions_only(pair):
     assert s_other.recv(timeout=0.2) is None
 
 
+def test_one_queue_over_several_key_expressions(pair):
+    sub = pair.a.subscribe(["fedmarl/r/state/*", "fedmarl/r/ctl/*"])
+    assert sub.key_exprs == ("fedmarl/r/state/*", "fedmarl/r/ctl/*")
+    pair.settle()
+    pair.b.publish("fedmarl/r/state/u1", b"one")
+    pair.b.publish("fedmarl/r/fed/up/g/u1", b"not for us")
+    pair.b.publish("fedmarl/r/ctl/stop", b"two")
+    assert _collect(sub, 2) == [("fedmarl/r/state/u1", b"one"), ("fedmarl/r/ctl/stop", b"two")]
+    assert sub.recv(timeout=0.2) is None
+    sub.close()  # every underlying subscriber goes
+    pair.b.publish("fedmarl/r/ctl/stop", b"late")
+    assert sub.recv(timeout=0.2) is None
+    with pytest.raises(ValueError):
+        pair.a.subscribe([])
+
+
 def test_a_session_hears_itself(pair):
     s = pair.a.subscribe("fedmarl/r/state/*")
     pair.a.publish("fedmarl/r/state/me", b"x")
