@@ -111,7 +111,9 @@ class ViewTracker:
                 # lag < history, so the ring still holds that tick.
                 self.visible_tick[j] = newest
                 self._last_seen[:, j] = self._ring[newest % self.history][:, j]
-        fresh = self.visible_tick[None, :] >= episode_start[:, None]  # [W, E]
+        # A message sent at the tick an episode starts still carries the old episode's end
+        # (the reset happens after it is sent): only later ticks describe the new episode.
+        fresh = self.visible_tick[None, :] > episode_start[:, None]  # [W, E]
         view = np.where(fresh[:, :, None], self._last_seen, self._start)
         age = np.where(fresh, tick - self.visible_tick[None, :], tick - episode_start[:, None])
         view[:, self.ego] = ent[:, self.ego]

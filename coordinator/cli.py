@@ -5,6 +5,9 @@
     fedmarl coordinator [CONFIG] [--set ...] --listen EP [--connect EP ...] [--out DIR]
     fedmarl agent --uav ID [CONFIG] [--set ...] [--listen EP] [--connect EP ...] [--run-id ID]
     fedmarl configs
+    fedmarl sweep [CONFIG] --grid KEY=V1,V2,... [--seeds 0,1,2] [--mode run|debug] [--jobs J] [--out DIR]
+    fedmarl eval RUN_DIR|CHECKPOINT [--episodes N] [--seed S] [--set k=v ...] [--out DIR]
+    fedmarl report RUN_DIR... [--out DIR]
 
 CONFIG is a TOML file or the name of a shipped config (`fedmarl configs` lists them); none
 means the embedded default (encircle_v0 3v1, three federated MATD3 defenders, APF intruder).
@@ -64,6 +67,41 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--supervised", action="store_true", help=argparse.SUPPRESS)
 
     sub.add_parser("configs", help="list the shipped configs")
+
+    p = sub.add_parser("sweep", help="a grid of configs x seeds, one run each, then a results table and plots")
+    _config_flags(p)
+    p.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2,...",
+                   help="a swept key and its values, parsed like --set values (repeatable: the grid is the product)")
+    p.add_argument("--seeds", default="0,1,2",
+                   help="comma-separated seeds, each cell runs once per seed (default 0,1,2)")
+    p.add_argument("--mode", choices=("run", "debug"), default="debug",
+                   help="how each cell runs: `fedmarl debug` (one process, default) or `fedmarl run` (one per UAV)")
+    p.add_argument("--jobs", type=int, default=1, help="cells run at once (capped so the cores are not oversubscribed)")
+    p.add_argument("--last", default="0.2", metavar="K",
+                   help="metrics over each run's last K episodes: a fraction (0.2, 20%%) or a count (default 0.2)")
+    p.add_argument("--out", metavar="DIR", help="sweep directory (default <run.out>/sweep-<name>-<digest>); "
+                                                "a rerun with the same DIR skips finished cells")
+    p.add_argument("--results-only", action="store_true", help="only (re)write the results of finished cells")
+
+    p = sub.add_parser("eval", help="run a trained policy without learning and tabulate the outcomes")
+    p.add_argument("source", metavar="RUN_DIR|CHECKPOINT",
+                   help="a run directory, a learner checkpoint (checkpoints/agents/<uav>) or a global model")
+    _config_flags(p, positional=False)
+    p.add_argument("--episodes", type=int, default=100, help="evaluated episodes (default 100)")
+    p.add_argument("--seed", type=int, help="seed of the evaluation episodes (default: the run's seed + 1000)")
+    p.add_argument("--policy", choices=("uav", "global"), default="uav",
+                   help="each UAV's own learner (default) or its federation group's latest global model")
+    p.add_argument("--out", metavar="DIR", help="output directory (default RUN_DIR/eval/<digest>)")
+
+    p = sub.add_parser("report", help="learning curves, a comparison table and best/worst trajectories of runs")
+    p.add_argument("runs", nargs="+", metavar="RUN_DIR")
+    _config_flags(p, positional=False)
+    p.add_argument("--out", metavar="DIR",
+                   help="report directory (default RUN_DIR/report, or <parent>/report-<digest>)")
+    p.add_argument("--last", default="0.2", metavar="K", help="training metrics over the last K episodes (default 0.2)")
+    p.add_argument("--eval-episodes", type=int, default=10,
+                   help="episodes evaluated per run for the trajectories (0: none; default 10)")
+    p.add_argument("--seed", type=int, help="seed of the evaluation episodes (default: the run's seed + 1000)")
     return ap
 
 
@@ -135,8 +173,51 @@ def cmd_agent(args) -> int:
                               zenoh_config=args.zenoh_config)
 
 
+def _say(text: str) -> None:
+    print(text, file=sys.stderr, flush=True)
+
+
+def cmd_sweep(args) -> int:
+    from coordinator import sweep
+
+    sw = sweep.plan_sweep(args.config, args.grid, seeds=args.seeds, mode=args.mode, jobs=args.jobs, out=args.out,
+                          sets=args.sets, last=args.last, say=_say)
+    if args.results_only:
+        res = sweep.write_results(sw)
+        _say(f"sweep: results in {res['csv']} and {res['md']}")
+        return 0
+    return sweep.run_sweep(sw, say=_say)
+
+
+def cmd_eval(args) -> int:
+    from agents.checkpoint import CheckpointError
+    from coordinator import evaluate
+
+    try:
+        res = evaluate.evaluate(args.source, args.sets, episodes=args.episodes, seed=args.seed, out=args.out,
+                                policy=args.policy)
+    except CheckpointError as exc:
+        return _fail(f"bad checkpoint: {exc}")
+    print(evaluate.markdown(res), end="")
+    _say(f"eval: eval.json and eval.md in {res['out']}")
+    return 0
+
+
+def cmd_report(args) -> int:
+    from agents.checkpoint import CheckpointError
+    from coordinator import report
+
+    try:
+        res = report.make_report(args.runs, out=args.out, last=args.last, eval_episodes=args.eval_episodes,
+                                 seed=args.seed, sets=args.sets, say=_say)
+    except (CheckpointError, ValueError) as exc:  # a broken checkpoint, a bad --last
+        return _fail(str(exc))
+    _say(f"report: {res['root'] / 'report.md'} ({len(res['plots'])} pictures)")
+    return 0
+
+
 VERBS = {"run": cmd_run, "debug": cmd_debug, "coordinator": cmd_coordinator, "agent": cmd_agent,
-         "configs": cmd_configs}
+         "configs": cmd_configs, "sweep": cmd_sweep, "eval": cmd_eval, "report": cmd_report}
 
 
 if __name__ == "__main__":

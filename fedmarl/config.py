@@ -180,8 +180,8 @@ class RunConfig:
     """Optional budget in ticks."""
     out: str = "runs"
     """Directory that holds run directories (``<out>/<name>/``)."""
-    checkpoint_every: int = 10
-    """Federation rounds between checkpoints (0 = only at the end)."""
+    checkpoint_every: int = 1
+    """Federation rounds between checkpoints: 1 = a checkpoint per round (0 = only at the end)."""
     log_every: int = 10
     """World-episodes between progress lines."""
     threads: int = 1

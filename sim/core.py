@@ -87,7 +87,7 @@ class World:
         """The World one tick later with entity rows `ent` (same static part and activity)."""
         # Built without __init__ (this is on every tick's path); the fields are the same.
         nxt = object.__new__(World)
-        nxt.__dict__.update(ent=ent, t=self.t + 1, static=self.static, active=self.active)
+        nxt.__dict__.update(ent=ent, t=self.t + 1, static=self.static, active=self.active, cache={})
         if "all_active" in self.__dict__:  # activity is shared, so is the cached check
             nxt.__dict__["all_active"] = self.__dict__["all_active"]
         return nxt
@@ -123,7 +123,6 @@ class World:
         return World(ent, t, static, act)
 
 
-@dataclass(eq=False)
 class Judgement:
     """What the referee decides for one tick, from the joint true state.
 
@@ -135,17 +134,81 @@ class Judgement:
         outcome: per-episode columns (`Scenario.outcome_keys`), `[W]` float64, meaningful
             where `terminated | truncated`.
         info: per-entity facts (`Scenario.info_keys`), `[W, E]` float64.
-        info_array: optional `[K, W, E]` float64 holding `info` stacked in `info_keys`
-            order (the values of `info` may be views into it); wrappers use it when present.
+        info_array: `[K, W, E]` float64 holding `info` stacked in `info_keys` order (the
+            values of `info` may be views into it), or None when built from dicts alone.
+
+    `Judgement(world, rewards, terminated, truncated, outcome, info, info_array=None)` takes
+    arrays. `Judgement.from_lanes(...)` takes the lane values a scenario computed (`sim.lanes`)
+    and builds the arrays only when one is read: the one-world ParallelEnv reads
+    `one_world()` instead, which for one world needs no numpy at all.
     """
 
-    world: World
-    rewards: np.ndarray
-    terminated: np.ndarray
-    truncated: np.ndarray
-    outcome: dict[str, np.ndarray]
-    info: dict[str, np.ndarray]
-    info_array: np.ndarray | None = None
+    __slots__ = ("world", "_rewards", "_terminated", "_truncated", "_outcome", "_info", "_info_array", "_lanes")
+
+    def __init__(self, world, rewards, terminated, truncated, outcome, info, info_array=None):
+        self.world, self._rewards, self._terminated, self._truncated = world, rewards, terminated, truncated
+        self._outcome, self._info, self._info_array, self._lanes = outcome, info, info_array, None
+
+    @classmethod
+    def from_lanes(cls, world, L, rewards: list, terminated, truncated, outcome: list, info: list, outcome_keys, info_keys) -> Judgement:
+        """From lane values: `rewards` (E values), `terminated`, `truncated`, `outcome` (one value
+        per outcome key), `info` (one list of E values per info key); bools read as 1.0 / 0.0."""
+        j = cls.__new__(cls)
+        j.world, j._lanes = world, (L, rewards, terminated, truncated, outcome, info, outcome_keys, info_keys)
+        j._rewards = j._terminated = j._truncated = j._outcome = j._info = j._info_array = None
+        return j
+
+    def _pack(self) -> None:
+        # One conversion for everything, in the lanes' own packing (same values as one by one).
+        L, rew, term, trunc, outcome, info, okeys, ikeys = self._lanes
+        E, K = len(rew), len(info)
+        flat = list(rew)
+        flat += [term, trunc]
+        flat += outcome
+        for row in info:
+            flat += row
+        arr = L.pack(flat)  # [W, E + 2 + O + K*E]
+        o = E + 2 + len(outcome)
+        self._rewards = arr[:, :E]
+        self._terminated, self._truncated = arr[:, E] > 0.5, arr[:, E + 1] > 0.5
+        self._outcome = dict(zip(okeys, arr[:, E + 2:o].T))
+        self._info_array = arr[:, o:].reshape(-1, K, E).transpose(1, 0, 2)  # [K, W, E]
+        self._info = dict(zip(ikeys, self._info_array))
+
+    def _get(self, name: str):
+        if getattr(self, name) is None and self._lanes is not None:
+            self._pack()
+        return getattr(self, name)
+
+    rewards = property(lambda self: self._get("_rewards"))
+    terminated = property(lambda self: self._get("_terminated"))
+    truncated = property(lambda self: self._get("_truncated"))
+    outcome = property(lambda self: self._get("_outcome"))
+    info_array = property(lambda self: self._get("_info_array"))
+
+    @property
+    def info(self) -> dict[str, np.ndarray]:
+        return self._get("_info")
+
+    def one_world(self, info_keys) -> tuple[list, bool, bool, list]:
+        """World 0 as Python values: `(rewards [E], terminated, truncated, info rows [E][K])`,
+        every number a float (the same values the arrays hold)."""
+        lanes = self._lanes
+        if lanes is not None and lanes[0].kind == "scalar" and self._rewards is None:
+            _, rew, term, trunc, _, info, _, _ = lanes
+            E = len(rew)
+            vals = list(map(float, rew))
+            for row in info:
+                vals += map(float, row)
+            return vals[:E], bool(term), bool(trunc), [vals[E + e::E] for e in range(E)]
+        if self.info_array is not None:
+            rows = self.info_array[:, 0].T.tolist()
+        else:
+            rows = np.stack([self.info[k][0] for k in info_keys], axis=1).tolist()
+        return self.rewards[0].tolist(), bool(self.terminated[0]), bool(self.truncated[0]), rows
+
+    def __repr__(self) -> str:
+        return f"Judgement(rewards={self.rewards!r}, terminated={self.terminated!r}, truncated={self.truncated!r})"
 
 
 class Scenario:
@@ -219,6 +282,11 @@ class Scenario:
     def alive(self, world: World) -> np.ndarray:
         """`[W, E]` bool, in-game life; scenarios where entities die override this."""
         return np.ones(world.ent.shape[:2], dtype=bool)
+
+    def owned_rows(self, e: int) -> np.ndarray:
+        """Entity rows stepped and published by the process of agent e (its own row; a
+        scenario with missiles adds the shooter's missile slots)."""
+        return np.array([e])
 
     # -- the pure functions -----------------------------------------------------------------
     def reset(self, seed: int, worlds, episodes) -> World:

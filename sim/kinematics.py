@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim.lanes import lanes_for
+from sim.lanes import ScalarLanes, lanes_for
 
 X, Y, V, PSI, OMEGA = 0, 1, 2, 3, 4
 UNICYCLE_DIM = 5
@@ -105,8 +105,42 @@ def step_unicycle(
     return step_rows(L, rows, actions, lim.rows() if isinstance(lim, UnicycleLimits) else lim, dt, half_extent, cs, sn)
 
 
+def _step_rows_scalar(rows, us, lims, dt: float, half_extent: float | None, cs, sn) -> list:
+    """`unicycle_row` over every row of one world (Python floats), the lane operations inlined.
+
+    The same operations in the same order as `unicycle_row` with `ScalarLanes` (so the same
+    bits); it exists because the one-world ParallelEnv spends most of its time in calls.
+    """
+    new = []
+    lo = None if half_extent is None else -half_extent
+    for row, u, (v_max, a_min, a_max, om_max, al_max), c, s in zip(rows, us, lims, cs, sn):
+        x, y, v, psi, om = row[:5]
+        u0, u1 = u[0], u[1]
+        u0 = -1.0 if u0 < -1.0 else (1.0 if u0 > 1.0 else (u0 if u0 == u0 else 0.0))
+        u1 = -1.0 if u1 < -1.0 else (1.0 if u1 > 1.0 else (u1 if u1 == u1 else 0.0))
+        a = a_min + (u0 + 1.0) * (0.5 * (a_max - a_min))
+        a = a_min if a < a_min else (a_max if a > a_max else a)
+        alpha = u1 * al_max
+        alpha = -al_max if alpha < -al_max else (al_max if alpha > al_max else alpha)
+        x2 = x + (v * c) * dt
+        y2 = y + (v * s) * dt
+        if lo is not None:
+            x2 = lo if x2 < lo else (half_extent if x2 > half_extent else x2)
+            y2 = lo if y2 < lo else (half_extent if y2 > half_extent else y2)
+        psi2 = psi + om * dt
+        psi2 = psi2 - _TWO_PI * float(round(psi2 * _INV_TWO_PI))  # wrap to [-pi, pi]
+        v2 = v + a * dt
+        om2 = om + alpha * dt
+        new.append([x2, y2, 0.0 if v2 < 0.0 else (v_max if v2 > v_max else v2), psi2,
+                    -om_max if om2 < -om_max else (om_max if om2 > om_max else om2)])
+    return new
+
+
 def step_rows(L, rows, actions: np.ndarray, lims, dt: float, half_extent: float | None, cs, sn) -> np.ndarray:
     """`step_unicycle` on rows already split into lanes, with their cos/sin of psi given."""
     us = L.split_f64(actions)
-    new = [unicycle_row(L, rows[e], us[e][0], us[e][1], lims[e], dt, half_extent, cs[e], sn[e]) for e in range(len(lims))]
+    if L is ScalarLanes:
+        new = _step_rows_scalar(rows, us, lims, dt, half_extent, cs, sn)
+    else:
+        new = [unicycle_row(L, rows[e], us[e][0], us[e][1], lims[e], dt, half_extent, cs[e], sn[e]) for e in range(len(lims))]
     return L.pack(new)

@@ -56,6 +56,10 @@ class ScalarLanes:
     def sign(x):
         return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
 
+    # min(list) keeps the first of equal values and replaces it only by a smaller one:
+    # exactly the left fold of `minimum`.
+    min_of = staticmethod(min)
+
     @staticmethod
     def not_(b):
         return not b
@@ -77,8 +81,7 @@ class ScalarLanes:
     def arctan2(ys: list, xs: list) -> list:
         if len(ys) == 1:  # numpy's ufunc on a Python float runs the same loop as on an array
             return [float(np.arctan2(ys[0], xs[0]))]
-        a = np.array((ys, xs), dtype=np.float64)
-        return np.arctan2(a[0], a[1]).tolist()
+        return np.arctan2(ys, xs).tolist()  # the lists become float64 arrays inside the ufunc
 
     @staticmethod
     def split(a: np.ndarray) -> list:
@@ -88,7 +91,7 @@ class ScalarLanes:
     @staticmethod
     def split_f64(a: np.ndarray) -> list:
         """As `split`, reading any float array as float64 (tolist gives exact Python floats)."""
-        return a[0].tolist()
+        return a.tolist()[0]
 
     @staticmethod
     def pack(values, dtype=np.float64) -> np.ndarray:
@@ -124,6 +127,11 @@ class ArrayLanes:
     @staticmethod
     def sign(x):
         return np.where(x > 0.0, 1.0, np.where(x < 0.0, -1.0, 0.0))
+
+    @staticmethod
+    def min_of(values):
+        """Left fold of `minimum` over a non-empty list."""
+        return reduce(ArrayLanes.minimum, values)
 
     @staticmethod
     def not_(b):

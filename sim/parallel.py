@@ -35,6 +35,7 @@ class ScenarioParallelEnv(ParallelEnv):
         self.possible_agents = list(scenario.agents)
         self.agents: list[str] = []
         self._ent = {a: scenario.entity_index(a) for a in self.possible_agents}
+        self._all_pos = [self._ent[a] for a in self.possible_agents]
         self.observation_spaces = {a: scenario.observation_space(e) for a, e in self._ent.items()}
         self.action_spaces = {a: scenario.action_space(e) for a, e in self._ent.items()}
         self.state_space = scenario.state_space
@@ -45,7 +46,7 @@ class ScenarioParallelEnv(ParallelEnv):
         groups: dict[int, list[str]] = {}
         for a in self.possible_agents:
             groups.setdefault(id(self.observation_spaces[a]), []).append(a)
-        self._groups = [(g, np.array([self._ent[a] for a in g])) for g in groups.values()]
+        self._groups = [(g, tuple(self._ent[a] for a in g)) for g in groups.values()]
         self._seed: int | None = None
         self._episode = -1
         self.world: World | None = None
@@ -82,12 +83,14 @@ class ScenarioParallelEnv(ParallelEnv):
             raise RuntimeError("step() with no live agents: the episode is over, call reset()")
         core, world, ent = self.core, self.world, self._ent
         full = self._act_buf.copy()
-        for a in agents:
-            try:
+        try:
+            for a in agents:
                 full[0, ent[a]] = actions[a]
-            except KeyError:
-                raise ValueError(f"no action for live agent {a!r}") from None
-        if np.isnan(full).any():
+        except KeyError:
+            raise ValueError(f"no action for live agent {a!r}") from None
+        # One reduction finds any NaN (the sum is NaN); only then look closer (inf - inf).
+        total = np.add.reduce(full, axis=None)
+        if total != total and np.isnan(full).any():
             bad = [a for a in agents if np.isnan(full[0, ent[a]]).any()]
             raise ValueError(f"NaN in the action of {', '.join(bad)}")
         for e in self._scripted:
@@ -95,25 +98,20 @@ class ScenarioParallelEnv(ParallelEnv):
         j = core.tick(world, full)
         self.world = now = j.world
         obs = self._observe(agents)
-        rew = j.rewards[0].tolist()
-        term_w, trunc_w = bool(j.terminated[0]), bool(j.truncated[0])
         keys = self._info_keys
-        if j.info_array is not None:
-            info_rows = j.info_array[:, 0].T.tolist()
-        else:
-            info_rows = np.stack([j.info[k][0] for k in keys], axis=1).tolist()
-        gone = None
-        if core.mortal or not now.all_active:
-            gone = (~(core.alive(now)[0] & now.active[0])).tolist()
-        idx = [ent[a] for a in agents]
+        rew, term_w, trunc_w, info_rows = j.one_world(keys)
+        # Entity index of each live agent (all of them, in order, on almost every step).
+        idx = self._all_pos if len(agents) == len(self._all_pos) else [ent[a] for a in agents]
         rewards = dict(zip(agents, [rew[e] for e in idx]))
-        if gone is None:
-            terms = dict.fromkeys(agents, term_w)
-        else:
-            terms = {a: term_w or gone[e] for a, e in zip(agents, idx)}
         truncs = dict.fromkeys(agents, trunc_w)
         infos = {a: dict(zip(keys, info_rows[e])) for a, e in zip(agents, idx)}
-        self.agents = [] if (term_w or trunc_w) else [a for a in agents if not terms[a]]
+        if core.mortal or not now.all_active:
+            gone = (~(core.alive(now)[0] & now.active[0])).tolist()
+            terms = {a: term_w or gone[e] for a, e in zip(agents, idx)}
+            self.agents = [] if (term_w or trunc_w) else [a for a in agents if not terms[a]]
+        else:
+            terms = dict.fromkeys(agents, term_w)
+            self.agents = [] if (term_w or trunc_w) else list(agents)
         if self.render_mode:
             self._history.append(core.snapshot(now, 0))
         return obs, rewards, terms, truncs, infos
@@ -131,7 +129,7 @@ class ScenarioParallelEnv(ParallelEnv):
                 sel = [i for i, a in enumerate(group) if a in want]
                 if not sel:
                     continue
-                group, idx = [group[i] for i in sel], idx[sel]
+                group, idx = [group[i] for i in sel], tuple(idx[i] for i in sel)
             obs.update(zip(group, self.core.observe_many(self.world, idx)[0]))
         return obs
 

@@ -6,7 +6,7 @@
 | Entities | N defenders then M intruders (defaults N=3, M=1; the paper's cases are 2v1 and 3v1) |
 | Entity row | `x, y, v, psi, omega` (m, m, m/s, rad, rad/s), float64; arena centred on the asset at the origin |
 | Action | `Box(-1, 1, (2,), float32)`: `[ã, α̃]` → `a ∈ [a_min, a_max]`, `α ∈ [-α_max, α_max]` (§2.3) |
-| Observation (defender) | `Box(-1, 1, (5 + 3(N-1) + 4M + 1,), float32)`, 16 for 3v1, 13 for 2v1 (§2.3, below) |
+| Observation (defender) | `Box(-1, 1, (5 + 3(N-1) + 4M + 1,), float32)`, 16 for 3v1, 13 for 2v1 (§2.3, below); N-1 and M are `obs_teammates` / `obs_intruders` when set |
 | Observation (intruder) | `Box(-1, 1, (5 + 3(M-1) + 4N + 1,), float32)` (the same layout from its side) |
 | State | `Box(-1, 1, (7E,), float32)`: per entity `x/h, y/h, vx/v_max, vy/v_max, cos ψ, sin ψ, ω/ω_max`, ego first |
 | Episode | ends on capture (success), collision or intrusion (terminated), or after 300 ticks (truncated) |
@@ -28,6 +28,10 @@ own `x/h, y/h, vx/v_max, vy/v_max, ψ/π`; for each teammate j in entity order
 intruder a `d_ia/diag, β_ia/π` and the intruder's velocity relative to i, in i's body frame,
 over (v_max,i + v_max,a); finally the distance to the nearest wall over h. A teammate or
 intruder that is inactive, or never heard of in the view (`age < 0`), is all zeros.
+With `obs_teammates` / `obs_intruders` the blocks have a fixed number of slots instead: spare
+slots are zeros (as an inactive one), and with more entities than slots the nearest known
+ones are kept (ties to the lower index), still in entity order. Intruders' observations
+always hold every defender and every other intruder.
 
 **Rewards** (Table 2), per defender i, summed:
 R1 = -λ1·min_a d(i,a); R2 = -λ2·(d_safe_zone - d(a,0)) while the intruder is inside the
@@ -54,6 +58,7 @@ capture_time` (seconds; NaN unless success).
 
 from __future__ import annotations
 
+import operator
 from dataclasses import dataclass
 
 import numpy as np
@@ -67,6 +72,7 @@ from sim.policies import ApfParams, apf_force, force_to_action, random_action
 
 _PI = np.pi
 _TWO_PI = 2.0 * np.pi
+_mul = operator.mul
 _F32 = np.float32
 
 
@@ -82,6 +88,12 @@ class EncircleConfig:
     """Expose intruders as agents `intruder_i` (a learning or external intruder) instead of scripting them."""
     intruder_policy: str = "apf"
     """Scripted intruder controller: "apf" (§1.3) or "random" (uniform actions)."""
+    obs_teammates: int = -1
+    """Teammate slots in a defender's observation; -1 = N-1. Fewer teammates than slots are
+    zero-padded (as if inactive); more keep the nearest ones (so a policy trained on 3v1 can be
+    evaluated on 2v1 or 4v1 with the same observation size)."""
+    obs_intruders: int = -1
+    """Intruder slots in a defender's observation; -1 = M. Padded and trimmed as obs_teammates."""
 
     arena_size: float = 100.0
     """Side of the square arena in m (Table 3)."""
@@ -175,6 +187,8 @@ class EncircleConfig:
         require(self.n_defenders >= 1, self, "n_defenders", "need at least one defender")
         require(self.n_intruders >= 1, self, "n_intruders", "need at least one intruder")
         require(self.intruder_policy in ("apf", "random"), self, "intruder_policy", 'expected "apf" or "random"')
+        require(self.obs_teammates >= -1, self, "obs_teammates", "expected -1 (= n_defenders - 1) or a slot count >= 0")
+        require(self.obs_intruders == -1 or self.obs_intruders >= 1, self, "obs_intruders", "expected -1 (= n_intruders) or a slot count >= 1")
         for name in ("arena_size", "d_safe_zone", "d_cap", "d_saf", "r_asset", "dt"):
             require(getattr(self, name) > 0, self, name, "must be > 0")
         require(self.max_steps >= 1, self, "max_steps", "must be >= 1")
@@ -221,24 +235,29 @@ class _Geom:
 
     def __init__(self, world: World, half: float):
         self.L = L = lanes_for(world.ent.shape[0])
-        self.rows = rows = L.split(world.ent)
         E = world.ent.shape[1]
-        cols = [list(col) for col in zip(*rows)]
+        if L is ArrayLanes:
+            self.rows = rows = L.split(world.ent)
+            cols = [list(col) for col in zip(*rows)]
+        else:  # one world: rows and columns as Python floats straight from numpy
+            self.rows = world.ent.tolist()[0]
+            cols = list(zip(*self.rows))  # tuples: read-only, like every geometry list
         self.x, self.y, self.v, self.psi, self.om = cols[X], cols[Y], cols[V], cols[PSI], cols[OMEGA]
         x, y, v = self.x, self.y, self.v
-        self.c, self.s = L.cos_sin(self.psi)
-        self.vx = [ve * ce for ve, ce in zip(v, self.c)]
-        self.vy = [ve * se for ve, se in zip(v, self.s)]
+        self.c, self.s = c, s = L.cos_sin(self.psi)
+        self.vx = list(map(_mul, v, c))
+        self.vy = list(map(_mul, v, s))
         d = [[0.0] * E for _ in range(E)]
         sqrt = L.sqrt
         for i in range(E):
             xi, yi, di = x[i], y[i], d[i]
             for j in range(i + 1, E):
-                dx, dy = x[j] - xi, y[j] - yi
+                dx = x[j] - xi
+                dy = y[j] - yi
                 di[j] = d[j][i] = sqrt(dx * dx + dy * dy)
         self.d = d
         self.r2 = r2 = [xe * xe + ye * ye for xe, ye in zip(x, y)]  # to the asset at the origin
-        self.r = [sqrt(q) for q in r2]
+        self.r = list(map(sqrt, r2))
         ab, mx = L.absolute, L.maximum
         self.gap = [half - mx(ab(xe), ab(ye)) for xe, ye in zip(x, y)]  # to the nearest wall
         self.all_act = world.all_active
@@ -256,6 +275,37 @@ def _fold_add(values):
     for v in values[1:]:
         total = total + v
     return total
+
+
+def _nearest_slots(L, dists: list, known: list, k: int, feats: list, width: int) -> list:
+    """`k` observation slots of `width` values from candidates in entity order (`feats[j]`).
+
+    The nearest known candidates are kept (ties to the lower index), at most k, in entity
+    order; spare slots are zeros, as an unknown candidate would be. Pure selection (no
+    arithmetic on the features), so one world and W worlds pick the same bits.
+    """
+    inf, where = np.inf, L.where
+    n = len(feats)
+    key = [where(known[j], dists[j], inf) for j in range(n)]  # unknown ones count as infinitely far
+    keep = []
+    for j in range(n):
+        ahead = 0  # candidates that come before j: nearer, or as near and earlier
+        for q in range(n):
+            if q != j:
+                ahead = ahead + where((key[q] < key[j]) | ((key[q] == key[j]) & (q < j)), 1, 0)
+        keep.append((ahead < k) & known[j])
+    slots, pos = [], []
+    count = 0
+    for j in range(n):
+        pos.append(count)
+        count = count + where(keep[j], 1, 0)
+    for slot in range(k):
+        vals = [0.0] * width
+        for j in reversed(range(n)):  # the kept candidate with `slot` kept ones before it
+            pick = keep[j] & (pos[j] == slot)
+            vals = [where(pick, q, p) for q, p in zip(feats[j], vals)]
+        slots.append(vals)
+    return slots
 
 
 class Encircle(Scenario):
@@ -296,12 +346,21 @@ class Encircle(Scenario):
         self._seen = [self._mates[e] + self._opps[e] for e in range(E)]
 
         box = lambda k: spaces.Box(-1.0, 1.0, (k,), np.float32)  # noqa: E731
-        obs_def, obs_int = box(5 + 3 * (n - 1) + 4 * m + 1), box(5 + 3 * (m - 1) + 4 * n + 1)
+        # Observation slots per observer: (teammates, opponents); defenders' may differ from N-1, M.
+        k_mates = n - 1 if c.obs_teammates == -1 else c.obs_teammates
+        k_opps = m if c.obs_intruders == -1 else c.obs_intruders
+        self._slots = [(k_mates, k_opps) if e < n else (m - 1, n) for e in range(E)]
+        # An observer needs the slot logic when its slot counts differ from what it sees.
+        self._slotted = [self._slots[e] != (len(self._mates[e]), len(self._opps[e])) for e in range(E)]
+        self._vn = [[self._vmax[e] + self._vmax[j] for j in self._opps[e]] for e in range(E)]
+        self._obs_plans: dict = {}
+        obs_def, obs_int = box(5 + 3 * k_mates + 4 * k_opps + 1), box(5 + 3 * (m - 1) + 4 * n + 1)
         act_def, act_int = box(2), box(2)
         self._obs_spaces = [obs_def] * n + [obs_int] * m
         self._act_spaces = [act_def] * n + [act_int] * m
         self.state_space = box(7 * E)
         self._coll_pairs = [(i, j) for i in range(n) for j in range(i + 1, E)]
+        self._coll_of = [[j for j in range(E) if j != e and (e < n or j < n)] for e in range(E)]
         self._ego_order = [[e] + [j for j in range(E) if j != e] for e in range(E)]
         self._apf = ApfParams(
             half_extent=self.half, k_attr=c.apf_k_attr, k_rep=c.apf_k_rep, d_rep=c.apf_d_rep,
@@ -366,74 +425,22 @@ class Encircle(Scenario):
         """
         c, n, m = self.config, self.n_def, self.n_int
         g = self._geom(now)
-        L, d, act, full = g.L, g.d, g.act, g.all_act
-        where, not_, minimum, inf = L.where, L.not_, L.minimum, np.inf
-        d_saf, d_cap, E = c.d_saf, c.d_cap, n + m
-        D, I = self.def_idx, self.int_idx
-
-        # Collisions: defender pairs and defender-intruder pairs (intruders do not collide).
-        coll = [False] * E
-        for i, j in self._coll_pairs:
-            h = d[i][j] < d_saf
-            if not full:
-                h = h & act[i] & act[j]
-            coll[i] = coll[i] | h
-            coll[j] = coll[j] | h
-
-        # Per defender: its ring test against each intruder, R1 (nearest intruder) and the
-        # spacing part of R4 (nearest teammate), folded left to right.
-        ring, r1s, spreads = [], [], []
-        for i in D:
-            di = d[i]
-            ri, nearest, spread = [], inf, inf
-            for a in I:
-                ri.append((di[a] >= d_saf) & (di[a] <= d_cap))
-                nearest = minimum(nearest, di[a] if full else where(act[a], di[a], inf))
-            for j in D:
-                if j != i:
-                    spread = minimum(spread, di[j] if full else where(act[j], di[j], inf))
-            ring.append(ri)
-            r1s.append(where(nearest < inf, nearest, 0.0) * -c.lambda1)
-            spreads.append(where(spread < inf, minimum(spread, c.r4_spread_cap), 0.0) * c.lambda5)
-
-        # Capture: every active defender within [d_saf, d_cap] of every active intruder.
-        if full:
-            captured = [L.all_([ring[i][k] for i in D]) for k in range(m)]
-            in_ring = [L.all_(r) for r in ring]
-            success_cap = L.all_(captured)
-        else:
-            any_d, any_i = L.any_([act[i] for i in D]), L.any_([act[a] for a in I])
-            captured = [L.all_([ring[i][k] | not_(act[i]) for i in D]) & act[a] & any_d for k, a in enumerate(I)]
-            in_ring = [L.all_([ring[i][k] | not_(act[a]) for k, a in enumerate(I)]) & act[i] & any_i for i in D]
-            success_cap = L.all_([captured[k] | not_(act[a]) for k, a in enumerate(I)]) & any_i
+        L, act, full, where, not_ = g.L, g.act, g.all_act, g.L.where, g.L.not_
+        E, I = n + m, self.int_idx
+        coll, in_ring, captured, success_cap, intrusion, r1s, spreads, var, r2, r3 = (
+            self._events_all_active(g) if full else self._events_masked(g)
+        )
         collision = L.any_(coll[:n])
-        intrusion = False
-        for a in I:
-            intrusion = intrusion | ((g.r[a] <= c.r_asset) if full else (g.r[a] <= c.r_asset) & act[a])
         success = success_cap & not_(collision | intrusion)
         terminated = success | collision | intrusion
         t = now.t if L is ArrayLanes else int(now.t[0])
         truncated = (t >= self.max_steps) & not_(terminated)
-
-        # Team terms summed over (active) intruders: R2, R3 and the variance part of R4.
-        cnt = float(n) if full else L.maximum(_fold_add([where(act[i], 1.0, 0.0) for i in D]), 1.0)
-        r2 = r3 = var = 0.0
-        for a in I:
-            da = [d[i][a] for i in D]
-            mean = _fold_add(da if full else [where(act[i], q, 0.0) for i, q in zip(D, da)]) / cnt
-            sq = [(q - mean) * (q - mean) for q in da]
-            var_a = _fold_add(sq if full else [where(act[i], q, 0.0) for i, q in zip(D, sq)]) / cnt
-            deep = L.maximum(c.d_safe_zone - g.r[a], 0.0)
-            drive = where(g.r[a] > c.d_safe_zone, 1.0 / L.maximum(g.gap[a], c.r3_d_min), 0.0)
-            if not full:
-                var_a, deep, drive = where(act[a], var_a, 0.0), where(act[a], deep, 0.0), where(act[a], drive, 0.0)
-            var, r2, r3 = var + var_a, r2 + deep, r3 + drive
         r2 = r2 * -c.lambda2
         r3 = r3 * c.lambda3
         r4_team = var * -c.lambda4
         team5 = where(success, c.R_capture, 0.0) - where(intrusion, c.R_intrusion, 0.0)
         r4s = [r4_team + sp for sp in spreads] + [0.0] * m
-        r5s = [team5 - where(coll[i], c.R_collision, 0.0) for i in D]
+        r5s = [team5 - where(coll[i], c.R_collision, 0.0) for i in self.def_idx]
         r2s, r3s = [r2] * n + [0.0] * m, [r3] * n + [0.0] * m
         if c.intruders_as_agents:
             team5i = where(intrusion, c.R_intrusion, 0.0) - where(success, c.R_capture, 0.0)
@@ -446,17 +453,101 @@ class Encircle(Scenario):
             r1s, r2s, r3s, r4s, r5s = ([where(a, r, 0.0) for a, r in zip(act, rs)] for rs in (r1s, r2s, r3s, r4s, r5s))
         rew = [a + b + c_ + d_ + e for a, b, c_, d_, e in zip(r1s, r2s, r3s, r4s, r5s)]
 
-        # One conversion for everything: rewards, info (K rows of E), outcome (5), terminated.
-        flat = rew + [success] * E + coll + [intrusion] * E + [truncated] * E + in_ring + captured
-        flat += r1s + r2s + r3s + r4s + r5s
-        flat += [success, collision, intrusion, truncated, where(success, t * self.dt, np.nan), terminated]
-        arr = L.pack(flat)  # [W, E + K*E + 6]
-        K, o = len(self.info_keys), E + len(self.info_keys) * E
-        info_arr = arr[:, E:o].reshape(-1, K, E).transpose(1, 0, 2)  # [K, W, E]
-        return Judgement(
-            now, arr[:, :E], arr[:, o + 5] > 0.5, arr[:, o + 3] > 0.5, dict(zip(self.outcome_keys, arr[:, o:o + 5].T)),
-            dict(zip(self.info_keys, info_arr)), info_arr,
-        )
+        info = [[success] * E, coll, [intrusion] * E, [truncated] * E, in_ring + captured, r1s, r2s, r3s, r4s, r5s]
+        outcome = [success, collision, intrusion, truncated, where(success, t * self.dt, np.nan)]
+        return Judgement.from_lanes(now, L, rew, terminated, truncated, outcome, info, self.outcome_keys, self.info_keys)
+
+    def _events_all_active(self, g: _Geom):
+        """judge's events and reward terms with every entity active: `_events_masked` without
+        the masks (plain loops: at one world, Python's call overhead is the cost)."""
+        c, d, L = self.config, g.d, g.L
+        D, I = self.def_idx, self.int_idx
+        d_saf, d_cap, inf = c.d_saf, c.d_cap, np.inf
+        minimum, where, all_ = L.minimum, L.where, L.all_
+        # Collisions: defender pairs and defender-intruder pairs (intruders do not collide).
+        coll = []
+        for de, partners in zip(d, self._coll_of):
+            h = False
+            for j in partners:
+                h = h | (de[j] < d_saf)
+            coll.append(h)
+        # Per defender: its ring test against each intruder, R1 (nearest intruder) and the
+        # spacing part of R4 (nearest teammate), folded left to right.
+        ring, r1s, spreads = [], [], []
+        lam1, lam5, cap = -c.lambda1, c.lambda5, c.r4_spread_cap
+        for i in D:
+            di, ri, nearest, spread = d[i], [], inf, inf
+            for a in I:
+                q = di[a]
+                ri.append((q >= d_saf) & (q <= d_cap))
+                nearest = minimum(nearest, q)
+            for j in self._mates[i]:
+                spread = minimum(spread, di[j])
+            ring.append(ri)
+            r1s.append(where(nearest < inf, nearest, 0.0) * lam1)
+            spreads.append(where(spread < inf, minimum(spread, cap), 0.0) * lam5)
+        # Capture: every defender within [d_saf, d_cap] of every intruder.
+        captured = [all_([r[k] for r in ring]) for k in range(len(I))]
+        in_ring = [all_(r) for r in ring]
+        # Intrusion, and the team terms summed over intruders: R2, R3 and R4's variance part.
+        intrusion = False
+        r2 = r3 = var = 0.0
+        cnt = float(len(D))
+        for a in I:
+            ra = g.r[a]
+            intrusion = intrusion | (ra <= c.r_asset)
+            da = [d[i][a] for i in D]
+            mean = _fold_add(da) / cnt
+            var = var + _fold_add([(q - mean) * (q - mean) for q in da]) / cnt
+            r2 = r2 + L.maximum(c.d_safe_zone - ra, 0.0)
+            r3 = r3 + where(ra > c.d_safe_zone, 1.0 / L.maximum(g.gap[a], c.r3_d_min), 0.0)
+        return coll, in_ring, captured, all_(captured), intrusion, r1s, spreads, var, r2, r3
+
+    def _events_masked(self, g: _Geom):
+        """`_events_all_active` over the active entities only (inactive ones masked out)."""
+        c, n, m = self.config, self.n_def, self.n_int
+        L, d, act = g.L, g.d, g.act
+        where, not_, minimum, inf = L.where, L.not_, L.minimum, np.inf
+        d_saf, d_cap, E = c.d_saf, c.d_cap, n + m
+        D, I = self.def_idx, self.int_idx
+        coll = [False] * E
+        for i, j in self._coll_pairs:
+            h = (d[i][j] < d_saf) & act[i] & act[j]
+            coll[i] = coll[i] | h
+            coll[j] = coll[j] | h
+        ring, r1s, spreads = [], [], []
+        for i in D:
+            di = d[i]
+            ri, nearest, spread = [], inf, inf
+            for a in I:
+                ri.append((di[a] >= d_saf) & (di[a] <= d_cap))
+                nearest = minimum(nearest, where(act[a], di[a], inf))
+            for j in D:
+                if j != i:
+                    spread = minimum(spread, where(act[j], di[j], inf))
+            ring.append(ri)
+            r1s.append(where(nearest < inf, nearest, 0.0) * -c.lambda1)
+            spreads.append(where(spread < inf, minimum(spread, c.r4_spread_cap), 0.0) * c.lambda5)
+        # Capture: every active defender within [d_saf, d_cap] of every active intruder.
+        any_d, any_i = L.any_([act[i] for i in D]), L.any_([act[a] for a in I])
+        captured = [L.all_([ring[i][k] | not_(act[i]) for i in D]) & act[a] & any_d for k, a in enumerate(I)]
+        in_ring = [L.all_([ring[i][k] | not_(act[a]) for k, a in enumerate(I)]) & act[i] & any_i for i in D]
+        success_cap = L.all_([captured[k] | not_(act[a]) for k, a in enumerate(I)]) & any_i
+        intrusion = False
+        for a in I:
+            intrusion = intrusion | ((g.r[a] <= c.r_asset) & act[a])
+        cnt = L.maximum(_fold_add([where(act[i], 1.0, 0.0) for i in D]), 1.0)
+        r2 = r3 = var = 0.0
+        for a in I:
+            da = [d[i][a] for i in D]
+            mean = _fold_add([where(act[i], q, 0.0) for i, q in zip(D, da)]) / cnt
+            sq = [(q - mean) * (q - mean) for q in da]
+            var_a = _fold_add([where(act[i], q, 0.0) for i, q in zip(D, sq)]) / cnt
+            deep = L.maximum(c.d_safe_zone - g.r[a], 0.0)
+            drive = where(g.r[a] > c.d_safe_zone, 1.0 / L.maximum(g.gap[a], c.r3_d_min), 0.0)
+            var_a, deep, drive = where(act[a], var_a, 0.0), where(act[a], deep, 0.0), where(act[a], drive, 0.0)
+            var, r2, r3 = var + var_a, r2 + deep, r3 + drive
+        return coll, in_ring, captured, success_cap, intrusion, r1s, spreads, var, r2, r3
 
     # -- observation ---------------------------------------------------------------------------
     def observe(self, view: World, e: int, age: np.ndarray | None = None) -> np.ndarray:
@@ -465,9 +556,13 @@ class Encircle(Scenario):
 
     def observe_many(self, view: World, es, age: np.ndarray | None = None) -> np.ndarray:
         """`[W, k, obs_dim]` for entities `es` of one team, all from the same `view`."""
-        es = [int(e) for e in es]
-        if len({e < self.n_def for e in es}) != 1:
-            raise ValueError("observe_many needs entities of one team")
+        key = es if type(es) is tuple else tuple(es)
+        es = self._obs_plans.get(key)
+        if es is None:
+            es = [int(e) for e in key]
+            if len({e < self.n_def for e in es}) != 1:
+                raise ValueError("observe_many needs entities of one team")
+            self._obs_plans[key] = es
         g = self._geom(view)
         L = g.L
         known = g.act
@@ -475,34 +570,51 @@ class Encircle(Scenario):
             age = np.asarray(age)
             heard = [age[:, j] >= 0 for j in range(age.shape[1])] if L is ArrayLanes else (age[0] >= 0).tolist()
             known = [k & h for k, h in zip(known, heard)]
+        x, y, c, s, v, vx, vy = g.x, g.y, g.c, g.s, g.v, g.vx, g.vy
         # All bearings in one batched call: atan2(lateral, forward) in the observer's frame.
         ys, xs = [], []
-        x, y = g.x, g.y
+        y_add, x_add, seen = ys.append, xs.append, self._seen
         for i in es:
-            ci, si, xi, yi = g.c[i], g.s[i], x[i], y[i]
-            for j in self._seen[i]:
-                dx, dy = x[j] - xi, y[j] - yi
-                ys.append(ci * dy - si * dx)
-                xs.append(ci * dx + si * dy)
-        bearings = L.arctan2(ys, xs)
+            ci, si, xi, yi = c[i], s[i], x[i], y[i]
+            for j in seen[i]:
+                dx = x[j] - xi
+                dy = y[j] - yi
+                y_add(ci * dy - si * dx)
+                x_add(ci * dx + si * dy)
+        bearing = iter(L.arctan2(ys, xs))
         inv_h, inv_diag, inv_pi = 1.0 / self.half, 1.0 / self.diag, 1.0 / _PI
         mask = not (g.all_act and age is None)  # with everyone known, masks select the same value
         where = L.where
-        rows, b = [], 0
+        rows, psi, gap, vmaxs = [], g.psi, g.gap, self._vmax
         for i in es:
-            ci, si, vmax, di, vxi, vyi = g.c[i], g.s[i], self._vmax[i], g.d[i], g.vx[i], g.vy[i]
-            f = [g.x[i] * inv_h, g.y[i] * inv_h, vxi / vmax, vyi / vmax, g.psi[i] * inv_pi]
+            ci, si, vmax, di, vi, vxi, vyi = c[i], s[i], vmaxs[i], g.d[i], v[i], vx[i], vy[i]
+            f = [x[i] * inv_h, y[i] * inv_h, vxi / vmax, vyi / vmax, psi[i] * inv_pi]
+            plain = not (mask or self._slotted[i])
+            mates, opps = [], []
+            # Teammates: distance, bearing, speed difference; opponents: distance, bearing
+            # and their velocity relative to i in i's body frame.
             for j in self._mates[i]:
-                feats = (di[j] * inv_diag, bearings[b] * inv_pi, (g.v[j] - g.v[i]) / vmax)
-                f += [where(known[j], q, 0.0) for q in feats] if mask else feats
-                b += 1
-            for j in self._opps[i]:
-                dvx, dvy = g.vx[j] - vxi, g.vy[j] - vyi
-                vn = vmax + self._vmax[j]
-                feats = (di[j] * inv_diag, bearings[b] * inv_pi, (ci * dvx + si * dvy) / vn, (ci * dvy - si * dvx) / vn)
-                f += [where(known[j], q, 0.0) for q in feats] if mask else feats
-                b += 1
-            f.append(g.gap[i] * inv_h)
+                fs = (di[j] * inv_diag, next(bearing) * inv_pi, (v[j] - vi) / vmax)
+                if plain:
+                    f += fs
+                else:
+                    mates.append([where(known[j], q, 0.0) for q in fs] if mask else fs)
+            for j, vn in zip(self._opps[i], self._vn[i]):
+                dvx = vx[j] - vxi
+                dvy = vy[j] - vyi
+                fs = (di[j] * inv_diag, next(bearing) * inv_pi, (ci * dvx + si * dvy) / vn, (ci * dvy - si * dvx) / vn)
+                if plain:
+                    f += fs
+                else:
+                    opps.append([where(known[j], q, 0.0) for q in fs] if mask else fs)
+            if not plain:
+                if self._slotted[i]:
+                    k_mates, k_opps = self._slots[i]
+                    mates = _nearest_slots(L, [di[j] for j in self._mates[i]], [known[j] for j in self._mates[i]], k_mates, mates, 3)
+                    opps = _nearest_slots(L, [di[j] for j in self._opps[i]], [known[j] for j in self._opps[i]], k_opps, opps, 4)
+                for fs in mates + opps:
+                    f += fs
+            f.append(gap[i] * inv_h)
             rows.append(f)
         # Rounding to float32 is monotonic and keeps ±1, so clipping after it is the same.
         out = L.pack(rows, dtype=_F32)

@@ -86,7 +86,8 @@ def test_run_and_debug_write_the_same_rows_with_faults_on(tmp_path):
 
 def test_sigkill_of_a_uav_is_seen_and_the_run_completes_and_it_rejoins(tmp_path):
     out = tmp_path / "kill"
-    proc = _launch(out, ["run.episodes=40", "scenario.max_steps=60"])
+    # Long enough that the swarm, going on without the victim, is still running when it is back.
+    proc = _launch(out, ["run.episodes=120", "scenario.max_steps=60"])
     try:
         _wait_for(lambda: len(_done_rows(out)) >= 2, 120, "the first episodes")
         procs = json.loads((out / "processes.json").read_text())
@@ -115,7 +116,7 @@ def test_sigkill_of_a_uav_is_seen_and_the_run_completes_and_it_rejoins(tmp_path)
     assert any(r["status"] == "aborted" for r in eps)
     keys = Counter((r["world"], r["episode"]) for r in eps)
     assert max(keys.values()) == 1
-    assert len([r for r in eps if r["status"] == "done"]) >= 40
+    assert len([r for r in eps if r["status"] == "done"]) >= 120
     kinds = [e["event"] for e in _events(out)]
     assert "rejoin" in kinds
     summary = json.loads((out / "summary.json").read_text())

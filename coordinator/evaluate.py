@@ -1,0 +1,465 @@
+"""`fedmarl eval`: fly a trained policy without learning and tabulate the scenario's outcomes.
+
+    fedmarl eval RUN_DIR|CHECKPOINT [--episodes N] [--seed S] [--set k=v ...] [--out DIR]
+
+What is evaluated (``resolve_source``):
+- a run directory: each learning UAV flies its own learner's actor (``checkpoints/agents/<uav>``),
+  or with ``--policy global`` every member of a federation group flies the group's latest
+  global model (``checkpoints/latest.json``);
+- a learner checkpoint directory (``.../checkpoints/agents/defender_0``): that one actor for
+  every learning UAV;
+- a global model (``.../round_000012/defender.safetensors`` or the ``round_000012`` folder).
+The run's ``config.toml`` (found in the nearest parent) is the base config; ``--set`` changes
+it (faults, team size, worlds, ...). The policies are inference-only (``agents.policy``):
+no learner, critic, buffer or exploration noise is built.
+
+How: the debug runtime (the whole swarm in this process on the in-memory bus), so every fault
+setting applies exactly as in training, with ``fed.enabled = false`` and a policy in place of
+every learner. The evaluated episodes are a fixed set — episodes ``0 .. m-1`` of every world,
+``m = ceil(N / W)``, the first N of them in (episode, world) order — run on a tick budget
+long enough for all of them to end; so they do not depend on how fast the policy finishes
+episodes, and two settings are compared on the same initial conditions. The seed defaults to
+the run's seed + 1000, so evaluation episodes are not the training episodes.
+
+Zero-shot team sizes: a UAV the trained run did not have flies the policy of the trained
+teammate with its index modulo the trained team size. If the observation size then differs
+and the scenario has ``obs_teammates`` / ``obs_intruders`` keys, they are set to the trained
+team's counts (unless given with ``--set``); otherwise the evaluation fails, saying so.
+
+Outputs, in ``--out`` (default ``<run>/eval/<digest of the arguments>``): ``eval.json``,
+``eval.md`` and the evaluation's own run files (``config.toml``, ``episodes.csv``, ...).
+Same inputs give the same numbers.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from coordinator import stats
+from fedmarl import config as fconfig
+from fedmarl.config import ConfigError
+
+EVAL_SEED_OFFSET = 1000
+DEFAULT_EPISODES = 100
+OBS_KEYS = ("obs_teammates", "obs_intruders")
+MARKER = ".eval"
+
+
+@dataclass
+class Source:
+    """What ``fedmarl eval`` was pointed at."""
+
+    kind: str  # "run", "learner" (one learner checkpoint dir) or "global" (a global model)
+    path: Path  # the argument, resolved
+    run_dir: Path  # the directory holding config.toml
+    files: dict[str, Path] = field(default_factory=dict)  # "global": group -> safetensors file
+
+
+def _find_run_dir(p: Path) -> Path:
+    for d in [p, *p.parents]:
+        if (d / "config.toml").is_file():
+            return d
+    raise FileNotFoundError(f"{p}: no config.toml here or in a parent directory; "
+                            "give a run directory or a checkpoint inside one")
+
+
+def resolve_source(arg: str | Path) -> Source:
+    """Classify RUN_DIR|CHECKPOINT; FileNotFoundError naming the path when it is neither."""
+    p = Path(arg).resolve()
+    if not p.exists():
+        raise FileNotFoundError(f"{arg}: no such run directory or checkpoint")
+    if p.is_dir() and (p / "config.toml").is_file():
+        return Source("run", p, p)
+    if p.is_dir() and (p / "meta.json").is_file():
+        return Source("learner", p, _find_run_dir(p))
+    if p.is_file() and p.suffix == ".safetensors":
+        return Source("global", p, _find_run_dir(p), {p.stem: p})
+    if p.is_dir() and sorted(p.glob("*.safetensors")):
+        return Source("global", p, _find_run_dir(p), {f.stem: f for f in sorted(p.glob("*.safetensors"))})
+    raise FileNotFoundError(f"{arg}: not a run directory (config.toml), a learner checkpoint (meta.json) "
+                            "or a global model (*.safetensors)")
+
+
+# --------------------------------------------------------------------------- policies
+
+
+@dataclass
+class Loaded:
+    """One inference-only policy and where it came from."""
+
+    policy: object  # agents.policy.Policy
+    origin: str
+
+
+def _learner_policy(directory: Path) -> Loaded:
+    from agents.policy import Policy
+
+    return Loaded(Policy.load(directory), str(directory))
+
+
+def _global_policy(file: Path, spec_dir: Path) -> Loaded:
+    """A group's global model: the actor spec of a member's checkpoint, the averaged tensors."""
+    import torch
+
+    from agents.checkpoint import read_meta
+    from agents.policy import Policy, build_actor
+    from fedmarl.rundir import RunDir
+
+    spec = read_meta(spec_dir).get("policy")
+    if not isinstance(spec, dict):
+        raise FileNotFoundError(f"{spec_dir}: checkpoint has no policy spec")
+    prefix = spec["prefix"]
+    params = RunDir(file.parent).load_tensors(file.name)
+    state = {k[len(prefix):]: torch.from_numpy(np.array(v)) for k, v in params.items() if k.startswith(prefix)}
+    if not state:
+        raise ConfigError("fed.params", f"{file} holds no {prefix}* tensors (the run did not federate the actor), "
+                                        "so it cannot act; evaluate the run's learner checkpoints instead")
+    net = build_actor(spec, torch.Generator().manual_seed(0))
+    net.load_state_dict(state, strict=True)
+    net.eval()
+    return Loaded(Policy(spec, net), str(file))
+
+
+def trained_policies(src: Source, trained, policy: str = "uav") -> dict[str, Loaded]:
+    """``{trained UAV: policy}`` for the learning UAVs of the trained run (``trained``: its Plan)."""
+    agents_dir = src.run_dir / "checkpoints" / "agents"
+    if src.kind == "learner":
+        one = _learner_policy(src.path)
+        return {u: one for u in trained.learning}
+    if src.kind == "global" or policy == "global":
+        files = src.files
+        if src.kind == "run":
+            latest = src.run_dir / "checkpoints" / "latest.json"
+            if not latest.is_file():
+                raise FileNotFoundError(f"{src.run_dir}: no global model (checkpoints/latest.json); "
+                                        "the run kept none — use --policy uav")
+            files = {g: src.run_dir / v["file"] for g, v in json.loads(latest.read_text()).items()}
+        out = {}
+        for g, f in files.items():
+            members = trained.groups.get(g)
+            if not members:
+                raise ConfigError("fed.groups", f"{f}: the trained run has no federation group {g!r}")
+            spec_dir = next((agents_dir / m for m in members if (agents_dir / m / "meta.json").is_file()), None)
+            if spec_dir is None:
+                raise FileNotFoundError(f"{agents_dir}: no learner checkpoint of group {g!r} "
+                                        "to read the actor's shape from")
+            one = _global_policy(f, spec_dir)
+            out.update({m: one for m in members})
+        return out
+    out = {}
+    for u in trained.learning:
+        d = agents_dir / u
+        if not (d / "meta.json").is_file():
+            alt = d.with_name(f".{u}.old")  # a crash between the saver's two renames
+            if not (alt / "meta.json").is_file():
+                raise FileNotFoundError(f"{d}: no learner checkpoint of {u}")
+            d = alt
+        out[u] = _learner_policy(d)
+    return out
+
+
+def assign(eval_plan, trained, have: dict[str, Loaded]) -> dict[str, Loaded]:
+    """``{eval UAV: policy}``: the same UAV if trained, else the trained teammate ``k mod n``."""
+    sc_e, sc_t = eval_plan.scenario, trained.scenario
+    out = {}
+    for u in eval_plan.learning:
+        if u in have:
+            out[u] = have[u]
+            continue
+        team = sc_e.teams[eval_plan.entities.index(u)]
+        mates = [v for v in trained.learning if sc_t.teams[trained.entities.index(v)] == team and v in have]
+        if not mates:
+            raise ConfigError("scenario", f"{u} (team {team!r}) has no trained policy: the trained run's learning "
+                                          f"UAVs were {trained.learning}")
+        k = [v for v in eval_plan.learning if sc_e.teams[eval_plan.entities.index(v)] == team].index(u)
+        out[u] = have[mates[k % len(mates)]]
+    return out
+
+
+# --------------------------------------------------------------------------- config
+
+
+def _set_keys(sets) -> set[str]:
+    return {s.partition("=")[0].strip() for s in sets}
+
+
+def _obs_fix(trained, team: str) -> dict[str, int]:
+    """The trained team's observed counts: its teammates and its opponents."""
+    sc = trained.scenario
+    n_team = sum(1 for t in sc.teams if t == team)
+    fixed = {"obs_teammates": n_team - 1, "obs_intruders": len(sc.teams) - n_team}
+    for k in OBS_KEYS:  # the trained run may have pinned them itself (-1: "the team's own count")
+        v = trained.config.scenario.params.get(k)
+        if isinstance(v, int) and v >= 0:
+            fixed[k] = v
+    return fixed
+
+
+def _mismatch(plan, pol: dict[str, Loaded]) -> list[tuple[str, int, int]]:
+    out = []
+    for u, lp in pol.items():
+        d = int(plan.scenario.observation_space(plan.entities.index(u)).shape[0])
+        if d != lp.policy.obs_dim:
+            out.append((u, lp.policy.obs_dim, d))
+    return out
+
+
+def eval_sets(base_cfg, user_sets, seed: int | None, episodes: int) -> tuple[list[str], int]:
+    """The overrides of an evaluation: the user's, then no federation and the eval seed."""
+    s = base_cfg.run.seed + EVAL_SEED_OFFSET if seed is None else int(seed)
+    return [*user_sets, "fed.enabled=false", f"run.seed={s}"], s
+
+
+@dataclass
+class EvalPlan:
+    """A validated evaluation: the runtime's Plan plus its policies and episode selection."""
+
+    plan: object
+    trained: object
+    policies: dict[str, Loaded]
+    sets: list[str]
+    seed: int
+    episodes: int
+    per_world: int
+    source: Source
+
+
+def prepare(arg, sets=(), episodes: int = DEFAULT_EPISODES, seed: int | None = None, out: str | Path | None = None,
+            policy: str = "uav") -> EvalPlan:
+    """Validate everything and create the output directory; nothing runs yet."""
+    from coordinator import assemble
+
+    if episodes < 1:
+        raise ConfigError("--episodes", f"expected at least 1, got {episodes}")
+    if policy not in ("uav", "global"):
+        raise ConfigError("--policy", f"expected 'uav' or 'global', got {policy!r}")
+    src = resolve_source(arg)
+    base_path = src.run_dir / "config.toml"
+    base = fconfig.load_config(base_path)
+    trained = assemble.plan_from_config(base, None, "debug")
+    user_sets = list(sets)
+    if "scenario.worlds" not in _set_keys(user_sets):
+        user_sets.append(f"scenario.worlds={min(base.scenario.worlds, episodes)}")  # no world runs for nothing
+    all_sets, s = eval_sets(base, user_sets, seed, episodes)
+    cfg = fconfig.load_config(base_path, all_sets)
+    plan = assemble.plan_from_config(cfg, None, "debug")
+    learned = cfg.learner.algo != assemble.NO_LEARNER
+    pol: dict[str, Loaded] = {}
+    if learned:
+        pol = assign(plan, trained, trained_policies(src, trained, policy))
+        bad = _mismatch(plan, pol)
+        if bad:
+            spec = __import__("sim").registry()[cfg.scenario.name]
+            fields = {f.name for f in dataclasses.fields(spec.config_cls)}
+            given = _set_keys(user_sets)
+            fixable = [k for k in OBS_KEYS if k in fields and f"scenario.{k}" not in given]
+            if fixable:
+                team = plan.scenario.teams[plan.entities.index(bad[0][0])]
+                fix = _obs_fix(trained, team)
+                all_sets = all_sets + [f"scenario.{k}={fix[k]}" for k in fixable]
+                cfg = fconfig.load_config(base_path, all_sets)
+                plan = assemble.plan_from_config(cfg, None, "debug")
+                pol = assign(plan, trained, trained_policies(src, trained, policy))
+                bad = _mismatch(plan, pol)
+            if bad:
+                u, want, got = bad[0]
+                hint = (f"set scenario.{OBS_KEYS[0]} / scenario.{OBS_KEYS[1]} to the trained team's counts"
+                        if any(k in fields for k in OBS_KEYS) else
+                        f"scenario {cfg.scenario.name!r} has no {OBS_KEYS[0]} / {OBS_KEYS[1]} keys to keep the "
+                        "trained observation size, so this team size cannot be evaluated zero-shot")
+                raise ConfigError("scenario", f"{u} observes {got} values here but its policy was trained on "
+                                              f"{want}; {hint}")
+    W = cfg.scenario.worlds
+    m = math.ceil(episodes / W)
+    # Episode k of a world ends by tick (k + 1) * max_steps: this budget lets all m of every world end.
+    all_sets = all_sets + ["run.episodes=0", f"run.max_ticks={m * int(plan.scenario.max_steps) + 1}"]
+    cfg = fconfig.load_config(base_path, all_sets)
+    out_dir = Path(out) if out else src.run_dir / "eval" / _digest(src, all_sets, episodes, policy)
+    _clear_eval_dir(out_dir)
+    plan = assemble.plan_from_config(cfg, out_dir, "debug")
+    plan.rundir.write_text("config.toml", fconfig.dump_toml(cfg))
+    return EvalPlan(plan, trained, pol, all_sets, s, episodes, m, src)
+
+
+def _digest(src: Source, sets, episodes, policy) -> str:
+    text = json.dumps([str(src.path), list(sets), episodes, policy])
+    return hashlib.sha256(text.encode()).hexdigest()[:10]
+
+
+def _clear_eval_dir(d: Path) -> None:
+    """An evaluation overwrites its own earlier output (marked ``.eval``), never anything else."""
+    if d.exists() and not d.is_dir():
+        raise ConfigError("--out", f"{d} is a file")
+    if d.is_dir() and any(d.iterdir()):
+        if not (d / MARKER).exists() or (d / "checkpoints").exists():
+            raise ConfigError("--out", f"{d} holds something other than an earlier evaluation; choose another --out")
+        shutil.rmtree(d)
+    d.mkdir(parents=True, exist_ok=True)
+    (d / MARKER).write_text("fedmarl eval output; `fedmarl eval --out` here replaces it\n")
+
+
+# --------------------------------------------------------------------------- running
+
+
+class TrajectoryRecorder:
+    """Joint true states of every evaluated episode, taken at the referee (``judge``).
+
+    Wraps the scenario of ONE agent (every agent judges the same joint truth): ``wrap(sc)``
+    returns a stand-in that forwards everything and records ``judge``'s result per
+    ``(world, episode)``; ``bind(agent)`` tells it which episode each world is in.
+    """
+
+    def __init__(self, want: set[tuple[int, int]] | None = None):
+        self.want = want
+        self.agent = None
+        self.sc = None
+        self.frames: dict[tuple[int, int], list] = {}  # (w, k) -> [(ent [E, D], t, active [E])]
+        self.static: dict[tuple[int, int], dict] = {}
+
+    def wrap(self, scenario):
+        self.sc = scenario
+        return _Recording(scenario, self)
+
+    def bind(self, agent) -> None:
+        self.agent = agent
+
+    def _take(self, world, w: int):
+        return (world.ent[w].copy(), int(world.t[w]), np.asarray(world.active[w]).copy())
+
+    def on_judge(self, prev, j) -> None:
+        if self.agent is None:
+            return
+        eps = self.agent.episode_index
+        for w in range(prev.ent.shape[0]):
+            key = (w, int(eps[w]))
+            if self.want is not None and key not in self.want:
+                continue
+            fr = self.frames.get(key)
+            if fr is None:
+                fr = self.frames[key] = [self._take(prev, w)]  # the episode's start state
+                self.static[key] = {k: np.asarray(v)[w:w + 1].copy() for k, v in prev.static.items()}
+            fr.append(self._take(j.world, w))
+
+    def snapshots(self, world: int, episode: int) -> list[dict]:
+        """The episode as ``sim`` snapshots (one per tick), for ``sim.render.save_episode_png``."""
+        from sim.core import World
+
+        key = (world, episode)
+        if key not in self.frames:
+            raise KeyError(f"episode {episode} of world {world} was not recorded")
+        st = self.static[key]
+        return [self.sc.snapshot(World(ent=e[None], t=np.array([t]), static=st, active=a[None]), 0)
+                for e, t, a in self.frames[key]]
+
+
+class _Recording:
+    def __init__(self, sc, rec: TrajectoryRecorder):
+        self._sc = sc
+        self._rec = rec
+
+    def __getattr__(self, name):
+        return getattr(self._sc, name)
+
+    def judge(self, prev, now, actions):
+        j = self._sc.judge(prev, now, actions)
+        self._rec.on_judge(prev, j)
+        return j
+
+
+def run(ep: EvalPlan, recorder: TrajectoryRecorder | None = None) -> dict:
+    """Run the evaluation, write ``eval.json`` / ``eval.md``; returns what eval.json holds plus
+    ``rows``, the evaluated episodes' ``episodes.csv`` rows."""
+    import torch
+
+    from coordinator import assemble
+    from coordinator.debug import drive
+    from coordinator.summary import write_summary
+    from fedmarl.bus import MemoryBus, MemoryHub
+
+    plan = ep.plan
+    torch.set_num_threads(plan.config.run.threads)
+    hub = MemoryHub()
+    buses = [MemoryBus(hub) for _ in range(len(plan.entities) + 1)]
+    t0 = time.monotonic()
+    coord = assemble.build_coordinator(plan, buses[0])
+    agents = []
+    for i, (u, b) in enumerate(zip(plan.entities, buses[1:])):
+        p = plan
+        if recorder is not None and i == 0:
+            p = dataclasses.replace(plan, scenario=recorder.wrap(plan.scenario))
+        lp = ep.policies.get(u)
+        agents.append(assemble.build_agent(p, u, b, policy=lp.policy.act if lp is not None else None))
+    if recorder is not None:
+        recorder.bind(agents[0])
+    try:
+        drive(coord, agents)
+    finally:
+        for b in buses:
+            b.close()
+    wall = time.monotonic() - t0
+    summary = write_summary(plan, coord, wall_s=wall)
+    rows = selected_rows(plan.rundir.read_csv("episodes.csv"), ep.per_world, ep.episodes)
+    if len(rows) < ep.episodes:
+        raise RuntimeError(f"evaluation ended with {len(rows)} of {ep.episodes} episodes "
+                           f"(status {summary['status']}); see {plan.run_dir}")
+    keys = list(plan.scenario.outcome_keys)
+    result = {
+        "source": str(ep.source.path),
+        "run_dir": str(ep.source.run_dir),
+        "out": str(plan.run_dir),
+        "scenario": plan.config.scenario.name,
+        "algo": plan.config.learner.algo,
+        "seed": ep.seed,
+        "episodes": ep.episodes,
+        "worlds": plan.config.scenario.worlds,
+        "overrides": ep.sets,
+        "policies": {u: lp.origin for u, lp in sorted(ep.policies.items())},
+        "outcome_keys": keys,
+        "metrics": stats.episode_metrics(rows, keys),
+        "timing": {"wall_s": round(wall, 3), "world_steps": summary["world_steps"]},
+    }
+    plan.rundir.write_json("eval.json", stats.json_safe(result))
+    plan.rundir.write_text("eval.md", markdown(result))
+    return {**result, "rows": rows}  # the evaluated episodes' rows too (not in eval.json)
+
+
+def selected_rows(rows: list[dict], per_world: int, n: int) -> list[dict]:
+    """Episodes ``0 .. per_world-1`` of every world, the first ``n`` in (episode, world) order."""
+    done = [r for r in rows if r.get("status") == "done" and int(r["episode"]) < per_world]
+    done.sort(key=lambda r: (int(r["episode"]), int(r["world"])))
+    return done[:n]
+
+
+def _fmt(v) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "–"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    return f"{v:.4g}"
+
+
+def markdown(result: dict) -> str:
+    m = result["metrics"]
+    lines = [f"# Evaluation of {result['source']}", "",
+             f"{result['episodes']} episodes of {result['scenario']}, seed {result['seed']}, "
+             f"{result['worlds']} worlds; overrides: `{' '.join(result['overrides'])}`", ""]
+    if result["policies"]:
+        lines += ["Policies: " + "; ".join(f"{u} ← `{o}`" for u, o in result["policies"].items()), ""]
+    lines += ["| metric | value |", "|---|---|"]
+    lines += [f"| {k} | {_fmt(v)} |" for k, v in m.items()]
+    return "\n".join(lines) + "\n"
+
+
+def evaluate(arg, sets=(), episodes: int = DEFAULT_EPISODES, seed: int | None = None, out=None,
+             policy: str = "uav", recorder: TrajectoryRecorder | None = None) -> dict:
+    """:func:`prepare` then :func:`run`."""
+    return run(prepare(arg, sets, episodes, seed, out, policy), recorder)
