@@ -98,6 +98,11 @@ class Progress:
     next_episode: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
 
+def process_entities(scenario) -> list[int]:
+    """Entity indices that are processes (UAVs); a scenario with missiles lists its fighters only."""
+    return list(getattr(scenario, "process_entities", range(len(scenario.entities))))
+
+
 class UavAgent:
     """One UAV (learning or scripted) as a state machine over a :class:`fedmarl.bus.Bus`.
 
@@ -144,7 +149,13 @@ class UavAgent:
         self.rng = np.random.default_rng(np.random.SeedSequence([spec.seed, 7, self.e]))
         link_class = [None if j == self.e else ("team" if scenario.teams[j] == self.team else "sense")
                       for j in range(len(self.ents))]
-        self.tracker = ViewTracker(self.ents, self.e, link_class, fault_model, scenario.dt)
+        # The rows each process steps and sends: its UAV, plus what it owns (a fighter's missiles).
+        self.rows_of = {j: np.asarray(scenario.owned_rows(j), dtype=np.intp) for j in process_entities(scenario)}
+        if self.e not in self.rows_of:
+            raise ValueError(f"{spec.uav!r} is not a process of {type(scenario).__name__} "
+                             f"(processes: {[self.ents[j] for j in self.rows_of]})")
+        self.rows = self.rows_of[self.e]
+        self.tracker = ViewTracker(self.ents, self.e, link_class, fault_model, scenario.dt, rows_of=self.rows_of)
         # Only what a UAV acts on: the others' traffic to the coordinator never reaches it.
         self.inbox = bus.subscribe([keys.state_all(spec.run_id), keys.fed_global_all(spec.run_id),
                                     keys.ctl_all(spec.run_id)])
@@ -210,6 +221,9 @@ class UavAgent:
             if isinstance(msg, wire.StateMsg):
                 if msg.sender in self.ents and msg.epoch == self.prog.epoch and msg.tick >= self.prog.tick:
                     j = self.ents.index(msg.sender)
+                    if j not in self.rows_of or msg.state.shape != (self.spec.worlds, len(self.rows_of[j]) * self.sc.entity_dim):
+                        self.bad_messages += 1  # not a process of this run, or not its shape
+                        continue
                     self._states.setdefault(msg.tick, {})[j] = msg
                     self._sizes.setdefault(msg.tick, {})[j] = len(data)
             elif isinstance(msg, wire.GlobalModel):
@@ -267,7 +281,8 @@ class UavAgent:
         self.reporter = self.ents[min(j for j in self.members if j in self.sc.learning)] \
             if any(j in self.sc.learning for j in self.members) else self.ents[self.members[0]]
         self.active = np.zeros(len(self.ents), dtype=bool)
-        self.active[self.members] = True
+        for j in self.members:  # a departed process takes the rows it owns with it
+            self.active[self.rows_of[j]] = True
         worlds = np.arange(W)
         self.world = self._members_only(self.sc.reset(self.spec.seed, worlds, self.prog.next_episode.copy()))
         self.prog.next_episode += 1
@@ -349,7 +364,8 @@ class UavAgent:
         return True
 
     def _publish_state(self, t: int) -> None:
-        own = self.world.ent[:, self.e]
+        # [W, D] for one owned row, [W, k·D] for k (the receivers know k from the scenario).
+        own = self.world.ent[:, self.rows].reshape(self.spec.worlds, -1)
         msg = wire.StateMsg(run=self.spec.run_id, sender=self.spec.uav, tick=t, epoch=self.prog.epoch,
                             state=np.ascontiguousarray(own, dtype=np.float64),
                             action=np.ascontiguousarray(self.prev_actions[:, self.e]),
@@ -371,7 +387,7 @@ class UavAgent:
         actions = self.prev_actions
         peer_arrival = {self.e: self.own_arrival_obs}
         for j, m in got.items():
-            ent[:, j] = m.state
+            ent[:, self.rows_of[j]] = m.state.reshape(W, len(self.rows_of[j]), -1)
             actions[:, j] = m.action
             peer_arrival[j] = m.obs
         now = self.world.replace(ent=ent)
@@ -429,12 +445,13 @@ class UavAgent:
             self.stats = self.learner.update() or self.stats
         self.own_arrival_obs = arrival_obs
         # Own dynamics only: the others step themselves in their own processes.
-        nxt = sc.step_entities(now.ent[:, [self.e]], np.array([self.e]), act[:, None, :], now)
+        k = len(self.rows)  # owned rows (missiles) get the owner's action; they read what they need
+        nxt = sc.step_entities(now.ent[:, self.rows], self.rows, np.repeat(act[:, None, :], k, axis=1), now)
         self.prev_world = now
         self.prev_actions = np.zeros_like(actions)
         self.prev_actions[:, self.e] = act
         self.world = now.replace(ent=now.ent.copy())
-        self.world.ent[:, self.e] = nxt[:, 0]
+        self.world.ent[:, self.rows] = nxt
         self._federate(t)
         done = (self.spec.episodes_budget and self.prog.e_done >= self.spec.episodes_budget) or \
                (self.spec.max_ticks and t + 1 >= self.spec.max_ticks)

@@ -34,9 +34,11 @@ class ViewTracker:
             and the counters of comm.csv); ``None`` means perfect links.
         dt: seconds per tick.
         history: ticks of joint truth kept; a message whose delay exceeds it counts as expired.
+        rows_of: ``{sender: entity rows}`` — the rows each sender's message carries (a fighter
+            and its missiles); default: every entity is a sender carrying its own row.
     """
 
-    def __init__(self, entities, ego, link_class, fault_model, dt, history=256):
+    def __init__(self, entities, ego, link_class, fault_model, dt, history=256, rows_of=None):
         self.entities = list(entities)
         self.ego = ego
         self.link_class = list(link_class)
@@ -46,11 +48,18 @@ class ViewTracker:
         self._last_seen: np.ndarray | None = None  # [W, E, D] newest visible truth per sender
         self._start: np.ndarray | None = None  # [W, E, D] spawn state of each world's episode
         n = len(self.entities)
+        if rows_of is None:
+            rows_of = {j: np.array([j]) for j in range(n)}
+        self.rows_of = {j: np.asarray(r, dtype=np.intp) for j, r in rows_of.items()}
+        # Which sender's message a row arrives in (rows nobody sends are known exactly, like ours).
+        self._owner = np.full(n, ego, dtype=np.intp)
+        for j, r in self.rows_of.items():
+            self._owner[r] = j
         self.visible_tick = np.full(n, -1, dtype=np.int64)  # newest visible tick per sender
         self._pending: list[list[tuple[int, int]]] = [[] for _ in range(n)]  # (arrival, tick)
         model = fault_model if fault_model is not None else FaultModel(0, None)
         self.links = {j: model.link(self.entities[j], self.entities[ego], self.link_class[j])
-                      for j in range(n) if j != ego}
+                      for j in self.rows_of if j != ego}
         self.expired = 0  # delivered later than the history reaches: treated as lost
 
     def comm_rows(self) -> list[dict]:
@@ -110,12 +119,15 @@ class ViewTracker:
             if newest > self.visible_tick[j]:
                 # lag < history, so the ring still holds that tick.
                 self.visible_tick[j] = newest
-                self._last_seen[:, j] = self._ring[newest % self.history][:, j]
+                rows = self.rows_of[j]
+                self._last_seen[:, rows] = self._ring[newest % self.history][:, rows]
         # A message sent at the tick an episode starts still carries the old episode's end
         # (the reset happens after it is sent): only later ticks describe the new episode.
-        fresh = self.visible_tick[None, :] > episode_start[:, None]  # [W, E]
+        visible = self.visible_tick[self._owner]  # [E] per row, through its sender
+        fresh = visible[None, :] > episode_start[:, None]  # [W, E]
         view = np.where(fresh[:, :, None], self._last_seen, self._start)
-        age = np.where(fresh, tick - self.visible_tick[None, :], tick - episode_start[:, None])
-        view[:, self.ego] = ent[:, self.ego]
-        age[:, self.ego] = 0
+        age = np.where(fresh, tick - visible[None, :], tick - episode_start[:, None])
+        own = self._owner == self.ego
+        view[:, own] = ent[:, own]
+        age[:, own] = 0
         return view, age.astype(np.int64)

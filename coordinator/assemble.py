@@ -41,6 +41,7 @@ class Plan:
     run_id: str
     scenario: object
     entities: list[str]
+    """The UAVs, one process each (a scenario's other entities, e.g. missiles, belong to one of them)."""
     learning: list[str]
     groups: dict[str, list[str]]
     learner_params: dict
@@ -134,8 +135,10 @@ def plan_from_config(cfg: Config, run_dir: Path | None, mode: str, run_id: str |
     needed = uav is None or uav in [scenario.entities[e] for e in scenario.learning]
     learner_params, critic_input = _validate_learner(cfg, needed)
     groups = _groups(cfg, scenario)
-    entities = list(scenario.entities)
-    learning = [entities[e] for e in scenario.learning]
+    from agents.uav import process_entities  # no torch: agents.uav imports numpy and fedmarl only
+
+    entities = [scenario.entities[e] for e in process_entities(scenario)]
+    learning = [scenario.entities[e] for e in scenario.learning if scenario.entities[e] in entities]
     rid = run_id or _run_id(run_dir.name if run_dir is not None else cfg.run.name)
     cols = ["world", "episode", "status", "end_tick", "length", "terminated", "truncated", "mean_return",
             *scenario.outcome_keys, *[f"return_{u}" for u in learning]]
@@ -208,7 +211,7 @@ def fault_model(plan: Plan) -> FaultModel:
 
 
 def learner_seed(plan: Plan, uav: str) -> int:
-    e = plan.entities.index(uav)
+    e = plan.scenario.entity_index(uav)
     return int(np.random.SeedSequence([plan.config.run.seed, 11, e]).generate_state(1)[0])
 
 
@@ -219,7 +222,7 @@ def build_learner(plan: Plan, uav: str):
 
     torch.set_num_threads(plan.config.run.threads)
     sc = plan.scenario
-    e = plan.entities.index(uav)
+    e = plan.scenario.entity_index(uav)
     team = sc.teams[e]
     peers = [j for j in sc.learning if sc.teams[j] == team]
     return make_learner(plan.config.learner.algo, obs_dim=sc.observation_space(e).shape[0], action_space=sc.action_space(e),
@@ -262,8 +265,8 @@ def build_agent(plan: Plan, uav: str, bus, policy=None):
 
 def random_policy(plan: Plan, uav: str):
     """Uniform random actions from the UAV's action space, seeded per UAV (``learner.algo = "random"``)."""
-    space = plan.scenario.action_space(plan.entities.index(uav))
-    rng = np.random.default_rng(np.random.SeedSequence([plan.config.run.seed, 13, plan.entities.index(uav)]))
+    space = plan.scenario.action_space(plan.scenario.entity_index(uav))
+    rng = np.random.default_rng(np.random.SeedSequence([plan.config.run.seed, 13, plan.scenario.entity_index(uav)]))
     if hasattr(space, "n"):
         return lambda obs: rng.integers(0, space.n, size=(len(obs), 1)).astype(np.float32)
     lo, hi = space.low.astype(np.float32), space.high.astype(np.float32)

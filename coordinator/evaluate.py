@@ -175,12 +175,12 @@ def assign(eval_plan, trained, have: dict[str, Loaded]) -> dict[str, Loaded]:
         if u in have:
             out[u] = have[u]
             continue
-        team = sc_e.teams[eval_plan.entities.index(u)]
-        mates = [v for v in trained.learning if sc_t.teams[trained.entities.index(v)] == team and v in have]
+        team = sc_e.teams[eval_plan.scenario.entity_index(u)]
+        mates = [v for v in trained.learning if sc_t.teams[trained.scenario.entity_index(v)] == team and v in have]
         if not mates:
             raise ConfigError("scenario", f"{u} (team {team!r}) has no trained policy: the trained run's learning "
                                           f"UAVs were {trained.learning}")
-        k = [v for v in eval_plan.learning if sc_e.teams[eval_plan.entities.index(v)] == team].index(u)
+        k = [v for v in eval_plan.learning if sc_e.teams[eval_plan.scenario.entity_index(v)] == team].index(u)
         out[u] = have[mates[k % len(mates)]]
     return out
 
@@ -207,7 +207,7 @@ def _obs_fix(trained, team: str) -> dict[str, int]:
 def _mismatch(plan, pol: dict[str, Loaded]) -> list[tuple[str, int, int]]:
     out = []
     for u, lp in pol.items():
-        d = int(plan.scenario.observation_space(plan.entities.index(u)).shape[0])
+        d = int(plan.scenario.observation_space(plan.scenario.entity_index(u)).shape[0])
         if d != lp.policy.obs_dim:
             out.append((u, lp.policy.obs_dim, d))
     return out
@@ -263,7 +263,7 @@ def prepare(arg, sets=(), episodes: int = DEFAULT_EPISODES, seed: int | None = N
             given = _set_keys(user_sets)
             fixable = [k for k in OBS_KEYS if k in fields and f"scenario.{k}" not in given]
             if fixable:
-                team = plan.scenario.teams[plan.entities.index(bad[0][0])]
+                team = plan.scenario.teams[plan.scenario.entity_index(bad[0][0])]
                 fix = _obs_fix(trained, team)
                 all_sets = all_sets + [f"scenario.{k}={fix[k]}" for k in fixable]
                 cfg = fconfig.load_config(base_path, all_sets)

@@ -1,0 +1,82 @@
+"""dogfight_v0 through the runtime: one process per fighter, missiles stepped by their shooter's process.
+
+The runtime must fly a scenario whose entities are not all processes (a fighter owns its
+missile slots, steps them and sends them in its state message) and still give the
+single-process core's episodes bit for bit, and `run` must still equal `debug`.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+import sim
+from tests.coordinator.conftest import FAULTY, fedmarl, rows, sets
+
+SMALL = ["scenario.n_blue=2", "scenario.n_red=2", "scenario.worlds=2", "run.episodes=4", "run.seed=3",
+         "scenario.max_steps=200", "learner.algo=random", "fed.enabled=false"]
+
+
+def _core_episodes(seed: int, W: int, n_episodes_per_world: int, **kw):
+    """The reference: all entities in one process (`Scenario.tick`), the runtime's seeds for the
+    random blue policy and the scripted red, perfect links (view = truth)."""
+    core = sim.make_core("dogfight_v0", **kw)
+    blue = [e for e in core.learning]
+    red = [e for e in core.scripted if e in core.process_entities]
+    rng_blue = {e: np.random.default_rng(np.random.SeedSequence([seed, 13, e])) for e in blue}
+    rng_red = {e: np.random.default_rng(np.random.SeedSequence([seed, 7, e])) for e in red}
+    space = {e: core.action_space(e) for e in blue}
+    nxt = np.zeros(W, dtype=np.int64)
+    world = core.reset(seed, np.arange(W), nxt.copy())
+    nxt += 1
+    episode = np.zeros(W, dtype=np.int64)
+    returns = np.zeros((W, core.n_entities))
+    out = {}
+    while len(out) < W * n_episodes_per_world:
+        act = np.zeros((W, core.n_entities, core.act_dim), dtype=np.float32)
+        for e in blue:
+            lo, hi = space[e].low.astype(np.float32), space[e].high.astype(np.float32)
+            act[:, e] = rng_blue[e].uniform(lo, hi, size=(W,) + lo.shape).astype(np.float32)
+        for e in red:
+            act[:, e] = core.scripted_policy(world, e, rng_red[e])
+        j = core.tick(world, act)
+        returns += j.rewards
+        world = j.world
+        ended = j.terminated | j.truncated
+        for w in np.nonzero(ended)[0]:
+            out[(int(w), int(episode[w]))] = {"winner": float(j.outcome["winner"][w]),
+                                              "returns": returns[w, blue].copy()}
+        if ended.any():
+            idx = np.nonzero(ended)[0]
+            world = world.put(idx, core.reset(seed, idx, nxt[idx].copy()))
+            episode[idx] = nxt[idx]
+            nxt[idx] += 1
+            returns[idx] = 0.0
+    return out, [core.entities[e] for e in blue]
+
+
+def test_debug_runtime_flies_dogfight_as_the_core_does(tmp_path):
+    fedmarl("debug", "dogfight_5v5", "--quiet", "--out", str(tmp_path / "d"), *sets(SMALL))
+    eps = [r for r in rows(tmp_path / "d" / "episodes.csv") if r["status"] == "done"]
+    assert len(eps) >= 4
+    ref, blue = _core_episodes(3, 2, 4, n_blue=2, n_red=2, max_steps=200)
+    assert any(float(r["blue_shots"]) + float(r["red_shots"]) > 0 for r in eps), "nobody fired: a weak test"
+    for r in eps:
+        want = ref[(int(r["world"]), int(r["episode"]))]
+        assert float(r["winner"]) == want["winner"]
+        got = np.array([float(r[f"return_{u}"]) for u in blue])
+        np.testing.assert_array_equal(got, want["returns"])
+
+
+@pytest.mark.timeout(240)
+def test_dogfight_run_equals_debug_with_faults(tmp_path):
+    args = ["dogfight_5v5", "--quiet", *sets(SMALL, FAULTY)]
+    fedmarl("run", *args, "--out", str(tmp_path / "run"))
+    fedmarl("debug", *args, "--out", str(tmp_path / "debug"))
+    a = (tmp_path / "run" / "episodes.csv").read_bytes()
+    assert a == (tmp_path / "debug" / "episodes.csv").read_bytes()
+    listed = json.loads((tmp_path / "run" / "processes.json").read_text())["processes"]
+    procs = {p["uav"] for p in listed if p["uav"] is not None}  # None: the coordinator
+    assert procs == {"blue_0", "blue_1", "red_0", "red_1"}, "one process per fighter, none per missile"
