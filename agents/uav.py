@@ -54,6 +54,7 @@ class AgentSpec:
     critic_input: str  # "truth" (CTDE default) or "view"
     learn: bool  # False: act with a frozen policy or a scripted one
     explore: bool = True
+    updates: bool = True  # False: feed a learner another UAV trains (centralized parameter sharing)
 
 
 @dataclass
@@ -442,7 +443,8 @@ class UavAgent:
             if state_now is None:
                 state_now = self._global_state(now, view_world)
             self._pend_p = Pending(obs=obs, state=state_now, action=act)
-            self.stats = self.learner.update() or self.stats
+            if self.spec.updates:
+                self.stats = self.learner.update() or self.stats
         self.own_arrival_obs = arrival_obs
         # Own dynamics only: the others step themselves in their own processes.
         k = len(self.rows)  # owned rows (missiles) get the owner's action; they read what they need

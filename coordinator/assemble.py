@@ -29,6 +29,7 @@ NO_LEARNER = "random"
 # `[learner]` keys read by the runtime rather than by the learner itself.
 RUNTIME_LEARNER_KEYS = {
     "critic_input": ("truth", "view"),  # what the centralized critic sees (CTDE default: truth)
+    "shared": (False, True),  # one learner per team fed by every member (debug mode, no federation)
 }
 
 
@@ -47,6 +48,8 @@ class Plan:
     learner_params: dict
     critic_input: str
     rundir: RunFiles | None = None
+    shared: bool = False
+    """Centralized parameter sharing: one learner per team, fed by all members, trained once per tick."""
     resume: dict | None = None
     mode: str = "run"
     episode_columns: list[str] = field(default_factory=list)
@@ -80,10 +83,24 @@ def _validate_scenario(cfg: Config):
         raise ConfigError("scenario", str(exc)) from None
 
 
+def _validate_shared(cfg: Config, mode: str) -> bool:
+    shared = cfg.learner.params.get("shared", False)
+    if not isinstance(shared, bool):
+        raise ConfigError("learner.shared", f"expected true or false, got {shared!r}")
+    if shared and mode != "debug":
+        raise ConfigError("learner.shared", "one learner for a whole team lives in one process: use `fedmarl debug`")
+    if shared and cfg.fed.enabled:
+        raise ConfigError("learner.shared", "a shared learner replaces federation: set fed.enabled=false")
+    if shared and cfg.learner.algo == NO_LEARNER:
+        raise ConfigError("learner.shared", f"learner.algo = {NO_LEARNER!r} has no learner to share")
+    return shared
+
+
 def _validate_learner(cfg: Config, needed: bool = True) -> tuple[dict, str]:
     """The learner's own keys, validated against its config class; ``needed=False`` (a scripted
     UAV's process, whose run was validated when it was created) skips the torch import."""
     params = dict(cfg.learner.params)
+    params.pop("shared", None)  # checked by _validate_shared
     critic_input = params.pop("critic_input", "truth")
     if critic_input not in RUNTIME_LEARNER_KEYS["critic_input"]:
         raise ConfigError("learner.critic_input", f"expected one of {RUNTIME_LEARNER_KEYS['critic_input']}, "
@@ -134,6 +151,7 @@ def plan_from_config(cfg: Config, run_dir: Path | None, mode: str, run_id: str |
     scenario = _validate_scenario(cfg)
     needed = uav is None or uav in [scenario.entities[e] for e in scenario.learning]
     learner_params, critic_input = _validate_learner(cfg, needed)
+    shared = _validate_shared(cfg, mode)
     groups = _groups(cfg, scenario)
     from agents.uav import process_entities  # no torch: agents.uav imports numpy and fedmarl only
 
@@ -143,7 +161,7 @@ def plan_from_config(cfg: Config, run_dir: Path | None, mode: str, run_id: str |
     cols = ["world", "episode", "status", "end_tick", "length", "terminated", "truncated", "mean_return",
             *scenario.outcome_keys, *[f"return_{u}" for u in learning]]
     plan = Plan(config=cfg, run_dir=run_dir, run_id=rid, scenario=scenario, entities=entities, learning=learning,
-                groups=groups, learner_params=learner_params, critic_input=critic_input, mode=mode,
+                groups=groups, learner_params=learner_params, critic_input=critic_input, mode=mode, shared=shared,
                 episode_columns=cols)
     if run_dir is not None:
         plan.rundir = RunFiles(run_dir, episode_columns=cols)
@@ -230,11 +248,12 @@ def build_learner(plan: Plan, uav: str):
                         **plan.learner_params)
 
 
-def build_agent(plan: Plan, uav: str, bus, policy=None):
+def build_agent(plan: Plan, uav: str, bus, policy=None, shared_learner=None):
     """The UAV state machine for ``uav``: a learner for learning entities, else scripted.
 
     ``policy(obs) -> actions`` replaces the learner (evaluation of a trained policy: nothing
-    is learned, nothing federated).
+    is learned, nothing federated). ``shared_learner`` (debug mode, ``learner.shared``): the
+    team's one learner, built by its first member; this UAV feeds it but does not train it.
     """
     from agents.uav import AgentSpec, UavAgent
 
@@ -245,7 +264,9 @@ def build_agent(plan: Plan, uav: str, bus, policy=None):
     learner = None
     if uav in plan.learning and not learning and policy is None:
         policy = random_policy(plan, uav)
-    if learning:
+    if learning and shared_learner is not None:
+        learner = shared_learner
+    elif learning:
         learner = build_learner(plan, uav)
         if plan.rundir is not None:
             saved = plan.rundir.latest_agent_checkpoint(uav)
@@ -257,8 +278,9 @@ def build_agent(plan: Plan, uav: str, bus, policy=None):
     spec = AgentSpec(run_id=plan.run_id, uav=uav, seed=cfg.run.seed, worlds=cfg.scenario.worlds,
                      episodes_budget=cfg.run.episodes, max_ticks=cfg.run.max_ticks or 0, group=group,
                      round_every=cfg.fed.round_every, deadline_ticks=plan.deadline_ticks,
-                     fed_params=tuple(cfg.fed.params), critic_input=plan.critic_input, learn=learning)
-    saver = plan.rundir.agent_saver(uav) if (plan.rundir is not None and learning) else None
+                     fed_params=tuple(cfg.fed.params), critic_input=plan.critic_input, learn=learning,
+                     updates=shared_learner is None)
+    saver = plan.rundir.agent_saver(uav) if (plan.rundir is not None and learning and shared_learner is None) else None
     return UavAgent(spec, plan.scenario, bus, learner=learner, policy=policy, fault_model=fault_model(plan),
                     saver=saver)
 
@@ -304,7 +326,13 @@ def run_debug(plan: Plan, show_progress: bool = True) -> int:
     progress = Progress(enabled=show_progress)
     t0 = time.monotonic()
     coord = build_coordinator(plan, buses[0], on_progress=progress)
-    agents = [build_agent(plan, u, b) for u, b in zip(plan.entities, buses[1:])]
+    agents, team_learner = [], {}
+    for u, b in zip(plan.entities, buses[1:]):
+        team = plan.scenario.teams[plan.scenario.entity_index(u)]
+        agent = build_agent(plan, u, b, shared_learner=team_learner.get(team) if plan.shared else None)
+        if plan.shared and agent.learner is not None:
+            team_learner.setdefault(team, agent.learner)  # the first member builds and trains it
+        agents.append(agent)
     plan.rundir.write_json("processes.json", {"coordinator_endpoint": "memory", "processes": [
         {"role": "debug", "uav": None, "pid": __import__("os").getpid(), "endpoint": "memory"}]})
     interrupted = []

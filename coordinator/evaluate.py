@@ -156,6 +156,15 @@ def trained_policies(src: Source, trained, policy: str = "uav") -> dict[str, Loa
             out.update({m: one for m in members})
         return out
     out = {}
+    if getattr(trained, "shared", False):  # one learner per team, kept by its first member
+        for u in trained.learning:
+            team = trained.scenario.teams[trained.scenario.entity_index(u)]
+            first = next(v for v in trained.learning if trained.scenario.teams[trained.scenario.entity_index(v)] == team)
+            if first != u:
+                out[u] = out[first]
+                continue
+            out[u] = _learner_policy(agents_dir / u)
+        return out
     for u in trained.learning:
         d = agents_dir / u
         if not (d / "meta.json").is_file():

@@ -116,3 +116,29 @@ def test_unknown_keys_fail_before_anything_starts(tmp_path):
         assemble.plan_from_config(load_config(None, ["scenario.n_defenderz=2"]), tmp_path / "x", "debug")
     with pytest.raises(ConfigError, match="learner.actor_lrr"):
         assemble.plan_from_config(load_config(None, ["learner.actor_lrr=1e-3"]), tmp_path / "x", "debug")
+
+
+def test_centralized_parameter_sharing_is_one_learner_fed_by_every_defender(tmp_path):
+    cfg = load_config(None, [*TINY, "fed.enabled=false", "learner.shared=true"])
+    plan = assemble.plan_from_config(cfg, tmp_path / "s", "debug")
+    assert plan.shared and not plan.groups
+    assert assemble.run_debug(plan, show_progress=False) == 0
+    # The learner's buffer holds every defender's transitions; it was trained once per tick.
+    eps = [r for r in rows(plan.run_dir / "episodes.csv") if r["status"] == "done"]
+    assert len(eps) >= 8 and all(r[f"return_defender_{i}"] for r in eps for i in range(3))
+    saved = list((plan.run_dir / "checkpoints" / "agents").iterdir())
+    assert [p.name for p in saved] == ["defender_0"], "only the team's trainer keeps a learner checkpoint"
+
+
+def test_shared_learner_object_and_its_errors(tmp_path):
+    cfg = load_config(None, [*TINY, "fed.enabled=false", "learner.shared=true"])
+    plan = assemble.plan_from_config(cfg, tmp_path / "s2", "debug")
+    first = assemble.build_agent(plan, "defender_0", MemoryBus(MemoryHub()))
+    other = assemble.build_agent(plan, "defender_1", MemoryBus(MemoryHub()), shared_learner=first.learner)
+    assert other.learner is first.learner and first.spec.updates and not other.spec.updates
+    from fedmarl.schema import ConfigError
+
+    with pytest.raises(ConfigError, match="learner.shared.*fedmarl debug"):
+        assemble.plan_from_config(cfg, tmp_path / "s3", "run")
+    with pytest.raises(ConfigError, match="learner.shared.*fed.enabled=false"):
+        assemble.plan_from_config(load_config(None, [*TINY, "learner.shared=true"]), tmp_path / "s4", "debug")
