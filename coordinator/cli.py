@@ -6,6 +6,7 @@
     fedmarl agent --uav ID [CONFIG] [--set ...] [--listen EP] [--connect EP ...] [--run-id ID]
     fedmarl configs
     fedmarl sweep [CONFIG] --grid KEY=V1,V2,... [--seeds 0,1,2] [--mode run|debug] [--jobs J] [--out DIR]
+    fedmarl sweep --eval RUN_DIR|CHECKPOINT [--episodes N] --grid KEY=V1,V2,... [--seeds S1,S2] [--jobs J]
     fedmarl eval RUN_DIR|CHECKPOINT [--episodes N] [--seed S] [--set k=v ...] [--out DIR]
     fedmarl report RUN_DIR... [--out DIR]
 
@@ -72,13 +73,21 @@ def parser() -> argparse.ArgumentParser:
     _config_flags(p)
     p.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2,...",
                    help="a swept key and its values, parsed like --set values (repeatable: the grid is the product)")
-    p.add_argument("--seeds", default="0,1,2",
-                   help="comma-separated seeds, each cell runs once per seed (default 0,1,2)")
-    p.add_argument("--mode", choices=("run", "debug"), default="debug",
+    p.add_argument("--seeds", default=None,
+                   help="comma-separated seeds, each cell runs once per seed (default 0,1,2; with --eval the "
+                        "evaluation seeds, default the run's seed + 1000,1001,1002)")
+    p.add_argument("--mode", choices=("run", "debug"), default=None,
                    help="how each cell runs: `fedmarl debug` (one process, default) or `fedmarl run` (one per UAV)")
     p.add_argument("--jobs", type=int, default=1, help="cells run at once (capped so the cores are not oversubscribed)")
-    p.add_argument("--last", default="0.2", metavar="K",
+    p.add_argument("--last", default=None, metavar="K",
                    help="metrics over each run's last K episodes: a fraction (0.2, 20%%) or a count (default 0.2)")
+    p.add_argument("--eval", dest="eval_source", metavar="RUN_DIR|CHECKPOINT",
+                   help="eval mode: every cell is `fedmarl eval` of this trained policy under the cell's --set "
+                        "(nothing is trained; no CONFIG, --mode or --last)")
+    p.add_argument("--episodes", type=int, default=None,
+                   help="with --eval: episodes evaluated per cell (default 100)")
+    p.add_argument("--policy", choices=("uav", "global"), default=None,
+                   help="with --eval: each UAV's own learner (default) or its group's latest global model")
     p.add_argument("--out", metavar="DIR", help="sweep directory (default <run.out>/sweep-<name>-<digest>); "
                                                 "a rerun with the same DIR skips finished cells")
     p.add_argument("--results-only", action="store_true", help="only (re)write the results of finished cells")
@@ -181,7 +190,8 @@ def cmd_sweep(args) -> int:
     from coordinator import sweep
 
     sw = sweep.plan_sweep(args.config, args.grid, seeds=args.seeds, mode=args.mode, jobs=args.jobs, out=args.out,
-                          sets=args.sets, last=args.last, say=_say)
+                          sets=args.sets, last=args.last, say=_say, eval_source=args.eval_source,
+                          episodes=args.episodes, policy=args.policy)
     if args.results_only:
         res = sweep.write_results(sw)
         _say(f"sweep: results in {res['csv']} and {res['md']}")

@@ -277,3 +277,26 @@ def tail(rows: Sequence, last: float | int) -> list:
         return []
     k = max(1, math.ceil(last * n - 1e-9)) if isinstance(last, float) else max(1, int(last))
     return list(rows[-min(k, n):])
+
+
+# --------------------------------------------------------------------------- federation rounds
+
+ROUND_METRICS = ("fed_rounds", "fed_accepted_per_round", "fed_dropped_per_round", "fed_late_per_round",
+                 "fed_quorum_rate")
+
+
+def round_metrics(rows: Sequence[Mapping]) -> dict:
+    """``rounds.csv`` rows (every group, the whole run) → the federation's side of a run.
+
+    ``fed_rounds`` rounds done; per round, the mean number of member updates ``accepted`` into
+    the average, ``dropped`` by the fed link and ``late`` (past the deadline); ``fed_quorum_rate``
+    the fraction of rounds that produced a global model. NaN means where no round was done.
+    """
+    def mean(key):
+        v = _floats(rows, key)
+        v = v[np.isfinite(v)]
+        return float(v.mean()) if v.size else math.nan
+
+    return {"fed_rounds": len(rows), "fed_accepted_per_round": mean("accepted"),
+            "fed_dropped_per_round": mean("dropped"), "fed_late_per_round": mean("late"),
+            "fed_quorum_rate": mean("quorum_met")}

@@ -2,6 +2,13 @@
 
     fedmarl sweep [CONFIG] --grid KEY=V1,V2,... [--grid ...] [--seeds 0,1,2] [--mode run|debug]
                   [--jobs J] [--last K] [--out DIR] [--set k=v ...]
+    fedmarl sweep --eval RUN_DIR|CHECKPOINT [--episodes N] [--policy uav|global] --grid ... [...]
+
+With ``--eval`` (eval mode) nothing is trained: every cell is one ``fedmarl eval SOURCE --set
+<cell> --seed S --episodes N --out <cell>/eval`` of the same trained policy, the seeds are the
+evaluation seeds (default: the run's seed + 1000, 1001, 1002, as ``fedmarl eval``), the metrics
+are over all N evaluated episodes (from ``<cell>/eval/episodes.csv``) and there are no learning
+curves. The default directory is then ``<run>/eval/sweep-<digest>``.
 
 Layout of the sweep directory (default ``<run.out>/sweep-<run.name>-<digest>`` of CONFIG, --set,
 --mode and the grid's keys, so the same command — or one with more values or seeds — finds it):
@@ -10,6 +17,7 @@ Layout of the sweep directory (default ``<run.out>/sweep-<run.name>-<digest>`` o
     <k1=v1__k2=v2__seed=S>/    one run directory per cell, with cell.log (the cell's output)
                                and cell.json (its overrides and every attempt)
     cells.csv                  one row per finished cell: its metrics over the last K episodes
+                               (training: and its federation rounds, from rounds.csv)
     results.csv, results.md    mean and 95 % CI over seeds per grid point
     plots/<metric>_vs_<key>.png, plots/curves/<grid point>.png
 
@@ -21,7 +29,15 @@ Each cell runs as a subprocess (``python -m coordinator.cli run|debug ...``), so
 cell does not stop the sweep. On a rerun a cell whose ``summary.json`` says ``completed`` is
 skipped; a half-finished run-mode cell with a checkpoint is resumed (``fedmarl run --resume``,
 no row written twice), any other half-finished cell is restarted from scratch (its log kept).
-``--jobs`` is capped at cores ÷ processes per cell (one for debug, one per UAV for run).
+``--jobs`` is capped at cores ÷ processes per cell (one for debug and eval, one per UAV for run).
+
+Override order: a cell's ``--set`` list is the base ``--set`` items, then its grid values, a
+table key before its sub-keys (``faults.team=degraded`` before ``faults.team.latency_ms=100``,
+whatever the order of the ``--grid`` flags), then the base items under a grid key — so a
+preset on the grid never wipes the knobs given beside it. Before anything runs, a fault knob
+the link model does not read in any cell fails (``ge_p`` without ``loss=gilbert_elliott``:
+:func:`inert`), and one unread in some cells, or two grid points that resolve to the same
+config, are reported.
 """
 
 from __future__ import annotations
@@ -49,6 +65,7 @@ from fedmarl.config import ConfigError
 MANIFEST = "sweep.json"
 CELL_LOG = "cell.log"
 CELL_JSON = "cell.json"
+EVAL_DIR = "eval"  # an eval cell's `fedmarl eval --out`, beside cell.log and cell.json
 MAX_NAME = 150
 RESULT_METRICS_FIRST = ("mean_return", "std_return")
 
@@ -120,6 +137,23 @@ def point_name(params: dict[str, str]) -> str:
     return name
 
 
+def _key_of(item: str) -> str:
+    return item.partition("=")[0].strip()
+
+
+def _under(key: str, table: str) -> bool:
+    return key.startswith(table + ".")
+
+
+def cell_overrides(base_sets, params: dict[str, str]) -> list[str]:
+    """The ``--set`` list of a grid point: base items, grid values (shallow keys first), then
+    the base items under a grid key, so a table set on the grid (a preset) keeps those knobs."""
+    keys = list(params)
+    grid = [f"{k}={params[k]}" for k in sorted(keys, key=lambda k: k.count("."))]  # stable
+    late = [s for s in base_sets if any(_under(_key_of(s), k) for k in keys)]
+    return [s for s in base_sets if s not in late] + grid + late
+
+
 @dataclass
 class Cell:
     """One run of the sweep: a grid point and a seed."""
@@ -154,8 +188,20 @@ def make_cells(grid: dict[str, list[str]], seeds: list[int], root: Path) -> list
 
 
 @dataclass
+class EvalSpec:
+    """Eval mode: what every cell evaluates, and how."""
+
+    source: str  # RUN_DIR|CHECKPOINT, resolved
+    episodes: int
+    policy: str = "uav"
+
+    def doc(self) -> dict:
+        return {"source": self.source, "episodes": self.episodes, "policy": self.policy}
+
+
+@dataclass
 class Sweep:
-    """A validated sweep: what to run and where."""
+    """A validated sweep: what to run and where (``eval`` set: every cell evaluates, trains nothing)."""
 
     config: str | None  # CONFIG as given to the cells (a file made absolute)
     sets: list[str]
@@ -168,6 +214,7 @@ class Sweep:
     procs_per_cell: int
     last: float | int = 0.2
     outcome_keys: list[str] = field(default_factory=list)
+    eval: EvalSpec | None = None
 
 
 def _config_arg(source: str | None) -> str | None:
@@ -194,41 +241,138 @@ def cores() -> int:
         return os.cpu_count() or 1
 
 
-def plan_sweep(config: str | None, grid_items, seeds: str = "0,1,2", mode: str = "debug", jobs: int = 1,
-               out: str | None = None, sets=(), last="0.2", say=print) -> Sweep:
-    """Parse and validate everything (every cell's config); create nothing yet."""
-    from coordinator import assemble
+def _check_modes(config, mode, last, eval_source, episodes, policy) -> str:
+    """The sweep's mode (``debug``, ``run`` or ``eval``), refusing flags of the other kind."""
+    if eval_source is None:
+        for flag, v in (("--episodes", episodes), ("--policy", policy)):
+            if v is not None:
+                raise ConfigError(flag, "only with --eval RUN_DIR|CHECKPOINT (it sets what each cell evaluates)")
+        mode = mode or "debug"
+        if mode not in ("run", "debug"):
+            raise ConfigError("--mode", f"expected 'run' or 'debug', got {mode!r}")
+        return mode
+    if config is not None:
+        raise ConfigError("--eval", f"evaluates with the trained run's config.toml; drop CONFIG ({config!r}) "
+                                    "and change it with --set")
+    if mode not in (None, "debug"):
+        raise ConfigError("--mode", "an evaluation runs in the debug runtime; drop --mode with --eval")
+    if last is not None:
+        raise ConfigError("--last", "with --eval the metrics are over all the evaluated episodes (--episodes)")
+    if episodes is not None and episodes < 1:
+        raise ConfigError("--episodes", f"expected at least 1, got {episodes}")
+    if policy not in (None, "uav", "global"):
+        raise ConfigError("--policy", f"expected 'uav' or 'global', got {policy!r}")
+    return "eval"
 
-    if mode not in ("run", "debug"):
-        raise ConfigError("--mode", f"expected 'run' or 'debug', got {mode!r}")
+
+LINK_CLASSES = ("team", "sense", "fed")
+
+
+def inert(cfg, key: str) -> str | None:
+    """Why the fault knob ``key`` (``faults.<class>.<knob>``) does nothing in ``cfg``, or None.
+
+    The link model (``fedmarl.faults``) reads ``ge_*`` only with ``loss = "gilbert_elliott"``,
+    ``loss_p`` only with ``"bernoulli"``, a blackout's duration and offset only with a period,
+    and ``jitter_dist`` only with some jitter: a grid over such a knob would run identical cells.
+    """
+    parts = key.split(".")
+    if len(parts) != 3 or parts[0] != "faults" or parts[1] not in LINK_CLASSES:
+        return None
+    cls, knob = parts[1], parts[2]
+    lf = getattr(cfg.faults, cls)
+    if knob in ("ge_p", "ge_r", "ge_k", "ge_h") and lf.loss != "gilbert_elliott":
+        return (f"faults.{cls}.loss is {lf.loss!r}, so the Gilbert–Elliott knobs do nothing; add "
+                f"--set faults.{cls}.loss=gilbert_elliott (or a preset that uses it: degraded, contested)")
+    if knob == "loss_p" and lf.loss != "bernoulli":
+        src = f" (preset {lf.preset!r})" if lf.preset != "perfect" else ""
+        return f"faults.{cls}.loss is {lf.loss!r}{src}, so loss_p does nothing; add --set faults.{cls}.loss=bernoulli"
+    if knob in ("blackout_duration_s", "blackout_offset_s") and lf.blackout_every_s == 0:
+        return f"faults.{cls}.blackout_every_s is 0 (no periodic blackouts); add e.g. --set faults.{cls}.blackout_every_s=30"
+    if knob == "blackout_every_s" and lf.blackout_duration_s == 0:
+        return f"faults.{cls}.blackout_duration_s is 0 (blackouts of no length); add e.g. --set faults.{cls}.blackout_duration_s=5"
+    if knob == "jitter_dist" and lf.jitter_ms == 0:
+        return f"faults.{cls}.jitter_ms is 0; add e.g. --set faults.{cls}.jitter_ms=20"
+    return None
+
+
+def _warn_same(configs: dict[str, list[dict]], say) -> None:
+    """Say which grid points resolve to one config: some grid key does nothing there."""
+    for same in configs.values():
+        if len(same) < 2:
+            continue
+        keys = [k for k in same[0] if len({p[k] for p in same}) > 1]
+        say(f"sweep: warning: grid points {', '.join(point_name(p) for p in same[:4])}"
+            f"{' …' if len(same) > 4 else ''} resolve to the same config: --grid {', '.join(keys)} has no effect "
+            "there (does it need another key? e.g. ge_* apply only with faults.<class>.loss=gilbert_elliott)")
+
+
+def plan_sweep(config: str | None, grid_items, seeds: str | None = None, mode: str | None = None, jobs: int = 1,
+               out: str | None = None, sets=(), last=None, say=print, eval_source=None, episodes: int | None = None,
+               policy: str | None = None) -> Sweep:
+    """Parse and validate everything (every cell's config); create nothing yet. ``eval_source``
+    (RUN_DIR|CHECKPOINT) makes it an eval sweep of that policy."""
+    from coordinator import assemble, evaluate
+
+    mode = _check_modes(config, mode, last, eval_source, episodes, policy)
     if jobs < 1:
         raise ConfigError("--jobs", f"expected at least 1, got {jobs}")
     try:
-        last_v = stats.parse_last(last)
+        last_v = stats.parse_last("0.2" if last is None else last)
     except ValueError as exc:
         raise ConfigError("--last", str(exc)) from None
     grid = parse_grid(grid_items)
-    seed_list = parse_seeds(seeds)
-    cfg_arg = _config_arg(config)
     sets = list(sets)
-    if any(s.partition("=")[0].strip() == "run.seed" for s in sets):
+    if any(_key_of(s) == "run.seed" for s in sets):
         raise ConfigError("--set run.seed", "use --seeds for seeds")
-    base = fconfig.load_config(cfg_arg, sets)  # a bad base --set is not the grid's fault
-    base_plan = assemble.plan_from_config(base, None, mode)
+    ev, fixed, plan_mode = None, [], mode
+    if mode == "eval":
+        src = evaluate.resolve_source(eval_source)
+        ev = EvalSpec(str(src.path), evaluate.DEFAULT_EPISODES if episodes is None else int(episodes),
+                      policy or "uav")
+        cfg_arg = str(src.run_dir / "config.toml")  # the trained run's config, as `fedmarl eval` reads it
+        fixed, plan_mode = ["fed.enabled=false"], "debug"  # what evaluate.eval_sets adds
+    else:
+        cfg_arg = _config_arg(config)
+    base = fconfig.load_config(cfg_arg, sets + fixed)  # a bad base --set is not the grid's fault
+    base_plan = assemble.plan_from_config(base, None, plan_mode)
+    if seeds is None:
+        first = base.run.seed + evaluate.EVAL_SEED_OFFSET if ev else 0  # eval: not the training episodes
+        seeds = ",".join(str(first + i) for i in range(3))
+    seed_list = parse_seeds(seeds)
     keys = list(grid)
     outcome: list[str] = list(base_plan.scenario.outcome_keys)
     procs = 1
+    resolved: dict[str, list[dict]] = {}
+    inert_at: dict[str, list[tuple[dict, str]]] = {k: [] for k in keys}
+    n_points = 0
     for combo in itertools.product(*[grid[k] for k in keys]):
-        extra = [f"{k}={v}" for k, v in zip(keys, combo)]
+        params = dict(zip(keys, combo))
         try:
-            cfg = fconfig.load_config(cfg_arg, sets + extra)
-            plan = assemble.plan_from_config(cfg, None, mode)
+            cfg = fconfig.load_config(cfg_arg, cell_overrides(sets, params) + fixed)
+            plan = assemble.plan_from_config(cfg, None, plan_mode)
         except ConfigError as exc:
             raise _blame(exc, keys) from None
         outcome += [k for k in plan.scenario.outcome_keys if k not in outcome]
         procs = max(procs, len(plan.entities) if mode == "run" else 1)
+        resolved.setdefault(fconfig.dump_toml(cfg), []).append(params)
+        n_points += 1
+        for k in keys:
+            why = inert(cfg, k)
+            if why:
+                inert_at[k].append((params, why))
+    for k, where in inert_at.items():  # a knob that does nothing in every cell is a mistake
+        if where and len(where) == n_points:
+            raise ConfigError(f"--grid {k}", f"has no effect in any cell: {where[0][1]}")
+        if where:
+            others = sorted({f"{o}={p[o]}" for p, _ in where for o in keys if o != k})
+            say(f"sweep: warning: --grid {k} has no effect in {len(where)} of {n_points} grid points"
+                + (f" (those with {', '.join(others[:6])})" if others else "") + f": {where[0][1]}")
+    _warn_same(resolved, say)
     if out:
         root = Path(out)
+    elif ev:
+        digest = hashlib.sha256(json.dumps([ev.doc(), sets, sorted(grid)]).encode()).hexdigest()[:8]
+        root = src.run_dir / "eval" / f"sweep-{digest}"
     else:
         # Not the values nor the seeds: adding some later reuses the finished cells.
         digest = hashlib.sha256(json.dumps([cfg_arg, sets, mode, sorted(grid)]).encode()).hexdigest()[:8]
@@ -236,11 +380,12 @@ def plan_sweep(config: str | None, grid_items, seeds: str = "0,1,2", mode: str =
     n = cores()
     cap = max(1, n // procs)
     if jobs > cap:
-        what = f"a run-mode cell runs {procs} processes" if mode == "run" else "a debug cell is one process"
+        what = {"run": f"a run-mode cell runs {procs} processes", "debug": "a debug cell is one process",
+                "eval": "an eval cell is one process"}[mode]
         say(f"sweep: --jobs {jobs} would oversubscribe {n} cores ({what}); running {cap} at a time")
         jobs = cap
     cells = make_cells(grid, seed_list, root)
-    return Sweep(cfg_arg, sets, grid, seed_list, mode, root, cells, jobs, procs, last_v, outcome)
+    return Sweep(None if ev else cfg_arg, sets, grid, seed_list, mode, root, cells, jobs, procs, last_v, outcome, ev)
 
 
 def _read_json(p: Path):
@@ -250,9 +395,15 @@ def _read_json(p: Path):
         return None
 
 
-def cell_status(cell: Cell) -> str:
+def cell_status(cell: Cell, ev: EvalSpec | None = None) -> str:
     """``completed``, ``new`` (nothing there), or the half-finished run's status (``stopped``,
-    ``failed``, ``unfinished`` when it has no summary)."""
+    ``failed``, ``unfinished`` when it has no summary). An eval cell is completed when its
+    ``eval/eval.json`` is there for its seed and episode count (written last, only on success)."""
+    if ev is not None:
+        doc = _read_json(cell.dir / EVAL_DIR / "eval.json")
+        if doc is not None and doc.get("episodes") == ev.episodes and doc.get("seed") == cell.seed:
+            return "completed"
+        return "unfinished" if (cell.dir / EVAL_DIR).exists() else "new"
     s = _read_json(cell.dir / "summary.json")
     if s is not None:
         return str(s.get("status"))
@@ -280,10 +431,17 @@ def _restart_clean(cell: Cell) -> None:
 
 def command(sw: Sweep, cell: Cell, resume: bool) -> list[str]:
     cli = [sys.executable, "-m", "coordinator.cli"]
+    sets = cell_overrides(sw.sets, cell.params)
+    if sw.eval is not None:
+        cmd = cli + ["eval", sw.eval.source, "--episodes", str(sw.eval.episodes), "--seed", str(cell.seed),
+                     "--policy", sw.eval.policy]
+        for s in sets:
+            cmd += ["--set", s]
+        return cmd + ["--out", str(cell.dir / EVAL_DIR)]
     if resume:
         return cli + ["run", "--resume", str(cell.dir), "--quiet"]
     cmd = cli + [sw.mode] + ([sw.config] if sw.config else [])
-    for s in sw.sets + cell.sets:
+    for s in sets + [f"run.seed={cell.seed}"]:
         cmd += ["--set", s]
     return cmd + ["--out", str(cell.dir), "--quiet"]
 
@@ -292,7 +450,8 @@ def _check_manifest(sw: Sweep) -> None:
     old = _read_json(sw.root / MANIFEST)
     if old is None:
         return
-    for k, mine in (("config", sw.config), ("sets", sw.sets), ("mode", sw.mode)):
+    for k, mine in (("config", sw.config), ("sets", sw.sets), ("mode", sw.mode),
+                    ("eval", sw.eval.doc() if sw.eval else None)):
         if old.get(k) != mine:
             raise ConfigError("--out", f"{sw.root} holds a sweep with {k} = {old.get(k)!r}, not {mine!r}; "
                                        "choose another --out")
@@ -302,7 +461,8 @@ def write_manifest(sw: Sweep, status: dict[str, str]) -> None:
     from fedmarl.rundir import RunDir
 
     doc = {"format": "fedmarl.sweep", "version": 1, "config": sw.config, "sets": sw.sets, "grid": sw.grid,
-           "seeds": sw.seeds, "mode": sw.mode, "last": sw.last, "updated": time.strftime("%Y-%m-%dT%H:%M:%S"),
+           "seeds": sw.seeds, "mode": sw.mode, "eval": sw.eval.doc() if sw.eval else None,
+           "last": None if sw.eval else sw.last, "updated": time.strftime("%Y-%m-%dT%H:%M:%S"),
            "cells": [{"name": c.name, "dir": c.name, "params": c.params, "seed": c.seed,
                       "overrides": c.sets, "status": status.get(c.name, "new")} for c in sw.cells]}
     RunDir(sw.root).write_json_atomic(MANIFEST, doc)
@@ -332,7 +492,7 @@ def run_sweep(sw: Sweep, say=print) -> int:
     0 when every cell completed, 1 when some failed, 130 when interrupted."""
     sw.root.mkdir(parents=True, exist_ok=True)
     _check_manifest(sw)
-    status = {c.name: cell_status(c) for c in sw.cells}
+    status = {c.name: cell_status(c, sw.eval) for c in sw.cells}
     for c in sw.cells:  # a cell dir of another config (same name, other base) must not be reused
         meta = _read_json(c.dir / CELL_JSON)
         if meta is not None and meta.get("overrides") != c.sets:
@@ -374,15 +534,16 @@ def run_sweep(sw: Sweep, say=print) -> int:
                 running.remove(r)
                 r.log.close()
                 wall = time.monotonic() - r.t0
-                st = cell_status(r.cell)
+                st = cell_status(r.cell, sw.eval)
                 status[r.cell.name] = st
                 _record_attempt(r.cell, r.action, rc, wall, st, r.proc.args)
                 finished += 1
                 head = f"sweep: [{finished}/{len(todo)}] {r.cell.name}"
                 if st == "completed":
-                    s = _read_json(r.cell.dir / "summary.json") or {}
+                    s = _brief(sw, r.cell)
                     say(f"{head}: completed in {wall:.1f}s, {s.get('episodes', '?')} episodes, "
-                        f"success {s.get('success_rate', math.nan):.3f}, return {s.get('mean_return', math.nan):.2f}")
+                        f"success {s['success_rate']:.3f}, return {s['mean_return']:.2f}"
+                        + (f", {s['rounds']} rounds" if "rounds" in s else ""))
                 else:
                     failed.append(r.cell)
                     say(f"{head}: {st} (exit {rc}) after {wall:.1f}s; see {r.cell.dir / CELL_LOG}")
@@ -392,7 +553,7 @@ def run_sweep(sw: Sweep, say=print) -> int:
         if running:
             _stop(running, say)
             for r in running:
-                status[r.cell.name] = cell_status(r.cell)
+                status[r.cell.name] = cell_status(r.cell, sw.eval)
                 _record_attempt(r.cell, r.action, r.proc.returncode, time.monotonic() - r.t0, status[r.cell.name],
                                 r.proc.args)
             write_manifest(sw, status)
@@ -405,6 +566,19 @@ def run_sweep(sw: Sweep, say=print) -> int:
         say(f"sweep: {len(failed)} cells did not complete: " + ", ".join(c.name for c in failed))
         return 1
     return 0
+
+
+def _brief(sw: Sweep, cell: Cell) -> dict:
+    """A finished cell's progress figures (summary.json, or eval.json's metrics)."""
+    if sw.eval is not None:
+        s = (_read_json(cell.dir / EVAL_DIR / "eval.json") or {}).get("metrics", {})
+    else:
+        s = _read_json(cell.dir / "summary.json") or {}
+    out = {k: v for k, v in s.items() if k in ("episodes", "rounds")}
+    for k in ("success_rate", "mean_return"):
+        v = s.get(k)
+        out[k] = float(v) if isinstance(v, (int, float)) else math.nan  # null in JSON: NaN
+    return out
 
 
 def _stop(running: list[_Running], say) -> None:
@@ -431,9 +605,56 @@ def _stop(running: list[_Running], say) -> None:
 # --------------------------------------------------------------------------- results
 
 
-def metric_columns(outcome_kinds: dict[str, str]) -> list[str]:
-    return [*RESULT_METRICS_FIRST, *[stats.metric_name(k, v) for k, v in outcome_kinds.items()],
-            "mean_length", "convergence_episode"]
+def metric_columns(outcome_kinds: dict[str, str], eval_mode: bool = False, fed: bool = False) -> list[str]:
+    """The results' metrics: episode metrics; training adds convergence (and, when some cell
+    federates, the rounds' figures); an evaluation has no learning curve to converge."""
+    cols = [*RESULT_METRICS_FIRST, *[stats.metric_name(k, v) for k, v in outcome_kinds.items()], "mean_length"]
+    if eval_mode:
+        return cols
+    return cols + ["convergence_episode"] + (list(stats.ROUND_METRICS) if fed else [])
+
+
+@dataclass
+class _Done:
+    """A completed cell's data: the episodes its metrics are over, and what else they need."""
+
+    rows: list[dict]
+    run: object = None  # training: report.RunData (for the curves)
+    rounds: list[dict] | None = None  # training: rounds.csv
+    fed: bool = False  # training: the cell federated
+    eval: dict | None = None  # eval: eval.json
+
+
+def _read_rows(path: Path) -> list[dict]:
+    if not path.is_file():
+        return []
+    with path.open(newline="", encoding="utf-8") as f:
+        return list(csv.DictReader(f))
+
+
+def _load_done(sw: Sweep, c: Cell) -> _Done:
+    from coordinator import assemble, evaluate, report
+
+    if sw.eval is not None:
+        doc = _read_json(c.dir / EVAL_DIR / "eval.json")
+        n, w = int(doc["episodes"]), max(1, int(doc.get("worlds") or 1))
+        rows = evaluate.selected_rows(_read_rows(c.dir / EVAL_DIR / "episodes.csv"), math.ceil(n / w), n)
+        return _Done(rows, eval=doc)
+    run = report.load_run(c.dir)
+    cfg = run.config  # federating: fed on and something that learns (a random team sends no updates)
+    fed = cfg is not None and bool(cfg.fed.enabled) and cfg.learner.algo != assemble.NO_LEARNER
+    return _Done(stats.tail(run.rows, sw.last), run=run, rounds=_read_rows(c.dir / "rounds.csv"), fed=fed)
+
+
+def _cell_metrics(sw: Sweep, d: _Done, kinds: dict[str, str], fed: bool) -> dict:
+    from coordinator import report
+
+    if d.eval is not None:  # every evaluated episode, with the kinds of the whole sweep
+        timing = d.eval.get("timing") or {}
+        return {**stats.episode_metrics(d.rows, sw.outcome_keys, kinds),
+                "world_steps": timing.get("world_steps", math.nan), "wall_s": timing.get("wall_s", math.nan)}
+    m = report.run_metrics(d.run, sw.outcome_keys, sw.last, kinds)
+    return {**m, **stats.round_metrics(d.rounds or [])} if fed else m
 
 
 def _csv_text(rows: list[dict], cols: list[str]) -> str:
@@ -456,24 +677,21 @@ def _pm(iv: stats.Interval) -> str:
 
 def write_results(sw: Sweep) -> dict:
     """``cells.csv``, ``results.csv``, ``results.md`` and the plots, from the finished cells."""
-    from coordinator import plots, report
+    from coordinator import plots
     from fedmarl.rundir import RunDir
 
     rd = RunDir(sw.root)
-    runs = {}
-    for c in sw.cells:
-        if cell_status(c) == "completed":
-            runs[c.name] = report.load_run(c.dir)
-    kinds = stats.outcome_kinds([r for run in runs.values() for r in stats.tail(run.rows, sw.last)],
-                                sw.outcome_keys)
-    metrics = metric_columns(kinds)
+    done = {c.name: _load_done(sw, c) for c in sw.cells if cell_status(c, sw.eval) == "completed"}
+    kinds = stats.outcome_kinds([r for d in done.values() for r in d.rows], sw.outcome_keys)
+    fed = any(d.fed for d in done.values())
+    metrics = metric_columns(kinds, eval_mode=sw.eval is not None, fed=fed)
     keys = list(sw.grid)
     cell_rows = []
     per_cell = {}
     for c in sw.cells:
-        if c.name not in runs:
+        if c.name not in done:
             continue
-        m = report.run_metrics(runs[c.name], sw.outcome_keys, sw.last, kinds)
+        m = _cell_metrics(sw, done[c.name], kinds, fed)
         per_cell[c.name] = m
         cell_rows.append({"cell": c.name, **c.params, "seed": c.seed, **m})
     rd.write_text_atomic("cells.csv", _csv_text(cell_rows, ["cell", *keys, "seed", "episodes", *metrics,
@@ -483,19 +701,24 @@ def write_results(sw: Sweep) -> dict:
         points.setdefault(c.point, {"params": c.params, "cells": []})["cells"].append(c)
     table, agg = [], {}
     for point, d in points.items():
-        done = [c for c in d["cells"] if c.name in per_cell]
-        ivs = {m: stats.mean_ci([per_cell[c.name].get(m, math.nan) for c in done]) for m in metrics}
+        ok = [c for c in d["cells"] if c.name in per_cell]
+        ivs = {m: stats.mean_ci([per_cell[c.name].get(m, math.nan) for c in ok]) for m in metrics}
         agg[point] = ivs
-        row = {**d["params"], "seeds": len(done), "of_seeds": len(d["cells"])}
+        row = {**d["params"], "seeds": len(ok), "of_seeds": len(d["cells"])}
         for m, iv in ivs.items():
             row[f"{m}_mean"], row[f"{m}_ci95"] = iv.mean, iv.half_width
         table.append(row)
     cols = [*keys, "seeds", "of_seeds"] + [f"{m}_{s}" for m in metrics for s in ("mean", "ci95")]
     csv_path = rd.write_text_atomic("results.csv", _csv_text(table, cols))
+    if sw.eval is not None:
+        what = (f"Mean ± 95 % CI (Student t) over evaluation seeds {sw.seeds} of {sw.eval.episodes} episodes of "
+                f"`{sw.eval.source}` (policy `{sw.eval.policy}`) per cell; no learning")
+    else:
+        what = (f"Mean ± 95 % CI (Student t) over seeds {sw.seeds} of each cell's last {_last_text(sw.last)} "
+                f"episodes; mode `{sw.mode}`, config `{sw.config or 'default'}`"
+                + ("; fed_* over all the run's rounds (rounds.csv)" if fed else ""))
     md = [f"# Sweep results: {sw.root.name}", "",
-          f"Mean ± 95 % CI (Student t) over seeds {sw.seeds} of each cell's last "
-          f"{_last_text(sw.last)} episodes; mode `{sw.mode}`, config `{sw.config or 'default'}`"
-          + (f", `--set {' '.join(sw.sets)}`" if sw.sets else "") + ".", "",
+          what + (f", `--set {' '.join(sw.sets)}`" if sw.sets else "") + ".", "",
           "| " + " | ".join([*keys, "seeds", *metrics]) + " |",
           "|" + "---|" * (len(keys) + 1 + len(metrics))]
     for point, d in points.items():
@@ -503,6 +726,7 @@ def write_results(sw: Sweep) -> dict:
         md.append("| " + " | ".join([*[_md(d["params"][k]) for k in keys], f"{n_done}/{len(d['cells'])}",
                                       *[_pm(agg[point][m]) for m in metrics]]) + " |")
     md_path = rd.write_text_atomic("results.md", "\n".join(md) + "\n")
+    note = f"mean ± 95% CI over {len(sw.seeds)} {'evaluation ' if sw.eval else ''}seeds"
     made = []
     for p in keys:
         others = [k for k in keys if k != p]
@@ -518,7 +742,17 @@ def write_results(sw: Sweep) -> dict:
                     pts.append((iv.mean, iv.half_width))
                 lines[label] = pts
             made.append(plots.metric_vs_param(sw.root / "plots" / f"{m}_vs_{_safe(p)}.png", p, m, sw.grid[p], lines,
-                                              note=f"mean ± 95% CI over {len(sw.seeds)} seeds"))
+                                              note=note))
+    if sw.eval is None:
+        made += _curves(sw, points, {n: d.run for n, d in done.items()})
+    return {"csv": csv_path, "md": md_path, "plots": made, "table": table}
+
+
+def _curves(sw: Sweep, points: dict, runs: dict) -> list[Path]:
+    """Training only: learning curves per grid point, one line per seed."""
+    from coordinator import plots, report
+
+    made = []
     success = next((k for k in sw.outcome_keys if k == "success"), None)
     for point, d in points.items():
         series = [(f"seed {c.seed}", runs[c.name]) for c in d["cells"] if c.name in runs]
@@ -530,7 +764,7 @@ def write_results(sw: Sweep) -> dict:
             panels.append((success, [(lbl, [stats._floats([x], success)[0] for x in r.rows]) for lbl, r in series]))
         made.append(plots.learning_curves(sw.root / "plots" / "curves" / f"{point}.png", panels,
                                           window=report.curve_window(n), title=point))
-    return {"csv": csv_path, "md": md_path, "plots": made, "table": table}
+    return made
 
 
 def _md(text: str) -> str:

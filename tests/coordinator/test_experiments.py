@@ -11,7 +11,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import sim
-from coordinator import assemble, evaluate, plots, report, sweep
+from coordinator import assemble, evaluate, plots, report, stats, sweep
+from fedmarl import config as fconfig
 from fedmarl.config import ConfigError
 from tests.coordinator.conftest import TINY, fedmarl, rows
 
@@ -371,3 +372,229 @@ def test_plots_are_png_images_of_the_asked_size(tmp_path):
     bad.write_bytes(b"GIF89a" + bytes(30))
     with pytest.raises(ValueError, match="not a PNG"):
         plots.png_size(bad)
+
+
+# --------------------------------------------------------------------------- eval sweep
+
+
+def _eval_rows(d):
+    return [r for r in rows(d / "eval" / "episodes.csv") if r["status"] == "done"]
+
+
+def test_eval_sweep_latency_grid_table_plots_and_rerun(trained, tmp_path):
+    out = tmp_path / "es"
+    args = ["sweep", "--eval", str(trained), "--episodes", "2", "--grid", "faults.team.latency_ms=0,100",
+            "--seeds", "0,1", "--jobs", "2", "--out", str(out)]
+    p = fedmarl(*args, timeout=200)
+    assert "4 to run" in p.stderr and "mode eval" in p.stderr
+    man = json.loads((out / sweep.MANIFEST).read_text())
+    assert man["mode"] == "eval" and man["eval"] == {"source": str(trained), "episodes": 2, "policy": "uav"}
+    assert man["grid"] == {"faults.team.latency_ms": ["0", "100"]}
+    assert [c["status"] for c in man["cells"]] == ["completed"] * 4
+    cells = {c["cell"]: c for c in rows(out / "cells.csv")}
+    assert len(cells) == 4
+    for c in man["cells"]:
+        ev = json.loads((out / c["dir"] / "eval" / "eval.json").read_text())
+        lat = c["params"]["faults.team.latency_ms"]
+        # The cell is `fedmarl eval SOURCE --set <cell> --seed S --episodes N`: no learning, its own value.
+        assert ev["seed"] == c["seed"] and ev["episodes"] == 2 and ev["source"] == str(trained)
+        assert f"faults.team.latency_ms={lat}" in ev["overrides"] and "fed.enabled=false" in ev["overrides"]
+        flown = fconfig.load_config(out / c["dir"] / "eval" / "config.toml")
+        assert flown.faults.team.latency_ms == float(lat) and not flown.fed.enabled
+        assert not (out / c["dir"] / "eval" / "checkpoints").exists()
+        # The table's per-seed row is the cell's eval.json (recomputed from its evaluated episodes).
+        mine = cells[c["name"]]
+        assert int(mine["episodes"]) == 2 == len(_eval_rows(out / c["dir"]))
+        for k in ("mean_return", "std_return", "success_rate", "timeout_rate", "mean_length"):
+            assert float(mine[k]) == pytest.approx(ev["metrics"][k])
+    # Same numbers as one `fedmarl eval` with the cell's arguments.
+    direct = evaluate.evaluate(trained, ["faults.team.latency_ms=100"], episodes=2, seed=1, out=tmp_path / "d")
+    assert float(cells["faults.team.latency_ms=100__seed=1"]["mean_return"]) == pytest.approx(
+        direct["metrics"]["mean_return"])
+
+    res = rows(out / "results.csv")
+    assert [r["faults.team.latency_ms"] for r in res] == ["0", "100"]
+    assert {"success_rate_mean", "success_rate_ci95", "mean_return_mean", "mean_return_ci95", "collision_rate_mean",
+            "intrusion_rate_mean", "timeout_rate_mean", "capture_time_mean", "std_return_mean"} <= set(res[0])
+    assert not any(k.startswith(("convergence_episode", "fed_")) for k in res[0])  # nothing was trained
+    for r in res:
+        mine = [float(c["mean_return"]) for c in cells.values()
+                if c["faults.team.latency_ms"] == r["faults.team.latency_ms"]]
+        assert r["seeds"] == "2" and float(r["mean_return_mean"]) == pytest.approx(np.mean(mine))
+        if np.std(mine) > 0:
+            assert float(r["mean_return_ci95"]) == pytest.approx(12.7062047 * np.std(mine, ddof=1) / math.sqrt(2))
+    md = (out / "results.md").read_text()
+    assert "| faults.team.latency_ms | seeds | mean_return |" in md and "evaluation seeds [0, 1]" in md
+    for metric in ("success_rate", "mean_return", "collision_rate", "timeout_rate"):
+        assert plots.png_size(out / "plots" / f"{metric}_vs_faults.team.latency_ms.png") == plots.METRIC_SIZE
+    assert not (out / "plots" / "curves").exists()
+
+    # A rerun evaluates nothing; one more seed evaluates only its cells.
+    before = {c["dir"]: ((out / c["dir"] / "eval" / "eval.json").stat().st_mtime_ns,
+                         (out / c["dir"] / sweep.CELL_LOG).read_text()) for c in man["cells"]}
+    p = fedmarl(*args, timeout=120)
+    assert "4 done before, 0 to run" in p.stderr and "start" not in p.stderr
+    assert before == {c["dir"]: ((out / c["dir"] / "eval" / "eval.json").stat().st_mtime_ns,
+                                 (out / c["dir"] / sweep.CELL_LOG).read_text()) for c in man["cells"]}
+    more = [a if a != "0,1" else "0,1,2" for a in args]
+    p = fedmarl(*more, timeout=120)
+    assert "4 done before, 2 to run" in p.stderr
+    assert {r["seeds"] for r in rows(out / "results.csv")} == {"3"}
+    # Another episode count is another experiment: refused in this directory.
+    p = fedmarl(*[a if a != "2" else "3" for a in args], check=False, timeout=60)
+    assert p.returncode == 2 and "holds a sweep with eval" in p.stderr
+
+
+def test_eval_sweep_defaults_and_commands(trained, tmp_path):
+    sw = sweep.plan_sweep(None, ["faults.team.loss_p=0,0.1,0.3,0.5"], eval_source=str(trained), say=lambda *_: None)
+    # Evaluation seeds default to fedmarl eval's (the run's seed + 1000 ...), not the training episodes.
+    assert sw.seeds == [1000, 1001, 1002] and len(sw.cells) == 12 and sw.mode == "eval"
+    assert sw.root.parent == trained / "eval" and sw.root.name.startswith("sweep-")
+    assert not sw.root.exists()  # planning creates nothing
+    cell = sw.cells[4]
+    assert cell.params == {"faults.team.loss_p": "0.1"} and cell.seed == 1001
+    assert sweep.command(sw, cell, False)[3:] == [
+        "eval", str(trained), "--episodes", "100", "--seed", "1001", "--policy", "uav",
+        "--set", "faults.team.loss_p=0.1", "--out", str(cell.dir / "eval")]
+    ck = trained / "checkpoints" / "agents" / "defender_0"
+    sw = sweep.plan_sweep(None, ["faults.team.latency_ms=0,500"], seeds="3", eval_source=str(ck), episodes=7,
+                          policy="global", out=str(tmp_path / "x"), say=lambda *_: None)
+    assert sweep.command(sw, sw.cells[1], False)[4:11] == [str(ck), "--episodes", "7", "--seed", "3",
+                                                          "--policy", "global"]
+
+
+@pytest.mark.parametrize("key,value", [("faults.team.latncy", "0,50"), ("faults.tem.latency_ms", "0"),
+                                       ("faults.team.ge_pp", "0.1"), ("faults.team.blackout_every", "30"),
+                                       ("faults.team", "perfect,jammed"), ("faults.team.loss_p", "0,1.5")])
+def test_eval_sweep_bad_grid_key_fails_before_anything_runs(trained, tmp_path, key, value):
+    out = tmp_path / "es"
+    with pytest.raises(ConfigError) as e:
+        sweep.plan_sweep(None, [f"{key}={value}"], eval_source=str(trained), out=str(out), say=lambda *_: None)
+    assert e.value.path == f"--grid {key}" and key in str(e.value)
+    assert not out.exists()
+
+
+def test_eval_sweep_unknown_key_on_the_command_line(trained, tmp_path):
+    out = tmp_path / "es"
+    p = fedmarl("sweep", "--eval", str(trained), "--grid", "faults.team.latncy=0,100", "--out", str(out),
+                check=False, timeout=60)
+    assert p.returncode == 2 and "--grid faults.team.latncy" in p.stderr and "latency_ms" in p.stderr
+    assert not out.exists()
+
+
+def test_eval_sweep_refuses_training_flags(trained, tmp_path):
+    def plan(**kw):
+        return sweep.plan_sweep(kw.pop("config", None), ["faults.team.latency_ms=0"], out=str(tmp_path / "x"),
+                                say=lambda *_: None, **kw)
+
+    for kw, where in (({"config": "encircle_3v1", "eval_source": str(trained)}, "--eval"),
+                      ({"mode": "run", "eval_source": str(trained)}, "--mode"),
+                      ({"last": "0.5", "eval_source": str(trained)}, "--last"),
+                      ({"episodes": 0, "eval_source": str(trained)}, "--episodes"),
+                      ({"episodes": 5}, "--episodes"), ({"policy": "global"}, "--policy")):
+        with pytest.raises(ConfigError) as e:
+            plan(**kw)
+        assert e.value.path == where, kw
+    with pytest.raises(FileNotFoundError, match="no such run directory"):
+        plan(eval_source=str(tmp_path / "nothing"))
+
+
+def _team(trained, sw, cell):
+    return fconfig.load_config(trained / "config.toml", sweep.cell_overrides(sw.sets, cell.params)).faults.team
+
+
+def test_fault_study_grid_keys(trained, tmp_path):
+    said = []
+
+    def plan(grid, sets=()):
+        return sweep.plan_sweep(None, grid, seeds="0", sets=list(sets), eval_source=str(trained),
+                                out=str(tmp_path / "x"), say=said.append)
+
+    # Presets: a string value replaces the link's table; the knobs given beside it stay on top.
+    sw = plan(["faults.team.latency_ms=0,500", "faults.team=perfect,good,degraded,contested"],
+              ["faults.team.jitter_ms=7"])
+    for c in sw.cells:
+        lf = _team(trained, sw, c)
+        assert lf.preset == c.params["faults.team"] and lf.latency_ms == float(c.params["faults.team.latency_ms"])
+        assert lf.jitter_ms == 7.0
+    assert _team(trained, sw, sw.cells[7]).loss == "gilbert_elliott"  # contested keeps its own loss model
+    # Bernoulli loss, Gilbert–Elliott bursts and periodic blackouts are plain knobs.
+    sw = plan(["faults.team.loss_p=0,0.1,0.3,0.5"])
+    assert [_team(trained, sw, c).loss_p for c in sw.cells] == [0.0, 0.1, 0.3, 0.5]
+    sw = plan(["faults.team.ge_p=0.05,0.2", "faults.team.ge_r=0.1,0.5"],
+              ["faults.team.loss=gilbert_elliott", "faults.team.ge_h=0.1"])
+    assert [(lf.ge_p, lf.ge_r, lf.ge_h) for lf in (_team(trained, sw, c) for c in sw.cells)] == [
+        (0.05, 0.1, 0.1), (0.05, 0.5, 0.1), (0.2, 0.1, 0.1), (0.2, 0.5, 0.1)]
+    sw = plan(["faults.team.blackout_duration_s=0,1,5"], ["faults.team.blackout_every_s=30"])
+    assert [(lf.blackout_every_s, lf.blackout_duration_s) for lf in (_team(trained, sw, c) for c in sw.cells)] == [
+        (30.0, 0.0), (30.0, 1.0), (30.0, 5.0)]
+    sw = plan(['faults.blackouts=[],[{every_s=30.0,duration_s=5.0}]'])
+    assert len(sw.cells) == 2
+    assert not said
+    # A knob the link model does not read there fails, saying what it needs ...
+    for grid, sets, hint in ((["faults.team.ge_p=0,0.1"], [], "loss=gilbert_elliott"),
+                             (["faults.team.loss_p=0,0.3"], ["faults.team=degraded"], "loss=bernoulli"),
+                             (["faults.team.blackout_duration_s=1,5"], [], "blackout_every_s=30"),
+                             (["faults.fed.ge_r=0.1,0.5"], [], "faults.fed.loss=gilbert_elliott")):
+        with pytest.raises(ConfigError, match=hint) as e:
+            plan(grid, sets)
+        assert e.value.path == f"--grid {grid[0].partition('=')[0]}"
+    # ... and where it is read in some grid points only, the sweep says where it is not.
+    plan(["faults.team=good,degraded", "faults.team.loss_p=0,0.3"])
+    assert any("faults.team.loss_p has no effect in 2 of 4" in s and "faults.team=degraded" in s for s in said)
+    said.clear()
+    plan(["faults.team.latency_ms=0,0.0"])
+    assert any("resolve to the same config" in s for s in said)
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.permutations(["faults.team=degraded", "faults.team.latency_ms=80", "faults.team.loss=bernoulli",
+                        "faults.team.loss_p=0.3"]), st.integers(0, 4))
+def test_grid_key_order_does_not_matter(items, n_base):
+    """However the --grid flags are ordered, and whichever knobs are on the grid or in the base
+    --set (there in the order --set reads them: later wins), a grid preset never wipes a knob."""
+    base = sorted(items[:n_base], key=lambda s: s.partition("=")[0].count("."))
+    grid = dict(s.split("=") for s in items[n_base:])
+    lf = fconfig.load_config(None, sweep.cell_overrides(base, grid)).faults.team
+    assert (lf.preset, lf.latency_ms, lf.loss, lf.loss_p, lf.jitter_ms) == ("degraded", 80.0, "bernoulli", 0.3, 20.0)
+
+
+# --------------------------------------------------------------------------- federation metrics
+
+
+def test_round_metrics_by_hand():
+    rs = [{"accepted": "3", "dropped": "0", "late": "0", "quorum_met": "1"},
+          {"accepted": "1", "dropped": "2", "late": "0", "quorum_met": "0"},
+          {"accepted": "2", "dropped": "0", "late": "1", "quorum_met": "1"}]
+    m = stats.round_metrics(rs)
+    assert m == {"fed_rounds": 3, "fed_accepted_per_round": 2.0, "fed_dropped_per_round": pytest.approx(2 / 3),
+                 "fed_late_per_round": pytest.approx(1 / 3), "fed_quorum_rate": pytest.approx(2 / 3)}
+    none = stats.round_metrics([])
+    assert none["fed_rounds"] == 0 and math.isnan(none["fed_dropped_per_round"])
+    assert not set(stats.ROUND_METRICS) & set(sweep.metric_columns({"success": "rate"}))
+    assert set(stats.ROUND_METRICS) <= set(sweep.metric_columns({"success": "rate"}, fed=True))
+
+
+def test_training_sweep_reports_federation_rounds(tmp_path):
+    """`--grid faults.fed.loss_p=... --grid fed.round_every=...` in debug mode: rounds beside episodes."""
+    out = tmp_path / "fs"
+    base = ["scenario.worlds=2", "scenario.max_steps=20", "run.episodes=6", "learner.batch_size=32",
+            "learner.learning_starts=32", "learner.buffer_size=4096", "fed.deadline_ms=100"]
+    fedmarl("sweep", "--grid", "faults.fed.loss_p=0,0.6", "--grid", "fed.round_every=1,3", "--seeds", "0",
+            "--jobs", "2", *_sets(base), "--out", str(out), timeout=240)
+    cells = {(c["faults.fed.loss_p"], c["fed.round_every"]): c for c in rows(out / "cells.csv")}
+    assert len(cells) == 4
+    for (loss, every), c in cells.items():
+        rs = rows(out / f"faults.fed.loss_p={loss}__fed.round_every={every}__seed=0" / "rounds.csv")
+        assert int(c["fed_rounds"]) == len(rs) > 0
+        assert float(c["fed_dropped_per_round"]) == pytest.approx(np.mean([int(r["dropped"]) for r in rs]))
+        assert float(c["fed_quorum_rate"]) == pytest.approx(np.mean([int(r["quorum_met"]) for r in rs]))
+    assert int(cells[("0", "1")]["fed_rounds"]) > int(cells[("0", "3")]["fed_rounds"])  # rounds every 1 vs 3 episodes
+    assert float(cells[("0", "1")]["fed_dropped_per_round"]) == 0.0 and float(cells[("0", "1")]["fed_quorum_rate"]) == 1
+    assert float(cells[("0.6", "1")]["fed_dropped_per_round"]) > 0
+    res = rows(out / "results.csv")
+    assert {"fed_rounds_mean", "fed_dropped_per_round_mean", "fed_quorum_rate_mean", "success_rate_mean",
+            "mean_return_mean", "convergence_episode_mean"} <= set(res[0])
+    assert "| fed_rounds | fed_accepted_per_round | fed_dropped_per_round |" in (out / "results.md").read_text()
+    assert plots.png_size(out / "plots" / "fed_dropped_per_round_vs_faults.fed.loss_p.png") == plots.METRIC_SIZE
+    assert len(list((out / "plots" / "curves").glob("*.png"))) == 4
