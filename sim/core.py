@@ -196,11 +196,7 @@ class Judgement:
         lanes = self._lanes
         if lanes is not None and lanes[0].kind == "scalar" and self._rewards is None:
             _, rew, term, trunc, _, info, _, _ = lanes
-            E = len(rew)
-            vals = list(map(float, rew))
-            for row in info:
-                vals += map(float, row)
-            return vals[:E], bool(term), bool(trunc), [vals[E + e::E] for e in range(E)]
+            return list(map(float, rew)), bool(term), bool(trunc), [list(map(float, r)) for r in zip(*info)]
         if self.info_array is not None:
             rows = self.info_array[:, 0].T.tolist()
         else:
@@ -335,13 +331,10 @@ class Scenario:
             ent = np.where(world.active[..., None], ent, world.ent)  # nobody steps a departed UAV
         return self.judge(world, world.advanced(ent), actions)
 
-    @property
+    @functools.cached_property
     def _all_idx(self) -> np.ndarray:
-        idx = getattr(self, "_all_idx_cache", None)
-        if idx is None:
-            idx = np.arange(self.n_entities)
-            self._all_idx_cache = idx
-        return idx
+        """`arange(E)`, one object (scenarios test `idx is self._all_idx` for "every row")."""
+        return np.arange(self.n_entities)
 
     # -- inspection and drawing -----------------------------------------------------------
     def snapshot(self, world: World, w: int = 0) -> dict[str, np.ndarray]:

@@ -56,6 +56,8 @@ class UnicycleLimits:
 
 _FIELDS = ("v_max", "a_min", "a_max", "omega_max", "alpha_max")
 _INV_TWO_PI = 1.0 / _TWO_PI
+_RINT_MAGIC = 6755399441055744.0  # 1.5 * 2**52: adding it rounds to an integer (half to even)
+_RINT_LIMIT = 2251799813685248.0  # 2**51
 
 
 def unicycle_row(L, row, u0, u1, lim: tuple, dt: float, half_extent: float | None, c, s) -> list:
@@ -113,26 +115,40 @@ def _step_rows_scalar(rows, us, lims, dt: float, half_extent: float | None, cs, 
     """
     new = []
     lo = None if half_extent is None else -half_extent
+    # `if not lo <= q <= hi` is the in-range test of a clip; inside it the same selections as
+    # `ScalarLanes.clip` (NaN, which fails every comparison, reads as 0 for the inputs).
     for row, u, (v_max, a_min, a_max, om_max, al_max), c, s in zip(rows, us, lims, cs, sn):
         x, y, v, psi, om = row[:5]
         u0, u1 = u[0], u[1]
-        u0 = -1.0 if u0 < -1.0 else (1.0 if u0 > 1.0 else (u0 if u0 == u0 else 0.0))
-        u1 = -1.0 if u1 < -1.0 else (1.0 if u1 > 1.0 else (u1 if u1 == u1 else 0.0))
+        if not -1.0 <= u0 <= 1.0:
+            u0 = -1.0 if u0 < -1.0 else (1.0 if u0 > 1.0 else 0.0)
+        if not -1.0 <= u1 <= 1.0:
+            u1 = -1.0 if u1 < -1.0 else (1.0 if u1 > 1.0 else 0.0)
         a = a_min + (u0 + 1.0) * (0.5 * (a_max - a_min))
-        a = a_min if a < a_min else (a_max if a > a_max else a)
+        if not a_min <= a <= a_max:
+            a = a_min if a < a_min else (a_max if a > a_max else a)
         alpha = u1 * al_max
-        alpha = -al_max if alpha < -al_max else (al_max if alpha > al_max else alpha)
+        if not -al_max <= alpha <= al_max:
+            alpha = -al_max if alpha < -al_max else (al_max if alpha > al_max else alpha)
         x2 = x + (v * c) * dt
         y2 = y + (v * s) * dt
         if lo is not None:
-            x2 = lo if x2 < lo else (half_extent if x2 > half_extent else x2)
-            y2 = lo if y2 < lo else (half_extent if y2 > half_extent else y2)
+            if not lo <= x2 <= half_extent:
+                x2 = lo if x2 < lo else (half_extent if x2 > half_extent else x2)
+            if not lo <= y2 <= half_extent:
+                y2 = lo if y2 < lo else (half_extent if y2 > half_extent else y2)
         psi2 = psi + om * dt
-        psi2 = psi2 - _TWO_PI * float(round(psi2 * _INV_TWO_PI))  # wrap to [-pi, pi]
+        q = psi2 * _INV_TWO_PI
+        # float(round(q)) (half to even) by the 1.5 * 2**52 trick, exact for |q| < 2**51.
+        k = (q + _RINT_MAGIC) - _RINT_MAGIC if -_RINT_LIMIT < q < _RINT_LIMIT else float(round(q))
+        psi2 = psi2 - _TWO_PI * k  # wrap to [-pi, pi]
         v2 = v + a * dt
+        if not 0.0 <= v2 <= v_max:
+            v2 = 0.0 if v2 < 0.0 else (v_max if v2 > v_max else v2)
         om2 = om + alpha * dt
-        new.append([x2, y2, 0.0 if v2 < 0.0 else (v_max if v2 > v_max else v2), psi2,
-                    -om_max if om2 < -om_max else (om_max if om2 > om_max else om2)])
+        if not -om_max <= om2 <= om_max:
+            om2 = -om_max if om2 < -om_max else (om_max if om2 > om_max else om2)
+        new.append([x2, y2, v2, psi2, om2])
     return new
 
 

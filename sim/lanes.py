@@ -60,17 +60,10 @@ class ScalarLanes:
     # exactly the left fold of `minimum`.
     min_of = staticmethod(min)
 
-    @staticmethod
-    def not_(b):
-        return not b
-
-    @staticmethod
-    def any_(bs):
-        return any(bs)
-
-    @staticmethod
-    def all_(bs):
-        return all(bs)
+    # The builtins themselves (no wrapper call): `not`, any() and all() give Python bools.
+    not_ = staticmethod(operator.not_)
+    any_ = staticmethod(any)
+    all_ = staticmethod(all)
 
     @staticmethod
     def cos_sin(angles: list) -> tuple[list, list]:

@@ -36,6 +36,7 @@ class ScenarioParallelEnv(ParallelEnv):
         self.agents: list[str] = []
         self._ent = {a: scenario.entity_index(a) for a in self.possible_agents}
         self._all_pos = [self._ent[a] for a in self.possible_agents]
+        self._first_rows = self._all_pos == list(range(len(self._all_pos)))
         self.observation_spaces = {a: scenario.observation_space(e) for a, e in self._ent.items()}
         self.action_spaces = {a: scenario.action_space(e) for a, e in self._ent.items()}
         self.state_space = scenario.state_space
@@ -102,9 +103,13 @@ class ScenarioParallelEnv(ParallelEnv):
         rew, term_w, trunc_w, info_rows = j.one_world(keys)
         # Entity index of each live agent (all of them, in order, on almost every step).
         idx = self._all_pos if len(agents) == len(self._all_pos) else [ent[a] for a in agents]
-        rewards = dict(zip(agents, [rew[e] for e in idx]))
+        if idx is self._all_pos and self._first_rows:  # agents are entities 0, 1, ...: rows in order
+            rewards = dict(zip(agents, rew))
+            infos = {a: dict(zip(keys, r)) for a, r in zip(agents, info_rows)}
+        else:
+            rewards = dict(zip(agents, [rew[e] for e in idx]))
+            infos = {a: dict(zip(keys, info_rows[e])) for a, e in zip(agents, idx)}
         truncs = dict.fromkeys(agents, trunc_w)
-        infos = {a: dict(zip(keys, info_rows[e])) for a, e in zip(agents, idx)}
         if core.mortal or not now.all_active:
             gone = (~(core.alive(now)[0] & now.active[0])).tolist()
             terms = {a: term_w or gone[e] for a, e in zip(agents, idx)}

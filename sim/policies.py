@@ -87,3 +87,38 @@ def random_action(keys: np.ndarray, t: np.ndarray, e: int, act_dim: int) -> np.n
     """Uniform actions in [-1, 1] `[W, act_dim]` float32, a function of (world key, tick, entity)."""
     u = _rng.uniforms(_rng.substream(keys, t, e), act_dim)
     return (2.0 * u - 1.0).astype(np.float32)
+
+
+def apf_action_scalar(x, y, r2, threats, c, s, omega, p: ApfParams):
+    """`force_to_action(apf_force(...))` for one world (Python floats), lane operations inlined.
+
+    The same operations in the same order as the two functions with `ScalarLanes` (so the
+    same bits; the W-world tests hold them together); the one-world ParallelEnv calls this
+    every tick, where the lane calls would cost more than the arithmetic.
+    """
+    d_min = p.d_min
+    q = d_min * d_min
+    inv = -p.k_attr / (r2 if not q > r2 else q)
+    fx, fy = x * inv, y * inv
+    for dx, dy, d, known in threats:
+        d = d if not d_min > d else d_min
+        coef = p.k_rep / (d * d * d) if known and d < p.d_rep else 0.0
+        fx = fx + coef * dx
+        fy = fy + coef * dy
+    gx = p.half_extent - abs(x)
+    gx = gx if not d_min > gx else d_min
+    gy = p.half_extent - abs(y)
+    gy = gy if not d_min > gy else d_min
+    sx = 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
+    sy = 1.0 if y > 0.0 else (-1.0 if y < 0.0 else 0.0)
+    fx = fx - (sx * (p.k_bound / (gx * gx)) if gx <= gy else 0.0)
+    fy = fy - (sy * (p.k_bound / (gy * gy)) if gy <= gx else 0.0)
+    along = fx * c + fy * s
+    across = fy * c - fx * s
+    err = float(np.arctan2(across, along))
+    om_max = p.omega_max
+    om_ref = err * p.k_heading
+    om_ref = -om_max if om_ref < -om_max else (om_max if om_ref > om_max else om_ref)
+    u0 = (along - p.a_min) * (2.0 / (p.a_max - p.a_min)) - 1.0
+    u1 = (om_ref - omega) * (p.k_omega / p.alpha_max)
+    return (-1.0 if u0 < -1.0 else (1.0 if u0 > 1.0 else u0)), (-1.0 if u1 < -1.0 else (1.0 if u1 > 1.0 else u1))

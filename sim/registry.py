@@ -35,6 +35,7 @@ class ScenarioSpec:
 
 _REGISTRY: dict[str, ScenarioSpec] = {}
 _BUILTIN = {"encircle_v0": ("sim.scenarios.encircle_v0", "Encircle", "EncircleConfig")}
+_BUILTIN["avoid_v0"] = ("sim.scenarios.avoid_v0", "Avoid", "AvoidConfig")
 _BUILTIN["dogfight_v0"] = ("sim.scenarios.dogfight_v0", "Dogfight", "DogfightConfig")
 
 

@@ -1,9 +1,18 @@
 """Drawing snapshots with matplotlib's Agg backend (imported here only, never by `import sim`).
 
-A snapshot is the dict `env.snapshot()` returns (`pos`, `heading`, `team`, `active`, and
-the scenario's `arena`, `circles`, `circle_kind`). A list of them, one per tick, is an
-episode: `render_frame` draws its last state with every entity's trail so far, and
-`save_episode_png` writes that picture of the whole episode to a PNG.
+A snapshot is the dict `env.snapshot()` returns (`pos`, `heading`, `team`, `active`, `alive`,
+and the scenario's `render_info`: `arena`, `circles`, `circle_kind`, optionally
+`circle_owner` and `entity_kind`). A list of them, one per tick, is an episode:
+`render_frame` draws its last state with every entity's trail so far, and `save_episode_png`
+writes that picture of the whole episode to a PNG.
+
+Only rows that are active and alive are drawn; a trail covers the ticks an entity was both
+and ends at the point where it stopped being so (where a fighter was shot down, where a
+missile hit or expired). `entity_kind` "missile" rows are small markers with a short trail
+(their whole flights in the episode picture); other rows are a dot with a heading arrow.
+
+Every artist carries a `gid` naming what it shows (`body:<name>`, `trail:<name>`,
+`circle:<kind>`, `arena`), so a test can check what `draw` put on an axes.
 """
 
 from __future__ import annotations
@@ -13,11 +22,17 @@ from pathlib import Path
 import numpy as np
 
 _TEAM_COLORS = ["tab:blue", "tab:red", "tab:green", "tab:purple", "tab:orange", "tab:brown"]
+_ENTITY_COLORS = ["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple",
+                  "tab:brown", "tab:pink", "tab:olive", "tab:cyan", "tab:gray"]
 _CIRCLE_STYLE = {
     "zone": dict(color="tab:green", fill=False, linestyle="--", linewidth=1.2),
     "asset": dict(color="black", fill=True, alpha=0.8),
     "capture": dict(color="tab:orange", fill=False, linestyle=":", linewidth=1.0),
+    "obstacle": dict(facecolor="0.6", edgecolor="0.35", fill=True, linewidth=1.0),
+    "goal": dict(color="tab:green", fill=False, linestyle="--", linewidth=1.2),
 }
+MISSILE_TAIL = 8
+"""Ticks of trail behind a missile in flight in `render_frame` (the episode PNG draws whole flights)."""
 
 
 def _figure(size_px: tuple[int, int], dpi: int = 100):
@@ -29,31 +44,93 @@ def _figure(size_px: tuple[int, int], dpi: int = 100):
     return fig
 
 
-def _draw(ax, snaps: list[dict]) -> None:
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """`[(a, b)]` half-open tick ranges where `mask [T]` is True."""
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], mask.astype(np.int8), [0]])))
+    return list(zip(edges[::2].tolist(), edges[1::2].tolist()))
+
+
+def _colors(last: dict, shown: np.ndarray) -> tuple[list[str], dict[str, str]]:
+    """Colour of every entity row and the legend `{label: colour}`.
+
+    Rows are coloured by team; a scenario with one team (avoid_v0's UAVs) colours its
+    non-missile rows one by one instead, so that each can be matched with its goal.
+    """
+    teams = last["team"].tolist()
+    names = last["name"].tolist() if "name" in last else [str(e) for e in range(len(teams))]
+    kind = last.get("entity_kind")
+    craft = [e for e in range(len(teams)) if kind is None or str(kind[e]) != "missile"]
+    order = list(dict.fromkeys(teams))
+    if len(order) == 1 and len(craft) > 1:
+        col = {e: _ENTITY_COLORS[i % len(_ENTITY_COLORS)] for i, e in enumerate(craft)}
+        per_row = [col.get(e, _TEAM_COLORS[0]) for e in range(len(teams))]
+        legend = {names[e]: col[e] for e in craft if shown[e]} if len(craft) <= len(_ENTITY_COLORS) else {}
+        return per_row, legend or {order[0]: _TEAM_COLORS[0]}
+    team_col = {t: _TEAM_COLORS[i % len(_TEAM_COLORS)] for i, t in enumerate(order)}
+    return [team_col[t] for t in teams], team_col
+
+
+def draw(ax, snapshots, missile_tail: int | None = MISSILE_TAIL) -> None:
+    """Draw an episode (a list of snapshots, or one) on matplotlib axes `ax`.
+
+    `missile_tail`: ticks of trail behind each missile now in flight; None draws every
+    flight of the episode instead (and nothing else marks a missile that is gone).
+    """
     from matplotlib.patches import Circle, Rectangle
 
+    snaps = [snapshots] if isinstance(snapshots, dict) else list(snapshots)
     last = snaps[-1]
+    E = len(last["team"])
+    scale = 1.0  # arrows were sized for encircle's 100 m arena; other arenas scale them
     if "arena" in last:
         x0, y0, x1, y1 = (float(v) for v in last["arena"])
-        ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, color="0.3", linewidth=1.5))
+        ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, color="0.3", linewidth=1.5, gid="arena"))
         pad = 0.03 * max(x1 - x0, y1 - y0)
         ax.set_xlim(x0 - pad, x1 + pad)
         ax.set_ylim(y0 - pad, y1 + pad)
-    for (cx, cy, r), kind in zip(last.get("circles", np.zeros((0, 3))), last.get("circle_kind", [])):
-        ax.add_patch(Circle((cx, cy), r, **_CIRCLE_STYLE.get(str(kind), dict(fill=False, color="0.5"))))
-    teams = list(dict.fromkeys(last["team"].tolist()))
-    colors = {t: _TEAM_COLORS[i % len(_TEAM_COLORS)] for i, t in enumerate(teams)}
-    trail = np.stack([s["pos"] for s in snaps])  # [T, E, 2]
-    active = last.get("active", np.ones(len(last["team"]), dtype=bool))
-    for e, team in enumerate(last["team"].tolist()):
-        col = colors[team] if active[e] else "0.6"
-        ax.plot(trail[:, e, 0], trail[:, e, 1], color=col, linewidth=1.0, alpha=0.7)
+        scale = max(x1 - x0, y1 - y0) / 100.0
+
+    ones = np.ones(E, dtype=bool)
+    shown = np.stack([np.asarray(s.get("active", ones), bool) & np.asarray(s.get("alive", ones), bool) for s in snaps])
+    row_col, legend = _colors(last, shown.any(axis=0))
+
+    circles = np.asarray(last.get("circles", np.zeros((0, 3))), dtype=np.float64).reshape(-1, 3)
+    kinds = list(last.get("circle_kind", []))
+    owners = np.asarray(last.get("circle_owner", np.full(len(circles), -1)))
+    for i, ((cx, cy, r), kind) in enumerate(zip(circles, kinds)):
+        style = dict(_CIRCLE_STYLE.get(str(kind), dict(fill=False, color="0.5")))
+        if str(kind) == "goal" and 0 <= int(owners[i]) < E:
+            style["color"] = row_col[int(owners[i])]
+        ax.add_patch(Circle((cx, cy), r, gid=f"circle:{kind}", **style))
+
+    names = last["name"].tolist() if "name" in last else [str(e) for e in range(E)]
+    kind = last.get("entity_kind")
+    trail = np.stack([np.asarray(s["pos"], dtype=np.float64) for s in snaps])  # [T, E, 2]
+    T = len(snaps)
+    for e in range(E):
+        col, missile = row_col[e], kind is not None and str(kind[e]) == "missile"
+        runs = _runs(shown[:, e])
+        if missile and missile_tail is not None:  # only the flight under way, its last ticks
+            runs = [(max(a, b - missile_tail), b) for a, b in runs if b == T]
+        for a, b in runs:
+            seg = trail[a:b, e]  # + the point where it stopped being drawn
+            if missile:
+                ax.plot(seg[:, 0], seg[:, 1], color=col, linewidth=0.7, linestyle=(0, (2, 1)), alpha=0.9,
+                        gid=f"trail:{names[e]}")  # dashed: not mistaken for a fighter's track
+            else:
+                ax.plot(seg[:, 0], seg[:, 1], color=col, linewidth=1.0, alpha=0.7, gid=f"trail:{names[e]}")
+        if not shown[-1, e]:
+            continue
         x, y = last["pos"][e]
-        ax.plot([x], [y], marker="o", color=col, markersize=5)
+        if missile:
+            ax.plot([x], [y], marker="o", color=col, markersize=2.5, gid=f"body:{names[e]}")
+            continue
+        ax.plot([x], [y], marker="o", color=col, markersize=5, gid=f"body:{names[e]}")
         h = float(last["heading"][e])
-        ax.arrow(x, y, 2.5 * np.cos(h), 2.5 * np.sin(h), color=col, width=0.3, length_includes_head=True)
-    for team, col in colors.items():
-        ax.plot([], [], color=col, label=team)
+        ax.arrow(x, y, 2.5 * scale * np.cos(h), 2.5 * scale * np.sin(h), color=col, width=0.3 * scale,
+                 length_includes_head=True, gid=f"body:{names[e]}")
+    for label, col in legend.items():
+        ax.plot([], [], color=col, label=label, gid=f"legend:{label}")
     ax.legend(loc="upper right", fontsize=7)
     ax.set_aspect("equal")
     ax.set_title(f"t = {int(last.get('t', len(snaps) - 1))}", fontsize=9)
@@ -66,19 +143,20 @@ def render_frame(snapshots, size_px: tuple[int, int] = (480, 480)) -> np.ndarray
         raise ValueError("render_frame needs at least one snapshot")
     fig = _figure(size_px)
     ax = fig.add_subplot(1, 1, 1)
-    _draw(ax, snaps)
+    draw(ax, snaps)
     fig.tight_layout()
     fig.canvas.draw()
     return np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
 
 
 def save_episode_png(frames_or_snapshots, path, size_px: tuple[int, int] = (720, 720)) -> Path:
-    """Save a whole episode to a PNG at `path`; returns the path.
+    """Save a whole episode to a PNG of `size_px` (width, height) pixels at `path`; returns the path.
 
     Args:
         frames_or_snapshots: a list of snapshots (dicts from `env.snapshot()`, one per tick):
-            every entity's trajectory is drawn over the arena; or a list of RGB frames from
-            `env.render()` (or one frame): the last one is written (it already holds the trails).
+            every entity's trajectory is drawn over the arena (missiles' whole flights); or a
+            list of RGB frames from `env.render()` (or one frame): the last one is written as
+            it is (it already holds the trails; `size_px` does not apply).
         path: where to write the PNG (parent directories are created).
     """
     items = frames_or_snapshots
@@ -92,9 +170,9 @@ def save_episode_png(frames_or_snapshots, path, size_px: tuple[int, int] = (720,
     if isinstance(items[0], dict):
         fig = _figure(size_px)
         ax = fig.add_subplot(1, 1, 1)
-        _draw(ax, items)
+        draw(ax, items, missile_tail=None)
         fig.tight_layout()
-        fig.savefig(path, format="png")
+        fig.savefig(path, format="png", dpi=fig.dpi)  # the figure's dpi: exactly size_px pixels
         return path
     frame = np.asarray(items[-1])
     if frame.ndim != 3 or frame.shape[2] not in (3, 4):

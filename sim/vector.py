@@ -15,7 +15,10 @@ rewards [W, n_agents] float64, terminated [W], truncated [W], infos)` where `inf
   before auto-reset (bootstrap from it for truncated worlds). It is `obs` itself when no
   world ended.
 
-Agents with narrower observations than `obs_dim` are zero-padded on the right.
+Agents with narrower observations than `obs_dim` are zero-padded on the right. A scenario
+with no agents (all entities scripted) runs too: `n_agents == obs_dim == 0`, observations
+`[W, 0, 0]`, actions `[W, 0, act_dim]` (e.g. `np.zeros((W, 0, venv.act_dim))`), rewards `[W, 0]`;
+terminations, truncations and the outcome are as usual.
 """
 
 from __future__ import annotations
@@ -37,11 +40,14 @@ class VecEnv:
         self.agents = list(scenario.agents)
         self.n_agents = len(self.agents)
         self._agent_idx = np.array(scenario.learning, dtype=np.intp)
-        self.obs_dim = max(scenario.observation_space(e).shape[0] for e in scenario.learning)
+        # No agents (every entity scripted, e.g. dogfight_v0 with blue_agents=False): the worlds
+        # still run, for baselines and evaluation; observations are [W, 0, 0], actions [W, 0, act_dim].
+        self.obs_dim = max((scenario.observation_space(e).shape[0] for e in scenario.learning), default=0)
         self.act_dim = scenario.act_dim
         self.state_dim = scenario.state_dim
         self.single_observation_space = spaces.Box(-1.0, 1.0, (self.obs_dim,), np.float32)
-        self.single_action_space = scenario.action_space(int(self._agent_idx[0]))
+        # With no agent, entity 0's space: every entity of a scenario shares act_dim.
+        self.single_action_space = scenario.action_space(int(self._agent_idx[0]) if self.n_agents else 0)
         groups: dict[int, list[int]] = {}
         for pos, e in enumerate(scenario.learning):
             groups.setdefault(id(scenario.observation_space(e)), []).append(pos)

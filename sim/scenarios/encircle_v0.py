@@ -68,11 +68,11 @@ from sim import rng as _rng
 from sim.core import Judgement, Scenario, World, check_fields, require
 from sim.kinematics import OMEGA, PSI, UNICYCLE_DIM, V, X, Y, UnicycleLimits, step_rows, step_unicycle
 from sim.lanes import ArrayLanes, lanes_for
-from sim.policies import ApfParams, apf_force, force_to_action, random_action
+from sim.policies import ApfParams, apf_action_scalar, apf_force, force_to_action, random_action
 
 _PI = np.pi
 _TWO_PI = 2.0 * np.pi
-_mul = operator.mul
+_add, _sub, _mul = operator.add, operator.sub, operator.mul
 _F32 = np.float32
 
 
@@ -146,8 +146,10 @@ class EncircleConfig:
 
     apf_k_attr: float = 120.0
     """APF attraction gain in m²/s²: 3 m/s² (the intruder's a_max) at 40 m from the asset, saturating nearer."""
-    apf_k_rep: float = 400.0
-    """APF repulsion gain in m³/s²: 16 m/s² at 5 m from a defender, beating the attraction from there in."""
+    apf_k_rep: float = 250.0
+    """APF repulsion gain in m³/s²: 10 m/s² at 5 m from a defender, ~3.9 m/s² at d_cap = 8 m. With
+    400 the intruder stalls beyond d_cap of any tight formation: three defenders holding a 4 m
+    triangle round the asset succeed in 2 % of episodes (98 % time-outs); with 250, 96 %."""
     apf_d_rep: float = 15.0
     """Defenders nearer than this many m repel the intruder (§1.3's d_rep_thresh); about its braking distance plus margin."""
     apf_k_bound: float = 50.0
@@ -247,7 +249,7 @@ class _Geom:
         self.c, self.s = c, s = L.cos_sin(self.psi)
         self.vx = list(map(_mul, v, c))
         self.vy = list(map(_mul, v, s))
-        d = [[0.0] * E for _ in range(E)]
+        d = list(map(list.copy, [[0.0] * E] * E))
         sqrt = L.sqrt
         for i in range(E):
             xi, yi, di = x[i], y[i], d[i]
@@ -256,10 +258,11 @@ class _Geom:
                 dy = y[j] - yi
                 di[j] = d[j][i] = sqrt(dx * dx + dy * dy)
         self.d = d
-        self.r2 = r2 = [xe * xe + ye * ye for xe, ye in zip(x, y)]  # to the asset at the origin
+        # Elementwise over entities with map (no per-entity bytecode): the same operations.
+        self.r2 = r2 = list(map(_add, map(_mul, x, x), map(_mul, y, y)))  # to the asset at the origin
         self.r = list(map(sqrt, r2))
-        ab, mx = L.absolute, L.maximum
-        self.gap = [half - mx(ab(xe), ab(ye)) for xe, ye in zip(x, y)]  # to the nearest wall
+        ab = L.absolute
+        self.gap = list(map(_sub, [half] * E, map(L.maximum, map(ab, x), map(ab, y))))  # to the nearest wall
         self.all_act = world.all_active
         if self.all_act:
             self.act = [True] * E
@@ -424,7 +427,7 @@ class Encircle(Scenario):
         mask of True selects the same value, so both give the same bits).
         """
         c, n, m = self.config, self.n_def, self.n_int
-        g = self._geom(now)
+        g = now.cache.get("encircle") or self._geom(now)
         L, act, full, where, not_ = g.L, g.act, g.all_act, g.L.where, g.L.not_
         E, I = n + m, self.int_idx
         coll, in_ring, captured, success_cap, intrusion, r1s, spreads, var, r2, r3 = (
@@ -439,7 +442,7 @@ class Encircle(Scenario):
         r3 = r3 * c.lambda3
         r4_team = var * -c.lambda4
         team5 = where(success, c.R_capture, 0.0) - where(intrusion, c.R_intrusion, 0.0)
-        r4s = [r4_team + sp for sp in spreads] + [0.0] * m
+        r4s = list(map(_add, [r4_team] * len(spreads), spreads)) + [0.0] * m
         r5s = [team5 - where(coll[i], c.R_collision, 0.0) for i in self.def_idx]
         r2s, r3s = [r2] * n + [0.0] * m, [r3] * n + [0.0] * m
         if c.intruders_as_agents:
@@ -451,7 +454,7 @@ class Encircle(Scenario):
             r5s += [0.0] * m
         if not full:
             r1s, r2s, r3s, r4s, r5s = ([where(a, r, 0.0) for a, r in zip(act, rs)] for rs in (r1s, r2s, r3s, r4s, r5s))
-        rew = [a + b + c_ + d_ + e for a, b, c_, d_, e in zip(r1s, r2s, r3s, r4s, r5s)]
+        rew = list(map(_add, map(_add, map(_add, map(_add, r1s, r2s), r3s), r4s), r5s))  # r1 + r2 + ... + r5
 
         info = [[success] * E, coll, [intrusion] * E, [truncated] * E, in_ring + captured, r1s, r2s, r3s, r4s, r5s]
         outcome = [success, collision, intrusion, truncated, where(success, t * self.dt, np.nan)]
@@ -563,7 +566,7 @@ class Encircle(Scenario):
             if len({e < self.n_def for e in es}) != 1:
                 raise ValueError("observe_many needs entities of one team")
             self._obs_plans[key] = es
-        g = self._geom(view)
+        g = view.cache.get("encircle") or self._geom(view)
         L = g.L
         known = g.act
         if age is not None:
@@ -586,7 +589,22 @@ class Encircle(Scenario):
         mask = not (g.all_act and age is None)  # with everyone known, masks select the same value
         where = L.where
         rows, psi, gap, vmaxs = [], g.psi, g.gap, self._vmax
-        for i in es:
+        plain_all = not mask and not any(self._slotted[i] for i in es)
+        if plain_all:
+            # Everyone known, no slot logic: the loop below without its branches (the one-world
+            # ParallelEnv's every tick; test_masked_path_... holds the two together).
+            for i in es:
+                ci, si, vmax, di, vi, vxi, vyi = c[i], s[i], vmaxs[i], g.d[i], v[i], vx[i], vy[i]
+                f = [x[i] * inv_h, y[i] * inv_h, vxi / vmax, vyi / vmax, psi[i] * inv_pi]
+                for j in self._mates[i]:
+                    f += (di[j] * inv_diag, next(bearing) * inv_pi, (v[j] - vi) / vmax)
+                for j, vn in zip(self._opps[i], self._vn[i]):
+                    dvx = vx[j] - vxi
+                    dvy = vy[j] - vyi
+                    f += (di[j] * inv_diag, next(bearing) * inv_pi, (ci * dvx + si * dvy) / vn, (ci * dvy - si * dvx) / vn)
+                f.append(gap[i] * inv_h)
+                rows.append(f)
+        for i in () if plain_all else es:  # the general loop: masks and slots
             ci, si, vmax, di, vi, vxi, vyi = c[i], s[i], vmaxs[i], g.d[i], v[i], vx[i], vy[i]
             f = [x[i] * inv_h, y[i] * inv_h, vxi / vmax, vyi / vmax, psi[i] * inv_pi]
             plain = not (mask or self._slotted[i])
@@ -654,6 +672,8 @@ class Encircle(Scenario):
         L = g.L
         x, y, d, act = g.x, g.y, g.d, g.act
         threats = [(x[e] - x[i], y[e] - y[i], d[i][e], act[i]) for i in self.def_idx]
+        if L is not ArrayLanes:
+            return np.array([apf_action_scalar(x[e], y[e], g.r2[e], threats, g.c[e], g.s[e], g.om[e], self._apf)], dtype=_F32)
         fx, fy = apf_force(L, g.x[e], g.y[e], g.r2[e], threats, self._apf)
         u0, u1 = force_to_action(L, fx, fy, g.c[e], g.s[e], g.om[e], self._apf)
         return L.pack([u0, u1], dtype=_F32)

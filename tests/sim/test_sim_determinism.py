@@ -133,13 +133,14 @@ def test_reset_of_one_world_equals_its_row_in_a_batch():
         assert _equal(alone.ent[0], batch.ent[w]) and _equal(alone.static["key"], batch.static["key"][w:w + 1])
 
 
-def test_masked_path_with_everyone_active_gives_the_same_bits():
+@pytest.mark.parametrize("worlds", [1, 4])
+def test_masked_path_with_everyone_active_gives_the_same_bits(worlds):
     """judge/observe skip the masks when all are active; the masked code must agree."""
     core = sim.make_core("encircle_v0", intruders_as_agents=True, n_intruders=2)
-    world = core.reset(SEED, np.arange(4), np.zeros(4, dtype=np.int64))
+    world = core.reset(SEED, np.arange(worlds), np.zeros(worlds, dtype=np.int64))
     rng = np.random.default_rng(5)
     for _ in range(80):
-        acts = rng.uniform(-1, 1, (4, core.n_entities, 2)).astype(np.float32)
+        acts = rng.uniform(-1, 1, (worlds, core.n_entities, 2)).astype(np.float32)
         fast = core.tick(world, acts)
         forced = World(world.ent, world.t, world.static, world.active)
         forced.__dict__["all_active"] = False  # take the masked branches with an all-True mask

@@ -93,3 +93,28 @@ def test_heading_wraps_to_pi():
     s = np.array([[[0.0, 0.0, 0.0, np.pi - 0.01, 1.5], [0.0, 0.0, 0.0, -np.pi + 0.01, -2.5]]])
     out = step_unicycle(s, np.zeros((1, 2, 2), np.float32), LIMS, DT, HALF)[0]
     np.testing.assert_allclose(out[:, 3], [-np.pi - 0.01 + 1.5 * DT, np.pi + 0.01 - 2.5 * DT])
+
+
+_ODD = st.one_of(st.floats(-3, 3), st.sampled_from([np.nan, np.inf, -np.inf, -0.0, 1.0, -1.0]))
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    row=st.tuples(st.floats(-60, 60), st.floats(-60, 60), st.floats(0, 7), st.floats(-4, 4), st.floats(-2, 2)),
+    u0=_ODD, u1=_ODD,
+)
+def test_inlined_one_world_step_equals_the_lane_step(row, u0, u1):
+    """`_step_rows_scalar` (the ParallelEnv's path) against `unicycle_row` in both lanes."""
+    from sim.kinematics import _step_rows_scalar, unicycle_row
+    from sim.lanes import ArrayLanes, ScalarLanes
+
+    lim = LIMS.rows()[0]
+    c, s = np.cos(np.array([row[3]])).tolist()[0], np.sin(np.array([row[3]])).tolist()[0]
+    fast = _step_rows_scalar([list(row)], [[u0, u1]], [lim], DT, HALF, [c], [s])[0]
+    lane = unicycle_row(ScalarLanes, list(row), u0, u1, lim, DT, HALF, c, s)
+    arr = unicycle_row(ArrayLanes, [np.array([q]) for q in row], np.array([u0]), np.array([u1]), lim, DT, HALF,
+                       np.array([c]), np.array([s]))
+    assert np.array(fast).tobytes() == np.array(lane).tobytes()
+    # W worlds agree too, except for the sign of a heading of exactly zero: np.rint(-0.0) is -0.0
+    # where Python's round gives 0 (a pre-existing difference of the two lanes, kept as is).
+    np.testing.assert_array_equal(fast, [float(np.asarray(q).reshape(-1)[0]) for q in arr])

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import sim
 
@@ -69,3 +71,26 @@ def test_random_policy_is_uniform_bounded_and_counter_based():
     assert abs(draws.mean()) < 0.05 and 0.3 < draws.var() < 0.37  # U(-1, 1): mean 0, variance 1/3
     rng = np.random.default_rng(0)
     assert np.all(np.abs(core.scripted_policy(w, 3, rng)) <= 1)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    pos=st.tuples(st.floats(-50, 50), st.floats(-50, 50)), psi=st.floats(-np.pi, np.pi), om=st.floats(-3, 3),
+    threats=st.lists(st.tuples(st.floats(-60, 60), st.floats(-60, 60), st.booleans()), min_size=0, max_size=4),
+)
+def test_inlined_one_world_apf_equals_the_lane_apf(pos, psi, om, threats):
+    """`apf_action_scalar` (the ParallelEnv's path) against apf_force + force_to_action in both lanes."""
+    from sim.lanes import ArrayLanes, ScalarLanes
+    from sim.policies import apf_action_scalar, apf_force, force_to_action
+
+    p = sim.make_core("encircle_v0")._apf
+    x, y = pos
+    c, s = np.cos(np.array([psi])).tolist()[0], np.sin(np.array([psi])).tolist()[0]
+    th = [(x - tx, y - ty, float(np.sqrt((x - tx) ** 2 + (y - ty) ** 2)), k) for tx, ty, k in threats]
+    fast = apf_action_scalar(x, y, x * x + y * y, th, c, s, om, p)
+    fx, fy = apf_force(ScalarLanes, x, y, x * x + y * y, th, p)
+    lane = force_to_action(ScalarLanes, fx, fy, c, s, om, p)
+    A = lambda q: np.array([q])  # noqa: E731
+    fxa, fya = apf_force(ArrayLanes, A(x), A(y), A(x * x + y * y), [(A(a), A(b), A(d), A(k)) for a, b, d, k in th], p)
+    arr = force_to_action(ArrayLanes, fxa, fya, A(c), A(s), A(om), p)
+    assert np.array(fast).tobytes() == np.array(lane).tobytes() == np.array([float(q[0]) for q in arr]).tobytes()
