@@ -1,12 +1,16 @@
 """Throughput of encircle_v0 (3v1, random defender actions, APF intruder) beside its peers.
 
-    .venv/bin/python benchmarks/bench_sim.py            # all four, medians of 5 repeats
+    .venv/bin/python benchmarks/bench_sim.py            # (a), (b) and (c), medians of 5 repeats
     .venv/bin/python benchmarks/bench_sim.py --check    # exit 1 if a bar is missed
+    .venv/bin/python benchmarks/bench_sim.py --no-extra # (a) and (b) only
 
 (a) `sim.make` ParallelEnv, one world, vs mpe2 `simple_tag_v3` (3 adversaries, 1 good agent,
     2 obstacles, continuous actions) as a ParallelEnv: steps per second. Bar: >= 5x mpe2.
 (b) `sim.make_vec` with W = 4096 on one thread vs VMAS `simple_tag` (same teams) with W = 4096
     on one torch thread: world-steps per second. Bar: >= 2x VMAS.
+
+(c) Informational, no peer and no bar: avoid_v0 (6 UAVs) and dogfight_v0 (5v5, red scripted)
+    as ParallelEnv W=1 (steps/s) and make_vec W=1024 (world-steps/s), random agent actions.
 
 All runs are in this process, interleaved repeat by repeat so machine load hits them alike;
 each figure is the median over repeats of units per CPU-second. Actions are drawn before timing from a pool, so the
@@ -124,6 +128,74 @@ def bench_vmas(seed: int, worlds: int):
     return run
 
 
+def _random_actions(space, rng, shape):
+    """`shape` random actions of `space`: uniform in a Box, the index column for a Discrete one."""
+    from gymnasium import spaces
+
+    if isinstance(space, spaces.Discrete):
+        return rng.integers(0, space.n, shape).astype(np.float32)
+    return rng.uniform(space.low.min(), space.high.max(), shape).astype(np.float32)
+
+
+def bench_scenario_parallel(name: str, seed: int, **kw):
+    env = sim.make(name, **kw)
+    rng = np.random.default_rng(seed)
+    pool = []
+    for _ in range(POOL):
+        acts = {}
+        for a in env.possible_agents:
+            sp = env.action_space(a)
+            x = _random_actions(sp, rng, sp.shape or (1,))
+            acts[a] = int(x[0]) if not sp.shape else x
+        pool.append(acts)
+    env.reset(seed=seed)
+
+    def run(k):
+        for i in range(k):
+            if not env.agents:
+                env.reset()
+            acts = pool[i % POOL]
+            env.step({a: acts[a] for a in env.agents})  # agents shot down leave the dict
+        return k
+
+    return run
+
+
+def bench_scenario_vec(name: str, seed: int, worlds: int, **kw):
+    venv = sim.make_vec(name, num_worlds=worlds, **kw)
+    venv.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    shape = (worlds, venv.n_agents, venv.act_dim)
+    pool = [_random_actions(venv.single_action_space, rng, shape) for _ in range(8)]
+
+    def run(k):
+        for i in range(k):
+            venv.step(pool[i % 8])
+        return k * worlds
+
+    return run
+
+
+EXTRA = {"avoid_v0 (6 UAVs)": ("avoid_v0", dict(n_uavs=6)), "dogfight_v0 (5v5)": ("dogfight_v0", dict(n_blue=5, n_red=5))}
+EXTRA_WORLDS = 1024
+
+
+def informational(seed: int, repeats: int, seconds: float) -> None:
+    """(c): the other scenarios' throughput, printed only (no peer, no bar)."""
+    print(f"(c) informational, random actions, {repeats} repeats of >= {seconds:.1f} CPU-s")
+    runs = {}
+    for label, (name, kw) in EXTRA.items():
+        runs[f"{label} ParallelEnv W=1"] = (bench_scenario_parallel(name, seed, **kw), "steps/s")
+        runs[f"{label} make_vec W={EXTRA_WORLDS}"] = (bench_scenario_vec(name, seed, EXTRA_WORLDS, **kw), "world-steps/s")
+    rates: dict[str, list[float]] = {k: [] for k in runs}
+    for _ in range(repeats):
+        for k, (run, _) in runs.items():
+            rates[k].append(_timed(run, seconds))
+    for k, v in rates.items():
+        spread = f"[{min(v):,.0f} .. {max(v):,.0f}]"
+        print(f"  {k:40s} {float(np.median(v)):14,.0f} {runs[k][1]:14s} {spread}")
+
+
 def _maybe(factory, *args):
     try:
         return factory(*args)
@@ -139,6 +211,7 @@ def main(argv=None) -> int:
     ap.add_argument("--worlds", type=int, default=4096)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--check", action="store_true", help="exit 1 when a bar is missed")
+    ap.add_argument("--no-extra", action="store_true", help="skip (c), the informational avoid_v0 / dogfight_v0 figures")
     args = ap.parse_args(argv)
 
     print(f"numpy {np.__version__}, one thread, W={args.worlds}, {args.repeats} repeats of >= {args.seconds:.1f} CPU-s")
@@ -170,6 +243,8 @@ def main(argv=None) -> int:
         passed = ratio >= bar
         ok &= passed
         print(f"  {label}: {ratio:6.2f}x  (bar {bar:.0f}x: {'met' if passed else 'MISSED'})")
+    if not args.no_extra:
+        informational(args.seed, args.repeats, args.seconds)
     return 0 if ok or not args.check else 1
 
 

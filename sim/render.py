@@ -97,11 +97,11 @@ def draw(ax, snapshots, missile_tail: int | None = MISSILE_TAIL) -> None:
     circles = np.asarray(last.get("circles", np.zeros((0, 3))), dtype=np.float64).reshape(-1, 3)
     kinds = list(last.get("circle_kind", []))
     owners = np.asarray(last.get("circle_owner", np.full(len(circles), -1)))
-    for i, ((cx, cy, r), kind) in enumerate(zip(circles, kinds)):
-        style = dict(_CIRCLE_STYLE.get(str(kind), dict(fill=False, color="0.5")))
-        if str(kind) == "goal" and 0 <= int(owners[i]) < E:
-            style["color"] = row_col[int(owners[i])]
-        ax.add_patch(Circle((cx, cy), r, gid=f"circle:{kind}", **style))
+    for i, ((cx, cy, r), ck) in enumerate(zip(circles, kinds)):
+        style = dict(_CIRCLE_STYLE.get(str(ck), dict(fill=False, color="0.5")))
+        if str(ck) == "goal" and 0 <= int(owners[i]) < E:
+            style["color"] = row_col[int(owners[i])]  # the goal of that UAV
+        ax.add_patch(Circle((cx, cy), r, gid=f"circle:{ck}", **style))
 
     names = last["name"].tolist() if "name" in last else [str(e) for e in range(E)]
     kind = last.get("entity_kind")
@@ -113,7 +113,7 @@ def draw(ax, snapshots, missile_tail: int | None = MISSILE_TAIL) -> None:
         if missile and missile_tail is not None:  # only the flight under way, its last ticks
             runs = [(max(a, b - missile_tail), b) for a, b in runs if b == T]
         for a, b in runs:
-            seg = trail[a:b, e]  # + the point where it stopped being drawn
+            seg = trail[a:min(b + 1, T), e]  # + the point where it stopped being drawn
             if missile:
                 ax.plot(seg[:, 0], seg[:, 1], color=col, linewidth=0.7, linestyle=(0, (2, 1)), alpha=0.9,
                         gid=f"trail:{names[e]}")  # dashed: not mistaken for a fighter's track

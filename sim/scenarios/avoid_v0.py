@@ -519,4 +519,5 @@ class Avoid(Scenario):
             "arena": np.array([-h, -h, h, h]),
             "circles": np.array(circles, dtype=np.float64).reshape(-1, 3),
             "circle_kind": np.array(kinds),
+            "circle_owner": np.array([-1] * len(obst) + list(range(len(goals)))),  # goal i is UAV i's
         }
