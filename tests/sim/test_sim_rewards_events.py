@@ -167,3 +167,44 @@ def test_observation_layout_by_hand(core3):
     # its velocity (-8, 0) minus mine (0, 3), in my frame (forward = north, left = west)
     np.testing.assert_allclose(o[11:15], [30 / (100 * np.sqrt(2)), -0.5, -3 / 14, 8 / 14], atol=1e-6)
     np.testing.assert_allclose(o[15], 40 / 50, atol=1e-6)
+
+
+def _guard_actions(ent, n, rho=4.0):
+    """Scripted defenders: hold a triangle of radius `rho` round the asset, one vertex on the
+    far side from the intruder (slots assigned by the cheapest permutation), unicycle steering."""
+    import itertools
+
+    D, I = ent[:, :n], ent[:, n]
+    base = np.arctan2(I[:, 1], I[:, 0]) + np.pi
+    slots = [(rho * np.cos(base + 2 * np.pi * k / n), rho * np.sin(base + 2 * np.pi * k / n)) for k in range(n)]
+    perms = list(itertools.permutations(range(n)))
+    cost = np.stack([sum(np.hypot(slots[p[i]][0] - D[:, i, 0], slots[p[i]][1] - D[:, i, 1]) for i in range(n)) for p in perms], 1)
+    pick = cost.argmin(1)
+    out = np.zeros((ent.shape[0], n, 2), dtype=np.float32)
+    for i in range(n):
+        k = np.array([perms[q][i] for q in pick])
+        tx, ty = np.choose(k, [s[0] for s in slots]), np.choose(k, [s[1] for s in slots])
+        x, y, v, psi, om = (D[:, i, c] for c in range(5))
+        err = np.mod(np.arctan2(ty - y, tx - x) - psi + np.pi, 2 * np.pi) - np.pi
+        u1 = np.clip(10 * (np.clip(4 * err, -C.defender_omega_max, C.defender_omega_max) - om) / C.defender_alpha_max, -1, 1)
+        v_ref = np.clip(np.hypot(tx - x, ty - y), 0, C.defender_v_max) * np.clip(np.cos(err), 0.2, 1)
+        out[:, i] = np.stack([np.clip(4 * (v_ref - v) / C.defender_a_max, -1, 1), u1], -1)
+    return out
+
+
+@pytest.mark.slow
+def test_a_scripted_guard_wins_against_the_apf_intruder():
+    """The task is winnable with the scenario's APF gains: a 4 m triangle round the asset
+    captures the intruder in most episodes (with apf_k_rep = 400 it stalled outside: ~2 %)."""
+    core = sim.make_core("encircle_v0")
+    W, n = 64, core.config.n_defenders
+    world = core.reset(0, np.arange(W), np.zeros(W, dtype=np.int64))
+    alive, success = np.ones(W, bool), np.zeros(W)
+    for _ in range(core.config.max_steps):
+        j = core.tick(world, core.joint_actions(world, np.arange(n), _guard_actions(world.ent, n)))
+        end = (j.terminated | j.truncated) & alive
+        success[end] = j.outcome["success"][end]
+        alive &= ~end
+        world = j.world
+    assert not alive.any()
+    assert success.mean() >= 0.85
