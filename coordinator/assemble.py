@@ -106,8 +106,8 @@ def _validate_learner(cfg: Config, needed: bool = True) -> tuple[dict, str]:
         raise ConfigError("learner.critic_input", f"expected one of {RUNTIME_LEARNER_KEYS['critic_input']}, "
                                                   f"got {critic_input!r}")
     if cfg.learner.algo == NO_LEARNER:
-        if params:
-            raise ConfigError(f"learner.{next(iter(params))}", f"learner.algo = {NO_LEARNER!r} takes no keys")
+        # No learner, so no hyperparameters; those of the config being overridden
+        # (`--set learner.algo=random` on a MATD3 config) simply do not apply.
         return {}, critic_input
     if not needed:
         return params, critic_input
