@@ -13,7 +13,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -22,20 +21,7 @@ from pathlib import Path
 from coordinator.assemble import Plan, build_coordinator, open_bus
 from coordinator.progress import Progress
 from coordinator.summary import write_summary
-
-
-def free_ports(n: int, host: str = "127.0.0.1") -> list[int]:
-    """``n`` distinct TCP ports that are free right now (bound, read, released together)."""
-    socks = []
-    try:
-        for _ in range(n):
-            s = socket.socket()
-            s.bind((host, 0))
-            socks.append(s)
-        return [s.getsockname()[1] for s in socks]
-    finally:
-        for s in socks:
-            s.close()
+from fedmarl.zenoh_bus import free_tcp_ports
 
 
 def agent_command(plan: Plan, uav: str, listen: str, connect: list[str]) -> list[str]:
@@ -75,7 +61,7 @@ class Launcher:
         plan = self.plan
         host = plan.config.transport.host
         uavs = list(plan.entities)
-        ports = free_ports(len(uavs) + 1, host)
+        ports = free_tcp_ports(len(uavs) + 1, host)
         coord_ep = f"tcp/{host}:{ports[0]}"
         eps = {u: f"tcp/{host}:{p}" for u, p in zip(uavs, ports[1:])}
         bus = open_bus(plan.config, listen=[coord_ep], connect=[])
