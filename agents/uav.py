@@ -178,6 +178,7 @@ class UavAgent:
         self.stop_reason: str | None = None
         self.bye = False  # the coordinator has what we reported; safe to close the session
         self.coordinator_gone = False
+        self.seen_coordinator = False
         self._t_first: float | None = None  # wall time of our first tick (steady-state speed)
         self.ticks_run = 0
         self.compute_s = 0.0  # wall time inside our own tick work (publish + advance), for the sync-cost figure
@@ -238,6 +239,8 @@ class UavAgent:
             (self._alive.add if alive else self._alive.discard)(name)
             if not alive and self.phase == self.RUN and name in {self.ents[j] for j in self.members}:
                 self._halt(f"lost {name}")
+            if alive and name == "coordinator":
+                self.seen_coordinator = True
             if not alive and name == "coordinator":
                 self.coordinator_gone = True
                 if self.phase != self.DONE:

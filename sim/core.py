@@ -311,6 +311,19 @@ class Scenario:
     def scripted_policy(self, view: World, e: int, rng: np.random.Generator | None = None) -> np.ndarray:
         raise NotImplementedError
 
+    def one_world_stepper(self, groups):
+        """Optional fast path of the one-world ParallelEnv, or None (the default: none).
+
+        `groups` are the entity indices of the agents, one tuple per observation space, in the
+        env's order. The stepper's `observe(world)` returns one `[k, obs_dim]` float32 array
+        per group and `step(world, full)` runs the scripted policies and the tick under `full
+        [1, E, act_dim]` float32 (agents' rows filled) and returns `(now, obs_groups, rewards
+        [E], terminated, truncated, info_rows [E][K])`: exactly what `scripted_policy`, `tick`,
+        `observe_many` and `Judgement.one_world` give, bit for bit. The env uses it only while
+        every entity is active and every agent is live.
+        """
+        return None
+
     # -- the reference tick ---------------------------------------------------------------
     def joint_actions(self, world: World, agent_idx, agent_actions: np.ndarray) -> np.ndarray:
         """`[W, E, act_dim]` float32: the agents' actions, scripted entities' from the truth."""

@@ -7,6 +7,10 @@ ever given draws a fresh run seed from the OS.
 
 Scripted entities (the APF intruder) act from the truth before each tick; agents that are
 not alive or not active are dropped from `agents`.
+
+A scenario may offer a one-world fast path (`Scenario.one_world_stepper`, e.g.
+`sim.scenarios.encircle_one`): the same tick in plain Python, bit for bit. It is used while
+every entity is active and every agent live; otherwise the pure functions run as they are.
 """
 
 from __future__ import annotations
@@ -48,6 +52,8 @@ class ScenarioParallelEnv(ParallelEnv):
         for a in self.possible_agents:
             groups.setdefault(id(self.observation_spaces[a]), []).append(a)
         self._groups = [(g, tuple(self._ent[a] for a in g)) for g in groups.values()]
+        # The scenario's one-world fast path, if it has one (used while everyone takes part).
+        self._fast = scenario.one_world_stepper([idx for _, idx in self._groups])
         self._seed: int | None = None
         self._episode = -1
         self.world: World | None = None
@@ -94,13 +100,20 @@ class ScenarioParallelEnv(ParallelEnv):
         if total != total and np.isnan(full).any():
             bad = [a for a in agents if np.isnan(full[0, ent[a]]).any()]
             raise ValueError(f"NaN in the action of {', '.join(bad)}")
-        for e in self._scripted:
-            full[:, e] = core.scripted_policy(world, e, None)
-        j = core.tick(world, full)
-        self.world = now = j.world
-        obs = self._observe(agents)
         keys = self._info_keys
-        rew, term_w, trunc_w, info_rows = j.one_world(keys)
+        if self._fast is not None and world.all_active and len(agents) == len(self._all_pos):
+            now, obs_groups, rew, term_w, trunc_w, info_rows = self._fast.step(world, full)
+            self.world = now
+            obs = {}
+            for (group, _), arr in zip(self._groups, obs_groups):
+                obs.update(zip(group, arr))
+        else:
+            for e in self._scripted:
+                full[:, e] = core.scripted_policy(world, e, None)
+            j = core.tick(world, full)
+            self.world = now = j.world
+            obs = self._observe(agents)
+            rew, term_w, trunc_w, info_rows = j.one_world(keys)
         # Entity index of each live agent (all of them, in order, on almost every step).
         idx = self._all_pos if len(agents) == len(self._all_pos) else [ent[a] for a in agents]
         if idx is self._all_pos and self._first_rows:  # agents are entities 0, 1, ...: rows in order
@@ -128,6 +141,10 @@ class ScenarioParallelEnv(ParallelEnv):
     def _observe(self, names) -> dict:
         obs = {}
         everyone = len(names) == len(self.possible_agents)
+        if self._fast is not None and everyone and self.world.all_active:
+            for (group, _), arr in zip(self._groups, self._fast.observe(self.world)):
+                obs.update(zip(group, arr))
+            return obs
         want = None if everyone else set(names)
         for group, idx in self._groups:
             if not everyone:

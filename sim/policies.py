@@ -94,8 +94,16 @@ def apf_action_scalar(x, y, r2, threats, c, s, omega, p: ApfParams):
 
     The same operations in the same order as the two functions with `ScalarLanes` (so the
     same bits; the W-world tests hold them together); the one-world ParallelEnv calls this
-    every tick, where the lane calls would cost more than the arithmetic.
+    every tick, where the lane calls would cost more than the arithmetic. It is
+    `apf_heading_scalar`, the arctan2, then `apf_finish_scalar`: split so that a caller can
+    batch the arctan2 with others (`sim.scenarios.encircle_one`).
     """
+    along, across = apf_heading_scalar(x, y, r2, threats, c, s, p)
+    return apf_finish_scalar(along, float(np.arctan2(across, along)), omega, p)
+
+
+def apf_heading_scalar(x, y, r2, threats, c, s, p: ApfParams) -> tuple[float, float]:
+    """The APF force's components `(along, across)` the heading `(c, s)`, one world."""
     d_min = p.d_min
     q = d_min * d_min
     inv = -p.k_attr / (r2 if not q > r2 else q)
@@ -113,9 +121,12 @@ def apf_action_scalar(x, y, r2, threats, c, s, omega, p: ApfParams):
     sy = 1.0 if y > 0.0 else (-1.0 if y < 0.0 else 0.0)
     fx = fx - (sx * (p.k_bound / (gx * gx)) if gx <= gy else 0.0)
     fy = fy - (sy * (p.k_bound / (gy * gy)) if gy <= gx else 0.0)
-    along = fx * c + fy * s
-    across = fy * c - fx * s
-    err = float(np.arctan2(across, along))
+    return fx * c + fy * s, fy * c - fx * s
+
+
+def apf_finish_scalar(along: float, err: float, omega: float, p: ApfParams) -> tuple[float, float]:
+    """The action `(u0, u1)` from `along`, the heading error `err = arctan2(across, along)`
+    and the turn rate, one world (the tail of `force_to_action`)."""
     om_max = p.omega_max
     om_ref = err * p.k_heading
     om_ref = -om_max if om_ref < -om_max else (om_max if om_ref > om_max else om_ref)

@@ -69,6 +69,7 @@ from sim.core import Judgement, Scenario, World, check_fields, require
 from sim.kinematics import OMEGA, PSI, UNICYCLE_DIM, V, X, Y, UnicycleLimits, step_rows, step_unicycle
 from sim.lanes import ArrayLanes, lanes_for
 from sim.policies import ApfParams, apf_action_scalar, apf_force, force_to_action, random_action
+from sim.scenarios.encircle_one import EncircleOneWorld
 
 _PI = np.pi
 _TWO_PI = 2.0 * np.pi
@@ -412,6 +413,10 @@ class Encircle(Scenario):
         if g is not None:  # the same rows as the world's: reuse its cos/sin (same values)
             return step_rows(g.L, g.rows, actions, lims, self.dt, self.half, g.c, g.s)
         return step_unicycle(ent, actions, lims, self.dt, self.half)
+
+    def one_world_stepper(self, groups):
+        """The one-world fast path (`sim.scenarios.encircle_one`); None with observation slots."""
+        return None if any(self._slotted) else EncircleOneWorld(self, groups)
 
     def _geom(self, world: World) -> _Geom:
         g = world.cache.get("encircle")

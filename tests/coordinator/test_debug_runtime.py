@@ -142,3 +142,17 @@ def test_shared_learner_object_and_its_errors(tmp_path):
         assemble.plan_from_config(cfg, tmp_path / "s3", "run")
     with pytest.raises(ConfigError, match="learner.shared.*fed.enabled=false"):
         assemble.plan_from_config(load_config(None, [*TINY, "learner.shared=true"]), tmp_path / "s4", "debug")
+
+
+def test_a_uav_without_a_coordinator_gives_up_instead_of_waiting_for_ever(tmp_path):
+    import time
+
+    from agents.process import serve
+
+    cfg = load_config(None, [*TINY, "learner.algo=random"])
+    plan = assemble.plan_from_config(cfg, tmp_path / "alone", "debug")
+    agent = assemble.build_agent(plan, "defender_0", MemoryBus(MemoryHub()))
+    t0 = time.monotonic()
+    assert serve(agent, find_coordinator_s=0.3, linger_s=0.0) == "stopped"
+    assert time.monotonic() - t0 < 5.0
+    assert "no coordinator" in agent.stop_reason

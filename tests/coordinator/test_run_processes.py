@@ -88,6 +88,7 @@ def test_sigkill_of_a_uav_is_seen_and_the_run_completes_and_it_rejoins(tmp_path)
     out = tmp_path / "kill"
     # Long enough that the swarm, going on without the victim, is still running when it is back.
     proc = _launch(out, ["run.episodes=120", "scenario.max_steps=60"])
+    rejoin = None
     try:
         _wait_for(lambda: len(_done_rows(out)) >= 2, 120, "the first episodes")
         procs = json.loads((out / "processes.json").read_text())
@@ -110,8 +111,9 @@ def test_sigkill_of_a_uav_is_seen_and_the_run_completes_and_it_rejoins(tmp_path)
         assert proc.returncode == 0, output
         rejoin.wait(timeout=30)
     finally:
-        if proc.poll() is None:
-            proc.kill()
+        for p in (proc, rejoin):
+            if p is not None and p.poll() is None:
+                p.kill()
     eps = rows(out / "episodes.csv")
     assert any(r["status"] == "aborted" for r in eps)
     keys = Counter((r["world"], r["episode"]) for r in eps)
