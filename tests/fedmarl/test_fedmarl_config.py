@@ -18,9 +18,11 @@ from fedmarl.faults import PRESETS, Blackout, LinkOverride, Partition
 def test_default_config():
     c = load_config()
     assert c == load_config(None) == load_config("default")
-    assert c.scenario.name == "encircle_v0" and c.scenario.worlds == 8
+    assert c.scenario.name == "encircle_v0" and c.scenario.worlds == 16
     assert c.scenario.params == {"n_defenders": 3, "n_intruders": 1}
     assert c.learner.algo == "matd3" and c.fed.enabled and c.fed.grouping == "team"
+    assert c.learner.params == {"buffer_size": 200000, "learning_starts": 4000}
+    assert c.run.episodes == 1000
     assert c.fed.params == ("actor",)
     assert c.transport.bus == "zenoh" and c.faults.team == PRESETS["perfect"]
     assert c.run.dir.as_posix() == "runs/default"
