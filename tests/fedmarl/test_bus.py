@@ -74,7 +74,8 @@ def test_one_queue_over_several_key_expressions(pair):
     pair.b.publish("fedmarl/r/state/u1", b"one")
     pair.b.publish("fedmarl/r/fed/up/g/u1", b"not for us")
     pair.b.publish("fedmarl/r/ctl/stop", b"two")
-    assert _collect(sub, 2) == [("fedmarl/r/state/u1", b"one"), ("fedmarl/r/ctl/stop", b"two")]
+    # Order holds per key expression, not across them (one Zenoh subscriber each).
+    assert sorted(_collect(sub, 2)) == [("fedmarl/r/ctl/stop", b"two"), ("fedmarl/r/state/u1", b"one")]
     assert sub.recv(timeout=0.2) is None
     sub.close()  # every underlying subscriber goes
     pair.b.publish("fedmarl/r/ctl/stop", b"late")
