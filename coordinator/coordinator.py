@@ -30,6 +30,16 @@ from coordinator.runfiles import EPISODE_KEY
 ROUND_KEY = ("group", "round")
 
 
+def episode_success(row) -> float:
+    """1.0 for a won episode: ``success`` where the scenario has it, else a ``winner`` of +1
+    (dogfight: the blue team, the one that learns by default)."""
+    if row.get("success") not in (None, ""):
+        return float(row["success"])
+    if row.get("winner") not in (None, ""):
+        return 1.0 if float(row["winner"]) > 0 else 0.0
+    return 0.0
+
+
 @dataclass
 class RoundState:
     """Updates of one federation round of one group, as they come in."""
@@ -111,7 +121,7 @@ class Coordinator:
             self.next_episode[w] = max(self.next_episode[w], k + 1)
             if row["status"] == "done":
                 self.e_done += 1
-                self.successes.append(float(row.get("success", 0) or 0))
+                self.successes.append(episode_success(row))
                 self.returns.append(float(row["mean_return"]))
                 self.last_tick = max(self.last_tick, int(row["end_tick"]))
         for row in self.rd.read_csv("rounds.csv"):
@@ -247,7 +257,7 @@ class Coordinator:
             self.next_episode[w] = max(self.next_episode[w], k + 1)
             if row.get("status") == "done":
                 self.e_done += 1
-                self.successes.append(float(row.get("success", 0.0)))
+                self.successes.append(episode_success(row))
                 self.returns.append(float(row["mean_return"]))
                 self.last_tick = max(self.last_tick, int(row["end_tick"]))
         self._progress()

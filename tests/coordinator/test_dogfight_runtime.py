@@ -80,3 +80,15 @@ def test_dogfight_run_equals_debug_with_faults(tmp_path):
     listed = json.loads((tmp_path / "run" / "processes.json").read_text())["processes"]
     procs = {p["uav"] for p in listed if p["uav"] is not None}  # None: the coordinator
     assert procs == {"blue_0", "blue_1", "red_0", "red_1"}, "one process per fighter, none per missile"
+
+
+def test_a_won_dogfight_counts_as_a_success(tmp_path):
+    from coordinator.coordinator import episode_success
+
+    assert episode_success({"success": "1.0"}) == 1.0 and episode_success({"success": "0.0", "winner": "1"}) == 0.0
+    assert episode_success({"winner": "1.0"}) == 1.0
+    assert episode_success({"winner": "-1.0"}) == 0.0 and episode_success({"winner": "0.0"}) == 0.0
+    fedmarl("debug", "dogfight_5v5", "--quiet", "--out", str(tmp_path / "d"), *sets(SMALL))
+    summary = json.loads((tmp_path / "d" / "summary.json").read_text())
+    eps = [r for r in rows(tmp_path / "d" / "episodes.csv") if r["status"] == "done"]
+    assert summary["success_rate"] == pytest.approx(sum(float(r["winner"]) > 0 for r in eps) / len(eps))
