@@ -65,7 +65,9 @@ def learning_curves(path, panels: Sequence[tuple[str, Sequence[tuple[str, Sequen
             if y.size == 0:
                 continue
             x = np.arange(1, y.size + 1)
-            ax.plot(x, y, color=color(i), alpha=0.22, linewidth=0.8)
+            band = _quartile_band(y, window)
+            if band is not None:  # the spread of the raw values around the average
+                ax.fill_between(x, band[0], band[1], color=color(i), alpha=0.18, linewidth=0)
             ax.plot(x, moving_average(y, window), color=color(i), linewidth=1.6, label=label)
         ax.set_xlabel(xlabel)
         ax.set_ylabel(ylabel)
@@ -73,9 +75,25 @@ def learning_curves(path, panels: Sequence[tuple[str, Sequence[tuple[str, Sequen
         if any(len(v) for _, v in series) and len(series) <= 12:
             ax.legend(fontsize=7, loc="best")
     if title:
-        fig.suptitle(f"{title}  (moving average over {window} episodes; raw values faint)", fontsize=9)
+        fig.suptitle(f"{title}  (moving average over {window} episodes; band: quartiles of the raw values)",
+                     fontsize=9)
     fig.tight_layout()
     return _save(fig, path)
+
+
+def _quartile_band(y: np.ndarray, window: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """25th and 75th percentiles of the trailing ``window`` raw values at each point; ``None``
+    for 0/1 series (a rate's quartiles are 0 and 1: the average says it all) or too few values."""
+    finite = y[np.isfinite(y)]
+    if y.size < 2 or finite.size == 0 or np.isin(finite, (0.0, 1.0)).all():
+        return None
+    w = max(1, min(int(window), y.size))
+    padded = np.concatenate([np.full(w - 1, np.nan), y])
+    windows = np.lib.stride_tricks.sliding_window_view(padded, w)
+    with np.errstate(all="ignore"), __import__("warnings").catch_warnings():
+        __import__("warnings").simplefilter("ignore", RuntimeWarning)  # all-NaN leading windows
+        lo, hi = np.nanpercentile(windows, [25, 75], axis=1)
+    return lo, hi
 
 
 def _numeric(values: Sequence) -> bool:

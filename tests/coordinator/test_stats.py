@@ -137,3 +137,15 @@ def test_done_in_order_tail_and_parse_last():
 def test_json_safe_replaces_nan():
     assert stats.json_safe({"a": [1.0, float("nan")], "b": np.float32(2.0), "c": np.int64(3), "d": float("inf")}) \
         == {"a": [1.0, None], "b": 2.0, "c": 3, "d": None}
+
+
+def test_learning_curve_band_is_the_trailing_quartiles_and_absent_for_rates():
+    import numpy as np
+
+    from coordinator.plots import _quartile_band
+
+    y = np.arange(10, dtype=float)
+    lo, hi = _quartile_band(y, 4)
+    assert lo[9] == np.percentile([6, 7, 8, 9], 25) and hi[9] == np.percentile([6, 7, 8, 9], 75)
+    assert lo[0] == hi[0] == 0.0  # one value so far
+    assert _quartile_band(np.array([0.0, 1.0, 1.0, 0.0]), 2) is None
