@@ -547,6 +547,18 @@ class Learner(abc.ABC):
     def update(self) -> dict[str, float]:
         """Train per the learner's own schedule; scalar stats, or ``{}`` when nothing was due."""
 
+    def _replay_schedule(self) -> dict[str, float]:
+        """The off-policy learners' schedule: after ``learning_starts`` transitions, once every
+        ``train_every`` ticks, ``gradient_steps`` calls of ``self._step()``; ``{}`` when not due."""
+        c = self.config
+        if len(self.buffer) < max(c.learning_starts, 1) or self.ticks - self.last_train_tick < c.train_every:
+            return {}
+        self.last_train_tick = self.ticks
+        stats: dict[str, float] = {}
+        for _ in range(c.gradient_steps):
+            stats = self._step()
+        return stats
+
     # -- parameters ------------------------------------------------------------------
 
     def _named_params(self) -> dict[str, torch.Tensor]:

@@ -113,14 +113,9 @@ class DQNLearner(Learner):
 
     def update(self) -> dict[str, float]:
         """``gradient_steps`` steps once per ``train_every`` ticks after warm-up; else ``{}``."""
-        c = self.config
-        if len(self.buffer) < max(c.learning_starts, 1) or self.ticks - self.last_train_tick < c.train_every:
-            return {}
-        self.last_train_tick = self.ticks
-        stats: dict[str, float] = {}
-        for _ in range(c.gradient_steps):
-            stats = self._step()
-        stats["epsilon"] = self.epsilon
+        stats = self._replay_schedule()
+        if stats:
+            stats["epsilon"] = self.epsilon
         return stats
 
     def td_target(self, reward: torch.Tensor, terminated: torch.Tensor, next_obs: torch.Tensor) -> torch.Tensor:

@@ -143,14 +143,7 @@ class MATD3Learner(Learner):
 
     def update(self) -> dict[str, float]:
         """``gradient_steps`` steps once per ``train_every`` ticks after warm-up; else ``{}``."""
-        c = self.config
-        if len(self.buffer) < max(c.learning_starts, 1) or self.ticks - self.last_train_tick < c.train_every:
-            return {}
-        self.last_train_tick = self.ticks
-        stats: dict[str, float] = {}
-        for _ in range(c.gradient_steps):
-            stats = self._step()
-        return stats
+        return self._replay_schedule()
 
     def target_actions(self, next_joint_obs: torch.Tensor) -> torch.Tensor:
         """``[B, n·act]`` target joint action: this agent's target actor on every agent's next
