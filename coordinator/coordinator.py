@@ -24,6 +24,7 @@ import numpy as np
 from fedmarl import keys, strategies, wire
 
 POLL_S = 0.2  # how often start / resume handshakes are repeated (wall seconds)
+JOIN_WAIT_S = 5.0  # how long a restart waits for a UAV that is back (token seen) but not ready yet
 
 from coordinator.runfiles import EPISODE_KEY
 
@@ -215,6 +216,7 @@ class Coordinator:
         self.members = [m for m in self.members if m in self.alive]
         self.phase = self.PAUSING
         self._acks = {}
+        self._pause_t: float | None = None  # set on the first PAUSING step (its clock)
         self._ctl("pause", reason=reason)
         self.rd.event("pause", reason=reason)
         self._last_poll = -1e9
@@ -364,9 +366,14 @@ class Coordinator:
             if now - self._last_poll > POLL_S:
                 self._ctl("poll")
                 self._last_poll = now
+            if self._pause_t is None:
+                self._pause_t = now
             here = [m for m in self.members if m in self._acks]
-            joiners = [m for m in self.spec.expected if m in self.alive and m not in self.members and m in self._acks]
-            if self.members and len(here) == len(self.members):
+            back = [m for m in self.spec.expected if m in self.alive and m not in self.members]
+            joiners = [m for m in back if m in self._acks]
+            # A UAV that is back is waited for (briefly), so the next epoch includes it.
+            joiners_ready = len(joiners) == len(back) or now - self._pause_t > JOIN_WAIT_S
+            if self.members and len(here) == len(self.members) and joiners_ready:
                 acks = [self._acks[m] for m in here + joiners]
                 counters = {
                     "tick": max(int(a["tick"]) for a in acks) + 1,
