@@ -167,3 +167,95 @@ class RolloutBuffer:
             raise ValueError(f"rollout state {data.shape} does not fit ({self.steps}, {self.streams}, {self.row_width})")
         self.t = data.shape[0]
         self.data[: self.t] = data
+
+
+class NStepWindow:
+    """Turns one-step transitions of parallel streams into n-step ones, before the replay.
+
+    Each ``push`` is one tick of every stream (a world), in the same stream order every call.
+    Once ``n`` ticks are held, ``push`` returns the oldest tick's transitions with
+    ``reward = Σ_{k<m} γ^k r_k``, ``discount = γ^m`` and the ``tail`` fields (the next
+    observation / state) and ``terminated`` of step ``m - 1``, where ``m ≤ n`` stops at the first
+    step that ended its episode (terminated or truncated): nothing is summed across a reset.
+    The TD target is then ``reward + discount · (1 − terminated) · Q'(tail)``.
+
+    Args:
+        n: horizon in ticks (>= 2; one step needs no window).
+        gamma: discount per tick.
+        head: fields taken from the oldest tick (observation, state, action).
+        tail: fields taken from the step where the horizon ends (next observation, next state).
+    """
+
+    def __init__(self, n: int, gamma: float, head: tuple[str, ...], tail: tuple[str, ...]) -> None:
+        if int(n) < 2:
+            raise ValueError(f"NStepWindow needs n >= 2, got {n}")
+        self.n, self.gamma = int(n), float(gamma)
+        self.head, self.tail = tuple(head), tuple(tail)
+        self.ticks: list[dict[str, np.ndarray]] = []
+
+    def push(self, reward, terminated, truncated, **fields: np.ndarray) -> dict[str, np.ndarray] | None:
+        """Add one tick; the n-step transitions of the tick ``n - 1`` pushes ago, or None while filling."""
+        names = set(self.head) | set(self.tail)
+        if set(fields) != names:
+            raise ValueError(f"NStepWindow.push: expected fields {sorted(names)}, got {sorted(fields)}")
+        tick = {k: np.array(v, dtype=np.float32) for k, v in fields.items()}
+        tick["reward"] = np.asarray(reward, dtype=np.float32).reshape(-1)
+        tick["terminated"] = np.asarray(terminated, dtype=bool).reshape(-1)
+        tick["done"] = tick["terminated"] | np.asarray(truncated, dtype=bool).reshape(-1)
+        if self.ticks and len(tick["reward"]) != len(self.ticks[0]["reward"]):
+            raise ValueError(
+                f"NStepWindow: {len(tick['reward'])} streams this tick, {len(self.ticks[0]['reward'])} before; "
+                "n-step returns need the same streams every tick"
+            )
+        self.ticks.append(tick)
+        if len(self.ticks) < self.n:
+            return None
+        out = self._oldest()
+        self.ticks.pop(0)
+        return out
+
+    def _oldest(self) -> dict[str, np.ndarray]:
+        b = len(self.ticks[0]["reward"])
+        ret = np.zeros(b, dtype=np.float32)
+        discount = np.zeros(b, dtype=np.float32)
+        last = np.zeros(b, dtype=np.int64)
+        terminated = np.zeros(b, dtype=bool)
+        open_ = np.ones(b, dtype=bool)  # the horizon of this stream has not ended yet
+        g = 1.0
+        for k, tick in enumerate(self.ticks):
+            ret += np.where(open_, np.float32(g) * tick["reward"], np.float32(0.0))
+            g *= self.gamma
+            discount = np.where(open_, np.float32(g), discount)
+            last = np.where(open_, k, last)
+            terminated = np.where(open_, tick["terminated"], terminated)
+            open_ &= ~tick["done"]
+        rows = np.arange(b)
+        out = {k: self.ticks[0][k] for k in self.head}
+        for k in self.tail:
+            stacked = np.stack([t[k] for t in self.ticks])
+            out[k] = stacked[last, rows]
+        out.update(reward=ret, terminated=terminated.astype(np.float32), discount=discount)
+        return out
+
+    def state_arrays(self) -> dict[str, np.ndarray]:
+        """The ticks held, one array per field stacked over ticks (for a checkpoint)."""
+        if not self.ticks:
+            return {}
+        return {k: np.stack([t[k] for t in self.ticks]) for k in self.ticks[0]}
+
+    def load_state_arrays(self, arrays: Mapping[str, np.ndarray]) -> None:
+        if not arrays:
+            self.ticks = []
+            return
+        need = set(self.head) | set(self.tail) | {"reward", "terminated", "done"}
+        if set(arrays) != need:
+            raise ValueError(f"n-step window state: expected fields {sorted(need)}, got {sorted(arrays)}")
+        count = {len(np.asarray(v)) for v in arrays.values()}
+        if len(count) != 1 or next(iter(count)) >= self.n:
+            raise ValueError(f"n-step window state: {sorted(count)} ticks held, expected one count below {self.n}")
+        t = next(iter(count))
+        self.ticks = [
+            {k: (np.asarray(v[i], dtype=bool) if k in ("terminated", "done") else np.asarray(v[i], dtype=np.float32))
+             for k, v in arrays.items()}
+            for i in range(t)
+        ]

@@ -222,6 +222,10 @@ class MATD3Config(LearnerConfig):
     """θ of the OU process (Table 4); unused for Gaussian."""
     max_grad_norm: float = 0.0
     """Clip each network's gradient norm to this; 0 = no clipping (the paper states none)."""
+    n_step: int = 1
+    """TD target over this many ticks: ``Σ_{k<n} γ^k r_k + γ^n Q'`` (never across an episode's
+    end). 1 is the paper's one-step target; more carries delayed outcomes back faster when one
+    tick changes little (encircle's Δt = 0.05 s)."""
 
     def _check_ranges(self) -> None:
         for k in ("actor_hidden", "critic_hidden"):
@@ -230,7 +234,7 @@ class MATD3Config(LearnerConfig):
             self._need(k, getattr(self, k) > 0, "> 0")
         self._need("gamma", 0.0 <= self.gamma <= 1.0, "0 <= gamma <= 1")
         self._need("tau", 0.0 < self.tau <= 1.0, "0 < tau <= 1")
-        for k in ("batch_size", "buffer_size", "train_every", "gradient_steps", "policy_delay"):
+        for k in ("batch_size", "buffer_size", "train_every", "gradient_steps", "policy_delay", "n_step"):
             self._need(k, getattr(self, k) >= 1, ">= 1")
         self._need("learning_starts", self.learning_starts >= 0, ">= 0")
         for k in ("target_noise", "target_noise_clip", "noise_sigma", "noise_theta", "max_grad_norm"):

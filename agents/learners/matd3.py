@@ -7,6 +7,8 @@ Per gradient step, on a uniform minibatch of the replay buffer:
 
 1. target joint action ``ã'_j = μ'(o'_j) [+ clip(N(0, σ̃²), −c, c)]`` clamped to [−1, 1];
 2. ``y = r + γ (1 − terminated) · min(Q1'(s', ã'), Q2'(s', ã'))`` (one critic: ``Q1'`` only);
+   with ``n_step`` > 1 the stored ``r`` is the discounted sum of up to n rewards and each row
+   carries its own ``γ^m`` (``agents.buffers.NStepWindow``);
 3. critics minimise ``(Q_k(s, a) − y)²``;
 4. every ``policy_delay`` critic updates: the actor ascends ``Q1(s, [μ(o_i), a_−i])`` (the others'
    actions from the buffer), then every target network is Polyak-averaged with ``τ``.
@@ -31,7 +33,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from agents.buffers import ReplayBuffer
+from agents.buffers import NStepWindow, ReplayBuffer
 from agents.learners.base import Learner, MATD3Config, Transition, adam, check_transition
 from agents.networks import mlp, soft_update
 from agents.noise import make_noise
@@ -92,10 +94,14 @@ class MATD3Learner(Learner):
         )
         n, a, o, s = self.n_agents, self.act_dim, self.obs_dim, self.state_dim
         # state and joint_action are adjacent, so the critic input (s, a) is a view of the sampled rows.
-        self.buffer = ReplayBuffer(
-            c.buffer_size,
-            {"obs": o, "state": s, "joint_action": n * a, "reward": 1, "terminated": 1, "next_state": s, "next_joint_obs": n * o},
-        )
+        fields = {"obs": o, "state": s, "joint_action": n * a, "reward": 1, "terminated": 1, "next_state": s, "next_joint_obs": n * o}
+        # n-step: each stored row carries its own discount γ^m (m < n where the episode ended).
+        self.window = None
+        if c.n_step > 1:
+            fields["discount"] = 1
+            self.window = NStepWindow(c.n_step, c.gamma, head=("obs", "state", "joint_action"),
+                                      tail=("next_state", "next_joint_obs"))
+        self.buffer = ReplayBuffer(c.buffer_size, fields)
         cols = self.buffer.cols
         self._sa = slice(cols["state"].start, cols["joint_action"].stop)
         self.noise = make_noise(c.exploration, self.act_dim, sigma=c.noise_sigma, theta=c.noise_theta)
@@ -127,15 +133,17 @@ class MATD3Learner(Learner):
         ja = np.asarray(batch.joint_action, dtype=np.float32)
         if not np.array_equal(ja[:, 0], np.asarray(batch.action, dtype=np.float32)):
             raise ValueError("Transition.joint_action[:, 0] must be this agent's action (ego first)")
-        self.buffer.add(
+        rows = dict(
             obs=batch.obs,
             state=batch.state,
             joint_action=ja.reshape(n, -1),
-            reward=batch.reward,
-            terminated=np.asarray(batch.terminated, dtype=np.float32),
             next_state=batch.next_state,
             next_joint_obs=np.asarray(batch.next_joint_obs, dtype=np.float32).reshape(n, -1),
         )
+        if self.window is None:
+            self.buffer.add(reward=batch.reward, terminated=np.asarray(batch.terminated, dtype=np.float32), **rows)
+        elif (ready := self.window.push(batch.reward, batch.terminated, batch.truncated, **rows)) is not None:
+            self.buffer.add(**ready)
         self.noise.reset(np.logical_or(batch.terminated, batch.truncated))
         self.ticks += 1
 
@@ -158,22 +166,30 @@ class MATD3Learner(Learner):
             return na
 
     def td_target(
-        self, reward: torch.Tensor, terminated: torch.Tensor, next_state: torch.Tensor, next_joint_obs: torch.Tensor
+        self,
+        reward: torch.Tensor,
+        terminated: torch.Tensor,
+        next_state: torch.Tensor,
+        next_joint_obs: torch.Tensor,
+        discount: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """``y = r + γ(1 − term)·min_k Q_k'(s', ã')`` for ``[B, 1]`` reward/terminated (no grad)."""
+        """``y = r + γ(1 − term)·min_k Q_k'(s', ã')`` for ``[B, 1]`` reward/terminated (no grad);
+        with n-step rows, ``discount`` ``[B, 1]`` (γ^m per row) replaces γ."""
         c = self.config
         with torch.no_grad():
             x = torch.cat((next_state, self.target_actions(next_joint_obs)), dim=1)
             q = self.target_critics[0](x)
             for tq in self.target_critics[1:]:
                 q = torch.minimum(q, tq(x))
-            return reward + c.gamma * (1.0 - terminated) * q
+            if discount is None:
+                return reward + c.gamma * (1.0 - terminated) * q
+            return reward + discount * (1.0 - terminated) * q
 
     def _step(self) -> dict[str, float]:
         c = self.config
         rows = torch.from_numpy(self.buffer.sample_rows(c.batch_size, self.np_rng))
         f = self.buffer.split(rows)
-        y = self.td_target(f["reward"], f["terminated"], f["next_state"], f["next_joint_obs"])
+        y = self.td_target(f["reward"], f["terminated"], f["next_state"], f["next_joint_obs"], f.get("discount"))
 
         sa = rows[:, self._sa]
         qs = [q(sa) for q in self.critics]
@@ -221,9 +237,13 @@ class MATD3Learner(Learner):
         out = {f"noise.{k}": v for k, v in self.noise.state_arrays().items()}
         if include_buffer:
             out.update({f"buffer.{k}": v for k, v in self.buffer.state_arrays().items()})
+            if self.window is not None:
+                out.update({f"window.{k}": v for k, v in self.window.state_arrays().items()})
         return out
 
     def _load_extra_arrays(self, arrays: Mapping[str, np.ndarray], has_buffer: bool) -> None:
         self.noise.load_state_arrays({k[6:]: v for k, v in arrays.items() if k.startswith("noise.")})
         if has_buffer:
             self.buffer.load_state_arrays({k[7:]: v for k, v in arrays.items() if k.startswith("buffer.")})
+            if self.window is not None:
+                self.window.load_state_arrays({k[7:]: v for k, v in arrays.items() if k.startswith("window.")})
