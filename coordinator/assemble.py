@@ -192,18 +192,33 @@ def plan_new(source, sets, out, mode: str, run_id: str | None = None, zenoh_conf
     return plan
 
 
-def plan_existing(run_dir: Path, uav: str | None = None) -> Plan:
+def plan_existing(run_dir: Path, uav: str | None = None, mode: str = "run") -> Plan:
     """The plan of a run directory (its resolved config.toml), e.g. for its agent processes."""
     path = run_dir / "config.toml"
     if not path.is_file():
         raise FileNotFoundError(f"{run_dir} is not a run directory (no config.toml)")
-    return plan_from_config(fconfig.load_config(path), run_dir, "run", uav=uav)
+    return plan_from_config(fconfig.load_config(path), run_dir, mode, uav=uav)
 
 
-def plan_resume(run_dir: Path, sets) -> Plan:
+RESUME_SETTABLE = ("run.episodes", "run.max_ticks")
+"""The keys a resumed run may change: its budget (train a finished or stopped run for longer)."""
+
+
+def plan_resume(run_dir: Path, sets, mode: str = "run") -> Plan:
+    """The plan that continues ``run_dir``; ``sets`` may only extend the budget (``RESUME_SETTABLE``),
+    which is written back to its config.toml so that the directory keeps describing the run."""
+    for item in sets:
+        key = item.partition("=")[0].strip()
+        if key not in RESUME_SETTABLE:
+            raise ConfigError(key or "--set", "a resumed run keeps its config except its budget "
+                                              f"({', '.join(RESUME_SETTABLE)}); start a new run to change it")
+    plan = plan_existing(run_dir, mode=mode)
     if sets:
-        raise ConfigError("--set", "a resumed run keeps its config; start a new run to change it")
-    plan = plan_existing(run_dir)
+        path = run_dir / "config.toml"
+        cfg = fconfig.loads_config(path.read_text(encoding="utf-8"), sets, origin=str(path))
+        plan = plan_from_config(cfg, run_dir, mode)
+        plan.rundir.write_text("config.toml", fconfig.dump_toml(cfg))
+        plan.rundir.event("budget", episodes=cfg.run.episodes, max_ticks=cfg.run.max_ticks)
     plan.resume = plan.rundir.read_resume() or {}
     plan.rundir.event("resume", state=bool(plan.resume))
     return plan

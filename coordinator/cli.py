@@ -45,12 +45,14 @@ def parser() -> argparse.ArgumentParser:
     p = sub.add_parser("run", help="coordinator + one OS process per UAV over Zenoh")
     _config_flags(p)
     p.add_argument("--out", metavar="DIR", help="run directory (default runs/<name>-<time>)")
-    p.add_argument("--resume", metavar="DIR", help="continue a stopped run from its last checkpoint")
+    p.add_argument("--resume", metavar="DIR", help="continue a stopped run from its last checkpoint; "
+                                                   "--set may then only extend run.episodes / run.max_ticks")
     p.add_argument("--quiet", action="store_true", help="no progress line")
 
     p = sub.add_parser("debug", help="the whole swarm in one process on the in-memory bus")
     _config_flags(p)
     p.add_argument("--out", metavar="DIR")
+    p.add_argument("--resume", metavar="DIR", help="continue a stopped run (made by run or debug) from its last checkpoint")
     p.add_argument("--quiet", action="store_true")
 
     p = sub.add_parser("coordinator", help="only the coordinator (agents are started by hand)")
@@ -154,7 +156,12 @@ def cmd_run(args) -> int:
 def cmd_debug(args) -> int:
     from coordinator import assemble
 
-    plan = assemble.plan_new(args.config, args.sets, args.out, mode="debug")
+    if args.resume:
+        if args.config or args.out:
+            return _fail("--resume DIR continues that run: give no CONFIG or --out with it")
+        plan = assemble.plan_resume(Path(args.resume), args.sets, mode="debug")
+    else:
+        plan = assemble.plan_new(args.config, args.sets, args.out, mode="debug")
     print(f"run directory: {plan.run_dir}", file=sys.stderr)
     return assemble.run_debug(plan, show_progress=not args.quiet)
 

@@ -337,6 +337,7 @@ class Coordinator:
                 "success_rate": float(np.mean(recent)) if recent else 0.0,
                 "mean_return": float(np.mean(self.returns[-100:])) if self.returns else 0.0,
                 "rounds": self.rounds_done, "tick": self.last_tick, "members": len(self.members),
+                "ticks_this_session": max(self.last_tick - self.start_tick + 1, 0),
                 "wall_s": self.clock() - self.t0, "phase": self.phase}
 
     # ------------------------------------------------------------------ the loop

@@ -22,7 +22,7 @@ class Progress:
         budget = p.get("budget") or 0
         done = p["episodes"]
         wall = max(p.get("wall_s", time.monotonic() - self._t0), 1e-9)
-        tps = p.get("tick", 0) / wall
+        tps = p.get("ticks_this_session", p.get("tick", 0)) / wall  # a resumed run starts at a later tick
         if budget:
             frac = min(done / budget, 1.0)
             bar = "#" * int(frac * 20) + "-" * (20 - int(frac * 20))

@@ -156,3 +156,24 @@ def test_a_uav_without_a_coordinator_gives_up_instead_of_waiting_for_ever(tmp_pa
     assert serve(agent, find_coordinator_s=0.3, linger_s=0.0) == "stopped"
     assert time.monotonic() - t0 < 5.0
     assert "no coordinator" in agent.stop_reason
+
+
+def test_resume_may_extend_the_budget_and_nothing_else(tmp_path):
+    """`--resume DIR --set run.episodes=N` trains a finished run for longer: rows are appended,
+    none repeated, and config.toml holds the new budget; any other key is refused by name."""
+    from coordinator import cli
+    from fedmarl.config import ConfigError
+
+    out = tmp_path / "ext"
+    base = [a for s in TINY if not s.startswith("run.episodes") for a in ("--set", s)]
+    assert cli.main(["debug", "--quiet", "--out", str(out), *base, "--set", "run.episodes=6"]) == 0
+    before = rows(out / "episodes.csv")
+    assert cli.main(["debug", "--quiet", "--resume", str(out), "--set", "run.episodes=14"]) == 0
+    after = rows(out / "episodes.csv")
+    assert after[: len(before)] == before
+    done = [(r["world"], r["episode"]) for r in after if r["status"] == "done"]
+    assert len(done) >= 14 and len(set(done)) == len(done)
+    assert load_config(out / "config.toml").run.episodes == 14
+    with pytest.raises(ConfigError) as e:
+        assemble.plan_resume(out, ["scenario.worlds=4"])
+    assert e.value.path == "scenario.worlds" and "budget" in str(e.value)
