@@ -30,6 +30,7 @@ import numpy as np
 
 from agents.view import ViewTracker
 from fedmarl import keys, wire
+from sim.core import Scenario, World
 
 # How long a stalled barrier waits before re-sending our last two state messages (wall
 # seconds). Messages published before a peer's subscription was known are lost by Zenoh;
@@ -99,6 +100,35 @@ class Progress:
     next_episode: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
 
+class _OneJudgement:
+    """The referee's decision on one world from a scenario's scalar path (Python values); the
+    arrays of ``sim.core.Judgement`` (same values) are built only when read."""
+
+    __slots__ = ("world", "rew", "term", "trunc", "out", "keys", "ended")
+
+    def __init__(self, world, rew, term, trunc, out, keys):
+        self.world, self.rew, self.term, self.trunc, self.out, self.keys = world, rew, term, trunc, out, keys
+        self.ended = term or trunc
+
+    rewards = property(lambda self: np.array([self.rew], dtype=np.float64))
+    terminated = property(lambda self: np.array([self.term], dtype=bool))
+    truncated = property(lambda self: np.array([self.trunc], dtype=bool))
+    outcome = property(lambda self: {k: np.array([v], dtype=np.float64) for k, v in zip(self.keys, self.out)})
+
+
+def _with(world: World, **fields) -> World:
+    """``world.replace(**fields)`` without ``dataclasses.replace`` (every tick builds a few):
+    the other fields shared, the cached all-active check kept while the activity is."""
+    w = object.__new__(World)
+    d = w.__dict__
+    src = world.__dict__
+    d.update(ent=src["ent"], t=src["t"], static=src["static"], active=src["active"])
+    d.update(fields)
+    if "active" not in fields and "all_active" in src:
+        d["all_active"] = src["all_active"]
+    return w
+
+
 def process_entities(scenario) -> list[int]:
     """Entity indices that are processes (UAVs); a scenario with missiles lists its fighters only."""
     return list(getattr(scenario, "process_entities", range(len(scenario.entities))))
@@ -121,6 +151,7 @@ class UavAgent:
     """
 
     WAIT_START, RUN, HALTED, DONE = "wait_start", "run", "halted", "done"
+    USE_ONE_WORLD = True  # the scenario's one-world fast path at W = 1 (tests switch it off to compare)
 
     def __init__(self, spec: AgentSpec, scenario, bus, learner=None, policy=None, fault_model=None,
                  saver: Callable[[Any], None] | None = None, clock: Callable[[], float] = time.monotonic):
@@ -145,6 +176,7 @@ class UavAgent:
         W = spec.worlds
         self.phase = self.WAIT_START
         self.members: list[int] = []
+        self._need: list[int] = []
         self.prog = Progress(next_episode=np.zeros(W, dtype=np.int64))
         self.tally = EpisodeTally.zeros(W, len(self.ents))
         self.rng = np.random.default_rng(np.random.SeedSequence([spec.seed, 7, self.e]))
@@ -157,6 +189,13 @@ class UavAgent:
                              f"(processes: {[self.ents[j] for j in self.rows_of]})")
         self.rows = self.rows_of[self.e]
         self.tracker = ViewTracker(self.ents, self.e, link_class, fault_model, scenario.dt, rows_of=self.rows_of)
+        self._row_of = {j: int(r[0]) if len(r) == 1 else None for j, r in self.rows_of.items()}
+        self._index = {name: j for j, name in enumerate(self.ents)}
+        self._state_shape = {j: (W, len(r) * scenario.entity_dim) for j, r in self.rows_of.items()}
+        # Constant masks "every world" / "no world" (read-only: they are shared).
+        self._all_w, self._no_end = np.ones(W, dtype=bool), np.zeros(W, dtype=bool)
+        self._all_w.flags.writeable = self._no_end.flags.writeable = False
+        self._one = self._one_world_path(scenario) if W == 1 and self.USE_ONE_WORLD else None
         # Only what a UAV acts on: the others' traffic to the coordinator never reaches it.
         self.inbox = bus.subscribe([keys.state_all(spec.run_id), keys.fed_global_all(spec.run_id),
                                     keys.ctl_all(spec.run_id)])
@@ -185,6 +224,18 @@ class UavAgent:
         self.bad_messages = 0
         self.stats: dict[str, float] = {}
 
+    def _one_world_path(self, scenario):
+        """The scenario's scalar per-process path for one world, or None (then the pure functions).
+
+        Only a scenario object itself qualifies: a wrapper that forwards attributes (e.g. the
+        evaluation's trajectory recorder) may intercept ``judge``, which the fast path skips.
+        """
+        if not isinstance(scenario, Scenario) or len(self.rows) != 1:
+            return None
+        stepper = scenario.one_world_stepper([(self.e,)])
+        make = getattr(stepper, "for_process", None)
+        return make(self.e) if make is not None else None
+
     # ------------------------------------------------------------------ plumbing
     def _publish(self, key: str, msg) -> bytes:
         data = wire.encode(msg)
@@ -196,8 +247,17 @@ class UavAgent:
                       wire.Control(run=self.spec.run_id, sender=self.spec.uav, kind=kind, data=data))
 
     def wait(self, timeout: float) -> None:
-        """Block until a message arrives or ``timeout`` passes (used by the process loop)."""
-        item = self.inbox.recv(timeout)
+        """Block until a message arrives or ``timeout`` passes (used by the process loop).
+
+        At the barrier it sleeps until as many messages are queued as peers' states are still
+        missing for this tick (any message counts, so it never sleeps past what it needs): one
+        wake-up per tick instead of one per peer.
+        """
+        missing = 1
+        if self.phase == self.RUN and self._published_tick == self.prog.tick:
+            got = self._states.get(self.prog.tick, {})
+            missing = max(sum(1 for j in self._need if j not in got), 1)
+        item = self.inbox.recv(timeout, min_items=missing)
         if item is not None:
             self._early.append(item)
 
@@ -221,9 +281,9 @@ class UavAgent:
             if msg.run != self.spec.run_id or msg.sender == self.spec.uav:
                 continue
             if isinstance(msg, wire.StateMsg):
-                if msg.sender in self.ents and msg.epoch == self.prog.epoch and msg.tick >= self.prog.tick:
-                    j = self.ents.index(msg.sender)
-                    if j not in self.rows_of or msg.state.shape != (self.spec.worlds, len(self.rows_of[j]) * self.sc.entity_dim):
+                j = self._index.get(msg.sender)
+                if j is not None and msg.epoch == self.prog.epoch and msg.tick >= self.prog.tick:
+                    if msg.state.shape != self._state_shape.get(j):
                         self.bad_messages += 1  # not a process of this run, or not its shape
                         continue
                     self._states.setdefault(msg.tick, {})[j] = msg
@@ -282,6 +342,7 @@ class UavAgent:
                              next_round=int(d["next_round"]),
                              next_episode=np.asarray(d["next_episode"], dtype=np.int64).copy())
         self.members = sorted(self.ents.index(m) for m in d["members"])
+        self._need = [j for j in self.members if j != self.e]  # whose state messages each tick waits for
         self.reporter = self.ents[min(j for j in self.members if j in self.sc.learning)] \
             if any(j in self.sc.learning for j in self.members) else self.ents[self.members[0]]
         self.active = np.zeros(len(self.ents), dtype=bool)
@@ -351,11 +412,10 @@ class UavAgent:
             self.compute_s += time.perf_counter() - t0
             return True
         got = self._states.get(t, {})
-        need = [j for j in self.members if j != self.e]
-        if any(j not in got for j in need):
+        if any(j not in got for j in self._need):
             if self.clock() - self._last_progress > RETRANSMIT_S:
                 for data in self._sent.values():
-                    self.bus.publish(keys.state(self.spec.run_id, self.spec.uav), data)
+                    self.bus.publish(self._own_state_key, data)
                 self._last_progress = self.clock()
             return False
         for rnd, due in self._round_wait:
@@ -369,12 +429,13 @@ class UavAgent:
 
     def _publish_state(self, t: int) -> None:
         # [W, D] for one owned row, [W, k·D] for k (the receivers know k from the scenario).
-        own = self.world.ent[:, self.rows].reshape(self.spec.worlds, -1)
+        r = self._row_of[self.e]
+        own = self.world.ent[:, r] if r is not None else self.world.ent[:, self.rows].reshape(self.spec.worlds, -1)
         msg = wire.StateMsg(run=self.spec.run_id, sender=self.spec.uav, tick=t, epoch=self.prog.epoch,
                             state=np.ascontiguousarray(own, dtype=np.float64),
                             action=np.ascontiguousarray(self.prev_actions[:, self.e]),
                             obs=self.own_arrival_obs)
-        data = self._publish(keys.state(self.spec.run_id, self.spec.uav), msg)
+        data = self._publish(self._own_state_key, msg)
         self._sent[t] = data
         self._sent.pop(t - 2, None)
         self._published_tick = t
@@ -391,31 +452,42 @@ class UavAgent:
         actions = self.prev_actions
         peer_arrival = {self.e: self.own_arrival_obs}
         for j, m in got.items():
-            ent[:, self.rows_of[j]] = m.state.reshape(W, len(self.rows_of[j]), -1)
+            r = self._row_of[j]
+            if r is not None:  # one row: the [W, D] state as it is
+                ent[:, r] = m.state
+            else:
+                ent[:, self.rows_of[j]] = m.state.reshape(W, len(self.rows_of[j]), -1)
             actions[:, j] = m.action
             peer_arrival[j] = m.obs
-        now = self.world.replace(ent=ent)
         first = t == self._epoch_start_tick
-        ended = np.zeros(W, dtype=bool)
-        if not first:
-            now = now.replace(t=self.prev_world.t + 1)
-            j_ = sc.judge(self.prev_world, now, actions)
+        ended, any_ended, j_ = self._no_end, False, None
+        if first:
+            now = _with(self.world, ent=ent)
+        else:
+            now = _with(self.world, ent=ent, t=self.prev_world.t + 1)
+            j_ = self._judge(now, actions)
             now = j_.world
-            ended = j_.terminated | j_.truncated
+            if type(j_) is _OneJudgement:  # one world: Python values
+                if j_.ended:
+                    any_ended, ended = True, self._all_w
+            else:
+                ended = j_.terminated | j_.truncated
+                any_ended = bool(ended.any())
             self.tally.returns += j_.rewards
             self.tally.lengths += 1
-            self._close_episodes(t, j_, ended)
+            if any_ended:
+                self._close_episodes(t, j_, ended)
         # The transition of t-2 is complete: the peers' arrival observations of t-1 are in.
         self._learn_transition(peer_arrival)
         # Views and observations before and after the resets of ended worlds.
         self.tracker.record(t, now.ent, list(got), [sizes.get(j, 0) for j in got],
-                            started=np.full(W, first))
+                            started=self._all_w if first else self._no_end)
         view, age = self.tracker.view(t, now.ent, self.episode_start)
-        pre_view = now.replace(ent=view)
-        arrival_obs = sc.observe(pre_view, self.e, age)
+        pre_view = self._view_world(now, view)
+        arrival_obs = self._observe(pre_view, age)
         learning = self.learner is not None and self.spec.learn
         next_state = self._global_state(now, pre_view) if learning else None
-        if ended.any():
+        if any_ended:
             idx = np.nonzero(ended)[0]
             fresh = sc.reset(self.spec.seed, idx, self.prog.next_episode[idx])
             now = now.put(idx, self._members_only(fresh))
@@ -425,8 +497,8 @@ class UavAgent:
             self.tally.clear(ended)
             self.tracker.record(t, now.ent, [], [], started=ended)
             view, age = self.tracker.view(t, now.ent, self.episode_start)
-            view_world = now.replace(ent=view)
-            obs = sc.observe(view_world, self.e, age)
+            view_world = self._view_world(now, view)
+            obs = self._observe(view_world, age)
             state_now = None
         else:  # nothing reset: the view, and so the observation and the state, are the ones above
             view_world, obs, state_now = pre_view, arrival_obs, next_state
@@ -450,19 +522,44 @@ class UavAgent:
                 self.stats = self.learner.update() or self.stats
         self.own_arrival_obs = arrival_obs
         # Own dynamics only: the others step themselves in their own processes.
-        k = len(self.rows)  # owned rows (missiles) get the owner's action; they read what they need
-        nxt = sc.step_entities(now.ent[:, self.rows], self.rows, np.repeat(act[:, None, :], k, axis=1), now)
+        ent = now.ent.copy()
+        if self._one is not None and not any_ended and not first:  # `now` is the judged World
+            ent[0, self.e] = self._one.step_own(now, act.tolist()[0])
+        else:
+            k = len(self.rows)  # owned rows (missiles) get the owner's action; they read what they need
+            ent[:, self.rows] = sc.step_entities(now.ent[:, self.rows], self.rows,
+                                                 np.repeat(act[:, None, :], k, axis=1), now)
         self.prev_world = now
         self.prev_actions = np.zeros_like(actions)
         self.prev_actions[:, self.e] = act
-        self.world = now.replace(ent=now.ent.copy())
-        self.world.ent[:, self.rows] = nxt
+        self.world = _with(now, ent=ent)
         self._federate(t)
         done = (self.spec.episodes_budget and self.prog.e_done >= self.spec.episodes_budget) or \
                (self.spec.max_ticks and t + 1 >= self.spec.max_ticks)
         self.prog.tick = t + 1
         if done:
             self._finish("completed")
+
+    # -- the scenario's pure functions, or its one-world fast path (W = 1, everyone active)
+    def _judge(self, now, actions):
+        one = self._one
+        if one is not None and now.all_active:
+            rew, term, trunc, out = one.judge(now)
+            return _OneJudgement(now, rew, term, trunc, out, self.sc.outcome_keys)
+        return self.sc.judge(self.prev_world, now, actions)
+
+    def _view_world(self, now, view):
+        """The World of the view; ``now`` itself when the view is the truth, bit for bit (perfect
+        links), so the geometry the referee worked out serves the observation too."""
+        if view.tobytes() == now.ent.tobytes():
+            return now
+        return _with(now, ent=view)
+
+    def _observe(self, view_world, age) -> np.ndarray:
+        # The fast path knows every entity (all active, age >= 0: the tracker never gives less).
+        if self._one is not None and view_world.all_active and int(age.min()) >= 0:
+            return self._one.observe(view_world)
+        return self.sc.observe(view_world, self.e, age)
 
     def _global_state(self, truth, view_world) -> np.ndarray:
         """The critic's input: the joint truth (CTDE, default) or this UAV's view."""
@@ -474,6 +571,10 @@ class UavAgent:
             return np.asarray(self.learner.act(obs, explore=self.spec.explore and self.spec.learn), dtype=np.float32)
         if self.policy is not None:
             return np.asarray(self.policy(obs), dtype=np.float32)
+        if self._one is not None and view_world.all_active:
+            u = self._one.scripted(view_world)
+            if u is not None:
+                return u
         return np.asarray(self.sc.scripted_policy(view_world, self.e, self.rng), dtype=np.float32)
 
     def _learn_transition(self, peer_arrival: dict) -> None:

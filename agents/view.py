@@ -55,12 +55,24 @@ class ViewTracker:
         self._owner = np.full(n, ego, dtype=np.intp)
         for j, r in self.rows_of.items():
             self._owner[r] = j
-        self.visible_tick = np.full(n, -1, dtype=np.int64)  # newest visible tick per sender
+        # A sender's rows as a slice when they are consecutive (basic indexing: no gather).
+        self._slice = {j: slice(int(r[0]), int(r[-1]) + 1) if len(r) and (np.diff(r) == 1).all() else r
+                       for j, r in self.rows_of.items()}
+        self._vis = [-1] * n  # newest visible tick per sender (Python ints: read every tick)
+        self._senders = sorted(j for j in self.rows_of if j != ego)
+        own = np.nonzero(self._owner == ego)[0]
+        self._own = int(own[0]) if len(own) == 1 else own  # rows the view takes from the truth
+        self._shortcut = True  # the all-fresh case without selections (tests switch it off to compare)
         self._pending: list[list[tuple[int, int]]] = [[] for _ in range(n)]  # (arrival, tick)
         model = fault_model if fault_model is not None else FaultModel(0, None)
         self.links = {j: model.link(self.entities[j], self.entities[ego], self.link_class[j])
                       for j in self.rows_of if j != ego}
         self.expired = 0  # delivered later than the history reaches: treated as lost
+
+    @property
+    def visible_tick(self) -> np.ndarray:
+        """``[E]`` int64: the newest visible tick of each sender (-1: none yet)."""
+        return np.array(self._vis, dtype=np.int64)
 
     def comm_rows(self) -> list[dict]:
         """This receiver's rows of comm.csv (one per incoming link)."""
@@ -68,7 +80,7 @@ class ViewTracker:
 
     def reset_links(self) -> None:
         """Forget everything in flight (used when the swarm halts and resumes)."""
-        self.visible_tick[:] = -1
+        self._vis = [-1] * len(self._vis)
         for p in self._pending:
             p.clear()
 
@@ -105,29 +117,42 @@ class ViewTracker:
         ``ent`` is the truth at ``tick`` (the own row is always exact); ``episode_start`` [W] is
         the tick at which each world's current episode began.
         """
-        for j, pend in enumerate(self._pending):
+        vis = self._vis
+        for j in self._senders:
+            pend = self._pending[j]
             if not pend:
                 continue
             keep = []
-            newest = self.visible_tick[j]
+            newest = vis[j]
             for arrival, sent_tick in pend:
                 if arrival <= tick:
-                    newest = max(newest, sent_tick)
+                    if sent_tick > newest:
+                        newest = sent_tick
                 else:
                     keep.append((arrival, sent_tick))
             self._pending[j] = keep
-            if newest > self.visible_tick[j]:
+            if newest > vis[j]:
                 # lag < history, so the ring still holds that tick.
-                self.visible_tick[j] = newest
-                rows = self.rows_of[j]
+                vis[j] = newest
+                rows = self._slice[j]
                 self._last_seen[:, rows] = self._ring[newest % self.history][:, rows]
+        own = self._own
+        if self._shortcut and self._senders and min(vis[j] for j in self._senders) > int(episode_start.max()):
+            # Every sender's newest visible message is of the current episode in every world
+            # (the usual case): the rows below with every `fresh` True, without the selections.
+            view = self._last_seen.copy()
+            view[:, own] = ent[:, own]
+            if all(vis[j] == tick for j in self._senders):
+                return view, np.zeros(view.shape[:2], dtype=np.int64)
+            age = np.broadcast_to(tick - self.visible_tick[self._owner], view.shape[:2]).copy()
+            age[:, own] = 0
+            return view, age
         # A message sent at the tick an episode starts still carries the old episode's end
         # (the reset happens after it is sent): only later ticks describe the new episode.
         visible = self.visible_tick[self._owner]  # [E] per row, through its sender
         fresh = visible[None, :] > episode_start[:, None]  # [W, E]
         view = np.where(fresh[:, :, None], self._last_seen, self._start)
         age = np.where(fresh, tick - visible[None, :], tick - episode_start[:, None])
-        own = self._owner == self.ego
         view[:, own] = ent[:, own]
         age[:, own] = 0
         return view, age.astype(np.int64)

@@ -146,21 +146,26 @@ def main() -> None:
     tmp = Path(tempfile.mkdtemp(prefix="bench-runtime-"))
 
     print("(a) per-tick cost, 4 UAV processes, W=1, learning off, vs raw Zenoh round trip")
-    rtts, ticks_ms, compute_ms, barrier = [], [], [], []
+    rtts, ticks_ms, compute_ms, barrier, alone_ms = [], [], [], [], []
+    sets_a = ["learner.algo=random", "scenario.worlds=1", f"run.max_ticks={ticks}", "run.episodes=1000000",
+              "fed.enabled=false"]
     for r in range(args.repeats):
         rtts.append(zenoh_rtt(1000 if args.quick else 3000))
         barrier.append(barrier_tick(4, ticks * 2))
-        s = fedmarl("run", tmp / f"a{r}", ["learner.algo=random", "scenario.worlds=1", f"run.max_ticks={ticks}",
-                                           "run.episodes=1000000", "fed.enabled=false"])
+        s = fedmarl("run", tmp / f"a{r}", sets_a)
         ticks_ms.append(s["tick_ms"])
         compute_ms.append(s.get("compute_ms", float("nan")))
+        # The same swarm in one process (debug): each UAV's own work without 4 processes and
+        # their transport threads sharing the cores, i.e. what the code itself costs.
+        alone_ms.append(fedmarl("debug", tmp / f"a{r}_debug", sets_a).get("compute_ms", float("nan")))
     rtt, tick = statistics.median(rtts), statistics.median(ticks_ms)
-    bar, comp = statistics.median(barrier), statistics.median(compute_ms)
+    bar, comp, alone = statistics.median(barrier), statistics.median(compute_ms), statistics.median(alone_ms)
     runs = lambda xs, k=1.0: ", ".join(f"{k * x:.0f}" for x in xs)  # noqa: E731
     print(f"    zenoh round trip (2 procs)   p50 {rtt:8.1f} us   (runs: {runs(rtts)})")
     print(f"    barrier only (4 procs)       p50 {bar:8.1f} us   (runs: {runs(barrier)})   = {bar / rtt:.2f}x round trip")
     print(f"    runtime tick (4 procs)       p50 {1e3 * tick:8.1f} us   (runs: {runs(ticks_ms, 1e3)})")
-    print(f"      of which own work/process  p50 {1e3 * comp:8.1f} us   (judge, view, observe, act, step, codec)")
+    print(f"      of which own work/process  p50 {1e3 * comp:8.1f} us   (judge, view, observe, act, step, codec, publish)")
+    print(f"      own work in one process        {1e3 * alone:8.1f} us   (debug mode, same swarm: no core sharing)")
     print(f"      sync = tick - own work         {1e3 * (tick - comp):8.1f} us   = {1e3 * (tick - comp) / rtt:.2f}x round trip")
     print(f"    ratio tick / round trip = {1e3 * tick / rtt:.2f}  (bar: <= 3)")
 

@@ -58,12 +58,17 @@ class Subscription(Generic[T]):
         self.received = 0
         """Items that arrived (including shed ones)."""
         self._q: collections.deque = collections.deque()
-        self._cond = threading.Condition(threading.Lock())
+        self._lock = threading.Lock()
+        self._cond = threading.Condition(self._lock)
+        self._wants: list[int] = []  # min_items of each recv() waiting now (push notifies only then)
+        self._wake_at = 1  # the smallest of them: the queue length that wakes someone
         self._closed = False
         self._on_close = on_close
 
+    # The plain lock, not the Condition, guards the queue: `with self._cond` would add a Python
+    # frame per call, and this runs on a transport thread for every message.
     def _push(self, item: T) -> None:
-        with self._cond:
+        with self._lock:
             if self._closed:
                 return
             self.received += 1
@@ -71,18 +76,36 @@ class Subscription(Generic[T]):
                 self._q.popleft()
                 self.shed += 1
             self._q.append(item)
-            self._cond.notify()
+            if self._wants and len(self._q) >= self._wake_at:
+                if len(self._wants) == 1:
+                    self._cond.notify()
+                else:
+                    self._cond.notify_all()  # each checks its own count
 
     def try_recv(self) -> T | None:
         """The oldest item, or ``None`` if there is none now."""
-        with self._cond:
+        if not self._q:  # empty now (an item pushed meanwhile is simply taken next time)
+            return None
+        with self._lock:
             return self._q.popleft() if self._q else None
 
-    def recv(self, timeout: float | None = None) -> T | None:
-        """The oldest item, waiting up to ``timeout`` seconds (``None``: until one comes or the queue closes)."""
-        with self._cond:
-            if not self._q and not self._closed:
-                self._cond.wait_for(lambda: self._q or self._closed, timeout)
+    def recv(self, timeout: float | None = None, min_items: int = 1) -> T | None:
+        """The oldest item, waiting up to ``timeout`` seconds (``None``: until one comes or the queue closes).
+
+        ``min_items`` > 1 sleeps until that many items are queued (or the timeout, or close): a
+        caller that knows it needs k more messages is woken once instead of k times. It still
+        gets the oldest item (``None`` only if the queue is empty).
+        """
+        k = min(max(int(min_items), 1), self.maxlen)
+        with self._lock:
+            if len(self._q) < k and not self._closed:
+                self._wants.append(k)
+                self._wake_at = min(self._wants)
+                try:
+                    self._cond.wait_for(lambda: len(self._q) >= k or self._closed, timeout)
+                finally:
+                    self._wants.remove(k)
+                    self._wake_at = min(self._wants) if self._wants else 1
             return self._q.popleft() if self._q else None
 
     def drain(self) -> list[T]:

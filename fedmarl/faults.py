@@ -648,6 +648,10 @@ class Link:
         self._last_index = -1
         self._busy_until = -math.inf  # simulated time the transmitter is busy until
         self._last_arrival = -math.inf
+        # A perfect link (no faults, unlimited rate, reordering allowed) delivers everything at
+        # once: send() then skips the general bookkeeping (same answer, same counters). Found
+        # out at the first send (model.link() holds the model's lock while building us).
+        self._perfect: bool | None = None
 
     def send(self, index: int, send_time_s: float, size_bytes: int = 0, distance_m: float | None = None) -> Delivery:
         """The fate of message ``index`` including queueing (tail drop) and FIFO order; counted."""
@@ -655,6 +659,17 @@ class Link:
             raise ValueError(f"link {self.src}->{self.dst} ({self.link_class}): index {index} after "
                              f"{self._last_index}; messages must be sent in increasing index order")
         self._last_index = index
+        if self._perfect is None:
+            f = self.faults
+            self._perfect = (self.model._link_static(self.src, self.dst, self.link_class).perfect
+                             and f.bandwidth_bytes_s == 0.0 and f.reorder)
+        if self._perfect:  # what the general path below does with a zero-delay delivery
+            c = self.counters
+            c.sent += 1
+            c.delivered += 1
+            c.delay_sum_s += 0.0
+            c.delay_max_s = max(c.delay_max_s, 0.0)
+            return _DELIVERED
         d = self.model.decide(self.src, self.dst, self.link_class, index, send_time_s, size_bytes, distance_m)
         f = self.faults
         if d.dropped in ("partition", "blackout", "range"):

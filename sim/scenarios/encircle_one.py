@@ -16,6 +16,11 @@ to switch this path off).
 
 Scope: every entity active (the ParallelEnv falls back to the general path otherwise),
 no observation slots (`obs_teammates` / `obs_intruders` left at their defaults).
+
+The distributed runtime at W = 1 uses the same pieces one process at a time
+(`EncircleOneWorld.for_process`, see `EncircleOneProcess`): the referee on the joint truth,
+the observation and scripted action of one entity from its view, and the step of its own
+row. `tests/agents/test_tick_one_world.py` holds those against the general functions.
 """
 
 from __future__ import annotations
@@ -33,6 +38,7 @@ _F32 = np.float32
 _INF = math.inf
 _add, _sub, _mul = operator.add, operator.sub, operator.mul
 _KEY = "encircle_one"  # World.cache entry: this module's view of a World
+_GEOM = "encircle_one_geom"  # World.cache entry: its geometry (`EncircleOneWorld._geometry`)
 
 
 class _View:
@@ -55,7 +61,7 @@ class EncircleOneWorld:
     scripted_policy + tick + observe_many + `Judgement.one_world` give.
     """
 
-    def __init__(self, core, groups):
+    def __init__(self, core, groups, scripted=None):
         c = core.config
         self.core, self.cfg = core, c
         self.groups = [list(g) for g in groups]
@@ -66,20 +72,28 @@ class EncircleOneWorld:
         self.lims, self.dt, self.half = core._lim_rows, core.dt, core.half
         self.apf = core._apf
         self.apf_scripted = c.intruder_policy == "apf"
-        self.scripted = core.scripted
+        # The scripted entities whose actions `_build` works out (all of them for the env).
+        self.scripted = core.scripted if scripted is None else list(scripted)
         # Per observer: teammates, opponents with their velocity normalizers, v_max.
         self.mates, self.opps, self.vn, self.vmax = core._mates, core._opps, core._vn, core._vmax
         self.coll_of = core._coll_of
         # The same values as observe_many's (core.diag is a numpy float: its inverse as a Python float).
         self.inv_h, self.inv_diag, self.inv_pi = 1.0 / core.half, float(1.0 / core.diag), 1.0 / np.pi
         self.max_steps = core.max_steps
+        # World.cache entry of this stepper's views (what they hold depends on groups and scripted).
+        self.key = _KEY if scripted is None else (_KEY, tuple(map(tuple, self.groups)), tuple(self.scripted))
 
     # -- a World's view ------------------------------------------------------------------
     def _view(self, world: World) -> _View:
-        v = world.cache.get(_KEY)
+        v = world.cache.get(self.key)
         if v is None:
-            v = world.cache[_KEY] = self._build(world.ent.tolist()[0])
+            geom = world.cache.get(_GEOM)  # the referee's, when it judged this World
+            v = world.cache[self.key] = self._build(geom[0] if geom else world.ent.tolist()[0], geom and geom[1])
         return v
+
+    def for_process(self, e: int) -> "EncircleOneProcess":
+        """The one-world pieces the runtime process of entity `e` needs (see that class)."""
+        return EncircleOneProcess(self.core, e)
 
     def observe(self, world: World) -> list:
         return self._view(world).obs
@@ -168,12 +182,13 @@ class EncircleOneWorld:
         new = _step_rows_scalar(view.rows, full.tolist()[0], self.lims, self.dt, self.half, view.c, view.s)
         now = world.advanced(np.array([new], dtype=np.float64))
         geom = self._geometry(new)
-        nv = now.cache[_KEY] = self._build(new, geom)
-        rew, term, trunc, info = self._judge(geom, int(now.t[0]))
+        nv = now.cache[self.key] = self._build(new, geom)
+        rew, term, trunc, info, _ = self._judge(geom, int(now.t[0]))
         return now, nv.obs, rew, term, trunc, info
 
     def _judge(self, geom, t: int):
-        """`Encircle.judge` (all entities active) then `Judgement.one_world`, in Python.
+        """`Encircle.judge` (all entities active) then `Judgement.one_world`, in Python;
+        also the outcome columns (`outcome_keys` order) as `Judgement.outcome` holds them.
 
         The folds of `_events_all_active` written as plain loops: `h | (q < d_saf)` over
         partners is "any", `minimum(acc, q)` from inf is `if q < acc: acc = q` (min keeps its
@@ -260,4 +275,52 @@ class EncircleOneWorld:
             q1, q5 = (r[a] * lam_i, team5i - (r_coll if coll[a] else 0.0)) if as_agents else (0.0, 0.0)
             rew.append((((q1 + 0.0) + 0.0) + 0.0) + q5)
             info.append([fs, float(coll[a]), fi, ft, float(ringcap[a]), q1, 0.0, 0.0, 0.0, q5])
-        return rew, terminated, truncated, info
+        # success, collision, intrusion, timeout, capture_time (judge's `where(success, t * dt, nan)`).
+        outcome = [fs, float(collision), fi, ft, t * self.dt if success else math.nan]
+        return rew, terminated, truncated, info, outcome
+
+
+class EncircleOneProcess:
+    """What the runtime process of one entity does at W = 1, in plain Python (bit for bit).
+
+    * `judge(now)`: `Encircle.judge` on the joint truth `now` (every entity active) as
+      `(rewards [E], terminated, truncated, outcome [O])` Python values; the geometry stays
+      in `now.cache`, for `observe` when the view is the truth and for `step_own`.
+    * `observe(view)`: `observe(view, e, age)` `[1, obs_dim]` float32, for a view in which
+      every entity is active and known (`age >= 0`).
+    * `scripted(view)`: `scripted_policy(view, e, None)` `[1, 2]` float32 of the APF intruder
+      (None for a random intruder or a non-scripted entity: call the scenario).
+    * `step_own(now, u)`: `step_entities` of row `e` of a judged `now` under `u` (2 floats),
+      as the new row (5 floats).
+    """
+
+    def __init__(self, core, e: int):
+        self.e = e
+        apf = core.config.intruder_policy == "apf" and e in core.scripted
+        self.one = EncircleOneWorld(core, [(e,)], scripted=[e] if apf else [])
+        self.apf = apf
+        self.lim = [core._lim_rows[e]]
+
+    def _geom(self, world: World):
+        g = world.cache.get(_GEOM)
+        if g is None:
+            rows = world.ent.tolist()[0]
+            g = world.cache[_GEOM] = (rows, self.one._geometry(rows))
+        return g
+
+    def judge(self, now: World):
+        rew, term, trunc, _, outcome = self.one._judge(self._geom(now)[1], int(now.t[0]))
+        return rew, term, trunc, outcome
+
+    def observe(self, view: World) -> np.ndarray:
+        return self.one._view(view).obs[0]
+
+    def scripted(self, view: World):
+        if not self.apf:
+            return None
+        return np.array(self.one._view(view).scripted, dtype=_F32)
+
+    def step_own(self, now: World, u) -> list:
+        rows, g = self._geom(now)
+        e = self.e
+        return _step_rows_scalar([rows[e]], [u], self.lim, self.one.dt, self.one.half, [g[5][e]], [g[6][e]])[0]
