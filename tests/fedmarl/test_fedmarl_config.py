@@ -19,9 +19,10 @@ def test_default_config():
     c = load_config()
     assert c == load_config(None) == load_config("default")
     assert c.scenario.name == "encircle_v0" and c.scenario.worlds == 16
-    assert c.scenario.params == {"n_defenders": 3, "n_intruders": 1}
+    assert c.scenario.params == {"n_defenders": 3, "n_intruders": 1, "defender_a_max": 6.0,
+                                 "defender_a_min": -6.0, "defender_alpha_max": 30.0}
     assert c.learner.algo == "matd3" and c.fed.enabled and c.fed.grouping == "team"
-    assert c.learner.params == {"buffer_size": 200000, "learning_starts": 4000}
+    assert c.learner.params == {"gamma": 0.99, "n_step": 5, "buffer_size": 200000, "learning_starts": 4000}
     assert c.run.episodes == 1000
     assert c.fed.params == ("actor",)
     assert c.transport.bus == "zenoh" and c.faults.team == PRESETS["perfect"]
@@ -138,7 +139,7 @@ class EncircleLike:
 
 def test_build_dataclass_validates_free_keys_with_their_path():
     c = load_config(None, ["scenario.n_defenders=4", "scenario.arena_m=50"])
-    params = {k: v for k, v in c.scenario.params.items() if k != "n_intruders"}
+    params = {k: v for k, v in c.scenario.params.items() if k in ("n_defenders", "arena_m")}
     sc = build_dataclass(EncircleLike, params, "scenario")
     assert sc == EncircleLike(n_defenders=4, arena_m=50.0)
     with pytest.raises(ConfigError) as e:
