@@ -23,7 +23,7 @@ def test_default_config():
                                  "defender_a_min": -6.0, "defender_alpha_max": 30.0}
     assert c.learner.algo == "matd3" and c.fed.enabled and c.fed.grouping == "team"
     assert c.learner.params == {"gamma": 0.99, "n_step": 5, "buffer_size": 200000, "learning_starts": 4000}
-    assert c.run.episodes == 1000
+    assert c.run.episodes == 1500
     assert c.fed.params == ("actor",)
     assert c.transport.bus == "zenoh" and c.faults.team == PRESETS["perfect"]
     assert c.run.dir.as_posix() == "runs/default"
