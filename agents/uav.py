@@ -131,7 +131,7 @@ def _with(world: World, **fields) -> World:
 
 def process_entities(scenario) -> list[int]:
     """Entity indices that are processes (UAVs); a scenario with missiles lists its fighters only."""
-    return list(getattr(scenario, "process_entities", range(len(scenario.entities))))
+    return list(scenario.process_entities)
 
 
 class UavAgent:

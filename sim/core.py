@@ -284,6 +284,17 @@ class Scenario:
         scenario with missiles adds the shooter's missile slots)."""
         return np.array([e])
 
+    @property
+    def process_entities(self) -> list[int]:
+        """Entities that are processes (UAVs) in the distributed runtime: every entity, unless a
+        scenario sets a list (dogfight_v0: its fighters, whose processes own the missiles)."""
+        own = self.__dict__.get("_process_entities")
+        return list(range(len(self.entities))) if own is None else list(own)
+
+    @process_entities.setter
+    def process_entities(self, entities) -> None:
+        self._process_entities = [int(e) for e in entities]
+
     # -- the pure functions -----------------------------------------------------------------
     def reset(self, seed: int, worlds, episodes) -> World:
         raise NotImplementedError
