@@ -592,7 +592,8 @@ class UavAgent:
 
         self.learner.observe(Transition(obs=q.obs, state=q.state, action=q.action, joint_action=q.joint_action,
                                         reward=q.reward, next_obs=q.next_obs, next_joint_obs=nxt,
-                                        next_state=q.next_state, terminated=q.terminated, truncated=q.truncated))
+                                        next_state=q.next_state, terminated=q.terminated, truncated=q.truncated,
+                                        stream=self.e))
         self._samples_since_round += W
 
     def _close_episodes(self, t: int, j_, ended: np.ndarray) -> None:

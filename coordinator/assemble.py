@@ -93,6 +93,11 @@ def _validate_shared(cfg: Config, mode: str) -> bool:
         raise ConfigError("learner.shared", "a shared learner replaces federation: set fed.enabled=false")
     if shared and cfg.learner.algo == NO_LEARNER:
         raise ConfigError("learner.shared", f"learner.algo = {NO_LEARNER!r} has no learner to share")
+    if shared and cfg.learner.algo in ("ppo", "ippo", "mappo"):
+        # Its rollout takes one time step of every stream per observe; the members would feed it
+        # one after another as if they were consecutive ticks.
+        raise ConfigError("learner.shared", f"{cfg.learner.algo} is on-policy: its rollout is one batch per tick; "
+                                            "share an off-policy learner (matd3, maddpg, the DQN family)")
     return shared
 
 

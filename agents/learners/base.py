@@ -115,6 +115,9 @@ class Transition:
     """``[B, state_dim]`` next global state, ego-first."""
     next_joint_obs: np.ndarray | None = None
     """``[B, n_agents, obs_dim]`` every agent's next observation, ego first."""
+    stream: int = 0
+    """Which sequence of ticks this batch continues. A learner fed by several agents
+    (``learner.shared``) gets one batch per agent per tick; n-step returns follow each stream."""
 
 
 # --------------------------------------------------------------------------- configs

@@ -95,12 +95,12 @@ class MATD3Learner(Learner):
         n, a, o, s = self.n_agents, self.act_dim, self.obs_dim, self.state_dim
         # state and joint_action are adjacent, so the critic input (s, a) is a view of the sampled rows.
         fields = {"obs": o, "state": s, "joint_action": n * a, "reward": 1, "terminated": 1, "next_state": s, "next_joint_obs": n * o}
-        # n-step: each stored row carries its own discount γ^m (m < n where the episode ended).
-        self.window = None
+        # n-step: each stored row carries its own discount γ^m (m < n where the episode ended);
+        # one window per stream of ticks (Transition.stream), made at its first batch.
+        self.windows: dict[int, NStepWindow] | None = None
         if c.n_step > 1:
             fields["discount"] = 1
-            self.window = NStepWindow(c.n_step, c.gamma, head=("obs", "state", "joint_action"),
-                                      tail=("next_state", "next_joint_obs"))
+            self.windows = {}
         self.buffer = ReplayBuffer(c.buffer_size, fields)
         cols = self.buffer.cols
         self._sa = slice(cols["state"].start, cols["joint_action"].stop)
@@ -140,12 +140,20 @@ class MATD3Learner(Learner):
             next_state=batch.next_state,
             next_joint_obs=np.asarray(batch.next_joint_obs, dtype=np.float32).reshape(n, -1),
         )
-        if self.window is None:
+        if self.windows is None:
             self.buffer.add(reward=batch.reward, terminated=np.asarray(batch.terminated, dtype=np.float32), **rows)
-        elif (ready := self.window.push(batch.reward, batch.terminated, batch.truncated, **rows)) is not None:
+        elif (ready := self._window(int(batch.stream)).push(batch.reward, batch.terminated, batch.truncated,
+                                                            **rows)) is not None:
             self.buffer.add(**ready)
         self.noise.reset(np.logical_or(batch.terminated, batch.truncated))
         self.ticks += 1
+
+    def _window(self, stream: int) -> NStepWindow:
+        if stream not in self.windows:
+            self.windows[stream] = NStepWindow(self.config.n_step, self.config.gamma,
+                                               head=("obs", "state", "joint_action"),
+                                               tail=("next_state", "next_joint_obs"))
+        return self.windows[stream]
 
     # -- learning ------------------------------------------------------------------------
 
@@ -237,13 +245,19 @@ class MATD3Learner(Learner):
         out = {f"noise.{k}": v for k, v in self.noise.state_arrays().items()}
         if include_buffer:
             out.update({f"buffer.{k}": v for k, v in self.buffer.state_arrays().items()})
-            if self.window is not None:
-                out.update({f"window.{k}": v for k, v in self.window.state_arrays().items()})
+            for stream, win in (self.windows or {}).items():
+                out.update({f"window.{stream}.{k}": v for k, v in win.state_arrays().items()})
         return out
 
     def _load_extra_arrays(self, arrays: Mapping[str, np.ndarray], has_buffer: bool) -> None:
         self.noise.load_state_arrays({k[6:]: v for k, v in arrays.items() if k.startswith("noise.")})
         if has_buffer:
             self.buffer.load_state_arrays({k[7:]: v for k, v in arrays.items() if k.startswith("buffer.")})
-            if self.window is not None:
-                self.window.load_state_arrays({k[7:]: v for k, v in arrays.items() if k.startswith("window.")})
+            if self.windows is not None:
+                held: dict[int, dict[str, np.ndarray]] = {}
+                for k, v in arrays.items():
+                    if k.startswith("window."):
+                        stream, field = k[7:].split(".", 1)
+                        held.setdefault(int(stream), {})[field] = v
+                for stream, fields in held.items():
+                    self._window(stream).load_state_arrays(fields)

@@ -90,7 +90,7 @@ def test_window_refuses_a_change_of_streams_and_bad_fields():
 
 def test_matd3_n_step_one_is_the_one_step_learner_bit_for_bit(rng):
     a, b = small_learner("matd3"), small_learner("matd3", n_step=1)
-    assert a.window is None and "discount" not in a.buffer.fields
+    assert a.windows is None and "discount" not in a.buffer.fields
     for _ in range(40):
         tr = random_transition(rng, a, explore=False)  # greedy: no draw from a's generator only
         a.observe(tr), b.observe(tr)
@@ -133,10 +133,27 @@ def test_n_step_window_survives_a_checkpoint_with_the_buffer(rng, tmp_path):
         learner.observe(random_transition(rng, learner))
     learner.save(tmp_path / "ck", include_buffer=True)
     back = load_learner(tmp_path / "ck")
-    assert len(back.window.ticks) == 2 and len(back.buffer) == len(learner.buffer)
+    assert len(back.windows[0].ticks) == 2 and len(back.buffer) == len(learner.buffer)
     tr = random_transition(rng, learner)
     learner.observe(tr), back.observe(tr)
     assert np.array_equal(back.buffer.data, learner.buffer.data)
     with pytest.raises(Exception, match="n_step"):
         small_learner("matd3", n_step=0)
     assert isinstance(tr, Transition)
+
+
+def test_each_stream_has_its_own_window(rng):
+    """A learner fed by two agents per tick (learner.shared) sums each agent's own rewards."""
+    import dataclasses
+
+    learner = small_learner("matd3", n_step=2, gamma=0.5)
+    ticks = [[random_transition(rng, learner, b=2) for _ in range(2)] for _ in range(3)]
+    for tick in ticks:
+        for s, tr in enumerate(tick):
+            tr.terminated[:], tr.truncated[:] = False, False
+            learner.observe(dataclasses.replace(tr, stream=s))
+    rows = learner.buffer.data[: len(learner.buffer)]
+    r = rows[:, learner.buffer.cols["reward"]][:, 0]
+    want = [ticks[0][0].reward + 0.5 * ticks[1][0].reward, ticks[0][1].reward + 0.5 * ticks[1][1].reward,
+            ticks[1][0].reward + 0.5 * ticks[2][0].reward, ticks[1][1].reward + 0.5 * ticks[2][1].reward]
+    assert np.allclose(r, np.concatenate(want), atol=1e-6)

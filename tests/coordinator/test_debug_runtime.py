@@ -142,6 +142,11 @@ def test_shared_learner_object_and_its_errors(tmp_path):
         assemble.plan_from_config(cfg, tmp_path / "s3", "run")
     with pytest.raises(ConfigError, match="learner.shared.*fed.enabled=false"):
         assemble.plan_from_config(load_config(None, [*TINY, "learner.shared=true"]), tmp_path / "s4", "debug")
+    from fedmarl.config import loads_config
+
+    ppo = loads_config('[scenario]\nname = "encircle_v0"\n[learner]\nalgo = "ppo"\nshared = true\n[fed]\nenabled = false\n')
+    with pytest.raises(ConfigError, match="learner.shared.*on-policy"):
+        assemble.plan_from_config(ppo, tmp_path / "s5", "debug")
 
 
 def test_a_uav_without_a_coordinator_gives_up_instead_of_waiting_for_ever(tmp_path):
