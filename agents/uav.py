@@ -415,7 +415,7 @@ class UavAgent:
         if any(j not in got for j in self._need):
             if self.clock() - self._last_progress > RETRANSMIT_S:
                 for data in self._sent.values():
-                    self.bus.publish(self._own_state_key, data)
+                    self.bus.publish(self._own_state_key, data, echo=False)
                 self._last_progress = self.clock()
             return False
         for rnd, due in self._round_wait:
@@ -435,7 +435,8 @@ class UavAgent:
                             state=np.ascontiguousarray(own, dtype=np.float64),
                             action=np.ascontiguousarray(self.prev_actions[:, self.e]),
                             obs=self.own_arrival_obs)
-        data = self._publish(self._own_state_key, msg)
+        data = wire.encode(msg)
+        self.bus.publish(self._own_state_key, data, echo=False)  # we would drop our own echo
         self._sent[t] = data
         self._sent.pop(t - 2, None)
         self._published_tick = t

@@ -151,8 +151,10 @@ class Token(Protocol):
 class Bus(Protocol):
     """What the runtime needs of a transport."""
 
-    def publish(self, key: str, payload: bytes) -> None:
-        """Send ``payload`` on the concrete key ``key`` (to every intersecting subscription)."""
+    def publish(self, key: str, payload: bytes, echo: bool = True) -> None:
+        """Send ``payload`` on the concrete key ``key`` (to every intersecting subscription).
+        ``echo=False``: not to this bus's own subscriptions (a sender that ignores its own
+        messages saves their delivery: Zenoh's ``allowed_destination=REMOTE``)."""
 
     def subscribe(self, key_expr: str | Sequence[str], maxlen: int = DEFAULT_MAXLEN) -> Subscription[tuple[str, bytes]]:
         """A queue of ``(key, payload)`` for every publication matching ``key_expr`` (or any of
@@ -195,7 +197,7 @@ class MemoryHub:
         self._tokens: dict[str, int] = {}  # key -> number of live tokens declared on it
         self._route: dict[str, list[Subscription]] = {}  # key -> matching subscriptions (cache)
 
-    def _publish(self, key: str, payload: bytes) -> None:
+    def _publish(self, key: str, payload: bytes, skip: set | None = None) -> None:
         route = self._route.get(key)
         if route is None:
             with self._lock:
@@ -203,7 +205,8 @@ class MemoryHub:
                 route = self._route[key] = [s for s in self._subs if any(intersects(k, key) for k in s.key_exprs)]
         item = (key, payload)
         for s in route:
-            s._push(item)
+            if skip is None or s not in skip:
+                s._push(item)
 
     def _add_sub(self, s: Subscription) -> None:
         with self._lock:
@@ -268,11 +271,11 @@ class MemoryBus:
         if self._closed:
             raise BusClosed("this MemoryBus is closed")
 
-    def publish(self, key: str, payload: bytes) -> None:
+    def publish(self, key: str, payload: bytes, echo: bool = True) -> None:
         self._check()
         if type(payload) is not bytes:
             payload = bytes(payload)  # a bytearray could change under the receivers
-        self._hub._publish(key, payload)
+        self._hub._publish(key, payload, None if echo else self._subs)
 
     def subscribe(self, key_expr: str | Sequence[str], maxlen: int = DEFAULT_MAXLEN) -> Subscription[tuple[str, bytes]]:
         self._check()

@@ -124,7 +124,7 @@ class ZenohBus:
                                  shared_memory=shared_memory, lease_ms=lease_ms, mode=mode)
         self._session = zenoh.open(conf)
         self._lock = threading.Lock()
-        self._pubs: dict[str, Any] = {}
+        self._pubs: dict[tuple[str, bool], Any] = {}  # (key, echo) -> publisher
         self._subs: set[Subscription] = set()
         self._zsubs: dict[Subscription, Any] = {}
         self._tokens: set[_ZenohToken] = set()
@@ -164,16 +164,18 @@ class ZenohBus:
         if self._closed:
             raise BusClosed("this ZenohBus is closed")
 
-    def publish(self, key: str, payload: bytes) -> None:
-        pub = self._pubs.get(key)
+    def publish(self, key: str, payload: bytes, echo: bool = True) -> None:
+        pub = self._pubs.get((key, echo))
         if pub is None:
             self._check()
             validate(key)
             with self._lock:
-                pub = self._pubs.get(key)
+                pub = self._pubs.get((key, echo))
                 if pub is None:
-                    pub = self._pubs[key] = self._session.declare_publisher(
-                        key, congestion_control=zenoh.CongestionControl.BLOCK, express=True)
+                    where = zenoh.Locality.ANY if echo else zenoh.Locality.REMOTE
+                    pub = self._pubs[(key, echo)] = self._session.declare_publisher(
+                        key, congestion_control=zenoh.CongestionControl.BLOCK, express=True,
+                        allowed_destination=where)
         try:
             pub.put(payload)
         except zenoh.ZError as e:

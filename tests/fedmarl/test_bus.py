@@ -90,6 +90,18 @@ def test_a_session_hears_itself(pair):
     assert _collect(s, 1) == [("fedmarl/r/state/me", b"x")]
 
 
+def test_without_echo_only_the_others_hear_it(pair):
+    mine, theirs = pair.a.subscribe("fedmarl/r/state/*"), pair.b.subscribe("fedmarl/r/state/*")
+    pair.settle()
+    pair.a.publish("fedmarl/r/state/me", b"quiet", echo=False)
+    pair.a.publish("fedmarl/r/state/me", b"loud")
+    # two publishers under the hood: no order between them
+    assert sorted(_collect(theirs, 2)) == [("fedmarl/r/state/me", b"loud"), ("fedmarl/r/state/me", b"quiet")]
+    assert _collect(mine, 1) == [("fedmarl/r/state/me", b"loud")]
+    time.sleep(pair.settle_s)
+    assert mine.try_recv() is None
+
+
 def test_order_is_kept_per_publisher(pair):
     s = pair.a.subscribe("fedmarl/r/state/u")
     pair.settle()
