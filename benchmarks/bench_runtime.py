@@ -66,12 +66,12 @@ for t in range(ticks):
     t0 = time.perf_counter()
     data = wire.encode(wire.StateMsg(run="b", sender=str(me), tick=t, state=state))
     last[t] = data
-    bus.publish(f"bench/state/{me}", data)
+    bus.publish(f"bench/state/{me}", data, echo=False)
     while len(got.get(t, ())) < n - 1:
         item = sub.recv(0.2)
         if item is None:  # a message lost before the subscriptions met: send ours again
             for d in last.values():
-                bus.publish(f"bench/state/{me}", d)
+                bus.publish(f"bench/state/{me}", d, echo=False)
             continue
         msg = wire.decode(item[1])
         if msg.sender != str(me):
