@@ -146,6 +146,8 @@ def cmd_run(args) -> int:
     from coordinator.launcher import Launcher
 
     if args.resume:
+        if args.config or args.out:
+            return _fail("--resume DIR continues that run: give no CONFIG or --out with it")
         plan = assemble.plan_resume(Path(args.resume), args.sets)
     else:
         plan = assemble.plan_new(args.config, args.sets, args.out, mode="run")

@@ -182,3 +182,6 @@ def test_resume_may_extend_the_budget_and_nothing_else(tmp_path):
     with pytest.raises(ConfigError) as e:
         assemble.plan_resume(out, ["scenario.worlds=4"])
     assert e.value.path == "scenario.worlds" and "budget" in str(e.value)
+    for verb in ("run", "debug"):
+        assert cli.main([verb, "--resume", str(out), "--out", str(tmp_path / "elsewhere")]) == 2
+    assert not (tmp_path / "elsewhere").exists()
