@@ -3,7 +3,9 @@
     python benchmarks/bench_runtime.py [--quick]
 
 (a) per-tick cost of 4 UAV processes (encircle 3v1, W = 1, learning off: `learner.algo=random`)
-    beside the raw Zenoh round trip of a state-sized message between two processes, same run;
+    beside the raw Zenoh round trip of a state-sized message between two processes, same run,
+    and two bare barriers of 4 processes that only exchange one message per tick: in plain
+    zenoh-python, and through ZenohBus and the StateMsg codec (what each layer adds);
 (b) world-steps/s of the default config (3 MATD3 defenders + APF intruder) as `run` and as
     `debug`, steady state (each UAV times its own ticks, start-up excluded);
 (c) per-tick cost from 2 to 16 UAV processes (1..15 defenders + 1 intruder, W = 1, random).
@@ -85,6 +87,63 @@ bus.close()
 """
 
 
+RAW_BARRIER = r"""
+import collections, json, statistics, struct, sys, threading, time
+import zenoh
+me, eps, ticks = int(sys.argv[1]), sys.argv[2].split(","), int(sys.argv[3])
+n = len(eps)
+c = zenoh.Config()
+c.insert_json5("mode", '"peer"')
+c.insert_json5("scouting/multicast/enabled", "false")
+c.insert_json5("listen/endpoints", json.dumps([eps[me]]))
+c.insert_json5("connect/endpoints", json.dumps([e for i, e in enumerate(eps) if i > me]))
+s = zenoh.open(c)
+q, cond = collections.deque(), threading.Condition()
+def on_sample(sample):
+    with cond:
+        q.append(sample.payload.to_bytes())
+        cond.notify()
+sub = s.declare_subscriber("bench/raw/*", on_sample)
+pub = s.declare_publisher(f"bench/raw/{me}", express=True, congestion_control=zenoh.CongestionControl.BLOCK,
+                          allowed_destination=zenoh.Locality.REMOTE)
+time.sleep(3.0)  # every peer connected and subscribed (a lost first message is resent below)
+got, times, last = {}, [], {}
+for t in range(ticks):
+    t0 = time.perf_counter()
+    last[t] = struct.pack("<qi", t, me) + bytes(200)
+    last.pop(t - 2, None)
+    pub.put(last[t])
+    while len(got.get(t, ())) < n - 1:
+        with cond:
+            if not q:
+                cond.wait(0.2)
+            d = q.popleft() if q else None
+        if d is None:
+            for m in list(last.values()):
+                pub.put(m)
+            continue
+        tk, sender = struct.unpack_from("<qi", d)
+        got.setdefault(tk, set()).add(sender)
+    got.pop(t, None)
+    times.append(time.perf_counter() - t0)
+print(json.dumps({"tick_us": 1e6 * statistics.median(times[ticks // 5:])}))
+time.sleep(1.5)  # the others finish their last tick
+s.close()
+"""
+
+
+def raw_barrier_tick(n: int, ticks: int) -> float:
+    """Median tick (µs) of the same barrier in plain zenoh-python: 200-byte payloads, a Python
+    callback per message, no fedmarl code (what the bus, the codec and the runtime add on top)."""
+    from fedmarl.zenoh_bus import free_tcp_ports
+
+    eps = ",".join(f"tcp/127.0.0.1:{p}" for p in free_tcp_ports(n))
+    procs = [subprocess.Popen([sys.executable, "-c", RAW_BARRIER, str(i), eps, str(ticks)], cwd=ROOT,
+                              stdout=subprocess.PIPE, text=True) for i in range(n)]
+    outs = [p.communicate(timeout=300)[0] for p in procs]
+    return statistics.median(json.loads(o.strip().splitlines()[-1])["tick_us"] for o in outs)
+
+
 def barrier_tick(n: int, ticks: int) -> float:
     """Median tick (µs) of ``n`` processes doing only the lockstep barrier: publish one state
     message, wait for the n-1 others' of the same tick (no simulation, no learning)."""
@@ -146,11 +205,12 @@ def main() -> None:
     tmp = Path(tempfile.mkdtemp(prefix="bench-runtime-"))
 
     print("(a) per-tick cost, 4 UAV processes, W=1, learning off, vs raw Zenoh round trip")
-    rtts, ticks_ms, compute_ms, barrier, alone_ms = [], [], [], [], []
+    rtts, ticks_ms, compute_ms, barrier, alone_ms, raw = [], [], [], [], [], []
     sets_a = ["learner.algo=random", "scenario.worlds=1", f"run.max_ticks={ticks}", "run.episodes=1000000",
               "fed.enabled=false"]
     for r in range(args.repeats):
         rtts.append(zenoh_rtt(1000 if args.quick else 3000))
+        raw.append(raw_barrier_tick(4, ticks * 2))
         barrier.append(barrier_tick(4, ticks * 2))
         s = fedmarl("run", tmp / f"a{r}", sets_a)
         ticks_ms.append(s["tick_ms"])
@@ -162,7 +222,11 @@ def main() -> None:
     bar, comp, alone = statistics.median(barrier), statistics.median(compute_ms), statistics.median(alone_ms)
     runs = lambda xs, k=1.0: ", ".join(f"{k * x:.0f}" for x in xs)  # noqa: E731
     print(f"    zenoh round trip (2 procs)   p50 {rtt:8.1f} us   (runs: {runs(rtts)})")
-    print(f"    barrier only (4 procs)       p50 {bar:8.1f} us   (runs: {runs(barrier)})   = {bar / rtt:.2f}x round trip")
+    rb = statistics.median(raw)
+    print(f"    raw zenoh barrier (4 procs)  p50 {rb:8.1f} us   (runs: {runs(raw)})   = {rb / rtt:.2f}x round trip"
+          "   (plain zenoh-python, no fedmarl code)")
+    print(f"    barrier only (4 procs)       p50 {bar:8.1f} us   (runs: {runs(barrier)})   = {bar / rtt:.2f}x round trip"
+          "   (ZenohBus + StateMsg codec)")
     print(f"    runtime tick (4 procs)       p50 {1e3 * tick:8.1f} us   (runs: {runs(ticks_ms, 1e3)})")
     print(f"      of which own work/process  p50 {1e3 * comp:8.1f} us   (judge, view, observe, act, step, codec, publish)")
     print(f"      own work in one process        {1e3 * alone:8.1f} us   (debug mode, same swarm: no core sharing)")
