@@ -50,6 +50,22 @@ def fedmarl(*args, timeout=240, check=True, **kw):
     return p
 
 
+def drive_with_a_death(coord, agents, victim, at_pass: int) -> None:
+    """Step a one-process swarm until the coordinator is done; at pass ``at_pass`` the victim's
+    bus closes (its token vanishes, as when the process is killed) and it is stepped no more."""
+    passes = 0
+    while coord.phase != coord.DONE:
+        coord.step()
+        for a in agents:
+            if a is victim and passes == at_pass:
+                a.bus.close()
+            if a is victim and passes >= at_pass:
+                continue
+            while a.step():
+                pass
+        passes += 1
+
+
 def rows(path):
     with open(path, newline="") as f:
         return list(csv.DictReader(f))

@@ -11,7 +11,7 @@ from coordinator import assemble
 from coordinator.debug import drive
 from fedmarl.bus import MemoryBus, MemoryHub
 from fedmarl.config import load_config
-from tests.coordinator.conftest import FAULTY, TINY, rows
+from tests.coordinator.conftest import FAULTY, TINY, drive_with_a_death, rows
 
 
 def build(tmp_path, extra=(), name="d"):
@@ -84,18 +84,7 @@ def test_faults_reach_the_policy_but_not_the_referee(tmp_path):
 
 def test_a_member_that_dies_is_recorded_and_the_rest_go_on(tmp_path):
     plan, coord, agents = build(tmp_path, ["run.episodes=12"])
-    victim = agents[1]  # defender_1
-    steps = 0
-    while coord.phase != coord.DONE:
-        busy = coord.step()
-        for a in agents:
-            if a is victim and steps == 150:
-                a.bus.close()  # its token vanishes, as when the process is killed
-            if a is victim and steps >= 150:
-                continue
-            while a.step():
-                busy = True
-        steps += 1
+    drive_with_a_death(coord, agents, victim=agents[1], at_pass=150)  # defender_1
     eps = rows(plan.run_dir / "episodes.csv")
     aborted = [r for r in eps if r["status"] == "aborted"]
     assert aborted, "episodes in flight when the member died must be written as aborted"

@@ -15,7 +15,7 @@ from agents.uav import UavAgent
 from coordinator import assemble
 from fedmarl.bus import MemoryBus, MemoryHub
 from fedmarl.config import load_config
-from tests.coordinator.conftest import FAULTY, TINY
+from tests.coordinator.conftest import FAULTY, TINY, drive_with_a_death
 
 RANDOM = ["learner.algo=random", "scenario.worlds=1", "fed.enabled=false", "run.episodes=1000000"]
 FILES = ("episodes.csv", "comm.csv")
@@ -62,17 +62,7 @@ def _member_dies(tmp_path, fast: bool, monkeypatch) -> dict[str, bytes]:
     coord = assemble.build_coordinator(plan, MemoryBus(hub))
     agents = [assemble.build_agent(plan, u, MemoryBus(hub)) for u in plan.entities]
     assert all((a._one is not None) == fast for a in agents)
-    victim, steps = agents[1], 0
-    while coord.phase != coord.DONE:
-        coord.step()
-        for a in agents:
-            if a is victim and steps == 120:
-                a.bus.close()  # its token vanishes, as when the process is killed
-            if a is victim and steps >= 120:
-                continue
-            while a.step():
-                pass
-        steps += 1
+    drive_with_a_death(coord, agents, victim=agents[1], at_pass=120)
     assert coord.members == ["defender_0", "defender_2", "intruder_0"]
     return {f: (plan.run_dir / f).read_bytes() for f in FILES}
 
