@@ -237,9 +237,9 @@ class UavAgent:
         return make(self.e) if make is not None else None
 
     # ------------------------------------------------------------------ plumbing
-    def _publish(self, key: str, msg) -> bytes:
+    def _publish(self, key: str, msg, echo: bool = True) -> bytes:
         data = wire.encode(msg)
-        self.bus.publish(key, data)
+        self.bus.publish(key, data, echo=echo)
         return data
 
     def _ctl(self, kind: str, **data) -> None:
@@ -435,8 +435,7 @@ class UavAgent:
                             state=np.ascontiguousarray(own, dtype=np.float64),
                             action=np.ascontiguousarray(self.prev_actions[:, self.e]),
                             obs=self.own_arrival_obs)
-        data = wire.encode(msg)
-        self.bus.publish(self._own_state_key, data, echo=False)  # we would drop our own echo
+        data = self._publish(self._own_state_key, msg, echo=False)  # we would drop our own echo
         self._sent[t] = data
         self._sent.pop(t - 2, None)
         self._published_tick = t

@@ -217,10 +217,13 @@ def plan_resume(run_dir: Path, sets, mode: str = "run") -> Plan:
         if key not in RESUME_SETTABLE:
             raise ConfigError(key or "--set", "a resumed run keeps its config except its budget "
                                               f"({', '.join(RESUME_SETTABLE)}); start a new run to change it")
-    plan = plan_existing(run_dir, mode=mode)
-    if sets:
+    if not sets:
+        plan = plan_existing(run_dir, mode=mode)
+    else:
         path = run_dir / "config.toml"
-        cfg = fconfig.loads_config(path.read_text(encoding="utf-8"), sets, origin=str(path))
+        if not path.is_file():
+            raise FileNotFoundError(f"{run_dir} is not a run directory (no config.toml)")
+        cfg = fconfig.load_config(path, sets)
         plan = plan_from_config(cfg, run_dir, mode)
         plan.rundir.write_text("config.toml", fconfig.dump_toml(cfg))
         plan.rundir.event("budget", episodes=cfg.run.episodes, max_ticks=cfg.run.max_ticks)
