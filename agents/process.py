@@ -7,8 +7,10 @@ and at least every ``poll_s``.
 
 from __future__ import annotations
 
+import os
 import signal
 import time
+from typing import Iterable, Sequence
 
 from agents.uav import UavAgent
 
@@ -43,3 +45,39 @@ def ignore_sigint_when_supervised(supervised: bool) -> None:
     """A child of `fedmarl run` leaves Ctrl-C to its launcher, which stops the swarm in order."""
     if supervised:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def cpu_sets(n: int, per: int, available: Sequence[int]) -> list[tuple[int, ...]]:
+    """CPUs for ``n`` processes of ``per`` threads each: consecutive blocks of ``available``,
+    round-robin, so the processes spread evenly when they outnumber the cores (process k
+    gets block k mod the number of blocks). A process needing more CPUs than there are gets
+    them all."""
+    cpus = sorted(set(int(c) for c in available))
+    if n < 0 or per < 1 or not cpus:
+        raise ValueError(f"cpu_sets needs n >= 0, per >= 1 and some CPUs, got n={n}, per={per}, {cpus}")
+    if per >= len(cpus):
+        return [tuple(cpus)] * n
+    blocks = [tuple(cpus[i:i + per]) for i in range(0, len(cpus) - per + 1, per)]
+    return [blocks[k % len(blocks)] for k in range(n)]
+
+
+def can_pin() -> bool:
+    """Whether this OS lets a process choose its CPUs (Linux does; macOS and Windows do not here)."""
+    return hasattr(os, "sched_setaffinity")
+
+
+def pin_to_cpus(cpus: Iterable[int]) -> set[int]:
+    """Run this process (and every thread it starts from now on) on ``cpus`` only.
+
+    Call it before the Zenoh session and torch start their threads: those inherit it.
+    Raises ``ValueError`` naming the CPUs this process may use when ``cpus`` is not among them.
+    """
+    want = {int(c) for c in cpus}
+    if not can_pin():
+        raise ValueError("--cpus: this OS cannot pin a process to CPUs")
+    allowed = os.sched_getaffinity(0)
+    if not want or not want <= allowed:
+        raise ValueError(f"--cpus: {sorted(want - allowed) or 'none given'} not available to this process "
+                         f"(it may use CPUs {sorted(allowed)})")
+    os.sched_setaffinity(0, want)
+    return want

@@ -15,7 +15,12 @@ One tick ``t`` (DESIGN.md, "The world"):
 4. episode bookkeeping, resets of ended worlds (next episode number, same seed rule everywhere);
 5. view of the others through the fault models, observation, action, own dynamics;
 6. the learner gets the transition of tick t-2 (complete now that the peers' arrival
-   observations of t-1 are in), learns on its schedule; federation rounds at deterministic ticks.
+   observations of t-1 are in); federation rounds at deterministic ticks;
+7. the state message of t+1 goes out, and only then does the learner take its gradient step
+   of tick t: the peers get our state while we learn, so the message's trip overlaps the
+   update instead of adding to it. Nothing reads the learner between the two (the next
+   act, observe, round or save first runs a step still pending), so the numbers are those
+   of learning before publishing.
 """
 
 from __future__ import annotations
@@ -221,6 +226,7 @@ class UavAgent:
         self._t_first: float | None = None  # wall time of our first tick (steady-state speed)
         self.ticks_run = 0
         self.compute_s = 0.0  # wall time inside our own tick work (publish + advance), for the sync-cost figure
+        self._update_due = False  # this tick's gradient step, taken after the next state message is out
         self.bad_messages = 0
         self.stats: dict[str, float] = {}
 
@@ -365,6 +371,7 @@ class UavAgent:
         self._round_wait.clear()
         self._adopt.clear()
         self._epoch_start_tick = self.prog.tick
+        self._learn_now()
         if d.get("global") is not None and self.learner is not None:
             g = self._globals.get(int(d["global"]))
             if g is not None:
@@ -395,7 +402,14 @@ class UavAgent:
         self._ctl("done", status=status, comm=rows, bad_messages=self.bad_messages, ticks_run=self.ticks_run,
                   run_wall_s=busy_s, compute_s=self.compute_s, **self._where())
 
+    def _learn_now(self) -> None:
+        """Take the gradient step still pending (see step 7 of the module docstring)."""
+        if self._update_due:
+            self._update_due = False
+            self.stats = self.learner.update() or self.stats
+
     def _save(self) -> None:
+        self._learn_now()
         if self.learner is not None and self.saver is not None:
             self.saver(self.learner)
 
@@ -409,6 +423,7 @@ class UavAgent:
         if self._published_tick < t:
             t0 = time.perf_counter()
             self._publish_state(t)
+            self._learn_now()
             self.compute_s += time.perf_counter() - t0
             return True
         got = self._states.get(t, {})
@@ -442,6 +457,7 @@ class UavAgent:
 
     def _advance(self, t: int, got: dict) -> None:
         sc, W = self.sc, self.spec.worlds
+        self._learn_now()  # normally done right after our state message went out
         if self._t_first is None:
             self._t_first = self.clock()
         self.ticks_run += 1
@@ -518,8 +534,7 @@ class UavAgent:
             if state_now is None:
                 state_now = self._global_state(now, view_world)
             self._pend_p = Pending(obs=obs, state=state_now, action=act)
-            if self.spec.updates:
-                self.stats = self.learner.update() or self.stats
+            self._update_due = self.spec.updates
         self.own_arrival_obs = arrival_obs
         # Own dynamics only: the others step themselves in their own processes.
         ent = now.ent.copy()
@@ -625,6 +640,7 @@ class UavAgent:
         if self.prog.e_done >= threshold and self.spec.round_every > 0:
             rnd = self.prog.next_round
             self.prog.next_round += 1
+            self._learn_now()
             params = self.learner.get_params(self.spec.fed_params)
             self._publish(keys.fed_up(self.spec.run_id, self.spec.group, self.spec.uav),
                           wire.LocalUpdate(run=self.spec.run_id, sender=self.spec.uav, group=self.spec.group,
@@ -655,5 +671,6 @@ class UavAgent:
             self._adopt[due + lag] = dict(g.params)
         params = self._adopt.pop(t, None)
         if params is not None and self.learner is not None:
+            self._learn_now()
             self.learner.set_params(params)
 

@@ -2,13 +2,16 @@
 
     python benchmarks/bench_runtime.py [--quick]
 
-(a) per-tick cost of 4 UAV processes (encircle 3v1, W = 1, learning off: `learner.algo=random`)
-    beside the raw Zenoh round trip of a state-sized message between two processes, same run,
+(a) per-tick cost of 4 UAV processes (encircle 3v1, W = 1, learning off: `learner.algo=random`),
+    pinned to CPUs round-robin (`run.pin_cpus`, the default) and not, beside the raw Zenoh
+    round trip of a state-sized message between two processes, same run,
     and two bare barriers of 4 processes that only exchange one message per tick: in plain
     zenoh-python, and through ZenohBus and the StateMsg codec (what each layer adds);
 (b) world-steps/s of the default config (3 MATD3 defenders + APF intruder) as `run` and as
     `debug`, steady state (each UAV times its own ticks, start-up excluded);
-(c) per-tick cost from 2 to 16 UAV processes (1..15 defenders + 1 intruder, W = 1, random).
+(c) per-tick cost from 2 to 16 UAV processes (1..15 defenders + 1 intruder, W = 1, random), also
+    as a multiple of (a)'s round trip: where the processes do not outnumber the cores, the bar
+    of (a) can be read off the 2-process row.
 
 Figures are medians; the machine is shared and noisy, so ratios matter more than absolutes.
 """
@@ -205,7 +208,7 @@ def main() -> None:
     tmp = Path(tempfile.mkdtemp(prefix="bench-runtime-"))
 
     print("(a) per-tick cost, 4 UAV processes, W=1, learning off, vs raw Zenoh round trip")
-    rtts, ticks_ms, compute_ms, barrier, alone_ms, raw = [], [], [], [], [], []
+    rtts, ticks_ms, compute_ms, barrier, alone_ms, raw, unpinned = [], [], [], [], [], [], []
     sets_a = ["learner.algo=random", "scenario.worlds=1", f"run.max_ticks={ticks}", "run.episodes=1000000",
               "fed.enabled=false"]
     for r in range(args.repeats):
@@ -215,6 +218,7 @@ def main() -> None:
         s = fedmarl("run", tmp / f"a{r}", sets_a)
         ticks_ms.append(s["tick_ms"])
         compute_ms.append(s.get("compute_ms", float("nan")))
+        unpinned.append(fedmarl("run", tmp / f"a{r}_unpinned", sets_a + ["run.pin_cpus=false"])["tick_ms"])
         # The same swarm in one process (debug): each UAV's own work without 4 processes and
         # their transport threads sharing the cores, i.e. what the code itself costs.
         alone_ms.append(fedmarl("debug", tmp / f"a{r}_debug", sets_a).get("compute_ms", float("nan")))
@@ -227,7 +231,10 @@ def main() -> None:
           "   (plain zenoh-python, no fedmarl code)")
     print(f"    barrier only (4 procs)       p50 {bar:8.1f} us   (runs: {runs(barrier)})   = {bar / rtt:.2f}x round trip"
           "   (ZenohBus + StateMsg codec)")
-    print(f"    runtime tick (4 procs)       p50 {1e3 * tick:8.1f} us   (runs: {runs(ticks_ms, 1e3)})")
+    print(f"    runtime tick (4 procs)       p50 {1e3 * tick:8.1f} us   (runs: {runs(ticks_ms, 1e3)})   pinned to CPUs")
+    unp = statistics.median(unpinned)
+    print(f"      the same, unpinned         p50 {1e3 * unp:8.1f} us   (runs: {runs(unpinned, 1e3)})   = {unp / tick:.2f}x pinned"
+          "   (run.pin_cpus=false)")
     print(f"      of which own work/process  p50 {1e3 * comp:8.1f} us   (judge, view, observe, act, step, codec, publish)")
     print(f"      own work in one process        {1e3 * alone:8.1f} us   (debug mode, same swarm: no core sharing)")
     print(f"      sync = tick - own work         {1e3 * (tick - comp):8.1f} us   = {1e3 * (tick - comp) / rtt:.2f}x round trip")
@@ -249,7 +256,8 @@ def main() -> None:
         s = fedmarl("run", tmp / f"c{n}", ["learner.algo=random", "scenario.worlds=1", f"scenario.n_defenders={n - 1}",
                                            f"run.max_ticks={ticks // 2}", "run.episodes=1000000",
                                            "fed.enabled=false"])
-        print(f"    {n:2d} processes: {1e3 * s['tick_ms']:8.1f} us per tick")
+        print(f"    {n:2d} processes: {1e3 * s['tick_ms']:8.1f} us per tick   = {1e3 * s['tick_ms'] / rtt:5.2f}x round trip"
+              f"   ({os.cpu_count()} CPUs here)")
     print(f"(run directories under {tmp})")
 
 

@@ -314,8 +314,11 @@ def random_policy(plan: Plan, uav: str):
     rng = np.random.default_rng(np.random.SeedSequence([plan.config.run.seed, 13, plan.scenario.entity_index(uav)]))
     if hasattr(space, "n"):
         return lambda obs: rng.integers(0, space.n, size=(len(obs), 1)).astype(np.float32)
-    lo, hi = space.low.astype(np.float32), space.high.astype(np.float32)
-    return lambda obs: rng.uniform(lo, hi, size=(len(obs),) + lo.shape).astype(np.float32)
+    # rng.uniform(lo, hi) is lo + (hi - lo) * U in float64, written out: the same numbers,
+    # without uniform's broadcasting set-up (4x faster; this runs every tick of benchmark (a)).
+    lo = space.low.astype(np.float32).astype(np.float64)
+    span = space.high.astype(np.float32).astype(np.float64) - lo
+    return lambda obs: (lo + span * rng.random((len(obs),) + lo.shape)).astype(np.float32)
 
 
 def build_coordinator(plan: Plan, bus, on_progress=None):

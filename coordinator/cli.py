@@ -67,6 +67,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--uav", required=True, help="entity name, e.g. defender_0 or intruder_0")
     p.add_argument("--run-dir", metavar="DIR", help="the run directory (its config.toml is used)")
     p.add_argument("--run-id", help="run id on the wire (default: from run.name)")
+    p.add_argument("--cpus", metavar="LIST", help="run this process on these CPUs only, e.g. 0 or 2,3 (Linux)")
     p.add_argument("--supervised", action="store_true", help=argparse.SUPPRESS)
 
     sub.add_parser("configs", help="list the shipped configs")
@@ -182,6 +183,14 @@ def cmd_agent(args) -> int:
     from coordinator import assemble
 
     ignore_sigint_when_supervised(args.supervised)
+    if args.cpus is not None:  # first: the threads Zenoh and torch start inherit it
+        from agents.process import pin_to_cpus
+
+        try:
+            pin_to_cpus(int(c) for c in args.cpus.split(","))
+        except ValueError as exc:
+            return _fail(str(exc) if str(exc).startswith("--cpus") else f"--cpus: {args.cpus!r} is not a "
+                         "comma-separated list of CPU numbers")
     if args.run_dir:
         plan = assemble.plan_existing(Path(args.run_dir), uav=args.uav)
     else:

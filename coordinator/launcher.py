@@ -18,15 +18,18 @@ import sys
 import time
 from pathlib import Path
 
+from agents.process import can_pin, cpu_sets
 from coordinator.assemble import Plan, build_coordinator, open_bus
 from coordinator.progress import Progress
 from coordinator.summary import write_summary
 from fedmarl.zenoh_bus import free_tcp_ports
 
 
-def agent_command(plan: Plan, uav: str, listen: str, connect: list[str]) -> list[str]:
+def agent_command(plan: Plan, uav: str, listen: str, connect: list[str], cpus=None) -> list[str]:
     cmd = [sys.executable, "-m", "coordinator.cli", "agent", "--uav", uav, "--run-dir", str(plan.run_dir),
            "--listen", listen, "--supervised"]
+    if cpus:
+        cmd += ["--cpus", ",".join(map(str, cpus))]
     for c in connect:
         cmd += ["--connect", c]
     if plan.config.transport.zenoh_config:
@@ -57,6 +60,13 @@ class Launcher:
                 except ProcessLookupError:
                     pass
 
+    def placement(self) -> list[tuple[int, ...] | None]:
+        """The CPUs of each UAV process (``run.pin_cpus``), in ``plan.entities`` order; ``None``: unpinned."""
+        n = len(self.plan.entities)
+        if not (self.plan.config.run.pin_cpus and can_pin()):
+            return [None] * n
+        return list(cpu_sets(n, self.plan.config.run.threads, sorted(os.sched_getaffinity(0))))
+
     def run(self) -> int:
         plan = self.plan
         host = plan.config.transport.host
@@ -73,15 +83,16 @@ class Launcher:
         try:
             coord = build_coordinator(plan, bus, on_progress=self.progress)
             procs = [{"role": "coordinator", "uav": None, "pid": os.getpid(), "endpoint": coord_ep}]
-            for k, u in enumerate(uavs):
+            for k, (u, cpus) in enumerate(zip(uavs, self.placement())):
                 connect = [coord_ep] + [eps[v] for v in uavs[:k]]
                 log = open(logs / f"{u}.log", "ab")
                 self.children[u] = subprocess.Popen(
-                    agent_command(plan, u, eps[u], connect), stdout=log, stderr=subprocess.STDOUT,
+                    agent_command(plan, u, eps[u], connect, cpus), stdout=log, stderr=subprocess.STDOUT,
                     stdin=subprocess.DEVNULL, start_new_session=True, cwd=os.getcwd(),
                     env={**os.environ, "PYTHONUNBUFFERED": "1"})
                 log.close()
-                procs.append({"role": "agent", "uav": u, "pid": self.children[u].pid, "endpoint": eps[u]})
+                procs.append({"role": "agent", "uav": u, "pid": self.children[u].pid, "endpoint": eps[u],
+                              "cpus": list(cpus) if cpus else None})
             plan.rundir.write_json("processes.json", {"coordinator_endpoint": coord_ep, "processes": procs})
             stopping = False
             while coord.phase != coord.DONE:

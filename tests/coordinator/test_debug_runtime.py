@@ -174,3 +174,16 @@ def test_resume_may_extend_the_budget_and_nothing_else(tmp_path):
     for verb in ("run", "debug"):
         assert cli.main([verb, "--resume", str(out), "--out", str(tmp_path / "elsewhere")]) == 2
     assert not (tmp_path / "elsewhere").exists()
+
+
+def test_random_actions_are_numpys_uniform_draws_in_the_action_box(tmp_path):
+    plan = build(tmp_path, ["learner.algo=random"])[0]
+    space = plan.scenario.action_space(plan.scenario.entity_index("defender_0"))
+    policy = assemble.random_policy(plan, "defender_0")
+    rng = np.random.default_rng(np.random.SeedSequence([plan.config.run.seed, 13,
+                                                        plan.scenario.entity_index("defender_0")]))
+    for _ in range(50):
+        got = policy(np.zeros((3, 4), dtype=np.float32))
+        want = rng.uniform(space.low.astype(np.float32), space.high.astype(np.float32), size=(3,) + space.shape)
+        assert got.dtype == np.float32 and np.array_equal(got, want.astype(np.float32))
+        assert (got >= space.low).all() and (got <= space.high).all()

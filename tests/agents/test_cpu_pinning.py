@@ -1,0 +1,75 @@
+"""Placing UAV processes on CPUs (`run.pin_cpus`, `fedmarl agent --cpus`)."""
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from agents.process import cpu_sets
+from coordinator.cli import main
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+linux_only = pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="no CPU affinity on this OS")
+
+
+def test_round_robin_over_single_cpus():
+    assert cpu_sets(4, 1, [0, 1]) == [(0,), (1,), (0,), (1,)]
+    assert cpu_sets(3, 2, [0, 1, 2, 3, 4]) == [(0, 1), (2, 3), (0, 1)]
+    assert cpu_sets(2, 8, [3, 1]) == [(1, 3), (1, 3)]  # more threads than CPUs: all of them
+
+
+@given(n=st.integers(0, 40), per=st.integers(1, 6), cpus=st.sets(st.integers(0, 63), min_size=1, max_size=16))
+def test_every_process_gets_its_share_of_the_available_cpus(n, per, cpus):
+    got = cpu_sets(n, per, sorted(cpus))
+    assert len(got) == n
+    for block in got:
+        assert set(block) <= cpus and len(block) == min(per, len(cpus))
+    if per < len(cpus):
+        blocks = sorted(set(got))
+        # Distinct blocks never overlap, and no block is used twice before every block is used once.
+        assert sum(len(b) for b in blocks) == len(set().union(*blocks))
+        uses = [got.count(b) for b in blocks]
+        assert max(uses, default=0) - min(uses, default=0) <= 1
+        if n * per <= len(cpus):
+            assert len(set(got)) == n
+
+
+def test_bad_arguments_are_refused():
+    with pytest.raises(ValueError):
+        cpu_sets(2, 0, [0])
+    with pytest.raises(ValueError):
+        cpu_sets(2, 1, [])
+
+
+PROBE = r"""
+import json, os, sys, threading
+from agents.process import pin_to_cpus
+pin_to_cpus([int(sys.argv[1])])
+seen = {}
+t = threading.Thread(target=lambda: seen.update(thread=sorted(os.sched_getaffinity(0))))
+t.start(); t.join()
+print(json.dumps({"process": sorted(os.sched_getaffinity(0)), **seen}))
+"""
+
+
+@linux_only
+def test_a_pinned_process_and_the_threads_it_starts_run_on_those_cpus():
+    cpu = max(os.sched_getaffinity(0))
+    out = subprocess.run([sys.executable, "-c", PROBE, str(cpu)], cwd=ROOT, capture_output=True, text=True, check=True)
+    assert json.loads(out.stdout) == {"process": [cpu], "thread": [cpu]}
+
+
+@linux_only
+def test_agent_refuses_cpus_it_may_not_use(capsys):
+    before = os.sched_getaffinity(0)
+    bad = max(before) + 1000
+    assert main(["agent", "--uav", "defender_0", "--cpus", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert f"--cpus: [{bad}] not available" in err and str(sorted(before)) in err
+    assert main(["agent", "--uav", "defender_0", "--cpus", "0,x"]) == 2
+    assert "'0,x' is not a comma-separated list" in capsys.readouterr().err
+    assert os.sched_getaffinity(0) == before  # nothing was pinned
