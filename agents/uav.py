@@ -157,6 +157,7 @@ class UavAgent:
 
     WAIT_START, RUN, HALTED, DONE = "wait_start", "run", "halted", "done"
     USE_ONE_WORLD = True  # the scenario's one-world fast path at W = 1 (tests switch it off to compare)
+    LEARN_AFTER_PUBLISH = True  # step 7 of the module docstring (tests switch it off to compare)
 
     def __init__(self, spec: AgentSpec, scenario, bus, learner=None, policy=None, fault_model=None,
                  saver: Callable[[Any], None] | None = None, clock: Callable[[], float] = time.monotonic):
@@ -535,6 +536,8 @@ class UavAgent:
                 state_now = self._global_state(now, view_world)
             self._pend_p = Pending(obs=obs, state=state_now, action=act)
             self._update_due = self.spec.updates
+            if not self.LEARN_AFTER_PUBLISH:
+                self._learn_now()
         self.own_arrival_obs = arrival_obs
         # Own dynamics only: the others step themselves in their own processes.
         ent = now.ent.copy()
