@@ -1,6 +1,6 @@
 """Runtime benchmark (issue 5): per-tick synchronization cost, run vs debug, scaling in UAV processes.
 
-    python benchmarks/bench_runtime.py [--quick]
+    python benchmarks/bench_runtime.py [--quick] [--repeats N] [--parts abc]
 
 (a) per-tick cost of 4 UAV processes (encircle 3v1, W = 1, learning off: `learner.algo=random`),
     pinned to CPUs round-robin (`run.pin_cpus`, the default) and not, beside the raw Zenoh
@@ -53,6 +53,7 @@ import numpy as np
 from fedmarl import wire
 from fedmarl.zenoh_bus import ZenohBus
 me, eps, ticks = int(sys.argv[1]), sys.argv[2].split(","), int(sys.argv[3])
+busy_s = float(sys.argv[4]) * 1e-6  # synthetic own work per tick (a spin), to show what work costs here
 n = len(eps)
 bus = ZenohBus(listen=[eps[me]], connect=[e for i, e in enumerate(eps) if i > me])
 sub = bus.subscribe("bench/state/*")
@@ -83,6 +84,10 @@ for t in range(ticks):
             got.setdefault(msg.tick, set()).add(msg.sender)
     got.pop(t, None)
     last.pop(t - 2, None)
+    if busy_s:
+        end = time.perf_counter() + busy_s
+        while time.perf_counter() < end:
+            pass
     times.append(time.perf_counter() - t0)
 print(json.dumps({"tick_us": 1e6 * float(np.median(times[ticks // 5:]))}))
 time.sleep(1.0)  # the others finish their last tick
@@ -147,13 +152,14 @@ def raw_barrier_tick(n: int, ticks: int) -> float:
     return statistics.median(json.loads(o.strip().splitlines()[-1])["tick_us"] for o in outs)
 
 
-def barrier_tick(n: int, ticks: int) -> float:
+def barrier_tick(n: int, ticks: int, busy_us: float = 0.0) -> float:
     """Median tick (µs) of ``n`` processes doing only the lockstep barrier: publish one state
-    message, wait for the n-1 others' of the same tick (no simulation, no learning)."""
+    message, wait for the n-1 others' of the same tick (no simulation, no learning), then spin
+    for ``busy_us`` (a stand-in for a tick's own work)."""
     from fedmarl.zenoh_bus import free_tcp_ports
 
     eps = ",".join(f"tcp/127.0.0.1:{p}" for p in free_tcp_ports(n))
-    procs = [subprocess.Popen([sys.executable, "-c", BARRIER, str(i), eps, str(ticks)], cwd=ROOT,
+    procs = [subprocess.Popen([sys.executable, "-c", BARRIER, str(i), eps, str(ticks), str(busy_us)], cwd=ROOT,
                               stdout=subprocess.PIPE, text=True) for i in range(n)]
     outs = [p.communicate(timeout=300)[0] for p in procs]
     return statistics.median(json.loads(o.strip().splitlines()[-1])["tick_us"] for o in outs)
@@ -201,20 +207,36 @@ def fedmarl(verb: str, out: Path, sets: list[str], config: str | None = None) ->
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--quick", action="store_true", help="smaller budgets (a first look, not the figures)")
+    ap.add_argument("--quick", action="store_true", help="smaller budgets (a first look, not the figures: (b) then ends before most learning starts)")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--parts", default="abc", help="which of (a), (b), (c) to run, e.g. --parts a (default abc)")
     args = ap.parse_args()
+    if not args.parts or set(args.parts) - set("abc"):
+        ap.error(f"--parts takes letters of 'abc', got {args.parts!r}")
     ticks = 600 if args.quick else 2000
     tmp = Path(tempfile.mkdtemp(prefix="bench-runtime-"))
 
+    rtt = None
+    if "a" in args.parts:
+        rtt = part_a(args, ticks, tmp)
+    if "b" in args.parts:
+        part_b(args, tmp)
+    if "c" in args.parts:
+        part_c(ticks, tmp, rtt if rtt is not None else zenoh_rtt(1000 if args.quick else 3000))
+    print(f"(run directories under {tmp})")
+
+
+def part_a(args, ticks: int, tmp: Path) -> float:
+    """(a); returns the round trip (µs) that (c) is read against."""
     print("(a) per-tick cost, 4 UAV processes, W=1, learning off, vs raw Zenoh round trip")
-    rtts, ticks_ms, compute_ms, barrier, alone_ms, raw, unpinned = [], [], [], [], [], [], []
+    rtts, ticks_ms, compute_ms, barrier, alone_ms, raw, unpinned, busy = [], [], [], [], [], [], [], []
     sets_a = ["learner.algo=random", "scenario.worlds=1", f"run.max_ticks={ticks}", "run.episodes=1000000",
               "fed.enabled=false"]
     for r in range(args.repeats):
         rtts.append(zenoh_rtt(1000 if args.quick else 3000))
         raw.append(raw_barrier_tick(4, ticks * 2))
         barrier.append(barrier_tick(4, ticks * 2))
+        busy.append(barrier_tick(4, ticks * 2, busy_us=100.0))
         s = fedmarl("run", tmp / f"a{r}", sets_a)
         ticks_ms.append(s["tick_ms"])
         compute_ms.append(s.get("compute_ms", float("nan")))
@@ -231,6 +253,9 @@ def main() -> None:
           "   (plain zenoh-python, no fedmarl code)")
     print(f"    barrier only (4 procs)       p50 {bar:8.1f} us   (runs: {runs(barrier)})   = {bar / rtt:.2f}x round trip"
           "   (ZenohBus + StateMsg codec)")
+    bb = statistics.median(busy)
+    print(f"    barrier + 100 us spin        p50 {bb:8.1f} us   (runs: {runs(busy)})   = {bb / rtt:.2f}x round trip"
+          "   (what 100 us of own work per process costs on these cores)")
     print(f"    runtime tick (4 procs)       p50 {1e3 * tick:8.1f} us   (runs: {runs(ticks_ms, 1e3)})   pinned to CPUs")
     unp = statistics.median(unpinned)
     print(f"      the same, unpinned         p50 {1e3 * unp:8.1f} us   (runs: {runs(unpinned, 1e3)})   = {unp / tick:.2f}x pinned"
@@ -239,7 +264,10 @@ def main() -> None:
     print(f"      own work in one process        {1e3 * alone:8.1f} us   (debug mode, same swarm: no core sharing)")
     print(f"      sync = tick - own work         {1e3 * (tick - comp):8.1f} us   = {1e3 * (tick - comp) / rtt:.2f}x round trip")
     print(f"    ratio tick / round trip = {1e3 * tick / rtt:.2f}  (bar: <= 3)")
+    return rtt
 
+
+def part_b(args, tmp: Path) -> None:
     print("(b) default config: run (one process per UAV) vs debug (one process), steady state")
     budget = ["run.episodes=48"] if args.quick else []
     run_s, dbg_s = [], []
@@ -251,6 +279,8 @@ def main() -> None:
     print(f"    debug {ds:9.1f} world-steps/s   (runs: {', '.join(f'{x:.0f}' for x in dbg_s)})")
     print(f"    ratio run / debug = {rs / ds:.2f}  (bar: >= 1.2)")
 
+
+def part_c(ticks: int, tmp: Path, rtt: float) -> None:
     print("(c) per-tick cost vs number of UAV processes (W=1, learning off)")
     for n in (2, 4, 8, 12, 16):
         s = fedmarl("run", tmp / f"c{n}", ["learner.algo=random", "scenario.worlds=1", f"scenario.n_defenders={n - 1}",
@@ -258,7 +288,6 @@ def main() -> None:
                                            "fed.enabled=false"])
         print(f"    {n:2d} processes: {1e3 * s['tick_ms']:8.1f} us per tick   = {1e3 * s['tick_ms'] / rtt:5.2f}x round trip"
               f"   ({os.cpu_count()} CPUs here)")
-    print(f"(run directories under {tmp})")
 
 
 if __name__ == "__main__":

@@ -30,6 +30,8 @@ cell does not stop the sweep. On a rerun a cell whose ``summary.json`` says ``co
 skipped; a half-finished run-mode cell with a checkpoint is resumed (``fedmarl run --resume``,
 no row written twice), any other half-finished cell is restarted from scratch (its log kept).
 ``--jobs`` is capped at cores ÷ processes per cell (one for debug and eval, one per UAV for run).
+Run-mode cells running side by side each get CPUs of their own (Linux): their launchers pin
+their UAV processes within them (``run.pin_cpus``), instead of every cell piling on CPU 0.
 
 Override order: a cell's ``--set`` list is the base ``--set`` items, then its grid values, a
 table key before its sub-keys (``faults.team=degraded`` before ``faults.team.latency_ms=100``,
@@ -475,6 +477,17 @@ class _Running:
     action: str
     t0: float
     log: object
+    slot: int = 0  # which of the sweep's CPU slots it runs on
+
+
+def cpu_slots(sw: "Sweep") -> list[tuple[int, ...]] | None:
+    """Disjoint CPUs for each of ``sw.jobs`` run-mode cells at once (``None``: leave placement
+    to the cells). The cap on ``--jobs`` makes ``jobs`` × processes fit in the cores."""
+    from agents.process import can_pin, cpu_sets
+
+    if sw.mode != "run" or sw.jobs < 2 or not can_pin():
+        return None
+    return cpu_sets(sw.jobs, sw.procs_per_cell, sorted(os.sched_getaffinity(0)))
 
 
 def _record_attempt(cell: Cell, action: str, rc: int, wall: float, status: str, cmd: list[str]) -> None:
@@ -504,6 +517,7 @@ def run_sweep(sw: Sweep, say=print) -> int:
     interrupted = []
     old = signal.signal(signal.SIGINT, lambda *a: interrupted.append(1))
     running: list[_Running] = []
+    slots = cpu_slots(sw)
     queue = list(todo)
     finished = 0
     failed = []
@@ -522,9 +536,13 @@ def run_sweep(sw: Sweep, say=print) -> int:
                 log = open(c.dir / CELL_LOG, "ab")
                 log.write(f"\n=== {action} {time.strftime('%Y-%m-%dT%H:%M:%S')}: {' '.join(cmd)}\n".encode())
                 log.flush()
+                slot = min(set(range(sw.jobs)) - {r.slot for r in running})
+                # preexec_fn is safe here: the sweep process runs no threads of its own.
+                pin = (lambda cpus=slots[slot]: os.sched_setaffinity(0, cpus)) if slots else None
                 proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                        start_new_session=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
-                running.append(_Running(c, proc, action, time.monotonic(), log))
+                                        start_new_session=True, env={**os.environ, "PYTHONUNBUFFERED": "1"},
+                                        preexec_fn=pin)
+                running.append(_Running(c, proc, action, time.monotonic(), log, slot))
                 say(f"sweep: {action} {c.name}")
             time.sleep(0.05)
             for r in list(running):

@@ -73,3 +73,16 @@ def test_agent_refuses_cpus_it_may_not_use(capsys):
     assert main(["agent", "--uav", "defender_0", "--cpus", "0,x"]) == 2
     assert "'0,x' is not a comma-separated list" in capsys.readouterr().err
     assert os.sched_getaffinity(0) == before  # nothing was pinned
+
+
+@linux_only
+def test_run_mode_sweep_cells_side_by_side_get_cpus_of_their_own(monkeypatch):
+    from types import SimpleNamespace
+
+    from coordinator.sweep import cpu_slots
+
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: set(range(16)))
+    slots = cpu_slots(SimpleNamespace(mode="run", jobs=3, procs_per_cell=4))
+    assert slots == [(0, 1, 2, 3), (4, 5, 6, 7), (8, 9, 10, 11)]
+    assert cpu_slots(SimpleNamespace(mode="run", jobs=1, procs_per_cell=4)) is None  # one at a time: all CPUs
+    assert cpu_slots(SimpleNamespace(mode="debug", jobs=4, procs_per_cell=1)) is None  # torch threads stay free
