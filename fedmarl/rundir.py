@@ -207,7 +207,7 @@ class RunDir:
 
         arrays = {k: np.ascontiguousarray(v) for k, v in tensors.items()}
         meta = {str(k): str(v) for k, v in (metadata or {}).items()} or None
-        return self.write_bytes_atomic(name, save(arrays, metadata=meta))
+        return self.write_bytes_atomic(name, _sorted_header(save(arrays, metadata=meta)))
 
     def load_tensors(self, name: str) -> dict[str, np.ndarray]:
         """The arrays of a safetensors file written by :meth:`save_tensors_atomic`."""
@@ -220,6 +220,20 @@ class RunDir:
 
         with safe_open(str(self.path / name), framework="numpy") as f:
             return dict(f.metadata() or {})
+
+
+def _sorted_header(data: bytes) -> bytes:
+    """The same safetensors file with its JSON header's keys sorted.
+
+    safetensors writes the metadata map in hash order, which changes from one process to the
+    next: the same tensors would give different bytes. The tensor bytes and their offsets stay
+    as they are; the header is padded with spaces to 8 bytes, as the format asks.
+    """
+    n = int.from_bytes(data[:8], "little")
+    header = json.loads(data[8:8 + n])
+    text = json.dumps(header, sort_keys=True, separators=(",", ":")).encode()
+    text += b" " * (-len(text) % 8)
+    return len(text).to_bytes(8, "little") + text + data[8 + n:]
 
 
 def _json_default(o: Any) -> Any:

@@ -9,9 +9,6 @@ publishing, and the step must really come after the message.
 
 from __future__ import annotations
 
-import json
-import struct
-
 import pytest
 
 from agents.uav import UavAgent
@@ -22,15 +19,8 @@ from tests.coordinator.conftest import TINY
 
 
 def _tensors(run_dir):
-    """Every checkpoint's tensors (safetensors header without its metadata, and the bytes)."""
-    out = {}
-    for p in sorted((run_dir / "checkpoints").rglob("*.safetensors")):
-        b = p.read_bytes()
-        n = struct.unpack("<Q", b[:8])[0]
-        head = json.loads(b[8:8 + n])
-        head.pop("__metadata__", None)  # its key order is not fixed by safetensors
-        out[str(p.relative_to(run_dir))] = (head, b[8 + n:])
-    return out
+    """Every checkpoint file's bytes (global models per round, each learner's state)."""
+    return {str(p.relative_to(run_dir)): p.read_bytes() for p in sorted((run_dir / "checkpoints").rglob("*.safetensors"))}
 
 
 def _run(tmp_path, name, sets, after: bool, monkeypatch):

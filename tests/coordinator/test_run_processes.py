@@ -85,6 +85,10 @@ def test_run_and_debug_write_the_same_rows_with_faults_on(tmp_path):
         assert a == b, name
     rounds = rows(tmp_path / "run" / "rounds.csv")
     assert any(int(r["dropped"]) for r in rounds), "fed loss 0.3 should drop some updates"
+    # The checkpoints too, byte for byte: each learner's whole state (and any round's global model).
+    ckpt = {m: {str(p.relative_to(tmp_path / m)): p.read_bytes()
+                for p in sorted((tmp_path / m / "checkpoints").rglob("*.safetensors"))} for m in ("run", "debug")}
+    assert ckpt["run"] == ckpt["debug"] and len(ckpt["run"]) >= 3
 
 
 def test_sigkill_of_a_uav_is_seen_and_the_run_completes_and_it_rejoins(tmp_path):

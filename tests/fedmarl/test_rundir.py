@@ -99,3 +99,30 @@ def test_tensors_round_trip_atomically(tmp_path):
         assert back[k].dtype == t[k].dtype
     assert rd.load_tensor_metadata("checkpoints/round_3.safetensors") == {"round": "3"}
     assert (tmp_path / "checkpoints/round_3.safetensors").read_bytes()[:8] != b"\x80\x04"  # not a pickle
+
+
+WRITE = r"""
+import sys
+import numpy as np
+from fedmarl.rundir import RunDir
+t = {"b": np.arange(5, dtype=np.float32), "a": np.ones((2, 3)), "c": np.array([1], np.int64)}
+RunDir(sys.argv[1]).save_tensors_atomic("m.safetensors", t, metadata={k: i for i, k in enumerate("uvwxyz")})
+"""
+
+
+def test_the_same_tensors_give_the_same_bytes_in_any_process(tmp_path):
+    """safetensors writes its metadata in hash order; ours sorts it, so checkpoints of equal
+    runs are equal files (the metadata has six keys: a fixed order by chance is 1 in 720)."""
+    import subprocess
+    import sys
+
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    files = []
+    for i in range(3):
+        subprocess.run([sys.executable, "-c", WRITE, str(tmp_path / str(i))], cwd=root, check=True)
+        files.append((tmp_path / str(i) / "m.safetensors").read_bytes())
+    assert files[0] == files[1] == files[2]
+    rd = RunDir(tmp_path / "0")
+    assert rd.load_tensor_metadata("m.safetensors") == {k: str(i) for i, k in enumerate("uvwxyz")}
+    np.testing.assert_array_equal(rd.load_tensors("m.safetensors")["b"], np.arange(5, dtype=np.float32))
+    assert (8 + int.from_bytes(files[0][:8], "little")) % 8 == 0  # the data starts 8-byte aligned
