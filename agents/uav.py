@@ -61,6 +61,7 @@ class AgentSpec:
     learn: bool  # False: act with a frozen policy or a scripted one
     explore: bool = True
     updates: bool = True  # False: feed a learner another UAV trains (centralized parameter sharing)
+    save_buffers: str = "interrupted"  # when the last save keeps the replay buffer (run.save_buffers)
 
 
 @dataclass
@@ -150,8 +151,9 @@ class UavAgent:
         policy: ``policy(obs) -> actions`` used when there is no learner and the entity is not
             scripted (evaluation of a checkpoint), else ``None``.
         fault_model: ``fedmarl.faults.FaultModel`` or ``None`` for perfect links.
-        saver: ``saver(learner)`` keeps the learner's full state (at each round and at the end),
-            so a stopped run resumes where it was.
+        saver: ``saver(learner, with_buffer=...)`` keeps the learner's full state (at each round
+            and at the end), so a stopped run resumes where it was; the last save keeps the
+            replay buffer as ``spec.save_buffers`` says.
         clock: wall clock (injectable for tests).
     """
 
@@ -395,7 +397,8 @@ class UavAgent:
             return
         self.phase = self.DONE
         self.status = status
-        self._save()
+        self._save(with_buffer=self.spec.save_buffers == "always" or
+                   (self.spec.save_buffers == "interrupted" and status != "completed"))
         rows = self.tracker.comm_rows()
         if self.faults is not None and self.spec.group is not None:
             rows += [r for r in self.faults.counter_rows() if r["class"] == "fed"]  # our downlink
@@ -409,10 +412,10 @@ class UavAgent:
             self._update_due = False
             self.stats = self.learner.update() or self.stats
 
-    def _save(self) -> None:
+    def _save(self, with_buffer: bool = False) -> None:
         self._learn_now()
         if self.learner is not None and self.saver is not None:
-            self.saver(self.learner)
+            self.saver(self.learner, with_buffer=with_buffer)
 
     # ------------------------------------------------------------------ the tick
     def step(self) -> bool:

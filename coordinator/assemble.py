@@ -302,7 +302,7 @@ def build_agent(plan: Plan, uav: str, bus, policy=None, shared_learner=None):
                      episodes_budget=cfg.run.episodes, max_ticks=cfg.run.max_ticks or 0, group=group,
                      round_every=cfg.fed.round_every, deadline_ticks=plan.deadline_ticks,
                      fed_params=tuple(cfg.fed.params), critic_input=plan.critic_input, learn=learning,
-                     updates=shared_learner is None)
+                     updates=shared_learner is None, save_buffers=cfg.run.save_buffers)
     saver = plan.rundir.agent_saver(uav) if (plan.rundir is not None and learning and shared_learner is None) else None
     return UavAgent(spec, plan.scenario, bus, learner=learner, policy=policy, fault_model=fault_model(plan),
                     saver=saver)

@@ -89,15 +89,16 @@ class RunFiles:
         return self.path / "checkpoints" / "agents" / uav
 
     def agent_saver(self, uav: str):
-        """``save(learner)``: the learner's full state, swapped in so a crash leaves old or new."""
+        """``save(learner, with_buffer=False)``: the learner's full state (its replay buffer too
+        when asked), swapped in so a crash leaves old or new."""
         final = self._agent_dir(uav)
 
-        def save(learner) -> None:
+        def save(learner, with_buffer: bool = False) -> None:
             final.parent.mkdir(parents=True, exist_ok=True)
             tmp = final.with_name(f".{uav}.tmp-{os.getpid()}")
             old = final.with_name(f".{uav}.old")
             shutil.rmtree(tmp, ignore_errors=True)
-            learner.save(tmp)
+            learner.save(tmp, include_buffer=with_buffer)
             if final.exists():
                 shutil.rmtree(old, ignore_errors=True)
                 os.replace(final, old)

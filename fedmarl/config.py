@@ -52,6 +52,9 @@ def _positive(name: str, x: float) -> None:
         raise ConfigError(name, f"expected a number > 0, got {x!r}")
 
 
+SAVE_BUFFERS = ("interrupted", "always", "never")
+
+
 def _at_least(name: str, x: int, lo: int) -> None:
     if x < lo:
         raise ConfigError(name, f"expected an integer >= {lo}, got {x!r}")
@@ -186,6 +189,11 @@ class RunConfig:
     """World-episodes between progress lines."""
     threads: int = 1
     """Torch threads per learner process."""
+    save_buffers: str = "interrupted"
+    """When a learner's last checkpoint also keeps its replay buffer (and n-step windows), so a
+    resumed run learns on where it was instead of warming up again: ``interrupted`` (the run
+    stopped before its budget: Ctrl-C, a lost coordinator), ``always`` (also when it completes:
+    to train it for longer), ``never``. Round checkpoints never hold it (it is large)."""
     pin_cpus: bool = True
     """`fedmarl run` pins each UAV process to ``threads`` CPUs of those it may use, round-robin
     (Linux): no migrations between cores, ~15-20 % shorter ticks when the processes outnumber
@@ -201,6 +209,8 @@ class RunConfig:
         _at_least("checkpoint_every", self.checkpoint_every, 0)
         _at_least("log_every", self.log_every, 1)
         _at_least("threads", self.threads, 1)
+        if self.save_buffers not in SAVE_BUFFERS:
+            raise ConfigError("save_buffers", f"expected one of {', '.join(SAVE_BUFFERS)}, got {self.save_buffers!r}")
 
     @property
     def dir(self) -> Path:

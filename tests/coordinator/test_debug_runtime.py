@@ -187,3 +187,45 @@ def test_random_actions_are_numpys_uniform_draws_in_the_action_box(tmp_path):
         want = rng.uniform(space.low.astype(np.float32), space.high.astype(np.float32), size=(3,) + space.shape)
         assert got.dtype == np.float32 and np.array_equal(got, want.astype(np.float32))
         assert (got >= space.low).all() and (got <= space.high).all()
+
+
+def _stopped_after(tmp_path, passes: int, extra=(), name="d"):
+    """A debug run asked to stop (as by Ctrl-C) after ``passes`` scheduler passes."""
+    plan, coord, agents = build(tmp_path, list(extra), name=name)
+    n = [0]
+
+    def stop():
+        n[0] += 1
+        return n[0] > passes
+
+    drive(coord, agents, stop_check=stop)
+    assert coord.status == "stopped"
+    return plan, agents
+
+
+def _saved(plan, uav="defender_0"):
+    from agents.checkpoint import read_meta
+
+    return read_meta(plan.rundir.latest_agent_checkpoint(uav))
+
+
+def test_an_interrupted_run_keeps_its_replay_buffers_and_a_resume_learns_on_from_them(tmp_path):
+    plan, agents = _stopped_after(tmp_path, 300, ["run.episodes=1000"])
+    held = len(agents[0].learner.buffer)
+    assert held > 64 and _saved(plan)["has_buffer"] is True
+    resumed = assemble.plan_from_config(plan.config, plan.run_dir, "debug")  # what --resume builds on
+    again = assemble.build_agent(resumed, "defender_0", MemoryBus(MemoryHub()))
+    assert len(again.learner.buffer) == held  # no warm-up from empty
+    np.testing.assert_array_equal(again.learner.buffer.data[:held], agents[0].learner.buffer.data[:held])
+
+
+def test_buffers_are_kept_as_run_save_buffers_says(tmp_path):
+    never, _ = _stopped_after(tmp_path, 300, ["run.episodes=1000", "run.save_buffers=never"], name="never")
+    assert _saved(never)["has_buffer"] is False
+    for setting, kept in (("interrupted", False), ("always", True)):  # a run that completes
+        plan, coord, agents = build(tmp_path, [f"run.save_buffers={setting}"], name=setting)
+        drive(coord, agents)
+        assert coord.status == "completed" and _saved(plan)["has_buffer"] is kept
+    with pytest.raises(Exception) as e:
+        load_config(None, ["run.save_buffers=sometimes"])
+    assert "save_buffers" in str(e.value) and "interrupted, always, never" in str(e.value)
