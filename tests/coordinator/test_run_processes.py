@@ -150,6 +150,10 @@ def test_ctrl_c_leaves_no_orphans_and_resume_continues_without_duplicates(tmp_pa
     before = rows(out / "episodes.csv")
     assert json.loads((out / "summary.json").read_text())["status"] == "stopped"
     assert (out / "checkpoints" / "agents" / "defender_0").is_dir()
+    # Stopped before its budget: each learner kept its replay buffer (run.save_buffers).
+    for d in ("defender_0", "defender_1", "defender_2"):
+        meta = json.loads((out / "checkpoints" / "agents" / d / "meta.json").read_text())
+        assert meta["has_buffer"] is True, d
     fedmarl("run", "--quiet", "--resume", str(out))
     after = rows(out / "episodes.csv")
     assert after[: len(before)] == before  # append-only
