@@ -589,7 +589,8 @@ class UavAgent:
 
     def _act(self, obs: np.ndarray, view_world) -> np.ndarray:
         if self.learner is not None:
-            return np.asarray(self.learner.act(obs, explore=self.spec.explore and self.spec.learn), dtype=np.float32)
+            return np.asarray(self.learner.act(obs, explore=self.spec.explore and self.spec.learn, stream=self.e),
+                              dtype=np.float32)
         if self.policy is not None:
             return np.asarray(self.policy(obs), dtype=np.float32)
         if self._one is not None and view_world.all_active:

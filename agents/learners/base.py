@@ -543,8 +543,13 @@ class Learner(abc.ABC):
     # -- the interface -------------------------------------------------------------
 
     @abc.abstractmethod
-    def act(self, obs: np.ndarray, explore: bool) -> np.ndarray:
-        """Actions ``[B, act_dim]`` float32 for observations ``[B, obs_dim]``; ``explore`` adds exploration."""
+    def act(self, obs: np.ndarray, explore: bool, stream: int = 0) -> np.ndarray:
+        """Actions ``[B, act_dim]`` float32 for observations ``[B, obs_dim]``; ``explore`` adds exploration.
+
+        ``stream`` says whose actions these are, as ``Transition.stream`` does for what is
+        stored: a learner fed by several agents (``learner.shared``) keeps a stateful
+        exploration process (OU noise) per stream, so each agent explores as it would alone.
+        """
 
     @abc.abstractmethod
     def observe(self, batch: Transition) -> None:

@@ -82,7 +82,7 @@ class DQNLearner(Learner):
         frac = min(1.0, self.ticks / c.eps_decay_steps)
         return c.eps_start + frac * (c.eps_end - c.eps_start)
 
-    def act(self, obs: np.ndarray, explore: bool) -> np.ndarray:
+    def act(self, obs: np.ndarray, explore: bool, stream: int = 0) -> np.ndarray:
         """Greedy indices ``[B, 1]`` float32; with ``explore``, each row is random with probability ε."""
         x = self._obs(obs)
         a = self.policy.act_tensor(torch.from_numpy(x)).numpy()

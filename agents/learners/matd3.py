@@ -104,7 +104,9 @@ class MATD3Learner(Learner):
         self.buffer = ReplayBuffer(c.buffer_size, fields)
         cols = self.buffer.cols
         self._sa = slice(cols["state"].start, cols["joint_action"].stop)
-        self.noise = make_noise(c.exploration, self.act_dim, sigma=c.noise_sigma, theta=c.noise_theta)
+        # Exploration noise per stream (see `act`); a learner fed by one agent holds one.
+        self.noises: dict[int, Any] = {}
+        self._unclaimed_noise: dict[str, np.ndarray] | None = None  # a checkpoint's from before streams
         self.ticks = 0
         self.last_train_tick = 0
         self.critic_updates = 0
@@ -112,13 +114,28 @@ class MATD3Learner(Learner):
 
     # -- acting --------------------------------------------------------------------------
 
-    def act(self, obs: np.ndarray, explore: bool) -> np.ndarray:
-        """Actor actions in [-1, 1]; with ``explore``, plus OU/Gaussian noise, clipped."""
+    def act(self, obs: np.ndarray, explore: bool, stream: int = 0) -> np.ndarray:
+        """Actor actions in [-1, 1]; with ``explore``, plus the stream's OU/Gaussian noise, clipped."""
         x = self._obs(obs)
         a = self.policy.act_tensor(torch.from_numpy(x)).numpy()
         if explore:
-            a = np.clip(a + self.noise.sample(len(a), self.np_rng), -1.0, 1.0, dtype=np.float32)
+            a = np.clip(a + self._noise(stream).sample(len(a), self.np_rng), -1.0, 1.0, dtype=np.float32)
         return a
+
+    def _noise(self, stream: int):
+        n = self.noises.get(stream)
+        if n is None:
+            c = self.config
+            n = self.noises[stream] = make_noise(c.exploration, self.act_dim, sigma=c.noise_sigma, theta=c.noise_theta)
+            if self._unclaimed_noise is not None:  # that learner had one agent: this is its stream
+                n.load_state_arrays(self._unclaimed_noise)
+                self._unclaimed_noise = None
+        return n
+
+    @property
+    def noise(self):
+        """The exploration noise of stream 0 (the only one of a learner fed by one agent)."""
+        return self._noise(0)
 
     def observe(self, batch: Transition) -> None:
         """Store B transitions; needs the centralized fields; resets noise rows whose episode ended."""
@@ -145,7 +162,7 @@ class MATD3Learner(Learner):
         elif (ready := self._window(int(batch.stream)).push(batch.reward, batch.terminated, batch.truncated,
                                                             **rows)) is not None:
             self.buffer.add(**ready)
-        self.noise.reset(np.logical_or(batch.terminated, batch.truncated))
+        self._noise(int(batch.stream)).reset(np.logical_or(batch.terminated, batch.truncated))
         self.ticks += 1
 
     def _window(self, stream: int) -> NStepWindow:
@@ -242,7 +259,7 @@ class MATD3Learner(Learner):
             setattr(self, k, int(counters[k]))
 
     def _extra_arrays(self, include_buffer: bool) -> dict[str, np.ndarray]:
-        out = {f"noise.{k}": v for k, v in self.noise.state_arrays().items()}
+        out = {f"noise.{s}.{k}": v for s, n in sorted(self.noises.items()) for k, v in n.state_arrays().items()}
         if include_buffer:
             out.update({f"buffer.{k}": v for k, v in self.buffer.state_arrays().items()})
             for stream, win in (self.windows or {}).items():
@@ -250,7 +267,18 @@ class MATD3Learner(Learner):
         return out
 
     def _load_extra_arrays(self, arrays: Mapping[str, np.ndarray], has_buffer: bool) -> None:
-        self.noise.load_state_arrays({k[6:]: v for k, v in arrays.items() if k.startswith("noise.")})
+        held: dict[int, dict[str, np.ndarray]] = {}
+        legacy: dict[str, np.ndarray] = {}
+        for k, v in arrays.items():
+            if k.startswith("noise."):
+                stream, _, field = k[6:].rpartition(".")
+                if stream:
+                    held.setdefault(int(stream), {})[field] = v
+                else:  # "noise.x": one noise, saved before there were streams
+                    legacy[field] = v
+        self.noises, self._unclaimed_noise = {}, legacy or None
+        for stream, fields in held.items():
+            self._noise(stream).load_state_arrays(fields)
         if has_buffer:
             self.buffer.load_state_arrays({k[7:]: v for k, v in arrays.items() if k.startswith("buffer.")})
             if self.windows is not None:

@@ -130,7 +130,7 @@ class PPOLearner(Learner):
             ent = ent - (lp.exp() * lp).sum(-1)
         return logp, ent
 
-    def act(self, obs: np.ndarray, explore: bool) -> np.ndarray:
+    def act(self, obs: np.ndarray, explore: bool, stream: int = 0) -> np.ndarray:
         """Greedy (``tanh(μ)`` / argmax) or, with ``explore``, sampled actions from the learner's generator."""
         x = self._obs(obs)
         if not explore:

@@ -189,3 +189,51 @@ def test_bad_action_space_is_refused():
         make_learner("maddpg", obs_dim=3, action_space=gym.spaces.Discrete(3), state_dim=3, n_agents=1, seed=0)
     with pytest.raises(ValueError, match="state_dim"):
         make_learner("matd3", obs_dim=3, action_space=BOX1, state_dim=0, n_agents=1, seed=0)
+
+
+def test_each_stream_explores_with_its_own_noise_process(rng, tmp_path):
+    """One learner fed by three agents (learner.shared): agent k's OU state moves only when
+    agent k acts and resets only when agent k's episode ends, as if it had the learner alone."""
+    from agents.learners import load_learner
+
+    learner = small_learner("matd3", noise_sigma=0.5)
+    obs = rng.normal(size=(2, 6)).astype(np.float32)
+    for _ in range(5):
+        learner.act(obs, explore=True, stream=0)
+    x0 = learner.noises[0].x.copy()
+    learner.act(obs, explore=True, stream=2)  # a new stream starts at mu, and stream 0 stays
+    np.testing.assert_array_equal(learner.noises[0].x, x0)
+    assert set(learner.noises) == {0, 2}
+    # OU from mu after one step is sigma * eps: the same size as stream 0's first step, not its state.
+    assert np.abs(learner.noises[2].x).max() < 4 * 0.5
+    tr = random_transition(rng, learner, b=2, explore=False)  # greedy: draws no noise
+    ended = Transition(**{**tr.__dict__, "terminated": np.array([True, True]), "truncated": np.zeros(2, bool),
+                          "stream": 2})
+    learner.observe(ended)
+    assert np.all(learner.noises[2].x == 0) and np.array_equal(learner.noises[0].x, x0)
+    learner.save(tmp_path / "s")
+    again = load_learner(tmp_path / "s")
+    assert set(again.noises) == {0, 2} and np.array_equal(again.noises[0].x, x0)
+
+
+def test_a_checkpoint_from_before_streams_gives_its_noise_to_the_agent_that_acts(rng, tmp_path):
+    from agents.checkpoint import read_arrays, read_meta, write_checkpoint
+    from agents.learners import load_learner
+
+    learner = small_learner("matd3", noise_sigma=0.5)
+    obs = rng.normal(size=(2, 6)).astype(np.float32)
+    for _ in range(3):
+        learner.act(obs, explore=True, stream=1)
+    x1 = learner.noises[1].x.copy()
+    learner.save(tmp_path / "new")
+    arrays = {k.replace("extra.noise.1.", "extra.noise."): v for k, v in read_arrays(tmp_path / "new").items()}
+    meta = {k: v for k, v in read_meta(tmp_path / "new").items() if k not in ("format", "version")}
+    write_checkpoint(tmp_path / "old", arrays, meta)  # the layout of the previous version
+    old = load_learner(tmp_path / "old")
+    old.act(obs, explore=False, stream=1)  # no noise drawn: nothing claimed yet
+    assert old.noises == {}
+    old.act(obs, explore=True, stream=1)
+    fresh = load_learner(tmp_path / "new")
+    fresh.act(obs, explore=True, stream=1)
+    np.testing.assert_array_equal(old.noises[1].x, fresh.noises[1].x)
+    assert not np.array_equal(old.noises[1].x, x1)  # it moved on from the saved state
