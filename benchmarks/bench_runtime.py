@@ -3,7 +3,7 @@
     python benchmarks/bench_runtime.py [--quick] [--repeats N] [--parts abc]
 
 (a) per-tick cost of 4 UAV processes (encircle 3v1, W = 1, learning off: `learner.algo=random`),
-    pinned to CPUs round-robin (`run.pin_cpus`, the default) and not, beside the raw Zenoh
+    pinned to CPUs round-robin (`run.pin_cpus=always`) and not (`never`), beside the raw Zenoh
     round trip of a state-sized message between two processes, same run,
     and two bare barriers of 4 processes that only exchange one message per tick: in plain
     zenoh-python, and through ZenohBus and the StateMsg codec (what each layer adds);
@@ -231,7 +231,7 @@ def part_a(args, ticks: int, tmp: Path) -> float:
     print("(a) per-tick cost, 4 UAV processes, W=1, learning off, vs raw Zenoh round trip")
     rtts, ticks_ms, compute_ms, barrier, alone_ms, raw, unpinned, busy = [], [], [], [], [], [], [], []
     sets_a = ["learner.algo=random", "scenario.worlds=1", f"run.max_ticks={ticks}", "run.episodes=1000000",
-              "fed.enabled=false"]
+              "fed.enabled=false", "run.pin_cpus=always"]
     for r in range(args.repeats):
         rtts.append(zenoh_rtt(1000 if args.quick else 3000))
         raw.append(raw_barrier_tick(4, ticks * 2))
@@ -240,7 +240,7 @@ def part_a(args, ticks: int, tmp: Path) -> float:
         s = fedmarl("run", tmp / f"a{r}", sets_a)
         ticks_ms.append(s["tick_ms"])
         compute_ms.append(s.get("compute_ms", float("nan")))
-        unpinned.append(fedmarl("run", tmp / f"a{r}_unpinned", sets_a + ["run.pin_cpus=false"])["tick_ms"])
+        unpinned.append(fedmarl("run", tmp / f"a{r}_unpinned", sets_a + ["run.pin_cpus=never"])["tick_ms"])
         # The same swarm in one process (debug): each UAV's own work without 4 processes and
         # their transport threads sharing the cores, i.e. what the code itself costs.
         alone_ms.append(fedmarl("debug", tmp / f"a{r}_debug", sets_a).get("compute_ms", float("nan")))
@@ -259,7 +259,7 @@ def part_a(args, ticks: int, tmp: Path) -> float:
     print(f"    runtime tick (4 procs)       p50 {1e3 * tick:8.1f} us   (runs: {runs(ticks_ms, 1e3)})   pinned to CPUs")
     unp = statistics.median(unpinned)
     print(f"      the same, unpinned         p50 {1e3 * unp:8.1f} us   (runs: {runs(unpinned, 1e3)})   = {unp / tick:.2f}x pinned"
-          "   (run.pin_cpus=false)")
+          "   (run.pin_cpus=never)")
     print(f"      of which own work/process  p50 {1e3 * comp:8.1f} us   (judge, view, observe, act, step, codec, publish)")
     print(f"      own work in one process        {1e3 * alone:8.1f} us   (debug mode, same swarm: no core sharing)")
     print(f"      sync = tick - own work         {1e3 * (tick - comp):8.1f} us   = {1e3 * (tick - comp) / rtt:.2f}x round trip")

@@ -62,10 +62,11 @@ class Launcher:
 
     def placement(self) -> list[tuple[int, ...] | None]:
         """The CPUs of each UAV process (``run.pin_cpus``), in ``plan.entities`` order; ``None``: unpinned."""
-        n = len(self.plan.entities)
-        if not (self.plan.config.run.pin_cpus and can_pin()):
+        n, run = len(self.plan.entities), self.plan.config.run
+        cpus = sorted(os.sched_getaffinity(0)) if can_pin() else []
+        if not cpus or run.pin_cpus == "never" or (run.pin_cpus == "auto" and n * run.threads < len(cpus)):
             return [None] * n
-        return list(cpu_sets(n, self.plan.config.run.threads, sorted(os.sched_getaffinity(0))))
+        return list(cpu_sets(n, run.threads, cpus))
 
     def run(self) -> int:
         plan = self.plan

@@ -53,6 +53,7 @@ def _positive(name: str, x: float) -> None:
 
 
 SAVE_BUFFERS = ("interrupted", "always", "never")
+PIN_CPUS = ("auto", "always", "never")
 
 
 def _at_least(name: str, x: int, lo: int) -> None:
@@ -194,10 +195,11 @@ class RunConfig:
     resumed run learns on where it was instead of warming up again: ``interrupted`` (the run
     stopped before its budget: Ctrl-C, a lost coordinator), ``always`` (also when it completes:
     to train it for longer), ``never``. Round checkpoints never hold it (it is large)."""
-    pin_cpus: bool = True
-    """`fedmarl run` pins each UAV process to ``threads`` CPUs of those it may use, round-robin
-    (Linux): no migrations between cores, ~15-20 % shorter ticks when the processes outnumber
-    the cores. ``false`` leaves the placement to the OS."""
+    pin_cpus: str = "auto"
+    """Whether `fedmarl run` pins each UAV process to ``threads`` CPUs of those it may use,
+    round-robin (Linux): ``auto`` when the processes fill the CPUs (no migrations: ~20 %
+    shorter ticks there), and never on a roomier machine, where other runs may be using
+    the CPUs it would pick; ``always``; ``never`` (the OS places them)."""
 
     def __post_init__(self) -> None:
         if not _NAME.match(self.name):
@@ -209,6 +211,8 @@ class RunConfig:
         _at_least("checkpoint_every", self.checkpoint_every, 0)
         _at_least("log_every", self.log_every, 1)
         _at_least("threads", self.threads, 1)
+        if self.pin_cpus not in PIN_CPUS:
+            raise ConfigError("pin_cpus", f"expected one of {', '.join(PIN_CPUS)}, got {self.pin_cpus!r}")
         if self.save_buffers not in SAVE_BUFFERS:
             raise ConfigError("save_buffers", f"expected one of {', '.join(SAVE_BUFFERS)}, got {self.save_buffers!r}")
 

@@ -63,9 +63,10 @@ def test_smoke_each_uav_is_its_own_process(tmp_path):
     assert sorted(p["uav"] for p in agents) == ["defender_0", "defender_1", "defender_2", "intruder_0"]
     pids = [p["pid"] for p in procs["processes"]]
     assert len(set(pids)) == len(pids) == 5
-    if hasattr(os, "sched_getaffinity"):  # run.pin_cpus (default): each UAV on CPUs of its own, round-robin
+    if hasattr(os, "sched_getaffinity"):  # run.pin_cpus=auto: pinned, round-robin, once 4 UAVs fill the CPUs
         allowed = sorted(os.sched_getaffinity(0))
-        assert [p["cpus"] for p in agents] == [[allowed[k % len(allowed)]] for k in range(4)]
+        want = [[allowed[k % len(allowed)]] for k in range(4)] if len(allowed) <= 4 else [None] * 4
+        assert [p["cpus"] for p in agents] == want
     assert procs["coordinator_endpoint"].startswith("tcp/127.0.0.1:")
     summary = json.loads((out / "summary.json").read_text())
     assert summary["episodes"] >= 8 and summary["status"] == "completed"
