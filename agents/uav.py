@@ -18,9 +18,9 @@ One tick ``t`` (DESIGN.md, "The world"):
    observations of t-1 are in); federation rounds at deterministic ticks;
 7. the state message of t+1 goes out, and only then does the learner take its gradient step
    of tick t: the peers get our state while we learn, so the message's trip overlaps the
-   update instead of adding to it. Nothing reads the learner between the two (the next
-   act, observe, round or save first runs a step still pending), so the numbers are those
-   of learning before publishing.
+   update instead of adding to it. Nothing reads the learner between the two (a round,
+   a restart or a save first takes a step still pending; the next tick runs only after
+   it), so the numbers are those of learning before publishing.
 """
 
 from __future__ import annotations
@@ -461,7 +461,8 @@ class UavAgent:
 
     def _advance(self, t: int, got: dict) -> None:
         sc, W = self.sc, self.spec.worlds
-        self._learn_now()  # normally done right after our state message went out
+        # No step is pending here: a tick runs only after our state message of it went out,
+        # and the step pending then was taken right after it (or by _begin_epoch).
         if self._t_first is None:
             self._t_first = self.clock()
         self.ticks_run += 1
@@ -678,6 +679,5 @@ class UavAgent:
             self._adopt[due + lag] = dict(g.params)
         params = self._adopt.pop(t, None)
         if params is not None and self.learner is not None:
-            self._learn_now()
             self.learner.set_params(params)
 

@@ -187,10 +187,13 @@ def cmd_agent(args) -> int:
         from agents.process import pin_to_cpus
 
         try:
-            pin_to_cpus(int(c) for c in args.cpus.split(","))
+            cpus = [int(c) for c in args.cpus.split(",")]
+        except ValueError:
+            return _fail(f"--cpus: {args.cpus!r} is not a comma-separated list of CPU numbers")
+        try:
+            pin_to_cpus(cpus)
         except ValueError as exc:
-            return _fail(str(exc) if str(exc).startswith("--cpus") else f"--cpus: {args.cpus!r} is not a "
-                         "comma-separated list of CPU numbers")
+            return _fail(str(exc))
     if args.run_dir:
         plan = assemble.plan_existing(Path(args.run_dir), uav=args.uav)
     else:
