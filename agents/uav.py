@@ -62,6 +62,7 @@ class AgentSpec:
     explore: bool = True
     updates: bool = True  # False: feed a learner another UAV trains (centralized parameter sharing)
     save_buffers: str = "interrupted"  # when the last save keeps the replay buffer (run.save_buffers)
+    round_every_ticks: int = 0  # > 0: a round every this many ticks instead of by episodes (fed.round_every_ticks)
 
 
 @dataclass
@@ -93,6 +94,7 @@ class Pending:
     next_state: np.ndarray | None = None
     terminated: np.ndarray | None = None
     truncated: np.ndarray | None = None
+    valid: np.ndarray | None = None  # the agent was in the game when it acted (mortal scenarios)
 
 
 @dataclass
@@ -535,6 +537,10 @@ class UavAgent:
                 q.next_state = next_state
                 q.terminated = j_.terminated.copy()
                 q.truncated = j_.truncated.copy()
+                if sc.mortal:  # the agent's own episode ends when it leaves the game (arrives, is downed)
+                    before = sc.alive(self.prev_world)[:, self.e]
+                    q.terminated |= before & ~sc.alive(j_.world)[:, self.e]
+                    q.valid = before
                 self._pend_q = q
             if state_now is None:
                 state_now = self._global_state(now, view_world)
@@ -616,7 +622,7 @@ class UavAgent:
         self.learner.observe(Transition(obs=q.obs, state=q.state, action=q.action, joint_action=q.joint_action,
                                         reward=q.reward, next_obs=q.next_obs, next_joint_obs=nxt,
                                         next_state=q.next_state, terminated=q.terminated, truncated=q.truncated,
-                                        stream=self.e))
+                                        valid=q.valid, stream=self.e))
         self._samples_since_round += W
 
     def _close_episodes(self, t: int, j_, ended: np.ndarray) -> None:
@@ -644,8 +650,11 @@ class UavAgent:
     def _federate(self, t: int) -> None:
         if self.spec.group is None or self.learner is None or not self.spec.learn:
             return
-        threshold = self.prog.next_round * self.spec.round_every * self.spec.worlds
-        if self.prog.e_done >= threshold and self.spec.round_every > 0:
+        if self.spec.round_every_ticks > 0:  # on the tick clock: t + 1 ticks have run
+            due = t + 1 >= self.prog.next_round * self.spec.round_every_ticks
+        else:
+            due = self.prog.e_done >= self.prog.next_round * self.spec.round_every * self.spec.worlds
+        if due:
             rnd = self.prog.next_round
             self.prog.next_round += 1
             self._learn_now()

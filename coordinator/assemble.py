@@ -29,7 +29,7 @@ NO_LEARNER = "random"
 # `[learner]` keys read by the runtime rather than by the learner itself.
 RUNTIME_LEARNER_KEYS = {
     "critic_input": ("truth", "view"),  # what the centralized critic sees (CTDE default: truth)
-    "shared": (False, True),  # one learner per team fed by every member (debug mode, no federation)
+    "shared": (False, True),  # one learner per team fed by every member (debug); federation stands in (run)
 }
 
 
@@ -49,7 +49,8 @@ class Plan:
     critic_input: str
     rundir: RunFiles | None = None
     shared: bool = False
-    """Centralized parameter sharing: one learner per team, fed by all members, trained once per tick."""
+    """Centralized parameter sharing: one learner per team, fed by all members, trained once per tick
+    (``learner.shared`` in debug mode; in the other modes federation stands in and this is False)."""
     resume: dict | None = None
     mode: str = "run"
     episode_columns: list[str] = field(default_factory=list)
@@ -84,13 +85,19 @@ def _validate_scenario(cfg: Config):
 
 
 def _validate_shared(cfg: Config, mode: str) -> bool:
+    """Whether this plan builds one learner per team (``learner.shared``).
+
+    The papers' shared network and replay exist only where the whole team lives in one
+    process (debug), and there it replaces federation. Where every UAV is its own process
+    (run, agent, coordinator), the team's federation stands in for it: ``fed.enabled`` must be
+    on, and its rounds (``fed.round_every_ticks``) should be frequent (docs/results.md says how
+    often the avoid configs federate and why)."""
     shared = cfg.learner.params.get("shared", False)
     if not isinstance(shared, bool):
         raise ConfigError("learner.shared", f"expected true or false, got {shared!r}")
-    if shared and mode != "debug":
-        raise ConfigError("learner.shared", "one learner for a whole team lives in one process: use `fedmarl debug`")
-    if shared and cfg.fed.enabled:
-        raise ConfigError("learner.shared", "a shared learner replaces federation: set fed.enabled=false")
+    if shared and mode != "debug" and not cfg.fed.enabled:
+        raise ConfigError("learner.shared", "one learner for a whole team lives in one process: in `fedmarl run` "
+                                            "federation stands in for it, so set fed.enabled=true (or use `fedmarl debug`)")
     if shared and cfg.learner.algo == NO_LEARNER:
         raise ConfigError("learner.shared", f"learner.algo = {NO_LEARNER!r} has no learner to share")
     if shared and cfg.learner.algo in ("ppo", "ippo", "mappo"):
@@ -98,7 +105,7 @@ def _validate_shared(cfg: Config, mode: str) -> bool:
         # one after another as if they were consecutive ticks.
         raise ConfigError("learner.shared", f"{cfg.learner.algo} is on-policy: its rollout is one batch per tick; "
                                             "share an off-policy learner (matd3, maddpg, the DQN family)")
-    return shared
+    return shared and mode == "debug"
 
 
 def _validate_learner(cfg: Config, needed: bool = True) -> tuple[dict, str]:
@@ -157,7 +164,7 @@ def plan_from_config(cfg: Config, run_dir: Path | None, mode: str, run_id: str |
     needed = uav is None or uav in [scenario.entities[e] for e in scenario.learning]
     learner_params, critic_input = _validate_learner(cfg, needed)
     shared = _validate_shared(cfg, mode)
-    groups = _groups(cfg, scenario)
+    groups = {} if shared else _groups(cfg, scenario)  # a shared learner is the whole team's: nothing to average
     from agents.uav import process_entities  # no torch: agents.uav imports numpy and fedmarl only
 
     entities = [scenario.entities[e] for e in process_entities(scenario)]
@@ -300,7 +307,8 @@ def build_agent(plan: Plan, uav: str, bus, policy=None, shared_learner=None):
     group = plan.group_of(uav) if learning else None
     spec = AgentSpec(run_id=plan.run_id, uav=uav, seed=cfg.run.seed, worlds=cfg.scenario.worlds,
                      episodes_budget=cfg.run.episodes, max_ticks=cfg.run.max_ticks or 0, group=group,
-                     round_every=cfg.fed.round_every, deadline_ticks=plan.deadline_ticks,
+                     round_every=cfg.fed.round_every,
+                     round_every_ticks=cfg.fed.round_every_ticks, deadline_ticks=plan.deadline_ticks,
                      fed_params=tuple(cfg.fed.params), critic_input=plan.critic_input, learn=learning,
                      updates=shared_learner is None, save_buffers=cfg.run.save_buffers)
     saver = plan.rundir.agent_saver(uav) if (plan.rundir is not None and learning and shared_learner is None) else None

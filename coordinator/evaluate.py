@@ -160,7 +160,9 @@ def trained_policies(src: Source, trained, policy: str = "uav") -> dict[str, Loa
         for u in trained.learning:
             team = trained.scenario.teams[trained.scenario.entity_index(u)]
             first = next(v for v in trained.learning if trained.scenario.teams[trained.scenario.entity_index(v)] == team)
-            if first != u:
+            # A config with learner.shared flown by `fedmarl run` federated instead: each
+            # member kept its own learner, and flies it.
+            if first != u and not (agents_dir / u / "meta.json").is_file():
                 out[u] = out[first]
                 continue
             out[u] = _learner_policy(agents_dir / u)

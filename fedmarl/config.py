@@ -97,7 +97,11 @@ class FedConfig:
     groups: dict[str, tuple[str, ...]] = field(default_factory=dict)
     """Explicit groups ``{name = [entities]}``; when given, replaces ``grouping``."""
     round_every: float = 1.0
-    """Episodes per world between rounds."""
+    """Episodes per world between rounds (unless ``round_every_ticks`` is set)."""
+    round_every_ticks: int = 0
+    """When > 0, a round every this many ticks instead of by episodes: episodes end in bursts and
+    last up to their time limit, so a federation standing in for one shared network
+    (``learner.shared`` in ``run``) needs rounds on a clock of its own."""
     strategy: Literal["fedavg", "fedavgm", "median", "trimmed_mean"] = "fedavg"
     """Aggregation (``fedmarl.strategies``)."""
     server_lr: float = 1.0
@@ -121,6 +125,7 @@ class FedConfig:
 
     def __post_init__(self) -> None:
         _positive("round_every", self.round_every)
+        _at_least("round_every_ticks", self.round_every_ticks, 0)
         _positive("deadline_ms", self.deadline_ms)
         _positive("server_lr", self.server_lr)
         if not 0.0 <= self.momentum < 1.0:

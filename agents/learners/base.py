@@ -115,6 +115,10 @@ class Transition:
     """``[B, state_dim]`` next global state, ego-first."""
     next_joint_obs: np.ndarray | None = None
     """``[B, n_agents, obs_dim]`` every agent's next observation, ego first."""
+    valid: np.ndarray | None = None
+    """``[B]`` bool, or None for all: the agent was in the game when it acted. An agent that
+    has left its episode (an arrived UAV, a downed fighter) still gets rows while the others
+    fly on; they carry no decision of its own, so replay learners do not store them."""
     stream: int = 0
     """Which sequence of ticks this batch continues. A learner fed by several agents
     (``learner.shared``) gets one batch per agent per tick; n-step returns follow each stream."""
@@ -291,7 +295,12 @@ class DQNConfig(LearnerConfig):
     eps_end: float = 0.05
     """ε after the decay (Table 1: 0.05)."""
     eps_decay_steps: int = 100_000
-    """``observe`` calls (ticks) over which ε decays linearly (choose: the paper says "over time")."""
+    """``observe`` calls (ticks) over which ε decays linearly (choose: the paper says "over time");
+    must be 0 when ``eps_decay_episodes`` is set."""
+    eps_decay_episodes: int = 0
+    """When > 0, ε decays linearly over this many episodes instead: episodes this learner's
+    agents have finished (an agent's episode ends when it terminates or the world ends), per
+    agent feeding it, so a shared learner and a federated member count alike."""
     loss: Literal["huber", "mse"] = "huber"
     """TD loss: Huber (smooth L1, δ = 1) or mean squared error."""
     max_grad_norm: float = 10.0
@@ -304,8 +313,11 @@ class DQNConfig(LearnerConfig):
         self._need("tau", 0.0 < self.tau <= 1.0, "0 < tau <= 1")
         for k in ("batch_size", "buffer_size", "train_every", "gradient_steps", "target_update_every"):
             self._need(k, getattr(self, k) >= 1, ">= 1")
-        for k in ("learning_starts", "eps_decay_steps"):
+        for k in ("learning_starts", "eps_decay_steps", "eps_decay_episodes"):
             self._need(k, getattr(self, k) >= 0, ">= 0")
+        if self.eps_decay_episodes > 0:
+            self._need("eps_decay_steps", self.eps_decay_steps == 0,
+                       "0 when eps_decay_episodes is set (one schedule at a time)")
         for k in ("eps_start", "eps_end"):
             self._need(k, 0.0 <= getattr(self, k) <= 1.0, "0 <= eps <= 1")
         self._need("max_grad_norm", self.max_grad_norm >= 0, ">= 0")

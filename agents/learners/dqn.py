@@ -72,14 +72,25 @@ class DQNLearner(Learner):
         self.ticks = 0
         self.last_train_tick = 0
         self.grad_steps = 0
+        self.episode_ends = 0  # rows that ended an agent's episode, over every stream
+        self.streams: set[int] = set()  # the agents (Transition.stream) that fed this learner
+
+    @property
+    def episodes(self) -> float:
+        """Episodes finished per agent feeding this learner (the unit of ``eps_decay_episodes``)."""
+        return self.episode_ends / max(1, len(self.streams))
 
     @property
     def epsilon(self) -> float:
-        """ε of the current tick: linear from ``eps_start`` to ``eps_end`` over ``eps_decay_steps`` ticks."""
+        """ε now: linear from ``eps_start`` to ``eps_end`` over ``eps_decay_episodes`` episodes
+        when that is set, else over ``eps_decay_steps`` ticks."""
         c = self.config
-        if c.eps_decay_steps == 0:
+        if c.eps_decay_episodes > 0:
+            frac = min(1.0, self.episodes / c.eps_decay_episodes)
+        elif c.eps_decay_steps == 0:
             return c.eps_end
-        frac = min(1.0, self.ticks / c.eps_decay_steps)
+        else:
+            frac = min(1.0, self.ticks / c.eps_decay_steps)
         return c.eps_start + frac * (c.eps_end - c.eps_start)
 
     def act(self, obs: np.ndarray, explore: bool, stream: int = 0) -> np.ndarray:
@@ -95,20 +106,31 @@ class DQNLearner(Learner):
         return a
 
     def observe(self, batch: Transition) -> None:
-        """Store B transitions (obs, action index, reward, next_obs, terminated)."""
-        check_transition(
+        """Store B transitions (obs, action index, reward, next_obs, terminated); rows whose
+        agent had already left its episode (``batch.valid`` False) are not stored."""
+        n = check_transition(
             batch, obs_dim=self.obs_dim, act_dim=1, state_dim=self.state_dim, n_agents=self.n_agents, need=()
         )
         a = np.asarray(batch.action, dtype=np.float32)
         if np.any(a != np.round(a)) or np.any(a < 0) or np.any(a >= self.n_actions):
             raise ValueError(f"Transition.action: expected indices in [0, {self.n_actions}), got {a.ravel()[:8]}")
-        self.buffer.add(
-            obs=batch.obs,
-            action=a,
-            reward=batch.reward,
-            terminated=np.asarray(batch.terminated, dtype=np.float32),
-            next_obs=batch.next_obs,
-        )
+        term = np.asarray(batch.terminated, dtype=bool)
+        ended = term | np.asarray(batch.truncated, dtype=bool)
+        if batch.valid is None:
+            rows = None
+        else:
+            valid = np.asarray(batch.valid, dtype=bool)
+            if valid.shape != (n,):
+                raise ValueError(f"Transition.valid: expected shape [{n}], got {list(valid.shape)}")
+            rows = None if valid.all() else np.nonzero(valid)[0]
+        if rows is None:
+            self.buffer.add(obs=batch.obs, action=a, reward=batch.reward,
+                            terminated=term.astype(np.float32), next_obs=batch.next_obs)
+        elif len(rows):
+            self.buffer.add(obs=np.asarray(batch.obs)[rows], action=a[rows], reward=np.asarray(batch.reward)[rows],
+                            terminated=term[rows].astype(np.float32), next_obs=np.asarray(batch.next_obs)[rows])
+        self.episode_ends += int(ended.sum() if rows is None else ended[rows].sum())
+        self.streams.add(int(batch.stream))
         self.ticks += 1
 
     def update(self) -> dict[str, float]:
@@ -149,11 +171,15 @@ class DQNLearner(Learner):
     # -- checkpoint hooks ------------------------------------------------------------------
 
     def _counters(self) -> dict[str, Any]:
-        return {"ticks": self.ticks, "last_train_tick": self.last_train_tick, "grad_steps": self.grad_steps}
+        return {"ticks": self.ticks, "last_train_tick": self.last_train_tick, "grad_steps": self.grad_steps,
+                "episode_ends": self.episode_ends, "streams": sorted(self.streams)}
 
     def _load_counters(self, counters: Mapping[str, Any]) -> None:
         for k in ("ticks", "last_train_tick", "grad_steps"):
             setattr(self, k, int(counters[k]))
+        # Checkpoints from before the episode schedule have neither (their ε counted ticks).
+        self.episode_ends = int(counters.get("episode_ends", 0))
+        self.streams = {int(s) for s in counters.get("streams", [])}
 
     def _extra_arrays(self, include_buffer: bool) -> dict[str, np.ndarray]:
         return {f"buffer.{k}": v for k, v in self.buffer.state_arrays().items()} if include_buffer else {}

@@ -126,3 +126,42 @@ def test_bad_actions_and_spaces_are_refused(rng):
         learner.observe(Transition(**{**tr.__dict__, "action": tr.action + 0.5}))
     with pytest.raises(ValueError, match="Discrete"):
         make_learner("idqn", obs_dim=2, action_space=gym.spaces.Box(-1, 1, (2,)), seed=0)
+
+
+def _ends(learner, b, ended_rows, valid=None, stream=0):
+    """B transitions whose rows ``ended_rows`` end their agent's episode (terminated)."""
+    obs = np.arange(b * 6, dtype=np.float32).reshape(b, 6)
+    term = np.zeros(b, dtype=bool)
+    term[list(ended_rows)] = True
+    return Transition(obs=obs, action=np.zeros((b, 1), np.float32), reward=np.arange(b, dtype=np.float32),
+                      next_obs=obs + 1, terminated=term, truncated=np.zeros(b, dtype=bool),
+                      valid=None if valid is None else np.asarray(valid, dtype=bool), stream=stream)
+
+
+def test_rows_of_an_agent_out_of_its_episode_are_not_stored():
+    learner = small_learner("mad3qn")
+    learner.observe(_ends(learner, 4, [], valid=[True, False, True, False]))
+    assert len(learner.buffer) == 2
+    np.testing.assert_array_equal(learner.buffer.data[:2, learner.buffer.cols["reward"]].ravel(), [0.0, 2.0])
+    learner.observe(_ends(learner, 4, [], valid=[False] * 4))
+    learner.observe(_ends(learner, 4, []))  # valid=None: every row
+    assert len(learner.buffer) == 6 and learner.ticks == 3
+    with pytest.raises(ValueError, match=r"Transition.valid: expected shape \[4\]"):
+        learner.observe(_ends(learner, 4, [], valid=[True, True]))
+
+
+def test_epsilon_by_episodes_counts_per_feeding_agent_and_survives_a_checkpoint(tmp_path):
+    with pytest.raises(Exception, match="eps_decay_steps"):
+        small_learner("mad3qn", eps_decay_episodes=10)  # two schedules at once
+    learner = small_learner("mad3qn", eps_start=1.0, eps_end=0.1, eps_decay_steps=0, eps_decay_episodes=10)
+    assert learner.epsilon == 1.0
+    for stream in (0, 1):  # two agents feed it; each ends 2 episodes, one row of which sits out
+        learner.observe(_ends(learner, 4, [0, 1, 2], valid=[True, True, False, True], stream=stream))
+    assert learner.episode_ends == 4 and learner.episodes == 2.0
+    assert learner.epsilon == pytest.approx(1.0 - 0.9 * 2 / 10)
+    for _ in range(50):  # many ticks, no episode end: a schedule in episodes does not move
+        learner.observe(_ends(learner, 4, []))
+    assert learner.epsilon == pytest.approx(0.82)
+    learner.save(tmp_path / "c")
+    back = type(learner).load(tmp_path / "c")
+    assert back.episodes == 2.0 and back.streams == {0, 1} and back.epsilon == pytest.approx(0.82)

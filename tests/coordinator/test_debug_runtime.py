@@ -127,10 +127,16 @@ def test_shared_learner_object_and_its_errors(tmp_path):
     assert other.learner is first.learner and first.spec.updates and not other.spec.updates
     from fedmarl.schema import ConfigError
 
-    with pytest.raises(ConfigError, match="learner.shared.*fedmarl debug"):
+    with pytest.raises(ConfigError, match="learner.shared.*fed.enabled=true"):
         assemble.plan_from_config(cfg, tmp_path / "s3", "run")
-    with pytest.raises(ConfigError, match="learner.shared.*fed.enabled=false"):
-        assemble.plan_from_config(load_config(None, [*TINY, "learner.shared=true"]), tmp_path / "s4", "debug")
+    # With federation on, debug shares one learner (nothing left to average) and the
+    # one-process-per-UAV modes federate the team instead.
+    fed_cfg = load_config(None, [*TINY, "learner.shared=true"])
+    in_debug = assemble.plan_from_config(fed_cfg, tmp_path / "s4", "debug")
+    assert in_debug.shared and not in_debug.groups
+    for mode in ("run", "agent"):
+        spread = assemble.plan_from_config(fed_cfg, None, mode)
+        assert not spread.shared and spread.groups == {"defender": ["defender_0", "defender_1", "defender_2"]}
     from fedmarl.config import loads_config
 
     ppo = loads_config('[scenario]\nname = "encircle_v0"\n[learner]\nalgo = "ppo"\nshared = true\n[fed]\nenabled = false\n')

@@ -1,0 +1,124 @@
+"""Learning speed of MAD3QN on avoid_v0 (issue 12, item 5): `run` beside `debug`, one benchmark run.
+
+    python benchmarks/bench_avoid_learning.py [--config avoid_mad3qn_n4] [--target 0.95]
+                                              [--window 100] [--limit-s 1800] [--modes debug,run]
+
+Each mode trains the same config from scratch (`debug`: one shared network, the papers' way;
+`run`: one OS process per UAV over Zenoh, federation every `fed.round_every_ticks` standing in
+for the shared network) and is stopped (Ctrl-C: an orderly, resumable stop) as soon as the
+success rate over its last `--window` completed episodes reaches `--target`, or at `--limit-s`.
+The script polls the growing `episodes.csv` every second, so "wall time to target" is measured
+here, from the launch of the command (start-up included), to the poll that saw the target.
+
+Printed per mode: world-steps/s (the run's own summary: ticks × worlds over its wall time),
+episodes and world-steps at the target, wall time to the target. Both modes run one after the
+other on the same machine in the same invocation, so compare their ratio, not the absolutes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _done_rows(path: Path) -> list[dict]:
+    if not path.is_file():
+        return []
+    with open(path, newline="") as f:
+        return [r for r in csv.DictReader(f) if r.get("status") == "done" and r.get("success") not in (None, "")]
+
+
+def train_until(mode: str, config: str, out: Path, target: float, window: int, limit_s: float, sets: list[str]) -> dict:
+    """Train ``config`` in ``mode`` until the rolling success reaches ``target``; the figures."""
+    cmd = [sys.executable, "-m", "coordinator.cli", mode, config, "--quiet", "--out", str(out)]
+    for s in sets:
+        cmd += ["--set", s]
+    out.parent.mkdir(parents=True, exist_ok=True)
+    log = open(out.parent / f"{mode}.log", "w")
+    t0 = time.monotonic()
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, text=True,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    reached = None
+    last_print = 0.0
+    try:
+        while proc.poll() is None:
+            time.sleep(1.0)
+            rows = _done_rows(out / "episodes.csv")
+            now = time.monotonic() - t0
+            if len(rows) >= window:
+                rate = sum(float(r["success"]) for r in rows[-window:]) / window
+                if now - last_print > 30:
+                    print(f"  {mode}: {len(rows)} episodes, success over the last {window}: {rate:.0%}, {now:.0f} s",
+                          flush=True)
+                    last_print = now
+                if rate >= target and reached is None:
+                    reached = {"episodes": len(rows), "wall_s": round(now, 1),
+                               "world_steps": sum(int(r["length"]) for r in rows)}
+                    break
+            if now > limit_s:
+                break
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)  # an orderly stop: the run stays resumable
+            try:
+                proc.wait(timeout=120)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        log.close()
+    if proc.returncode not in (0, 130):
+        tail = (out.parent / f"{mode}.log").read_text()[-2000:]
+        raise SystemExit(f"fedmarl {mode} {config} exited {proc.returncode}:\n{tail}")
+    summary = json.loads((out / "summary.json").read_text()) if (out / "summary.json").is_file() else {}
+    rows = _done_rows(out / "episodes.csv")
+    return {"mode": mode, "reached": reached, "episodes": len(rows),
+            "world_steps_per_s": summary.get("world_steps_per_s"), "wall_s": round(time.monotonic() - t0, 1),
+            "status": summary.get("status")}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--config", default="avoid_mad3qn_n4")
+    ap.add_argument("--target", type=float, default=0.95)
+    ap.add_argument("--window", type=int, default=100)
+    ap.add_argument("--limit-s", type=float, default=1800.0)
+    ap.add_argument("--modes", default="debug,run")
+    ap.add_argument("--set", dest="sets", action="append", default=[], help="extra --set for both modes")
+    ap.add_argument("--out", help="keep the runs here (default: a temporary directory)")
+    ap.add_argument("--json", help="also write the figures to this file")
+    args = ap.parse_args(argv)
+    modes = [m for m in args.modes.split(",") if m]
+    bad = [m for m in modes if m not in ("debug", "run")]
+    if bad:
+        ap.error(f"--modes: expected debug and/or run, got {bad}")
+    base = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="bench_avoid_"))
+    results = []
+    for m in modes:
+        print(f"{m}: training {args.config} until {args.target:.0%} success over {args.window} episodes "
+              f"(at most {args.limit_s:.0f} s)", flush=True)
+        results.append(train_until(m, args.config, base / m, args.target, args.window, args.limit_s, args.sets))
+    print(f"\n{args.config}, target {args.target:.0%} success over the last {args.window} episodes")
+    print(f"{'mode':6} {'world-steps/s':>14} {'wall s to target':>17} {'episodes':>9} {'world-steps':>12}")
+    for r in results:
+        hit = r["reached"]
+        print(f"{r['mode']:6} {r['world_steps_per_s'] or float('nan'):14.1f} "
+              f"{hit['wall_s'] if hit else 'not reached':>17} {hit['episodes'] if hit else r['episodes']:>9} "
+              f"{hit['world_steps'] if hit else '':>12}")
+    if args.json:
+        Path(args.json).write_text(json.dumps({"config": args.config, "target": args.target, "window": args.window,
+                                               "results": results}, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
