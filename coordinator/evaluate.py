@@ -411,8 +411,18 @@ def run(ep: EvalPlan, recorder: TrajectoryRecorder | None = None) -> dict:
         agents.append(assemble.build_agent(p, u, b, policy=lp.policy.act if lp is not None else None))
     if recorder is not None:
         recorder.bind(agents[0])
+    lead = agents[0]
+
+    def played_enough() -> bool:
+        # Every world has finished its episodes 0 .. per_world-1, the only ones kept: stop
+        # instead of flying on to max_ticks (avoid_v0's episodes end ~10x sooner than it).
+        playing = getattr(lead, "episode_index", None)  # set when the first epoch starts
+        if playing is not None and bool((playing >= ep.per_world).all()):
+            coord.request_stop("evaluated")
+        return False
+
     try:
-        drive(coord, agents)
+        drive(coord, agents, stop_check=played_enough)
     finally:
         for b in buses:
             b.close()
