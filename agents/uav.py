@@ -35,6 +35,7 @@ import numpy as np
 
 from agents.view import ViewTracker
 from fedmarl import keys, wire
+from fedmarl.screen import Screen
 from sim.core import Scenario, World
 
 # How long a stalled barrier waits before re-sending our last two state messages (wall
@@ -207,8 +208,10 @@ class UavAgent:
         self._all_w.flags.writeable = self._no_end.flags.writeable = False
         self._one = self._one_world_path(scenario) if W == 1 and self.USE_ONE_WORLD else None
         # Only what a UAV acts on: the others' traffic to the coordinator never reaches it.
-        self.inbox = bus.subscribe([keys.state_all(spec.run_id), keys.fed_global_all(spec.run_id),
-                                    keys.ctl_all(spec.run_id)])
+        # (In secure mode the access control lets a UAV subscribe to just these: its group's global.)
+        self.inbox = bus.subscribe([keys.state_all(spec.run_id), keys.ctl_from(spec.run_id, keys.COORDINATOR)]
+                                   + ([keys.fed_global(spec.run_id, spec.group)] if spec.group else []))
+        self.screen = Screen.for_agent(spec.run_id, spec.uav, scenario, W)  # what _drain admits (issue 15)
         self._own_state_key = keys.state(spec.run_id, spec.uav)
         self.token = bus.declare_token(keys.alive(spec.run_id, spec.uav))
         self.alive_watch = bus.watch_tokens(keys.alive(spec.run_id, "*"))
@@ -254,7 +257,7 @@ class UavAgent:
         return data
 
     def _ctl(self, kind: str, **data) -> None:
-        self._publish(keys.ctl(self.spec.run_id, kind),
+        self._publish(keys.ctl(self.spec.run_id, self.spec.uav, kind),
                       wire.Control(run=self.spec.run_id, sender=self.spec.uav, kind=kind, data=data))
 
     def wait(self, timeout: float) -> None:
@@ -284,19 +287,13 @@ class UavAgent:
             key, data = item
             if key == self._own_state_key:  # our own echo
                 continue
-            try:
-                msg = wire.decode(data)
-            except wire.WireError:
-                self.bad_messages += 1
-                continue
-            if msg.run != self.spec.run_id or msg.sender == self.spec.uav:
+            msg = self.screen.admit(key, data)  # decoded, this run's, from whom its key names
+            if msg is None:
                 continue
             if isinstance(msg, wire.StateMsg):
                 j = self._index.get(msg.sender)
-                if j is not None and msg.epoch == self.prog.epoch and msg.tick >= self.prog.tick:
-                    if msg.state.shape != self._state_shape.get(j):
-                        self.bad_messages += 1  # not a process of this run, or not its shape
-                        continue
+                if self.screen.state(msg, j, self.prog.epoch, self.prog.tick, self.phase == self.RUN,
+                                     self._states.get(msg.tick)):
                     self._states.setdefault(msg.tick, {})[j] = msg
                     self._sizes.setdefault(msg.tick, {})[j] = len(data)
             elif isinstance(msg, wire.GlobalModel):
@@ -405,7 +402,8 @@ class UavAgent:
         if self.faults is not None and self.spec.group is not None:
             rows += [r for r in self.faults.counter_rows() if r["class"] == "fed"]  # our downlink
         busy_s = self.clock() - self._t_first if self._t_first is not None else 0.0
-        self._ctl("done", status=status, comm=rows, bad_messages=self.bad_messages, ticks_run=self.ticks_run,
+        self._ctl("done", status=status, comm=rows, bad_messages=self.bad_messages + self.screen.dropped,
+                  dropped=dict(self.screen.drops), ticks_run=self.ticks_run,
                   run_wall_s=busy_s, compute_s=self.compute_s, **self._where())
 
     def _learn_now(self) -> None:
@@ -654,7 +652,7 @@ class UavAgent:
             for j in self.sc.learning:
                 row[f"return_{self.ents[j]}"] = float(self.tally.returns[w, j])
             rows.append(row)
-        self._publish(keys.episodes(self.spec.run_id),
+        self._publish(keys.episodes(self.spec.run_id, self.spec.uav),
                       wire.EpisodeReport(run=self.spec.run_id, sender=self.spec.uav, rows=rows))
 
     # ------------------------------------------------------------------ federation

@@ -235,7 +235,7 @@ def plan_resume(run_dir: Path, sets, mode: str = "run") -> Plan:
 # --------------------------------------------------------------------------- building
 
 
-def open_bus(cfg: Config, listen, connect, zenoh_config=None):
+def open_bus(cfg: Config, listen, connect, zenoh_config=None, identity=None):
     if cfg.transport.bus == "memory":
         raise ConfigError("transport.bus", "the in-memory bus joins processes of one interpreter only: "
                                            "use `fedmarl debug` for it")
@@ -244,7 +244,7 @@ def open_bus(cfg: Config, listen, connect, zenoh_config=None):
     return ZenohBus(listen=list(listen), connect=list(connect),
                     zenoh_config=zenoh_config or cfg.transport.zenoh_config,
                     shared_memory=cfg.transport.shared_memory, lease_ms=cfg.transport.lease_ms,
-                    mode=cfg.transport.mode)
+                    mode=cfg.transport.mode, identity=identity)
 
 
 def fault_model(plan: Plan) -> FaultModel:
@@ -330,7 +330,8 @@ def build_coordinator(plan: Plan, bus, on_progress=None):
     spec = CoordinatorSpec(run_id=plan.run_id, expected=list(plan.entities), groups=plan.groups,
                            worlds=cfg.scenario.worlds, episodes_budget=cfg.run.episodes, dt=plan.dt,
                            strategy=cfg.fed.strategy, strategy_kwargs=kwargs, quorum=cfg.fed.quorum,
-                           deadline_s=cfg.fed.deadline_ms / 1000.0, checkpoint_every=cfg.run.checkpoint_every)
+                           deadline_s=cfg.fed.deadline_ms / 1000.0, checkpoint_every=cfg.run.checkpoint_every,
+                           fed=cfg.fed)
     return Coordinator(spec, bus, plan.rundir, fault_model=fault_model(plan), resume=plan.resume,
                        on_progress=on_progress)
 
@@ -378,7 +379,9 @@ def run_agent(plan: Plan, uav: str, listen, connect, zenoh_config=None) -> int:
     """One UAV process (`fedmarl agent`)."""
     from agents.process import serve
 
-    bus = open_bus(plan.config, listen, connect, zenoh_config)
+    from fedmarl.security import identity_of
+
+    bus = open_bus(plan.config, listen, connect, zenoh_config, identity=identity_of(plan, uav))
     try:
         agent = build_agent(plan, uav, bus)
         status = serve(agent)
@@ -393,7 +396,9 @@ def run_coordinator_only(plan: Plan, listen, connect, show_progress: bool = True
     from coordinator.progress import Progress
     from coordinator.summary import write_summary
 
-    bus = open_bus(plan.config, listen, connect)
+    from fedmarl.security import identity_of
+
+    bus = open_bus(plan.config, listen, connect, identity=identity_of(plan, "coordinator"))
     progress = Progress(enabled=show_progress)
     t0 = time.monotonic()
     try:

@@ -5,6 +5,7 @@
     fedmarl coordinator [CONFIG] [--set ...] --listen EP [--connect EP ...] [--out DIR]
     fedmarl agent --uav ID [CONFIG] [--set ...] [--listen EP] [--connect EP ...] [--run-id ID]
     fedmarl configs
+    fedmarl certs DIR [--run CONFIG] [--set ...] [--host H ...]
     fedmarl sweep [CONFIG] --grid KEY=V1,V2,... [--seeds 0,1,2] [--mode run|debug] [--jobs J] [--out DIR]
     fedmarl sweep --eval RUN_DIR|CHECKPOINT [--episodes N] --grid KEY=V1,V2,... [--seeds S1,S2] [--jobs J]
     fedmarl eval RUN_DIR|CHECKPOINT [--episodes N] [--seed S] [--set k=v ...] [--out DIR]
@@ -71,6 +72,15 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--supervised", action="store_true", help=argparse.SUPPRESS)
 
     sub.add_parser("configs", help="list the shipped configs")
+
+    p = sub.add_parser("certs", help="a run CA and a certificate per process of a run, for transport.secure")
+    p.add_argument("dir", metavar="DIR", help="where the certificates go (kept if there: only missing ones are made)")
+    p.add_argument("--run", dest="run_config", metavar="CONFIG", default=None,
+                   help="the run's config (TOML file or shipped name; default: the embedded default)")
+    _config_flags(p, positional=False)
+    p.add_argument("--host", action="append", default=[], metavar="H",
+                   help="an address or DNS name the processes listen on, put in every certificate "
+                        "(repeatable; default 127.0.0.1 and localhost)")
 
     p = sub.add_parser("sweep", help="a grid of configs x seeds, one run each, then a results table and plots")
     _config_flags(p)
@@ -139,6 +149,29 @@ def cmd_configs(args) -> int:
 
     for name, desc in shipped_configs().items():
         print(f"{name:24s} {desc}")
+    return 0
+
+
+def cmd_certs(args) -> int:
+    import json
+
+    from coordinator import assemble
+    from fedmarl import config as fconfig
+    from fedmarl.keys import COORDINATOR
+    from fedmarl.security import CertError, access_control, make_certs
+
+    plan = assemble.plan_from_config(fconfig.load_config(args.run_config, args.sets), None, "run")
+    names = [COORDINATOR, *plan.entities]
+    try:
+        d = make_certs(Path(args.dir), names, hosts=args.host or ("127.0.0.1", "localhost"))
+    except CertError as exc:
+        return _fail(str(exc), 1)
+    # For reading only: every process derives the same rules from the config when it starts.
+    (d / "access_control.json").write_text(json.dumps(access_control(plan.run_id, plan.entities, plan.groups),
+                                                      indent=1) + "\n")
+    _say(f"certs: run CA {d / 'ca.pem'} and a certificate per process: {', '.join(names)}")
+    _say(f"each process needs ca.pem, <name>.pem and <name>.key; start them with "
+         f"--set transport.secure=true --set transport.certs=DIR and tls/ endpoints (docs/security.md)")
     return 0
 
 
@@ -248,7 +281,7 @@ def cmd_report(args) -> int:
 
 
 VERBS = {"run": cmd_run, "debug": cmd_debug, "coordinator": cmd_coordinator, "agent": cmd_agent,
-         "configs": cmd_configs, "sweep": cmd_sweep, "eval": cmd_eval, "report": cmd_report}
+         "configs": cmd_configs, "certs": cmd_certs, "sweep": cmd_sweep, "eval": cmd_eval, "report": cmd_report}
 
 
 if __name__ == "__main__":

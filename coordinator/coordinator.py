@@ -16,12 +16,14 @@ from __future__ import annotations
 
 import math
 import time
+from collections import Counter
 from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
 
 from fedmarl import keys, strategies, wire
+from fedmarl.screen import Screen, episode_row_problem
 
 POLL_S = 0.2  # how often start / resume handshakes are repeated (wall seconds)
 JOIN_WAIT_S = 5.0  # how long a restart waits for a UAV that is back (token seen) but not ready yet
@@ -29,6 +31,16 @@ JOIN_WAIT_S = 5.0  # how long a restart waits for a UAV that is back (token seen
 from coordinator.runfiles import EPISODE_KEY
 
 ROUND_KEY = ("group", "round")
+EPISODES_AHEAD = 8  # how many episodes per world a member's counters may be past the rows held
+ROUNDS_AHEAD = 64  # how far past the rounds it has seen an update's round may be (a bound on what is held)
+
+
+def _round_tick(rs: "RoundState") -> int:
+    """The tick of a round: the one most of its updates name (the members make a round at the
+    same tick; one odd update cannot move the round's timing or the samples cap); ties: the
+    earliest."""
+    ticks = Counter(int(u.tick) for u in rs.updates.values())
+    return min(ticks, key=lambda t: (-ticks[t], t)) if ticks else rs.tick
 
 
 def episode_success(row) -> float:
@@ -64,7 +76,10 @@ class CoordinatorSpec:
     quorum: float
     deadline_s: float
     checkpoint_every: int
-    start_timeout_s: float = 60.0
+    start_timeout_s: float = 120.0  # generous: on a loaded machine a UAV process can take a minute to import torch
+    fed: object | None = None
+    """The ``[fed]`` config (``fedmarl.config.FedConfig``): its update screen (``max_update_norm``,
+    ``update_norm``, ``norm_action``); ``None``: no norm bound."""
 
 
 class Coordinator:
@@ -82,8 +97,13 @@ class Coordinator:
         self.clock = clock
         self.on_progress = on_progress
         # Not the per-tick state traffic: a coordinator never reads it, so it is never sent here.
-        self.inbox = bus.subscribe([keys.episodes(spec.run_id), keys.fed_up_all(spec.run_id),
+        self.inbox = bus.subscribe([keys.episodes_all(spec.run_id), keys.fed_up_all(spec.run_id),
                                     keys.ctl_all(spec.run_id)])
+        # Decodes and admits what comes in: this run's, from whom its key names, in the protocol.
+        self.screen = Screen(spec.run_id, keys.COORDINATOR, spec.expected, spec.worlds)
+        self._refusals_told: dict[str, int] = {}
+        self._last_update_tick: dict[str, int] = {}  # member -> tick of its last update (the samples cap)
+        self.screen_counts: Counter = Counter()  # updates capped, clipped, rejected by the screen
         self.token = bus.declare_token(keys.alive(spec.run_id, "coordinator"))
         self.watch = bus.watch_tokens(keys.alive(spec.run_id, "*"))
         self.alive: set[str] = set()
@@ -125,9 +145,12 @@ class Coordinator:
                 self.successes.append(episode_success(row))
                 self.returns.append(float(row["mean_return"]))
                 self.last_tick = max(self.last_tick, int(row["end_tick"]))
-        for row in self.rd.read_csv("rounds.csv"):
+        old = self.rd.read_csv("rounds.csv")
+        for row in old:
             self.next_round = max(self.next_round, int(row["round"]) + 1)
             self.rounds_done += 1
+        # A run directory from before the update screen keeps its columns (a resume appends to it).
+        self._screen_columns = not old or "screened" in old[0]
         if resume:
             self.start_tick = int(resume.get("tick", self.last_tick + 1))
             for g, (rnd, params) in resume.get("globals", {}).items():
@@ -137,7 +160,7 @@ class Coordinator:
 
     # ------------------------------------------------------------------ plumbing
     def _ctl(self, kind: str, **data) -> None:
-        self.bus.publish(keys.ctl(self.spec.run_id, kind),
+        self.bus.publish(keys.ctl(self.spec.run_id, keys.COORDINATOR, kind),
                          wire.encode(wire.Control(run=self.spec.run_id, sender="coordinator", kind=kind, data=data)))
 
     def request_stop(self, reason: str = "interrupted") -> None:
@@ -166,19 +189,15 @@ class Coordinator:
             if self._early:
                 item = self._early.pop(0)
             busy = True
-            _key, data = item
-            try:
-                msg = wire.decode(data)
-            except wire.WireError:
-                continue
-            if msg.run != self.spec.run_id or msg.sender == "coordinator":
-                continue
+            key, data = item
+            msg = self.screen.admit(key, data)
             if isinstance(msg, wire.EpisodeReport):
                 self._on_episodes(msg.rows)
             elif isinstance(msg, wire.LocalUpdate):
                 self._on_update(msg)
             elif isinstance(msg, wire.Control):
                 self._on_control(msg)
+            self._tell_refusals()
         while (ev := self.watch.try_recv()) is not None:
             busy = True
             key, is_alive = ev
@@ -200,10 +219,23 @@ class Coordinator:
                     self._done[name] = {"status": "lost"}
         return busy
 
+    def _tell_refusals(self) -> None:
+        """An event at the 1st, 10th, 100th, ... refusal of each reason: every refusal is
+        visible, and a flood of them does not flood events.jsonl."""
+        for reason, n in self.screen.drops.items():
+            told = self._refusals_told.get(reason, 0)
+            if n > told and (told == 0 or n >= 10 * told):
+                self._refusals_told[reason] = n
+                self.rd.event("refused", reason=reason, count=n, last=self.screen.last_reason)
+
     # ------------------------------------------------------------------ control
     def _on_control(self, msg) -> None:
         d = dict(msg.data)
         if msg.kind in ("ready", "halted"):
+            why = self._ack_problem(d)
+            if why is not None:
+                self.screen.drop("protocol", f"{msg.kind} of {msg.sender}: {why}")
+                return
             self._acks[msg.sender] = d
         elif msg.kind == "started" and int(d.get("epoch", -1)) == self.epoch:
             self._started.add(msg.sender)
@@ -211,6 +243,21 @@ class Coordinator:
             self._done[msg.sender] = d
             if self.phase == self.RUNNING and d.get("status") == "completed":
                 self._enter_finishing()
+
+    def _ack_problem(self, d: dict) -> str | None:
+        """Why an ack's counters cannot be where a member stands (the next epoch starts from
+        their maximum), or ``None``. A member is at most a few episodes per world past the rows
+        the coordinator holds (those of the last ticks may still be on their way), and its
+        rounds no further than the coordinator's window."""
+        nxt = np.asarray(d["next_episode"], dtype=np.int64)
+        ahead = EPISODES_AHEAD * self.spec.worlds
+        if (nxt > self.next_episode + EPISODES_AHEAD).any():
+            return f"next_episode {nxt.tolist()} beyond {(self.next_episode + EPISODES_AHEAD).tolist()}"
+        if d["e_done"] > self.e_done + ahead:
+            return f"e_done {d['e_done']} beyond {self.e_done + ahead}"
+        if d["next_round"] > self.next_round + ROUNDS_AHEAD:
+            return f"next_round {d['next_round']} beyond {self.next_round + ROUNDS_AHEAD}"
+        return None
 
     def _pause(self, reason: str) -> None:
         self.members = [m for m in self.members if m in self.alive]
@@ -253,8 +300,14 @@ class Coordinator:
 
     # ------------------------------------------------------------------ episodes and rounds
     def _on_episodes(self, rows: list[dict]) -> None:
-        fresh = self.rd.append_csv("episodes.csv", rows, key=EPISODE_KEY)
-        for row in fresh:
+        cols = self.rd.episode_columns
+        for row in rows:
+            why = episode_row_problem(row, cols, self.next_episode)
+            if why is not None:
+                self.screen.drop("row", why)
+                continue
+            if not self.rd.append_csv("episodes.csv", [row], key=EPISODE_KEY):
+                continue  # a repeat
             w, k = int(row["world"]), int(row["episode"])
             self.next_episode[w] = max(self.next_episode[w], k + 1)
             if row.get("status") == "done":
@@ -265,8 +318,22 @@ class Coordinator:
         self._progress()
 
     def _on_update(self, msg) -> None:
+        if msg.sender not in self.spec.groups.get(msg.group, ()):
+            self.screen.drop("member", f"{msg.sender} is not in group {msg.group!r}")
+            return
+        if not self.next_round - ROUNDS_AHEAD <= msg.round <= self.next_round + ROUNDS_AHEAD or msg.round < 1:
+            self.screen.drop("round", f"round {msg.round} from {msg.sender}; next is {self.next_round}")
+            return
         key = (msg.group, int(msg.round))
-        rs = self.rounds.setdefault(key, RoundState(msg.group, int(msg.round)))
+        rs = self.rounds.get(key)
+        if rs is None:
+            if len(self.rounds) >= 4 * ROUNDS_AHEAD * max(len(self.spec.groups), 1):
+                self.screen.drop("round", f"too many open rounds (round {msg.round} from {msg.sender})")
+                return
+            rs = self.rounds[key] = RoundState(msg.group, int(msg.round))
+        if msg.sender in rs.updates:
+            self.screen.drop("conflict", f"a second update of {msg.sender} for round {msg.round}")
+            return  # the first stays
         rs.tick = int(msg.tick)
         rs.updates[msg.sender] = msg
 
@@ -285,6 +352,7 @@ class Coordinator:
     def _aggregate(self, rs: RoundState, members: list[str]) -> None:
         """Decide in simulated time which updates made the deadline, aggregate, publish."""
         accepted, dropped, late, reasons = [], 0, 0, []
+        rs.tick = _round_tick(rs)
         send_time = rs.tick * self.spec.dt
         for m in sorted(members):
             up = rs.updates[m]
@@ -301,14 +369,21 @@ class Coordinator:
         need = max(1, math.ceil(self.spec.quorum * len(members) - 1e-9))
         params: dict = {}
         rejected = 0
+        weights, screened = self._capped_weights(rs)
         if len(accepted) >= need:
-            ups = [strategies.Update(params=dict(rs.updates[m].params), weight=float(max(rs.updates[m].samples, 1)),
-                                     sender=m) for m in accepted]
+            ups = [strategies.Update(params=dict(rs.updates[m].params), weight=weights[m], sender=m) for m in accepted]
             prev = self.globals.get(rs.group)
-            result = strategies.aggregate(self.spec.strategy, ups, current=prev[1] if prev else None,
+            fed = self.spec.fed
+            scr = strategies.screen_norms(ups, prev[1] if prev else None,
+                                          getattr(fed, "max_update_norm", 0.0) if fed is not None else 0.0,
+                                          relative=getattr(fed, "update_norm", "relative") == "relative",
+                                          action=getattr(fed, "norm_action", "clip"))
+            screened += [(accepted[i], "reject", why) for i, why in scr.rejected]
+            screened += [(accepted[i], "clip", f"distance {d:.4g} clipped to {scr.bound:.4g}") for i, d in scr.clipped]
+            result = strategies.aggregate(self.spec.strategy, scr.updates, current=prev[1] if prev else None,
                                           state=self.server_state.get(rs.group), **self.spec.strategy_kwargs)
             params = result.params or {}
-            rejected = len(result.rejected)
+            rejected = len(result.rejected) + len(scr.rejected)
             if result.state is not None:
                 self.server_state[rs.group] = result.state
             if params:
@@ -316,16 +391,38 @@ class Coordinator:
         self.bus.publish(keys.fed_global(self.spec.run_id, rs.group), wire.encode(wire.GlobalModel(
             run=self.spec.run_id, sender="coordinator", group=rs.group, round=rs.round, params=params,
             participants=accepted, adopt_tick=rs.tick)))
-        self.rd.append_csv("rounds.csv", [{
-            "group": rs.group, "round": rs.round, "tick": rs.tick, "members": len(members),
-            "accepted": len(accepted) - rejected, "dropped": dropped, "late": late, "rejected": rejected,
-            "quorum_met": int(bool(params)), "participants": " ".join(accepted)}], key=ROUND_KEY)
+        row = {"group": rs.group, "round": rs.round, "tick": rs.tick, "members": len(members),
+               "accepted": len(accepted) - rejected, "dropped": dropped, "late": late, "rejected": rejected,
+               "quorum_met": int(bool(params)), "participants": " ".join(accepted)}
+        if self._screen_columns:
+            row.update(capped=sum(1 for s in screened if s[1] == "cap"),
+                       clipped=sum(1 for s in screened if s[1] == "clip"),
+                       screened=" ".join(f"{m}:{what}" for m, what, _ in sorted(screened)))
+        self.rd.append_csv("rounds.csv", [row], key=ROUND_KEY)
+        for m, what, detail in sorted(screened):
+            self.screen_counts[what] += 1
+            self.rd.event("screened", group=rs.group, round=rs.round, uav=m, action=what, detail=detail)
         self.rounds_done += 1
         self.next_round = max(self.next_round, rs.round + 1)
         if params and self.spec.checkpoint_every and rs.round % self.spec.checkpoint_every == 0:
             path = self.rd.save_checkpoint(rs.round, rs.group, params)
             self.rd.event("checkpoint", group=rs.group, round=rs.round, path=str(path))
         self._progress()
+
+    def _capped_weights(self, rs: RoundState) -> tuple[dict[str, float], list[tuple[str, str, str]]]:
+        """Each update's FedAvg weight: its claimed ``samples``, capped at what the member could
+        have learned from since its last update (one transition per world per tick), and
+        the caps as ``(member, "cap", why)``."""
+        weights, screened = {}, []
+        for m in sorted(rs.updates):
+            prev = self._last_update_tick.get(m, self.start_tick - 1)
+            cap = self.spec.worlds * max(rs.tick - prev, 0)
+            claimed = int(rs.updates[m].samples)
+            if claimed > cap:
+                screened.append((m, "cap", f"samples {claimed} capped to {cap} (ticks {prev + 1}..{rs.tick})"))
+            weights[m] = float(max(min(claimed, cap), 1))
+            self._last_update_tick[m] = rs.tick
+        return weights, screened
 
     def _progress(self) -> None:
         if self.on_progress is not None:
@@ -338,7 +435,9 @@ class Coordinator:
                 "mean_return": float(np.mean(self.returns[-100:])) if self.returns else 0.0,
                 "rounds": self.rounds_done, "tick": self.last_tick, "members": len(self.members),
                 "ticks_this_session": max(self.last_tick - self.start_tick + 1, 0),
-                "wall_s": self.clock() - self.t0, "phase": self.phase}
+                "wall_s": self.clock() - self.t0, "phase": self.phase, "refused": self.screen.dropped,
+                "clipped": self.screen_counts["clip"] + self.screen_counts["cap"],
+                "rejected": self.screen_counts["reject"]}
 
     # ------------------------------------------------------------------ the loop
     def step(self) -> bool:
@@ -413,6 +512,9 @@ class Coordinator:
             self._write_aborted(np.max(nxt, axis=0))
         ticks = [int(d["tick"]) for d in self._done.values() if "tick" in d]
         self.final_tick = max(ticks) if ticks else self.last_tick
+        refused = {m: d["dropped"] for m, d in sorted(self._done.items()) if d.get("dropped")}
+        if self.screen.drops or refused:
+            self.rd.event("refusals", coordinator=dict(self.screen.drops), uavs=refused)
         self.phase = self.DONE
         self._ctl("bye", status=self.status)  # the agents may close their sessions now
         self.rd.event("done", status=self.status)

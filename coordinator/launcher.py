@@ -22,7 +22,9 @@ from agents.process import can_pin, cpu_sets
 from coordinator.assemble import Plan, build_coordinator, open_bus
 from coordinator.progress import Progress
 from coordinator.summary import write_summary
-from fedmarl.zenoh_bus import free_tcp_ports
+from fedmarl.keys import COORDINATOR
+from fedmarl.security import identity_of
+from fedmarl.zenoh_bus import free_tcp_ports, tcp_endpoint
 
 
 def agent_command(plan: Plan, uav: str, listen: str, connect: list[str], cpus=None) -> list[str]:
@@ -73,9 +75,15 @@ class Launcher:
         host = plan.config.transport.host
         uavs = list(plan.entities)
         ports = free_tcp_ports(len(uavs) + 1, host)
-        coord_ep = f"tcp/{host}:{ports[0]}"
-        eps = {u: f"tcp/{host}:{p}" for u, p in zip(uavs, ports[1:])}
-        bus = open_bus(plan.config, listen=[coord_ep], connect=[])
+        secure = plan.config.transport.secure
+        if secure:  # a run CA and a certificate per process, unless the config names its own
+            from fedmarl.security import make_certs
+
+            make_certs(plan.config.transport.certs or plan.run_dir / "certs", [COORDINATOR, *uavs],
+                       hosts=sorted({host, "127.0.0.1", "localhost"}))
+        coord_ep = tcp_endpoint(ports[0], host, secure)
+        eps = {u: tcp_endpoint(p, host, secure) for u, p in zip(uavs, ports[1:])}
+        bus = open_bus(plan.config, listen=[coord_ep], connect=[], identity=identity_of(plan, COORDINATOR))
         old = signal.signal(signal.SIGINT, self._on_sigint)
         logs = plan.run_dir / "logs"
         logs.mkdir(exist_ok=True)
@@ -121,6 +129,10 @@ class Launcher:
             if status == "stopped":
                 print(f"stopped; resume with: fedmarl run --resume {plan.run_dir}", file=sys.stderr)
                 return 130
+            if status == "failed":  # no silent success: every UAV gone is a failed run
+                print("run failed: " + ", ".join(sorted(self.plan.entities)) + " all left; see events.jsonl",
+                      file=sys.stderr)
+                return 1
             if failed and status != "completed":
                 print("UAV processes failed: " + ", ".join(f"{u} (exit {rc})" for u, rc in failed.items()),
                       file=sys.stderr)

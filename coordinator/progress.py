@@ -6,6 +6,12 @@ import sys
 import time
 
 
+def _screened(p: dict) -> str:
+    """What the screens refused or clipped (issue 15), shown only once there is something."""
+    parts = [f"{p[k]} {k}" for k in ("refused", "clipped", "rejected") if p.get(k)]
+    return (" | " + ", ".join(parts)) if parts else ""
+
+
 class Progress:
     """Renders coordinator progress dicts: episodes, success rate, rounds, ticks/s."""
 
@@ -30,7 +36,8 @@ class Progress:
         else:
             head = f"{done} episodes"
         return (f"{head} | success {100 * p['success_rate']:5.1f}% | return {p['mean_return']:8.2f} | "
-                f"rounds {p['rounds']} | {tps:7.1f} ticks/s | {p.get('members', 0)} UAVs | {wall:6.1f}s")
+                f"rounds {p['rounds']} | {tps:7.1f} ticks/s | {p.get('members', 0)} UAVs | {wall:6.1f}s"
+                + _screened(p))
 
     def __call__(self, p: dict, force: bool = False) -> None:
         if not self.enabled:

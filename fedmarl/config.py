@@ -118,6 +118,20 @@ class FedConfig:
     """Weight factor per round of staleness when ``staleness = "weight"``."""
     max_staleness: int = 2
     """Updates staler than this many rounds are dropped either way."""
+    max_update_norm: float = 3.0
+    """Bound on an update's L2 distance from the current global model (over the averaged
+    tensors), applied before aggregation in every strategy; 0 = no bound. With no global yet
+    the distance is from the round's coordinate-wise median (and a relative bound scales with
+    the median of the updates' norms). Honest updates of the default run stay below 1.2 in
+    round 1 and 0.15 after, so 3 touches none of them and holds a poisoned one to 3x the
+    model's size. Each clip or rejection is a ``screened`` entry of rounds.csv and an event.
+    (A member's claimed ``samples`` is always capped at one transition per world per tick
+    since its last update.)"""
+    update_norm: Literal["relative", "absolute"] = "relative"
+    """``relative``: the bound is ``max_update_norm`` times the global model's L2 norm;
+    ``absolute``: ``max_update_norm`` itself."""
+    norm_action: Literal["clip", "reject"] = "clip"
+    """An update beyond the bound is pulled back onto it (norm-clipped FedAvg) or left out."""
 
     def __post_init__(self) -> None:
         _positive("round_every", self.round_every)
@@ -132,6 +146,8 @@ class FedConfig:
         if not 0.0 < self.staleness_decay <= 1.0:
             raise ConfigError("staleness_decay", f"expected a number in (0, 1], got {self.staleness_decay!r}")
         _at_least("max_staleness", self.max_staleness, 0)
+        if not (self.max_update_norm >= 0 and self.max_update_norm < float("inf")):
+            raise ConfigError("max_update_norm", f"expected a finite number >= 0 (0: no bound), got {self.max_update_norm!r}")
         if not self.params:
             raise ConfigError("params", "expected at least one parameter group, e.g. [\"actor\"]")
         for name, members in self.groups.items():
@@ -163,6 +179,13 @@ class TransportConfig:
     """First TCP port the launcher hands out on ``host`` (0 = free ports chosen at start)."""
     host: str = "127.0.0.1"
     """Address the launcher's processes listen on."""
+    secure: bool = False
+    """Mutual TLS on every Zenoh link (``tls/`` endpoints) with a certificate per process named
+    by its role or UAV id, and Zenoh access control from the run's plan: each process may put
+    on its own keys only (docs/security.md). `fedmarl run` makes the certificates itself."""
+    certs: str | None = None
+    """Directory of the run's certificates (``fedmarl certs DIR --run CONFIG``); none: the run
+    directory's ``certs/``."""
 
     def __post_init__(self) -> None:
         _at_least("lease_ms", self.lease_ms, 1)

@@ -5,13 +5,17 @@ Everything of run ``<run>`` lives under ``fedmarl/<run>/``::
     state/<uav>              per-tick StateMsg of one UAV
     fed/up/<group>/<uav>     LocalUpdate of one member
     fed/global/<group>       GlobalModel of one group
-    ctl/<kind>               Control messages (membership, start, stop, halt, resume, schedule, ...)
-    episodes                 EpisodeReport rows
+    ctl/<sender>/<kind>      Control messages of one sender (``coordinator`` or a UAV): start, stop, ready, ...
+    episodes/<uav>           EpisodeReport rows of the UAV that reports them
     metrics/<uav>            Metrics of one process
     alive/<uav>              liveliness token of one process (``coordinator`` for the coordinator)
 
 Names (run, UAV, group, kind) are single key chunks of letters, digits, ``_``, ``.`` and ``-``;
 functions ending in ``_all`` return key expressions with ``*`` for subscribing.
+
+Every key names the one process that may put on it (``fed/global`` is the coordinator's), so a
+receiver can check a message's ``sender`` against its key and Zenoh's access control can allow
+each process its own keys only (docs/security.md).
 """
 
 from __future__ import annotations
@@ -63,16 +67,30 @@ def fed_global_all(run: str) -> str:
     return fed_global(run, "*")
 
 
-def ctl(run: str, kind: str) -> str:
-    return f"{run_prefix(run)}/ctl/{_n(kind, 'kind')}"
+COORDINATOR = "coordinator"
+"""The coordinator's name: the ``sender`` of its messages, its control keys and its token."""
+
+
+def ctl(run: str, sender: str, kind: str) -> str:
+    """``ctl/<sender>/<kind>``: a control message of kind ``kind`` sent by ``sender``."""
+    return f"{run_prefix(run)}/ctl/{_n(sender, 'sender')}/{_n(kind, 'kind')}"
+
+
+def ctl_from(run: str, sender: str) -> str:
+    """Every control message of one sender (a UAV subscribes to the coordinator's only)."""
+    return ctl(run, sender, "*")
 
 
 def ctl_all(run: str) -> str:
-    return ctl(run, "*")
+    return ctl(run, "*", "*")
 
 
-def episodes(run: str) -> str:
-    return f"{run_prefix(run)}/episodes"
+def episodes(run: str, uav: str) -> str:
+    return f"{run_prefix(run)}/episodes/{_n(uav, 'uav')}"
+
+
+def episodes_all(run: str) -> str:
+    return episodes(run, "*")
 
 
 def metrics(run: str, uav: str) -> str:
@@ -94,12 +112,13 @@ def alive_all(run: str) -> str:
 class Key(NamedTuple):
     """A parsed concrete key: ``kind`` is ``state``, ``fed_up``, ``fed_global``, ``ctl``,
     ``episodes``, ``metrics`` or ``alive``; ``name`` the UAV, group or control kind; ``group``
-    the group of a ``fed_up`` key."""
+    the group of a ``fed_up`` / ``fed_global`` key; ``sender`` who alone may put on it."""
 
     run: str
     kind: str
     name: str | None = None
     group: str | None = None
+    sender: str | None = None
 
 
 def parse(key: str) -> Key:
@@ -109,12 +128,12 @@ def parse(key: str) -> Key:
         raise ValueError(f"not a fedmarl key: {key!r}")
     run, rest = parts[1], parts[2:]
     head = rest[0]
-    if head in ("state", "metrics", "alive", "ctl") and len(rest) == 2:
-        return Key(run, head, rest[1])
-    if head == "episodes" and len(rest) == 1:
-        return Key(run, "episodes")
+    if head in ("state", "metrics", "alive", "episodes") and len(rest) == 2:
+        return Key(run, head, rest[1], None, rest[1])
+    if head == "ctl" and len(rest) == 3:
+        return Key(run, "ctl", rest[2], None, rest[1])
     if head == "fed" and len(rest) == 4 and rest[1] == "up":
-        return Key(run, "fed_up", rest[3], rest[2])
+        return Key(run, "fed_up", rest[3], rest[2], rest[3])
     if head == "fed" and len(rest) == 3 and rest[1] == "global":
-        return Key(run, "fed_global", rest[2], rest[2])
+        return Key(run, "fed_global", rest[2], rest[2], COORDINATOR)
     raise ValueError(f"not a fedmarl key: {key!r}")

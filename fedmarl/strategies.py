@@ -19,7 +19,7 @@ from typing import Any, Callable, Mapping, NamedTuple
 import numpy as np
 
 __all__ = ["Update", "Aggregate", "validate", "fedavg", "fedavgm", "median", "trimmed_mean", "aggregate",
-           "staleness_weight", "STRATEGIES"]
+           "staleness_weight", "STRATEGIES", "Screened", "screen_norms", "update_distance"]
 
 _F32 = np.dtype(np.float32)
 
@@ -186,6 +186,79 @@ def staleness_weight(samples: float, staleness: int, mode: str = "drop", decay: 
     if mode != "weight":
         raise ValueError(f"unknown staleness mode {mode!r}; expected 'drop' or 'weight'")
     return float(samples) * decay**staleness
+
+
+def update_distance(params: Mapping[str, np.ndarray], reference: Mapping[str, np.ndarray]) -> float:
+    """The L2 distance between two models over every tensor of ``reference`` (float64)."""
+    total = 0.0
+    for k in sorted(reference):
+        d = np.asarray(params[k], dtype=np.float64) - np.asarray(reference[k], dtype=np.float64)
+        total += float(np.dot(d.ravel(), d.ravel()))
+    return math.sqrt(total)
+
+
+def _l2(params: Mapping[str, np.ndarray]) -> float:
+    return math.sqrt(sum(float(np.dot(np.ravel(v).astype(np.float64), np.ravel(v).astype(np.float64)))
+                         for v in params.values()))
+
+
+class Screened(NamedTuple):
+    updates: list[Update]
+    """The updates that go on to the strategy (clipped ones replaced), in input order."""
+    kept: list[int]
+    """Input index of each of ``updates``."""
+    rejected: list[tuple[int, str]]
+    """``(index, reason)`` of the updates left out for their distance."""
+    clipped: list[tuple[int, float]]
+    """``(index, distance)`` of the updates pulled back onto the bound."""
+    bound: float
+    """The bound used (absolute L2 distance)."""
+
+
+def screen_norms(updates: list[Update], reference: Mapping[str, np.ndarray] | None, max_norm: float,
+                 relative: bool = True, action: str = "clip") -> Screened:
+    """Bound each update's L2 distance from ``reference`` (the current global model).
+
+    ``relative``: the bound is ``max_norm · ‖reference‖``, else ``max_norm`` itself. An update
+    beyond it is pulled back onto the sphere around the reference (``clip``: reference +
+    (x − reference)·bound/distance, a norm-clipped FedAvg) or left out (``reject``). With no
+    global model yet, the reference is the coordinate-wise median of the updates and a
+    relative bound is ``max_norm`` times the median of their norms (the members' first models
+    start apart, each as far from the median as its own size; a minority moves neither).
+    Updates whose layout does not fit are passed on untouched for :func:`validate` to reject.
+    ``max_norm <= 0`` turns the screen off.
+    """
+    if action not in ("clip", "reject"):
+        raise ValueError(f"action must be 'clip' or 'reject', got {action!r}")
+    if max_norm <= 0 or not updates:
+        return Screened(list(updates), list(range(len(updates))), [], [], math.inf)
+    acc, _ = validate(updates, reference)
+    if not acc:
+        return Screened(list(updates), list(range(len(updates))), [], [], math.inf)
+    if reference is None:
+        reference = {k: np.median(np.stack([updates[i].params[k] for i in acc]).astype(np.float64), axis=0)
+                     for k in updates[acc[0]].params}
+        scale = float(np.median([_l2(updates[i].params) for i in acc]))
+    else:
+        scale = _l2(reference)
+    bound = max_norm * scale if relative else float(max_norm)
+    out, kept, rejected, clipped = [], [], [], []
+    ok = set(acc)
+    for i, u in enumerate(updates):
+        if i in ok:
+            dist = update_distance(u.params, reference)
+            if dist > bound:
+                if action == "reject":
+                    rejected.append((i, f"distance {dist:.4g} from the global model beyond {bound:.4g}"))
+                    continue
+                f = bound / dist
+                u = Update(params={k: (np.asarray(reference[k], np.float64)
+                                       + (np.asarray(u.params[k], np.float64) - reference[k]) * f).astype(np.float32)
+                                   for k in sorted(u.params)}, weight=u.weight, sender=u.sender)
+                clipped.append((i, dist))
+        out.append(u)
+        kept.append(i)
+    return Screened(out, kept, rejected, clipped, bound)
 
 
 STRATEGIES: dict[str, Callable[..., Aggregate]] = {

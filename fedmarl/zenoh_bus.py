@@ -64,14 +64,18 @@ def free_tcp_ports(n: int = 1, host: str = "127.0.0.1") -> list[int]:
             s.close()
 
 
-def tcp_endpoint(port: int, host: str = "127.0.0.1") -> str:
-    """``tcp/<host>:<port>``, a Zenoh endpoint."""
-    return f"tcp/{host}:{port}"
+def tcp_endpoint(port: int, host: str = "127.0.0.1", secure: bool = False) -> str:
+    """``tcp/<host>:<port>`` (``tls/...`` for a secure run), a Zenoh endpoint."""
+    return f"{'tls' if secure else 'tcp'}/{host}:{port}"
 
 
 def make_zenoh_config(*, listen: Iterable[str] = (), connect: Iterable[str] = (), zenoh_config: str | None = None,
-                      shared_memory: bool = False, lease_ms: int | None = 1000, mode: str = "peer") -> zenoh.Config:
-    """The ``zenoh.Config`` a :class:`ZenohBus` opens with (exposed for inspection and tests)."""
+                      shared_memory: bool = False, lease_ms: int | None = 1000, mode: str = "peer",
+                      identity: Any = None) -> zenoh.Config:
+    """The ``zenoh.Config`` a :class:`ZenohBus` opens with (exposed for inspection and tests).
+
+    ``identity`` (a ``fedmarl.security.Identity``): secure mode, mutual TLS and the run's
+    access control; every endpoint must then be a ``tls/`` one (no plain link beside it)."""
     if zenoh_config:
         conf = zenoh.Config.from_file(str(zenoh_config))
     else:
@@ -85,6 +89,11 @@ def make_zenoh_config(*, listen: Iterable[str] = (), connect: Iterable[str] = ()
         conf.insert_json5("listen/endpoints", json.dumps(listen))
     if connect:
         conf.insert_json5("connect/endpoints", json.dumps(connect))
+    if identity is not None:
+        plain = [e for e in listen + connect if not e.startswith("tls/")]
+        if plain:
+            raise ValueError(f"secure mode: every link is TLS, so endpoints must be tls/HOST:PORT, not {plain}")
+        identity.apply(conf)
     conf.insert_json5("transport/shared_memory/enabled", "true" if shared_memory else "false")
     if lease_ms is not None:
         conf.insert_json5("transport/link/tx/lease", str(int(lease_ms)))
@@ -116,12 +125,14 @@ class ZenohBus:
         shared_memory: enable Zenoh shared memory for large payloads on one host.
         lease_ms: link lease (``transport/link/tx/lease``); ``None`` keeps Zenoh's (10 s).
         mode: ``peer`` (mesh) or ``client`` (through a router).
+        identity: a ``fedmarl.security.Identity`` for secure mode (mutual TLS, access control).
     """
 
     def __init__(self, *, listen: Iterable[str] = (), connect: Iterable[str] = (), zenoh_config: str | None = None,
-                 shared_memory: bool = False, lease_ms: int | None = 1000, mode: str = "peer"):
+                 shared_memory: bool = False, lease_ms: int | None = 1000, mode: str = "peer",
+                 identity: Any = None):
         conf = make_zenoh_config(listen=listen, connect=connect, zenoh_config=zenoh_config,
-                                 shared_memory=shared_memory, lease_ms=lease_ms, mode=mode)
+                                 shared_memory=shared_memory, lease_ms=lease_ms, mode=mode, identity=identity)
         self._session = zenoh.open(conf)
         self._lock = threading.Lock()
         self._pubs: dict[tuple[str, bool], Any] = {}  # (key, echo) -> publisher

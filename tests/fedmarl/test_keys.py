@@ -15,8 +15,10 @@ def test_layout():
     assert keys.state("r1", "defender_0") == "fedmarl/r1/state/defender_0"
     assert keys.fed_up("r1", "defender", "defender_2") == "fedmarl/r1/fed/up/defender/defender_2"
     assert keys.fed_global("r1", "defender") == "fedmarl/r1/fed/global/defender"
-    assert keys.ctl("r1", "stop") == "fedmarl/r1/ctl/stop"
-    assert keys.episodes("r1") == "fedmarl/r1/episodes"
+    assert keys.ctl("r1", "coordinator", "stop") == "fedmarl/r1/ctl/coordinator/stop"
+    assert keys.ctl_from("r1", "defender_0") == "fedmarl/r1/ctl/defender_0/*"
+    assert keys.ctl_all("r1") == "fedmarl/r1/ctl/*/*"
+    assert keys.episodes("r1", "defender_0") == "fedmarl/r1/episodes/defender_0"
     assert keys.metrics("r1", "coordinator") == "fedmarl/r1/metrics/coordinator"
     assert keys.alive("r1", "defender_0") == "fedmarl/r1/alive/defender_0"
     assert keys.state_all("r1") == "fedmarl/r1/state/*"
@@ -32,16 +34,20 @@ def test_names_must_be_plain_chunks(bad):
 
 
 def test_every_key_is_valid_for_zenoh_and_parses_back():
-    ks = [keys.state("r", "u"), keys.fed_up("r", "g", "u"), keys.fed_global("r", "g"), keys.ctl("r", "stop"),
-          keys.episodes("r"), keys.metrics("r", "u"), keys.alive("r", "u")]
+    ks = [keys.state("r", "u"), keys.fed_up("r", "g", "u"), keys.fed_global("r", "g"), keys.ctl("r", "u", "ready"),
+          keys.episodes("r", "u"), keys.metrics("r", "u"), keys.alive("r", "u")]
     for k in ks:
         zenoh.KeyExpr(k)
         assert intersects(keys.run_prefix("r") + "/**", k)
-    assert keys.parse(ks[0]) == keys.Key("r", "state", "u")
-    assert keys.parse(ks[1]) == keys.Key("r", "fed_up", "u", "g")
-    assert keys.parse(ks[2]).kind == "fed_global"
-    assert keys.parse(ks[4]) == keys.Key("r", "episodes")
-    for bad in ["other/r/state/u", "fedmarl/r/state", "fedmarl/r/state/u/x", "fedmarl/r/fed/up/g"]:
+    assert keys.parse(ks[0]) == keys.Key("r", "state", "u", None, "u")
+    assert keys.parse(ks[1]) == keys.Key("r", "fed_up", "u", "g", "u")
+    assert keys.parse(ks[2]) == keys.Key("r", "fed_global", "g", "g", "coordinator")
+    assert keys.parse(ks[3]) == keys.Key("r", "ctl", "ready", None, "u")
+    assert keys.parse(ks[4]) == keys.Key("r", "episodes", "u", None, "u")
+    # Every key names the one process that may put on it (the sender check and the ACL rest on it).
+    assert all(keys.parse(k).sender for k in ks)
+    for bad in ["other/r/state/u", "fedmarl/r/state", "fedmarl/r/state/u/x", "fedmarl/r/fed/up/g",
+                "fedmarl/r/ctl/stop", "fedmarl/r/episodes"]:
         with pytest.raises(ValueError):
             keys.parse(bad)
 
