@@ -235,7 +235,7 @@ print(n, flush=True)
 """
 
 
-def test_a_real_run_attacked_from_a_plain_zenoh_session_writes_the_rows_of_debug(tmp_path):
+def test_a_real_run_attacked_from_a_plain_zenoh_session_writes_the_rows_of_the_quiet_run(tmp_path):
     out = tmp_path / "run"
     extra = ["run.episodes=16"]
     proc = subprocess.Popen([sys.executable, "-m", "coordinator.cli", "run", "--quiet", "--out", str(out),
@@ -255,9 +255,10 @@ def test_a_real_run_attacked_from_a_plain_zenoh_session_writes_the_rows_of_debug
             proc.kill()
     assert proc.returncode == 0, output
     assert int(outsider.stdout.split()[-1]) > 1000
-    fedmarl("debug", "--quiet", "--out", str(tmp_path / "debug"), *sets(TINY, extra))
+    # The rows of the same run unattacked (run == debug is checked elsewhere).
+    fedmarl("run", "--quiet", "--out", str(tmp_path / "quiet"), *sets(TINY, extra), timeout=400)
     for f in FILES:
-        assert (out / f).read_bytes() == (tmp_path / "debug" / f).read_bytes(), f
+        assert (out / f).read_bytes() == (tmp_path / "quiet" / f).read_bytes(), f
     assert json.loads((out / "summary.json").read_text())["status"] == "completed"
     events = [json.loads(x) for x in (out / "events.jsonl").read_text().splitlines()]
     total = next(e for e in events if e["event"] == "refusals")
