@@ -299,18 +299,33 @@ class Screen:
             self.drop("stranger", msg.sender)
             return False
         state_shape, obs_shape, act_shape = self._shapes[j]
-        if (msg.state.shape != state_shape or msg.obs is None or msg.obs.shape != obs_shape
-                or msg.action is None or msg.action.shape != act_shape):
-            self.drop("shape", f"{msg.sender}: state {msg.state.shape}")
+        s, obs, act = msg.state, msg.obs, msg.action
+        if (s.shape != state_shape or obs is None or obs.shape != obs_shape
+                or act is None or act.shape != act_shape):
+            self.drop("shape", f"{msg.sender}: state {s.shape}")
             return False
-        s = msg.state
-        if not (np.isfinite(s).all() and np.isfinite(msg.obs).all() and np.isfinite(msg.action).all()):
+        # This runs for every peer every tick: one sum per array (NaN and Inf carry through a
+        # sum; a finite state so large its sum overflows is refused too), in plain Python for
+        # the small messages of a few worlds, where numpy's per-call cost dominates.
+        small = s.size + obs.size + act.size <= 1024
+        if small:
+            vals = s.ravel().tolist()
+            total = sum(vals) + sum(obs.ravel().tolist()) + sum(act.ravel().tolist())
+        else:
+            total = float(s.sum()) + float(obs.sum()) + float(act.sum())
+        if not math.isfinite(total):
             self.drop("bounds", f"{msg.sender}: non-finite values")
             return False
-        if self._pos_limit is not None and self._row_dim:
-            xy = s.reshape(s.shape[0], -1, self._row_dim)[:, :, :2]
-            if float(np.abs(xy).max(initial=0.0)) > self._pos_limit:
-                self.drop("bounds", f"{msg.sender}: position beyond {self._pos_limit:g}")
+        lim, d = self._pos_limit, self._row_dim
+        if lim is not None and d:
+            if small:  # rows of D columns, x and y first
+                xs, ys = vals[0::d], vals[1::d]
+                far = max(max(xs), -min(xs), max(ys), -min(ys)) > lim
+            else:
+                xy = s.reshape(s.shape[0], -1, d)[:, :, :2]
+                far = xy.max() > lim or xy.min() < -lim
+            if far:
+                self.drop("bounds", f"{msg.sender}: position beyond {lim:g}")
                 return False
         if msg.epoch != epoch or msg.tick < tick:
             return False

@@ -264,3 +264,39 @@ def test_a_real_run_attacked_from_a_plain_zenoh_session_writes_the_rows_of_the_q
     total = next(e for e in events if e["event"] == "refusals")
     assert total["coordinator"].get("row") and total["coordinator"].get("sender"), total
     assert any(d.get("sender") and d.get("bounds") for d in total["uavs"].values()), total
+
+
+@pytest.mark.parametrize("scenario,W", [("encircle_v0", 1), ("encircle_v0", 16), ("dogfight_v0", 2)])
+def test_state_messages_are_checked_against_shapes_bounds_the_tick_window_and_repeats(scenario, W):
+    import sim
+
+    core = sim.make_core(scenario)
+    me, j = core.entities[core.process_entities[0]], core.process_entities[1]
+    sc = Screen.for_agent(RUN, me, core, W)
+    shapes = sc._shapes[j]
+
+    def msg(tick=5, epoch=0, state=None, obs=None, act=None):
+        m = wire.StateMsg(run=RUN, sender=core.entities[j], tick=tick, epoch=epoch,
+                          state=np.zeros(shapes[0]) if state is None else state,
+                          obs=np.zeros(shapes[1], np.float32) if obs is None else obs,
+                          action=np.zeros(shapes[2], np.float32) if act is None else act)
+        return wire.decode(wire.encode(m))
+
+    good = msg()
+    assert sc.state(good, j, 0, 5, True, None) and sc.state(msg(tick=6), j, 0, 5, True, None)
+    assert not sc.state(msg(tick=4), j, 0, 5, True, None) and not sc.state(msg(epoch=1), j, 0, 5, True, None)
+    assert sc.dropped == 0  # old ticks and other epochs are retransmissions: skipped, not counted
+    nan = np.zeros(shapes[1], np.float32)
+    nan[-1, -1] = np.nan
+    far = np.zeros(shapes[0])
+    far[-1, 0] = 1e3
+    for bad in (msg(obs=nan), msg(state=far), msg(state=np.full(shapes[0], np.inf)),
+                msg(act=np.full(shapes[2], -np.inf))):
+        assert not sc.state(bad, j, 0, 5, True, None)
+    assert sc.drops == {"bounds": 4}
+    assert not sc.state(msg(tick=7), j, 0, 5, True, None) and sc.drops["tick"] == 1
+    assert not sc.state(msg(tick=7), j, 0, 5, False, None) and sc.drops["tick"] == 1  # not running: skipped
+    assert not sc.state(msg(state=np.ones(shapes[0])), j, 0, 5, True, {j: good}) and sc.drops["conflict"] == 1
+    assert not sc.state(msg(), j, 0, 5, True, {j: good}) and sc.drops["conflict"] == 1  # a retransmission
+    assert not sc.state(msg(act=np.zeros((W, shapes[2][1] + 1), np.float32)), j, 0, 5, True, None)
+    assert sc.drops["shape"] == 1
