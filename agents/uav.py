@@ -35,6 +35,7 @@ import numpy as np
 
 from agents.view import ViewTracker
 from fedmarl import keys, wire
+from fedmarl.screen import Screen
 from sim.core import Scenario, World
 
 # How long a stalled barrier waits before re-sending our last two state messages (wall
@@ -162,6 +163,8 @@ class UavAgent:
     WAIT_START, RUN, HALTED, DONE = "wait_start", "run", "halted", "done"
     USE_ONE_WORLD = True  # the scenario's one-world fast path at W = 1 (tests switch it off to compare)
     LEARN_AFTER_PUBLISH = True  # step 7 of the module docstring (tests switch it off to compare)
+    share = None  # in `fedmarl debug`: the agents.share.TickShare of the in-process swarm
+    hold = False  # set by the debug scheduler: publish, but run no tick yet (coordinator.debug)
 
     def __init__(self, spec: AgentSpec, scenario, bus, learner=None, policy=None, fault_model=None,
                  saver: Callable[[Any], None] | None = None, clock: Callable[[], float] = time.monotonic):
@@ -207,8 +210,10 @@ class UavAgent:
         self._all_w.flags.writeable = self._no_end.flags.writeable = False
         self._one = self._one_world_path(scenario) if W == 1 and self.USE_ONE_WORLD else None
         # Only what a UAV acts on: the others' traffic to the coordinator never reaches it.
-        self.inbox = bus.subscribe([keys.state_all(spec.run_id), keys.fed_global_all(spec.run_id),
-                                    keys.ctl_all(spec.run_id)])
+        # (In secure mode the access control lets a UAV subscribe to just these: its group's global.)
+        self.inbox = bus.subscribe([keys.state_all(spec.run_id), keys.ctl_from(spec.run_id, keys.COORDINATOR)]
+                                   + ([keys.fed_global(spec.run_id, spec.group)] if spec.group else []))
+        self.screen = Screen.for_agent(spec.run_id, spec.uav, scenario, W)  # what _drain admits (issue 15)
         self._own_state_key = keys.state(spec.run_id, spec.uav)
         self.token = bus.declare_token(keys.alive(spec.run_id, spec.uav))
         self.alive_watch = bus.watch_tokens(keys.alive(spec.run_id, "*"))
@@ -254,7 +259,7 @@ class UavAgent:
         return data
 
     def _ctl(self, kind: str, **data) -> None:
-        self._publish(keys.ctl(self.spec.run_id, kind),
+        self._publish(keys.ctl(self.spec.run_id, self.spec.uav, kind),
                       wire.Control(run=self.spec.run_id, sender=self.spec.uav, kind=kind, data=data))
 
     def wait(self, timeout: float) -> None:
@@ -284,19 +289,13 @@ class UavAgent:
             key, data = item
             if key == self._own_state_key:  # our own echo
                 continue
-            try:
-                msg = wire.decode(data)
-            except wire.WireError:
-                self.bad_messages += 1
-                continue
-            if msg.run != self.spec.run_id or msg.sender == self.spec.uav:
+            msg = self.screen.admit(key, data)  # decoded, this run's, from whom its key names
+            if msg is None:
                 continue
             if isinstance(msg, wire.StateMsg):
                 j = self._index.get(msg.sender)
-                if j is not None and msg.epoch == self.prog.epoch and msg.tick >= self.prog.tick:
-                    if msg.state.shape != self._state_shape.get(j):
-                        self.bad_messages += 1  # not a process of this run, or not its shape
-                        continue
+                if self.screen.state(msg, j, self.prog.epoch, self.prog.tick, self.phase == self.RUN,
+                                     self._states.get(msg.tick)):
                     self._states.setdefault(msg.tick, {})[j] = msg
                     self._sizes.setdefault(msg.tick, {})[j] = len(data)
             elif isinstance(msg, wire.GlobalModel):
@@ -405,7 +404,8 @@ class UavAgent:
         if self.faults is not None and self.spec.group is not None:
             rows += [r for r in self.faults.counter_rows() if r["class"] == "fed"]  # our downlink
         busy_s = self.clock() - self._t_first if self._t_first is not None else 0.0
-        self._ctl("done", status=status, comm=rows, bad_messages=self.bad_messages, ticks_run=self.ticks_run,
+        self._ctl("done", status=status, comm=rows, bad_messages=self.bad_messages + self.screen.dropped,
+                  dropped=dict(self.screen.drops), ticks_run=self.ticks_run,
                   run_wall_s=busy_s, compute_s=self.compute_s, **self._where())
 
     def _learn_now(self) -> None:
@@ -442,6 +442,8 @@ class UavAgent:
         for rnd, due in self._round_wait:
             if due == t and rnd not in self._globals:
                 return False  # the round's result must be here before this tick runs
+        if self.hold:
+            return False
         t0 = time.perf_counter()
         self._advance(t, got)
         self.compute_s += time.perf_counter() - t0
@@ -512,8 +514,12 @@ class UavAgent:
         next_state = self._global_state(now, pre_view) if learning else None
         if any_ended:
             idx = np.nonzero(ended)[0]
-            fresh = sc.reset(self.spec.seed, idx, self.prog.next_episode[idx])
-            now = now.put(idx, self._members_only(fresh))
+            if self.share is not None:  # every in-process agent resets the same worlds alike
+                now = self.share.reset_put(sc, self.spec.seed, now, idx, self.prog.next_episode[idx], self.active,
+                                           self._members_only)
+            else:
+                fresh = sc.reset(self.spec.seed, idx, self.prog.next_episode[idx])
+                now = now.put(idx, self._members_only(fresh))
             self.episode_index[idx] = self.prog.next_episode[idx]
             self.prog.next_episode[idx] += 1
             self.episode_start[idx] = t
@@ -574,6 +580,8 @@ class UavAgent:
         if one is not None and now.all_active:
             rew, term, trunc, out = one.judge(now)
             return _OneJudgement(now, rew, term, trunc, out, self.sc.outcome_keys)
+        if self.share is not None:
+            return self.share.judge(self.sc, self.prev_world, now, actions)
         return self.sc.judge(self.prev_world, now, actions)
 
     def _view_world(self, now, view):
@@ -587,17 +595,24 @@ class UavAgent:
         # The fast path knows every entity (all active, age >= 0: the tracker never gives less).
         if self._one is not None and view_world.all_active and int(age.min()) >= 0:
             return self._one.observe(view_world)
+        if self.share is not None:
+            return self.share.observe(self.sc, view_world, self.e, age)
         return self.sc.observe(view_world, self.e, age)
 
     def _global_state(self, truth, view_world) -> np.ndarray:
         """The critic's input: the joint truth (CTDE, default) or this UAV's view."""
         src = view_world if self.spec.critic_input == "view" else truth
+        if self.share is not None:
+            return np.asarray(self.share.global_state(self.sc, src, self.e), dtype=np.float32)
         return np.asarray(self.sc.global_state(src, self.e), dtype=np.float32)
 
     def _act(self, obs: np.ndarray, view_world) -> np.ndarray:
         if self.learner is not None:
-            return np.asarray(self.learner.act(obs, explore=self.spec.explore and self.spec.learn, stream=self.e),
-                              dtype=np.float32)
+            explore = self.spec.explore and self.spec.learn
+            a = self.share.act(self, obs, explore) if self.share is not None else None
+            if a is None:
+                a = self.learner.act(obs, explore=explore, stream=self.e)
+            return np.asarray(a, dtype=np.float32)
         if self.policy is not None:
             return np.asarray(self.policy(obs), dtype=np.float32)
         if self._one is not None and view_world.all_active:
@@ -643,7 +658,7 @@ class UavAgent:
             for j in self.sc.learning:
                 row[f"return_{self.ents[j]}"] = float(self.tally.returns[w, j])
             rows.append(row)
-        self._publish(keys.episodes(self.spec.run_id),
+        self._publish(keys.episodes(self.spec.run_id, self.spec.uav),
                       wire.EpisodeReport(run=self.spec.run_id, sender=self.spec.uav, rows=rows))
 
     # ------------------------------------------------------------------ federation
