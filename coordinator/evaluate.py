@@ -17,8 +17,9 @@ How: the debug runtime (the whole swarm in this process on the in-memory bus), s
 setting applies exactly as in training, with ``fed.enabled = false`` and a policy in place of
 every learner. The evaluated episodes are a fixed set — episodes ``0 .. m-1`` of every world,
 ``m = ceil(N / W)``, the first N of them in (episode, world) order — run on a tick budget
-long enough for all of them to end; so they do not depend on how fast the policy finishes
-episodes, and two settings are compared on the same initial conditions. The seed defaults to
+long enough for all of them to end, and stopped as soon as every world has finished its m;
+so they do not depend on how fast the policy finishes episodes, and two settings are
+compared on the same initial conditions. The seed defaults to
 the run's seed + 1000, so evaluation episodes are not the training episodes.
 
 Zero-shot team sizes: a UAV the trained run did not have flies the policy of the trained
