@@ -387,6 +387,11 @@ class _Recording:
         return j
 
 
+# Stop an evaluation once every world has played the episodes it keeps (False: fly on to the
+# tick budget; the same rows, only slower — the tests compare the two).
+STOP_WHEN_PLAYED = True
+
+
 def run(ep: EvalPlan, recorder: TrajectoryRecorder | None = None) -> dict:
     """Run the evaluation, write ``eval.json`` / ``eval.md``; returns what eval.json holds plus
     ``rows``, the evaluated episodes' ``episodes.csv`` rows."""
@@ -418,7 +423,7 @@ def run(ep: EvalPlan, recorder: TrajectoryRecorder | None = None) -> dict:
         # Every world has finished its episodes 0 .. per_world-1, the only ones kept: stop
         # instead of flying on to max_ticks (avoid_v0's episodes end ~10x sooner than it).
         playing = getattr(lead, "episode_index", None)  # set when the first epoch starts
-        if playing is not None and bool((playing >= ep.per_world).all()):
+        if STOP_WHEN_PLAYED and playing is not None and bool((playing >= ep.per_world).all()):
             coord.request_stop("evaluated")
         return False
 

@@ -116,6 +116,17 @@ def test_eval_of_a_shared_learner_flies_it_for_every_uav_the_same_twice(tmp_path
     assert a["policies"]["uav_0"] == a["policies"]["uav_1"] and a["policies"]["uav_0"].endswith("agents/uav_0")
 
 
+def test_eval_stops_once_every_world_has_played_its_episodes(tmp_path, monkeypatch):
+    # The committed 2-UAV policy (docs/results/avoid) flies home in ~40 of the 500 ticks.
+    trained = CONFIGS.parents[1] / "docs" / "results" / "avoid" / "avoid_mad3qn_n2_s0"
+    short = evaluate.evaluate(trained, ["scenario.worlds=4"], episodes=8, out=tmp_path / "a")
+    assert short["timing"]["world_steps"] < 4 * 200, "2 episodes per world, not 2 x 500 ticks"
+    monkeypatch.setattr(evaluate, "STOP_WHEN_PLAYED", False)
+    full = evaluate.evaluate(trained, ["scenario.worlds=4"], episodes=8, out=tmp_path / "b")
+    assert full["timing"]["world_steps"] >= 4 * 2 * 500  # on to the budget of 2 x 500 (+1) ticks
+    assert full["metrics"] == short["metrics"] and full["rows"] == short["rows"]
+
+
 # Keys a table config may set differently from avoid_mad3qn_n6 (docs/results.md says why).
 TABLE_KEYS = {"scenario.n_uavs", "learner.algo", "learner.shared", "run.name", "run.episodes",
               "fed.enabled", "fed.grouping", "fed.round_every_ticks", "fed.params",
