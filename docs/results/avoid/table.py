@@ -68,9 +68,13 @@ def collect(run_dir: Path) -> Path:
         if not (agent / "meta.json").is_file():
             continue
         meta = json.loads((agent / "meta.json").read_text())
-        if meta.get("has_buffer") or meta.get("include_buffer"):
-            raise SystemExit(f"{agent}: the checkpoint holds a replay buffer; keep only models here")
-        shutil.copytree(agent, dest / "checkpoints" / "agents" / agent.name, dirs_exist_ok=True)
+        target = dest / "checkpoints" / "agents" / agent.name
+        if meta.get("has_buffer"):  # a stopped run kept its replay: keep the model only
+            from agents.learners import load_learner
+
+            load_learner(agent).save(target, include_buffer=False)
+        else:
+            shutil.copytree(agent, target, dirs_exist_ok=True)
     return dest
 
 
