@@ -77,7 +77,9 @@ def _attack(out, run, certs, name, scheme, seconds=4):
 
 def test_a_secure_run_refuses_outsiders_and_a_member_forging_others_keys(tmp_path):
     out = tmp_path / "run"
-    extra = ["run.episodes=24", "transport.secure=true"]
+    # Long enough that the run is still going when the third attacker (after 2 x 4 s) connects:
+    # at 24 episodes a quiet machine finished first, and the member's session found no peer.
+    extra = ["run.episodes=120", "transport.secure=true"]
     other = make_certs(tmp_path / "other", ["defender_1"])  # a CA the run does not know
     proc = subprocess.Popen([sys.executable, "-m", "coordinator.cli", "run", "--quiet", "--out", str(out),
                              *sets(TINY, extra)], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
