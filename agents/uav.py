@@ -64,6 +64,7 @@ class AgentSpec:
     updates: bool = True  # False: feed a learner another UAV trains (centralized parameter sharing)
     save_buffers: str = "interrupted"  # when the last save keeps the replay buffer (run.save_buffers)
     round_every_ticks: int = 0  # > 0: a round every this many ticks instead of by episodes (fed.round_every_ticks)
+    snapshot_every: int = 0  # world-episodes between snapshots of the learner (run.snapshot_every; 0 = none)
 
 
 @dataclass
@@ -157,6 +158,8 @@ class UavAgent:
         saver: ``saver(learner, with_buffer=...)`` keeps the learner's full state (at each round
             and at the end), so a stopped run resumes where it was; the last save keeps the
             replay buffer as ``spec.save_buffers`` says.
+        snapshot: ``snapshot(learner, e_done)`` keeps a copy of the learner each time the
+            completed world-episodes pass a multiple of ``spec.snapshot_every``.
         clock: wall clock (injectable for tests).
     """
 
@@ -165,7 +168,8 @@ class UavAgent:
     LEARN_AFTER_PUBLISH = True  # step 7 of the module docstring (tests switch it off to compare)
 
     def __init__(self, spec: AgentSpec, scenario, bus, learner=None, policy=None, fault_model=None,
-                 saver: Callable[[Any], None] | None = None, clock: Callable[[], float] = time.monotonic):
+                 saver: Callable[[Any], None] | None = None, clock: Callable[[], float] = time.monotonic,
+                 snapshot: Callable[[Any, int], None] | None = None):
         self.spec = spec
         self.sc = scenario
         self.bus = bus
@@ -173,6 +177,7 @@ class UavAgent:
         self.policy = policy
         self.faults = fault_model
         self.saver = saver
+        self.snapshot = snapshot
         self.clock = clock
         self.ents: list[str] = list(scenario.entities)
         if spec.uav not in self.ents:
@@ -627,6 +632,7 @@ class UavAgent:
         if not ended.any():
             return
         self.prog.e_done += int(ended.sum())
+        self._take_snapshot(self.prog.e_done - int(ended.sum()))
         if self.spec.uav != self.reporter:
             return
         rows = []
@@ -643,6 +649,16 @@ class UavAgent:
             rows.append(row)
         self._publish(keys.episodes(self.spec.run_id, self.spec.uav),
                       wire.EpisodeReport(run=self.spec.run_id, sender=self.spec.uav, rows=rows))
+
+    def _take_snapshot(self, before: int) -> None:
+        """A copy of the learner as it is now (a pending gradient step stays pending, so
+        what is learned does not change), once per multiple of ``snapshot_every`` passed."""
+        every = self.spec.snapshot_every
+        if self.snapshot is None or not every or self.learner is None or not self.spec.learn:
+            return
+        mark = self.prog.e_done // every
+        if mark > before // every:
+            self.snapshot(self.learner, mark * every)
 
     # ------------------------------------------------------------------ federation
     def _federate(self, t: int) -> None:

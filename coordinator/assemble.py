@@ -310,10 +310,13 @@ def build_agent(plan: Plan, uav: str, bus, policy=None, shared_learner=None):
                      round_every=cfg.fed.round_every,
                      round_every_ticks=cfg.fed.round_every_ticks, deadline_ticks=plan.deadline_ticks,
                      fed_params=tuple(cfg.fed.params), critic_input=plan.critic_input, learn=learning,
-                     updates=shared_learner is None, save_buffers=cfg.run.save_buffers)
-    saver = plan.rundir.agent_saver(uav) if (plan.rundir is not None and learning and shared_learner is None) else None
+                     updates=shared_learner is None, save_buffers=cfg.run.save_buffers,
+                     snapshot_every=cfg.run.snapshot_every)
+    keeps = plan.rundir is not None and learning and shared_learner is None  # a shared learner: its first member
+    saver = plan.rundir.agent_saver(uav) if keeps else None
+    snapshot = plan.rundir.snapshot_saver(uav) if keeps and cfg.run.snapshot_every else None
     return UavAgent(spec, plan.scenario, bus, learner=learner, policy=policy, fault_model=fault_model(plan),
-                    saver=saver)
+                    saver=saver, snapshot=snapshot)
 
 
 def random_policy(plan: Plan, uav: str):

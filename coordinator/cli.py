@@ -9,6 +9,7 @@
     fedmarl sweep [CONFIG] --grid KEY=V1,V2,... [--seeds 0,1,2] [--mode run|debug] [--jobs J] [--out DIR]
     fedmarl sweep --eval RUN_DIR|CHECKPOINT [--episodes N] --grid KEY=V1,V2,... [--seeds S1,S2] [--jobs J]
     fedmarl eval RUN_DIR|CHECKPOINT [--episodes N] [--seed S] [--set k=v ...] [--out DIR]
+    fedmarl select RUN_DIR [--episodes N] [--seed S] [--metric KEY]
     fedmarl report RUN_DIR... [--out DIR]
 
 CONFIG is a TOML file or the name of a shipped config (`fedmarl configs` lists them); none
@@ -107,13 +108,21 @@ def parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("eval", help="run a trained policy without learning and tabulate the outcomes")
     p.add_argument("source", metavar="RUN_DIR|CHECKPOINT",
-                   help="a run directory, a learner checkpoint (checkpoints/agents/<uav>) or a global model")
+                   help="a run directory, a learner checkpoint (checkpoints/agents/<uav>), a directory of them "
+                        "(checkpoints/best, checkpoints/snapshots/e_NNNNNNN) or a global model")
     _config_flags(p, positional=False)
     p.add_argument("--episodes", type=int, default=100, help="evaluated episodes (default 100)")
     p.add_argument("--seed", type=int, help="seed of the evaluation episodes (default: the run's seed + 1000)")
     p.add_argument("--policy", choices=("uav", "global"), default="uav",
                    help="each UAV's own learner (default) or its federation group's latest global model")
     p.add_argument("--out", metavar="DIR", help="output directory (default RUN_DIR/eval/<digest>)")
+
+    p = sub.add_parser("select", help="evaluate a run's snapshots on validation episodes, keep the best "
+                                      "as checkpoints/best")
+    p.add_argument("run_dir", metavar="RUN_DIR")
+    p.add_argument("--episodes", type=int, default=100, help="validation episodes per candidate (default 100)")
+    p.add_argument("--seed", type=int, help="seed of the validation episodes (default: the run's seed + 2000)")
+    p.add_argument("--metric", help="evaluation metric to maximise (default success_rate, else mean_return)")
 
     p = sub.add_parser("report", help="learning curves, a comparison table and best/worst trajectories of runs")
     p.add_argument("runs", nargs="+", metavar="RUN_DIR")
@@ -267,6 +276,19 @@ def cmd_eval(args) -> int:
     return 0
 
 
+def cmd_select(args) -> int:
+    from agents.checkpoint import CheckpointError
+    from coordinator import selection
+
+    try:
+        res = selection.select(args.run_dir, episodes=args.episodes, seed=args.seed, metric=args.metric, say=_say)
+    except CheckpointError as exc:
+        return _fail(f"bad checkpoint: {exc}")
+    _say(f"select: {res['chosen']} ({res['metric']} {res['value']:.4g} on {res['validation_episodes']} validation "
+         f"episodes, seed {res['validation_seed']}) copied to {res['best']}")
+    return 0
+
+
 def cmd_report(args) -> int:
     from agents.checkpoint import CheckpointError
     from coordinator import report
@@ -281,7 +303,8 @@ def cmd_report(args) -> int:
 
 
 VERBS = {"run": cmd_run, "debug": cmd_debug, "coordinator": cmd_coordinator, "agent": cmd_agent,
-         "configs": cmd_configs, "certs": cmd_certs, "sweep": cmd_sweep, "eval": cmd_eval, "report": cmd_report}
+         "configs": cmd_configs, "certs": cmd_certs, "sweep": cmd_sweep, "eval": cmd_eval, "select": cmd_select,
+         "report": cmd_report}
 
 
 if __name__ == "__main__":

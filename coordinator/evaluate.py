@@ -8,6 +8,9 @@ What is evaluated (``resolve_source``):
   global model (``checkpoints/latest.json``);
 - a learner checkpoint directory (``.../checkpoints/agents/defender_0``): that one actor for
   every learning UAV;
+- a directory of learner checkpoints, one per UAV (``checkpoints/agents``, a snapshot
+  ``checkpoints/snapshots/e_0002000`` or ``checkpoints/best`` made by ``fedmarl select``): each
+  learning UAV flies its own, as from a run directory;
 - a global model (``.../round_000012/defender.safetensors`` or the ``round_000012`` folder).
 The run's ``config.toml`` (found in the nearest parent) is the base config; ``--set`` changes
 it (faults, team size, worlds, ...). The policies are inference-only (``agents.policy``):
@@ -59,7 +62,7 @@ MARKER = ".eval"
 class Source:
     """What ``fedmarl eval`` was pointed at."""
 
-    kind: str  # "run", "learner" (one learner checkpoint dir) or "global" (a global model)
+    kind: str  # "run", "agents" (a dir of learner checkpoints), "learner" (one) or "global" (a global model)
     path: Path  # the argument, resolved
     run_dir: Path  # the directory holding config.toml
     files: dict[str, Path] = field(default_factory=dict)  # "global": group -> safetensors file
@@ -82,12 +85,14 @@ def resolve_source(arg: str | Path) -> Source:
         return Source("run", p, p)
     if p.is_dir() and (p / "meta.json").is_file():
         return Source("learner", p, _find_run_dir(p))
+    if p.is_dir() and any((d / "meta.json").is_file() for d in p.iterdir() if d.is_dir()):
+        return Source("agents", p, _find_run_dir(p))
     if p.is_file() and p.suffix == ".safetensors":
         return Source("global", p, _find_run_dir(p), {p.stem: p})
     if p.is_dir() and sorted(p.glob("*.safetensors")):
         return Source("global", p, _find_run_dir(p), {f.stem: f for f in sorted(p.glob("*.safetensors"))})
-    raise FileNotFoundError(f"{arg}: not a run directory (config.toml), a learner checkpoint (meta.json) "
-                            "or a global model (*.safetensors)")
+    raise FileNotFoundError(f"{arg}: not a run directory (config.toml), a learner checkpoint (meta.json), "
+                            "a directory of them or a global model (*.safetensors)")
 
 
 # --------------------------------------------------------------------------- policies
@@ -132,13 +137,13 @@ def _global_policy(file: Path, spec_dir: Path) -> Loaded:
 
 def trained_policies(src: Source, trained, policy: str = "uav") -> dict[str, Loaded]:
     """``{trained UAV: policy}`` for the learning UAVs of the trained run (``trained``: its Plan)."""
-    agents_dir = src.run_dir / "checkpoints" / "agents"
+    agents_dir = src.path if src.kind == "agents" else src.run_dir / "checkpoints" / "agents"
     if src.kind == "learner":
         one = _learner_policy(src.path)
         return {u: one for u in trained.learning}
     if src.kind == "global" or policy == "global":
         files = src.files
-        if src.kind == "run":
+        if src.kind in ("run", "agents"):
             latest = src.run_dir / "checkpoints" / "latest.json"
             if not latest.is_file():
                 raise FileNotFoundError(f"{src.run_dir}: no global model (checkpoints/latest.json); "

@@ -7,7 +7,8 @@
     events.jsonl       joins, losses, rejoins, pauses, checkpoints, stop — with wall time
     processes.json     role, UAV id and pid of every OS process, the coordinator's endpoint
     checkpoints/       round_NNNNNN/<group>.safetensors (global models), latest.json,
-                       agents/<uav>/ (each learner's full state, replaced atomically)
+                       agents/<uav>/ (each learner's full state, replaced atomically),
+                       snapshots/e_NNNNNNN/<uav>/ (run.snapshot_every: the learners, no buffers)
     summary.json       totals at the end
 """
 
@@ -106,6 +107,21 @@ class RunFiles:
             shutil.rmtree(old, ignore_errors=True)
 
         return save
+
+    def snapshot_saver(self, uav: str):
+        """``snap(learner, e_done)``: the learner's state without its buffer, kept as
+        ``checkpoints/snapshots/e_<e_done>/<uav>`` (written aside, then renamed into place)."""
+
+        def snap(learner, e_done: int) -> None:
+            final = self.path / "checkpoints" / "snapshots" / f"e_{e_done:07d}" / uav
+            final.parent.mkdir(parents=True, exist_ok=True)
+            tmp = final.with_name(f".{uav}.tmp-{os.getpid()}")
+            shutil.rmtree(tmp, ignore_errors=True)
+            learner.save(tmp, include_buffer=False)
+            shutil.rmtree(final, ignore_errors=True)  # a resumed run passing the same mark again
+            os.replace(tmp, final)
+
+        return snap
 
     def latest_agent_checkpoint(self, uav: str) -> Path | None:
         d = self._agent_dir(uav)

@@ -216,6 +216,10 @@ class RunConfig:
     """Federation rounds between checkpoints: 1 = a checkpoint per round (0 = only at the end)."""
     log_every: int = 10
     """World-episodes between progress lines."""
+    snapshot_every: int = 0
+    """World-episodes between snapshots of every learner (``checkpoints/snapshots/e_NNNNNNN/<uav>``,
+    without replay buffers), for ``fedmarl select`` to pick the best on validation episodes
+    (0 = none)."""
     threads: int = 1
     """Torch threads per learner process."""
     save_buffers: str = "interrupted"
@@ -238,6 +242,7 @@ class RunConfig:
             _at_least("max_ticks", self.max_ticks, 1)
         _at_least("checkpoint_every", self.checkpoint_every, 0)
         _at_least("log_every", self.log_every, 1)
+        _at_least("snapshot_every", self.snapshot_every, 0)
         _at_least("threads", self.threads, 1)
         if self.pin_cpus not in PIN_CPUS:
             raise ConfigError("pin_cpus", f"expected one of {', '.join(PIN_CPUS)}, got {self.pin_cpus!r}")

@@ -1,36 +1,38 @@
 """Slow: the papers' shared-network MAD3QN learns collision avoidance (avoid_v0, 2 UAVs).
 
-Run with ``pytest tests/coordinator/test_avoid_learning.py -m slow`` (~20 min on one core).
-The docs' 2-UAV row as it was made: ``fedmarl debug avoid_mad3qn_n2`` (4 obstacles, 8 worlds,
-``learner.shared``: one Q-network and one replay for both UAVs, as 001 trains them; the
-papers' 5,000 episodes), then 200 greedy evaluation episodes on fresh seeds must reach ≥ 95 %
-success (all arrived, no collision); docs/results/avoid measured 98.0 %. No-learning levels on
-the same evaluation: random actions 0 %, the untrained network 0 % (checked below, so a pass
-means something was learned).
-
-Smaller budgets do not pass reliably (docs/results.md, "What goes wrong"): 600 episodes with
-ε over 200, and 1,200 episodes, both with one obstacle and seed 3, ended at 0 %.
+Run with ``pytest tests/coordinator/test_avoid_learning.py -m slow`` (~4 min on one core).
+The docs' 2-UAV recipe (``fedmarl debug avoid_mad3qn_n2``: 4 obstacles, 32 worlds, 4 gradient
+steps per tick, ``learner.shared``: one Q-network and one replay for both UAVs, as 001 trains
+them) on 2,000 of the papers' 5,000 episodes, snapshots every 250; ``fedmarl select`` keeps the
+best on 100 validation episodes (seed + 2000); that one must reach ≥ 95 % success (all
+arrived, no collision) on 200 greedy test episodes (seed + 1000). docs/results/avoid measured
+100 % validation at 1,500-1,750 episodes and 99.0 % test for seed 0. No-learning level on the
+same test: the untrained network (checked below, so a pass means something was learned).
 """
 
 from __future__ import annotations
 
 import pytest
 
-from coordinator import assemble, evaluate
+from coordinator import assemble, evaluate, selection
 
 pytestmark = pytest.mark.slow
 
 THRESHOLD = 0.95
+EPISODES = 2000
 
 
-@pytest.mark.timeout(5400)
+@pytest.mark.timeout(3600)
 def test_shared_mad3qn_flies_two_uavs_home_within_the_papers_budget(tmp_path):
     untrained = assemble.plan_new("avoid_mad3qn_n2", ["run.episodes=1"], tmp_path / "untrained", "debug")
     assert assemble.run_debug(untrained, show_progress=False) == 0
-    before = evaluate.evaluate(untrained.run_dir, episodes=48, out=tmp_path / "e0")["metrics"]["success_rate"]
+    before = evaluate.evaluate(untrained.run_dir, episodes=64, out=tmp_path / "e0")["metrics"]["success_rate"]
     assert before < 0.2
-    plan = assemble.plan_new("avoid_mad3qn_n2", [], tmp_path / "run", "debug")
-    assert plan.shared
+    plan = assemble.plan_new("avoid_mad3qn_n2", [f"run.episodes={EPISODES}"], tmp_path / "run", "debug")
+    assert plan.shared and plan.config.run.snapshot_every == 250
     assert assemble.run_debug(plan, show_progress=False) == 0
-    after = evaluate.evaluate(plan.run_dir, episodes=200, out=tmp_path / "e1")["metrics"]["success_rate"]
-    assert after >= THRESHOLD, f"greedy success {after:.0%} after 5,000 episodes (untrained {before:.0%})"
+    chosen = selection.select(plan.run_dir, episodes=100, say=lambda *_: None)
+    best = plan.run_dir / "checkpoints" / "best"
+    after = evaluate.evaluate(best, episodes=200, out=tmp_path / "e1")["metrics"]["success_rate"]
+    assert after >= THRESHOLD, (f"greedy test success {after:.0%} of {chosen['chosen']} "
+                                f"(validation {chosen['value']:.0%}) after {EPISODES} episodes (untrained {before:.0%})")

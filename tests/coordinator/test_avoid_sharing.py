@@ -130,7 +130,8 @@ def test_eval_stops_once_every_world_has_played_its_episodes(tmp_path, monkeypat
 # Keys a table config may set differently from avoid_mad3qn_n6 (docs/results.md says why).
 TABLE_KEYS = {"scenario.n_uavs", "learner.algo", "learner.shared", "run.name", "run.episodes",
               "fed.enabled", "fed.grouping", "fed.round_every_ticks", "fed.params",
-              "learner.eps_decay_steps", "learner.eps_decay_episodes"}  # the last two: random has no learner
+              "learner.eps_decay_steps", "learner.eps_decay_episodes", "learner.gradient_steps",
+              "run.snapshot_every"}  # the last four: random has no learner
 
 
 def _flat(d: dict, prefix: str = "") -> dict:
