@@ -65,6 +65,8 @@ class AgentSpec:
     save_buffers: str = "interrupted"  # when the last save keeps the replay buffer (run.save_buffers)
     round_every_ticks: int = 0  # > 0: a round every this many ticks instead of by episodes (fed.round_every_ticks)
     snapshot_every: int = 0  # world-episodes between snapshots of the learner (run.snapshot_every; 0 = none)
+    byzantine: str | None = None  # a poisoned update in place of ours (fed.byzantine_attack; agents.attack)
+    byzantine_scale: float = 100.0  # the factor of the "scale" attack (fed.byzantine_scale)
 
 
 @dataclass
@@ -178,6 +180,7 @@ class UavAgent:
         self.faults = fault_model
         self.saver = saver
         self.snapshot = snapshot
+        self._last_global: dict | None = None  # the global model adopted last (a Byzantine member's reference)
         self.clock = clock
         self.ents: list[str] = list(scenario.entities)
         if spec.uav not in self.ents:
@@ -673,6 +676,11 @@ class UavAgent:
             self.prog.next_round += 1
             self._learn_now()
             params = self.learner.get_params(self.spec.fed_params)
+            if self.spec.byzantine is not None:
+                from agents.attack import poison
+
+                params = poison(self.spec.byzantine, params, self._last_global, self.spec.byzantine_scale,
+                                self.spec.seed, self.e, rnd)
             self._publish(keys.fed_up(self.spec.run_id, self.spec.group, self.spec.uav),
                           wire.LocalUpdate(run=self.spec.run_id, sender=self.spec.uav, group=self.spec.group,
                                            round=rnd, tick=t, samples=int(self._samples_since_round),
@@ -703,4 +711,5 @@ class UavAgent:
         params = self._adopt.pop(t, None)
         if params is not None and self.learner is not None:
             self.learner.set_params(params)
+            self._last_global = params
 

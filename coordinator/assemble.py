@@ -157,6 +157,15 @@ def _run_id(name: str) -> str:
     return rid or "run"
 
 
+def _validate_byzantine(cfg: Config, groups: dict[str, list[str]]) -> None:
+    """``fed.byzantine`` names federated members only (a poisoned update needs a federation)."""
+    members = {m for ms in groups.values() for m in ms}
+    for u in cfg.fed.byzantine:
+        if u not in members:
+            raise ConfigError("fed.byzantine", f"{u!r} is not a member of a federation group "
+                                               f"(members: {sorted(members) or 'none: federation is off'})")
+
+
 def plan_from_config(cfg: Config, run_dir: Path | None, mode: str, run_id: str | None = None,
                      uav: str | None = None) -> Plan:
     """Validate ``cfg``; ``uav`` names the one UAV a process is for (a scripted one needs no torch)."""
@@ -169,6 +178,7 @@ def plan_from_config(cfg: Config, run_dir: Path | None, mode: str, run_id: str |
 
     entities = [scenario.entities[e] for e in process_entities(scenario)]
     learning = [scenario.entities[e] for e in scenario.learning if scenario.entities[e] in entities]
+    _validate_byzantine(cfg, groups)
     rid = run_id or _run_id(run_dir.name if run_dir is not None else cfg.run.name)
     cols = ["world", "episode", "status", "end_tick", "length", "terminated", "truncated", "mean_return",
             *scenario.outcome_keys, *[f"return_{u}" for u in learning]]
@@ -311,7 +321,9 @@ def build_agent(plan: Plan, uav: str, bus, policy=None, shared_learner=None):
                      round_every_ticks=cfg.fed.round_every_ticks, deadline_ticks=plan.deadline_ticks,
                      fed_params=tuple(cfg.fed.params), critic_input=plan.critic_input, learn=learning,
                      updates=shared_learner is None, save_buffers=cfg.run.save_buffers,
-                     snapshot_every=cfg.run.snapshot_every)
+                     snapshot_every=cfg.run.snapshot_every,
+                     byzantine=cfg.fed.byzantine_attack if learning and uav in cfg.fed.byzantine else None,
+                     byzantine_scale=cfg.fed.byzantine_scale)
     keeps = plan.rundir is not None and learning and shared_learner is None  # a shared learner: its first member
     saver = plan.rundir.agent_saver(uav) if keeps else None
     snapshot = plan.rundir.snapshot_saver(uav) if keeps and cfg.run.snapshot_every else None

@@ -233,7 +233,7 @@ def _mismatch(plan, pol: dict[str, Loaded]) -> list[tuple[str, int, int]]:
 def eval_sets(base_cfg, user_sets, seed: int | None, episodes: int) -> tuple[list[str], int]:
     """The overrides of an evaluation: the user's, then no federation and the eval seed."""
     s = base_cfg.run.seed + EVAL_SEED_OFFSET if seed is None else int(seed)
-    return [*user_sets, "fed.enabled=false", f"run.seed={s}"], s
+    return [*user_sets, "fed.enabled=false", "fed.byzantine=[]", f"run.seed={s}"], s
 
 
 @dataclass

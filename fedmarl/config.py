@@ -131,11 +131,22 @@ class FedConfig:
     model's size. Each clip or rejection is a ``screened`` entry of rounds.csv and an event.
     (A member's claimed ``samples`` is always capped at one transition per world per tick
     since its last update.)"""
-    update_norm: Literal["relative", "absolute"] = "relative"
+    update_norm: Literal["relative", "absolute", "median_step"] = "relative"
     """``relative``: the bound is ``max_update_norm`` times the global model's L2 norm;
-    ``absolute``: ``max_update_norm`` itself."""
+    ``absolute``: ``max_update_norm`` itself; ``median_step``: ``max_update_norm`` times the
+    median distance of the round's updates from the global (the honest majority's step: holds a
+    persistent minority to a few honest steps per round, where a bound relative to the model's
+    size lets one of three members double the model each round; docs/experiments.md)."""
     norm_action: Literal["clip", "reject"] = "clip"
     """An update beyond the bound is pulled back onto it (norm-clipped FedAvg) or left out."""
+    byzantine: tuple[str, ...] = ()
+    """Members that publish poisoned updates instead of their own (robustness studies,
+    ``agents.attack``); each must be a learning UAV in a federation group."""
+    byzantine_attack: Literal["scale", "sign_flip", "random"] = "scale"
+    """What a Byzantine member sends: its step scaled by ``byzantine_scale``, its step reversed,
+    or Gaussian noise shaped like the model."""
+    byzantine_scale: float = 100.0
+    """The factor of the ``scale`` attack."""
 
     def __post_init__(self) -> None:
         _positive("round_every", self.round_every)
@@ -155,6 +166,10 @@ class FedConfig:
             raise ConfigError("max_update_norm", f"expected a finite number >= 0 (0: no bound), got {self.max_update_norm!r}")
         if not self.params:
             raise ConfigError("params", "expected at least one parameter group, e.g. [\"actor\"]")
+        if not (abs(self.byzantine_scale) < float("inf")):
+            raise ConfigError("byzantine_scale", f"expected a finite number, got {self.byzantine_scale!r}")
+        if len(set(self.byzantine)) != len(self.byzantine):
+            raise ConfigError("byzantine", f"names a member twice: {list(self.byzantine)}")
         for name, members in self.groups.items():
             if not _NAME.match(name):
                 raise ConfigError(f"groups.{name}", "group names may hold only letters, digits, '_', '.', '-'")

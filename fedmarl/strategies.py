@@ -216,10 +216,14 @@ class Screened(NamedTuple):
 
 
 def screen_norms(updates: list[Update], reference: Mapping[str, np.ndarray] | None, max_norm: float,
-                 relative: bool = True, action: str = "clip") -> Screened:
+                 relative: bool = True, action: str = "clip", by_median_step: bool = False) -> Screened:
     """Bound each update's L2 distance from ``reference`` (the current global model).
 
-    ``relative``: the bound is ``max_norm · ‖reference‖``, else ``max_norm`` itself. An update
+    ``relative``: the bound is ``max_norm · ‖reference‖``, else ``max_norm`` itself;
+    ``by_median_step`` (overrides both): ``max_norm`` times the median of the round's distances
+    from the reference — the honest majority's step sets the scale, so a persistent minority
+    cannot move the global by more than a few honest steps per round (a bound relative to the
+    model's size lets one of three members double the model every round). An update
     beyond it is pulled back onto the sphere around the reference (``clip``: reference +
     (x − reference)·bound/distance, a norm-clipped FedAvg) or left out (``reject``). With no
     global model yet, the reference is the coordinate-wise median of the updates and a
@@ -242,6 +246,8 @@ def screen_norms(updates: list[Update], reference: Mapping[str, np.ndarray] | No
     else:
         scale = _l2(reference)
     bound = max_norm * scale if relative else float(max_norm)
+    if by_median_step:
+        bound = max_norm * float(np.median([update_distance(updates[i].params, reference) for i in acc]))
     out, kept, rejected, clipped = [], [], [], []
     ok = set(acc)
     for i, u in enumerate(updates):

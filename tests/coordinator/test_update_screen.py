@@ -177,3 +177,16 @@ def test_reject_mode_leaves_the_attacker_out_of_the_global(tmp_path):
     r = _rounds(tmp_path)[0]
     assert (r["rejected"], r["accepted"], r["clipped"], r["screened"]) == ("1", "2", "0", "defender_2:reject")
     assert coord.progress()["rejected"] == 1
+
+
+def test_a_median_step_bound_is_set_by_the_honest_majority():
+    g = _model()
+    honest = [Update(_near(g, 0.01), 1, f"h{i}") for i in range(3)]
+    # Far from g by 50 honest steps, yet well inside a bound relative to the model's size.
+    evil = Update(_near(g, 0.5), 1, "evil")
+    assert not screen_norms(honest + [evil], g, 3.0, relative=True).clipped
+    s = screen_norms(honest + [evil], g, 3.0, by_median_step=True)
+    steps = sorted(update_distance(u.params, g) for u in honest + [evil])
+    assert s.bound == pytest.approx(3.0 * (steps[1] + steps[2]) / 2)
+    assert [i for i, _ in s.clipped] == [3]
+    assert update_distance(s.updates[3].params, g) == pytest.approx(s.bound, rel=1e-5)

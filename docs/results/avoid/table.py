@@ -1,12 +1,15 @@
 """Tables 2-3 of 001 from the artifacts beside this script (no runs/ needed).
 
-    python docs/results/avoid/table.py                  # writes results.csv and table.md here
-    python docs/results/avoid/table.py collect RUN_DIR  # copy a run's artifacts in (below)
+    bash docs/results/avoid/train.sh avoid_mad3qn_n4 1     # one cell: train, select, evaluate
+    python docs/results/avoid/table.py collect RUN_DIR     # copy a cell's artifacts in (below)
+    python docs/results/avoid/table.py                     # writes results.csv and table.md here
 
 Every sub-folder `<config>_s<seed>/` is what one training seed left, laid out as a run
 directory that `fedmarl eval` takes: `config.toml`, `summary.json` (episodes, world-steps,
-wall time), `checkpoints/agents/<uav>/` (the learner checkpoints, without replay buffers) and
-`eval.json` / `eval.md` (`fedmarl eval RUN --episodes 200`: greedy, no learning, fresh seeds).
+wall time), `checkpoints/best/<uav>/` (the snapshot `fedmarl select` kept on 100 validation
+episodes, seed + 2000) and `checkpoints/agents/<uav>/` (the last learners), both without
+replay buffers; `select/selection.{csv,json,png}`; `eval_test_best/` and `eval_test_final/`
+(`fedmarl eval ... --episodes 200 --seed 1000`: greedy, no learning, the test episodes).
 A row is one config; each figure is the mean over its training seeds with the 95 % Student-t
 half-width (n/a below two seeds).
 """
@@ -15,6 +18,7 @@ from __future__ import annotations
 
 import csv
 import json
+import shutil
 import sys
 from collections import defaultdict
 from pathlib import Path
@@ -29,8 +33,8 @@ PAPER = {"avoid_mad3qn_n2": 99.5, "avoid_mad3qn_n3": 99.5, "avoid_mad3qn_n4": 99
          "avoid_mad3qn_n6": 98.0, "avoid_d3qn_n6": 83.5, "avoid_madqn_n6": 86.5, "avoid_idqn_n6": 79.5,
          "avoid_random_n6": 3.0}
 ORDER = list(PAPER)
-# (column, eval metric, scale): success and the two collision kinds in % of episodes, then means.
-COLUMNS = [("success %", "success_rate", 100.0), ("UAV-UAV collisions / episode", "collisions_uav", 1.0),
+# (column, eval metric, scale) of the selected policy's test evaluation.
+COLUMNS = [("UAV-UAV collisions / episode", "collisions_uav", 1.0),
            ("UAV-obstacle collisions / episode", "collisions_obstacle", 1.0),
            ("path m", "path_length", 1.0), ("flight time s", "flight_time", 1.0)]
 
@@ -51,31 +55,47 @@ def fmt(values: list[float], scale: float, digits: int) -> str:
     return f"{ci.mean:.{digits}f} ± {hw}"
 
 
-def collect(run_dir: Path) -> Path:
-    """Copy a finished, evaluated run's small artifacts here as ``<run name>/``."""
-    import shutil
-
-    dest = HERE / run_dir.name
-    (dest / "checkpoints" / "agents").mkdir(parents=True, exist_ok=True)
-    for name in ("config.toml", "summary.json"):
-        shutil.copy2(run_dir / name, dest / name)
-    evals = sorted((run_dir / "eval").glob("*/eval.json"), key=lambda p: p.stat().st_mtime)
-    if not evals:
-        raise SystemExit(f"{run_dir}: no eval/*/eval.json; run `fedmarl eval {run_dir} --episodes 200` first")
-    for name in ("eval.json", "eval.md"):
-        shutil.copy2(evals[-1].parent / name, dest / name)
-    for agent in sorted((run_dir / "checkpoints" / "agents").iterdir()):
+def _copy_learners(src: Path, dest: Path) -> None:
+    """Learner checkpoints without replay buffers."""
+    for agent in sorted(src.iterdir()):
         if not (agent / "meta.json").is_file():
             continue
-        meta = json.loads((agent / "meta.json").read_text())
-        target = dest / "checkpoints" / "agents" / agent.name
-        if meta.get("has_buffer"):  # a stopped run kept its replay: keep the model only
+        target = dest / agent.name
+        if json.loads((agent / "meta.json").read_text()).get("has_buffer"):
             from agents.learners import load_learner
 
             load_learner(agent).save(target, include_buffer=False)
         else:
             shutil.copytree(agent, target, dirs_exist_ok=True)
+
+
+def collect(run_dir: Path) -> Path:
+    """Copy a trained, selected and evaluated cell's small artifacts here as ``<config>_s<seed>/``."""
+    name = "avoid_" + run_dir.name if not run_dir.name.startswith("avoid_") else run_dir.name
+    dest = HERE / name
+    shutil.rmtree(dest, ignore_errors=True)
+    dest.mkdir(parents=True)
+    for f in ("config.toml", "summary.json"):
+        shutil.copy2(run_dir / f, dest / f)
+    for kind in ("best", "agents"):
+        if (run_dir / "checkpoints" / kind).is_dir():
+            _copy_learners(run_dir / "checkpoints" / kind, dest / "checkpoints" / kind)
+    if (run_dir / "select").is_dir():
+        (dest / "select").mkdir()
+        for f in ("selection.csv", "selection.json", "selection.png"):
+            if (run_dir / "select" / f).is_file():
+                shutil.copy2(run_dir / "select" / f, dest / "select" / f)
+    for ev in ("eval_test_best", "eval_test_final"):
+        if (run_dir / ev / "eval.json").is_file():
+            (dest / ev).mkdir()
+            for f in ("eval.json", "eval.md"):
+                shutil.copy2(run_dir / ev / f, dest / ev / f)
     return dest
+
+
+def _eval(d: Path, kind: str) -> dict | None:
+    p = d / f"eval_test_{kind}" / "eval.json"
+    return json.loads(p.read_text())["metrics"] if p.is_file() else None
 
 
 def main() -> int:
@@ -83,23 +103,31 @@ def main() -> int:
         print(collect(Path(sys.argv[2])))
         return 0
     runs = defaultdict(list)
-    for d in sorted(HERE.glob("*_s[0-9]*")):
-        if (d / "eval.json").is_file():
+    for d in sorted(HERE.glob("avoid_*_s[0-9]*")):
+        if (d / "eval_test_final" / "eval.json").is_file():
             runs[d.name.rsplit("_s", 1)[0]].append(d)
     rows = []
     for config in [c for c in ORDER if c in runs] + sorted(set(runs) - set(ORDER)):
-        evals = [json.loads((d / "eval.json").read_text()) for d in runs[config]]
-        sums = [json.loads((d / "summary.json").read_text()) for d in runs[config] if (d / "summary.json").is_file()]
-        row = {"config": config, "seeds": " ".join(d.name.rsplit("_s", 1)[1] for d in runs[config]),
-               "paper success %": PAPER.get(config, "")}
+        ds = runs[config]
+        best = [_eval(d, "best") or _eval(d, "final") for d in ds]  # random: no learner, no selection
+        final = [_eval(d, "final") for d in ds]
+        sums = [json.loads((d / "summary.json").read_text()) for d in ds]
+        chosen = []
+        for d in ds:
+            sel = d / "select" / "selection.json"
+            chosen.append(str(json.loads(sel.read_text())["episodes_trained"]) if sel.is_file() else "–")
+        row = {"config": config, "seeds": " ".join(d.name.rsplit("_s", 1)[1] for d in ds),
+               "paper success %": PAPER.get(config, ""),
+               "success % (selected)": fmt([metric(m, "success") for m in best], 100.0, 1),
+               "success % (last)": fmt([metric(m, "success") for m in final], 100.0, 1)}
         for col, key, scale in COLUMNS:
-            row[col] = fmt([metric(e["metrics"], key) for e in evals], scale, 1 if scale == 100.0 else 2)
-        row["episodes trained"] = " / ".join(str(s.get("episodes", "?")) for s in sums)
+            row[col] = fmt([metric(m, key) for m in best], scale, 2)
+        row["selected at episode"] = " / ".join(chosen)
         row["world-steps"] = " / ".join(f"{s.get('world_steps', 0) / 1e6:.2f} M" for s in sums)
         row["wall min"] = " / ".join(f"{s.get('wall_s', 0) / 60:.0f}" for s in sums)
         rows.append(row)
     if not rows:
-        print("no <config>_s<seed>/eval.json here yet", file=sys.stderr)
+        print("no <config>_s<seed>/eval_test_final/eval.json here yet", file=sys.stderr)
         return 1
     cols = list(rows[0])
     with open(HERE / "results.csv", "w", newline="") as f:
