@@ -273,7 +273,12 @@ class DQNConfig(LearnerConfig):
     double: bool = True
     """Double-DQN target (argmax from the online net, value from the target net); False = max of the target net."""
     lr: float = 1e-3
-    """Adam learning rate (Table 1)."""
+    """Adam learning rate (Table 1); the start of the decay when ``lr_decay_episodes`` > 0."""
+    lr_end: float = 1e-4
+    """Learning rate at the end of the decay."""
+    lr_decay_episodes: int = 0
+    """When > 0, the learning rate falls linearly from ``lr`` to ``lr_end`` over this many
+    episodes (counted as ``eps_decay_episodes`` counts them); 0 = constant ``lr``."""
     gamma: float = 0.995
     """Discount factor (Table 1)."""
     batch_size: int = 256
@@ -313,8 +318,9 @@ class DQNConfig(LearnerConfig):
         self._need("tau", 0.0 < self.tau <= 1.0, "0 < tau <= 1")
         for k in ("batch_size", "buffer_size", "train_every", "gradient_steps", "target_update_every"):
             self._need(k, getattr(self, k) >= 1, ">= 1")
-        for k in ("learning_starts", "eps_decay_steps", "eps_decay_episodes"):
+        for k in ("learning_starts", "eps_decay_steps", "eps_decay_episodes", "lr_decay_episodes"):
             self._need(k, getattr(self, k) >= 0, ">= 0")
+        self._need("lr_end", self.lr_end > 0, "> 0")
         if self.eps_decay_episodes > 0:
             self._need("eps_decay_steps", self.eps_decay_steps == 0,
                        "0 when eps_decay_episodes is set (one schedule at a time)")

@@ -93,6 +93,15 @@ class DQNLearner(Learner):
             frac = min(1.0, self.ticks / c.eps_decay_steps)
         return c.eps_start + frac * (c.eps_end - c.eps_start)
 
+    @property
+    def learning_rate(self) -> float:
+        """The step size now: ``lr``, or linear to ``lr_end`` over ``lr_decay_episodes`` episodes."""
+        c = self.config
+        if c.lr_decay_episodes <= 0:
+            return c.lr
+        frac = min(1.0, self.episodes / c.lr_decay_episodes)
+        return c.lr + frac * (c.lr_end - c.lr)
+
     def act(self, obs: np.ndarray, explore: bool, stream: int = 0) -> np.ndarray:
         """Greedy indices ``[B, 1]`` float32; with ``explore``, each row is random with probability ε."""
         x = self._obs(obs)
@@ -158,6 +167,9 @@ class DQNLearner(Learner):
         q = self.q(f["obs"]).gather(1, f["action"].long())
         loss = F.smooth_l1_loss(q, y) if c.loss == "huber" else F.mse_loss(q, y)
         opt = self.optimizers["q"]
+        if c.lr_decay_episodes > 0:
+            for group in opt.param_groups:
+                group["lr"] = self.learning_rate
         opt.zero_grad(set_to_none=True)
         loss.backward()
         if c.max_grad_norm > 0:

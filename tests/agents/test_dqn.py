@@ -165,3 +165,23 @@ def test_epsilon_by_episodes_counts_per_feeding_agent_and_survives_a_checkpoint(
     learner.save(tmp_path / "c")
     back = type(learner).load(tmp_path / "c")
     assert back.episodes == 2.0 and back.streams == {0, 1} and back.epsilon == pytest.approx(0.82)
+
+
+def test_learning_rate_decays_over_episodes_and_reaches_the_optimizer():
+    with pytest.raises(Exception, match="lr_end"):
+        small_learner("mad3qn", lr_end=0.0)
+    constant = small_learner("mad3qn", eps_decay_steps=0, eps_decay_episodes=10)
+    learner = small_learner("mad3qn", lr=1e-3, lr_end=1e-4, lr_decay_episodes=4, eps_decay_steps=0,
+                            eps_decay_episodes=10, learning_starts=1, batch_size=4)
+    assert learner.learning_rate == pytest.approx(1e-3)
+    for _ in range(2):
+        for lrn in (learner, constant):
+            lrn.observe(_ends(lrn, 4, [0]))
+            lrn.update()
+    assert learner.episodes == 2.0 and learner.learning_rate == pytest.approx(1e-3 - 0.9e-3 * 2 / 4)
+    assert learner.optimizers["q"].param_groups[0]["lr"] == pytest.approx(learner.learning_rate)
+    assert constant.learning_rate == constant.optimizers["q"].param_groups[0]["lr"] == constant.config.lr
+    for _ in range(4):
+        learner.observe(_ends(learner, 4, [0]))
+        learner.update()
+    assert learner.learning_rate == pytest.approx(1e-4)  # held at the end
