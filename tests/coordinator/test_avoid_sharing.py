@@ -131,7 +131,7 @@ def test_eval_stops_once_every_world_has_played_its_episodes(tmp_path, monkeypat
 TABLE_KEYS = {"scenario.n_uavs", "learner.algo", "learner.shared", "run.name", "run.episodes",
               "fed.enabled", "fed.grouping", "fed.round_every_ticks", "fed.params",
               "learner.eps_decay_steps", "learner.eps_decay_episodes", "learner.gradient_steps",
-              "run.snapshot_every"}  # the last four: random has no learner
+              "learner.buffer_size", "run.snapshot_every"}  # the last five: random has no learner
 
 
 def _flat(d: dict, prefix: str = "") -> dict:

@@ -3,6 +3,8 @@
     bash docs/results/avoid/train.sh avoid_mad3qn_n4 1     # one cell: train, select, evaluate
     python docs/results/avoid/table.py collect RUN_DIR     # copy a cell's artifacts in (below)
     python docs/results/avoid/table.py                     # writes results.csv and table.md here
+    python docs/results/avoid/table.py collect RUN_DIR ablations/   # an ablation's artifacts
+    python docs/results/avoid/table.py ablations           # ablations/results.csv and table.md
 
 Every sub-folder `<config>_s<seed>/` is what one training seed left, laid out as a run
 directory that `fedmarl eval` takes: `config.toml`, `summary.json` (episodes, world-steps,
@@ -69,10 +71,10 @@ def _copy_learners(src: Path, dest: Path) -> None:
             shutil.copytree(agent, target, dirs_exist_ok=True)
 
 
-def collect(run_dir: Path) -> Path:
-    """Copy a trained, selected and evaluated cell's small artifacts here as ``<config>_s<seed>/``."""
+def collect(run_dir: Path, root: Path = HERE) -> Path:
+    """Copy a trained, selected and evaluated cell's small artifacts into ``root`` as ``<config>_s<seed>/``."""
     name = "avoid_" + run_dir.name if not run_dir.name.startswith("avoid_") else run_dir.name
-    dest = HERE / name
+    dest = root / name
     shutil.rmtree(dest, ignore_errors=True)
     dest.mkdir(parents=True)
     for f in ("config.toml", "summary.json"):
@@ -99,11 +101,12 @@ def _eval(d: Path, kind: str) -> dict | None:
 
 
 def main() -> int:
-    if len(sys.argv) == 3 and sys.argv[1] == "collect":
-        print(collect(Path(sys.argv[2])))
+    if len(sys.argv) in (3, 4) and sys.argv[1] == "collect":
+        print(collect(Path(sys.argv[2]), HERE / sys.argv[3] if len(sys.argv) == 4 else HERE))
         return 0
+    root = HERE / sys.argv[1] if len(sys.argv) == 2 else HERE
     runs = defaultdict(list)
-    for d in sorted(HERE.glob("avoid_*_s[0-9]*")):
+    for d in sorted(root.glob("avoid_*_s[0-9]*")):
         if (d / "eval_test_final" / "eval.json").is_file():
             runs[d.name.rsplit("_s", 1)[0]].append(d)
     rows = []
@@ -123,6 +126,16 @@ def main() -> int:
         for col, key, scale in COLUMNS:
             row[col] = fmt([metric(m, key) for m in best], scale, 2)
         row["selected at episode"] = " / ".join(chosen)
+        val, stable = [], []
+        for d in ds:
+            sel = d / "select" / "selection.csv"
+            if sel.is_file():
+                with open(sel, newline="") as f:
+                    cands = list(csv.DictReader(f))
+                val.append(max(float(c["value"]) for c in cands))
+                stable.append(f"{sum(float(c['value']) >= 0.9 for c in cands)}/{len(cands)}")
+        row["validation % (selected)"] = fmt(val, 100.0, 1) if val else "–"
+        row["snapshots ≥ 90 %"] = " / ".join(stable) or "–"
         row["world-steps"] = " / ".join(f"{s.get('world_steps', 0) / 1e6:.2f} M" for s in sums)
         row["wall min"] = " / ".join(f"{s.get('wall_s', 0) / 60:.0f}" for s in sums)
         rows.append(row)
@@ -130,13 +143,13 @@ def main() -> int:
         print("no <config>_s<seed>/eval_test_final/eval.json here yet", file=sys.stderr)
         return 1
     cols = list(rows[0])
-    with open(HERE / "results.csv", "w", newline="") as f:
+    with open(root / "results.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=cols)
         w.writeheader()
         w.writerows(rows)
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     lines += ["| " + " | ".join(str(r[c]) for c in cols) + " |" for r in rows]
-    (HERE / "table.md").write_text("\n".join(lines) + "\n")
+    (root / "table.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
 

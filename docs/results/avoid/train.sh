@@ -12,10 +12,12 @@ if [ ! -f "$run/summary.json" ]; then
   fedmarl debug "$cfg" --set run.seed="$seed" --set run.name="$name" --out "$run" > "$out/$name.log" 2>&1
 fi
 if grep -q '"algo": "random"' "$run/summary.json" 2>/dev/null || grep -q 'algo = "random"' "$run/config.toml"; then
-  fedmarl eval "$run" --episodes 200 --out "$run/eval_test_final" > /dev/null
+  [ -f "$run/eval_test_final/eval.json" ] || fedmarl eval "$run" --episodes 200 --out "$run/eval_test_final" > /dev/null
 else
-  fedmarl select "$run" --episodes 100 >> "$out/$name.log" 2>&1
-  fedmarl eval "$run/checkpoints/best" --episodes 200 --seed 1000 --out "$run/eval_test_best" > /dev/null
-  fedmarl eval "$run/checkpoints/agents" --episodes 200 --seed 1000 --out "$run/eval_test_final" > /dev/null
+  [ -f "$run/select/selection.json" ] || fedmarl select "$run" --episodes 100 >> "$out/$name.log" 2>&1
+  [ -f "$run/eval_test_best/eval.json" ] || \
+    fedmarl eval "$run/checkpoints/best" --episodes 200 --seed 1000 --out "$run/eval_test_best" > /dev/null
+  [ -f "$run/eval_test_final/eval.json" ] || \
+    fedmarl eval "$run/checkpoints/agents" --episodes 200 --seed 1000 --out "$run/eval_test_final" > /dev/null
 fi
 echo "$name done"
