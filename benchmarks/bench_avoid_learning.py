@@ -10,6 +10,14 @@ success rate over its last `--window` completed episodes reaches `--target`, or 
 The script polls the growing `episodes.csv` every second, so "wall time to target" is measured
 here, from the launch of the command (start-up included), to the poll that saw the target.
 
+With ``--greedy`` (the default), the target is read on greedy evaluations instead, since the
+training curve explores (ε = 0.05) and rarely holds 95 %: each mode trains its full
+``--episodes`` budget, keeping snapshots every ``run.snapshot_every`` episodes; then the
+snapshots are evaluated in order (``fedmarl eval``, 100 episodes, the validation seed + 2000)
+and the first that reaches ``--target`` gives the wall time (when it was written, from the
+launch) and the episodes and world-steps trained to it. ``--no-greedy`` stops on the rolling
+training success instead.
+
 Printed per mode: world-steps/s (the run's own summary: ticks × worlds over its wall time),
 episodes and world-steps at the target, wall time to the target. Both modes run one after the
 other on the same machine in the same invocation, so compare their ratio, not the absolutes.
@@ -38,14 +46,40 @@ def _done_rows(path: Path) -> list[dict]:
         return [r for r in csv.DictReader(f) if r.get("status") == "done" and r.get("success") not in (None, "")]
 
 
-def train_until(mode: str, config: str, out: Path, target: float, window: int, limit_s: float, sets: list[str]) -> dict:
-    """Train ``config`` in ``mode`` until the rolling success reaches ``target``; the figures."""
+def first_greedy_hit(out: Path, t0_wall: float, target: float, episodes: int) -> dict | None:
+    """The first snapshot of the run in ``out`` whose greedy validation success reaches ``target``."""
+    snaps = sorted((out / "checkpoints" / "snapshots").glob("e_*"))
+    rows = _done_rows(out / "episodes.csv")
+    seed = None
+    for d in snaps:
+        if seed is None:
+            import tomllib
+
+            seed = tomllib.loads((out / "config.toml").read_text())["run"]["seed"] + 2000
+        ev = out / "bench_eval" / d.name
+        subprocess.run([sys.executable, "-m", "coordinator.cli", "eval", str(d), "--episodes", str(episodes),
+                        "--seed", str(seed), "--out", str(ev)], cwd=ROOT, check=True, capture_output=True)
+        rate = json.loads((ev / "eval.json").read_text())["metrics"]["success_rate"]
+        e_done = int(d.name[2:])
+        print(f"  {d.name}: greedy success {rate:.0%}", flush=True)
+        if rate >= target:
+            written = max(f.stat().st_mtime for f in d.rglob("*") if f.is_file())
+            return {"episodes": e_done, "wall_s": round(written - t0_wall, 1), "greedy_success": rate,
+                    "world_steps": sum(int(r["length"]) for r in rows[:e_done])}
+    return None
+
+
+def train_until(mode: str, config: str, out: Path, target: float, window: int, limit_s: float, sets: list[str],
+                greedy: bool = False) -> dict:
+    """Train ``config`` in ``mode`` until the rolling success reaches ``target`` (or, ``greedy``,
+    for the whole budget, then read the target on the snapshots); the figures."""
     cmd = [sys.executable, "-m", "coordinator.cli", mode, config, "--quiet", "--out", str(out)]
     for s in sets:
         cmd += ["--set", s]
     out.parent.mkdir(parents=True, exist_ok=True)
     log = open(out.parent / f"{mode}.log", "w")
     t0 = time.monotonic()
+    t0_wall = time.time()
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, text=True,
                             env={**os.environ, "PYTHONUNBUFFERED": "1"})
     reached = None
@@ -61,7 +95,7 @@ def train_until(mode: str, config: str, out: Path, target: float, window: int, l
                     print(f"  {mode}: {len(rows)} episodes, success over the last {window}: {rate:.0%}, {now:.0f} s",
                           flush=True)
                     last_print = now
-                if rate >= target and reached is None:
+                if rate >= target and reached is None and not greedy:
                     reached = {"episodes": len(rows), "wall_s": round(now, 1),
                                "world_steps": sum(int(r["length"]) for r in rows)}
                     break
@@ -81,6 +115,8 @@ def train_until(mode: str, config: str, out: Path, target: float, window: int, l
         raise SystemExit(f"fedmarl {mode} {config} exited {proc.returncode}:\n{tail}")
     summary = json.loads((out / "summary.json").read_text()) if (out / "summary.json").is_file() else {}
     rows = _done_rows(out / "episodes.csv")
+    if greedy:
+        reached = first_greedy_hit(out, t0_wall, target, 100)
     return {"mode": mode, "reached": reached, "episodes": len(rows),
             "world_steps_per_s": summary.get("world_steps_per_s"), "wall_s": round(time.monotonic() - t0, 1),
             "status": summary.get("status")}
@@ -96,6 +132,9 @@ def main(argv=None) -> int:
     ap.add_argument("--set", dest="sets", action="append", default=[], help="extra --set for both modes")
     ap.add_argument("--out", help="keep the runs here (default: a temporary directory)")
     ap.add_argument("--json", help="also write the figures to this file")
+    ap.add_argument("--greedy", action=argparse.BooleanOptionalAction, default=True,
+                    help="read the target on greedy evaluations of the snapshots (default) instead of training success")
+    ap.add_argument("--episodes", type=int, default=2500, help="with --greedy: the training budget of each mode")
     args = ap.parse_args(argv)
     modes = [m for m in args.modes.split(",") if m]
     bad = [m for m in modes if m not in ("debug", "run")]
@@ -106,8 +145,12 @@ def main(argv=None) -> int:
     for m in modes:
         print(f"{m}: training {args.config} until {args.target:.0%} success over {args.window} episodes "
               f"(at most {args.limit_s:.0f} s)", flush=True)
-        results.append(train_until(m, args.config, base / m, args.target, args.window, args.limit_s, args.sets))
-    print(f"\n{args.config}, target {args.target:.0%} success over the last {args.window} episodes")
+        sets = [*args.sets, f"run.episodes={args.episodes}"] if args.greedy else args.sets
+        results.append(train_until(m, args.config, base / m, args.target, args.window, args.limit_s, sets,
+                                   greedy=args.greedy))
+    how = "greedy success of a snapshot (100 validation episodes)" if args.greedy else \
+        f"success over the last {args.window} training episodes"
+    print(f"\n{args.config}, target {args.target:.0%} {how}")
     print(f"{'mode':6} {'world-steps/s':>14} {'wall s to target':>17} {'episodes':>9} {'world-steps':>12}")
     for r in results:
         hit = r["reached"]
