@@ -163,6 +163,8 @@ class UavAgent:
     WAIT_START, RUN, HALTED, DONE = "wait_start", "run", "halted", "done"
     USE_ONE_WORLD = True  # the scenario's one-world fast path at W = 1 (tests switch it off to compare)
     LEARN_AFTER_PUBLISH = True  # step 7 of the module docstring (tests switch it off to compare)
+    share = None  # in `fedmarl debug`: the agents.share.TickShare of the in-process swarm
+    hold = False  # set by the debug scheduler: publish, but run no tick yet (coordinator.debug)
 
     def __init__(self, spec: AgentSpec, scenario, bus, learner=None, policy=None, fault_model=None,
                  saver: Callable[[Any], None] | None = None, clock: Callable[[], float] = time.monotonic):
@@ -440,6 +442,8 @@ class UavAgent:
         for rnd, due in self._round_wait:
             if due == t and rnd not in self._globals:
                 return False  # the round's result must be here before this tick runs
+        if self.hold:
+            return False
         t0 = time.perf_counter()
         self._advance(t, got)
         self.compute_s += time.perf_counter() - t0
@@ -510,8 +514,12 @@ class UavAgent:
         next_state = self._global_state(now, pre_view) if learning else None
         if any_ended:
             idx = np.nonzero(ended)[0]
-            fresh = sc.reset(self.spec.seed, idx, self.prog.next_episode[idx])
-            now = now.put(idx, self._members_only(fresh))
+            if self.share is not None:  # every in-process agent resets the same worlds alike
+                now = self.share.reset_put(sc, self.spec.seed, now, idx, self.prog.next_episode[idx], self.active,
+                                           self._members_only)
+            else:
+                fresh = sc.reset(self.spec.seed, idx, self.prog.next_episode[idx])
+                now = now.put(idx, self._members_only(fresh))
             self.episode_index[idx] = self.prog.next_episode[idx]
             self.prog.next_episode[idx] += 1
             self.episode_start[idx] = t
@@ -572,6 +580,8 @@ class UavAgent:
         if one is not None and now.all_active:
             rew, term, trunc, out = one.judge(now)
             return _OneJudgement(now, rew, term, trunc, out, self.sc.outcome_keys)
+        if self.share is not None:
+            return self.share.judge(self.sc, self.prev_world, now, actions)
         return self.sc.judge(self.prev_world, now, actions)
 
     def _view_world(self, now, view):
@@ -585,17 +595,24 @@ class UavAgent:
         # The fast path knows every entity (all active, age >= 0: the tracker never gives less).
         if self._one is not None and view_world.all_active and int(age.min()) >= 0:
             return self._one.observe(view_world)
+        if self.share is not None:
+            return self.share.observe(self.sc, view_world, self.e, age)
         return self.sc.observe(view_world, self.e, age)
 
     def _global_state(self, truth, view_world) -> np.ndarray:
         """The critic's input: the joint truth (CTDE, default) or this UAV's view."""
         src = view_world if self.spec.critic_input == "view" else truth
+        if self.share is not None:
+            return np.asarray(self.share.global_state(self.sc, src, self.e), dtype=np.float32)
         return np.asarray(self.sc.global_state(src, self.e), dtype=np.float32)
 
     def _act(self, obs: np.ndarray, view_world) -> np.ndarray:
         if self.learner is not None:
-            return np.asarray(self.learner.act(obs, explore=self.spec.explore and self.spec.learn, stream=self.e),
-                              dtype=np.float32)
+            explore = self.spec.explore and self.spec.learn
+            a = self.share.act(self, obs, explore) if self.share is not None else None
+            if a is None:
+                a = self.learner.act(obs, explore=explore, stream=self.e)
+            return np.asarray(a, dtype=np.float32)
         if self.policy is not None:
             return np.asarray(self.policy(obs), dtype=np.float32)
         if self._one is not None and view_world.all_active:

@@ -484,6 +484,23 @@ class Avoid(Scenario):
         out = np.concatenate([f, obst.reshape(obst.shape[0], -1)], axis=1)
         return np.clip(out, -1.0, 1.0).astype(_F32)
 
+    def global_state_many(self, world: World, egos) -> np.ndarray:
+        """`[W, k, 8N + 3M]`: `global_state(world, ego)` for each of `egos`, bit for bit, from one
+        pass over the entities (the per-UAV features do not depend on the order they are put in)."""
+        c, n = self.config, self.n_uav
+        ent, goals = world.ent, world.static["goals"]
+        W = ent.shape[0]
+        cs, sn = _cos_sin(ent[..., PSI])
+        h = self.half
+        f = np.stack([ent[..., X] / h, ent[..., Y] / h, ent[..., V] / c.v_max, cs, sn,
+                      (goals[..., 0] - ent[..., X]) / (2 * h), (goals[..., 1] - ent[..., Y]) / (2 * h), ent[..., ARRIVED]], axis=-1)
+        f = np.where(world.active[..., None], f, 0.0)  # [W, n, 8]
+        orders = np.array([[e] + [j for j in range(n) if j != e] for e in egos], dtype=np.intp)  # [k, n]
+        per = f[:, orders].reshape(W, len(orders), -1)  # [W, k, 8n], ego first
+        obst = (world.static["obstacles"] / h).reshape(W, 1, -1)
+        out = np.concatenate([per, np.broadcast_to(obst, (W, len(orders), obst.shape[2]))], axis=2)
+        return np.clip(out, -1.0, 1.0).astype(_F32)
+
     # -- scripted UAVs ---------------------------------------------------------------------------
     def scripted_policy(self, view: World, e: int, rng: np.random.Generator | None = None) -> np.ndarray:
         """The action index `[W, 1]` (float32) of UAV `e`: greedy to its goal, or uniform random.

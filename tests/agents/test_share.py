@@ -1,0 +1,161 @@
+"""The work the debug swarm shares (agents.share.TickShare) gives what each agent computes alone.
+
+* the shared referee's judgement equals each agent's own, call by call;
+* a debug run with the share writes the same bytes as without it (one learner per UAV, with
+  faults, and a learner the team shares);
+* batched acting for a shared learner returns exactly what per-agent calls return, and
+  leaves the learner's random stream where they leave it.
+"""
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+import sim
+from agents import share as share_mod
+from agents.share import TickShare, rows_exact, same_world
+from coordinator import assemble
+from coordinator.debug import drive
+from fedmarl.bus import MemoryBus, MemoryHub
+from fedmarl.config import load_config
+
+AVOID = ["scenario.name=\"avoid_v0\"", "scenario.n_uavs=4", "scenario.n_obstacles=4", "scenario.max_steps=60",
+         "learner.algo=\"mad3qn\"", "learner.batch_size=32", "learner.learning_starts=64",
+         "learner.buffer_size=4096", "learner.eps_decay_steps=400", "run.checkpoint_every=1"]
+
+
+def _run(tmp_path, name, extra, share):
+    cfg = load_config("avoid_4uav", [*AVOID, *extra])
+    plan = assemble.plan_from_config(cfg, tmp_path / name, "debug")
+    hub = MemoryHub()
+    coord = assemble.build_coordinator(plan, MemoryBus(hub))
+    agents, team = [], None
+    for u in plan.entities:
+        a = assemble.build_agent(plan, u, MemoryBus(hub), shared_learner=team if plan.shared else None)
+        team = team or a.learner
+        agents.append(a)
+    drive(coord, agents, share=share)
+    return plan, agents
+
+
+def _rows(plan):
+    rounds = plan.run_dir / "rounds.csv"  # none without federation
+    return (plan.run_dir / "episodes.csv").read_bytes(), rounds.read_bytes() if rounds.exists() else b""
+
+
+@pytest.mark.parametrize("extra", [
+    ["scenario.worlds=3", "run.episodes=10"],  # federated, a learner per UAV
+    ["scenario.worlds=3", "run.episodes=10", "faults.team.latency_ms=1500", "faults.team.loss_p=0.3"],
+    ["scenario.worlds=8", "run.episodes=12", "fed.enabled=false", "learner.shared=true"],
+    ["scenario.worlds=3", "run.episodes=8", "fed.enabled=false", "learner.shared=true"],
+], ids=["federated", "faulty", "shared-w8", "shared-w3"])
+def test_sharing_writes_the_same_rows(tmp_path, extra, monkeypatch):
+    """With the share on, each shared referee call is checked against the agent's own."""
+    calls = {"judge": 0, "hit": 0}
+    judge = TickShare.judge
+
+    def checked(self, sc, prev, now, actions):
+        before = self.hits["judge"]
+        j = judge(self, sc, prev, now, actions)
+        own = sc.judge(prev, now, actions)
+        calls["judge"] += 1
+        calls["hit"] += self.hits["judge"] - before
+        for f in ("rewards", "terminated", "truncated"):
+            assert getattr(j, f).tobytes() == getattr(own, f).tobytes()
+        assert {k: v.tobytes() for k, v in j.outcome.items()} == {k: v.tobytes() for k, v in own.outcome.items()}
+        assert {k: v.tobytes() for k, v in j.info.items()} == {k: v.tobytes() for k, v in own.info.items()}
+        assert same_world(j.world, own.world)
+        return j
+
+    monkeypatch.setattr(TickShare, "judge", checked)
+    on, agents = _run(tmp_path, "on", extra, share=True)
+    assert calls["judge"] > 0 and calls["hit"] >= calls["judge"] // 2  # most calls were shared
+    off, _ = _run(tmp_path, "off", extra, share=False)
+    assert _rows(on) == _rows(off)
+    assert len(_rows(on)[0].splitlines()) > 8
+
+
+def _learner(seed=5):
+    from agents.learners import make_learner
+
+    sc = sim.make_core("avoid_v0", n_uavs=4)
+    return sc, make_learner("mad3qn", obs_dim=52, action_space=sc.action_space(0), state_dim=sc.state_dim,
+                            n_agents=4, seed=seed, eps_decay_steps=10, eps_end=0.3)
+
+
+@pytest.mark.parametrize("W", [8, 3, 16])
+def test_batched_acting_returns_what_per_agent_calls_return(W):
+    import torch
+
+    torch.set_num_threads(1)
+    sc, mine = _learner()
+    _, ref = _learner()
+    for lr in (mine, ref):
+        lr.ticks = 5  # half-way through the epsilon schedule: both greedy and random rows
+    world = sc.reset(0, np.arange(W), np.zeros(W, dtype=np.int64))
+    acts = np.random.default_rng(1).integers(0, 9, (W, 4, 1)).astype(np.float32)
+    now = world.advanced(sc.step_entities(world.ent, np.arange(4), acts, world))
+    agents = [SimpleNamespace(share=None, e=e, sc=sc, learner=mine) for e in range(4)]
+    share = TickShare(agents).attach()
+    share._produced(now)  # a World the share made: every agent's view of the truth
+    age = np.zeros((W, 4), dtype=np.int64)
+    for tick in range(3):
+        obs = [share.observe(sc, now, a.e, age) for a in agents]
+        for a, o in zip(agents, obs):
+            assert o.tobytes() == sc.observe(now, a.e, age).tobytes()  # the shared observation too
+        got = []
+        for a, o in zip(agents, obs):  # as UavAgent._act: the batch, or the agent's own call
+            g = share.act(a, o, explore=True)
+            got.append(g if g is not None else mine.act(o, explore=True, stream=a.e))
+        want = [ref.act(o.copy(), explore=True, stream=a.e) for a, o in zip(agents, obs)]
+        for g, w_ in zip(got, want):
+            assert g.dtype == w_.dtype and g.tobytes() == w_.tobytes()
+        # The random stream was drawn alike: the next draws agree.
+        assert mine.np_rng.random() == ref.np_rng.random()
+        # A gradient step between two ticks changes the network: the next batch sees it.
+        with torch.no_grad():
+            for lr in (mine, ref):
+                for p in lr.q.parameters():
+                    p.mul_(0.9)
+        now = now.advanced(sc.step_entities(now.ent, np.arange(4), acts, now))
+        share._produced(now)
+    if rows_exact(mine.policy.net, W, 4, 52):
+        assert share.hits["forward"] > 0  # the batch was really shared
+
+
+def test_a_parameter_change_between_members_is_seen(monkeypatch):
+    """A step taken after the first member acted makes the next member's pass a fresh one."""
+    import torch
+
+    torch.set_num_threads(1)
+    sc, mine = _learner()
+    W = 8
+    if not rows_exact(mine.policy.net, W, 4, 52):
+        pytest.skip("this machine's kernels do not give batches of 8 rows the per-call bits")
+    world = sc.reset(0, np.arange(W), np.zeros(W, dtype=np.int64))
+    agents = [SimpleNamespace(share=None, e=e, sc=sc, learner=mine) for e in range(4)]
+    share = TickShare(agents).attach()
+    share._produced(world)
+    obs = [share.observe(sc, world, a.e, None) for a in agents]
+    share.act(agents[0], obs[0], explore=False)
+    with torch.no_grad():
+        for p in mine.q.parameters():
+            p.add_(0.5)
+    got = share.act(agents[1], obs[1], explore=False)
+    assert got.tobytes() == mine.act(obs[1].copy(), explore=False).tobytes()
+    assert share.misses["forward"] >= 2
+
+
+def test_own_views_are_not_shared():
+    """A view that is not the share's truth is observed by its agent alone."""
+    sc = sim.make_core("avoid_v0", n_uavs=4)
+    W = 2
+    world = sc.reset(0, np.arange(W), np.zeros(W, dtype=np.int64))
+    agents = [SimpleNamespace(share=None, e=e, sc=sc, learner=None) for e in range(4)]
+    share = TickShare(agents).attach()
+    o = share.observe(sc, world, 1, None)
+    assert o.tobytes() == sc.observe(world, 1, None).tobytes()
+    assert share.misses["observe"] == 0 and share.hits["observe"] == 0
+    assert share_mod.same_world(world, world.replace(ent=world.ent.copy()))
+    assert not share_mod.same_world(world, world.replace(ent=world.ent + 1.0))
