@@ -27,6 +27,24 @@ from agents.networks import QNetwork, mlp
 
 KINDS = ("deterministic", "q_argmax", "gaussian_tanh", "categorical")
 
+ALIGN = 64  # bytes: torch's own CPU allocations start on such a boundary
+
+
+def canonical(x: torch.Tensor) -> torch.Tensor:
+    """``x`` laid out as one fresh torch tensor: C-contiguous, starting on an ``ALIGN`` boundary.
+
+    A network's output bits depend on how its input sits in memory, not only on the values:
+    the BLAS kernel a matrix gets differs with its strides (a column-major observation, as
+    ``encircle_v0.observe`` returns, goes through another path than a row-major copy) and
+    with the address of its first element modulo 16 (MKL, AVX2). Every forward pass that
+    decides an action goes through here, so the same observation values give the same
+    actions whoever built the array -- the scenario itself in each ``run`` process, or the
+    rows of one ``observe_many`` the in-process agents of ``debug`` share (agents.share).
+    """
+    if x.is_contiguous() and x.data_ptr() % ALIGN == 0:
+        return x
+    return x.clone(memory_format=torch.contiguous_format)
+
 
 class GaussianActor(nn.Module):
     """Mean network and a state-independent log standard deviation (``mean.*``, ``log_std``)."""
@@ -95,6 +113,7 @@ class Policy:
 
     @torch.no_grad()
     def act_tensor(self, obs: torch.Tensor) -> torch.Tensor:
+        obs = canonical(obs)
         kind = self.spec["kind"]
         if kind == "deterministic":
             return self.net(obs)

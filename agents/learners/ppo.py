@@ -34,7 +34,7 @@ import torch
 from agents.buffers import RolloutBuffer
 from agents.learners.base import Learner, PPOConfig, Transition, adam, check_transition
 from agents.networks import mlp
-from agents.policy import Policy, build_actor
+from agents.policy import Policy, build_actor, canonical
 
 _LOG_2PI_E = math.log(2.0 * math.pi * math.e)
 _SQUASH_EPS = 1e-6
@@ -136,7 +136,7 @@ class PPOLearner(Learner):
         if not explore:
             return self.policy.act(x)
         with torch.no_grad():
-            out = self.actor(torch.from_numpy(x))
+            out = self.actor(canonical(torch.from_numpy(x)))
             if self.continuous:
                 noise = torch.randn(out.shape, generator=self.torch_gen)
                 return torch.tanh(out + noise * torch.exp(self.actor.log_std)).numpy()
@@ -173,12 +173,12 @@ class PPOLearner(Learner):
             raise ValueError(f"{self.algo}: observe got {n} transitions, but this rollout has {self.rollout.streams} streams")
         if self.rollout.full:
             raise RuntimeError(f"{self.algo}: rollout is full; call update() before observing more")
-        obs = torch.from_numpy(np.asarray(batch.obs, dtype=np.float32))
+        obs = canonical(torch.from_numpy(np.asarray(batch.obs, dtype=np.float32)))
         act = torch.from_numpy(np.asarray(batch.action, dtype=np.float32))
         x, x_next = (batch.state, batch.next_state) if c.centralized_value else (batch.obs, batch.next_obs)
         with torch.no_grad():
             logp, _ = self.log_prob_entropy(obs, act)
-            v = self.value(torch.from_numpy(np.concatenate([x, x_next]).astype(np.float32, copy=False)))
+            v = self.value(canonical(torch.from_numpy(np.concatenate([x, x_next]).astype(np.float32, copy=False))))
         cut = np.logical_or(batch.terminated, batch.truncated)
         if (self.ticks + 1) % c.time_horizon == 0 or self.rollout.t == self.rollout.steps - 1:
             cut = np.ones(n, dtype=bool)  # bootstrap from V(x') here

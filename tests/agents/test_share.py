@@ -25,8 +25,8 @@ AVOID = ["scenario.name=\"avoid_v0\"", "scenario.n_uavs=4", "scenario.n_obstacle
          "learner.buffer_size=4096", "learner.eps_decay_steps=400", "run.checkpoint_every=1"]
 
 
-def _run(tmp_path, name, extra, share):
-    cfg = load_config("avoid_4uav", [*AVOID, *extra])
+def _run(tmp_path, name, extra, share, config="avoid_4uav", base=AVOID):
+    cfg = load_config(config, [*base, *extra])
     plan = assemble.plan_from_config(cfg, tmp_path / name, "debug")
     hub = MemoryHub()
     coord = assemble.build_coordinator(plan, MemoryBus(hub))
@@ -74,6 +74,24 @@ def test_sharing_writes_the_same_rows(tmp_path, extra, monkeypatch):
     off, _ = _run(tmp_path, "off", extra, share=False)
     assert _rows(on) == _rows(off)
     assert len(_rows(on)[0].splitlines()) > 8
+
+
+# encircle_v0 (the default config: 3 MATD3 defenders, one scripted intruder), every fault class
+# on. Its observe returns column-major arrays while the share hands out row-major rows: the
+# actor must give both the same bits (agents.policy.canonical), or debug leaves run's rows.
+ENCIRCLE = ["scenario.worlds=2", "scenario.max_steps=30", "run.episodes=4", "learner.batch_size=32",
+            "learner.learning_starts=16", "learner.buffer_size=4096", "fed.round_every=1", "fed.deadline_ms=100",
+            "faults.team.latency_ms=60", "faults.team.jitter_ms=30", "faults.team.loss_p=0.2",
+            "faults.team.blackout_every_s=1.0", "faults.team.blackout_duration_s=0.2", "faults.fed.loss_p=0.3"]
+
+
+def test_sharing_writes_the_same_rows_on_encircle_with_faults(tmp_path):
+    on, agents = _run(tmp_path, "on", [], share=True, config=None, base=ENCIRCLE)
+    share = agents[0].share
+    assert share.hits["observe"] > 0 and share.hits["judge"] > 0  # the shared path really ran
+    off, _ = _run(tmp_path, "off", [], share=False, config=None, base=ENCIRCLE)
+    assert _rows(on) == _rows(off)
+    assert len(_rows(on)[0].splitlines()) > 4 and len(_rows(on)[1].splitlines()) > 1
 
 
 def _learner(seed=5):
@@ -159,3 +177,43 @@ def test_own_views_are_not_shared():
     assert share.misses["observe"] == 0 and share.hits["observe"] == 0
     assert share_mod.same_world(world, world.replace(ent=world.ent.copy()))
     assert not share_mod.same_world(world, world.replace(ent=world.ent + 1.0))
+
+
+def _layouts(x: np.ndarray):
+    """The same float32 values laid out four ways: as given, row-major, column-major, and
+    row-major starting 4 bytes past an aligned address."""
+    buf = np.zeros(x.size + 16, dtype=np.float32)
+    off = (-(buf.ctypes.data // 4) % 16) + 1  # one float past a 64-byte boundary
+    shifted = buf[off:off + x.size].reshape(x.shape)
+    shifted[...] = x
+    return [x, np.ascontiguousarray(x), np.asfortranarray(x), shifted]
+
+
+@pytest.mark.parametrize("W", [2, 3, 8])  # here (MKL, AVX2) 2 and 3 rows took other kernels per layout
+@pytest.mark.parametrize("algo", ["matd3", "mad3qn", "ppo"])
+def test_acting_gives_the_same_bits_however_the_observation_sits_in_memory(algo, W):
+    """The actor's output depends on the values only. encircle's observe returns column-major
+    arrays, a TickShare hands out rows of one row-major stack: before agents.policy.canonical
+    the two gave different bits for the same values, and debug with the share wrote other rows
+    than run (tests/coordinator/test_run_processes.py)."""
+    import torch
+
+    from agents.learners import make_learner
+
+    torch.set_num_threads(1)
+    sc = sim.make_core("encircle_v0")
+    world = sc.reset(3, np.arange(W), np.zeros(W, dtype=np.int64))
+    age = np.zeros((W, len(sc.entities)), dtype=np.int64)
+    age[1, 2] = -1  # one teammate never heard in world 1: the masked path
+    obs = sc.observe(world, 0, age)
+    share = TickShare([SimpleNamespace(share=None, e=e, sc=sc, learner=None) for e in range(3)]).attach()
+    share._produced(world)
+    row = share.observe(sc, world, 0, age)
+    assert row.tobytes() == obs.tobytes() and row.strides != obs.strides  # same values, other layout
+    space = sc.action_space(0) if algo != "mad3qn" else __import__("gymnasium").spaces.Discrete(5)
+    outs = set()
+    for x in [*_layouts(obs), row]:  # a fresh learner each: the same weights, noise state and draws
+        lr = make_learner(algo, obs_dim=obs.shape[1], action_space=space, state_dim=sc.state_dim, n_agents=3, seed=2)
+        acts = [lr.policy.act(x)] + [lr.act(x, explore=e, stream=0) for e in (False, True, True)]
+        outs.add(b"|".join(np.asarray(a).tobytes() for a in acts))
+    assert len(outs) == 1, (algo, W)
