@@ -33,6 +33,33 @@ __all__ = ["Screen", "control_problem", "episode_row_problem", "COORDINATOR_KIND
 
 COORDINATOR = keys.COORDINATOR
 
+# In `fedmarl debug` the in-process receivers of one message get the very same ``bytes`` object
+# from the in-memory bus: it is decoded, and a state message's values are checked, once for all
+# of them. Both are pure functions of the bytes (the decoded arrays are read-only views of them),
+# so each receiver gets what decoding it alone would give; only identical objects hit (the
+# bytes are kept alive beside their message, so an id is never reused while it is here). In
+# `run` every message reaches a process once and these only miss.
+_MEMO = 64  # entries; a tick's state messages of a swarm of a dozen UAVs
+_decoded: dict[int, tuple[bytes, Any]] = {}
+_checked: dict[int, tuple[Any, tuple, tuple | None]] = {}  # id(msg) -> (msg, the check's parameters, refusal)
+
+
+def _remember(memo: dict, key: int, value: tuple) -> None:
+    memo[key] = value
+    if len(memo) > _MEMO:
+        del memo[next(iter(memo))]
+
+
+def _decode(data) -> Any:
+    if type(data) is not bytes:
+        return wire.decode(data)
+    hit = _decoded.get(id(data))
+    if hit is not None and hit[0] is data:
+        return hit[1]
+    msg = wire.decode(data)  # a WireError is not remembered
+    _remember(_decoded, id(data), (data, msg))
+    return msg
+
 # ---------------------------------------------------------------------------- the protocol
 
 _BIG = 1 << 53  # counters beyond this are no run's (and would overflow the next message's int64)
@@ -255,7 +282,7 @@ class Screen:
         if k.sender == self.me:  # our own echo (or someone else using our keys: we act on neither)
             return None
         try:
-            msg = wire.decode(data)
+            msg = _decode(data)
         except wire.WireError as e:
             self.drop("malformed", str(e)[:80])
             return None
@@ -298,35 +325,16 @@ class Screen:
         if j is None or j not in self._shapes:
             self.drop("stranger", msg.sender)
             return False
-        state_shape, obs_shape, act_shape = self._shapes[j]
-        s, obs, act = msg.state, msg.obs, msg.action
-        if (s.shape != state_shape or obs is None or obs.shape != obs_shape
-                or act is None or act.shape != act_shape):
-            self.drop("shape", f"{msg.sender}: state {s.shape}")
-            return False
-        # This runs for every peer every tick: one sum per array (NaN and Inf carry through a
-        # sum; a finite state so large its sum overflows is refused too), in plain Python for
-        # the small messages of a few worlds, where numpy's per-call cost dominates.
-        small = s.size + obs.size + act.size <= 1024
-        if small:
-            vals = s.ravel().tolist()
-            total = sum(vals) + sum(obs.ravel().tolist()) + sum(act.ravel().tolist())
+        params = (self._shapes[j], self._pos_limit, self._row_dim)
+        hit = _checked.get(id(msg))
+        if hit is not None and hit[0] is msg and hit[1] == params:
+            refusal = hit[2]
         else:
-            total = float(s.sum()) + float(obs.sum()) + float(act.sum())
-        if not math.isfinite(total):
-            self.drop("bounds", f"{msg.sender}: non-finite values")
+            refusal = self._content_problem(msg, *params)
+            _remember(_checked, id(msg), (msg, params, refusal))
+        if refusal is not None:
+            self.drop(*refusal)
             return False
-        lim, d = self._pos_limit, self._row_dim
-        if lim is not None and d:
-            if small:  # rows of D columns, x and y first
-                xs, ys = vals[0::d], vals[1::d]
-                far = max(max(xs), -min(xs), max(ys), -min(ys)) > lim
-            else:
-                xy = s.reshape(s.shape[0], -1, d)[:, :, :2]
-                far = xy.max() > lim or xy.min() < -lim
-            if far:
-                self.drop("bounds", f"{msg.sender}: position beyond {lim:g}")
-                return False
         if msg.epoch != epoch or msg.tick < tick:
             return False
         if msg.tick > tick + 1:
@@ -339,3 +347,35 @@ class Screen:
                 self.drop("conflict", f"two states of {msg.sender} for tick {msg.tick}")
             return False  # a retransmission, or a second voice: the first stays
         return True
+
+    @staticmethod
+    def _content_problem(msg: wire.StateMsg, shapes: tuple, lim: float | None, row_dim: int | None) -> tuple | None:
+        """``(reason, detail)`` if a state message's arrays are not the sender's shapes, not
+        finite or beyond the arena's bound; None if they pass (a pure function of the message)."""
+        state_shape, obs_shape, act_shape = shapes
+        s, obs, act = msg.state, msg.obs, msg.action
+        if (s.shape != state_shape or obs is None or obs.shape != obs_shape
+                or act is None or act.shape != act_shape):
+            return "shape", f"{msg.sender}: state {s.shape}"
+        # This runs for every peer every tick: one sum per array (NaN and Inf carry through a
+        # sum; a finite state so large its sum overflows is refused too), in plain Python for
+        # the small messages of a few worlds, where numpy's per-call cost dominates.
+        small = s.size + obs.size + act.size <= 1024
+        if small:
+            vals = s.ravel().tolist()
+            total = sum(vals) + sum(obs.ravel().tolist()) + sum(act.ravel().tolist())
+        else:
+            total = float(s.sum()) + float(obs.sum()) + float(act.sum())
+        if not math.isfinite(total):
+            return "bounds", f"{msg.sender}: non-finite values"
+        d = row_dim
+        if lim is not None and d:
+            if small:  # rows of D columns, x and y first
+                xs, ys = vals[0::d], vals[1::d]
+                far = max(max(xs), -min(xs), max(ys), -min(ys)) > lim
+            else:
+                xy = s.reshape(s.shape[0], -1, d)[:, :, :2]
+                far = xy.max() > lim or xy.min() < -lim
+            if far:
+                return "bounds", f"{msg.sender}: position beyond {lim:g}"
+        return None
