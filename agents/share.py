@@ -21,6 +21,11 @@ Shared, per tick:
   all of them (``forward``), when this machine's kernels give every row the same bits as the
   per-agent passes (checked once per shape, :func:`rows_exact`). Each agent's exploration is
   still drawn by the learner itself, in the agents' usual order.
+
+Same bytes is not same layout: a shared observation is a row of one row-major stack, where the
+scenario's own ``observe`` may return another layout (encircle_v0's is column-major). Whatever
+consumes it must depend on the values only; the actors do (``agents.policy.canonical``: at 2-3
+rows a transposed input took another matmul kernel, other bits, and debug left run's rows).
 """
 
 from __future__ import annotations
