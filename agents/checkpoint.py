@@ -4,11 +4,15 @@ A checkpoint directory holds ``state.safetensors`` (every array: parameters, opt
 moments, RNG states, optionally the replay buffer) and ``meta.json`` (algorithm, config,
 spaces, counters, numpy RNG state). Nothing is pickled and nothing is loaded with
 ``torch.load``. Each file is written to a temporary name and renamed, so a crash never
-leaves a half-written file under the real name.
+leaves a half-written file under the real name. ``meta.json`` keeps the SHA-256 of
+``state.safetensors`` and of its own other entries: a damaged or cut file fails to load
+(``CheckpointError``) instead of loading other numbers. (Checkpoints written before these
+digests load unchecked.)
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 from collections.abc import Iterable, Mapping
@@ -42,10 +46,24 @@ def write_checkpoint(directory: str | os.PathLike, arrays: Mapping[str, np.ndarr
     d.mkdir(parents=True, exist_ok=True)
     flat = {k: np.ascontiguousarray(v) for k, v in arrays.items()}
     _atomic_write(d / TENSORS, lambda p: save_file(flat, str(p)))
-    doc = {"format": FORMAT, "version": VERSION, **meta}
+    doc = {"format": FORMAT, "version": VERSION, **meta, "state_sha256": _sha256(d / TENSORS)}
+    doc["meta_sha256"] = _doc_digest(doc)
     text = json.dumps(doc, indent=1, sort_keys=True)
     _atomic_write(d / META, lambda p: p.write_text(text))
     return d
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _doc_digest(doc: Mapping[str, Any]) -> str:
+    body = json.dumps({k: v for k, v in doc.items() if k != "meta_sha256"}, indent=1, sort_keys=True)
+    return hashlib.sha256(body.encode()).hexdigest()
 
 
 def read_meta(directory: str | os.PathLike) -> dict[str, Any]:
@@ -55,10 +73,14 @@ def read_meta(directory: str | os.PathLike) -> dict[str, Any]:
         doc = json.loads(path.read_text())
     except FileNotFoundError as e:
         raise CheckpointError(f"no checkpoint at {directory}: {path.name} missing") from e
-    except json.JSONDecodeError as e:
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise CheckpointError(f"{path}: not valid JSON ({e})") from e
+    if not isinstance(doc, dict):
+        raise CheckpointError(f"{path}: not a checkpoint document")
     if doc.get("format") != FORMAT or doc.get("version") != VERSION:
         raise CheckpointError(f"{path}: format {doc.get('format')!r} v{doc.get('version')!r}, expected {FORMAT!r} v{VERSION}")
+    if "meta_sha256" in doc and doc["meta_sha256"] != _doc_digest(doc):
+        raise CheckpointError(f"{path}: damaged (its entries do not match their SHA-256)")
     return doc
 
 
@@ -68,11 +90,21 @@ def read_arrays(directory: str | os.PathLike, prefixes: Iterable[str] | None = N
     if not path.exists():
         raise CheckpointError(f"no checkpoint at {directory}: {path.name} missing")
     pre = tuple(prefixes) if prefixes is not None else None
+    data = path.read_bytes()
+    want = None
+    if (Path(directory) / META).exists():
+        want = read_meta(directory).get("state_sha256")
+    if want is not None and hashlib.sha256(data).hexdigest() != want:
+        raise CheckpointError(f"{path}: damaged (its SHA-256 is not the one {META} recorded)")
+    del data
     out: dict[str, np.ndarray] = {}
-    with safe_open(str(path), framework="numpy") as f:
-        for k in f.keys():
-            if pre is None or k.startswith(pre):
-                out[k] = f.get_tensor(k)
+    try:
+        with safe_open(str(path), framework="numpy") as f:
+            for k in f.keys():
+                if pre is None or k.startswith(pre):
+                    out[k] = f.get_tensor(k)
+    except Exception as e:  # safetensors raises its own error types for a malformed file
+        raise CheckpointError(f"{path}: not a safetensors file ({type(e).__name__}: {e})") from None
     return out
 
 

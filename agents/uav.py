@@ -223,7 +223,8 @@ class UavAgent:
         self._last_progress = clock()
         self._globals: dict[int, Any] = {}  # round -> GlobalModel
         self._round_wait: list[tuple[int, int]] = []  # (round, tick at which its global is due)
-        self._adopt: dict[int, Any] = {}  # tick -> params to adopt
+        self._adopt: dict[int, Any] = {}  # tick -> (round, params) to adopt
+        self._base_round = -1  # round of the last global model adopted (LocalUpdate.base_round)
         self._samples_since_round = 0
         self._control: list[Any] = []
         self._early: list[tuple[str, bytes]] = []  # taken off the inbox by wait()
@@ -378,6 +379,7 @@ class UavAgent:
             g = self._globals.get(int(d["global"]))
             if g is not None:
                 self.learner.set_params(dict(g.params))
+                self._base_round = int(d["global"])
         self.phase = self.RUN
         self._published_tick = -1
 
@@ -660,7 +662,7 @@ class UavAgent:
             self._publish(keys.fed_up(self.spec.run_id, self.spec.group, self.spec.uav),
                           wire.LocalUpdate(run=self.spec.run_id, sender=self.spec.uav, group=self.spec.group,
                                            round=rnd, tick=t, samples=int(self._samples_since_round),
-                                           params=params))
+                                           params=params, base_round=self._base_round))
             self._samples_since_round = 0
             self._save()
             self._round_wait.append((rnd, t + max(self.spec.deadline_ticks, 1)))
@@ -680,11 +682,12 @@ class UavAgent:
             if self.faults is not None:
                 d = self.faults.link("coordinator", self.spec.uav, "fed").send(
                     rnd, due * self.sc.dt, sum(a.nbytes for a in g.params.values()))
-                if d.dropped is not None:
+                if d.dropped is not None or d.corrupt:  # corrupted: lost, like a failed decode
                     continue
                 lag = math.ceil(d.delay_s / self.sc.dt - 1e-9) if d.delay_s > 0 else 0
-            self._adopt[due + lag] = dict(g.params)
-        params = self._adopt.pop(t, None)
-        if params is not None and self.learner is not None:
+            self._adopt[due + lag] = (rnd, dict(g.params))
+        got = self._adopt.pop(t, None)
+        if got is not None and self.learner is not None:
+            self._base_round, params = got
             self.learner.set_params(params)
 

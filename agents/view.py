@@ -136,6 +136,12 @@ class ViewTracker:
                 vis[j] = newest
                 rows = self._slice[j]
                 self._last_seen[:, rows] = self._ring[newest % self.history][:, rows]
+                lk = self.links[j]
+                if lk.faults.noise_std > 0.0:  # a noisy fix of x, y (faults.<class>.noise_std)
+                    seen = self._last_seen[:, rows]
+                    seen[..., :2] += lk.model.position_noise(lk.src, lk.dst, lk.link_class, newest,
+                                                             seen[..., :2].shape)
+                    self._last_seen[:, rows] = seen
         own = self._own
         if self._shortcut and self._senders and min(vis[j] for j in self._senders) > int(episode_start.max()):
             # Every sender's newest visible message is of the current episode in every world

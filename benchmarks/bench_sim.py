@@ -4,8 +4,9 @@
     .venv/bin/python benchmarks/bench_sim.py --check    # exit 1 if a bar is missed
     .venv/bin/python benchmarks/bench_sim.py --no-extra # (a) and (b) only
 
-(a) `sim.make` ParallelEnv, one world, vs mpe2 `simple_tag_v3` (3 adversaries, 1 good agent,
-    2 obstacles, continuous actions) as a ParallelEnv: steps per second. Bar: >= 5x mpe2.
+(a) `sim.make` ParallelEnv, one world, vs mpe2 `simple_tag_v4` (`simple_tag_v3` before mpe2
+    1.2; 3 adversaries, 1 good agent, 2 obstacles, continuous actions) as a ParallelEnv: steps
+    per second. Bar: >= 5x mpe2.
 (b) `sim.make_vec` with W = 4096 on one thread vs VMAS `simple_tag` (same teams) with W = 4096
     on one torch thread: world-steps per second. Bar: >= 2x VMAS.
 
@@ -15,7 +16,8 @@
 All runs are in this process, interleaved repeat by repeat so machine load hits them alike;
 each figure is the median over repeats of units per CPU-second. Actions are drawn before timing from a pool, so the
 timing is the simulator's (resets included where episodes end). mpe2 and VMAS are the
-optional `bench` extra; a missing one is reported and skipped.
+`bench` extra (`pip install -e ".[bench]"`, pinned there): a peer that cannot be imported
+fails the benchmark (exit 2) naming it, unless `--no-peers` says to measure ours alone.
 """
 
 from __future__ import annotations
@@ -71,10 +73,18 @@ def bench_sim_parallel(seed: int):
     return run
 
 
-def bench_mpe2(seed: int):
-    from mpe2 import simple_tag_v3
+def mpe2_simple_tag():
+    """mpe2's simple_tag module: ``simple_tag_v4`` (mpe2 >= 1.2), else ``simple_tag_v3``."""
+    try:
+        from mpe2 import simple_tag_v4 as tag
+    except ImportError:
+        from mpe2 import simple_tag_v3 as tag
+    return tag
 
-    env = simple_tag_v3.parallel_env(num_good=1, num_adversaries=3, num_obstacles=2, max_cycles=300, continuous_actions=True)
+
+def bench_mpe2(seed: int):
+    tag = mpe2_simple_tag()
+    env = tag.parallel_env(num_good=1, num_adversaries=3, num_obstacles=2, max_cycles=300, continuous_actions=True)
     env.reset(seed=seed)
     rng = np.random.default_rng(seed)
     pool = [
@@ -196,11 +206,18 @@ def informational(seed: int, repeats: int, seconds: float) -> None:
         print(f"  {k:40s} {float(np.median(v)):14,.0f} {runs[k][1]:14s} {spread}")
 
 
-def _maybe(factory, *args):
+class PeerMissing(RuntimeError):
+    """A peer of the benchmark cannot be imported."""
+
+
+def _peer(factory, *args, required: bool = True):
     try:
         return factory(*args)
     except ImportError as exc:
-        print(f"  skipped {factory.__name__}: {exc}")
+        if required:
+            raise PeerMissing(f"{factory.__name__}: cannot import the peer ({exc}); install the bench extra "
+                              f"(pip install -e \".[bench]\") or pass --no-peers to measure ours alone") from None
+        print(f"  {factory.__name__}: not installed (--no-peers), no ratio")
         return None
 
 
@@ -212,28 +229,35 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--check", action="store_true", help="exit 1 when a bar is missed")
     ap.add_argument("--no-extra", action="store_true", help="skip (c), the informational avoid_v0 / dogfight_v0 figures")
+    ap.add_argument("--no-peers", action="store_true", help="measure without a peer that is not installed (no ratio)")
     args = ap.parse_args(argv)
 
     print(f"numpy {np.__version__}, one thread, W={args.worlds}, {args.repeats} repeats of >= {args.seconds:.1f} CPU-s")
+    try:
+        mpe2_run = _peer(bench_mpe2, args.seed, required=not args.no_peers)
+        vmas_run = _peer(bench_vmas, args.seed, args.worlds, required=not args.no_peers)
+    except PeerMissing as exc:
+        print(f"bench_sim: error: {exc}", file=sys.stderr)
+        return 2
     runs = {
         "sim ParallelEnv W=1": bench_sim_parallel(args.seed),
-        "mpe2 simple_tag_v3": _maybe(bench_mpe2, args.seed),
+        "mpe2 simple_tag": mpe2_run,
         f"sim make_vec W={args.worlds}": bench_sim_vec(args.seed, args.worlds),
-        f"VMAS simple_tag W={args.worlds}": _maybe(bench_vmas, args.seed, args.worlds),
+        f"VMAS simple_tag W={args.worlds}": vmas_run,
     }
     rates: dict[str, list[float]] = {k: [] for k, v in runs.items() if v is not None}
     for r in range(args.repeats):
         for name in rates:
             rates[name].append(_timed(runs[name], args.seconds))
     med = {k: float(np.median(v)) for k, v in rates.items()}
-    unit = {k: ("world-steps/s" if "W=" in k and "W=1" not in k else "steps/s") for k in med}
+    unit = {k: ("world-steps/s" if "W=" in k and not k.endswith("W=1") else "steps/s") for k in med}
     for k, v in med.items():
         spread = f"[{min(rates[k]):,.0f} .. {max(rates[k]):,.0f}]"
         print(f"  {k:32s} {v:14,.0f} {unit[k]:14s} {spread}")
 
     ok = True
     for label, ours, peer, bar in (
-        ("(a) ParallelEnv / mpe2", "sim ParallelEnv W=1", "mpe2 simple_tag_v3", 5.0),
+        ("(a) ParallelEnv / mpe2", "sim ParallelEnv W=1", "mpe2 simple_tag", 5.0),
         ("(b) make_vec / VMAS", f"sim make_vec W={args.worlds}", f"VMAS simple_tag W={args.worlds}", 2.0),
     ):
         if peer not in med:

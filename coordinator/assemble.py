@@ -243,12 +243,15 @@ def plan_resume(run_dir: Path, sets, mode: str = "run") -> Plan:
 
 
 def open_bus(cfg: Config, listen, connect, zenoh_config=None, identity=None):
+    """A Zenoh session on ``listen`` / ``connect`` (the command line's ``--listen`` / ``--connect``),
+    or, where those are empty, on ``transport.listen`` / ``transport.connect``."""
     if cfg.transport.bus == "memory":
         raise ConfigError("transport.bus", "the in-memory bus joins processes of one interpreter only: "
                                            "use `fedmarl debug` for it")
     from fedmarl.zenoh_bus import ZenohBus
 
-    return ZenohBus(listen=list(listen), connect=list(connect),
+    return ZenohBus(listen=list(listen) or list(cfg.transport.listen),
+                    connect=list(connect) or list(cfg.transport.connect),
                     zenoh_config=zenoh_config or cfg.transport.zenoh_config,
                     shared_memory=cfg.transport.shared_memory, lease_ms=cfg.transport.lease_ms,
                     mode=cfg.transport.mode, identity=identity)
@@ -358,7 +361,7 @@ def run_debug(plan: Plan, show_progress: bool = True) -> int:
 
     hub = MemoryHub()  # one medium; one bus handle per simulated process, as with Zenoh sessions
     buses = [MemoryBus(hub) for _ in range(len(plan.entities) + 1)]
-    progress = Progress(enabled=show_progress)
+    progress = Progress(enabled=show_progress, every_episodes=plan.config.run.log_every)
     t0 = time.monotonic()
     coord = build_coordinator(plan, buses[0], on_progress=progress)
     agents, team_learner = [], {}
@@ -380,7 +383,21 @@ def run_debug(plan: Plan, show_progress: bool = True) -> int:
             b.close()
     progress.close(coord.progress())
     write_summary(plan, coord, wall_s=time.monotonic() - t0)
-    return 130 if coord.status == "stopped" else 0
+    return exit_status(plan, coord)
+
+
+def exit_status(plan: Plan, coord) -> int:
+    """The exit code of a verb that ran a coordinator, and one line on stderr unless it completed:
+    0 completed, 130 stopped (resumable), 1 failed."""
+    if coord.status == "stopped":
+        print(f"stopped ({coord.stop_reason or 'stop'}); resume with: fedmarl {plan.mode} --resume {plan.run_dir}",
+              file=sys.stderr)
+        return 130
+    if coord.status != "completed":
+        why = getattr(coord, "fail_reason", None) or "see events.jsonl"
+        print(f"run {coord.status}: {why} ({plan.run_dir})", file=sys.stderr)
+        return 1
+    return 0
 
 
 def run_agent(plan: Plan, uav: str, listen, connect, zenoh_config=None) -> int:
@@ -395,8 +412,13 @@ def run_agent(plan: Plan, uav: str, listen, connect, zenoh_config=None) -> int:
         status = serve(agent)
     finally:
         bus.close()
-    print(f"{uav}: {status}", file=sys.stderr)
-    return 0 if status in ("completed", "stopped") else 1
+    reason = agent.stop_reason
+    print(f"{uav}: {status}" + (f" ({reason})" if reason and status != "completed" else ""), file=sys.stderr)
+    if status == "completed":
+        return 0
+    if status == "stopped" and reason and not reason.startswith("no coordinator"):
+        return 130  # the coordinator stopped the run before its budget: resumable
+    return 1
 
 
 def run_coordinator_only(plan: Plan, listen, connect, show_progress: bool = True) -> int:
@@ -407,7 +429,7 @@ def run_coordinator_only(plan: Plan, listen, connect, show_progress: bool = True
     from fedmarl.security import identity_of
 
     bus = open_bus(plan.config, listen, connect, identity=identity_of(plan, "coordinator"))
-    progress = Progress(enabled=show_progress)
+    progress = Progress(enabled=show_progress, every_episodes=plan.config.run.log_every)
     t0 = time.monotonic()
     try:
         coord = build_coordinator(plan, bus, on_progress=progress)
@@ -426,4 +448,4 @@ def run_coordinator_only(plan: Plan, listen, connect, show_progress: bool = True
         bus.close()
     progress.close(coord.progress())
     write_summary(plan, coord, wall_s=time.monotonic() - t0)
-    return 130 if coord.status == "stopped" else 0
+    return exit_status(plan, coord)

@@ -133,6 +133,8 @@ def _fail(msg: str, code: int = 2) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Exit codes: 0 the job finished; 1 it failed (one line on stderr says why); 2 bad usage,
+    config or input files; 130 stopped before its end (Ctrl-C; a run can then be resumed)."""
     args = parser().parse_args(argv)
     from fedmarl.config import ConfigError
 
@@ -142,6 +144,11 @@ def main(argv: list[str] | None = None) -> int:
         return _fail(f"bad config: {exc}")
     except FileNotFoundError as exc:
         return _fail(str(exc))
+    except KeyboardInterrupt:
+        print(f"fedmarl {args.verb}: interrupted", file=sys.stderr)
+        return 130
+    except (RuntimeError, TimeoutError, OSError) as exc:  # the job could not finish: say why, in one line
+        return _fail(f"{args.verb} did not finish: {type(exc).__name__}: {exc}", 1)
 
 
 def cmd_configs(args) -> int:
@@ -206,7 +213,8 @@ def cmd_coordinator(args) -> int:
     from coordinator import assemble
 
     plan = assemble.plan_new(args.config, args.sets, args.out, mode="run", zenoh_config=args.zenoh_config)
-    print(f"run directory: {plan.run_dir}; run id {plan.run_id}; listening on {args.listen}", file=sys.stderr)
+    listen = args.listen or list(plan.config.transport.listen)
+    print(f"run directory: {plan.run_dir}; run id {plan.run_id}; listening on {listen}", file=sys.stderr)
     return assemble.run_coordinator_only(plan, listen=args.listen, connect=args.connect,
                                          show_progress=not args.quiet)
 

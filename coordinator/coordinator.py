@@ -120,6 +120,7 @@ class Coordinator:
         self.globals: dict[str, tuple[int, dict]] = {}  # group -> (round, params)
         self.server_state: dict[str, dict] = {}  # group -> strategy state (FedAvgM velocity)
         self.stop_reason: str | None = None
+        self.fail_reason: str | None = None
         self.status = "running"
         W = spec.worlds
         # What the rows on disk say: the next episode index per world and episodes done.
@@ -280,7 +281,7 @@ class Coordinator:
         for grp, (rnd, params) in self.globals.items():
             self.bus.publish(keys.fed_global(self.spec.run_id, grp), wire.encode(wire.GlobalModel(
                 run=self.spec.run_id, sender="coordinator", group=grp, round=rnd, params=params,
-                participants=[], adopt_tick=tick)))
+                participants=[])))
         self._start_msg = dict(epoch=self.epoch, members=self.members, tick=tick,
                                e_done=int(counters["e_done"]), next_round=int(counters["next_round"]),
                                next_episode=self.next_episode.tolist(),
@@ -324,6 +325,12 @@ class Coordinator:
         if not self.next_round - ROUNDS_AHEAD <= msg.round <= self.next_round + ROUNDS_AHEAD or msg.round < 1:
             self.screen.drop("round", f"round {msg.round} from {msg.sender}; next is {self.next_round}")
             return
+        latest = self.globals[msg.group][0] if msg.group in self.globals else -1
+        if msg.base_round >= msg.round or msg.base_round > latest:
+            # It cannot start from a model not made yet (the member adopts a global only after its round).
+            self.screen.drop("base_round", f"update of {msg.sender} for round {msg.round} claims to start from "
+                                           f"round {msg.base_round}; the latest global model is round {latest}")
+            return
         key = (msg.group, int(msg.round))
         rs = self.rounds.get(key)
         if rs is None:
@@ -359,7 +366,7 @@ class Coordinator:
             if self.faults is not None:
                 size = sum(a.nbytes for a in up.params.values())
                 d = self.faults.link(m, "coordinator", "fed").send(rs.round, send_time, size)
-                if d.dropped is not None:
+                if d.dropped is not None or d.corrupt:  # a corrupted update fails to decode: lost
                     dropped += 1
                     continue
                 if d.delay_s > self.spec.deadline_s + 1e-12:
@@ -390,7 +397,7 @@ class Coordinator:
                 self.globals[rs.group] = (rs.round, params)
         self.bus.publish(keys.fed_global(self.spec.run_id, rs.group), wire.encode(wire.GlobalModel(
             run=self.spec.run_id, sender="coordinator", group=rs.group, round=rs.round, params=params,
-            participants=accepted, adopt_tick=rs.tick)))
+            participants=accepted)))
         row = {"group": rs.group, "round": rs.round, "tick": rs.tick, "members": len(members),
                "accepted": len(accepted) - rejected, "dropped": dropped, "late": late, "rejected": rejected,
                "quorum_met": int(bool(params)), "participants": " ".join(accepted)}
@@ -486,6 +493,7 @@ class Coordinator:
                 busy = True
             elif not self.members:
                 self.status = "failed"
+                self.fail_reason = "every UAV is gone: " + ", ".join(self.spec.expected)
                 self.rd.event("failed", reason="every UAV is gone")
                 self._close()
         elif self.phase == self.RUNNING:

@@ -22,6 +22,7 @@ from agents.process import can_pin, cpu_sets
 from coordinator.assemble import Plan, build_coordinator, open_bus
 from coordinator.progress import Progress
 from coordinator.summary import write_summary
+from fedmarl.config import ConfigError
 from fedmarl.keys import COORDINATOR
 from fedmarl.security import identity_of
 from fedmarl.zenoh_bus import free_tcp_ports, tcp_endpoint
@@ -45,7 +46,7 @@ class Launcher:
     def __init__(self, plan: Plan, show_progress: bool = True):
         self.plan = plan
         self.children: dict[str, subprocess.Popen] = {}
-        self.progress = Progress(enabled=show_progress)
+        self.progress = Progress(enabled=show_progress, every_episodes=plan.config.run.log_every)
         self._interrupts = 0
 
     def _on_sigint(self, signum, frame) -> None:
@@ -70,19 +71,34 @@ class Launcher:
             return [None] * n
         return list(cpu_sets(n, run.threads, cpus))
 
+    def ports(self) -> list[int]:
+        """The coordinator's TCP port, then each UAV's (``plan.entities`` order): consecutive from
+        ``transport.base_port``, or free ones picked now when it is 0."""
+        n, base = len(self.plan.entities) + 1, self.plan.config.transport.base_port
+        if base:
+            if base + n - 1 > 65535:
+                raise ConfigError("transport.base_port", f"{n} ports from {base} pass 65535")
+            return list(range(base, base + n))
+        return free_tcp_ports(n, self.plan.config.transport.host)
+
+    def endpoints(self) -> tuple[str, dict[str, str]]:
+        """The coordinator's endpoint and each UAV's, on ``transport.host`` at :meth:`ports`
+        (``tls/`` in secure mode)."""
+        host, secure, uavs = self.plan.config.transport.host, self.plan.config.transport.secure, self.plan.entities
+        ports = self.ports()
+        return tcp_endpoint(ports[0], host, secure), {u: tcp_endpoint(p, host, secure) for u, p in zip(uavs, ports[1:])}
+
     def run(self) -> int:
         plan = self.plan
         host = plan.config.transport.host
         uavs = list(plan.entities)
-        ports = free_tcp_ports(len(uavs) + 1, host)
         secure = plan.config.transport.secure
+        coord_ep, eps = self.endpoints()
         if secure:  # a run CA and a certificate per process, unless the config names its own
             from fedmarl.security import make_certs
 
             make_certs(plan.config.transport.certs or plan.run_dir / "certs", [COORDINATOR, *uavs],
                        hosts=sorted({host, "127.0.0.1", "localhost"}))
-        coord_ep = tcp_endpoint(ports[0], host, secure)
-        eps = {u: tcp_endpoint(p, host, secure) for u, p in zip(uavs, ports[1:])}
         bus = open_bus(plan.config, listen=[coord_ep], connect=[], identity=identity_of(plan, COORDINATOR))
         old = signal.signal(signal.SIGINT, self._on_sigint)
         logs = plan.run_dir / "logs"

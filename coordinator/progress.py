@@ -13,12 +13,20 @@ def _screened(p: dict) -> str:
 
 
 class Progress:
-    """Renders coordinator progress dicts: episodes, success rate, rounds, ticks/s."""
+    """Renders coordinator progress dicts: episodes, success rate, rounds, ticks/s.
 
-    def __init__(self, stream=None, every_s: float = 0.5, plain_every_s: float = 5.0, enabled: bool = True):
+    On a terminal one live line, redrawn every ``every_s``; elsewhere (a log, a pipe) a plain
+    line each time another ``every_episodes`` world-episodes are done (``run.log_every``), or
+    every ``plain_every_s`` when that is ``None``.
+    """
+
+    def __init__(self, stream=None, every_s: float = 0.5, plain_every_s: float = 5.0, enabled: bool = True,
+                 every_episodes: int | None = None):
         self.stream = stream or sys.stderr
         self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
         self.every = every_s if self.tty else plain_every_s
+        self.every_episodes = None if self.tty or not every_episodes else int(every_episodes)
+        self._bucket = 0  # episodes // every_episodes at the last plain line
         self.enabled = enabled
         self._last = 0.0
         self._t0 = time.monotonic()
@@ -43,7 +51,12 @@ class Progress:
         if not self.enabled:
             return
         now = time.monotonic()
-        if not force and now - self._last < self.every:
+        if self.every_episodes is not None:
+            bucket = int(p.get("episodes", 0)) // self.every_episodes
+            if not force and bucket <= self._bucket:
+                return
+            self._bucket = max(bucket, self._bucket)
+        elif not force and now - self._last < self.every:
             return
         self._last = now
         text = self.line(p)

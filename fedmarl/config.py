@@ -171,9 +171,12 @@ class TransportConfig:
     mode: Literal["peer", "client"] = "peer"
     """Zenoh session mode; ``client`` to go through a router (multi-host star)."""
     listen: tuple[str, ...] = ()
-    """Zenoh endpoints this process listens on, e.g. ``["tcp/0.0.0.0:7447"]`` (empty: the launcher picks)."""
+    """Zenoh endpoints a hand-started process (`fedmarl coordinator`, `fedmarl agent`) listens on
+    when it is given no ``--listen``, e.g. ``["tcp/0.0.0.0:7447"]``. `fedmarl run` picks its own
+    on ``host`` (see ``base_port``)."""
     connect: tuple[str, ...] = ()
-    """Zenoh endpoints to connect to (a router or the coordinator)."""
+    """Zenoh endpoints a hand-started process connects to (a router or the coordinator) when it
+    is given no ``--connect``."""
     zenoh_config: str | None = None
     """Path to your own Zenoh JSON5 config, passed through (then multicast scouting is yours to set)."""
     shared_memory: bool = False
@@ -181,7 +184,8 @@ class TransportConfig:
     lease_ms: int = 1000
     """Zenoh link lease: how soon a frozen peer is declared gone."""
     base_port: int = 0
-    """First TCP port the launcher hands out on ``host`` (0 = free ports chosen at start)."""
+    """`fedmarl run`: the coordinator listens on this TCP port of ``host`` and the UAVs on the
+    next ones, in entity order (0 = free ports chosen at start; a port in use then fails the run)."""
     host: str = "127.0.0.1"
     """Address the launcher's processes listen on."""
     secure: bool = False
@@ -215,7 +219,8 @@ class RunConfig:
     checkpoint_every: int = 1
     """Federation rounds between checkpoints: 1 = a checkpoint per round (0 = only at the end)."""
     log_every: int = 10
-    """World-episodes between progress lines."""
+    """World-episodes between progress lines where stderr is not a terminal (a log, a pipe); a
+    terminal gets one live line instead."""
     threads: int = 1
     """Torch threads per learner process."""
     save_buffers: str = "interrupted"

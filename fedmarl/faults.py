@@ -50,7 +50,7 @@ __all__ = [
 
 LINK_CLASSES = ("team", "sense", "fed")
 #: Drop causes in order of precedence (the first that applies is recorded).
-DROP_CAUSES = ("partition", "blackout", "range", "queue", "loss")
+DROP_CAUSES = ("partition", "blackout", "queue", "loss")
 
 # Tail index of the Pareto (Lomax) jitter; 3 keeps the variance finite but the tail heavy.
 PARETO_SHAPE = 3.0
@@ -121,16 +121,21 @@ class LinkFaults:
     duplicate_p: float = 0.0
     """Probability that a message is delivered twice (the copy has its own delay)."""
     corrupt_p: float = 0.0
-    """Probability that one bit of the payload is flipped (exercises the decoders)."""
-    range_m: float = 0.0
-    """Links longer than this are cut (0 = no limit); used when the caller passes a distance."""
+    """Probability that a message arrives corrupted. Decided in simulated time like a loss, and
+    for the view it is one: the message is counted (``corrupted`` in comm.csv) and never seen, as
+    a payload failing its decoder would be. No bits are flipped on the wire (the tick barrier
+    needs every message intact); the decoders are tested with real corrupted bytes instead."""
     noise_std: float = 0.0
-    """Sensing noise std (state units), for the ``sense`` class; applied by whoever builds the view."""
+    """Position noise (metres, std of a normal draw) on what the receiver learns from each state
+    message of this link: added to the ``x, y`` of every row the message carries, drawn once per
+    message (a pure function of the link and the tick), so the view holds a noisy fix until the
+    next message arrives. The referee and, by default, the critics still see the truth. Only
+    ``team`` and ``sense`` links carry positions; ``fed`` refuses it."""
 
     def __post_init__(self) -> None:
         if self.preset not in PRESET_NAMES:
             raise ConfigError("preset", f"unknown preset {self.preset!r}; expected one of: {', '.join(PRESET_NAMES)}")
-        for name in ("latency_ms", "jitter_ms", "bandwidth_bytes_s", "range_m", "noise_std"):
+        for name in ("latency_ms", "jitter_ms", "bandwidth_bytes_s", "noise_std"):
             _nonneg(name, getattr(self, name))
         for name in ("loss_p", "ge_p", "ge_r", "ge_k", "ge_h", "duplicate_p", "corrupt_p"):
             _prob(name, getattr(self, name))
@@ -321,6 +326,11 @@ class FaultsConfig:
     partitions: tuple[Partition, ...] = ()
     """Partitions (``[[faults.partitions]]``)."""
 
+    def __post_init__(self) -> None:
+        if self.fed.noise_std:
+            raise ConfigError("fed.noise_std", "federation messages carry parameters, not positions; "
+                                               "position noise is for the team and sense links")
+
 
 # --------------------------------------------------------------------------- random draws
 
@@ -329,7 +339,8 @@ _GAMMA = 0x9E3779B97F4A7C15
 _INV53 = 1.0 / (1 << 53)
 
 # One independent key per purpose, so draws for different decisions never coincide.
-_STREAMS = ("loss", "ge", "jitter", "jitter2", "dup", "dup_jitter", "dup_jitter2", "corrupt", "corrupt_bit")
+_STREAMS = ("loss", "ge", "jitter", "jitter2", "dup", "dup_jitter", "dup_jitter2", "corrupt", "corrupt_bit",
+            "noise", "noise2")
 
 
 def _mix64(x: int) -> int:
@@ -526,7 +537,7 @@ class FaultModel:
         return st
 
     def decide(self, src: str, dst: str, link_class: str, index: int, send_time_s: float,
-               size_bytes: int = 0, distance_m: float | None = None) -> Delivery:
+               size_bytes: int = 0) -> Delivery:
         """The fate of message ``index`` (≥ 0, e.g. the tick or the round) on link ``src → dst``.
 
         Pure: the same arguments give the same answer in any process, in any order. The delay
@@ -545,8 +556,6 @@ class FaultModel:
             if s.covers(t):
                 return Delivery(dropped="blackout")
         f = st.faults
-        if f.range_m > 0.0 and distance_m is not None and distance_m > f.range_m:
-            return Delivery(dropped="range")
         keys = st.keys
         if f.loss == "bernoulli":
             lost = f.loss_p > 0.0 and _uniform(keys["loss"], index) < f.loss_p
@@ -562,6 +571,21 @@ class FaultModel:
                      if dup else 0.0)
         corrupt = f.corrupt_p > 0.0 and _uniform(keys["corrupt"], index) < f.corrupt_p
         return Delivery(dropped=None, delay_s=delay, duplicate=dup, duplicate_delay_s=dup_delay, corrupt=corrupt)
+
+    def position_noise(self, src: str, dst: str, link_class: str, index: int, shape) -> np.ndarray | None:
+        """The position noise of message ``index`` on link ``src → dst``: ``shape`` normal draws
+        of std ``noise_std`` (float64), or ``None`` when the link has none. Pure, like :meth:`decide`."""
+        st = self._link_static(src, dst, link_class)
+        std = st.faults.noise_std
+        if not std > 0.0:
+            return None
+        if index < 0:
+            raise ValueError(f"message index must be >= 0, got {index}")
+        n = int(np.prod(shape))
+        u1 = _uniform_np(st.keys["noise"], index * n, n)
+        u2 = _uniform_np(st.keys["noise2"], index * n, n)
+        z = np.sqrt(-2.0 * np.log1p(-u1)) * np.cos(2.0 * np.pi * u2)
+        return (std * z).reshape(shape)
 
     def corrupt_payload(self, src: str, dst: str, link_class: str, index: int, payload: bytes) -> bytes:
         """``payload`` with one bit flipped, the bit chosen deterministically from the link and index."""
@@ -616,15 +640,19 @@ class LinkCounters:
         return self.delay_sum_s / self.delivered if self.delivered else 0.0
 
     def count(self, d: Delivery) -> None:
+        """Count one message: sent = delivered + dropped + corrupted (a corrupted message is a
+        loss for the receiver, kept apart from the link's drops)."""
         self.sent += 1
         if d.dropped is not None:
             self.dropped[d.dropped] = self.dropped.get(d.dropped, 0) + 1
+            return
+        if d.corrupt:
+            self.corrupted += 1
             return
         self.delivered += 1
         self.delay_sum_s += d.delay_s
         self.delay_max_s = max(self.delay_max_s, d.delay_s)
         self.duplicated += d.duplicate
-        self.corrupted += d.corrupt
 
     def row(self) -> dict[str, Any]:
         """One row of comm.csv (columns :data:`COMM_COLUMNS`)."""
@@ -653,7 +681,7 @@ class Link:
         # out at the first send (model.link() holds the model's lock while building us).
         self._perfect: bool | None = None
 
-    def send(self, index: int, send_time_s: float, size_bytes: int = 0, distance_m: float | None = None) -> Delivery:
+    def send(self, index: int, send_time_s: float, size_bytes: int = 0) -> Delivery:
         """The fate of message ``index`` including queueing (tail drop) and FIFO order; counted."""
         if index <= self._last_index:
             raise ValueError(f"link {self.src}->{self.dst} ({self.link_class}): index {index} after "
@@ -670,9 +698,9 @@ class Link:
             c.delay_sum_s += 0.0
             c.delay_max_s = max(c.delay_max_s, 0.0)
             return _DELIVERED
-        d = self.model.decide(self.src, self.dst, self.link_class, index, send_time_s, size_bytes, distance_m)
+        d = self.model.decide(self.src, self.dst, self.link_class, index, send_time_s, size_bytes)
         f = self.faults
-        if d.dropped in ("partition", "blackout", "range"):
+        if d.dropped in ("partition", "blackout"):
             self.counters.count(d)
             return d
         wait = 0.0

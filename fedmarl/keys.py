@@ -7,7 +7,6 @@ Everything of run ``<run>`` lives under ``fedmarl/<run>/``::
     fed/global/<group>       GlobalModel of one group
     ctl/<sender>/<kind>      Control messages of one sender (``coordinator`` or a UAV): start, stop, ready, ...
     episodes/<uav>           EpisodeReport rows of the UAV that reports them
-    metrics/<uav>            Metrics of one process
     alive/<uav>              liveliness token of one process (``coordinator`` for the coordinator)
 
 Names (run, UAV, group, kind) are single key chunks of letters, digits, ``_``, ``.`` and ``-``;
@@ -93,14 +92,6 @@ def episodes_all(run: str) -> str:
     return episodes(run, "*")
 
 
-def metrics(run: str, uav: str) -> str:
-    return f"{run_prefix(run)}/metrics/{_n(uav, 'uav')}"
-
-
-def metrics_all(run: str) -> str:
-    return metrics(run, "*")
-
-
 def alive(run: str, uav: str) -> str:
     return f"{run_prefix(run)}/alive/{_n(uav, 'uav')}"
 
@@ -111,7 +102,7 @@ def alive_all(run: str) -> str:
 
 class Key(NamedTuple):
     """A parsed concrete key: ``kind`` is ``state``, ``fed_up``, ``fed_global``, ``ctl``,
-    ``episodes``, ``metrics`` or ``alive``; ``name`` the UAV, group or control kind; ``group``
+    ``episodes`` or ``alive``; ``name`` the UAV, group or control kind; ``group``
     the group of a ``fed_up`` / ``fed_global`` key; ``sender`` who alone may put on it."""
 
     run: str
@@ -128,7 +119,7 @@ def parse(key: str) -> Key:
         raise ValueError(f"not a fedmarl key: {key!r}")
     run, rest = parts[1], parts[2:]
     head = rest[0]
-    if head in ("state", "metrics", "alive", "episodes") and len(rest) == 2:
+    if head in ("state", "alive", "episodes") and len(rest) == 2:
         return Key(run, head, rest[1], None, rest[1])
     if head == "ctl" and len(rest) == 3:
         return Key(run, "ctl", rest[2], None, rest[1])

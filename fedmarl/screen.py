@@ -180,7 +180,7 @@ def position_limit(scenario: Any) -> float | None:
 # ---------------------------------------------------------------------------- the screen
 
 _TYPE_OF_KEY = {"state": wire.StateMsg, "fed_up": wire.LocalUpdate, "fed_global": wire.GlobalModel,
-                "ctl": wire.Control, "episodes": wire.EpisodeReport, "metrics": wire.Metrics}
+                "ctl": wire.Control, "episodes": wire.EpisodeReport}
 
 
 class Screen:

@@ -6,8 +6,8 @@ access control, generated from the run's plan (issue 15; docs/security.md).
   are written ``0600``.
 - :func:`access_control`: the ``access_control`` section every process of the run loads.
   Default deny. A peer, known by its certificate's common name, may put only on its own keys
-  (a UAV: ``state/<uav>``, ``fed/up/<group>/<uav>``, ``episodes/<uav>``, ``ctl/<uav>/*``,
-  ``metrics/<uav>``; the coordinator: ``fed/global/*``, ``ctl/coordinator/*``), declare only
+  (a UAV: ``state/<uav>``, ``fed/up/<group>/<uav>``, ``episodes/<uav>``, ``ctl/<uav>/*``;
+  the coordinator: ``fed/global/*``, ``ctl/coordinator/*``), declare only
   its own liveliness token, and subscribe only to what its role reads. Each process applies
   it to what comes in on its links (``ingress``), so a member's certificate cannot speak as
   another member or as the coordinator, and a session without a certificate of the run's CA
@@ -137,10 +137,10 @@ def access_control(run: str, uavs: Iterable[str], groups: Mapping[str, Iterable[
         policies.append({"id": f"policy:{name}", "subjects": [name],
                          "rules": ["egress", "watch", f"{rid}:put", f"{rid}:token", f"{rid}:read"]})
 
-    own(COORDINATOR, [keys.fed_global_all(run), keys.ctl_from(run, COORDINATOR), keys.metrics(run, COORDINATOR)],
+    own(COORDINATOR, [keys.fed_global_all(run), keys.ctl_from(run, COORDINATOR)],
         [keys.episodes_all(run), keys.fed_up_all(run), keys.ctl_all(run)])
     for u in uavs:
-        puts = [keys.state(run, u), keys.episodes(run, u), keys.ctl_from(run, u), keys.metrics(run, u)]
+        puts = [keys.state(run, u), keys.episodes(run, u), keys.ctl_from(run, u)]
         reads = [keys.state_all(run), keys.ctl_from(run, COORDINATOR)]
         g = group_of.get(u)
         if g is not None:

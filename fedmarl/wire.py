@@ -7,7 +7,9 @@ implementations. No pickle, no msgpack extension types.
 
 :func:`decode` validates every field, type and size and raises :class:`WireError` — and only
 that — for anything malformed, so a receiver counts and drops a bad message instead of
-crashing. Decoded arrays are zero-copy, read-only views of the payload (``np.frombuffer``);
+crashing. :func:`encode` ends every map with ``"crc"``: the CRC-32 of the bytes between the
+map's header and that entry, so a flipped bit or a cut payload fails to decode instead of
+decoding to other values (a map without it, from a third party, is taken unchecked). Decoded arrays are zero-copy, read-only views of the payload (``np.frombuffer``);
 copy one before writing to it. Unknown extra keys in a map are ignored (room to add optional
 fields without a version bump); a missing or mistyped field is an error.
 """
@@ -16,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import zlib
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
@@ -32,7 +35,6 @@ __all__ = [
     "GlobalModel",
     "Control",
     "EpisodeReport",
-    "Metrics",
     "MESSAGE_TYPES",
     "SAMPLE_MESSAGES",
     "encode",
@@ -109,9 +111,8 @@ class StateMsg(_Message):
     obs: np.ndarray | None = None
     """``[W, obs_dim]`` float32: o_i(t−1), for the critics."""
     action: np.ndarray | None = None
-    """``[W, act_dim]`` float32: a_i(t−1)."""
-    reward: np.ndarray | None = None
-    """``[W]`` float64: r_i(t−1)."""
+    """``[W, act_dim]`` float32: a_i(t−1). (No reward: every process referees the joint truth
+    itself, so every reward is known to everyone without being sent.)"""
 
 
 @dataclass(slots=True, kw_only=True, eq=False)
@@ -130,9 +131,9 @@ class LocalUpdate(_Message):
     params: dict[str, np.ndarray]
     """Named float32 tensors."""
     base_round: int = -1
-    """Round of the global model this update started from (-1: none yet); staleness = round − 1 − base_round."""
-    stats: dict[str, float] = field(default_factory=dict)
-    """Learner statistics (losses), for the logs."""
+    """Round of the global model the member last adopted before making this update (-1: none
+    yet), so staleness = round − 1 − base_round; the coordinator refuses one at or past
+    ``round`` (it cannot start from a model not made yet)."""
 
 
 @dataclass(slots=True, kw_only=True, eq=False)
@@ -146,9 +147,9 @@ class GlobalModel(_Message):
     round: int
     params: dict[str, np.ndarray]
     participants: list[str] = field(default_factory=list)
-    """Members whose updates were averaged, sorted."""
-    adopt_tick: int = -1
-    """Tick at which members adopt it (-1: the receiver decides)."""
+    """Members whose updates were averaged, sorted. (When to adopt it is the member's own
+    deterministic rule: the round's tick + ``fed.deadline_ms``, plus the downlink's simulated
+    delay; nothing on the wire decides it.)"""
 
 
 @dataclass(slots=True, kw_only=True, eq=False)
@@ -175,18 +176,7 @@ class EpisodeReport(_Message):
     """Each a map of column name to None, bool, int, float or str."""
 
 
-@dataclass(slots=True, kw_only=True, eq=False)
-class Metrics(_Message):
-    """A process's numeric metrics at one tick."""
-
-    TYPE: ClassVar[str] = "metrics"
-    run: str
-    sender: str
-    tick: int = 0
-    values: dict[str, float] = field(default_factory=dict)
-
-
-MESSAGE_TYPES: dict[str, type] = {c.TYPE: c for c in (StateMsg, LocalUpdate, GlobalModel, Control, EpisodeReport, Metrics)}
+MESSAGE_TYPES: dict[str, type] = {c.TYPE: c for c in (StateMsg, LocalUpdate, GlobalModel, Control, EpisodeReport)}
 
 
 # --------------------------------------------------------------------------- encoding
@@ -281,21 +271,19 @@ def _enc_state(m: StateMsg) -> dict:
         d["obs"] = _enc_fixed(m.obs, "obs", _F32, "float32", 2, w)
     if m.action is not None:
         d["action"] = _enc_fixed(m.action, "action", _F32, "float32", 2, w)
-    if m.reward is not None:
-        d["reward"] = _enc_fixed(m.reward, "reward", _F64, "float64", 1, w)
     return d
 
 
 def _enc_update(m: LocalUpdate) -> dict:
     d = _head(m)
     d.update(group=m.group, round=m.round, tick=m.tick, samples=m.samples, base_round=m.base_round,
-             params=_enc_params(m.params, "params"), stats=_plain(m.stats, "stats", 0))
+             params=_enc_params(m.params, "params"))
     return d
 
 
 def _enc_global(m: GlobalModel) -> dict:
     d = _head(m)
-    d.update(group=m.group, round=m.round, adopt_tick=m.adopt_tick, params=_enc_params(m.params, "params"),
+    d.update(group=m.group, round=m.round, params=_enc_params(m.params, "params"),
              participants=_plain(m.participants, "participants", 0))
     return d
 
@@ -312,14 +300,8 @@ def _enc_episodes(m: EpisodeReport) -> dict:
     return d
 
 
-def _enc_metrics(m: Metrics) -> dict:
-    d = _head(m)
-    d.update(tick=m.tick, values=_plain(m.values, "values", 0))
-    return d
-
-
 _ENCODERS = {StateMsg: _enc_state, LocalUpdate: _enc_update, GlobalModel: _enc_global, Control: _enc_control,
-             EpisodeReport: _enc_episodes, Metrics: _enc_metrics}
+             EpisodeReport: _enc_episodes}
 
 
 def encode(msg: Any) -> bytes:
@@ -340,6 +322,7 @@ def encode(msg: Any) -> bytes:
         raise
     except (TypeError, ValueError, OverflowError) as e:
         raise WireError(f"cannot encode {type(msg).__name__}: {e}") from None
+    data = _seal(data)
     if len(data) > MAX_MESSAGE_BYTES:
         raise WireError(f"{type(msg).__name__} is {len(data)} bytes, more than MAX_MESSAGE_BYTES ({MAX_MESSAGE_BYTES})")
     if enc is not _enc_state:  # (state messages check their header inline, on the hot path)
@@ -347,8 +330,48 @@ def encode(msg: Any) -> bytes:
     return data
 
 
+# The integrity entry that ends every encoded map: key "crc" (fixstr) and a uint32.
+_CRC_KEY = b"\xa3crc\xce"
+_CRC_LEN = len(_CRC_KEY) + 4
+
+
+def _map_header(data) -> tuple[int, int]:
+    """(entries, header length) of the msgpack map at the start of ``data``; (-1, 0) if none."""
+    b = data[0] if len(data) else 0
+    if 0x80 <= b <= 0x8F:
+        return b & 0x0F, 1
+    if b == 0xDE and len(data) >= 3:
+        return (data[1] << 8) | data[2], 3
+    if b == 0xDF and len(data) >= 5:
+        return int.from_bytes(data[1:5], "big"), 5
+    return -1, 0
+
+
+def _seal(body: bytes) -> bytes:
+    """``body`` (a packed map) with one more entry, ``"crc": crc32(entries)``."""
+    n, h = _map_header(body)
+    crc = zlib.crc32(memoryview(body)[h:])
+    n += 1
+    head = bytes([0x80 | n]) if n <= 15 else (b"\xde" + n.to_bytes(2, "big") if n < 1 << 16
+                                              else b"\xdf" + n.to_bytes(4, "big"))
+    return b"".join((head, memoryview(body)[h:], _CRC_KEY, crc.to_bytes(4, "big")))
+
+
+def _check_crc(data, m: dict) -> None:
+    """The ``crc`` entry of a decoded map must be last and match the entries before it."""
+    crc = m["crc"]
+    if type(crc) is not int:
+        _fail(f"crc: expected an int, got {_show(crc)}")
+    view = memoryview(data)
+    n, h = _map_header(view)
+    if len(view) < h + _CRC_LEN or view[len(view) - _CRC_LEN:len(view) - 4] != _CRC_KEY:
+        _fail("crc: must be the map's last entry")
+    if zlib.crc32(view[h:len(view) - _CRC_LEN]) != crc:
+        _fail("crc mismatch: the payload was damaged")
+
+
 _NAMES = ("run", "sender", "group", "kind")
-_INTS = (("tick", 0), ("epoch", 0), ("round", 0), ("samples", 0), ("base_round", -1), ("adopt_tick", -1))
+_INTS = (("tick", 0), ("epoch", 0), ("round", 0), ("samples", 0), ("base_round", -1))
 
 
 def _check_head_out(m: Any) -> None:
@@ -490,7 +513,7 @@ def _scalar_map(x: Any, name: str, numbers_only: bool) -> dict:
 def _dec_state(m: dict) -> StateMsg:
     state = _typed(_get(m, "state"), "state", "float64", 2)
     w = state.shape[0]
-    obs = action = reward = None
+    obs = action = None
     if (v := m.get("obs")) is not None:
         obs = _typed(v, "obs", "float32", 2)
         if obs.shape[0] != w:
@@ -499,22 +522,17 @@ def _dec_state(m: dict) -> StateMsg:
         action = _typed(v, "action", "float32", 2)
         if action.shape[0] != w:
             _fail(f"action: {action.shape[0]} worlds, state has {w}")
-    if (v := m.get("reward")) is not None:
-        reward = _typed(v, "reward", "float64", 1)
-        if reward.shape[0] != w:
-            _fail(f"reward: {reward.shape[0]} worlds, state has {w}")
     run, sender, tick, epoch = m.get("run"), m.get("sender"), m.get("tick"), m.get("epoch")
     if not (type(run) is str and type(sender) is str and 0 < len(run) <= MAX_NAME and 0 < len(sender) <= MAX_NAME
             and type(tick) is int and type(epoch) is int and tick >= 0 and epoch >= 0):
         run, sender, tick, epoch = _name(m, "run"), _name(m, "sender"), _int(m, "tick"), _int(m, "epoch")
-    return StateMsg(run=run, sender=sender, tick=tick, epoch=epoch, state=state, obs=obs, action=action, reward=reward)
+    return StateMsg(run=run, sender=sender, tick=tick, epoch=epoch, state=state, obs=obs, action=action)
 
 
 def _dec_update(m: dict) -> LocalUpdate:
     return LocalUpdate(run=_name(m, "run"), sender=_name(m, "sender"), group=_name(m, "group"),
                        round=_int(m, "round"), tick=_int(m, "tick", default=0), samples=_int(m, "samples"),
-                       params=_params(_get(m, "params")), base_round=_int(m, "base_round", -1, default=-1),
-                       stats=_scalar_map(m.get("stats", {}), "stats", True))
+                       params=_params(_get(m, "params")), base_round=_int(m, "base_round", -1, default=-1))
 
 
 def _dec_global(m: dict) -> GlobalModel:
@@ -522,8 +540,7 @@ def _dec_global(m: dict) -> GlobalModel:
     if type(parts) is not list or any(type(p) is not str or len(p) > MAX_NAME for p in parts):
         _fail("participants: expected a list of names")
     return GlobalModel(run=_name(m, "run"), sender=_name(m, "sender"), group=_name(m, "group"),
-                       round=_int(m, "round"), params=_params(_get(m, "params")), participants=parts,
-                       adopt_tick=_int(m, "adopt_tick", -1, default=-1))
+                       round=_int(m, "round"), params=_params(_get(m, "params")), participants=parts)
 
 
 def _dec_control(m: dict) -> Control:
@@ -541,13 +558,8 @@ def _dec_episodes(m: dict) -> EpisodeReport:
                          rows=[_scalar_map(r, f"rows[{i}]", False) for i, r in enumerate(rows)])
 
 
-def _dec_metrics(m: dict) -> Metrics:
-    return Metrics(run=_name(m, "run"), sender=_name(m, "sender"), tick=_int(m, "tick", default=0),
-                   values=_scalar_map(m.get("values", {}), "values", True))
-
-
 _DECODERS = {"state": _dec_state, "update": _dec_update, "global": _dec_global, "control": _dec_control,
-             "episodes": _dec_episodes, "metrics": _dec_metrics}
+             "episodes": _dec_episodes}
 
 
 def decode(data: bytes | bytearray | memoryview, max_bytes: int = MAX_MESSAGE_BYTES) -> Any:
@@ -572,6 +584,8 @@ def decode(data: bytes | bytearray | memoryview, max_bytes: int = MAX_MESSAGE_BY
         raise WireError(f"not a msgpack message: {type(e).__name__}: {e}") from None
     if type(m) is not dict:
         raise WireError(f"expected a msgpack map, got {type(m).__name__}")
+    if "crc" in m:
+        _check_crc(data, m)
     v = m.get("v")
     if v != VERSION or type(v) is not int:
         raise WireError(f"unsupported schema version {_show(v)} (this is version {VERSION})")
@@ -595,12 +609,12 @@ def _samples() -> tuple:
     return (
         StateMsg(run="demo", sender="defender_0", tick=7, epoch=1, state=rng.standard_normal((w, d)),
                  obs=rng.standard_normal((w, o)).astype(np.float32),
-                 action=rng.uniform(-1, 1, (w, a)).astype(np.float32), reward=rng.standard_normal(w)),
+                 action=rng.uniform(-1, 1, (w, a)).astype(np.float32)),
         StateMsg(run="demo", sender="intruder_0", tick=0, state=np.zeros((w, d))),
         LocalUpdate(run="demo", sender="defender_1", group="defender", round=3, tick=900, samples=2400,
-                    params=p, base_round=2, stats={"critic_loss": 0.25}),
+                    params=p, base_round=2),
         GlobalModel(run="demo", sender="coordinator", group="defender", round=3, params=p,
-                    participants=["defender_0", "defender_1"], adopt_tick=905),
+                    participants=["defender_0", "defender_1"]),
         GlobalModel(run="demo", sender="coordinator", group="defender", round=4, params={}),
         Control(run="demo", sender="coordinator", kind="membership",
                 data={"epoch": 2, "members": ["defender_0", "defender_1"], "next_episode": [3, 3, 4, 4],
@@ -609,7 +623,6 @@ def _samples() -> tuple:
         EpisodeReport(run="demo", sender="defender_0",
                       rows=[{"world": 0, "episode": 3, "success": 1.0, "status": "done", "truncated": False,
                              "capture_time": None}]),
-        Metrics(run="demo", sender="defender_0", tick=900, values={"actor_loss": -1.5, "steps_per_s": 2.0e3}),
     )
 
 

@@ -131,10 +131,6 @@ class Transition:
 class LearnerConfig:
     """Base of the learner configs: validates types (and ranges, in subclasses) at construction."""
 
-    share_parameters: bool = False
-    """Cue to the runtime: True means one network for all agents of a team (one learner fed the
-    stacked batch in one process; in the distributed runtime, federation of all groups every
-    round). The learner's own math is the same either way."""
     adam_impl: Literal["fused", "foreach", "single"] = "fused"
     """torch Adam implementation: ``fused`` (one kernel; fastest here, see
     benchmarks/bench_learners.py), ``foreach`` (multi-tensor) or ``single`` (per-tensor loop).
@@ -264,8 +260,6 @@ class MADDPGConfig(MATD3Config):
 class DQNConfig(LearnerConfig):
     """The DQN family of 001 (Table 1). This class is MAD3QN's; the others change 2–3 switches."""
 
-    share_parameters: bool = True
-    """One network shared by all UAVs (MAD3QN)."""
     hidden: tuple[int, ...] = (128, 64)
     """Trunk widths FC128-ReLU-FC64-ReLU, then the value/advantage streams (001 §network)."""
     dueling: bool = True
@@ -330,9 +324,6 @@ MAD3QNConfig = DQNConfig
 class D3QNConfig(DQNConfig):
     """D3QN baseline: the same dueling double DQN, one network per UAV (not shared)."""
 
-    share_parameters: bool = False
-    """Each UAV learns its own network."""
-
 
 @dataclass(frozen=True, kw_only=True)
 class MADQNConfig(DQNConfig):
@@ -347,9 +338,6 @@ class MADQNConfig(DQNConfig):
 @dataclass(frozen=True, kw_only=True)
 class IDQNConfig(MADQNConfig):
     """IDQN baseline: independent plain DQN per UAV."""
-
-    share_parameters: bool = False
-    """Each UAV learns its own network."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -410,9 +398,6 @@ class PPOConfig(LearnerConfig):
 @dataclass(frozen=True, kw_only=True)
 class IPPOConfig(PPOConfig):
     """IPPO: PPO with parameter sharing within a team and a local value function (002)."""
-
-    share_parameters: bool = True
-    """One policy for the whole team."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -487,6 +472,11 @@ def make_learner(
     )
 
 
+RETIRED_KEYS = frozenset({"share_parameters"})
+"""Config keys of earlier checkpoints that no learner reads any more; ignored when loading.
+(``share_parameters`` was a cue nothing read: sharing is the runtime's ``learner.shared``.)"""
+
+
 def load_learner(directory: str | os.PathLike) -> Learner:
     """Rebuild a learner from ``Learner.save(directory)``, in exactly the saved state."""
     meta = read_meta(directory)
@@ -498,10 +488,12 @@ def load_learner(directory: str | os.PathLike) -> Learner:
             state_dim=int(meta["state_dim"]),
             n_agents=int(meta["n_agents"]),
             seed=int(meta["seed"]),
-            **meta["config"],
+            **{k: v for k, v in meta["config"].items() if k not in RETIRED_KEYS},
         )
     except KeyError as e:
         raise CheckpointError(f"{directory}: checkpoint meta lacks {e}") from e
+    except (ValueError, TypeError) as e:  # a config or a space this code cannot build
+        raise CheckpointError(f"{directory}: cannot rebuild its learner: {e}") from e
     learner._restore(meta, read_arrays(directory))
     return learner
 

@@ -8,15 +8,16 @@ exploration with ε decaying linearly per tick, a replay buffer, and a target ne
   (the online net picks the action, the target net values it);
 - otherwise:  ``y = r + γ(1 − terminated) · max_a Q_target(s', a)``.
 
-| algo   | dueling | double | share_parameters |
-|--------|---------|--------|------------------|
+| algo   | dueling | double | the papers share it |
+|--------|---------|--------|---------------------|
 | mad3qn | yes     | yes    | yes (one network for all UAVs) |
 | d3qn   | yes     | yes    | no |
 | madqn  | no      | no     | yes |
 | idqn   | no      | no     | no |
 
 Sharing is not the learner's business: a shared network is one learner fed the stacked
-batch of every UAV (or, distributed, federated every round); the flag tells the runtime.
+batch of every UAV, which the runtime builds when the config says ``learner.shared = true``
+(the avoid configs of MAD3QN and MADQN do; in ``run`` federation stands in for it).
 Actions are one column holding the index as float32.
 """
 

@@ -45,14 +45,14 @@ def test_plain_dqn_takes_the_max_of_the_target():
 
 def test_variants_are_settings_of_one_learner():
     cfg = {a: learner_config_cls(a)() for a in ("mad3qn", "d3qn", "madqn", "idqn")}
-    flags = {a: (c.dueling, c.double, c.share_parameters) for a, c in cfg.items()}
+    flags = {a: (c.dueling, c.double) for a, c in cfg.items()}
     assert flags == {
-        "mad3qn": (True, True, True),
-        "d3qn": (True, True, False),
-        "madqn": (False, False, True),
-        "idqn": (False, False, False),
+        "mad3qn": (True, True),
+        "d3qn": (True, True),
+        "madqn": (False, False),
+        "idqn": (False, False),
     }
-    rest = [{k: v for k, v in c.to_dict().items() if k not in ("dueling", "double", "share_parameters")} for c in cfg.values()]
+    rest = [{k: v for k, v in c.to_dict().items() if k not in ("dueling", "double")} for c in cfg.values()]
     assert all(r == rest[0] for r in rest)
     # the paper's Table 1
     c = cfg["mad3qn"]

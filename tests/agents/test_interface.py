@@ -240,3 +240,47 @@ def test_learners_sharing_a_process_do_not_disturb_each_other(algo):
     assert_same_params(alone, x)
     assert torch.equal(torch.get_rng_state(), torch_state)  # the global RNGs were never used
     assert np.array_equal(np.random.get_state()[1], np_state)
+
+
+def test_a_damaged_or_cut_checkpoint_fails_to_load_and_never_loads_other_numbers(tmp_path):
+    """Real corrupted bytes in both files of a checkpoint: flipped bits anywhere in the arrays
+    file, cuts at any length, and flips in meta.json each raise CheckpointError (or, in the
+    JSON's text, load the very same learner), never another exception."""
+    import random
+
+    from agents.checkpoint import TENSORS
+
+    src = tmp_path / "src"
+    small_learner("matd3").save(src)
+    good = {p.name: p.read_bytes() for p in src.iterdir()}
+    ref = load_learner(src).get_params()
+    rng = random.Random(16)
+    n = len(good[TENSORS])
+    cases = [(TENSORS, "flip", rng.randrange(n * 8)) for _ in range(60)] + \
+            [(TENSORS, "cut", rng.randrange(n)) for _ in range(20)] + \
+            [(META, "flip", rng.randrange(len(good[META]) * 8)) for _ in range(60)] + \
+            [(META, "cut", rng.randrange(len(good[META]))) for _ in range(10)]
+    loaded = 0
+    for k, (name, how, at) in enumerate(cases):
+        d = tmp_path / f"c{k}"
+        d.mkdir()
+        for f, data in good.items():
+            (d / f).write_bytes(data)
+        data = bytearray(good[name])
+        if how == "flip":
+            data[at >> 3] ^= 1 << (at & 7)
+        else:
+            data = data[:at]
+        (d / name).write_bytes(bytes(data))
+        try:
+            back = load_learner(d)
+        except CheckpointError:
+            continue
+        except Exception as exc:  # noqa: BLE001 - only CheckpointError may come out
+            raise AssertionError(f"{name} {how} at {at}: {exc!r}") from exc
+        assert name == META and how == "flip", (name, how, at)  # the arrays are checked: never read
+        loaded += 1
+        # a flip in the JSON that still parses (a digit, a name) may change a counter or a
+        # setting, never the arrays
+        assert all(np.array_equal(v, back.get_params()[key]) for key, v in ref.items())
+    assert loaded < 30

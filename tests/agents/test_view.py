@@ -98,3 +98,29 @@ def test_view_never_shows_the_future_and_is_reproducible(p, latency, seed):
         seen_tick = (va[0, 1:, 0] - np.array([10, 20])) // 100
         assert (seen_tick <= t).all()
         assert (aa[0, 1:] == t - seen_tick).all()
+
+
+def test_sense_noise_moves_the_sensed_position_only_and_holds_until_the_next_message():
+    W = 3
+
+    def truth5(tick):
+        ent = np.zeros((W, 3, 5))
+        ent[..., 0], ent[..., 1], ent[..., 2] = tick, -tick, 7.0
+        return ent
+
+    std = 0.5
+    tr = tracker(sense=LinkFaults(noise_std=std, latency_ms=100.0))  # c's messages: 2 ticks late
+    fm = tr.links[2].model
+    for t in range(6):
+        ent = truth5(t)
+        tr.record(t, ent, [1, 2], [100, 100], started=np.full(W, t == 0))
+        view, age = tr.view(t, ent, np.zeros(W, dtype=np.int64))
+        assert np.array_equal(view[:, :2], ent[:, :2])  # own row and the (perfect) team link: truth
+        if t < 3:  # nothing of c after the episode's start has arrived: the spawn, exact
+            assert np.array_equal(view[:, 2], truth5(0)[:, 2])
+            continue
+        k = t - 2  # the message visible now, with its own draw
+        z = fm.position_noise("c", "a", "sense", k, (W, 1, 2))[:, 0]
+        np.testing.assert_array_equal(view[:, 2, :2], truth5(k)[:, 2, :2] + z)
+        assert np.array_equal(view[:, 2, 2:], truth5(k)[:, 2, 2:])  # speed, heading: untouched
+        assert (np.abs(z) > 0).all() and age[0, 2] == 2

@@ -195,11 +195,22 @@ def test_duplicate_and_corrupt_rates_and_deterministic_bit_flip():
     assert bad != fm.corrupt_payload("a", "b", "team", 4, payload)
 
 
-def test_range_cut():
-    fm = model(0, range_m=100.0)
-    assert fm.decide("a", "b", "team", 0, 0.0, 1, distance_m=150.0).dropped == "range"
-    assert fm.decide("a", "b", "team", 0, 0.0, 1, distance_m=50.0).dropped is None
-    assert fm.decide("a", "b", "team", 0, 0.0, 1).dropped is None
+def test_position_noise_is_normal_pure_and_per_message():
+    fm = model(3, noise_std=2.0)
+    z = fm.position_noise("a", "b", "team", 5, (4000, 1, 2))
+    assert z.shape == (4000, 1, 2) and abs(z.mean()) < 4 * 2.0 / math.sqrt(8000)
+    assert abs(z.std() - 2.0) < 0.1
+    assert np.array_equal(z, FaultModel(3, FaultsConfig(team=LinkFaults(noise_std=2.0))).position_noise(
+        "a", "b", "team", 5, (4000, 1, 2)))
+    assert not np.array_equal(z, fm.position_noise("a", "b", "team", 6, (4000, 1, 2)))
+    assert not np.array_equal(z, fm.position_noise("b", "a", "team", 5, (4000, 1, 2)))
+    assert model(3).position_noise("a", "b", "team", 5, (2, 1, 2)) is None
+    # a noisy link still delivers everything, at once
+    assert all(d.delivered and d.delay_s == 0.0 for d in decisions(fm, 50))
+    with pytest.raises(ConfigError, match="fed.noise_std"):
+        load_config(None, ["faults.fed.noise_std=1.0"])
+    with pytest.raises(ConfigError, match="range_m"):
+        load_config(None, ["faults.team.range_m=100"])  # never applied, so gone
 
 
 def test_links_and_seeds_are_independent():
@@ -297,3 +308,17 @@ def test_decide_is_pure(seed, index, t):
     fm2 = FaultModel(seed, load_config(None, ["faults.team=contested"]).faults)
     fm2.decide("a", "b", "team", index + 1, t, 10)  # unrelated queries first
     assert fm1.decide("a", "b", "team", index, t, 10) == fm2.decide("a", "b", "team", index, t, 10)
+
+
+def test_a_corrupted_message_is_a_loss_in_the_counters():
+    fm = model(4, corrupt_p=0.3, loss_p=0.2, latency_ms=10.0)
+    link = fm.link("a", "b", "team")
+    ds = [link.send(i, 0.05 * i, 100) for i in range(2_000)]
+    c = link.counters
+    corrupt = sum(1 for d in ds if d.dropped is None and d.corrupt)
+    lost = sum(1 for d in ds if d.dropped is not None)
+    assert 400 < corrupt < 560 and 300 < lost < 500
+    assert (c.sent, c.corrupted, sum(c.dropped.values())) == (2_000, corrupt, lost)
+    assert c.delivered == 2_000 - corrupt - lost  # sent = delivered + dropped + corrupted
+    row = c.row()
+    assert row["delivered"] + row["dropped"] + row["corrupted"] == row["sent"]

@@ -19,7 +19,6 @@ def test_layout():
     assert keys.ctl_from("r1", "defender_0") == "fedmarl/r1/ctl/defender_0/*"
     assert keys.ctl_all("r1") == "fedmarl/r1/ctl/*/*"
     assert keys.episodes("r1", "defender_0") == "fedmarl/r1/episodes/defender_0"
-    assert keys.metrics("r1", "coordinator") == "fedmarl/r1/metrics/coordinator"
     assert keys.alive("r1", "defender_0") == "fedmarl/r1/alive/defender_0"
     assert keys.state_all("r1") == "fedmarl/r1/state/*"
     assert keys.fed_up_all("r1") == "fedmarl/r1/fed/up/*/*"
@@ -35,7 +34,7 @@ def test_names_must_be_plain_chunks(bad):
 
 def test_every_key_is_valid_for_zenoh_and_parses_back():
     ks = [keys.state("r", "u"), keys.fed_up("r", "g", "u"), keys.fed_global("r", "g"), keys.ctl("r", "u", "ready"),
-          keys.episodes("r", "u"), keys.metrics("r", "u"), keys.alive("r", "u")]
+          keys.episodes("r", "u"), keys.alive("r", "u")]
     for k in ks:
         zenoh.KeyExpr(k)
         assert intersects(keys.run_prefix("r") + "/**", k)

@@ -83,12 +83,11 @@ def test_update_round_trip_over_generated_arrays(params, rnd, samples):
 
 @settings(max_examples=40, deadline=None)
 @given(st.integers(1, 16), st.integers(1, 12), st.integers(0, 30), st.integers(1, 4), st.booleans())
-def test_state_round_trip_over_generated_shapes(w, d, obs_dim, act_dim, with_reward):
+def test_state_round_trip_over_generated_shapes(w, d, obs_dim, act_dim, with_obs):
     rng = np.random.default_rng(w * 100 + d)
     m = wire.StateMsg(run="r", sender="u", tick=w * d, epoch=3, state=rng.standard_normal((w, d)),
-                      obs=rng.standard_normal((w, obs_dim)).astype(np.float32),
-                      action=rng.standard_normal((w, act_dim)).astype(np.float32),
-                      reward=rng.standard_normal(w) if with_reward else None)
+                      obs=rng.standard_normal((w, obs_dim)).astype(np.float32) if with_obs else None,
+                      action=rng.standard_normal((w, act_dim)).astype(np.float32))
     assert wire.decode(wire.encode(m)) == m
 
 
@@ -111,7 +110,11 @@ def test_control_round_trip_over_generated_data(kind, data):
 
 
 def _raw(msg) -> dict:
-    return msgpack.unpackb(wire.encode(msg))
+    """The map of an encoded message without its crc entry (so that a changed field reaches the
+    field validators instead of failing the checksum)."""
+    m = msgpack.unpackb(wire.encode(msg))
+    m.pop("crc")
+    return m
 
 
 def _bad(m: dict) -> bytes:
@@ -258,11 +261,80 @@ def test_messages_built_as_docs_wire_md_says_decode():
     m = wire.decode(state)
     assert isinstance(m, wire.StateMsg) and m.tick == 4 and m.obs is None
     np.testing.assert_array_equal(m.state, a)
+    # Fields of earlier drafts (a state's `reward`, an update's `stats`, a global's `adopt_tick`)
+    # are unknown keys now: ignored, like any other. The `metrics` type is gone: refused.
+    old = msgpack.packb({"v": 1, "type": "state", "run": "default", "sender": "my-tool", "tick": 4, "epoch": 0,
+                         "state": arr, "reward": ["float64", [3], b"\x00" * 24]}, use_bin_type=True)
+    assert wire.decode(old) == m and not hasattr(wire.decode(old), "reward")
+    g = _raw(wire.SAMPLE_MESSAGES[3])
+    assert wire.decode(msgpack.packb({**g, "adopt_tick": 905}, use_bin_type=True)) == wire.SAMPLE_MESSAGES[3]
+    u = _raw(wire.SAMPLE_MESSAGES[2])
+    assert wire.decode(msgpack.packb({**u, "stats": {"x": 1.0}}, use_bin_type=True)) == wire.SAMPLE_MESSAGES[2]
     metrics = msgpack.packb({"v": 1, "type": "metrics", "run": "default", "sender": "my-tool", "tick": 0,
                              "values": {"battery": 0.93}}, use_bin_type=True)
-    assert wire.decode(metrics) == wire.Metrics(run="default", sender="my-tool", values={"battery": 0.93})
+    with pytest.raises(WireError, match="unknown message type"):
+        wire.decode(metrics)
     # And what fedmarl sends reads back with the doc's recipe.
     raw = msgpack.unpackb(wire.encode(wire.SAMPLE_MESSAGES[0]))
     dtype, shape, data = raw["state"]
     np.testing.assert_array_equal(np.frombuffer(data, dtype=np.dtype(dtype).newbyteorder("<")).reshape(shape),
                                   wire.SAMPLE_MESSAGES[0].state)
+
+
+# ---------------------------------------------------------------------------- real corrupted bytes
+
+
+@pytest.mark.parametrize("msg", wire.SAMPLE_MESSAGES, ids=lambda m: f"{type(m).__name__}")
+def test_every_bit_flip_and_every_cut_of_a_message_fails_to_decode(msg):
+    """The payloads fedmarl sends, damaged for real: each single flipped bit (as
+    FaultModel.corrupt_payload flips one) and each truncation raises WireError, and nothing else;
+    nothing damaged decodes to other values."""
+    data = wire.encode(msg)
+    accepted, other = [], []
+    for bit in range(len(data) * 8):
+        bad = bytearray(data)
+        bad[bit >> 3] ^= 1 << (bit & 7)
+        try:
+            back = wire.decode(bytes(bad))
+        except WireError:
+            continue
+        except Exception as exc:  # noqa: BLE001 - the point: nothing but WireError
+            other.append((bit, repr(exc)))
+            continue
+        accepted.append((bit, back))
+    assert not other, other[:5]
+    # A flip may land in the bytes of the "crc" key itself: the entries are intact, so the
+    # message is the one sent (read unchecked, like a third party's map without it).
+    assert all(back == msg for _, back in accepted), [b for b, back in accepted if back != msg][:5]
+    assert all(bit >= (len(data) - 9) * 8 for bit, _ in accepted)
+    for n in range(len(data)):
+        with pytest.raises(WireError):
+            wire.decode(data[:n])
+
+
+def test_the_fault_models_corruption_of_real_payloads_is_refused():
+    from fedmarl.faults import FaultModel, FaultsConfig, LinkFaults
+
+    fm = FaultModel(5, FaultsConfig(team=LinkFaults(corrupt_p=1.0)))
+    seen = 0
+    for msg in wire.SAMPLE_MESSAGES:
+        data = wire.encode(msg)
+        for i in range(200):
+            bad = fm.corrupt_payload(type(msg).__name__, "b", "team", i, data)
+            assert bad != data
+            try:
+                assert wire.decode(bad) == msg  # only a flip in the crc key's own bytes reads
+            except WireError:
+                seen += 1
+    assert seen > 0.95 * 200 * len(wire.SAMPLE_MESSAGES)
+
+
+def test_a_crc_entry_that_is_not_last_or_not_an_int_is_refused():
+    m = msgpack.unpackb(wire.encode(wire.SAMPLE_MESSAGES[1]))
+    crc = m.pop("crc")
+    assert wire.decode(_bad({**m, "crc": crc})) == wire.SAMPLE_MESSAGES[1]  # the same bytes as sent
+    with pytest.raises(WireError, match="last"):
+        wire.decode(_bad({"crc": crc, **m}))
+    with pytest.raises(WireError, match="crc"):
+        wire.decode(_bad({**m, "crc": "x"}))
+    assert wire.decode(_bad(m)) == wire.SAMPLE_MESSAGES[1]  # none: a third party's map, unchecked
