@@ -121,6 +121,8 @@ class Coordinator:
         self.server_state: dict[str, dict] = {}  # group -> strategy state (FedAvgM velocity)
         self.stop_reason: str | None = None
         self.fail_reason: str | None = None
+        self._paused_at: float | None = None  # wall time the swarm was paused (until the next epoch)
+        self._paused_members: list[str] = []
         self.status = "running"
         W = spec.worlds
         # What the rows on disk say: the next episode index per world and episodes done.
@@ -209,11 +211,13 @@ class Coordinator:
                 self.alive.add(name)
                 self.rd.event("join", uav=name)
                 if self.phase == self.RUNNING and name in self.spec.expected and name not in self.members:
-                    self.rd.event("rejoin", uav=name)
+                    self.rd.event("rejoin", uav=name, tick=self.last_tick)
                     self._pause(f"rejoin {name}")
             else:
                 self.alive.discard(name)
-                self.rd.event("loss", uav=name)
+                # when (wall time, and the newest tick the rows hold) and in which phase
+                self.rd.event("loss", uav=name, tick=self.last_tick, phase=self.phase,
+                              member=name in self.members)
                 if name in self.members and self.phase in (self.RUNNING, self.PAUSING, self.STARTING):
                     self._pause(f"lost {name}")
                 elif self.phase == self.FINISHING and name not in self._done:
@@ -261,6 +265,8 @@ class Coordinator:
         return None
 
     def _pause(self, reason: str) -> None:
+        if self._paused_at is None:  # the first pause of this gap between epochs
+            self._paused_at, self._paused_members = self.clock(), list(self.members)
         self.members = [m for m in self.members if m in self.alive]
         self.phase = self.PAUSING
         self._acks = {}
@@ -275,7 +281,7 @@ class Coordinator:
         tick = int(counters["tick"])
         nxt = np.asarray(counters["next_episode"], dtype=np.int64)
         # Episodes that were in flight when the swarm halted are recorded, not lost.
-        self._write_aborted(nxt)
+        aborted = self._write_aborted(nxt)
         self.next_episode = np.maximum(self.next_episode, nxt)
         g = {grp: rnd for grp, (rnd, _) in self.globals.items()}
         for grp, (rnd, params) in self.globals.items():
@@ -289,15 +295,23 @@ class Coordinator:
         self._started: set[str] = set()
         self.phase = self.STARTING
         self._last_poll = -1e9
-        self.rd.event("epoch", epoch=self.epoch, members=self.members, tick=tick)
+        gap = {}
+        if self._paused_at is not None:  # what the halt cost: who left or came back, how long, what was lost
+            before = set(self._paused_members)
+            gap = {"left": sorted(before - set(self.members)), "joined": sorted(set(self.members) - before),
+                   "paused_s": round(self.clock() - self._paused_at, 6), "aborted": len(aborted),
+                   "aborted_episodes": [[r["world"], r["episode"]] for r in aborted]}
+            self._paused_at = None
+        self.rd.event("epoch", epoch=self.epoch, members=self.members, tick=tick, **gap)
 
-    def _write_aborted(self, nxt: np.ndarray) -> None:
+    def _write_aborted(self, nxt: np.ndarray) -> list[dict]:
         rows = []
         for w in range(self.spec.worlds):
             for k in range(int(self.next_episode[w]), int(nxt[w])):
                 rows.append({"world": w, "episode": k, "status": "aborted"})
         if rows:
             self.rd.append_csv("episodes.csv", rows, key=EPISODE_KEY)
+        return rows
 
     # ------------------------------------------------------------------ episodes and rounds
     def _on_episodes(self, rows: list[dict]) -> None:

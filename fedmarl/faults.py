@@ -617,6 +617,7 @@ COMM_COLUMNS = (
     "src", "dst", "class", "sent", "delivered", "dropped",
     *(f"dropped_{c}" for c in DROP_CAUSES),
     "duplicated", "corrupted", "mean_delay_ms", "max_delay_ms",
+    "first_loss_s", "last_loss_s", "longest_outage_s", "longest_outage_from_s", "longest_outage_msgs",
 )
 
 
@@ -634,34 +635,68 @@ class LinkCounters:
     corrupted: int = 0
     delay_sum_s: float = 0.0
     delay_max_s: float = 0.0
+    # When messages were lost (dropped or corrupted), in simulated send time: the first and the
+    # last, and the longest outage: a run of consecutive lost messages, from the first one's send
+    # time to the next delivered one's (an outage still open at the end lasts to the last send).
+    first_loss_s: float | None = None
+    last_loss_s: float | None = None
+    longest_outage_s: float = 0.0
+    longest_outage_from_s: float | None = None
+    longest_outage_msgs: int = 0
+    _open_from: float | None = None
+    _open_msgs: int = 0
+    _last_t: float = 0.0
 
     @property
     def mean_delay_s(self) -> float:
         return self.delay_sum_s / self.delivered if self.delivered else 0.0
 
-    def count(self, d: Delivery) -> None:
-        """Count one message: sent = delivered + dropped + corrupted (a corrupted message is a
-        loss for the receiver, kept apart from the link's drops)."""
+    def count(self, d: Delivery, t: float | None = None) -> None:
+        """Count one message sent at simulated time ``t``: sent = delivered + dropped + corrupted
+        (a corrupted message is a loss for the receiver, kept apart from the link's drops)."""
         self.sent += 1
-        if d.dropped is not None:
-            self.dropped[d.dropped] = self.dropped.get(d.dropped, 0) + 1
+        if t is not None:
+            self._last_t = t
+        if d.dropped is not None or d.corrupt:
+            if d.dropped is not None:
+                self.dropped[d.dropped] = self.dropped.get(d.dropped, 0) + 1
+            else:
+                self.corrupted += 1
+            if t is not None:
+                if self.first_loss_s is None:
+                    self.first_loss_s = t
+                self.last_loss_s = t
+                if self._open_from is None:
+                    self._open_from, self._open_msgs = t, 0
+                self._open_msgs += 1
             return
-        if d.corrupt:
-            self.corrupted += 1
-            return
+        if self._open_from is not None and t is not None:
+            self._outage(t - self._open_from, self._open_from, self._open_msgs)
+            self._open_from = None
         self.delivered += 1
         self.delay_sum_s += d.delay_s
         self.delay_max_s = max(self.delay_max_s, d.delay_s)
         self.duplicated += d.duplicate
 
+    def _outage(self, length: float, start: float, msgs: int) -> None:
+        if length > self.longest_outage_s or (length == self.longest_outage_s and msgs > self.longest_outage_msgs):
+            self.longest_outage_s, self.longest_outage_from_s, self.longest_outage_msgs = length, start, msgs
+
     def row(self) -> dict[str, Any]:
         """One row of comm.csv (columns :data:`COMM_COLUMNS`)."""
+        longest = (self.longest_outage_s, self.longest_outage_from_s, self.longest_outage_msgs)
+        if self._open_from is not None:  # still lost at the end: the outage lasts to the last send
+            open_ = (self._last_t - self._open_from, self._open_from, self._open_msgs)
+            if (open_[0], open_[2]) > (longest[0], longest[2]):
+                longest = open_
         return {
             "src": self.src, "dst": self.dst, "class": self.link_class,
             "sent": self.sent, "delivered": self.delivered, "dropped": sum(self.dropped.values()),
             **{f"dropped_{c}": self.dropped.get(c, 0) for c in DROP_CAUSES},
             "duplicated": self.duplicated, "corrupted": self.corrupted,
             "mean_delay_ms": 1e3 * self.mean_delay_s, "max_delay_ms": 1e3 * self.delay_max_s,
+            "first_loss_s": self.first_loss_s, "last_loss_s": self.last_loss_s,
+            "longest_outage_s": longest[0], "longest_outage_from_s": longest[1], "longest_outage_msgs": longest[2],
         }
 
 
@@ -701,7 +736,7 @@ class Link:
         d = self.model.decide(self.src, self.dst, self.link_class, index, send_time_s, size_bytes)
         f = self.faults
         if d.dropped in ("partition", "blackout"):
-            self.counters.count(d)
+            self.counters.count(d, send_time_s)
             return d
         wait = 0.0
         if f.bandwidth_bytes_s > 0.0:
@@ -709,12 +744,12 @@ class Link:
             backlog = (start - send_time_s) * f.bandwidth_bytes_s
             if f.queue_bytes and backlog + size_bytes > f.queue_bytes:
                 d = Delivery(dropped="queue")
-                self.counters.count(d)
+                self.counters.count(d, send_time_s)
                 return d
             self._busy_until = start + size_bytes / f.bandwidth_bytes_s
             wait = start - send_time_s
         if d.dropped is not None:  # lost on the air after using the link
-            self.counters.count(d)
+            self.counters.count(d, send_time_s)
             return d
         delay = d.delay_s + wait
         if not f.reorder:
@@ -724,5 +759,5 @@ class Link:
         if delay != d.delay_s or (wait and d.duplicate):
             # The copy waits in the same queue; it may still overtake (a duplicate is out of order anyway).
             d = dataclasses.replace(d, delay_s=delay, duplicate_delay_s=d.duplicate_delay_s + wait)
-        self.counters.count(d)
+        self.counters.count(d, send_time_s)
         return d

@@ -259,7 +259,7 @@ def test_counter_rows_have_the_comm_columns():
     assert [(r["src"], r["dst"]) for r in rows] == [("a", "b"), ("b", "a")]
     for r in rows:
         assert tuple(r) == COMM_COLUMNS
-        assert r["sent"] == 300 == r["delivered"] + r["dropped"]
+        assert r["sent"] == 300 == r["delivered"] + r["dropped"] + r["corrupted"]
         assert r["dropped"] == sum(r[c] for c in COMM_COLUMNS if c.startswith("dropped_"))
         assert r["dropped_blackout"] > 0 and r["dropped_loss"] > 0 and r["mean_delay_ms"] > 150
 
@@ -322,3 +322,29 @@ def test_a_corrupted_message_is_a_loss_in_the_counters():
     assert c.delivered == 2_000 - corrupt - lost  # sent = delivered + dropped + corrupted
     row = c.row()
     assert row["delivered"] + row["dropped"] + row["corrupted"] == row["sent"]
+
+
+def test_comm_rows_say_when_messages_were_lost_and_the_longest_outage():
+    # a blackout of [1.0, 2.0) s on a 20 Hz link: messages 20..39 lost, 40 delivered
+    fm = FaultModel(0, FaultsConfig(team=LinkFaults(blackout_windows=((1.0, 2.0),), loss_p=0.0)))
+    link = fm.link("a", "b", "team")
+    for i in range(100):
+        link.send(i, 0.05 * i, 10)
+    row = link.counters.row()
+    assert (row["dropped_blackout"], row["first_loss_s"]) == (20, 1.0)
+    assert row["last_loss_s"] == pytest.approx(1.95)
+    assert row["longest_outage_from_s"] == 1.0 and row["longest_outage_msgs"] == 20
+    assert row["longest_outage_s"] == pytest.approx(1.0)  # from the first lost to the next delivered
+    # lost to the end: the outage runs to the last send; a clean link says nothing was lost
+    fm = FaultModel(0, FaultsConfig(team=LinkFaults(blackout_windows=((4.0, 99.0),))))
+    link = fm.link("a", "b", "team")
+    for i in range(100):
+        link.send(i, 0.05 * i, 10)
+    row = link.counters.row()
+    assert row["longest_outage_from_s"] == 4.0 and row["longest_outage_msgs"] == 20
+    assert row["longest_outage_s"] == pytest.approx(0.95)
+    clean = FaultModel(0, None).link("a", "b", "team")
+    clean.send(0, 0.0, 10)
+    r = clean.counters.row()
+    assert (r["first_loss_s"], r["longest_outage_s"], r["longest_outage_msgs"]) == (None, 0.0, 0)
+    assert list(r) == list(COMM_COLUMNS)
