@@ -28,6 +28,8 @@ FORMAT = "fedmarl.agents.checkpoint"
 VERSION = 1
 TENSORS = "state.safetensors"
 META = "meta.json"
+TENSORS_PREV = "state.prev.safetensors"  # the previous pair, only while a write is under way
+META_PREV = "meta.prev.json"
 
 
 class CheckpointError(ValueError):
@@ -41,16 +43,49 @@ def _atomic_write(path: Path, write) -> None:
 
 
 def write_checkpoint(directory: str | os.PathLike, arrays: Mapping[str, np.ndarray], meta: Mapping[str, Any]) -> Path:
-    """Write ``arrays`` and ``meta`` (JSON-serialisable) into ``directory`` (created)."""
+    """Write ``arrays`` and ``meta`` (JSON-serialisable) into ``directory`` (created).
+
+    A process killed at any point of this leaves a checkpoint that loads: the new one, or the
+    one before. While the new pair is put in place the previous pair waits beside it as
+    ``state.prev.safetensors`` / ``meta.prev.json`` (removed once ``meta.json``, written last,
+    is the new one), and the readers take it when ``meta.json`` and ``state.safetensors`` do
+    not belong together.
+    """
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
     flat = {k: np.ascontiguousarray(v) for k, v in arrays.items()}
-    _atomic_write(d / TENSORS, lambda p: save_file(flat, str(p)))
-    doc = {"format": FORMAT, "version": VERSION, **meta, "state_sha256": _sha256(d / TENSORS)}
+    tmp = d / f".{TENSORS}.tmp{os.getpid()}"
+    save_file(flat, str(tmp))
+    doc = {"format": FORMAT, "version": VERSION, **meta, "state_sha256": _sha256(tmp)}
     doc["meta_sha256"] = _doc_digest(doc)
     text = json.dumps(doc, indent=1, sort_keys=True)
+    if _consistent(d / META, d / TENSORS):  # keep the last good pair until the new one is whole
+        _atomic_write(d / META_PREV, lambda p: p.write_bytes((d / META).read_bytes()))
+        os.replace(d / TENSORS, d / TENSORS_PREV)
+    os.replace(tmp, d / TENSORS)
     _atomic_write(d / META, lambda p: p.write_text(text))
+    for name in (TENSORS_PREV, META_PREV):
+        (d / name).unlink(missing_ok=True)
     return d
+
+
+def _consistent(meta_path: Path, tensors_path: Path) -> bool:
+    """Whether this meta.json and arrays file are one checkpoint (the digest matches)."""
+    try:
+        doc = json.loads(meta_path.read_text())
+        return isinstance(doc, dict) and doc.get("state_sha256") == _sha256(tensors_path)
+    except (OSError, ValueError):
+        return False
+
+
+def _pair(directory: str | os.PathLike) -> tuple[Path, Path]:
+    """The (meta, arrays) files to read: the current pair, or the previous one when a write was
+    cut between them (see :func:`write_checkpoint`)."""
+    d = Path(directory)
+    if (d / META_PREV).exists() and not _consistent(d / META, d / TENSORS) \
+            and _consistent(d / META_PREV, d / TENSORS_PREV):
+        return d / META_PREV, d / TENSORS_PREV
+    return d / META, d / TENSORS
 
 
 def _sha256(path: Path) -> str:
@@ -68,7 +103,7 @@ def _doc_digest(doc: Mapping[str, Any]) -> str:
 
 def read_meta(directory: str | os.PathLike) -> dict[str, Any]:
     """The JSON document of a checkpoint, checked for format and version."""
-    path = Path(directory) / META
+    path = _pair(directory)[0]
     try:
         doc = json.loads(path.read_text())
     except FileNotFoundError as e:
@@ -86,13 +121,13 @@ def read_meta(directory: str | os.PathLike) -> dict[str, Any]:
 
 def read_arrays(directory: str | os.PathLike, prefixes: Iterable[str] | None = None) -> dict[str, np.ndarray]:
     """Arrays of a checkpoint; with ``prefixes``, only the names starting with one of them."""
-    path = Path(directory) / TENSORS
+    meta_path, path = _pair(directory)
     if not path.exists():
         raise CheckpointError(f"no checkpoint at {directory}: {path.name} missing")
     pre = tuple(prefixes) if prefixes is not None else None
     data = path.read_bytes()
     want = None
-    if (Path(directory) / META).exists():
+    if meta_path.exists():
         want = read_meta(directory).get("state_sha256")
     if want is not None and hashlib.sha256(data).hexdigest() != want:
         raise CheckpointError(f"{path}: damaged (its SHA-256 is not the one {META} recorded)")

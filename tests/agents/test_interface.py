@@ -284,3 +284,60 @@ def test_a_damaged_or_cut_checkpoint_fails_to_load_and_never_loads_other_numbers
         # setting, never the arrays
         assert all(np.array_equal(v, back.get_params()[key]) for key, v in ref.items())
     assert loaded < 30
+
+
+def test_a_save_killed_at_any_step_leaves_a_checkpoint_that_loads(tmp_path, monkeypatch):
+    """Issue 16, item 4: kill the writer after each of its file operations; what is left on disk
+    loads as the checkpoint before or the new one, never as a mix and never not at all."""
+    import os
+
+    from agents import checkpoint as ck
+
+    old, new = small_learner("matd3", seed=1), small_learner("matd3", seed=2)
+    first = {k: v.copy() for k, v in old.get_params().items()}
+    second = {k: v.copy() for k, v in new.get_params().items()}
+    assert any(not np.array_equal(first[k], second[k]) for k in first)
+
+    class Killed(BaseException):
+        pass
+
+    steps = 0
+    while True:
+        d = tmp_path / f"k{steps}"
+        old.save(d)
+        ops = {"n": 0}
+        real_replace, real_unlink = os.replace, type(d).unlink
+
+        def replace(a, b, _r=real_replace):
+            ops["n"] += 1
+            if ops["n"] > steps:
+                raise Killed
+            _r(a, b)
+
+        def unlink(self, missing_ok=False, _u=real_unlink):
+            ops["n"] += 1
+            if ops["n"] > steps:
+                raise Killed
+            _u(self, missing_ok=missing_ok)
+
+        monkeypatch.setattr(ck.os, "replace", replace)
+        monkeypatch.setattr(type(d), "unlink", unlink)
+        try:
+            new.save(d)
+            finished = True
+        except Killed:
+            finished = False
+        finally:
+            monkeypatch.undo()
+        got = load_learner(d).get_params()
+        same_old = all(np.array_equal(got[k], first[k]) for k in first)
+        same_new = all(np.array_equal(got[k], second[k]) for k in second)
+        assert same_old or same_new, f"killed after {steps} file operations: a mix"
+        if finished:
+            assert same_new and {p.name for p in d.iterdir() if not p.name.startswith(".")} == {TENSORS_NAME, META}
+            break
+        steps += 1
+    assert steps >= 4  # the kill points covered: backup meta, backup arrays, new arrays, new meta, cleanup
+
+
+TENSORS_NAME = "state.safetensors"

@@ -168,3 +168,50 @@ def test_unknown_key_fails_before_any_process_starts(tmp_path):
     assert p.returncode == 2
     assert "scenario.n_defenderz" in p.stderr
     assert not (tmp_path / "bad" / "processes.json").exists()
+
+
+LOST_BOUND_S = 15.0  # a killed coordinator's sessions close at once; each UAV then saves and exits
+
+
+def test_sigkill_of_the_coordinator_every_uav_saves_and_exits_and_resume_finishes(tmp_path):
+    """Issue 16, item 4: SIGKILL the coordinator (`fedmarl run`'s own process) mid-run. Every UAV
+    process notices (its token is gone), saves what a resume needs and exits within
+    LOST_BOUND_S, leaving no orphan; `fedmarl run --resume` then finishes the budget with no
+    row lost or written twice."""
+    out = tmp_path / "killed"
+    proc = _launch(out, ["run.episodes=30", "scenario.max_steps=60"])
+    pids = []
+    try:
+        _wait_for(lambda: len(_done_rows(out)) >= 4, 120, "the first episodes")
+        procs = json.loads((out / "processes.json").read_text())
+        pids = [p["pid"] for p in procs["processes"] if p["role"] == "agent"]
+        killed = time.monotonic()
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=10)
+        _wait_for(lambda: not any(_alive(p) for p in pids), LOST_BOUND_S, "every UAV process to exit")
+        took = time.monotonic() - killed
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        for p in pids:  # none should be left; if one is, it must not outlive the test
+            if _alive(p):
+                os.kill(p, signal.SIGKILL)
+    assert took < LOST_BOUND_S
+    for u in ("defender_0", "defender_1", "defender_2", "intruder_0"):
+        log = (out / "logs" / f"{u}.log").read_text()
+        assert f"{u}: coordinator_lost" in log, log[-500:]
+    for d in ("defender_0", "defender_1", "defender_2"):  # saved, with the replay buffer (interrupted)
+        meta = json.loads((out / "checkpoints" / "agents" / d / "meta.json").read_text())
+        assert meta["has_buffer"] is True, d
+    before = [r for r in rows(out / "episodes.csv") if None not in r.values()]  # a torn last line is cut on resume
+    rounds_before = [r for r in rows(out / "rounds.csv") if None not in r.values()]
+    p = fedmarl("run", "--quiet", "--resume", str(out), timeout=300)
+    assert p.returncode == 0
+    after = rows(out / "episodes.csv")
+    assert after[: len(before)] == before  # append-only: nothing lost
+    assert max(Counter((r["world"], r["episode"]) for r in after).values()) == 1  # nothing twice
+    assert len([r for r in after if r["status"] == "done"]) >= 30
+    rounds = rows(out / "rounds.csv")
+    assert rounds[: len(rounds_before)] == rounds_before
+    assert max(Counter((r["group"], r["round"]) for r in rounds).values()) == 1
+    assert json.loads((out / "summary.json").read_text())["status"] == "completed"
