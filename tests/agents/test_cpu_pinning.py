@@ -104,7 +104,7 @@ def test_the_launcher_pins_once_the_processes_fill_the_cpus(monkeypatch, cpus, m
 
     monkeypatch.setattr(os, "sched_getaffinity", lambda pid: set(range(cpus)))
     plan = SimpleNamespace(entities=["defender_0", "defender_1", "defender_2", "intruder_0"],
-                           config=SimpleNamespace(run=SimpleNamespace(pin_cpus=mode, threads=threads)))
+                           config=SimpleNamespace(run=SimpleNamespace(pin_cpus=mode, threads=threads, log_every=10)))
     assert Launcher(plan, show_progress=False).placement() == want
 
 
