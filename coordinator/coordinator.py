@@ -120,6 +120,9 @@ class Coordinator:
         self.globals: dict[str, tuple[int, dict]] = {}  # group -> (round, params)
         self.server_state: dict[str, dict] = {}  # group -> strategy state (FedAvgM velocity)
         self.stop_reason: str | None = None
+        self.fail_reason: str | None = None
+        self._paused_at: float | None = None  # wall time the swarm was paused (until the next epoch)
+        self._paused_members: list[str] = []
         self.status = "running"
         W = spec.worlds
         # What the rows on disk say: the next episode index per world and episodes done.
@@ -208,11 +211,13 @@ class Coordinator:
                 self.alive.add(name)
                 self.rd.event("join", uav=name)
                 if self.phase == self.RUNNING and name in self.spec.expected and name not in self.members:
-                    self.rd.event("rejoin", uav=name)
+                    self.rd.event("rejoin", uav=name, tick=self.last_tick)
                     self._pause(f"rejoin {name}")
             else:
                 self.alive.discard(name)
-                self.rd.event("loss", uav=name)
+                # when (wall time, and the newest tick the rows hold) and in which phase
+                self.rd.event("loss", uav=name, tick=self.last_tick, phase=self.phase,
+                              member=name in self.members)
                 if name in self.members and self.phase in (self.RUNNING, self.PAUSING, self.STARTING):
                     self._pause(f"lost {name}")
                 elif self.phase == self.FINISHING and name not in self._done:
@@ -260,6 +265,8 @@ class Coordinator:
         return None
 
     def _pause(self, reason: str) -> None:
+        if self._paused_at is None:  # the first pause of this gap between epochs
+            self._paused_at, self._paused_members = self.clock(), list(self.members)
         self.members = [m for m in self.members if m in self.alive]
         self.phase = self.PAUSING
         self._acks = {}
@@ -274,13 +281,13 @@ class Coordinator:
         tick = int(counters["tick"])
         nxt = np.asarray(counters["next_episode"], dtype=np.int64)
         # Episodes that were in flight when the swarm halted are recorded, not lost.
-        self._write_aborted(nxt)
+        aborted = self._write_aborted(nxt)
         self.next_episode = np.maximum(self.next_episode, nxt)
         g = {grp: rnd for grp, (rnd, _) in self.globals.items()}
         for grp, (rnd, params) in self.globals.items():
             self.bus.publish(keys.fed_global(self.spec.run_id, grp), wire.encode(wire.GlobalModel(
                 run=self.spec.run_id, sender="coordinator", group=grp, round=rnd, params=params,
-                participants=[], adopt_tick=tick)))
+                participants=[])))
         self._start_msg = dict(epoch=self.epoch, members=self.members, tick=tick,
                                e_done=int(counters["e_done"]), next_round=int(counters["next_round"]),
                                next_episode=self.next_episode.tolist(),
@@ -288,15 +295,23 @@ class Coordinator:
         self._started: set[str] = set()
         self.phase = self.STARTING
         self._last_poll = -1e9
-        self.rd.event("epoch", epoch=self.epoch, members=self.members, tick=tick)
+        gap = {}
+        if self._paused_at is not None:  # what the halt cost: who left or came back, how long, what was lost
+            before = set(self._paused_members)
+            gap = {"left": sorted(before - set(self.members)), "joined": sorted(set(self.members) - before),
+                   "paused_s": round(self.clock() - self._paused_at, 6), "aborted": len(aborted),
+                   "aborted_episodes": [[r["world"], r["episode"]] for r in aborted]}
+            self._paused_at = None
+        self.rd.event("epoch", epoch=self.epoch, members=self.members, tick=tick, **gap)
 
-    def _write_aborted(self, nxt: np.ndarray) -> None:
+    def _write_aborted(self, nxt: np.ndarray) -> list[dict]:
         rows = []
         for w in range(self.spec.worlds):
             for k in range(int(self.next_episode[w]), int(nxt[w])):
                 rows.append({"world": w, "episode": k, "status": "aborted"})
         if rows:
             self.rd.append_csv("episodes.csv", rows, key=EPISODE_KEY)
+        return rows
 
     # ------------------------------------------------------------------ episodes and rounds
     def _on_episodes(self, rows: list[dict]) -> None:
@@ -323,6 +338,12 @@ class Coordinator:
             return
         if not self.next_round - ROUNDS_AHEAD <= msg.round <= self.next_round + ROUNDS_AHEAD or msg.round < 1:
             self.screen.drop("round", f"round {msg.round} from {msg.sender}; next is {self.next_round}")
+            return
+        latest = self.globals[msg.group][0] if msg.group in self.globals else -1
+        if msg.base_round >= msg.round or msg.base_round > latest:
+            # It cannot start from a model not made yet (the member adopts a global only after its round).
+            self.screen.drop("base_round", f"update of {msg.sender} for round {msg.round} claims to start from "
+                                           f"round {msg.base_round}; the latest global model is round {latest}")
             return
         key = (msg.group, int(msg.round))
         rs = self.rounds.get(key)
@@ -359,7 +380,7 @@ class Coordinator:
             if self.faults is not None:
                 size = sum(a.nbytes for a in up.params.values())
                 d = self.faults.link(m, "coordinator", "fed").send(rs.round, send_time, size)
-                if d.dropped is not None:
+                if d.dropped is not None or d.corrupt:  # a corrupted update fails to decode: lost
                     dropped += 1
                     continue
                 if d.delay_s > self.spec.deadline_s + 1e-12:
@@ -391,7 +412,7 @@ class Coordinator:
                 self.globals[rs.group] = (rs.round, params)
         self.bus.publish(keys.fed_global(self.spec.run_id, rs.group), wire.encode(wire.GlobalModel(
             run=self.spec.run_id, sender="coordinator", group=rs.group, round=rs.round, params=params,
-            participants=accepted, adopt_tick=rs.tick)))
+            participants=accepted)))
         row = {"group": rs.group, "round": rs.round, "tick": rs.tick, "members": len(members),
                "accepted": len(accepted) - rejected, "dropped": dropped, "late": late, "rejected": rejected,
                "quorum_met": int(bool(params)), "participants": " ".join(accepted)}
@@ -487,6 +508,7 @@ class Coordinator:
                 busy = True
             elif not self.members:
                 self.status = "failed"
+                self.fail_reason = "every UAV is gone: " + ", ".join(self.spec.expected)
                 self.rd.event("failed", reason="every UAV is gone")
                 self._close()
         elif self.phase == self.RUNNING:

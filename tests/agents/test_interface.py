@@ -240,3 +240,104 @@ def test_learners_sharing_a_process_do_not_disturb_each_other(algo):
     assert_same_params(alone, x)
     assert torch.equal(torch.get_rng_state(), torch_state)  # the global RNGs were never used
     assert np.array_equal(np.random.get_state()[1], np_state)
+
+
+def test_a_damaged_or_cut_checkpoint_fails_to_load_and_never_loads_other_numbers(tmp_path):
+    """Real corrupted bytes in both files of a checkpoint: flipped bits anywhere in the arrays
+    file, cuts at any length, and flips in meta.json each raise CheckpointError (or, in the
+    JSON's text, load the very same learner), never another exception."""
+    import random
+
+    from agents.checkpoint import TENSORS
+
+    src = tmp_path / "src"
+    small_learner("matd3").save(src)
+    good = {p.name: p.read_bytes() for p in src.iterdir()}
+    ref = load_learner(src).get_params()
+    rng = random.Random(16)
+    n = len(good[TENSORS])
+    cases = [(TENSORS, "flip", rng.randrange(n * 8)) for _ in range(60)] + \
+            [(TENSORS, "cut", rng.randrange(n)) for _ in range(20)] + \
+            [(META, "flip", rng.randrange(len(good[META]) * 8)) for _ in range(60)] + \
+            [(META, "cut", rng.randrange(len(good[META]))) for _ in range(10)]
+    loaded = 0
+    for k, (name, how, at) in enumerate(cases):
+        d = tmp_path / f"c{k}"
+        d.mkdir()
+        for f, data in good.items():
+            (d / f).write_bytes(data)
+        data = bytearray(good[name])
+        if how == "flip":
+            data[at >> 3] ^= 1 << (at & 7)
+        else:
+            data = data[:at]
+        (d / name).write_bytes(bytes(data))
+        try:
+            back = load_learner(d)
+        except CheckpointError:
+            continue
+        except Exception as exc:  # noqa: BLE001 - only CheckpointError may come out
+            raise AssertionError(f"{name} {how} at {at}: {exc!r}") from exc
+        assert name == META and how == "flip", (name, how, at)  # the arrays are checked: never read
+        loaded += 1
+        # a flip in the JSON that still parses (a digit, a name) may change a counter or a
+        # setting, never the arrays
+        assert all(np.array_equal(v, back.get_params()[key]) for key, v in ref.items())
+    assert loaded < 30
+
+
+def test_a_save_killed_at_any_step_leaves_a_checkpoint_that_loads(tmp_path, monkeypatch):
+    """Issue 16, item 4: kill the writer after each of its file operations; what is left on disk
+    loads as the checkpoint before or the new one, never as a mix and never not at all."""
+    import os
+
+    from agents import checkpoint as ck
+
+    old, new = small_learner("matd3", seed=1), small_learner("matd3", seed=2)
+    first = {k: v.copy() for k, v in old.get_params().items()}
+    second = {k: v.copy() for k, v in new.get_params().items()}
+    assert any(not np.array_equal(first[k], second[k]) for k in first)
+
+    class Killed(BaseException):
+        pass
+
+    steps = 0
+    while True:
+        d = tmp_path / f"k{steps}"
+        old.save(d)
+        ops = {"n": 0}
+        real_replace, real_unlink = os.replace, type(d).unlink
+
+        def replace(a, b, _r=real_replace):
+            ops["n"] += 1
+            if ops["n"] > steps:
+                raise Killed
+            _r(a, b)
+
+        def unlink(self, missing_ok=False, _u=real_unlink):
+            ops["n"] += 1
+            if ops["n"] > steps:
+                raise Killed
+            _u(self, missing_ok=missing_ok)
+
+        monkeypatch.setattr(ck.os, "replace", replace)
+        monkeypatch.setattr(type(d), "unlink", unlink)
+        try:
+            new.save(d)
+            finished = True
+        except Killed:
+            finished = False
+        finally:
+            monkeypatch.undo()
+        got = load_learner(d).get_params()
+        same_old = all(np.array_equal(got[k], first[k]) for k in first)
+        same_new = all(np.array_equal(got[k], second[k]) for k in second)
+        assert same_old or same_new, f"killed after {steps} file operations: a mix"
+        if finished:
+            assert same_new and {p.name for p in d.iterdir() if not p.name.startswith(".")} == {TENSORS_NAME, META}
+            break
+        steps += 1
+    assert steps >= 4  # the kill points covered: backup meta, backup arrays, new arrays, new meta, cleanup
+
+
+TENSORS_NAME = "state.safetensors"

@@ -195,11 +195,22 @@ def test_duplicate_and_corrupt_rates_and_deterministic_bit_flip():
     assert bad != fm.corrupt_payload("a", "b", "team", 4, payload)
 
 
-def test_range_cut():
-    fm = model(0, range_m=100.0)
-    assert fm.decide("a", "b", "team", 0, 0.0, 1, distance_m=150.0).dropped == "range"
-    assert fm.decide("a", "b", "team", 0, 0.0, 1, distance_m=50.0).dropped is None
-    assert fm.decide("a", "b", "team", 0, 0.0, 1).dropped is None
+def test_position_noise_is_normal_pure_and_per_message():
+    fm = model(3, noise_std=2.0)
+    z = fm.position_noise("a", "b", "team", 5, (4000, 1, 2))
+    assert z.shape == (4000, 1, 2) and abs(z.mean()) < 4 * 2.0 / math.sqrt(8000)
+    assert abs(z.std() - 2.0) < 0.1
+    assert np.array_equal(z, FaultModel(3, FaultsConfig(team=LinkFaults(noise_std=2.0))).position_noise(
+        "a", "b", "team", 5, (4000, 1, 2)))
+    assert not np.array_equal(z, fm.position_noise("a", "b", "team", 6, (4000, 1, 2)))
+    assert not np.array_equal(z, fm.position_noise("b", "a", "team", 5, (4000, 1, 2)))
+    assert model(3).position_noise("a", "b", "team", 5, (2, 1, 2)) is None
+    # a noisy link still delivers everything, at once
+    assert all(d.delivered and d.delay_s == 0.0 for d in decisions(fm, 50))
+    with pytest.raises(ConfigError, match="fed.noise_std"):
+        load_config(None, ["faults.fed.noise_std=1.0"])
+    with pytest.raises(ConfigError, match="range_m"):
+        load_config(None, ["faults.team.range_m=100"])  # never applied, so gone
 
 
 def test_links_and_seeds_are_independent():
@@ -248,7 +259,7 @@ def test_counter_rows_have_the_comm_columns():
     assert [(r["src"], r["dst"]) for r in rows] == [("a", "b"), ("b", "a")]
     for r in rows:
         assert tuple(r) == COMM_COLUMNS
-        assert r["sent"] == 300 == r["delivered"] + r["dropped"]
+        assert r["sent"] == 300 == r["delivered"] + r["dropped"] + r["corrupted"]
         assert r["dropped"] == sum(r[c] for c in COMM_COLUMNS if c.startswith("dropped_"))
         assert r["dropped_blackout"] > 0 and r["dropped_loss"] > 0 and r["mean_delay_ms"] > 150
 
@@ -297,3 +308,43 @@ def test_decide_is_pure(seed, index, t):
     fm2 = FaultModel(seed, load_config(None, ["faults.team=contested"]).faults)
     fm2.decide("a", "b", "team", index + 1, t, 10)  # unrelated queries first
     assert fm1.decide("a", "b", "team", index, t, 10) == fm2.decide("a", "b", "team", index, t, 10)
+
+
+def test_a_corrupted_message_is_a_loss_in_the_counters():
+    fm = model(4, corrupt_p=0.3, loss_p=0.2, latency_ms=10.0)
+    link = fm.link("a", "b", "team")
+    ds = [link.send(i, 0.05 * i, 100) for i in range(2_000)]
+    c = link.counters
+    corrupt = sum(1 for d in ds if d.dropped is None and d.corrupt)
+    lost = sum(1 for d in ds if d.dropped is not None)
+    assert 400 < corrupt < 560 and 300 < lost < 500
+    assert (c.sent, c.corrupted, sum(c.dropped.values())) == (2_000, corrupt, lost)
+    assert c.delivered == 2_000 - corrupt - lost  # sent = delivered + dropped + corrupted
+    row = c.row()
+    assert row["delivered"] + row["dropped"] + row["corrupted"] == row["sent"]
+
+
+def test_comm_rows_say_when_messages_were_lost_and_the_longest_outage():
+    # a blackout of [1.0, 2.0) s on a 20 Hz link: messages 20..39 lost, 40 delivered
+    fm = FaultModel(0, FaultsConfig(team=LinkFaults(blackout_windows=((1.0, 2.0),), loss_p=0.0)))
+    link = fm.link("a", "b", "team")
+    for i in range(100):
+        link.send(i, 0.05 * i, 10)
+    row = link.counters.row()
+    assert (row["dropped_blackout"], row["first_loss_s"]) == (20, 1.0)
+    assert row["last_loss_s"] == pytest.approx(1.95)
+    assert row["longest_outage_from_s"] == 1.0 and row["longest_outage_msgs"] == 20
+    assert row["longest_outage_s"] == pytest.approx(1.0)  # from the first lost to the next delivered
+    # lost to the end: the outage runs to the last send; a clean link says nothing was lost
+    fm = FaultModel(0, FaultsConfig(team=LinkFaults(blackout_windows=((4.0, 99.0),))))
+    link = fm.link("a", "b", "team")
+    for i in range(100):
+        link.send(i, 0.05 * i, 10)
+    row = link.counters.row()
+    assert row["longest_outage_from_s"] == 4.0 and row["longest_outage_msgs"] == 20
+    assert row["longest_outage_s"] == pytest.approx(0.95)
+    clean = FaultModel(0, None).link("a", "b", "team")
+    clean.send(0, 0.0, 10)
+    r = clean.counters.row()
+    assert (r["first_loss_s"], r["longest_outage_s"], r["longest_outage_msgs"]) == (None, 0.0, 0)
+    assert list(r) == list(COMM_COLUMNS)
