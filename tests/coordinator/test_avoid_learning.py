@@ -1,13 +1,14 @@
 """Slow: the papers' shared-network MAD3QN learns collision avoidance (avoid_v0, 2 UAVs).
 
-Run with ``pytest tests/coordinator/test_avoid_learning.py -m slow`` (~4 min on one core).
+Run with ``pytest tests/coordinator/test_avoid_learning.py -m slow`` (~6-10 min on one core).
 The docs' 2-UAV recipe (``fedmarl debug avoid_mad3qn_n2``: 4 obstacles, 32 worlds, 4 gradient
-steps per tick, ``learner.shared``: one Q-network and one replay for both UAVs, as 001 trains
-them) on 2,000 of the papers' 5,000 episodes, snapshots every 250; ``fedmarl select`` keeps the
-best on 100 validation episodes (seed + 2000); that one must reach ≥ 95 % success (all
-arrived, no collision) on 200 greedy test episodes (seed + 1000). docs/results/avoid measured
-100 % validation at 1,500-1,750 episodes and 99.0 % test for seed 0. No-learning level on the
-same test: the untrained network (checked below, so a pass means something was learned).
+steps per tick, a replay of 3e5, ``learner.shared``: one Q-network and one replay for both
+UAVs, as 001 trains them) on the papers' 5,000 episodes, snapshots every 250; ``fedmarl select``
+keeps the best on 100 validation episodes (seed + 2000); that one must reach ≥ 95 % success
+(all arrived, no collision) on 200 greedy test episodes (seed + 1000). docs/results/avoid
+measured 99 % validation and 97.0 % test for seed 0 (at 2,000 episodes the best snapshot made
+98 % validation but 94 % test, so the full budget it is). No-learning level on the same test:
+the untrained network (checked below, so a pass means something was learned).
 """
 
 from __future__ import annotations
@@ -19,12 +20,13 @@ from coordinator import assemble, evaluate, selection
 pytestmark = pytest.mark.slow
 
 THRESHOLD = 0.95
-EPISODES = 2000
+EPISODES = 5000
 
 
 @pytest.mark.timeout(3600)
 def test_shared_mad3qn_flies_two_uavs_home_within_the_papers_budget(tmp_path):
-    untrained = assemble.plan_new("avoid_mad3qn_n2", ["run.episodes=1"], tmp_path / "untrained", "debug")
+    untrained = assemble.plan_new("avoid_mad3qn_n2", ["run.episodes=1", "learner.learning_starts=1000000"],
+                                  tmp_path / "untrained", "debug")  # no gradient step: the initial network
     assert assemble.run_debug(untrained, show_progress=False) == 0
     before = evaluate.evaluate(untrained.run_dir, episodes=64, out=tmp_path / "e0")["metrics"]["success_rate"]
     assert before < 0.2

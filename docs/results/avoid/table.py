@@ -122,7 +122,9 @@ def main() -> int:
         row = {"config": config, "seeds": " ".join(d.name.rsplit("_s", 1)[1] for d in ds),
                "paper success %": PAPER.get(config, ""),
                "success % (selected)": fmt([metric(m, "success") for m in best], 100.0, 1),
-               "success % (last)": fmt([metric(m, "success") for m in final], 100.0, 1)}
+               "success % (last)": fmt([metric(m, "success") for m in final], 100.0, 1),
+               "per seed (selected / last)": " · ".join(f"{100 * metric(b, 'success'):.1f} / {100 * metric(f, 'success'):.1f}"
+                                                         for b, f in zip(best, final))}
         for col, key, scale in COLUMNS:
             row[col] = fmt([metric(m, key) for m in best], scale, 2)
         row["selected at episode"] = " / ".join(chosen)
