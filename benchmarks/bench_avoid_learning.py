@@ -50,12 +50,10 @@ def first_greedy_hit(out: Path, t0_wall: float, target: float, episodes: int) ->
     """The first snapshot of the run in ``out`` whose greedy validation success reaches ``target``."""
     snaps = sorted((out / "checkpoints" / "snapshots").glob("e_*"))
     rows = _done_rows(out / "episodes.csv")
-    seed = None
-    for d in snaps:
-        if seed is None:
-            import tomllib
+    import tomllib
 
-            seed = tomllib.loads((out / "config.toml").read_text())["run"]["seed"] + 2000
+    seed = tomllib.loads((out / "config.toml").read_text())["run"]["seed"] + 2000 if snaps else 0
+    for d in snaps:
         ev = out / "bench_eval" / d.name
         subprocess.run([sys.executable, "-m", "coordinator.cli", "eval", str(d), "--episodes", str(episodes),
                         "--seed", str(seed), "--out", str(ev)], cwd=ROOT, check=True, capture_output=True)

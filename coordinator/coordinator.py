@@ -397,9 +397,8 @@ class Coordinator:
             fed = self.spec.fed
             scr = strategies.screen_norms(ups, prev[1] if prev else None,
                                           getattr(fed, "max_update_norm", 0.0) if fed is not None else 0.0,
-                                          relative=getattr(fed, "update_norm", "relative") == "relative",
-                                          action=getattr(fed, "norm_action", "clip"),
-                                          by_median_step=getattr(fed, "update_norm", "relative") == "median_step")
+                                          norm=getattr(fed, "update_norm", "relative"),
+                                          action=getattr(fed, "norm_action", "clip"))
             screened += [(accepted[i], "reject", why) for i, why in scr.rejected]
             screened += [(accepted[i], "clip", f"distance {d:.4g} clipped to {scr.bound:.4g}") for i, d in scr.clipped]
             result = strategies.aggregate(self.spec.strategy, scr.updates, current=prev[1] if prev else None,

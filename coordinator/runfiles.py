@@ -26,6 +26,21 @@ from fedmarl.rundir import RunDir
 EPISODE_KEY = ("world", "episode")
 
 
+def replace_dir(final: Path, fill) -> None:
+    """``final`` becomes the directory ``fill(tmp)`` writes, swapped in by renames so a crash
+    leaves the old one (kept as ``.<name>.old`` between the two renames) or the new one."""
+    final.parent.mkdir(parents=True, exist_ok=True)
+    tmp = final.with_name(f".{final.name}.tmp-{os.getpid()}")
+    old = final.with_name(f".{final.name}.old")
+    shutil.rmtree(tmp, ignore_errors=True)
+    fill(tmp)
+    if final.exists():
+        shutil.rmtree(old, ignore_errors=True)
+        os.replace(final, old)
+    os.replace(tmp, final)
+    shutil.rmtree(old, ignore_errors=True)
+
+
 class RunFiles:
     """Typed access to a run directory; every write is append-only or atomic."""
 
@@ -93,35 +108,15 @@ class RunFiles:
         """``save(learner, with_buffer=False)``: the learner's full state (its replay buffer too
         when asked), swapped in so a crash leaves old or new."""
         final = self._agent_dir(uav)
-
-        def save(learner, with_buffer: bool = False) -> None:
-            final.parent.mkdir(parents=True, exist_ok=True)
-            tmp = final.with_name(f".{uav}.tmp-{os.getpid()}")
-            old = final.with_name(f".{uav}.old")
-            shutil.rmtree(tmp, ignore_errors=True)
-            learner.save(tmp, include_buffer=with_buffer)
-            if final.exists():
-                shutil.rmtree(old, ignore_errors=True)
-                os.replace(final, old)
-            os.replace(tmp, final)
-            shutil.rmtree(old, ignore_errors=True)
-
-        return save
+        return lambda learner, with_buffer=False: replace_dir(
+            final, lambda tmp: learner.save(tmp, include_buffer=with_buffer))
 
     def snapshot_saver(self, uav: str):
         """``snap(learner, e_done)``: the learner's state without its buffer, kept as
-        ``checkpoints/snapshots/e_<e_done>/<uav>`` (written aside, then renamed into place)."""
-
-        def snap(learner, e_done: int) -> None:
-            final = self.path / "checkpoints" / "snapshots" / f"e_{e_done:07d}" / uav
-            final.parent.mkdir(parents=True, exist_ok=True)
-            tmp = final.with_name(f".{uav}.tmp-{os.getpid()}")
-            shutil.rmtree(tmp, ignore_errors=True)
-            learner.save(tmp, include_buffer=False)
-            shutil.rmtree(final, ignore_errors=True)  # a resumed run passing the same mark again
-            os.replace(tmp, final)
-
-        return snap
+        ``checkpoints/snapshots/e_<e_done>/<uav>`` (a resumed run passing a mark again replaces it)."""
+        snaps = self.path / "checkpoints" / "snapshots"
+        return lambda learner, e_done: replace_dir(
+            snaps / f"e_{e_done:07d}" / uav, lambda tmp: learner.save(tmp, include_buffer=False))
 
     def latest_agent_checkpoint(self, uav: str) -> Path | None:
         d = self._agent_dir(uav)

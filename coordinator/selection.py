@@ -23,10 +23,10 @@ from __future__ import annotations
 import csv
 import io
 import json
-import os
 import shutil
 from pathlib import Path
 
+from coordinator.runfiles import replace_dir
 from fedmarl.config import ConfigError
 
 VALIDATION_SEED_OFFSET = 2000
@@ -80,7 +80,7 @@ def select(run_dir, episodes: int = 100, seed: int | None = None, metric: str | 
         say(f"select: {i + 1}/{len(cands)} {label}: {key} {m[key]:.4g}")
     best = max(range(len(rows)), key=lambda i: (rows[i]["value"], rows[i]["mean_return"], i))
     chosen = rows[best]
-    _copy_tree(Path(chosen["path"]), run_dir / "checkpoints" / "best")
+    replace_dir(run_dir / "checkpoints" / "best", lambda tmp: shutil.copytree(chosen["path"], tmp))
     out = run_dir / "select"
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=list(rows[0]))
@@ -97,16 +97,3 @@ def select(run_dir, episodes: int = 100, seed: int | None = None, metric: str | 
                         {"validation": [(r["value"], 0.0) for r in rows]},
                         note=f"{episodes} validation episodes per point, seed {s}; chosen: {chosen['label']}")
     return result
-
-
-def _copy_tree(src: Path, dst: Path) -> None:
-    """``dst`` becomes a copy of ``src``, swapped in so a reader sees the old or the new one."""
-    tmp = dst.with_name(f".{dst.name}.tmp-{os.getpid()}")
-    shutil.rmtree(tmp, ignore_errors=True)
-    shutil.copytree(src, tmp)
-    old = dst.with_name(f".{dst.name}.old")
-    if dst.exists():
-        shutil.rmtree(old, ignore_errors=True)
-        os.replace(dst, old)
-    os.replace(tmp, dst)
-    shutil.rmtree(old, ignore_errors=True)

@@ -216,12 +216,12 @@ class Screened(NamedTuple):
 
 
 def screen_norms(updates: list[Update], reference: Mapping[str, np.ndarray] | None, max_norm: float,
-                 relative: bool = True, action: str = "clip", by_median_step: bool = False) -> Screened:
+                 norm: str = "relative", action: str = "clip") -> Screened:
     """Bound each update's L2 distance from ``reference`` (the current global model).
 
-    ``relative``: the bound is ``max_norm · ‖reference‖``, else ``max_norm`` itself;
-    ``by_median_step`` (overrides both): ``max_norm`` times the median of the round's distances
-    from the reference — the honest majority's step sets the scale, so a persistent minority
+    ``norm`` (``fed.update_norm``): ``relative``: the bound is ``max_norm · ‖reference‖``;
+    ``absolute``: ``max_norm`` itself; ``median_step``: ``max_norm`` times the median of the
+    round's distances from the reference — the honest majority's step sets the scale, so a persistent minority
     cannot move the global by more than a few honest steps per round (a bound relative to the
     model's size lets one of three members double the model every round). An update
     beyond it is pulled back onto the sphere around the reference (``clip``: reference +
@@ -234,6 +234,8 @@ def screen_norms(updates: list[Update], reference: Mapping[str, np.ndarray] | No
     """
     if action not in ("clip", "reject"):
         raise ValueError(f"action must be 'clip' or 'reject', got {action!r}")
+    if norm not in ("relative", "absolute", "median_step"):
+        raise ValueError(f"norm must be 'relative', 'absolute' or 'median_step', got {norm!r}")
     if max_norm <= 0 or not updates:
         return Screened(list(updates), list(range(len(updates))), [], [], math.inf)
     acc, _ = validate(updates, reference)
@@ -245,14 +247,15 @@ def screen_norms(updates: list[Update], reference: Mapping[str, np.ndarray] | No
         scale = float(np.median([_l2(updates[i].params) for i in acc]))
     else:
         scale = _l2(reference)
-    bound = max_norm * scale if relative else float(max_norm)
-    if by_median_step:
-        bound = max_norm * float(np.median([update_distance(updates[i].params, reference) for i in acc]))
+    dists = {i: update_distance(updates[i].params, reference) for i in acc}
+    if norm == "median_step":
+        bound = max_norm * float(np.median(list(dists.values())))
+    else:
+        bound = max_norm * scale if norm == "relative" else float(max_norm)
     out, kept, rejected, clipped = [], [], [], []
-    ok = set(acc)
     for i, u in enumerate(updates):
-        if i in ok:
-            dist = update_distance(u.params, reference)
+        if i in dists:
+            dist = dists[i]
             if dist > bound:
                 if action == "reject":
                     rejected.append((i, f"distance {dist:.4g} from the global model beyond {bound:.4g}"))

@@ -40,7 +40,7 @@ def test_clip_pulls_an_update_back_onto_the_bound_and_leaves_the_honest_alone():
     g = _model()
     honest = [Update(_near(g, 0.01), 10, f"d{i}") for i in range(2)]
     evil = Update({k: np.full_like(v, 1e6) for k, v in g.items()}, 10, "d2")
-    s = screen_norms(honest + [evil], g, 0.5, relative=True, action="clip")
+    s = screen_norms(honest + [evil], g, 0.5, norm="relative", action="clip")
     assert [i for i, _ in s.clipped] == [2] and not s.rejected
     assert s.bound == pytest.approx(0.5 * _norm(g))
     assert update_distance(s.updates[2].params, g) == pytest.approx(s.bound, rel=1e-5)
@@ -54,7 +54,7 @@ def test_clip_pulls_an_update_back_onto_the_bound_and_leaves_the_honest_alone():
 def test_reject_leaves_it_out_and_absolute_bounds_are_absolute():
     g = _model()
     ups = [Update(_near(g, 0.01), 1, "a"), Update(_near(g, 3.0), 1, "b")]
-    s = screen_norms(ups, g, 1.0, relative=False, action="reject")
+    s = screen_norms(ups, g, 1.0, norm="absolute", action="reject")
     assert s.kept == [0] and [i for i, _ in s.rejected] == [1] and s.bound == 1.0
     assert "beyond" in s.rejected[0][1]
     assert screen_norms(ups, g, 0.0).updates == ups  # 0: no bound
@@ -184,8 +184,8 @@ def test_a_median_step_bound_is_set_by_the_honest_majority():
     honest = [Update(_near(g, 0.01), 1, f"h{i}") for i in range(3)]
     # Far from g by 50 honest steps, yet well inside a bound relative to the model's size.
     evil = Update(_near(g, 0.5), 1, "evil")
-    assert not screen_norms(honest + [evil], g, 3.0, relative=True).clipped
-    s = screen_norms(honest + [evil], g, 3.0, by_median_step=True)
+    assert not screen_norms(honest + [evil], g, 3.0, norm="relative").clipped
+    s = screen_norms(honest + [evil], g, 3.0, norm="median_step")
     steps = sorted(update_distance(u.params, g) for u in honest + [evil])
     assert s.bound == pytest.approx(3.0 * (steps[1] + steps[2]) / 2)
     assert [i for i, _ in s.clipped] == [3]
