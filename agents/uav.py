@@ -67,6 +67,7 @@ class AgentSpec:
     snapshot_every: int = 0  # world-episodes between snapshots of the learner (run.snapshot_every; 0 = none)
     byzantine: str | None = None  # a poisoned update in place of ours (fed.byzantine_attack; agents.attack)
     byzantine_scale: float = 100.0  # the factor of the "scale" attack (fed.byzantine_scale)
+    coordinator_grace_s: float = 3.0  # wait this long for a vanished coordinator (transport.coordinator_grace_ms)
 
 
 @dataclass
@@ -242,6 +243,7 @@ class UavAgent:
         self.bye = False  # the coordinator has what we reported; safe to close the session
         self.coordinator_gone = False
         self.seen_coordinator = False
+        self._coordinator_lost_at: float | None = None  # when its token went, while we wait for it
         self._t_first: float | None = None  # wall time of our first tick (steady-state speed)
         self.ticks_run = 0
         self.compute_s = 0.0  # wall time inside our own tick work (publish + advance), for the sync-cost figure
@@ -320,11 +322,17 @@ class UavAgent:
                 self._halt(f"lost {name}")
             if alive and name == "coordinator":
                 self.seen_coordinator = True
+                self._coordinator_lost_at = None  # back (our links were down): it takes us back in
             if not alive and name == "coordinator":
-                self.coordinator_gone = True
-                if self.phase != self.DONE:
-                    self.stop_reason = "coordinator gone"
-                    self._finish("coordinator_lost")
+                if self.phase == self.DONE:
+                    self.coordinator_gone = True  # nobody left to say bye
+                else:  # a frozen process or a flapping link comes back within about a lease
+                    self._coordinator_lost_at = self.clock()
+        if (self._coordinator_lost_at is not None and self.phase != self.DONE
+                and self.clock() - self._coordinator_lost_at >= self.spec.coordinator_grace_s):
+            self.coordinator_gone = True
+            self.stop_reason = "coordinator gone"
+            self._finish("coordinator_lost")
         controls, self._control = self._control, []
         for msg in controls:
             self._on_control(msg)

@@ -20,6 +20,7 @@ Every Zenoh flag (`--listen`, `--connect`, `--zenoh-config`) is defined once, be
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -249,8 +250,14 @@ def cmd_agent(args) -> int:
     else:
         plan = assemble.plan_new(args.config, args.sets, None, mode="agent", run_id=args.run_id,
                                  zenoh_config=args.zenoh_config, uav=args.uav)
-    return assemble.run_agent(plan, args.uav, listen=args.listen, connect=args.connect,
-                              zenoh_config=args.zenoh_config)
+    rc = assemble.run_agent(plan, args.uav, listen=args.listen, connect=args.connect,
+                            zenoh_config=args.zenoh_config)
+    # An agent process ends here: its files are closed and its session too. Skip the
+    # interpreter's final garbage collection over torch's objects, which took 4-5 s of a busy
+    # machine's CPU after a lost coordinator (benchmarks/bench_reaction.py); the OS frees it all.
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(rc)
 
 
 def _say(text: str) -> None:

@@ -198,6 +198,12 @@ class TransportConfig:
     """Zenoh shared memory for large messages on one host."""
     lease_ms: int = 1000
     """Zenoh link lease: how soon a frozen peer is declared gone."""
+    coordinator_grace_ms: int = 3000
+    """How long a UAV whose coordinator vanished waits for it to come back before it saves and
+    exits. A UAV process that was frozen (SIGSTOP, a stalled host) wakes to find every link's
+    lease expired; its links come back within about a lease, and with them the coordinator,
+    which then takes it back at the next epoch. A coordinator that is really gone costs this
+    long more at exit."""
     base_port: int = 0
     """`fedmarl run`: the coordinator listens on this TCP port of ``host`` and the UAVs on the
     next ones, in entity order (0 = free ports chosen at start; a port in use then fails the run)."""
@@ -213,6 +219,7 @@ class TransportConfig:
 
     def __post_init__(self) -> None:
         _at_least("lease_ms", self.lease_ms, 1)
+        _at_least("coordinator_grace_ms", self.coordinator_grace_ms, 0)
         if not 0 <= self.base_port <= 65535:
             raise ConfigError("base_port", f"expected a TCP port in [0, 65535], got {self.base_port}")
 

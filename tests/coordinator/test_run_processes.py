@@ -133,6 +133,72 @@ def test_sigkill_of_a_uav_is_seen_and_the_run_completes_and_it_rejoins(tmp_path)
     assert "defender_1" in summary["members"]
 
 
+def _epochs(run_dir):
+    return [e for e in _events(run_dir) if e["event"] == "epoch"]
+
+
+def test_sigstop_of_a_uav_the_swarm_goes_on_and_on_sigcont_it_rejoins(tmp_path):
+    """Issue 16, item 3: a frozen UAV process (SIGSTOP) is declared gone when its Zenoh lease
+    (``transport.lease_ms``, 1 s) runs out; the swarm pauses, records the episodes in flight
+    as aborted and goes on without it. On SIGCONT its links come back within about a lease,
+    with them the coordinator (it waits ``transport.coordinator_grace_ms`` for that), and it
+    rejoins at the next epoch. Nothing hangs, nothing is written twice."""
+    out = tmp_path / "frozen"
+    proc = _launch(out, ["run.episodes=100", "scenario.max_steps=60"])
+    victim = None
+    try:
+        _wait_for(lambda: len(_done_rows(out)) >= 2, 120, "the first episodes")
+        procs = json.loads((out / "processes.json").read_text())
+        victim = next(p for p in procs["processes"] if p["uav"] == "defender_1")
+        t_stop = time.time()
+        os.kill(victim["pid"], signal.SIGSTOP)
+        _wait_for(lambda: any(e["event"] == "loss" and e.get("uav") == "defender_1" for e in _events(out)), 10,
+                  "the loss event")
+        loss = next(e for e in _events(out) if e["event"] == "loss" and e.get("uav") == "defender_1")
+        print(f"frozen UAV seen gone after {1e3 * (loss['time'] - t_stop):.0f} ms")
+        assert loss["time"] - t_stop <= 3.0  # the lease (1 s) and the liveliness round trip
+        # The swarm goes on with three: an epoch without it, and episodes done after it.
+        _wait_for(lambda: any("defender_1" not in e["members"] for e in _epochs(out)), 20, "an epoch without it")
+        n_without = len(_done_rows(out))
+        _wait_for(lambda: len(_done_rows(out)) >= n_without + 2, 60, "episodes without the frozen UAV")
+        time.sleep(max(0.0, 4.0 - (time.time() - t_stop)))  # frozen for a good few leases
+        t_cont = time.time()
+        os.kill(victim["pid"], signal.SIGCONT)
+        _wait_for(lambda: any(e["time"] > t_cont and "defender_1" in e["members"] for e in _epochs(out)), 30,
+                  "an epoch with it again")
+        back = next(e for e in _epochs(out) if e["time"] > t_cont and "defender_1" in e["members"])
+        print(f"rejoined at epoch {back['epoch']} {1e3 * (back['time'] - t_cont):.0f} ms after SIGCONT")
+        output, _ = proc.communicate(timeout=300)
+        assert proc.returncode == 0, output
+    finally:
+        if victim is not None and _alive(victim["pid"]):
+            os.kill(victim["pid"], signal.SIGCONT)
+        if proc.poll() is None:
+            proc.kill()
+    eps = rows(out / "episodes.csv")
+    assert any(r["status"] == "aborted" for r in eps)
+    assert max(Counter((r["world"], r["episode"]) for r in eps).values()) == 1
+    assert len([r for r in eps if r["status"] == "done"]) >= 100
+    assert max(Counter((r["group"], r["round"]) for r in rows(out / "rounds.csv")).values()) == 1
+    log = (out / "logs" / "defender_1.log").read_text()
+    assert "coordinator_lost" not in log, log[-500:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "completed" and "defender_1" in summary["members"]
+    # It took part in the rounds after it was back: its own update is in a later round.
+    later = [r for r in rows(out / "rounds.csv") if "defender_1" in r.get("participants", "")]
+    assert later and int(later[-1]["round"]) > 0
+    assert _wait_gone(victim["pid"], 10)
+
+
+def _wait_gone(pid, timeout):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if not _alive(pid):
+            return True
+        time.sleep(0.05)
+    return False
+
+
 def test_ctrl_c_leaves_no_orphans_and_resume_continues_without_duplicates(tmp_path):
     out = tmp_path / "resume"
     proc = _launch(out, ["run.episodes=30", "scenario.max_steps=60"])

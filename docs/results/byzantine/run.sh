@@ -1,27 +1,44 @@
 #!/usr/bin/env bash
-# Byzantine study (issue 15, item 4) on avoid_v0, 3 UAVs federated in debug (each its own
-# learner and replay, FedAvg every 5 ticks), 1 of 3 members (uav_2) attacking:
-#   bash docs/results/byzantine/run.sh SEED [EPISODES]
+# Byzantine study (issue 15, item 4) on avoid_v0 (4 obstacles), the UAVs federated in debug:
+# each its own D3QN learner and replay, FedAvg every 5 ticks, one gradient step per tick.
+#   bash docs/results/byzantine/run.sh SETTING SEED [EPISODES]
+#   SETTING  1of3: 3 UAVs, uav_2 attacking;  2of8: 8 UAVs, uav_6 and uav_7 attacking
 # Cells: honest; and each attack (scale x100, sign_flip, random) under FedAvg without a screen,
-# FedAvg with the median-step screen (3x the median step, clip), and the coordinate-wise median.
+# FedAvg with the median-step screen (an update beyond 3x the round's median step clipped onto
+# it, or rejected), the coordinate-wise median and, at 8 members, the trimmed mean (2 trimmed at
+# each end; at 3 members a trimmed mean that trims one at each end is the median, bit for bit:
+# seed 0's scale cells of both are identical, so 1of3 runs only the median).
 # Each cell is evaluated with the group's last global model for every UAV (--policy global),
 # 200 episodes on the test seed 1000. Results: python docs/results/byzantine/table.py
+#
+# Budget (chosen for 2 cores, the same in every cell): 1,000 episodes at one gradient step per
+# tick. The honest 3-UAV federation flies 92-98 % of its training episodes home between episodes
+# 400 and 1,000 at seed 0 (runs/byzcal), so an attack has a learning policy to spoil.
 set -euo pipefail
-seed=$1; episodes=${2:-2000}; out=runs/byzantine
+setting=$1; seed=$2; episodes=${3:-1000}; out=runs/byzantine
+case $setting in
+  1of3) n=3; byz='["uav_2"]'; trim=0.34 ;;
+  2of8) n=8; byz='["uav_6", "uav_7"]'; trim=0.25 ;;
+  *) echo "SETTING must be 1of3 or 2of8, got $setting" >&2; exit 2 ;;
+esac
 mkdir -p "$out"
-base=(--set learner.shared=false --set run.episodes="$episodes" --set run.snapshot_every=0 --set run.seed="$seed")
+base=(--set scenario.n_uavs=$n --set learner.shared=false --set learner.gradient_steps=1
+      --set run.episodes="$episodes" --set run.snapshot_every=0 --set run.seed="$seed")
 cell() {  # name, sets...
   local name=$1; shift
-  local run=$out/${name}_s$seed
+  local run=$out/${setting}_${name}_s$seed
   [ -f "$run/summary.json" ] || fedmarl debug avoid_mad3qn_n3 "${base[@]}" "$@" --out "$run" > "$run.log" 2>&1
   [ -f "$run/eval_test/eval.json" ] || fedmarl eval "$run" --policy global --episodes 200 --seed 1000 \
       --out "$run/eval_test" > /dev/null
-  echo "$name seed $seed done"
+  echo "$setting $name seed $seed done"
 }
 cell honest --set fed.max_update_norm=0
 for attack in scale sign_flip random; do
-  byz=(--set 'fed.byzantine=["uav_2"]' --set fed.byzantine_attack=$attack)
-  cell ${attack}_fedavg "${byz[@]}" --set fed.max_update_norm=0
-  cell ${attack}_screened "${byz[@]}" --set fed.update_norm=median_step
-  cell ${attack}_median "${byz[@]}" --set fed.strategy=median --set fed.max_update_norm=0
+  att=(--set "fed.byzantine=$byz" --set fed.byzantine_attack=$attack)
+  cell ${attack}_fedavg "${att[@]}" --set fed.max_update_norm=0
+  cell ${attack}_screened "${att[@]}" --set fed.update_norm=median_step
+  cell ${attack}_rejected "${att[@]}" --set fed.update_norm=median_step --set fed.norm_action=reject
+  cell ${attack}_median "${att[@]}" --set fed.strategy=median --set fed.max_update_norm=0
+  [ "$setting" = 1of3 ] || cell ${attack}_trimmed "${att[@]}" --set fed.strategy=trimmed_mean \
+      --set fed.trim_ratio=$trim --set fed.max_update_norm=0
 done
