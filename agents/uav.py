@@ -218,9 +218,12 @@ class UavAgent:
         self._all_w, self._no_end = np.ones(W, dtype=bool), np.zeros(W, dtype=bool)
         self._all_w.flags.writeable = self._no_end.flags.writeable = False
         self._one = self._one_world_path(scenario) if W == 1 and self.USE_ONE_WORLD else None
-        # Only what a UAV acts on: the others' traffic to the coordinator never reaches it.
+        # Only what a UAV acts on: the others' traffic to the coordinator never reaches it, and
+        # only the keys of the run's processes (one subscriber each), so a flood on any other key
+        # is dropped by Zenoh before it costs this process anything.
         # (In secure mode the access control lets a UAV subscribe to just these: its group's global.)
-        self.inbox = bus.subscribe([keys.state_all(spec.run_id), keys.ctl_from(spec.run_id, keys.COORDINATOR)]
+        self.inbox = bus.subscribe([keys.state(spec.run_id, e) for e in self.ents if e != spec.uav]
+                                   + [keys.ctl_from(spec.run_id, keys.COORDINATOR)]
                                    + ([keys.fed_global(spec.run_id, spec.group)] if spec.group else []))
         self.screen = Screen.for_agent(spec.run_id, spec.uav, scenario, W)  # what _drain admits (issue 15)
         self._own_state_key = keys.state(spec.run_id, spec.uav)
@@ -333,6 +336,7 @@ class UavAgent:
             self.coordinator_gone = True
             self.stop_reason = "coordinator gone"
             self._finish("coordinator_lost")
+        self.screen.count_shed(self.inbox.shed)
         controls, self._control = self._control, []
         for msg in controls:
             self._on_control(msg)

@@ -9,6 +9,9 @@
     zenoh-python, and through ZenohBus and the StateMsg codec (what each layer adds);
 (b) world-steps/s of the default config (3 MATD3 defenders + APF intruder) as `run` and as
     `debug`, steady state (each UAV times its own ticks, start-up excluded);
+(s) the cost of secure mode (issue 15): (a)'s runtime tick and (b)'s world-steps/s of `run`,
+    with and without `transport.secure` (mutual TLS on every link and Zenoh access control),
+    interleaved in one run;
 (c) per-tick cost from 2 to 16 UAV processes (1..15 defenders + 1 intruder, W = 1, random), also
     as a multiple of (a)'s round trip: where the processes do not outnumber the cores, the bar
     of (a) can be read off the 2-process row.
@@ -209,10 +212,10 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="smaller budgets (a first look, not the figures: (b) then ends before most learning starts)")
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--parts", default="abc", help="which of (a), (b), (c) to run, e.g. --parts a (default abc)")
+    ap.add_argument("--parts", default="abc", help="which of (a), (b), (s), (c) to run, e.g. --parts a (default abc)")
     args = ap.parse_args()
-    if not args.parts or set(args.parts) - set("abc"):
-        ap.error(f"--parts takes letters of 'abc', got {args.parts!r}")
+    if not args.parts or set(args.parts) - set("absc"):
+        ap.error(f"--parts takes letters of 'absc', got {args.parts!r}")
     ticks = 600 if args.quick else 2000
     tmp = Path(tempfile.mkdtemp(prefix="bench-runtime-"))
 
@@ -221,6 +224,8 @@ def main() -> None:
         rtt = part_a(args, ticks, tmp)
     if "b" in args.parts:
         part_b(args, tmp)
+    if "s" in args.parts:
+        part_s(args, ticks, tmp)
     if "c" in args.parts:
         part_c(ticks, tmp, rtt if rtt is not None else zenoh_rtt(1000 if args.quick else 3000))
     print(f"(run directories under {tmp})")
@@ -278,6 +283,27 @@ def part_b(args, tmp: Path) -> None:
     print(f"    run   {rs:9.1f} world-steps/s   (runs: {', '.join(f'{x:.0f}' for x in run_s)})")
     print(f"    debug {ds:9.1f} world-steps/s   (runs: {', '.join(f'{x:.0f}' for x in dbg_s)})")
     print(f"    ratio run / debug = {rs / ds:.2f}  (bar: >= 1.2)")
+
+
+def part_s(args, ticks: int, tmp: Path) -> None:
+    print("(s) secure mode (mutual TLS + access control) vs plain TCP, interleaved")
+    sets_a = ["learner.algo=random", "scenario.worlds=1", f"run.max_ticks={ticks}", "run.episodes=1000000",
+              "fed.enabled=false", "run.pin_cpus=always"]
+    budget = ["run.episodes=48" if args.quick else "run.episodes=96"]
+    tick = {False: [], True: []}
+    steps = {False: [], True: []}
+    for r in range(args.repeats):
+        for secure in (False, True):
+            on = [f"transport.secure={str(secure).lower()}"]
+            tick[secure].append(fedmarl("run", tmp / f"s_tick{r}_{secure}", sets_a + on)["tick_ms"])
+            steps[secure].append(fedmarl("run", tmp / f"s_run{r}_{secure}", budget + on)["steady_world_steps_per_s"])
+    runs = lambda xs, k=1.0: ", ".join(f"{k * x:.0f}" for x in xs)  # noqa: E731
+    t0, t1 = statistics.median(tick[False]), statistics.median(tick[True])
+    w0, w1 = statistics.median(steps[False]), statistics.median(steps[True])
+    print(f"    runtime tick, tcp            p50 {1e3 * t0:8.1f} us   (runs: {runs(tick[False], 1e3)})")
+    print(f"    runtime tick, secure         p50 {1e3 * t1:8.1f} us   (runs: {runs(tick[True], 1e3)})   = {t1 / t0:.2f}x")
+    print(f"    default run, tcp             {w0:9.1f} world-steps/s   (runs: {runs(steps[False])})")
+    print(f"    default run, secure          {w1:9.1f} world-steps/s   (runs: {runs(steps[True])})   = {w1 / w0:.2f}x")
 
 
 def part_c(ticks: int, tmp: Path, rtt: float) -> None:

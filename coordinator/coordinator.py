@@ -27,6 +27,7 @@ from fedmarl.screen import Screen, episode_row_problem
 
 POLL_S = 0.2  # how often start / resume handshakes are repeated (wall seconds)
 JOIN_WAIT_S = 5.0  # how long a restart waits for a UAV that is back (token seen) but not ready yet
+EMPTY_WAIT_S = 3.0  # how long a swarm with every member gone waits for one to come back before it fails
 
 from coordinator.runfiles import EPISODE_KEY
 
@@ -97,8 +98,11 @@ class Coordinator:
         self.clock = clock
         self.on_progress = on_progress
         # Not the per-tick state traffic: a coordinator never reads it, so it is never sent here.
-        self.inbox = bus.subscribe([keys.episodes_all(spec.run_id), keys.fed_up_all(spec.run_id),
-                                    keys.ctl_all(spec.run_id)])
+        # Only the keys of the run's processes (one subscriber each): a flood on any other key is
+        # dropped by Zenoh before it reaches this process's queue.
+        self.inbox = bus.subscribe([keys.episodes(spec.run_id, u) for u in spec.expected]
+                                   + [keys.fed_up(spec.run_id, g, u) for g, us in spec.groups.items() for u in us]
+                                   + [keys.ctl_from(spec.run_id, u) for u in spec.expected])
         # Decodes and admits what comes in: this run's, from whom its key names, in the protocol.
         self.screen = Screen(spec.run_id, keys.COORDINATOR, spec.expected, spec.worlds)
         self._refusals_told: dict[str, int] = {}
@@ -200,6 +204,7 @@ class Coordinator:
                 self._on_update(msg)
             elif isinstance(msg, wire.Control):
                 self._on_control(msg)
+            self.screen.count_shed(self.inbox.shed)
             self._tell_refusals()
         while (ev := self.watch.try_recv()) is not None:
             busy = True
@@ -494,7 +499,18 @@ class Coordinator:
             joiners = [m for m in back if m in self._acks]
             # A UAV that is back is waited for (briefly), so the next epoch includes it.
             joiners_ready = len(joiners) == len(back) or now - self._pause_t > JOIN_WAIT_S
-            if self.members and len(here) == len(self.members) and joiners_ready:
+            if not self.members and joiners and joiners_ready:
+                pass  # every member was lost and some are back (their links flapped): start with them
+            elif not self.members:
+                # Every member gone: wait a little for one to come back before the run fails
+                # (a flood or a stalled host can expire every link's lease at once).
+                if now - self._pause_t > (JOIN_WAIT_S if back else EMPTY_WAIT_S):
+                    self.status = "failed"
+                    self.fail_reason = "every UAV is gone: " + ", ".join(self.spec.expected)
+                    self.rd.event("failed", reason="every UAV is gone")
+                    self._close()
+                return busy
+            if len(here) == len(self.members) and joiners_ready:
                 acks = [self._acks[m] for m in here + joiners]
                 counters = {
                     "tick": max(int(a["tick"]) for a in acks) + 1,
@@ -505,11 +521,6 @@ class Coordinator:
                 self.e_done = max(self.e_done, counters["e_done"])
                 self._begin(self.members + joiners, counters)
                 busy = True
-            elif not self.members:
-                self.status = "failed"
-                self.fail_reason = "every UAV is gone: " + ", ".join(self.spec.expected)
-                self.rd.event("failed", reason="every UAV is gone")
-                self._close()
         elif self.phase == self.RUNNING:
             busy |= self._try_rounds()
         elif self.phase == self.FINISHING:

@@ -3,8 +3,10 @@
 :class:`ZenohBus` (``fedmarl.zenoh_bus``) talks to a real Zenoh session; :class:`MemoryBus`
 does the same in one process (the debug mode and fast tests). Both deliver a publication to
 every subscription whose key expression intersects the key (a session hears itself, as in
-Zenoh), and both put what arrives into a bounded :class:`Subscription` queue that sheds the
-oldest item when full and counts it, so nothing grows without limit under a flood.
+Zenoh), and both put what arrives into a bounded :class:`Subscription` queue that sheds and counts what it
+cannot hold, so nothing grows without limit under a flood: one key may hold only a share of the
+queue (a flood on one key drops that key's newest, not the others' messages), and the whole
+queue is bounded in items and in bytes (the oldest go first).
 
 ``recv(timeout)`` waits on a condition variable: it releases the GIL while it waits and a
 Ctrl-C interrupts it (unlike a blocking Zenoh channel ``recv``).
@@ -21,6 +23,9 @@ from fedmarl.keyexpr import intersects, validate
 __all__ = ["Bus", "Subscription", "Token", "BusClosed", "MemoryHub", "MemoryBus", "DEFAULT_MAXLEN"]
 
 DEFAULT_MAXLEN = 4096
+PER_KEY_SHARE = 4  # one key may hold at most maxlen / PER_KEY_SHARE items
+PER_KEY_BYTES = 64 << 20  # ... and this many payload bytes (a large model's update fits, twice)
+MAX_BYTES = 512 << 20  # the whole queue's payload bytes
 
 T = TypeVar("T")
 
@@ -42,13 +47,24 @@ def key_exprs_of(key_expr: str | Sequence[str]) -> tuple[str, ...]:
 class Subscription(Generic[T]):
     """A bounded receive queue: items are ``(key, payload)`` (or ``(key, alive)`` for a token watch).
 
-    When full, the oldest item is dropped to make room and :attr:`shed` counts it.
+    What it cannot hold it sheds, and :attr:`shed` counts it: an item whose key already holds
+    ``per_key`` items or ``per_key_bytes`` payload bytes (the newest of a flooded key goes, so a
+    flood on one key cannot push out the others' messages); and when the whole queue holds
+    ``maxlen`` items or ``max_bytes`` bytes, the oldest.
     """
 
     def __init__(self, key_expr: str | Sequence[str], maxlen: int = DEFAULT_MAXLEN,
-                 on_close: Callable[[], None] | None = None):
+                 on_close: Callable[[], None] | None = None, per_key: int | None = None,
+                 per_key_bytes: int = PER_KEY_BYTES, max_bytes: int = MAX_BYTES):
         if maxlen < 1:
             raise ValueError(f"maxlen must be >= 1, got {maxlen}")
+        self.per_key = max(1, maxlen // PER_KEY_SHARE) if per_key is None else int(per_key)
+        if self.per_key < 1 or per_key_bytes < 1 or max_bytes < 1:
+            raise ValueError(f"per_key, per_key_bytes and max_bytes must be >= 1, got "
+                             f"{self.per_key}, {per_key_bytes}, {max_bytes}")
+        self.per_key_bytes, self.max_bytes = int(per_key_bytes), int(max_bytes)
+        self._held: dict[str, list[int]] = {}  # key -> [items, bytes] queued now
+        self._bytes = 0
         self.key_exprs: tuple[str, ...] = key_exprs_of(key_expr)
         """Every key expression feeding this queue (one subscriber each)."""
         self.key_expr = self.key_exprs[0]
@@ -68,13 +84,24 @@ class Subscription(Generic[T]):
     # The plain lock, not the Condition, guards the queue: `with self._cond` would add a Python
     # frame per call, and this runs on a transport thread for every message.
     def _push(self, item: T) -> None:
+        key, payload = item
+        size = len(payload) if isinstance(payload, (bytes, bytearray)) else 0
         with self._lock:
             if self._closed:
                 return
             self.received += 1
-            if len(self._q) >= self.maxlen:
-                self._q.popleft()
+            held = self._held.get(key)
+            if (held is not None and held[0] >= self.per_key) or (held[1] if held else 0) + size > self.per_key_bytes:
+                self.shed += 1  # this key has its share: its newest goes
+                return
+            if held is None:
+                held = self._held[key] = [0, 0]
+            while self._q and (len(self._q) >= self.maxlen or self._bytes + size > self.max_bytes):
+                self._forget(self._q.popleft())
                 self.shed += 1
+            held[0] += 1
+            held[1] += size
+            self._bytes += size
             self._q.append(item)
             if self._wants and len(self._q) >= self._wake_at:
                 if len(self._wants) == 1:
@@ -82,12 +109,24 @@ class Subscription(Generic[T]):
                 else:
                     self._cond.notify_all()  # each checks its own count
 
+    def _forget(self, item: T) -> T:
+        """Account for ``item`` leaving the queue (the lock is held)."""
+        key, payload = item
+        size = len(payload) if isinstance(payload, (bytes, bytearray)) else 0
+        held = self._held[key]
+        held[0] -= 1
+        held[1] -= size
+        self._bytes -= size
+        if held[0] == 0:
+            del self._held[key]  # the table holds only keys with items queued: bounded by maxlen
+        return item
+
     def try_recv(self) -> T | None:
         """The oldest item, or ``None`` if there is none now."""
         if not self._q:  # empty now (an item pushed meanwhile is simply taken next time)
             return None
         with self._lock:
-            return self._q.popleft() if self._q else None
+            return self._forget(self._q.popleft()) if self._q else None
 
     def recv(self, timeout: float | None = None, min_items: int = 1) -> T | None:
         """The oldest item, waiting up to ``timeout`` seconds (``None``: until one comes or the queue closes).
@@ -106,13 +145,15 @@ class Subscription(Generic[T]):
                 finally:
                     self._wants.remove(k)
                     self._wake_at = min(self._wants) if self._wants else 1
-            return self._q.popleft() if self._q else None
+            return self._forget(self._q.popleft()) if self._q else None
 
     def drain(self) -> list[T]:
         """Everything queued now, oldest first."""
         with self._cond:
             items = list(self._q)
             self._q.clear()
+            self._held.clear()
+            self._bytes = 0
             return items
 
     def __len__(self) -> int:

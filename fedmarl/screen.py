@@ -235,7 +235,8 @@ class Screen:
         self._row_dim = row_dim
         self.drops: Counter = Counter()
         """Refused messages by reason: ``malformed``, ``key``, ``run``, ``type``, ``sender``,
-        ``stranger``, ``protocol``, ``shape``, ``tick``, ``bounds``, ``conflict``, and whatever
+        ``stranger``, ``protocol``, ``shape``, ``tick``, ``bounds``, ``conflict``, ``shed`` (never
+        decoded: the receive queue had no room), and whatever
         the receiver adds (``row``, ``round``, ...)."""
         self.last_reason: str | None = None
         """What the latest refusal said (for an event)."""
@@ -256,6 +257,13 @@ class Screen:
     @property
     def dropped(self) -> int:
         return sum(self.drops.values())
+
+    def count_shed(self, shed: int) -> None:
+        """Take the receive queue's count of what it shed (``Subscription.shed``: a flooded key
+        over its share, or a full queue) as the ``shed`` reason."""
+        if shed > self.drops["shed"]:
+            self.drops["shed"] = shed
+            self.last_reason = "shed: the receive queue was full for a key or in all"
 
     def drop(self, reason: str, detail: str | None = None) -> None:
         self.drops[reason] += 1

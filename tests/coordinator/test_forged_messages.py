@@ -197,7 +197,10 @@ def test_a_swarm_under_forged_and_malformed_messages_writes_the_rows_of_the_quie
     assert coord.status == "completed" and all(a.status == "completed" for a in agents)
     assert {f: (plan.run_dir / f).read_bytes() for f in FILES} == quiet
     assert coord.screen.drops["sender"] and coord.screen.drops["row"] and coord.screen.drops["protocol"]
-    assert coord.screen.drops["stranger"] and coord.screen.drops["malformed"]
+    assert coord.screen.drops["malformed"]
+    # A stranger's own keys (fed/up/defender/mallory) are not among those the coordinator
+    # subscribes to, so nothing of them is even delivered.
+    assert not coord.screen.drops["stranger"]
     for a in agents:
         assert a.screen.drops["sender"] and a.screen.drops["malformed"], a.spec.uav
         assert a.spec.uav == "intruder_0" or a.screen.drops["bounds"], a.spec.uav  # (its own key it skips)

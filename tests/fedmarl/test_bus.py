@@ -112,18 +112,48 @@ def test_order_is_kept_per_publisher(pair):
 
 
 def test_queue_is_bounded_and_counts_what_it_sheds(pair):
-    s = pair.a.subscribe("fedmarl/r/flood", maxlen=16)
+    """A flood on one key fills only that key's share (its newest are shed); another key's
+    messages still get in; the whole queue keeps its newest within maxlen."""
+    s = pair.a.subscribe("fedmarl/r/*", maxlen=16)
+    assert s.per_key == 4
     pair.settle()
     n = 5000
     for i in range(n):
         pair.b.publish("fedmarl/r/flood", i.to_bytes(4, "little"))
+    pair.b.publish("fedmarl/r/quiet", b"me too")
     deadline = time.monotonic() + 10
-    while s.received < n and time.monotonic() < deadline:
+    while s.received < n + 1 and time.monotonic() < deadline:
         time.sleep(0.01)
-    assert s.received == n
-    assert len(s) == 16 and s.shed == n - 16
-    # The newest survive.
-    assert [int.from_bytes(p, "little") for _, p in s.drain()] == list(range(n - 16, n))
+    assert s.received == n + 1
+    assert len(s) == 5 and s.shed == n - 4
+    got = s.drain()
+    assert [int.from_bytes(p, "little") for k, p in got if k.endswith("flood")] == [0, 1, 2, 3]
+    assert ("fedmarl/r/quiet", b"me too") in got
+    # Many keys: the whole queue holds maxlen items, the oldest go first.
+    for i in range(40):
+        pair.b.publish(f"fedmarl/r/k{i}", b"x")
+    deadline = time.monotonic() + 10
+    while s.received < n + 41 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert [k for k, _ in s.drain()] == [f"fedmarl/r/k{i}" for i in range(24, 40)]
+
+
+def test_queue_is_bounded_in_bytes_per_key_and_in_all():
+    from fedmarl.bus import Subscription
+
+    s = Subscription("fedmarl/r/*", maxlen=100, per_key_bytes=1000, max_bytes=2500)
+    for i in range(5):
+        s._push(("fedmarl/r/big", bytes(400)))  # two fit the key's 1000 bytes
+    assert len(s) == 2 and s.shed == 3
+    s._push(("fedmarl/r/huge", bytes(5000)))  # more than a key may hold: never queued
+    assert len(s) == 2 and s.shed == 4
+    for k in ("a", "b", "c"):
+        s._push((f"fedmarl/r/{k}", bytes(600)))  # 800 + 1800 > 2500: the oldest go
+    assert [k for k, _ in s.drain()] == ["fedmarl/r/big", "fedmarl/r/a", "fedmarl/r/b", "fedmarl/r/c"]
+    assert s.shed == 5
+    s._push(("fedmarl/r/big", bytes(400)))  # drained: the key has its share again
+    assert len(s) == 1 and s._bytes == 400 and s._held == {"fedmarl/r/big": [1, 400]}
+    assert s.try_recv() is not None and s._held == {} and s._bytes == 0
 
 
 def test_recv_blocks_until_a_message_and_times_out(pair):
