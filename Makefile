@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 # Only installed when the venv has no torch yet; any torch >= 2.2 works.
 TORCH_SPEC ?= -r requirements/torch-cpu.txt
 
-.PHONY: setup run test test-slow bench clean
+.PHONY: setup run lint test test-slow bench clean
 
 setup: $(VENV)/.installed
 
@@ -19,8 +19,11 @@ $(VENV)/.installed: pyproject.toml requirements/torch-cpu.txt
 run: setup
 	$(VENV)/bin/fedmarl run
 
+lint: setup
+	$(PY) -m ruff check .
+
 test: setup
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q --durations=15
 
 test-slow: setup
 	$(PY) -m pytest -q -m slow

@@ -10,7 +10,7 @@ from __future__ import annotations
 import os
 import signal
 import time
-from typing import Iterable, Sequence
+from collections.abc import Iterable, Sequence
 
 from agents.uav import UavAgent
 

@@ -146,7 +146,7 @@ class TickShare:
         self.hits = {"judge": 0, "reset": 0, "observe": 0, "state": 0, "forward": 0}
         self.misses = dict(self.hits)
 
-    def attach(self) -> "TickShare":
+    def attach(self) -> TickShare:
         for a in self.agents:
             a.share = self
         return self

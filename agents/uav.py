@@ -25,11 +25,11 @@ One tick ``t`` (DESIGN.md, "The world"):
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -78,7 +78,7 @@ class EpisodeTally:
     lengths: np.ndarray  # [W]
 
     @classmethod
-    def zeros(cls, w: int, e: int) -> "EpisodeTally":
+    def zeros(cls, w: int, e: int) -> EpisodeTally:
         return cls(np.zeros((w, e)), np.zeros(w, dtype=np.int64))
 
     def clear(self, mask: np.ndarray) -> None:

@@ -246,7 +246,7 @@ def main(argv=None) -> int:
         f"VMAS simple_tag W={args.worlds}": vmas_run,
     }
     rates: dict[str, list[float]] = {k: [] for k, v in runs.items() if v is not None}
-    for r in range(args.repeats):
+    for _r in range(args.repeats):
         for name in rates:
             rates[name].append(_timed(runs[name], args.seconds))
     med = {k: float(np.median(v)) for k, v in rates.items()}

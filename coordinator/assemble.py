@@ -419,7 +419,6 @@ def exit_status(plan: Plan, coord) -> int:
 def run_agent(plan: Plan, uav: str, listen, connect, zenoh_config=None) -> int:
     """One UAV process (`fedmarl agent`)."""
     from agents.process import serve
-
     from fedmarl.security import identity_of
 
     bus = open_bus(plan.config, listen, connect, zenoh_config, identity=identity_of(plan, uav))
@@ -441,7 +440,6 @@ def run_coordinator_only(plan: Plan, listen, connect, show_progress: bool = True
     """The coordinator without launching agents (`fedmarl coordinator`; agents are started by hand)."""
     from coordinator.progress import Progress
     from coordinator.summary import write_summary
-
     from fedmarl.security import identity_of
 
     bus = open_bus(plan.config, listen, connect, identity=identity_of(plan, "coordinator"))

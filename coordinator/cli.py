@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import time
 from pathlib import Path
 
 
@@ -187,8 +186,8 @@ def cmd_certs(args) -> int:
     (d / "access_control.json").write_text(json.dumps(access_control(plan.run_id, plan.entities, plan.groups),
                                                       indent=1) + "\n")
     _say(f"certs: run CA {d / 'ca.pem'} and a certificate per process: {', '.join(names)}")
-    _say(f"each process needs ca.pem, <name>.pem and <name>.key; start them with "
-         f"--set transport.secure=true --set transport.certs=DIR and tls/ endpoints (docs/security.md)")
+    _say("each process needs ca.pem, <name>.pem and <name>.key; start them with "
+         "--set transport.secure=true --set transport.certs=DIR and tls/ endpoints (docs/security.md)")
     return 0
 
 

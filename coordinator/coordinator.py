@@ -17,11 +17,12 @@ from __future__ import annotations
 import math
 import time
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 
+from coordinator.runfiles import EPISODE_KEY
 from fedmarl import keys, strategies, wire
 from fedmarl.screen import Screen, episode_row_problem
 
@@ -29,14 +30,12 @@ POLL_S = 0.2  # how often start / resume handshakes are repeated (wall seconds)
 JOIN_WAIT_S = 5.0  # how long a restart waits for a UAV that is back (token seen) but not ready yet
 EMPTY_WAIT_S = 3.0  # how long a swarm with every member gone waits for one to come back before it fails
 
-from coordinator.runfiles import EPISODE_KEY
-
 ROUND_KEY = ("group", "round")
 EPISODES_AHEAD = 8  # how many episodes per world a member's counters may be past the rows held
 ROUNDS_AHEAD = 64  # how far past the rounds it has seen an update's round may be (a bound on what is held)
 
 
-def _round_tick(rs: "RoundState") -> int:
+def _round_tick(rs: RoundState) -> int:
     """The tick of a round: the one most of its updates name (the members make a round at the
     same tick; one odd update cannot move the round's timing or the samples cap); ties: the
     earliest."""
@@ -377,7 +376,7 @@ class Coordinator:
 
     def _aggregate(self, rs: RoundState, members: list[str]) -> None:
         """Decide in simulated time which updates made the deadline, aggregate, publish."""
-        accepted, dropped, late, reasons = [], 0, 0, []
+        accepted, dropped, late = [], 0, 0
         rs.tick = _round_tick(rs)
         send_time = rs.tick * self.spec.dt
         for m in sorted(members):

@@ -10,13 +10,11 @@ A second Ctrl-C kills everything.
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 from agents.process import can_pin, cpu_sets
 from coordinator.assemble import Plan, build_coordinator, open_bus

@@ -8,8 +8,8 @@ per-episode values as a faint band behind their moving average.
 from __future__ import annotations
 
 import struct
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Mapping, Sequence
 
 import numpy as np
 

@@ -11,12 +11,11 @@ NaN where it does not apply) is averaged over the episodes where it is finite.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import Iterable, Mapping, Sequence
 
 import numpy as np
-
 
 # --------------------------------------------------------------------------- Student's t
 

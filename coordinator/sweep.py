@@ -480,7 +480,7 @@ class _Running:
     slot: int = 0  # which of the sweep's CPU slots it runs on
 
 
-def cpu_slots(sw: "Sweep") -> list[tuple[int, ...]] | None:
+def cpu_slots(sw: Sweep) -> list[tuple[int, ...]] | None:
     """Disjoint CPUs for each of ``sw.jobs`` run-mode cells at once (``None``: leave placement
     to the cells). The cap on ``--jobs`` makes ``jobs`` × processes fit in the cores."""
     from agents.process import can_pin, cpu_sets

@@ -16,7 +16,8 @@ from __future__ import annotations
 
 import collections
 import threading
-from typing import Any, Callable, Generic, Protocol, Sequence, TypeVar, runtime_checkable
+from collections.abc import Callable, Sequence
+from typing import Any, Generic, Protocol, TypeVar, runtime_checkable
 
 from fedmarl.keyexpr import intersects, validate
 
@@ -173,7 +174,7 @@ class Subscription(Generic[T]):
         if self._on_close is not None:
             self._on_close()
 
-    def __enter__(self) -> "Subscription[T]":
+    def __enter__(self) -> Subscription[T]:
         return self
 
     def __exit__(self, *exc: Any) -> None:
@@ -216,7 +217,7 @@ class Bus(Protocol):
 
 
 class _MemoryToken:
-    def __init__(self, bus: "MemoryBus", key: str):
+    def __init__(self, bus: MemoryBus, key: str):
         self.key = key
         self._bus = bus
         self._alive = True
@@ -352,7 +353,7 @@ class MemoryBus:
         for s in list(self._subs):
             s.close()
 
-    def __enter__(self) -> "MemoryBus":
+    def __enter__(self) -> MemoryBus:
         return self
 
     def __exit__(self, *exc: Any) -> None:

@@ -17,12 +17,12 @@ loading, ``--set``, validation and dumping follow from the type annotation.
 from __future__ import annotations
 
 import re
+import tomllib
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any, Iterable, Literal
-
-import tomllib
+from typing import Any, Literal
 
 from fedmarl.faults import FaultsConfig
 from fedmarl.schema import ConfigError, Override, build_dataclass, dumps_toml, parse_literal, to_plain

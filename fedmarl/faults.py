@@ -597,7 +597,7 @@ class FaultModel:
         out[bit >> 3] ^= 1 << (bit & 7)
         return bytes(out)
 
-    def link(self, src: str, dst: str, link_class: str) -> "Link":
+    def link(self, src: str, dst: str, link_class: str) -> Link:
         """The stateful shaper and counters of one link (one object per link per model)."""
         k = (src, dst, link_class)
         lk = self._links.get(k)

@@ -9,7 +9,7 @@ The tests check :func:`intersects` and :func:`validate` against ``zenoh.KeyExpr`
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache, lru_cache
 
 __all__ = ["validate", "intersects"]
 
@@ -82,7 +82,7 @@ def _chunks_meet(a: str, b: str) -> bool:
         return True
     ta, tb = _tokens(a), _tokens(b)
 
-    @lru_cache(maxsize=None)
+    @cache
     def f(i: int, j: int) -> bool:
         if i == len(ta) and j == len(tb):
             return True
@@ -105,7 +105,7 @@ def intersects(a: str, b: str) -> bool:
     """Whether some key matches both expressions (Zenoh's ``KeyExpr.intersects``)."""
     ca, cb = validate(a).split("/"), validate(b).split("/")
 
-    @lru_cache(maxsize=None)
+    @cache
     def f(i: int, j: int) -> bool:
         if i == len(ca) and j == len(cb):
             return True

@@ -26,7 +26,8 @@ import re
 import tomllib
 import types
 import typing
-from typing import Any, Literal, Mapping, Union
+from collections.abc import Mapping
+from typing import Any, Literal, Union
 
 __all__ = ["ConfigError", "Override", "build_dataclass", "to_plain", "dumps_toml", "parse_literal"]
 

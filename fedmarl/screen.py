@@ -22,7 +22,8 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from typing import Any, Iterable
+from collections.abc import Iterable
+from typing import Any
 
 import numpy as np
 
@@ -243,7 +244,7 @@ class Screen:
         self._parsed: dict[str, keys.Key | None] = {}
 
     @classmethod
-    def for_agent(cls, run: str, uav: str, scenario: Any, worlds: int) -> "Screen":
+    def for_agent(cls, run: str, uav: str, scenario: Any, worlds: int) -> Screen:
         """The screen of UAV ``uav``'s process: the run's processes, their message shapes and
         the arena's bound, from the scenario (duck-typed: ``fedmarl`` does not import ``sim``)."""
         ents = list(scenario.entities)

@@ -20,7 +20,8 @@ import socket
 import threading
 import time
 import weakref
-from typing import Any, Iterable, Sequence
+from collections.abc import Iterable, Sequence
+from typing import Any
 
 import zenoh
 
@@ -29,7 +30,7 @@ from fedmarl.keyexpr import validate
 
 __all__ = ["ZenohBus", "free_tcp_ports", "tcp_endpoint", "make_zenoh_config"]
 
-_OPEN: "weakref.WeakSet[ZenohBus]" = weakref.WeakSet()
+_OPEN: weakref.WeakSet[ZenohBus] = weakref.WeakSet()
 
 
 def _close_all() -> None:
@@ -101,7 +102,7 @@ def make_zenoh_config(*, listen: Iterable[str] = (), connect: Iterable[str] = ()
 
 
 class _ZenohToken:
-    def __init__(self, bus: "ZenohBus", key: str, token: Any):
+    def __init__(self, bus: ZenohBus, key: str, token: Any):
         self.key = key
         self._bus = bus
         self._token = token
@@ -144,7 +145,7 @@ class ZenohBus:
 
     @classmethod
     def from_config(cls, transport: Any, *, listen: Iterable[str] | None = None,
-                    connect: Iterable[str] | None = None) -> "ZenohBus":
+                    connect: Iterable[str] | None = None) -> ZenohBus:
         """From a ``fedmarl.config.TransportConfig``; ``listen``/``connect`` replace its lists when given."""
         return cls(listen=transport.listen if listen is None else listen,
                    connect=transport.connect if connect is None else connect,
@@ -189,7 +190,7 @@ class ZenohBus:
                         allowed_destination=where)
         try:
             pub.put(payload)
-        except zenoh.ZError as e:
+        except zenoh.ZError:
             if self._closed:
                 raise BusClosed("this ZenohBus is closed") from None
             raise
@@ -269,7 +270,7 @@ class ZenohBus:
         _quiet(self._session.close)
         _OPEN.discard(self)
 
-    def __enter__(self) -> "ZenohBus":
+    def __enter__(self) -> ZenohBus:
         return self
 
     def __exit__(self, *exc: Any) -> None:

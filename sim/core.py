@@ -36,10 +36,10 @@ from sim.kinematics import (  # noqa: F401  (re-exported: the contract names sim
     OMEGA,
     PSI,
     UNICYCLE_DIM,
+    UnicycleLimits,
     V,
     X,
     Y,
-    UnicycleLimits,
     step_unicycle,
 )
 

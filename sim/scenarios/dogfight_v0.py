@@ -533,7 +533,6 @@ class Dogfight(Scenario):
         """Hits, damage, deaths, missile expiry, counters, rewards and ends on the joint truth `now`."""
         c, F, M = self.config, self.n_fighters, self.n_slots
         W, E = now.ent.shape[:2]
-        S = F * M
         ent = now.ent.copy()
         fr, mr = ent[:, :F], ent[:, F:]
         f_alive = (fr[..., ALIVE] > 0.5) & now.active[:, :F]  # alive at the start of the tick

@@ -91,7 +91,7 @@ class EncircleOneWorld:
             v = world.cache[self.key] = self._build(geom[0] if geom else world.ent.tolist()[0], geom and geom[1])
         return v
 
-    def for_process(self, e: int) -> "EncircleOneProcess":
+    def for_process(self, e: int) -> EncircleOneProcess:
         """The one-world pieces the runtime process of entity `e` needs (see that class)."""
         return EncircleOneProcess(self.core, e)
 

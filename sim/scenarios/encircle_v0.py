@@ -66,7 +66,7 @@ from gymnasium import spaces
 
 from sim import rng as _rng
 from sim.core import Judgement, Scenario, World, check_fields, require
-from sim.kinematics import OMEGA, PSI, UNICYCLE_DIM, V, X, Y, UnicycleLimits, step_rows, step_unicycle
+from sim.kinematics import OMEGA, PSI, UNICYCLE_DIM, UnicycleLimits, V, X, Y, step_rows, step_unicycle
 from sim.lanes import ArrayLanes, lanes_for
 from sim.policies import ApfParams, apf_action_scalar, apf_force, force_to_action, random_action
 from sim.scenarios.encircle_one import EncircleOneWorld

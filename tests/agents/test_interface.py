@@ -1,5 +1,6 @@
 """The interface every learner shares: factory, configs, params, checkpoints, determinism."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -63,7 +64,7 @@ def test_config_class_validates_keys_and_values(algo):
         small_learner(algo, **{field: 0})
     with pytest.raises(LearnerConfigError, match="learner.adam_impl"):
         small_learner(algo, adam_impl="turbo")
-    with pytest.raises(Exception):
+    with pytest.raises(dataclasses.FrozenInstanceError):
         cfg.gamma = 0.5  # frozen
 
 

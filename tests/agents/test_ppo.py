@@ -100,7 +100,7 @@ def test_exploring_actions_are_sampled_from_the_policy(rng):
 
 def test_update_waits_for_a_full_rollout_and_clears_it(rng):
     learner = small_learner("ppo", buffer_size=40)  # 8 streams -> 5 ticks
-    for i in range(4):
+    for _i in range(4):
         learner.observe(random_transition(rng, learner))
         assert learner.update() == {}
     before = learner.get_params()

@@ -118,7 +118,7 @@ def test_batched_acting_returns_what_per_agent_calls_return(W):
     share = TickShare(agents).attach()
     share._produced(now)  # a World the share made: every agent's view of the truth
     age = np.zeros((W, 4), dtype=np.int64)
-    for tick in range(3):
+    for _tick in range(3):
         obs = [share.observe(sc, now, a.e, age) for a in agents]
         for a, o in zip(agents, obs):
             assert o.tobytes() == sc.observe(now, a.e, age).tobytes()  # the shared observation too

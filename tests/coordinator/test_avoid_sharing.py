@@ -10,8 +10,7 @@ import numpy as np
 import pytest
 
 from agents.learners.dqn import DQNLearner
-from coordinator import assemble
-from coordinator import evaluate
+from coordinator import assemble, evaluate
 from fedmarl.config import load_config
 from tests.coordinator.conftest import rows
 

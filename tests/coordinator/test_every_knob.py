@@ -100,7 +100,7 @@ def leaves() -> list[tuple[str, Any]]:
             key, t = f"{prefix}{f.name}", hints[f.name]
             if f.metadata.get("free"):  # the scenario's / learner's own keys that the default writes
                 owner = prefix.rstrip(".")
-                for k in getattr(getattr(cfg, owner), "params"):
+                for k in getattr(cfg, owner).params:
                     out.append((f"{owner}.{k}", None))
             elif dataclasses.is_dataclass(t):
                 walk(t, key + ".")

@@ -18,7 +18,8 @@ import subprocess
 import sys
 import time
 
-from tests.coordinator.conftest import ROOT, TINY, rows as rows_of, sets
+from tests.coordinator.conftest import ROOT, TINY, sets
+from tests.coordinator.conftest import rows as rows_of
 
 RSS_GROWTH_MB = 300
 MIN_TICK_SHARE = 0.2

@@ -22,7 +22,7 @@ from fedmarl import keys, wire
 from fedmarl.bus import MemoryBus, MemoryHub
 from fedmarl.config import load_config
 from fedmarl.screen import Screen, control_problem, episode_row_problem
-from tests.coordinator.conftest import ROOT, TINY, fedmarl, rows, sets
+from tests.coordinator.conftest import ROOT, TINY, fedmarl, sets
 
 RUN = "d"
 FILES = ("episodes.csv", "rounds.csv")

@@ -146,7 +146,7 @@ def test_separate_hosts_in_network_namespaces_write_debugs_rows(tmp_path):
     labels = list(steps)
     net = Hosts(labels)
     # The README's addresses are the hosts': host A is 10.0.0.1, the agents connect to it.
-    for h, cmds in steps.items():
+    for cmds in steps.values():
         for cmd in cmds:
             for a in cmd:
                 for ip in re.findall(r"\d+\.\d+\.\d+\.\d+", a):

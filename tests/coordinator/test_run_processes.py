@@ -8,8 +8,6 @@ import sys
 import time
 from collections import Counter
 
-import pytest
-
 from tests.coordinator.conftest import FAULTY, ROOT, TINY, fedmarl, rows, sets
 
 

@@ -142,7 +142,7 @@ def test_queue_is_bounded_in_bytes_per_key_and_in_all():
     from fedmarl.bus import Subscription
 
     s = Subscription("fedmarl/r/*", maxlen=100, per_key_bytes=1000, max_bytes=2500)
-    for i in range(5):
+    for _i in range(5):
         s._push(("fedmarl/r/big", bytes(400)))  # two fit the key's 1000 bytes
     assert len(s) == 2 and s.shed == 3
     s._push(("fedmarl/r/huge", bytes(5000)))  # more than a key may hold: never queued

@@ -10,11 +10,25 @@ import subprocess
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from fedmarl.config import ConfigError, load_config
-from fedmarl.faults import (COMM_COLUMNS, PRESETS, Blackout, Delivery, FaultModel, FaultsConfig, LinkFaults,
-                            LinkOverride, Partition, _mix64, _mix64_np, _uniform, _uniform_np)
+from fedmarl.faults import (
+    COMM_COLUMNS,
+    PRESETS,
+    Blackout,
+    Delivery,
+    FaultModel,
+    FaultsConfig,
+    LinkFaults,
+    LinkOverride,
+    Partition,
+    _mix64,
+    _mix64_np,
+    _uniform,
+    _uniform_np,
+)
 
 
 def model(seed: int = 0, **team) -> FaultModel:
@@ -120,7 +134,9 @@ def test_node_and_global_blackouts_and_partitions():
         partitions=(Partition(groups=(("a", "b"), ("c",)), start_s=3.0, end_s=4.0),),
     )
     fm = FaultModel(0, cfg)
-    d = lambda s, r, t, cls="team": fm.decide(s, r, cls, int(t * 20), t, 10).dropped
+    def d(s, r, t, cls="team"):
+        return fm.decide(s, r, cls, int(t * 20), t, 10).dropped
+
     assert d("a", "b", 1.5) == "blackout" and d("b", "c", 1.5) == "blackout" and d("a", "c", 1.5) is None
     assert d("a", "b", 2.0) is None
     assert d("a", "c", 5.5) is None and d("a", "c", 5.5, "fed") == "blackout"

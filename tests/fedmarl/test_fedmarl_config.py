@@ -8,7 +8,8 @@ import typing
 from dataclasses import dataclass
 
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from fedmarl import config as C
 from fedmarl.config import Config, ConfigError, build_dataclass, dump_toml, load_config, loads_config

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from fedmarl.strategies import (Update, aggregate, fedavg, fedavgm, median, staleness_weight, trimmed_mean,
-                                validate)
+from fedmarl.strategies import Update, aggregate, fedavg, fedavgm, median, staleness_weight, trimmed_mean, validate
 
 SHAPES = {"w": (3, 4), "b": (4,)}
 

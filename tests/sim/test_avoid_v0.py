@@ -467,7 +467,7 @@ def test_sharded_loop_equals_one_process_tick():
     w_one = w_sh = core.reset(2, [0], [0])
     rng = np.random.default_rng(4)
     arrivals = 0
-    for t in range(90):
+    for _t in range(90):
         greedy = np.stack([core.scripted_policy(w_one, e, None) for e in range(4)], axis=1)
         acts = np.where(rng.random((1, 4, 1)) < 0.2, rng.integers(0, 9, (1, 4, 1)), greedy).astype(np.float32)
         j1 = core.tick(w_one, acts)

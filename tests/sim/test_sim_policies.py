@@ -7,7 +7,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import sim
-
 from tests.sim.sim_helpers import world_of
 
 FAR = [(-40.0, 40.0), (-40.0, -40.0), (-45.0, 0.0)]  # defenders well off the intruder's way

@@ -222,7 +222,7 @@ def test_vecenv_with_no_agents_runs_the_scripted_worlds(W):
     core = sim.make_core("dogfight_v0", **kw)
     world = core.reset(5, np.arange(W), np.zeros(W, dtype=np.int64))
     none = np.zeros((W, 0, venv.act_dim), np.float32)
-    for t in range(8):
+    for _t in range(8):
         obs, rew, term, trunc, info = venv.step(none)
         j = core.tick(world, core.joint_actions(world, [], none))
         world = j.world

@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 import sim
-
 from tests.sim.sim_helpers import judge_rows, world_of
 
 C = sim.registry()["encircle_v0"].config_cls()
