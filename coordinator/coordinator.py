@@ -405,10 +405,13 @@ class Coordinator:
                                           action=getattr(fed, "norm_action", "clip"))
             screened += [(accepted[i], "reject", why) for i, why in scr.rejected]
             screened += [(accepted[i], "clip", f"distance {d:.4g} clipped to {scr.bound:.4g}") for i, d in scr.clipped]
-            result = strategies.aggregate(self.spec.strategy, scr.updates, current=prev[1] if prev else None,
+            direction = strategies.screen_directions(scr.updates, prev[1] if prev else None,
+                                                     getattr(fed, "min_step_cosine", -1.0) if fed is not None else -1.0)
+            screened += [(accepted[scr.kept[i]], "reject", why) for i, why in direction.rejected]
+            result = strategies.aggregate(self.spec.strategy, direction.updates, current=prev[1] if prev else None,
                                           state=self.server_state.get(rs.group), **self.spec.strategy_kwargs)
             params = result.params or {}
-            rejected = len(result.rejected) + len(scr.rejected)
+            rejected = len(result.rejected) + len(scr.rejected) + len(direction.rejected)
             if result.state is not None:
                 self.server_state[rs.group] = result.state
             if params:

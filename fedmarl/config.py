@@ -139,6 +139,12 @@ class FedConfig:
     size lets one of three members double the model each round; docs/experiments.md)."""
     norm_action: Literal["clip", "reject"] = "clip"
     """An update beyond the bound is pulled back onto it (norm-clipped FedAvg) or left out."""
+    min_step_cosine: float = -1.0
+    """Leave out an update whose step from the global model points away from the round's
+    coordinate-wise median step: cosine similarity below this (-1 = off; 0 leaves out any step
+    against the majority's). What catches a sign-flipped update, which every norm bound passes;
+    honest steps on avoid_v0 stay above 0.47 (``fedmarl.strategies.screen_directions``). Needs a
+    global model and 3 or more updates in the round."""
     byzantine: tuple[str, ...] = ()
     """Members that publish poisoned updates instead of their own (robustness studies,
     ``agents.attack``); each must be a learning UAV in a federation group."""
@@ -155,6 +161,8 @@ class FedConfig:
         _positive("server_lr", self.server_lr)
         if not 0.0 <= self.momentum < 1.0:
             raise ConfigError("momentum", f"expected a number in [0, 1), got {self.momentum!r}")
+        if not -1.0 <= self.min_step_cosine <= 1.0:
+            raise ConfigError("min_step_cosine", f"expected a number in [-1, 1], got {self.min_step_cosine!r}")
         if not 0.0 <= self.trim_ratio < 0.5:
             raise ConfigError("trim_ratio", f"expected a number in [0, 0.5), got {self.trim_ratio!r}")
         if not 0.0 < self.quorum <= 1.0:

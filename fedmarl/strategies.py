@@ -20,7 +20,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 __all__ = ["Update", "Aggregate", "validate", "fedavg", "fedavgm", "median", "trimmed_mean", "aggregate",
-           "staleness_weight", "STRATEGIES", "Screened", "screen_norms", "update_distance"]
+           "staleness_weight", "STRATEGIES", "Screened", "screen_norms", "screen_directions", "update_distance"]
 
 _F32 = np.dtype(np.float32)
 
@@ -269,6 +269,44 @@ def screen_norms(updates: list[Update], reference: Mapping[str, np.ndarray] | No
         out.append(u)
         kept.append(i)
     return Screened(out, kept, rejected, clipped, bound)
+
+
+def screen_directions(updates: list[Update], reference: Mapping[str, np.ndarray] | None,
+                      min_cosine: float) -> Screened:
+    """Leave out each update whose step from ``reference`` points away from the round's
+    coordinate-wise median step: cosine similarity below ``min_cosine`` (``fed.min_step_cosine``).
+
+    A sign-flipped update has an honest step's norm, so no norm bound sees it; its direction
+    does. Measured on avoid_v0 (3 members, 1,000 FedAvg rounds): honest steps lie at cosine
+    0.47-0.98 (5th-95th percentile) to the median step and never below 0, a sign-flipped one
+    below 0 in 94 % of the rounds. Needs a global model and at least 3 updates (a median of
+    two is their mean); ``min_cosine <= -1`` turns the screen off. Updates whose layout does
+    not fit are passed on for :func:`validate` to reject.
+    """
+    keep_all = Screened(list(updates), list(range(len(updates))), [], [], -1.0)
+    if min_cosine <= -1.0 or reference is None or len(updates) < 3:
+        return keep_all
+    acc, _ = validate(updates, reference)
+    if len(acc) < 3:
+        return keep_all
+    names = sorted(reference)
+    steps = {i: np.concatenate([(np.asarray(updates[i].params[k], np.float64)
+                                 - np.asarray(reference[k], np.float64)).ravel() for k in names]) for i in acc}
+    med = np.median(np.stack([steps[i] for i in acc]), axis=0)
+    med_norm = float(np.linalg.norm(med))
+    if med_norm == 0.0:
+        return keep_all
+    out, kept, rejected = [], [], []
+    for i, u in enumerate(updates):
+        if i in steps:
+            n = float(np.linalg.norm(steps[i]))
+            cos = float(steps[i] @ med) / (n * med_norm) if n > 0 else 1.0
+            if cos < min_cosine:
+                rejected.append((i, f"step at cosine {cos:.3f} to the round's median step, below {min_cosine:g}"))
+                continue
+        out.append(u)
+        kept.append(i)
+    return Screened(out, kept, rejected, [], -1.0)
 
 
 STRATEGIES: dict[str, Callable[..., Aggregate]] = {

@@ -190,3 +190,49 @@ def test_a_median_step_bound_is_set_by_the_honest_majority():
     assert s.bound == pytest.approx(3.0 * (steps[1] + steps[2]) / 2)
     assert [i for i, _ in s.clipped] == [3]
     assert update_distance(s.updates[3].params, g) == pytest.approx(s.bound, rel=1e-5)
+
+
+def _stepped(g, step):
+    return {k: (g[k] + step[k]).astype(np.float32) for k in g}
+
+
+def test_a_reversed_step_is_left_out_by_direction_and_passes_every_norm_bound():
+    from fedmarl.strategies import screen_directions
+
+    g = _model()
+    common = {k: 0.05 * RNG.standard_normal(v.shape) for k, v in g.items()}  # the majority's direction
+    honest = [Update(_stepped(g, {k: common[k] + 0.02 * RNG.standard_normal(v.shape) for k, v in g.items()}), 1,
+                     f"h{i}") for i in range(3)]
+    own = {k: common[k] + 0.02 * RNG.standard_normal(v.shape) for k, v in g.items()}
+    flipped = Update(_stepped(g, {k: -own[k] for k in own}), 1, "flip")
+    ups = honest + [flipped]
+    assert not screen_norms(ups, g, 3.0, norm="median_step").clipped  # its norm is an honest one
+    s = screen_directions(ups, g, 0.0)
+    assert [i for i, _ in s.rejected] == [3] and "cosine -" in s.rejected[0][1]
+    assert s.kept == [0, 1, 2] and [u.sender for u in s.updates] == ["h0", "h1", "h2"]
+    # Off, without a global model, or with fewer than three updates: everything passes.
+    assert screen_directions(ups, g, -1.0).rejected == []
+    assert screen_directions(ups, None, 0.0).rejected == []
+    assert screen_directions([honest[0], flipped], g, 0.0).rejected == []
+    with pytest.raises(ConfigError, match="min_step_cosine"):
+        FedConfig(min_step_cosine=1.5)
+
+
+def test_the_coordinator_rejects_a_sign_flipped_update_and_counts_it(tmp_path):
+    coord, bus = _coordinator(tmp_path, min_step_cosine=0.0)
+    g = _model()
+    coord.globals["defender"] = (0, g)
+    common = {k: 0.05 * RNG.standard_normal(v.shape) for k, v in g.items()}
+    ups = {u: _stepped(g, {k: common[k] + 0.01 * RNG.standard_normal(v.shape) for k, v in g.items()})
+           for u in MEMBERS[:2]}
+    for u, p in ups.items():
+        _send(bus, u, 1, 10, 40, p)
+    _send(bus, "defender_2", 1, 10, 40, _stepped(g, {k: -common[k] for k in common}))
+    coord.step()
+    new = coord.globals["defender"][1]
+    want = strategies.fedavg([Update(ups[u], 40, u) for u in MEMBERS[:2]]).params
+    assert all(np.array_equal(new[k], want[k]) for k in want)
+    r = _rounds(tmp_path)[0]
+    assert (r["rejected"], r["accepted"], r["screened"]) == ("1", "2", "defender_2:reject")
+    ev = _events(tmp_path, "screened")
+    assert ev[0]["uav"] == "defender_2" and "median step" in ev[0]["detail"]

@@ -5,7 +5,8 @@
 #   SETTING  1of3: 3 UAVs, uav_2 attacking;  2of8: 8 UAVs, uav_6 and uav_7 attacking
 # Cells: honest; and each attack (scale x100, sign_flip, random) under FedAvg without a screen,
 # FedAvg with the median-step screen (an update beyond 3x the round's median step clipped onto
-# it, or rejected), the coordinate-wise median and, at 8 members, the trimmed mean (2 trimmed at
+# it, or rejected; "directed": rejected, and also any update whose step points against the
+# round's median step, fed.min_step_cosine = 0), the coordinate-wise median and, at 8 members, the trimmed mean (2 trimmed at
 # each end; at 3 members a trimmed mean that trims one at each end is the median, bit for bit:
 # seed 0's scale cells of both are identical, so 1of3 runs only the median).
 # Each cell is evaluated with the group's last global model for every UAV (--policy global),
@@ -38,6 +39,8 @@ for attack in scale sign_flip random; do
   cell ${attack}_fedavg "${att[@]}" --set fed.max_update_norm=0
   cell ${attack}_screened "${att[@]}" --set fed.update_norm=median_step
   cell ${attack}_rejected "${att[@]}" --set fed.update_norm=median_step --set fed.norm_action=reject
+  cell ${attack}_directed "${att[@]}" --set fed.update_norm=median_step --set fed.norm_action=reject \
+      --set fed.min_step_cosine=0
   cell ${attack}_median "${att[@]}" --set fed.strategy=median --set fed.max_update_norm=0
   [ "$setting" = 1of3 ] || cell ${attack}_trimmed "${att[@]}" --set fed.strategy=trimmed_mean \
       --set fed.trim_ratio=$trim --set fed.max_update_norm=0

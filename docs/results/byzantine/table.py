@@ -32,7 +32,9 @@ RUNS = ROOT / "runs" / "byzantine"
 NAME = re.compile(r"^(?P<setting>\d+of\d+)_(?P<cell>.+)_s(?P<seed>\d+)$")
 ATTACKS = ["scale", "sign_flip", "random"]
 DEFENCES = [("fedavg", "FedAvg, no screen"), ("screened", "FedAvg, median-step screen, clip"),
-            ("rejected", "FedAvg, median-step screen, reject"), ("median", "coordinate-wise median"),
+            ("rejected", "FedAvg, median-step screen, reject"),
+            ("directed", "FedAvg, median-step screen, reject, and steps against the median (cosine < 0)"),
+            ("median", "coordinate-wise median"),
             ("trimmed", "trimmed mean")]
 
 
