@@ -70,6 +70,18 @@ def _event_after(run_dir, t0, pred):
     return next((e for e in _events(run_dir) if e["time"] >= t0 and pred(e)), None)
 
 
+def _lose(run_dir: Path, pids: dict[str, int], uav: str, sig: int) -> tuple[float, float]:
+    """Send ``sig`` to ``uav``: seconds to the coordinator's ``loss`` of it and to the next
+    epoch without it."""
+    t = time.time()
+    os.kill(pids[uav], sig)
+    loss = _wait(lambda: _event_after(run_dir, t, lambda e: e["event"] == "loss" and e["uav"] == uav),
+                 30, f"the loss of {uav}")
+    ep = _wait(lambda: _event_after(run_dir, t, lambda e: e["event"] == "epoch" and uav not in e["members"]),
+               30, f"an epoch without {uav}")
+    return loss["time"] - t, ep["time"] - t
+
+
 def trial(tmp: Path, k: int) -> dict[str, float]:
     run_dir = tmp / f"trial{k}"
     cmd = [sys.executable, "-m", "coordinator.cli", "run", "--quiet", "--out", str(run_dir)]
@@ -83,13 +95,7 @@ def trial(tmp: Path, k: int) -> dict[str, float]:
         pids = {p["uav"]: p["pid"] for p in procs if p["role"] == "agent"}
         r: dict[str, float] = {}
 
-        t = time.time()
-        os.kill(pids["defender_1"], signal.SIGSTOP)
-        loss = _wait(lambda: _event_after(run_dir, t, lambda e: e["event"] == "loss" and e["uav"] == "defender_1"),
-                     30, "the loss of the frozen UAV")
-        ep = _wait(lambda: _event_after(run_dir, t, lambda e: e["event"] == "epoch"
-                                        and "defender_1" not in e["members"]), 30, "an epoch without it")
-        r["sigstop_loss_s"], r["sigstop_epoch_s"] = loss["time"] - t, ep["time"] - t
+        r["sigstop_loss_s"], r["sigstop_epoch_s"] = _lose(run_dir, pids, "defender_1", signal.SIGSTOP)
         time.sleep(3.0)
         t = time.time()
         os.kill(pids["defender_1"], signal.SIGCONT)
@@ -98,13 +104,7 @@ def trial(tmp: Path, k: int) -> dict[str, float]:
         r["sigcont_rejoin_s"] = back["time"] - t
         time.sleep(1.0)
 
-        t = time.time()
-        os.kill(pids["defender_2"], signal.SIGKILL)
-        loss = _wait(lambda: _event_after(run_dir, t, lambda e: e["event"] == "loss" and e["uav"] == "defender_2"),
-                     30, "the loss of the killed UAV")
-        ep = _wait(lambda: _event_after(run_dir, t, lambda e: e["event"] == "epoch"
-                                        and "defender_2" not in e["members"]), 30, "an epoch without it")
-        r["sigkill_loss_s"], r["sigkill_epoch_s"] = loss["time"] - t, ep["time"] - t
+        r["sigkill_loss_s"], r["sigkill_epoch_s"] = _lose(run_dir, pids, "defender_2", signal.SIGKILL)
         time.sleep(1.0)
 
         rest = [p for u, p in pids.items() if u != "defender_2"]

@@ -203,8 +203,9 @@ class Coordinator:
                 self._on_update(msg)
             elif isinstance(msg, wire.Control):
                 self._on_control(msg)
-            self.screen.count_shed(self.inbox.shed)
             self._tell_refusals()
+        self.screen.count_shed(self.inbox.shed)
+        self._tell_refusals()
         while (ev := self.watch.try_recv()) is not None:
             busy = True
             key, is_alive = ev

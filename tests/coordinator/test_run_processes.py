@@ -45,6 +45,18 @@ def _launch(run_dir, extra):
                             text=True)
 
 
+def _signal_and_see_the_loss(out, uav, sig, within):
+    """Send ``sig`` to ``uav``'s process; its ``processes.json`` entry and the seconds from the
+    signal to the coordinator's ``loss`` event of it (waited for up to ``within``)."""
+    procs = json.loads((out / "processes.json").read_text())
+    victim = next(p for p in procs["processes"] if p["uav"] == uav)
+    t0 = time.time()
+    os.kill(victim["pid"], sig)
+    seen = lambda: next((e for e in _events(out) if e["event"] == "loss" and e.get("uav") == uav), None)  # noqa: E731
+    _wait_for(seen, within, "the loss event")
+    return victim, seen()["time"] - t0
+
+
 def _done_rows(run_dir):
     p = run_dir / "episodes.csv"
     return [r for r in rows(p) if r["status"] == "done"] if p.exists() else []
@@ -98,13 +110,7 @@ def test_sigkill_of_a_uav_is_seen_and_the_run_completes_and_it_rejoins(tmp_path)
     try:
         _wait_for(lambda: len(_done_rows(out)) >= 2, 120, "the first episodes")
         procs = json.loads((out / "processes.json").read_text())
-        victim = next(p for p in procs["processes"] if p["uav"] == "defender_1")
-        t_kill = time.time()
-        os.kill(victim["pid"], signal.SIGKILL)
-        _wait_for(lambda: any(e["event"] == "loss" and e.get("uav") == "defender_1" for e in _events(out)), 10,
-                  "the loss event")
-        loss = next(e for e in _events(out) if e["event"] == "loss" and e.get("uav") == "defender_1")
-        delay = loss["time"] - t_kill
+        victim, delay = _signal_and_see_the_loss(out, "defender_1", signal.SIGKILL, 10)
         print(f"token of the killed UAV seen gone after {1e3 * delay:.1f} ms")
         assert delay <= 2.0
         # Restart it by hand: it rejoins at the next epoch with the latest global model.
@@ -146,15 +152,10 @@ def test_sigstop_of_a_uav_the_swarm_goes_on_and_on_sigcont_it_rejoins(tmp_path):
     victim = None
     try:
         _wait_for(lambda: len(_done_rows(out)) >= 2, 120, "the first episodes")
-        procs = json.loads((out / "processes.json").read_text())
-        victim = next(p for p in procs["processes"] if p["uav"] == "defender_1")
         t_stop = time.time()
-        os.kill(victim["pid"], signal.SIGSTOP)
-        _wait_for(lambda: any(e["event"] == "loss" and e.get("uav") == "defender_1" for e in _events(out)), 10,
-                  "the loss event")
-        loss = next(e for e in _events(out) if e["event"] == "loss" and e.get("uav") == "defender_1")
-        print(f"frozen UAV seen gone after {1e3 * (loss['time'] - t_stop):.0f} ms")
-        assert loss["time"] - t_stop <= 3.0  # the lease (1 s) and the liveliness round trip
+        victim, delay = _signal_and_see_the_loss(out, "defender_1", signal.SIGSTOP, 10)
+        print(f"frozen UAV seen gone after {1e3 * delay:.0f} ms")
+        assert delay <= 3.0  # the lease (1 s) and the liveliness round trip
         # The swarm goes on with three: an epoch without it, and episodes done after it.
         _wait_for(lambda: any("defender_1" not in e["members"] for e in _epochs(out)), 20, "an epoch without it")
         n_without = len(_done_rows(out))
@@ -185,16 +186,7 @@ def test_sigstop_of_a_uav_the_swarm_goes_on_and_on_sigcont_it_rejoins(tmp_path):
     # It took part in the rounds after it was back: its own update is in a later round.
     later = [r for r in rows(out / "rounds.csv") if "defender_1" in r.get("participants", "")]
     assert later and int(later[-1]["round"]) > 0
-    assert _wait_gone(victim["pid"], 10)
-
-
-def _wait_gone(pid, timeout):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if not _alive(pid):
-            return True
-        time.sleep(0.05)
-    return False
+    _wait_for(lambda: not _alive(victim["pid"]), 10, "the frozen UAV's process to exit")
 
 
 def test_ctrl_c_leaves_no_orphans_and_resume_continues_without_duplicates(tmp_path):
