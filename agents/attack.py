@@ -19,6 +19,8 @@ from collections.abc import Mapping
 
 import numpy as np
 
+from fedmarl import streams
+
 KINDS = ("scale", "sign_flip", "random")
 
 
@@ -28,7 +30,7 @@ def poison(kind: str, params: Mapping[str, np.ndarray], last_global: Mapping[str
     if kind not in KINDS:
         raise ValueError(f"unknown attack {kind!r}; expected one of {KINDS}")
     out = {}
-    rng = np.random.default_rng(np.random.SeedSequence([seed, 0xB12, uav_index, rnd]))
+    rng = streams.generator(seed, streams.BYZANTINE, uav_index, rnd)
     for name in sorted(params):
         w = np.asarray(params[name], dtype=np.float32)
         g = np.asarray(last_global[name], dtype=np.float32) if last_global and name in last_global else w

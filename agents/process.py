@@ -24,6 +24,7 @@ def serve(agent: UavAgent, poll_s: float = 0.05, should_stop=None, linger_s: flo
     tick the session stays open until the coordinator says ``bye`` (or ``linger_s`` passes),
     so the final report is not lost in a closing session.
     """
+    agent.open()
     started = time.monotonic()
     while agent.phase != agent.DONE:
         if should_stop is not None and should_stop():

@@ -6,6 +6,12 @@ caller calls :meth:`UavAgent.step` until it returns ``False`` (nothing more to d
 messages), then waits on the inbox. Nothing here blocks, so a scheduler can drive a whole swarm
 in one thread and get exactly what separate processes get.
 
+Its parts, one idea each: the tick engine is this class (:meth:`UavAgent._tick` decides a
+tick's order), the scenario's side of a tick is its stepper (``agents.stepper``), the learner's
+transitions come from ``agents.transitions``, the federation's rounds and globals from
+``agents.federation_client``, and what it receives from its mailbox (``fedmarl.mailbox``).
+Building an agent touches no network; :meth:`UavAgent.open` subscribes and declares its token.
+
 One tick ``t`` (DESIGN.md, "The world"):
 1. publish the state message of tick t: own truth ``s_i(t)``, the action ``a_i(t-1)`` that led
    there, and the arrival observation ``ô_i(t-1)`` (what the critics' targets need of us);
@@ -25,7 +31,6 @@ One tick ``t`` (DESIGN.md, "The world"):
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -33,10 +38,14 @@ from typing import Any
 
 import numpy as np
 
+from agents.federation_client import FederationClient
+from agents.stepper import process_stepper
+from agents.transitions import TransitionAssembler
 from agents.view import ViewTracker
-from fedmarl import keys, wire
+from fedmarl import keys, streams, wire
+from fedmarl.mailbox import Mailbox
 from fedmarl.screen import Screen
-from sim.core import Scenario, World
+from sim.core import World
 
 # How long a stalled barrier waits before re-sending our last two state messages (wall
 # seconds). Messages published before a peer's subscription was known are lost by Zenoh;
@@ -87,22 +96,6 @@ class EpisodeTally:
 
 
 @dataclass
-class Pending:
-    """The transition of one tick, completed over the next two ticks."""
-
-    obs: np.ndarray
-    state: np.ndarray
-    action: np.ndarray
-    reward: np.ndarray | None = None
-    joint_action: np.ndarray | None = None
-    next_obs: np.ndarray | None = None
-    next_state: np.ndarray | None = None
-    terminated: np.ndarray | None = None
-    truncated: np.ndarray | None = None
-    valid: np.ndarray | None = None  # the agent was in the game when it acted (mortal scenarios)
-
-
-@dataclass
 class Progress:
     """Swarm-wide counters every member agrees on (restored on resume)."""
 
@@ -111,22 +104,6 @@ class Progress:
     e_done: int = 0  # completed world-episodes
     next_round: int = 1
     next_episode: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
-
-
-class _OneJudgement:
-    """The referee's decision on one world from a scenario's scalar path (Python values); the
-    arrays of ``sim.core.Judgement`` (same values) are built only when read."""
-
-    __slots__ = ("world", "rew", "term", "trunc", "out", "keys", "ended")
-
-    def __init__(self, world, rew, term, trunc, out, keys):
-        self.world, self.rew, self.term, self.trunc, self.out, self.keys = world, rew, term, trunc, out, keys
-        self.ended = term or trunc
-
-    rewards = property(lambda self: np.array([self.rew], dtype=np.float64))
-    terminated = property(lambda self: np.array([self.term], dtype=bool))
-    truncated = property(lambda self: np.array([self.trunc], dtype=bool))
-    outcome = property(lambda self: {k: np.array([v], dtype=np.float64) for k, v in zip(self.keys, self.out)})
 
 
 def _with(world: World, **fields) -> World:
@@ -153,7 +130,7 @@ class UavAgent:
     Args:
         spec: the agent's settings.
         scenario: a ``sim`` Scenario object.
-        bus: an open bus (Zenoh or in-memory).
+        bus: an open bus (Zenoh or in-memory); nothing is sent or subscribed before :meth:`open`.
         learner: a learner (``agents.learners``) or ``None`` for a scripted UAV.
         policy: ``policy(obs) -> actions`` used when there is no learner and the entity is not
             scripted (evaluation of a checkpoint), else ``None``.
@@ -169,22 +146,14 @@ class UavAgent:
     WAIT_START, RUN, HALTED, DONE = "wait_start", "run", "halted", "done"
     USE_ONE_WORLD = True  # the scenario's one-world fast path at W = 1 (tests switch it off to compare)
     LEARN_AFTER_PUBLISH = True  # step 7 of the module docstring (tests switch it off to compare)
-    share = None  # in `fedmarl debug`: the agents.share.TickShare of the in-process swarm
     hold = False  # set by the debug scheduler: publish, but run no tick yet (coordinator.debug)
 
     def __init__(self, spec: AgentSpec, scenario, bus, learner=None, policy=None, fault_model=None,
                  saver: Callable[[Any], None] | None = None, clock: Callable[[], float] = time.monotonic,
                  snapshot: Callable[[Any, int], None] | None = None):
-        self.spec = spec
-        self.sc = scenario
-        self.bus = bus
-        self.learner = learner
-        self.policy = policy
-        self.faults = fault_model
-        self.saver = saver
-        self.snapshot = snapshot
-        self._last_global: dict | None = None  # the global model adopted last (a Byzantine member's reference)
-        self.clock = clock
+        self.spec, self.sc, self.bus = spec, scenario, bus
+        self.learner, self.policy, self.faults = learner, policy, fault_model
+        self.saver, self.snapshot, self.clock = saver, snapshot, clock
         self.ents: list[str] = list(scenario.entities)
         if spec.uav not in self.ents:
             raise ValueError(f"unknown UAV {spec.uav!r}; this scenario has {self.ents}")
@@ -192,56 +161,68 @@ class UavAgent:
         self.team = scenario.teams[self.e]
         self.obs_dim = scenario.observation_space(self.e).shape[0]
         self.scripted = self.e not in scenario.learning and learner is None and policy is None
+        self.learning = learner is not None and spec.learn
         # Peers of the critic: the learning entities of our team, ego first.
         team_learners = [j for j in scenario.learning if scenario.teams[j] == self.team]
         self.peers = [self.e] + [j for j in team_learners if j != self.e] if self.e in team_learners else [self.e]
         W = spec.worlds
-        self.phase = self.WAIT_START
-        self.members: list[int] = []
-        self._need: list[int] = []
-        self.prog = Progress(next_episode=np.zeros(W, dtype=np.int64))
-        self.tally = EpisodeTally.zeros(W, len(self.ents))
-        self.rng = np.random.default_rng(np.random.SeedSequence([spec.seed, 7, self.e]))
-        link_class = [None if j == self.e else ("team" if scenario.teams[j] == self.team else "sense")
-                      for j in range(len(self.ents))]
+        self.rng = streams.generator(spec.seed, streams.SCRIPTED, self.e)
         # The rows each process steps and sends: its UAV, plus what it owns (a fighter's missiles).
         self.rows_of = {j: np.asarray(scenario.owned_rows(j), dtype=np.intp) for j in process_entities(scenario)}
         if self.e not in self.rows_of:
             raise ValueError(f"{spec.uav!r} is not a process of {type(scenario).__name__} "
                              f"(processes: {[self.ents[j] for j in self.rows_of]})")
         self.rows = self.rows_of[self.e]
-        self.tracker = ViewTracker(self.ents, self.e, link_class, fault_model, scenario.dt, rows_of=self.rows_of)
         self._row_of = {j: int(r[0]) if len(r) == 1 else None for j, r in self.rows_of.items()}
-        self._index = {name: j for j, name in enumerate(self.ents)}
-        self._state_shape = {j: (W, len(r) * scenario.entity_dim) for j, r in self.rows_of.items()}
         # Constant masks "every world" / "no world" (read-only: they are shared).
         self._all_w, self._no_end = np.ones(W, dtype=bool), np.zeros(W, dtype=bool)
         self._all_w.flags.writeable = self._no_end.flags.writeable = False
-        self._one = self._one_world_path(scenario) if W == 1 and self.USE_ONE_WORLD else None
+        self._index = {name: j for j, name in enumerate(self.ents)}
+        link_class = [None if j == self.e else ("team" if scenario.teams[j] == self.team else "sense")
+                      for j in range(len(self.ents))]
+        self.tracker = ViewTracker(self.ents, self.e, link_class, fault_model, scenario.dt, rows_of=self.rows_of)
+        # The parts: the scenario's side of a tick, the transitions, the rounds, the mailbox.
+        self.stepper = process_stepper(scenario, self.e, self.rows, W, one_world=self.USE_ONE_WORLD)
+        self.transitions = TransitionAssembler(scenario, self.e, self.peers, self.obs_dim, W)
+        self.fed = FederationClient(spec, self.e, learner, fault_model, scenario.dt, publish=self._publish,
+                                    settle=self._learn_now, saved=self._save, samples=self.transitions.take_samples)
         # Only what a UAV acts on: the others' traffic to the coordinator never reaches it, and
         # only the keys of the run's processes (one subscriber each), so a flood on any other key
         # is dropped by Zenoh before it costs this process anything.
         # (In secure mode the access control lets a UAV subscribe to just these: its group's global.)
-        self.inbox = bus.subscribe([keys.state(spec.run_id, e) for e in self.ents if e != spec.uav]
-                                   + [keys.ctl_from(spec.run_id, keys.COORDINATOR)]
-                                   + ([keys.fed_global(spec.run_id, spec.group)] if spec.group else []))
-        self.screen = Screen.for_agent(spec.run_id, spec.uav, scenario, W)  # what _drain admits (issue 15)
+        self.mailbox = Mailbox(bus, spec.run_id, spec.uav,
+                               [keys.state(spec.run_id, e) for e in self.ents if e != spec.uav]
+                               + [keys.ctl_from(spec.run_id, keys.COORDINATOR)]
+                               + ([keys.fed_global(spec.run_id, spec.group)] if spec.group else []),
+                               Screen.for_agent(spec.run_id, spec.uav, scenario, W))  # what it admits (issue 15)
+        self.screen = self.mailbox.screen
         self._own_state_key = keys.state(spec.run_id, spec.uav)
-        self.token = bus.declare_token(keys.alive(spec.run_id, spec.uav))
-        self.alive_watch = bus.watch_tokens(keys.alive(spec.run_id, "*"))
-        self._alive: set[str] = set()
+        # Membership and the swarm's counters.
+        self.phase = self.WAIT_START
+        self.members: list[int] = []
+        self._need: list[int] = []  # whose state messages each tick waits for
+        self.reporter = spec.uav
+        self.prog = Progress(next_episode=np.zeros(W, dtype=np.int64))
+        self._epoch_start_tick = 0
+        self.active = np.ones(len(self.ents), dtype=bool)
+        # The worlds: the truth of the last tick, its actions, the episodes in flight.
+        self.world: World | None = None
+        self.prev_world: World | None = None
+        self.prev_actions = np.zeros((W, len(self.ents), scenario.act_dim), dtype=np.float32)
+        self.own_arrival_obs = np.zeros((W, self.obs_dim), dtype=np.float32)
+        self.episode_start = np.zeros(W, dtype=np.int64)
+        self.episode_index = np.zeros(W, dtype=np.int64)
+        self.tally = EpisodeTally.zeros(W, len(self.ents))
+        # The barrier: the peers' state messages by tick, ours as sent.
         self._states: dict[int, dict[int, Any]] = {}  # tick -> sender index -> StateMsg
         self._sizes: dict[int, dict[int, int]] = {}
         self._sent: dict[int, bytes] = {}  # our last two encoded state messages
         self._published_tick = -1
         self._last_progress = clock()
-        self._globals: dict[int, Any] = {}  # round -> GlobalModel
-        self._round_wait: list[tuple[int, int]] = []  # (round, tick at which its global is due)
-        self._adopt: dict[int, Any] = {}  # tick -> (round, params) to adopt
-        self._base_round = -1  # round of the last global model adopted (LocalUpdate.base_round)
-        self._samples_since_round = 0
-        self._control: list[Any] = []
-        self._early: list[tuple[str, bytes]] = []  # taken off the inbox by wait()
+        self._update_due = False  # this tick's gradient step, taken after the next state message is out
+        # How it ended, and what it reports.
+        self._alive: set[str] = set()
+        self.status: str | None = None
         self.stop_reason: str | None = None
         self.bye = False  # the coordinator has what we reported; safe to close the session
         self.coordinator_gone = False
@@ -250,21 +231,22 @@ class UavAgent:
         self._t_first: float | None = None  # wall time of our first tick (steady-state speed)
         self.ticks_run = 0
         self.compute_s = 0.0  # wall time inside our own tick work (publish + advance), for the sync-cost figure
-        self._update_due = False  # this tick's gradient step, taken after the next state message is out
         self.bad_messages = 0
         self.stats: dict[str, float] = {}
 
-    def _one_world_path(self, scenario):
-        """The scenario's scalar per-process path for one world, or None (then the pure functions).
+    def open(self) -> UavAgent:
+        """Start the I/O: subscribe, watch the run's tokens, declare ours (once)."""
+        self.mailbox.open()
+        return self
 
-        Only a scenario object itself qualifies: a wrapper that forwards attributes (e.g. the
-        evaluation's trajectory recorder) may intercept ``judge``, which the fast path skips.
-        """
-        if not isinstance(scenario, Scenario) or len(self.rows) != 1:
-            return None
-        stepper = scenario.one_world_stepper([(self.e,)])
-        make = getattr(stepper, "for_process", None)
-        return make(self.e) if make is not None else None
+    @property
+    def share(self):
+        """In `fedmarl debug`: the agents.share.TickShare of the in-process swarm (else None)."""
+        return self.stepper.share
+
+    @share.setter
+    def share(self, share) -> None:
+        self.stepper.share = share
 
     # ------------------------------------------------------------------ plumbing
     def _publish(self, key: str, msg, echo: bool = True) -> bytes:
@@ -272,9 +254,9 @@ class UavAgent:
         self.bus.publish(key, data, echo=echo)
         return data
 
-    def _ctl(self, kind: str, **data) -> None:
-        self._publish(keys.ctl(self.spec.run_id, self.spec.uav, kind),
-                      wire.Control(run=self.spec.run_id, sender=self.spec.uav, kind=kind, data=data))
+    def _tell(self, record: wire.ControlRecord) -> None:
+        self._publish(keys.ctl(self.spec.run_id, self.spec.uav, record.KIND),
+                      wire.Control.of(self.spec.run_id, self.spec.uav, record))
 
     def wait(self, timeout: float) -> None:
         """Block until a message arrives or ``timeout`` passes (used by the process loop).
@@ -287,9 +269,7 @@ class UavAgent:
         if self.phase == self.RUN and self._published_tick == self.prog.tick:
             got = self._states.get(self.prog.tick, {})
             missing = max(sum(1 for j in self._need if j not in got), 1)
-        item = self.inbox.recv(timeout, min_items=missing)
-        if item is not None:
-            self._early.append(item)
+        self.mailbox.wait(timeout, min_items=missing)
 
     def abort(self, reason: str) -> None:
         """Leave the swarm on our own (the process was told to stop)."""
@@ -297,68 +277,61 @@ class UavAgent:
         self._finish("stopped")
 
     def _drain(self) -> None:
-        while self._early or (item := self.inbox.try_recv()) is not None:
-            if self._early:
-                item = self._early.pop(0)
-            key, data = item
-            if key == self._own_state_key:  # our own echo
-                continue
-            msg = self.screen.admit(key, data)  # decoded, this run's, from whom its key names
-            if msg is None:
-                continue
+        controls = []
+        for size, msg in self.mailbox.messages():  # decoded, this run's, from whom its key names
             if isinstance(msg, wire.StateMsg):
                 j = self._index.get(msg.sender)
                 if self.screen.state(msg, j, self.prog.epoch, self.prog.tick, self.phase == self.RUN,
                                      self._states.get(msg.tick)):
                     self._states.setdefault(msg.tick, {})[j] = msg
-                    self._sizes.setdefault(msg.tick, {})[j] = len(data)
+                    self._sizes.setdefault(msg.tick, {})[j] = size
             elif isinstance(msg, wire.GlobalModel):
-                if msg.group == self.spec.group:
-                    self._globals[msg.round] = msg
+                self.fed.on_global(msg)
             elif isinstance(msg, wire.Control):
-                self._control.append(msg)
-        while (ev := self.alive_watch.try_recv()) is not None:
-            key, alive = ev
-            name = key.rsplit("/", 1)[-1]
-            (self._alive.add if alive else self._alive.discard)(name)
-            if not alive and self.phase == self.RUN and name in {self.ents[j] for j in self.members}:
-                self._halt(f"lost {name}")
-            if alive and name == "coordinator":
-                self.seen_coordinator = True
-                self._coordinator_lost_at = None  # back (our links were down): it takes us back in
-            if not alive and name == "coordinator":
-                if self.phase == self.DONE:
-                    self.coordinator_gone = True  # nobody left to say bye
-                else:  # a frozen process or a flapping link comes back within about a lease
-                    self._coordinator_lost_at = self.clock()
+                controls.append(msg.record())
+        for name, alive in self.mailbox.liveliness():
+            self._on_liveliness(name, alive)
         if (self._coordinator_lost_at is not None and self.phase != self.DONE
                 and self.clock() - self._coordinator_lost_at >= self.spec.coordinator_grace_s):
             self.coordinator_gone = True
             self.stop_reason = "coordinator gone"
             self._finish("coordinator_lost")
-        self.screen.count_shed(self.inbox.shed)
-        controls, self._control = self._control, []
-        for msg in controls:
-            self._on_control(msg)
+        for rec in controls:
+            self._on_control(rec)
 
-    def _on_control(self, msg) -> None:
-        d = msg.data
-        if msg.kind == "start" and self.spec.uav in d.get("members", []):
-            fresh = self.phase == self.WAIT_START or int(d["epoch"]) > self.prog.epoch
+    def _on_liveliness(self, name: str, alive: bool) -> None:
+        (self._alive.add if alive else self._alive.discard)(name)
+        if not alive and self.phase == self.RUN and name in {self.ents[j] for j in self.members}:
+            self._halt(f"lost {name}")
+        if name != keys.COORDINATOR:
+            return
+        if alive:
+            self.seen_coordinator = True
+            self._coordinator_lost_at = None  # back (our links were down): it takes us back in
+        elif self.phase == self.DONE:
+            self.coordinator_gone = True  # nobody left to say bye
+        else:  # a frozen process or a flapping link comes back within about a lease
+            self._coordinator_lost_at = self.clock()
+
+    def _on_control(self, rec: wire.ControlRecord) -> None:
+        if isinstance(rec, wire.Start):
+            if self.spec.uav not in rec.members:
+                return
+            fresh = self.phase == self.WAIT_START or rec.epoch > self.prog.epoch
             if self.phase in (self.WAIT_START, self.HALTED) and fresh:
-                self._begin_epoch(d)
-            if self.phase == self.RUN and int(d["epoch"]) == self.prog.epoch:
-                self._ctl("started", uav=self.spec.uav, epoch=self.prog.epoch)  # (re-)acknowledge
-        elif msg.kind == "pause" and self.phase == self.RUN:
-            self._halt(d.get("reason", "pause"))
-        elif msg.kind == "stop" and self.phase != self.DONE:
-            self.stop_reason = d.get("reason", "stop")
+                self._begin_epoch(rec)
+            if self.phase == self.RUN and rec.epoch == self.prog.epoch:
+                self._tell(wire.Started(uav=self.spec.uav, epoch=self.prog.epoch))  # (re-)acknowledge
+        elif isinstance(rec, wire.Pause) and self.phase == self.RUN:
+            self._halt("pause" if rec.reason is None else rec.reason)
+        elif isinstance(rec, wire.Stop) and self.phase != self.DONE:
+            self.stop_reason = "stop" if rec.reason is None else rec.reason
             self._finish("stopped")
-        elif msg.kind == "bye":
+        elif isinstance(rec, wire.Bye):
             self.bye = True
-        elif msg.kind == "poll" and self.phase in (self.WAIT_START, self.HALTED):
+        elif isinstance(rec, wire.Poll) and self.phase in (self.WAIT_START, self.HALTED):
             # The coordinator asks who is here and where they stand (start and resume handshake).
-            self._ctl("ready" if self.phase == self.WAIT_START else "halted", **self._where())
+            self._tell(wire.Ready(**self._where()) if self.phase == self.WAIT_START else wire.Halted(**self._where()))
 
     def _where(self) -> dict:
         return {"uav": self.spec.uav, "epoch": self.prog.epoch, "tick": self.prog.tick,
@@ -366,21 +339,19 @@ class UavAgent:
                 "next_episode": self.prog.next_episode.tolist()}
 
     # ------------------------------------------------------------------ epochs
-    def _begin_epoch(self, d: dict) -> None:
+    def _begin_epoch(self, start: wire.Start) -> None:
         """Start (or restart after a membership change) every world from fresh episodes."""
         W = self.spec.worlds
-        self.prog = Progress(tick=int(d["tick"]), epoch=int(d["epoch"]), e_done=int(d["e_done"]),
-                             next_round=int(d["next_round"]),
-                             next_episode=np.asarray(d["next_episode"], dtype=np.int64).copy())
-        self.members = sorted(self.ents.index(m) for m in d["members"])
-        self._need = [j for j in self.members if j != self.e]  # whose state messages each tick waits for
+        self.prog = Progress(tick=start.tick, epoch=start.epoch, e_done=start.e_done, next_round=start.next_round,
+                             next_episode=np.asarray(start.next_episode, dtype=np.int64).copy())
+        self.members = sorted(self.ents.index(m) for m in start.members)
+        self._need = [j for j in self.members if j != self.e]
         self.reporter = self.ents[min(j for j in self.members if j in self.sc.learning)] \
             if any(j in self.sc.learning for j in self.members) else self.ents[self.members[0]]
         self.active = np.zeros(len(self.ents), dtype=bool)
         for j in self.members:  # a departed process takes the rows it owns with it
             self.active[self.rows_of[j]] = True
-        worlds = np.arange(W)
-        self.world = self._members_only(self.sc.reset(self.spec.seed, worlds, self.prog.next_episode.copy()))
+        self.world = self._members_only(self.sc.reset(self.spec.seed, np.arange(W), self.prog.next_episode.copy()))
         self.prog.next_episode += 1
         self.episode_start = np.full(W, self.prog.tick, dtype=np.int64)
         self.episode_index = self.prog.next_episode - 1
@@ -388,20 +359,13 @@ class UavAgent:
         self.prev_world = None
         self.prev_actions = np.zeros((W, len(self.ents), self.sc.act_dim), dtype=np.float32)
         self.own_arrival_obs = np.zeros((W, self.obs_dim), dtype=np.float32)
-        self._pend_p: Pending | None = None  # tick t-1: obs/state/action
-        self._pend_q: Pending | None = None  # tick t-2: waiting for peers' arrival obs
+        self.transitions.reset()
         self.tracker.reset_links()
         self._states = {k: v for k, v in self._states.items() if k >= self.prog.tick}
         self._sizes = {k: v for k, v in self._sizes.items() if k >= self.prog.tick}
-        self._round_wait.clear()
-        self._adopt.clear()
         self._epoch_start_tick = self.prog.tick
         self._learn_now()
-        if d.get("global") is not None and self.learner is not None:
-            g = self._globals.get(int(d["global"]))
-            if g is not None:
-                self.learner.set_params(dict(g.params))
-                self._base_round = int(d["global"])
+        self.fed.restart(start.global_round)
         self.phase = self.RUN
         self._published_tick = -1
 
@@ -413,7 +377,7 @@ class UavAgent:
 
     def _halt(self, reason: str) -> None:
         self.phase = self.HALTED
-        self._ctl("halted", reason=reason, **self._where())
+        self._tell(wire.Halted(reason=reason, **self._where()))
 
     def _finish(self, status: str) -> None:
         if self.phase == self.DONE:
@@ -426,9 +390,9 @@ class UavAgent:
         if self.faults is not None and self.spec.group is not None:
             rows += [r for r in self.faults.counter_rows() if r["class"] == "fed"]  # our downlink
         busy_s = self.clock() - self._t_first if self._t_first is not None else 0.0
-        self._ctl("done", status=status, comm=rows, bad_messages=self.bad_messages + self.screen.dropped,
-                  dropped=dict(self.screen.drops), ticks_run=self.ticks_run,
-                  run_wall_s=busy_s, compute_s=self.compute_s, **self._where())
+        self._tell(wire.Done(status=status, comm=rows, bad_messages=self.bad_messages + self.screen.dropped,
+                             dropped=dict(self.screen.drops), ticks_run=self.ticks_run,
+                             run_wall_s=busy_s, compute_s=self.compute_s, **self._where()))
 
     def _learn_now(self) -> None:
         """Take the gradient step still pending (see step 7 of the module docstring)."""
@@ -461,13 +425,10 @@ class UavAgent:
                     self.bus.publish(self._own_state_key, data, echo=False)
                 self._last_progress = self.clock()
             return False
-        for rnd, due in self._round_wait:
-            if due == t and rnd not in self._globals:
-                return False  # the round's result must be here before this tick runs
-        if self.hold:
+        if self.fed.waiting(t) or self.hold:  # a round's result must be here before this tick runs
             return False
         t0 = time.perf_counter()
-        self._advance(t, got)
+        self._tick(t, got)
         self.compute_s += time.perf_counter() - t0
         self._last_progress = self.clock()
         return True
@@ -485,16 +446,65 @@ class UavAgent:
         self._sent.pop(t - 2, None)
         self._published_tick = t
 
-    def _advance(self, t: int, got: dict) -> None:
-        sc, W = self.sc, self.spec.worlds
-        # No step is pending here: a tick runs only after our state message of it went out,
-        # and the step pending then was taken right after it (or by _begin_epoch).
+    def _tick(self, t: int, got: dict) -> None:
+        """Tick ``t`` once every member's state message of it is here: the order of a tick.
+
+        No gradient step is pending here: a tick runs only after our state message of it went
+        out, and the step pending then was taken right after it (or by _begin_epoch).
+        """
         if self._t_first is None:
             self._t_first = self.clock()
         self.ticks_run += 1
         self._states.pop(t, None)
         sizes = self._sizes.pop(t, {})
-        # The joint truth S(t) and the joint action A(t-1) that led to it.
+        first = t == self._epoch_start_tick
+        now, actions, peer_arrival = self._joint_truth(got, first)  # S(t) and A(t-1) that led to it
+        judgement, ended, any_ended = None, self._no_end, False
+        if not first:  # the referee, then the episodes it ended
+            judgement = self.stepper.judge(self.prev_world, now, actions)
+            now = judgement.world
+            ended, any_ended = self.stepper.ended(judgement)
+            self.tally.returns += judgement.rewards
+            self.tally.lengths += 1
+            if any_ended:
+                self._close_episodes(t, judgement, ended)
+        self._learn_from(self.transitions.take(peer_arrival, self.active))  # tick t-2's, complete now
+        # What we see of the others, before and after the resets of ended worlds.
+        self.tracker.record(t, now.ent, list(got), [sizes.get(j, 0) for j in got],
+                            started=self._all_w if first else self._no_end)
+        arrival_view, age = self._view(t, now)
+        arrival_obs = self.stepper.observe(arrival_view, age)
+        next_state = self._global_state(now, arrival_view) if self.learning else None
+        if any_ended:
+            now = self._reset_worlds(t, now, ended)
+            view_world, age = self._view(t, now)
+            obs, state_now = self.stepper.observe(view_world, age), None
+        else:  # nothing reset: the view, and so the observation and the state, are the ones above
+            view_world, obs, state_now = arrival_view, arrival_obs, next_state
+        self.fed.adopt_due(t)
+        act = self._act(obs, view_world)
+        if self.learning:
+            if not first:
+                self.transitions.close(judgement, actions, arrival_obs, next_state, self.prev_world)
+            if state_now is None:
+                state_now = self._global_state(now, view_world)
+            self.transitions.open(obs, state_now, act)
+            self._update_due = self.spec.updates
+            if not self.LEARN_AFTER_PUBLISH:
+                self._learn_now()
+        self.own_arrival_obs = arrival_obs
+        ent = self.stepper.step_own(now, act, judged=not first and not any_ended)  # our rows only
+        self.prev_world = now
+        self.prev_actions = np.zeros_like(actions)
+        self.prev_actions[:, self.e] = act
+        self.world = _with(now, ent=ent)
+        self.fed.round(t, self.prog)
+        self._end_tick(t)
+
+    def _joint_truth(self, got: dict, first: bool):
+        """The World of the joint truth S(t) (the peers' rows from their messages), the joint
+        action A(t-1) that led there, and every member's arrival observation of t-1."""
+        W = self.spec.worlds
         ent = self.world.ent.copy()
         actions = self.prev_actions
         peer_arrival = {self.e: self.own_arrival_obs}
@@ -506,127 +516,40 @@ class UavAgent:
                 ent[:, self.rows_of[j]] = m.state.reshape(W, len(self.rows_of[j]), -1)
             actions[:, j] = m.action
             peer_arrival[j] = m.obs
-        first = t == self._epoch_start_tick
-        ended, any_ended, j_ = self._no_end, False, None
         if first:
-            now = _with(self.world, ent=ent)
-        else:
-            now = _with(self.world, ent=ent, t=self.prev_world.t + 1)
-            j_ = self._judge(now, actions)
-            now = j_.world
-            if type(j_) is _OneJudgement:  # one world: Python values
-                if j_.ended:
-                    any_ended, ended = True, self._all_w
-            else:
-                ended = j_.terminated | j_.truncated
-                any_ended = bool(ended.any())
-            self.tally.returns += j_.rewards
-            self.tally.lengths += 1
-            if any_ended:
-                self._close_episodes(t, j_, ended)
-        # The transition of t-2 is complete: the peers' arrival observations of t-1 are in.
-        self._learn_transition(peer_arrival)
-        # Views and observations before and after the resets of ended worlds.
-        self.tracker.record(t, now.ent, list(got), [sizes.get(j, 0) for j in got],
-                            started=self._all_w if first else self._no_end)
+            return _with(self.world, ent=ent), actions, peer_arrival
+        now = _with(self.world, ent=ent, t=self.prev_world.t + 1)
+        return now, actions, peer_arrival
+
+    def _view(self, t: int, now):
+        """The World this UAV sees at ``t`` (``now`` itself when the view is the truth, bit for
+        bit: perfect links, so the geometry the referee worked out serves the observation
+        too), and each entity's age."""
         view, age = self.tracker.view(t, now.ent, self.episode_start)
-        pre_view = self._view_world(now, view)
-        arrival_obs = self._observe(pre_view, age)
-        learning = self.learner is not None and self.spec.learn
-        next_state = self._global_state(now, pre_view) if learning else None
-        if any_ended:
-            idx = np.nonzero(ended)[0]
-            if self.share is not None:  # every in-process agent resets the same worlds alike
-                now = self.share.reset_put(sc, self.spec.seed, now, idx, self.prog.next_episode[idx], self.active,
-                                           self._members_only)
-            else:
-                fresh = sc.reset(self.spec.seed, idx, self.prog.next_episode[idx])
-                now = now.put(idx, self._members_only(fresh))
-            self.episode_index[idx] = self.prog.next_episode[idx]
-            self.prog.next_episode[idx] += 1
-            self.episode_start[idx] = t
-            self.tally.clear(ended)
-            self.tracker.record(t, now.ent, [], [], started=ended)
-            view, age = self.tracker.view(t, now.ent, self.episode_start)
-            view_world = self._view_world(now, view)
-            obs = self._observe(view_world, age)
-            state_now = None
-        else:  # nothing reset: the view, and so the observation and the state, are the ones above
-            view_world, obs, state_now = pre_view, arrival_obs, next_state
-        self._adopt_globals(t)
-        act = self._act(obs, view_world)
-        if learning:
-            q = self._pend_p
-            self._pend_q = None
-            if q is not None and not first:
-                q.reward = j_.rewards[:, self.e].astype(np.float32)
-                q.joint_action = actions[:, self.peers].copy()
-                q.next_obs = arrival_obs
-                q.next_state = next_state
-                q.terminated = j_.terminated.copy()
-                q.truncated = j_.truncated.copy()
-                if sc.mortal:  # the agent's own episode ends when it leaves the game (arrives, is downed)
-                    before = sc.alive(self.prev_world)[:, self.e]
-                    q.terminated |= before & ~sc.alive(j_.world)[:, self.e]
-                    q.valid = before
-                self._pend_q = q
-            if state_now is None:
-                state_now = self._global_state(now, view_world)
-            self._pend_p = Pending(obs=obs, state=state_now, action=act)
-            self._update_due = self.spec.updates
-            if not self.LEARN_AFTER_PUBLISH:
-                self._learn_now()
-        self.own_arrival_obs = arrival_obs
-        # Own dynamics only: the others step themselves in their own processes.
-        ent = now.ent.copy()
-        if self._one is not None and not any_ended and not first:  # `now` is the judged World
-            ent[0, self.e] = self._one.step_own(now, act.tolist()[0])
-        else:
-            k = len(self.rows)  # owned rows (missiles) get the owner's action; they read what they need
-            ent[:, self.rows] = sc.step_entities(now.ent[:, self.rows], self.rows,
-                                                 np.repeat(act[:, None, :], k, axis=1), now)
-        self.prev_world = now
-        self.prev_actions = np.zeros_like(actions)
-        self.prev_actions[:, self.e] = act
-        self.world = _with(now, ent=ent)
-        self._federate(t)
+        return (now if view.tobytes() == now.ent.tobytes() else _with(now, ent=view)), age
+
+    def _reset_worlds(self, t: int, now, ended: np.ndarray):
+        """``now`` with the ended worlds at their next episodes (the same seed rule everywhere)."""
+        idx = np.nonzero(ended)[0]
+        now = self.stepper.reset(self.spec.seed, now, idx, self.prog.next_episode[idx], self.active,
+                                 self._members_only)
+        self.episode_index[idx] = self.prog.next_episode[idx]
+        self.prog.next_episode[idx] += 1
+        self.episode_start[idx] = t
+        self.tally.clear(ended)
+        self.tracker.record(t, now.ent, [], [], started=ended)
+        return now
+
+    def _end_tick(self, t: int) -> None:
         done = (self.spec.episodes_budget and self.prog.e_done >= self.spec.episodes_budget) or \
                (self.spec.max_ticks and t + 1 >= self.spec.max_ticks)
         self.prog.tick = t + 1
         if done:
             self._finish("completed")
 
-    # -- the scenario's pure functions, or its one-world fast path (W = 1, everyone active)
-    def _judge(self, now, actions):
-        one = self._one
-        if one is not None and now.all_active:
-            rew, term, trunc, out = one.judge(now)
-            return _OneJudgement(now, rew, term, trunc, out, self.sc.outcome_keys)
-        if self.share is not None:
-            return self.share.judge(self.sc, self.prev_world, now, actions)
-        return self.sc.judge(self.prev_world, now, actions)
-
-    def _view_world(self, now, view):
-        """The World of the view; ``now`` itself when the view is the truth, bit for bit (perfect
-        links), so the geometry the referee worked out serves the observation too."""
-        if view.tobytes() == now.ent.tobytes():
-            return now
-        return _with(now, ent=view)
-
-    def _observe(self, view_world, age) -> np.ndarray:
-        # The fast path knows every entity (all active, age >= 0: the tracker never gives less).
-        if self._one is not None and view_world.all_active and int(age.min()) >= 0:
-            return self._one.observe(view_world)
-        if self.share is not None:
-            return self.share.observe(self.sc, view_world, self.e, age)
-        return self.sc.observe(view_world, self.e, age)
-
     def _global_state(self, truth, view_world) -> np.ndarray:
         """The critic's input: the joint truth (CTDE, default) or this UAV's view."""
-        src = view_world if self.spec.critic_input == "view" else truth
-        if self.share is not None:
-            return np.asarray(self.share.global_state(self.sc, src, self.e), dtype=np.float32)
-        return np.asarray(self.sc.global_state(src, self.e), dtype=np.float32)
+        return self.stepper.global_state(view_world if self.spec.critic_input == "view" else truth)
 
     def _act(self, obs: np.ndarray, view_world) -> np.ndarray:
         if self.learner is not None:
@@ -637,30 +560,11 @@ class UavAgent:
             return np.asarray(a, dtype=np.float32)
         if self.policy is not None:
             return np.asarray(self.policy(obs), dtype=np.float32)
-        if self._one is not None and view_world.all_active:
-            u = self._one.scripted(view_world)
-            if u is not None:
-                return u
-        return np.asarray(self.sc.scripted_policy(view_world, self.e, self.rng), dtype=np.float32)
+        return self.stepper.scripted(view_world, self.rng)
 
-    def _learn_transition(self, peer_arrival: dict) -> None:
-        q = self._pend_q
-        self._pend_q = None
-        if q is None or self.learner is None or not self.spec.learn:
-            return
-        W = self.spec.worlds
-        nxt = np.zeros((W, len(self.peers), self.obs_dim), dtype=np.float32)
-        for k, j in enumerate(self.peers):
-            if j in peer_arrival and self.active[j]:
-                nxt[:, k] = peer_arrival[j]
-        nxt[:, 0] = q.next_obs
-        from agents.learners import Transition  # torch-free module; imported lazily for scripted UAVs
-
-        self.learner.observe(Transition(obs=q.obs, state=q.state, action=q.action, joint_action=q.joint_action,
-                                        reward=q.reward, next_obs=q.next_obs, next_joint_obs=nxt,
-                                        next_state=q.next_state, terminated=q.terminated, truncated=q.truncated,
-                                        valid=q.valid, stream=self.e))
-        self._samples_since_round += W
+    def _learn_from(self, transition) -> None:
+        if transition is not None and self.learning:
+            self.learner.observe(transition)
 
     def _close_episodes(self, t: int, j_, ended: np.ndarray) -> None:
         if not ended.any():
@@ -688,60 +592,8 @@ class UavAgent:
         """A copy of the learner as it is now (a pending gradient step stays pending, so
         what is learned does not change), once per multiple of ``snapshot_every`` passed."""
         every = self.spec.snapshot_every
-        if self.snapshot is None or not every or self.learner is None or not self.spec.learn:
+        if self.snapshot is None or not every or not self.learning:
             return
         mark = self.prog.e_done // every
         if mark > before // every:
             self.snapshot(self.learner, mark * every)
-
-    # ------------------------------------------------------------------ federation
-    def _federate(self, t: int) -> None:
-        if self.spec.group is None or self.learner is None or not self.spec.learn:
-            return
-        if self.spec.round_every_ticks > 0:  # on the tick clock: t + 1 ticks have run
-            due = t + 1 >= self.prog.next_round * self.spec.round_every_ticks
-        else:
-            due = self.prog.e_done >= self.prog.next_round * self.spec.round_every * self.spec.worlds
-        if due:
-            rnd = self.prog.next_round
-            self.prog.next_round += 1
-            self._learn_now()
-            params = self.learner.get_params(self.spec.fed_params)
-            if self.spec.byzantine is not None:
-                from agents.attack import poison
-
-                params = poison(self.spec.byzantine, params, self._last_global, self.spec.byzantine_scale,
-                                self.spec.seed, self.e, rnd)
-            self._publish(keys.fed_up(self.spec.run_id, self.spec.group, self.spec.uav),
-                          wire.LocalUpdate(run=self.spec.run_id, sender=self.spec.uav, group=self.spec.group,
-                                           round=rnd, tick=t, samples=int(self._samples_since_round),
-                                           params=params, base_round=self._base_round))
-            self._samples_since_round = 0
-            self._save()
-            self._round_wait.append((rnd, t + max(self.spec.deadline_ticks, 1)))
-
-    def _adopt_globals(self, t: int) -> None:
-        """At a round's due tick its result is here (step() waited for it): schedule adoption
-        after the downlink's simulated delay, or drop it as the fault model says; then adopt
-        whatever is due now, before acting."""
-        for rnd, due in list(self._round_wait):
-            if due != t:
-                continue
-            self._round_wait.remove((rnd, due))
-            g = self._globals.pop(rnd)
-            if not g.params:
-                continue  # quorum not met: keep the local model
-            lag = 0
-            if self.faults is not None:
-                d = self.faults.link("coordinator", self.spec.uav, "fed").send(
-                    rnd, due * self.sc.dt, sum(a.nbytes for a in g.params.values()))
-                if d.dropped is not None or d.corrupt:  # corrupted: lost, like a failed decode
-                    continue
-                lag = math.ceil(d.delay_s / self.sc.dt - 1e-9) if d.delay_s > 0 else 0
-            self._adopt[due + lag] = (rnd, dict(g.params))
-        got = self._adopt.pop(t, None)
-        if got is not None and self.learner is not None:
-            self._base_round, params = got
-            self.learner.set_params(params)
-            self._last_global = params
-

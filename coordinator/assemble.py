@@ -17,8 +17,10 @@ from pathlib import Path
 import numpy as np
 
 import sim
+from agents.learners import learner_config_cls  # torch-free: the configs and the registry
 from coordinator.runfiles import RunFiles
 from fedmarl import config as fconfig
+from fedmarl import strategies, streams
 from fedmarl.config import Config, ConfigError
 from fedmarl.faults import FaultModel
 from fedmarl.schema import build_dataclass
@@ -100,7 +102,7 @@ def _validate_shared(cfg: Config, mode: str) -> bool:
                                             "federation stands in for it, so set fed.enabled=true (or use `fedmarl debug`)")
     if shared and cfg.learner.algo == NO_LEARNER:
         raise ConfigError("learner.shared", f"learner.algo = {NO_LEARNER!r} has no learner to share")
-    if shared and cfg.learner.algo in ("ppo", "ippo", "mappo"):
+    if shared and learner_config_cls(cfg.learner.algo).ON_POLICY:
         # Its rollout takes one time step of every stream per observe; the members would feed it
         # one after another as if they were consecutive ticks.
         raise ConfigError("learner.shared", f"{cfg.learner.algo} is on-policy: its rollout is one batch per tick; "
@@ -123,8 +125,6 @@ def _validate_learner(cfg: Config, needed: bool = True) -> tuple[dict, str]:
         return {}, critic_input
     if not needed:
         return params, critic_input
-    from agents.learners import learner_config_cls  # torch: only where learners are built
-
     try:
         cls = learner_config_cls(cfg.learner.algo)
     except (KeyError, ValueError) as exc:
@@ -273,7 +273,7 @@ def fault_model(plan: Plan) -> FaultModel:
 
 def learner_seed(plan: Plan, uav: str) -> int:
     e = plan.scenario.entity_index(uav)
-    return int(np.random.SeedSequence([plan.config.run.seed, 11, e]).generate_state(1)[0])
+    return int(streams.sequence(plan.config.run.seed, streams.LEARNER, e).generate_state(1)[0])
 
 
 def build_learner(plan: Plan, uav: str):
@@ -338,7 +338,7 @@ def build_agent(plan: Plan, uav: str, bus, policy=None, shared_learner=None):
 def random_policy(plan: Plan, uav: str):
     """Uniform random actions from the UAV's action space, seeded per UAV (``learner.algo = "random"``)."""
     space = plan.scenario.action_space(plan.scenario.entity_index(uav))
-    rng = np.random.default_rng(np.random.SeedSequence([plan.config.run.seed, 13, plan.scenario.entity_index(uav)]))
+    rng = streams.generator(plan.config.run.seed, streams.RANDOM_POLICY, plan.scenario.entity_index(uav))
     if hasattr(space, "n"):
         return lambda obs: rng.integers(0, space.n, size=(len(obs), 1)).astype(np.float32)
     # rng.uniform(lo, hi) is lo + (hi - lo) * U in float64, written out: the same numbers,
@@ -352,9 +352,9 @@ def build_coordinator(plan: Plan, bus, on_progress=None):
     from coordinator.coordinator import Coordinator, CoordinatorSpec
 
     cfg = plan.config
-    kwargs = {"fedavgm": {"server_lr": cfg.fed.server_lr, "momentum": cfg.fed.momentum},
-              "trimmed_mean": {"trim_ratio": cfg.fed.trim_ratio}}.get(cfg.fed.strategy, {})
+    kwargs = strategies.strategy_knobs(cfg.fed.strategy, cfg.fed)
     spec = CoordinatorSpec(run_id=plan.run_id, expected=list(plan.entities), groups=plan.groups,
+                           success=plan.scenario.episode_success,
                            worlds=cfg.scenario.worlds, episodes_budget=cfg.run.episodes, dt=plan.dt,
                            strategy=cfg.fed.strategy, strategy_kwargs=kwargs, quorum=cfg.fed.quorum,
                            deadline_s=cfg.fed.deadline_ms / 1000.0, checkpoint_every=cfg.run.checkpoint_every,
@@ -438,6 +438,8 @@ def run_agent(plan: Plan, uav: str, listen, connect, zenoh_config=None) -> int:
 
 def run_coordinator_only(plan: Plan, listen, connect, show_progress: bool = True) -> int:
     """The coordinator without launching agents (`fedmarl coordinator`; agents are started by hand)."""
+    import signal
+
     from coordinator.progress import Progress
     from coordinator.summary import write_summary
     from fedmarl.security import identity_of
@@ -445,20 +447,14 @@ def run_coordinator_only(plan: Plan, listen, connect, show_progress: bool = True
     bus = open_bus(plan.config, listen, connect, identity=identity_of(plan, "coordinator"))
     progress = Progress(enabled=show_progress, every_episodes=plan.config.run.log_every)
     t0 = time.monotonic()
+    interrupted = []
+    old = signal.signal(signal.SIGINT, lambda *a: interrupted.append(1))
     try:
         coord = build_coordinator(plan, bus, on_progress=progress)
         coord.spec.start_timeout_s = 3600.0
-        try:
-            while coord.phase != coord.DONE:
-                if not coord.step():
-                    coord.wait(0.05)
-        except KeyboardInterrupt:
-            coord.request_stop("interrupted")
-            deadline = time.monotonic() + 30
-            while coord.phase != coord.DONE and time.monotonic() < deadline:
-                if not coord.step():
-                    coord.wait(0.05)
+        coord.serve(stop_check=lambda: bool(interrupted))  # a stop finishes within 30 s (Coordinator)
     finally:
+        signal.signal(signal.SIGINT, old)
         bus.close()
     progress.close(coord.progress())
     write_summary(plan, coord, wall_s=time.monotonic() - t0)

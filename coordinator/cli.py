@@ -264,13 +264,13 @@ def _say(text: str) -> None:
 
 
 def cmd_sweep(args) -> int:
-    from coordinator import sweep
+    from coordinator.experiments import sweep, tables
 
     sw = sweep.plan_sweep(args.config, args.grid, seeds=args.seeds, mode=args.mode, jobs=args.jobs, out=args.out,
                           sets=args.sets, last=args.last, say=_say, eval_source=args.eval_source,
                           episodes=args.episodes, policy=args.policy)
     if args.results_only:
-        res = sweep.write_results(sw)
+        res = tables.write_results(sw)
         _say(f"sweep: results in {res['csv']} and {res['md']}")
         return 0
     return sweep.run_sweep(sw, say=_say)
@@ -278,7 +278,7 @@ def cmd_sweep(args) -> int:
 
 def cmd_eval(args) -> int:
     from agents.checkpoint import CheckpointError
-    from coordinator import evaluate
+    from coordinator.experiments import evaluate
 
     try:
         res = evaluate.evaluate(args.source, args.sets, episodes=args.episodes, seed=args.seed, out=args.out,
@@ -292,7 +292,7 @@ def cmd_eval(args) -> int:
 
 def cmd_select(args) -> int:
     from agents.checkpoint import CheckpointError
-    from coordinator import selection
+    from coordinator.experiments import selection
 
     try:
         res = selection.select(args.run_dir, episodes=args.episodes, seed=args.seed, metric=args.metric, say=_say)
@@ -305,7 +305,7 @@ def cmd_select(args) -> int:
 
 def cmd_report(args) -> int:
     from agents.checkpoint import CheckpointError
-    from coordinator import report
+    from coordinator.experiments import report
 
     try:
         res = report.make_report(args.runs, out=args.out, last=args.last, eval_episodes=args.eval_episodes,

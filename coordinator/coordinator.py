@@ -24,7 +24,9 @@ import numpy as np
 
 from coordinator.runfiles import EPISODE_KEY
 from fedmarl import keys, strategies, wire
+from fedmarl.mailbox import Mailbox
 from fedmarl.screen import Screen, episode_row_problem
+from sim.core import success_outcome
 
 POLL_S = 0.2  # how often start / resume handshakes are repeated (wall seconds)
 JOIN_WAIT_S = 5.0  # how long a restart waits for a UAV that is back (token seen) but not ready yet
@@ -41,16 +43,6 @@ def _round_tick(rs: RoundState) -> int:
     earliest."""
     ticks = Counter(int(u.tick) for u in rs.updates.values())
     return min(ticks, key=lambda t: (-ticks[t], t)) if ticks else rs.tick
-
-
-def episode_success(row) -> float:
-    """1.0 for a won episode: ``success`` where the scenario has it, else a ``winner`` of +1
-    (dogfight: the blue team, the one that learns by default)."""
-    if row.get("success") not in (None, ""):
-        return float(row["success"])
-    if row.get("winner") not in (None, ""):
-        return 1.0 if float(row["winner"]) > 0 else 0.0
-    return 0.0
 
 
 @dataclass
@@ -77,6 +69,9 @@ class CoordinatorSpec:
     deadline_s: float
     checkpoint_every: int
     start_timeout_s: float = 120.0  # generous: on a loaded machine a UAV process can take a minute to import torch
+    success: Callable[[dict], float] | None = None
+    """Whether an episode row is a success: the scenario's ``episode_success`` (``None``: its
+    ``success`` column, the ``sim.core.Scenario`` default)."""
     fed: object | None = None
     """The ``[fed]`` config (``fedmarl.config.FedConfig``): its update screen (``max_update_norm``,
     ``update_norm``, ``norm_action``); ``None``: no norm bound."""
@@ -96,29 +91,29 @@ class Coordinator:
         self.faults = fault_model
         self.clock = clock
         self.on_progress = on_progress
+        self.success = spec.success or success_outcome
         # Not the per-tick state traffic: a coordinator never reads it, so it is never sent here.
         # Only the keys of the run's processes (one subscriber each): a flood on any other key is
         # dropped by Zenoh before it reaches this process's queue.
-        self.inbox = bus.subscribe([keys.episodes(spec.run_id, u) for u in spec.expected]
-                                   + [keys.fed_up(spec.run_id, g, u) for g, us in spec.groups.items() for u in us]
-                                   + [keys.ctl_from(spec.run_id, u) for u in spec.expected])
-        # Decodes and admits what comes in: this run's, from whom its key names, in the protocol.
-        self.screen = Screen(spec.run_id, keys.COORDINATOR, spec.expected, spec.worlds)
+        # The screen decodes and admits what comes in: this run's, from whom its key names, in the protocol.
+        self.mailbox = Mailbox(bus, spec.run_id, keys.COORDINATOR,
+                               [keys.episodes(spec.run_id, u) for u in spec.expected]
+                               + [keys.fed_up(spec.run_id, g, u) for g, us in spec.groups.items() for u in us]
+                               + [keys.ctl_from(spec.run_id, u) for u in spec.expected],
+                               Screen(spec.run_id, keys.COORDINATOR, spec.expected, spec.worlds)).open()
+        self.screen = self.mailbox.screen
         self._refusals_told: dict[str, int] = {}
         self._last_update_tick: dict[str, int] = {}  # member -> tick of its last update (the samples cap)
         self.screen_counts: Counter = Counter()  # updates capped, clipped, rejected by the screen
-        self.token = bus.declare_token(keys.alive(spec.run_id, "coordinator"))
-        self.watch = bus.watch_tokens(keys.alive(spec.run_id, "*"))
         self.alive: set[str] = set()
         self.phase = self.GATHER
         self.members: list[str] = []
         self.epoch = -1
         self.t0 = clock()
         self._last_poll = -1e9
-        self._acks: dict[str, dict] = {}
-        self._early: list[tuple[str, bytes]] = []
+        self._acks: dict[str, wire.Ready | wire.Halted] = {}
         self._started: set[str] = set()
-        self._done: dict[str, dict] = {}
+        self._done: dict[str, dict] = {}  # member -> its Done record's data (or {"status": "lost"})
         self.rounds: dict[tuple[str, int], RoundState] = {}
         self.globals: dict[str, tuple[int, dict]] = {}  # group -> (round, params)
         self.server_state: dict[str, dict] = {}  # group -> strategy state (FedAvgM velocity)
@@ -148,7 +143,7 @@ class Coordinator:
             self.next_episode[w] = max(self.next_episode[w], k + 1)
             if row["status"] == "done":
                 self.e_done += 1
-                self.successes.append(episode_success(row))
+                self.successes.append(self.success(row))
                 self.returns.append(float(row["mean_return"]))
                 self.last_tick = max(self.last_tick, int(row["end_tick"]))
         old = self.rd.read_csv("rounds.csv")
@@ -165,9 +160,9 @@ class Coordinator:
             self.start_tick = self.last_tick + 1
 
     # ------------------------------------------------------------------ plumbing
-    def _ctl(self, kind: str, **data) -> None:
-        self.bus.publish(keys.ctl(self.spec.run_id, keys.COORDINATOR, kind),
-                         wire.encode(wire.Control(run=self.spec.run_id, sender="coordinator", kind=kind, data=data)))
+    def _tell(self, record: wire.ControlRecord) -> None:
+        self.bus.publish(keys.ctl(self.spec.run_id, keys.COORDINATOR, record.KIND),
+                         wire.encode(wire.Control.of(self.spec.run_id, keys.COORDINATOR, record)))
 
     def request_stop(self, reason: str = "interrupted") -> None:
         """Ask the swarm to stop at its next tick (Ctrl-C); the run directory stays resumable."""
@@ -175,7 +170,7 @@ class Coordinator:
             return
         self.stop_reason = reason
         self.status = "stopped"
-        self._ctl("stop", reason=reason)
+        self._tell(wire.Stop(reason=reason))
         self.rd.event("stop", reason=reason)
         self._enter_finishing()
 
@@ -185,32 +180,24 @@ class Coordinator:
 
     def wait(self, timeout: float) -> None:
         """Block until a message arrives or ``timeout`` passes (the process loop's idle wait)."""
-        item = self.inbox.recv(timeout)
-        if item is not None:
-            self._early.append(item)
+        self.mailbox.wait(timeout)
 
     def _drain(self) -> bool:
-        busy = False
-        while self._early or (item := self.inbox.try_recv()) is not None:
-            if self._early:
-                item = self._early.pop(0)
+        refused, busy = self.mailbox.dropped, False
+        for _, msg in self.mailbox.messages():
             busy = True
-            key, data = item
-            msg = self.screen.admit(key, data)
             if isinstance(msg, wire.EpisodeReport):
                 self._on_episodes(msg.rows)
             elif isinstance(msg, wire.LocalUpdate):
                 self._on_update(msg)
             elif isinstance(msg, wire.Control):
-                self._on_control(msg)
+                self._on_control(msg.sender, msg.record())
             self._tell_refusals()
-        self.screen.count_shed(self.inbox.shed)
+        busy |= self.mailbox.dropped != refused  # a refused message was work too
         self._tell_refusals()
-        while (ev := self.watch.try_recv()) is not None:
+        for name, is_alive in self.mailbox.liveliness():
             busy = True
-            key, is_alive = ev
-            name = key.rsplit("/", 1)[-1]
-            if name == "coordinator":
+            if name == keys.COORDINATOR:
                 continue
             if is_alive:
                 self.alive.add(name)
@@ -239,34 +226,33 @@ class Coordinator:
                 self.rd.event("refused", reason=reason, count=n, last=self.screen.last_reason)
 
     # ------------------------------------------------------------------ control
-    def _on_control(self, msg) -> None:
-        d = dict(msg.data)
-        if msg.kind in ("ready", "halted"):
-            why = self._ack_problem(d)
+    def _on_control(self, sender: str, rec: wire.ControlRecord) -> None:
+        if isinstance(rec, (wire.Ready, wire.Halted)):
+            why = self._ack_problem(rec)
             if why is not None:
-                self.screen.drop("protocol", f"{msg.kind} of {msg.sender}: {why}")
+                self.screen.drop("protocol", f"{rec.KIND} of {sender}: {why}")
                 return
-            self._acks[msg.sender] = d
-        elif msg.kind == "started" and int(d.get("epoch", -1)) == self.epoch:
-            self._started.add(msg.sender)
-        elif msg.kind == "done":
-            self._done[msg.sender] = d
-            if self.phase == self.RUNNING and d.get("status") == "completed":
+            self._acks[sender] = rec
+        elif isinstance(rec, wire.Started) and rec.epoch == self.epoch:
+            self._started.add(sender)
+        elif isinstance(rec, wire.Done):
+            self._done[sender] = rec.to_data()
+            if self.phase == self.RUNNING and rec.status == "completed":
                 self._enter_finishing()
 
-    def _ack_problem(self, d: dict) -> str | None:
+    def _ack_problem(self, ack: wire.Ready | wire.Halted) -> str | None:
         """Why an ack's counters cannot be where a member stands (the next epoch starts from
         their maximum), or ``None``. A member is at most a few episodes per world past the rows
         the coordinator holds (those of the last ticks may still be on their way), and its
         rounds no further than the coordinator's window."""
-        nxt = np.asarray(d["next_episode"], dtype=np.int64)
+        nxt = np.asarray(ack.next_episode, dtype=np.int64)
         ahead = EPISODES_AHEAD * self.spec.worlds
         if (nxt > self.next_episode + EPISODES_AHEAD).any():
             return f"next_episode {nxt.tolist()} beyond {(self.next_episode + EPISODES_AHEAD).tolist()}"
-        if d["e_done"] > self.e_done + ahead:
-            return f"e_done {d['e_done']} beyond {self.e_done + ahead}"
-        if d["next_round"] > self.next_round + ROUNDS_AHEAD:
-            return f"next_round {d['next_round']} beyond {self.next_round + ROUNDS_AHEAD}"
+        if ack.e_done > self.e_done + ahead:
+            return f"e_done {ack.e_done} beyond {self.e_done + ahead}"
+        if ack.next_round > self.next_round + ROUNDS_AHEAD:
+            return f"next_round {ack.next_round} beyond {self.next_round + ROUNDS_AHEAD}"
         return None
 
     def _pause(self, reason: str) -> None:
@@ -276,7 +262,7 @@ class Coordinator:
         self.phase = self.PAUSING
         self._acks = {}
         self._pause_t: float | None = None  # set on the first PAUSING step (its clock)
-        self._ctl("pause", reason=reason)
+        self._tell(wire.Pause(reason=reason))
         self.rd.event("pause", reason=reason)
         self._last_poll = -1e9
 
@@ -293,10 +279,10 @@ class Coordinator:
             self.bus.publish(keys.fed_global(self.spec.run_id, grp), wire.encode(wire.GlobalModel(
                 run=self.spec.run_id, sender="coordinator", group=grp, round=rnd, params=params,
                 participants=[])))
-        self._start_msg = dict(epoch=self.epoch, members=self.members, tick=tick,
-                               e_done=int(counters["e_done"]), next_round=int(counters["next_round"]),
-                               next_episode=self.next_episode.tolist(),
-                               **({"global": next(iter(g.values()))} if g else {}))
+        self._start_msg = wire.Start(epoch=self.epoch, members=self.members, tick=tick,
+                                     e_done=int(counters["e_done"]), next_round=int(counters["next_round"]),
+                                     next_episode=self.next_episode.tolist(),
+                                     global_round=next(iter(g.values())) if g else None)
         self._started: set[str] = set()
         self.phase = self.STARTING
         self._last_poll = -1e9
@@ -332,7 +318,7 @@ class Coordinator:
             self.next_episode[w] = max(self.next_episode[w], k + 1)
             if row.get("status") == "done":
                 self.e_done += 1
-                self.successes.append(episode_success(row))
+                self.successes.append(self.success(row))
                 self.returns.append(float(row["mean_return"]))
                 self.last_tick = max(self.last_tick, int(row["end_tick"]))
         self._progress()
@@ -469,12 +455,33 @@ class Coordinator:
                 "rejected": self.screen_counts["reject"]}
 
     # ------------------------------------------------------------------ the loop
+    def serve(self, stop_check: Callable[[], bool] | None = None, each_pass: Callable[[bool], bool] | None = None,
+              idle: Callable[[], None] | None = None) -> None:
+        """Step until done: the one drive loop of `fedmarl debug`, `run` and `coordinator`.
+
+        Each pass asks once for an orderly stop when ``stop_check()`` says so (Ctrl-C), steps the
+        coordinator, then calls ``each_pass(busy) -> busy`` (the debug scheduler steps its agents
+        there, the launcher watches its children; either may close the run); a pass in which
+        nothing progressed ends in ``idle()`` (default: wait up to 50 ms for a message).
+        """
+        idle = idle or (lambda: self.wait(0.05))
+        stopping = False
+        while self.phase != self.DONE:
+            if stop_check is not None and not stopping and stop_check():
+                stopping = True
+                self.request_stop("interrupted")
+            busy = self.step()
+            if each_pass is not None:
+                busy = each_pass(busy)
+            if not busy and self.phase != self.DONE:
+                idle()
+
     def step(self) -> bool:
         busy = self._drain()
         now = self.clock()
         if self.phase == self.GATHER:
             if now - self._last_poll > POLL_S:
-                self._ctl("poll")
+                self._tell(wire.Poll())
                 self._last_poll = now
             ready = [m for m in self.spec.expected if m in self._acks]
             if len(ready) == len(self.spec.expected):
@@ -486,14 +493,14 @@ class Coordinator:
                 raise TimeoutError(f"agents never came up: {', '.join(missing)}")
         elif self.phase == self.STARTING:
             if now - self._last_poll > POLL_S:
-                self._ctl("start", **self._start_msg)
+                self._tell(self._start_msg)
                 self._last_poll = now
             if all(m in self._started for m in self.members):
                 self.phase = self.RUNNING
                 busy = True
         elif self.phase == self.PAUSING:
             if now - self._last_poll > POLL_S:
-                self._ctl("poll")
+                self._tell(wire.Poll())
                 self._last_poll = now
             if self._pause_t is None:
                 self._pause_t = now
@@ -516,10 +523,10 @@ class Coordinator:
             if len(here) == len(self.members) and joiners_ready:
                 acks = [self._acks[m] for m in here + joiners]
                 counters = {
-                    "tick": max(int(a["tick"]) for a in acks) + 1,
-                    "next_episode": np.max([a["next_episode"] for a in acks], axis=0).tolist(),
-                    "e_done": max(int(a["e_done"]) for a in acks),
-                    "next_round": max(int(a["next_round"]) for a in acks),
+                    "tick": max(a.tick for a in acks) + 1,
+                    "next_episode": np.max([a.next_episode for a in acks], axis=0).tolist(),
+                    "e_done": max(a.e_done for a in acks),
+                    "next_round": max(a.next_round for a in acks),
                 }
                 self.e_done = max(self.e_done, counters["e_done"])
                 self._begin(self.members + joiners, counters)
@@ -552,5 +559,5 @@ class Coordinator:
         if self.screen.drops or refused:
             self.rd.event("refusals", coordinator=dict(self.screen.drops), uavs=refused)
         self.phase = self.DONE
-        self._ctl("bye", status=self.status)  # the agents may close their sessions now
+        self._tell(wire.Bye(status=self.status))  # the agents may close their sessions now
         self.rd.event("done", status=self.status)

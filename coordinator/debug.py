@@ -40,31 +40,33 @@ def drive(coordinator: Coordinator, agents: list, stop_check=None, idle_sleep_s:
     which nobody progresses only waits for the coordinator's handshake timers. ``share``
     (default: ``SHARE``) hands the agents one ``TickShare``.
     """
+    for a in agents:  # their I/O starts here (subscriptions before the coordinator's first poll)
+        opener = getattr(a, "open", None)
+        if opener is not None:
+            opener()
     if SHARE if share is None else share:
         from agents.share import TickShare
 
         TickShare(agents).attach()
     # Ticks in list order, except that a shared learner's trainer comes after its members.
     order = sorted(agents, key=lambda a: _trains_a_shared_learner(a, agents))
+
+    def tick_everyone(busy: bool) -> bool:
+        for a in agents:  # publish what is due, run no tick
+            a.hold = True
+            while a.step():
+                busy = True
+        for a in order:  # one tick each
+            a.hold = False
+            ticks = getattr(a, "ticks_run", None)
+            while a.step():
+                busy = True
+                if ticks is not None and a.ticks_run != ticks:
+                    break
+        return busy
+
     try:
-        while coordinator.phase != coordinator.DONE:
-            if stop_check is not None and stop_check():
-                coordinator.request_stop("interrupted")
-                stop_check = None
-            busy = coordinator.step()
-            for a in agents:  # publish what is due, run no tick
-                a.hold = True
-                while a.step():
-                    busy = True
-            for a in order:  # one tick each
-                a.hold = False
-                ticks = getattr(a, "ticks_run", None)
-                while a.step():
-                    busy = True
-                    if ticks is not None and a.ticks_run != ticks:
-                        break
-            if not busy:
-                time.sleep(idle_sleep_s)
+        coordinator.serve(stop_check, each_pass=tick_everyone, idle=lambda: time.sleep(idle_sleep_s))
     finally:
         for a in agents:
             a.hold = False

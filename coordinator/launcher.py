@@ -117,13 +117,8 @@ class Launcher:
                 procs.append({"role": "agent", "uav": u, "pid": self.children[u].pid, "endpoint": eps[u],
                               "cpus": list(cpus) if cpus else None})
             plan.rundir.write_json("processes.json", {"coordinator_endpoint": coord_ep, "processes": procs})
-            stopping = False
-            while coord.phase != coord.DONE:
-                if self._interrupts and not stopping:
-                    stopping = True
-                    coord.request_stop("interrupted")
-                if not coord.step():
-                    coord.wait(0.05)
+
+            def watch_children(busy: bool) -> bool:
                 if coord.epoch < 0 or (coord.epoch == 0 and coord.phase == coord.STARTING):
                     dead = {u: p.returncode for u, p in self.children.items() if p.poll() is not None}
                     if dead:
@@ -134,7 +129,9 @@ class Launcher:
                     coord.request_stop("all UAV processes exited")
                     coord.step()
                     coord._close()
-                    break
+                return busy
+
+            coord.serve(stop_check=lambda: bool(self._interrupts), each_pass=watch_children)
             self.progress.close(coord.progress())
             self._reap(timeout=20.0)
             status = coord.status

@@ -4,14 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from coordinator.coordinator import episode_success
-
 
 def write_summary(plan, coord, wall_s: float) -> dict:
     """Totals from the rows on disk (so a resumed run counts its whole history)."""
     rows = plan.rundir.read_csv("episodes.csv")
     done = [r for r in rows if r.get("status") == "done"]
-    success = [episode_success(r) for r in done]
+    success = [plan.scenario.episode_success(r) for r in done]
     returns = [float(r["mean_return"]) for r in done]
     ticks = int(getattr(coord, "final_tick", coord.last_tick)) + 1
     W = plan.config.scenario.worlds

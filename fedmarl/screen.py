@@ -20,6 +20,7 @@ still believed; docs/security.md says what secure mode adds.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import Counter
 from collections.abc import Iterable
@@ -91,26 +92,28 @@ def _counts(v: Any, worlds: int) -> bool:
     return type(v) is list and len(v) == worlds and all(_nat(x) for x in v)
 
 
-_WHERE = {"uav": _text, "epoch": _nat, "tick": _nat, "e_done": _nat, "next_round": _nat, "next_episode": "counts"}
+_CHECKS: dict[str, Any] = {wire.NAT: _nat, wire.TEXT: _text, wire.NUM: _num, wire.NAMES: _names,
+                           wire.ROWS: _rows, wire.COUNTS: "counts", wire.DROPS: "drops"}
 
-# kind -> (required fields, optional fields); a field's value is a check or "counts" (W naturals).
-COORDINATOR_KINDS: dict[str, tuple[dict, dict]] = {
-    "poll": ({}, {}),
-    "start": ({"epoch": _nat, "members": _names, "tick": _nat, "e_done": _nat, "next_round": _nat,
-               "next_episode": "counts"}, {"global": _nat}),
-    "pause": ({}, {"reason": _text}),
-    "stop": ({}, {"reason": _text}),
-    "bye": ({}, {"status": _text}),
-}
+
+def _kinds(from_coordinator: bool) -> dict[str, tuple[dict, dict]]:
+    """kind -> (required fields, optional fields) of the records one side sends, each field's
+    ``data`` key mapped to its check (``wire``'s field metadata: one place says the protocol)."""
+    table = {}
+    for kind, cls in wire.CONTROL_RECORDS.items():
+        if cls.FROM_COORDINATOR != from_coordinator:
+            continue
+        need, opt = {}, {}
+        for f in dataclasses.fields(cls):
+            (need if f.default is dataclasses.MISSING else opt)[cls.data_key(f)] = _CHECKS[f.metadata["check"]]
+        table[kind] = (need, opt)
+    return table
+
+
+COORDINATOR_KINDS: dict[str, tuple[dict, dict]] = _kinds(True)
 """The control kinds only the coordinator sends, and their ``data`` fields."""
 
-MEMBER_KINDS: dict[str, tuple[dict, dict]] = {
-    "ready": (_WHERE, {}),
-    "halted": (_WHERE, {"reason": _text}),
-    "started": ({"uav": _text, "epoch": _nat}, {}),
-    "done": ({"status": _text}, {**_WHERE, "comm": _rows, "bad_messages": _nat, "ticks_run": _nat,
-                                 "run_wall_s": _num, "compute_s": _num, "dropped": "drops"}),
-}
+MEMBER_KINDS: dict[str, tuple[dict, dict]] = _kinds(False)
 """The control kinds a UAV sends (``uav`` names the sender itself), and their ``data`` fields."""
 
 

@@ -20,7 +20,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 __all__ = ["Update", "Aggregate", "validate", "fedavg", "fedavgm", "median", "trimmed_mean", "aggregate",
-           "staleness_weight", "STRATEGIES", "Screened", "screen_norms", "screen_directions", "update_distance"]
+           "staleness_weight", "STRATEGIES", "Strategy", "strategy_knobs", "Screened", "screen_norms", "screen_directions", "update_distance"]
 
 _F32 = np.dtype(np.float32)
 
@@ -309,27 +309,55 @@ def screen_directions(updates: list[Update], reference: Mapping[str, np.ndarray]
     return Screened(out, kept, rejected, [], -1.0)
 
 
-STRATEGIES: dict[str, Callable[..., Aggregate]] = {
-    "fedavg": fedavg, "fedavgm": fedavgm, "median": median, "trimmed_mean": trimmed_mean,
+def _fedavgm_round(updates, current, state, server_lr: float, momentum: float) -> Aggregate:
+    if current is None:  # no global model yet: nothing to move from, plain FedAvg
+        return fedavg(updates)
+    return fedavgm(updates, current, state, server_lr=server_lr, momentum=momentum)
+
+
+@dataclass(frozen=True)
+class Strategy:
+    """One aggregation rule: ``round(updates, current, state, **knobs)`` and the ``[fed]`` keys
+    it reads as its knobs (``fedmarl.config.FedConfig``)."""
+
+    round: Callable[..., Aggregate]
+    knobs: tuple[str, ...] = ()
+
+
+STRATEGIES: dict[str, Strategy] = {
+    "fedavg": Strategy(lambda ups, cur, state: fedavg(ups, cur)),
+    "fedavgm": Strategy(_fedavgm_round, ("server_lr", "momentum")),
+    "median": Strategy(lambda ups, cur, state: median(ups, cur)),
+    "trimmed_mean": Strategy(lambda ups, cur, state, trim_ratio: trimmed_mean(ups, trim_ratio, cur), ("trim_ratio",)),
 }
+"""Every ``fed.strategy``: the one table the coordinator and the config read."""
+
+
+def strategy_knobs(strategy: str, fed: Any) -> dict[str, Any]:
+    """The knobs ``strategy`` reads, from a ``[fed]`` config (or anything with those attributes)."""
+    return {k: getattr(fed, k) for k in _strategy(strategy).knobs}
+
+
+def _strategy(name: str) -> Strategy:
+    try:
+        return STRATEGIES[name]
+    except KeyError:
+        raise ValueError(f"unknown strategy {name!r}; expected one of {', '.join(STRATEGIES)}") from None
+
+
+_DEFAULT_KNOBS = {"server_lr": 1.0, "momentum": 0.9, "trim_ratio": 0.1}
 
 
 def aggregate(strategy: str, updates: list[Update], current: Mapping[str, np.ndarray] | None = None,
-              state: Mapping[str, np.ndarray] | None = None, *, server_lr: float = 1.0, momentum: float = 0.9,
-              trim_ratio: float = 0.1) -> Aggregate:
-    """One round with the strategy named in ``fed.strategy`` (knobs as in ``[fed]``).
+              state: Mapping[str, np.ndarray] | None = None, **knobs: float) -> Aggregate:
+    """One round with the strategy named in ``fed.strategy`` (``knobs`` as in ``[fed]``; those it
+    does not read are refused, the missing ones take the config's defaults).
 
     ``current`` is the previous global model (the reference layout; FedAvgM needs it — with
     none yet, FedAvgM falls back to FedAvg); ``state`` the previous round's ``Aggregate.state``.
     """
-    if strategy == "fedavg":
-        return fedavg(updates, current)
-    if strategy == "fedavgm":
-        if current is None:
-            return fedavg(updates)
-        return fedavgm(updates, current, state, server_lr=server_lr, momentum=momentum)
-    if strategy == "median":
-        return median(updates, current)
-    if strategy == "trimmed_mean":
-        return trimmed_mean(updates, trim_ratio, current)
-    raise ValueError(f"unknown strategy {strategy!r}; expected one of {', '.join(STRATEGIES)}")
+    s = _strategy(strategy)
+    extra = sorted(set(knobs) - set(s.knobs))
+    if extra:
+        raise TypeError(f"strategy {strategy!r} takes the knobs {list(s.knobs)}, not {extra}")
+    return s.round(updates, current, state, **{k: knobs.get(k, _DEFAULT_KNOBS[k]) for k in s.knobs})

@@ -34,6 +34,17 @@ __all__ = [
     "LocalUpdate",
     "GlobalModel",
     "Control",
+    "ControlRecord",
+    "CONTROL_RECORDS",
+    "Poll",
+    "Start",
+    "Pause",
+    "Stop",
+    "Bye",
+    "Ready",
+    "Halted",
+    "Started",
+    "Done",
     "EpisodeReport",
     "MESSAGE_TYPES",
     "SAMPLE_MESSAGES",
@@ -154,15 +165,189 @@ class GlobalModel(_Message):
 
 @dataclass(slots=True, kw_only=True, eq=False)
 class Control(_Message):
-    """Coordination: membership, start/stop/halt/resume, schedule, polls and replies."""
+    """Coordination, the envelope of one typed control record (:class:`Start`, :class:`Ready`, ...)."""
 
     TYPE: ClassVar[str] = "control"
     run: str
     sender: str
     kind: str
-    """``membership``, ``start``, ``stop``, ``halt``, ``resume``, ``schedule``, ``poll``, ``ready``, ``done``, ..."""
+    """One of :data:`CONTROL_RECORDS` (``poll``, ``start``, ``ready``, ...): :meth:`record` types it."""
     data: dict[str, Any] = field(default_factory=dict)
     """JSON-like: None, bool, int, float, str, and lists / maps of those (nesting ≤ 4)."""
+
+
+    def record(self) -> ControlRecord:
+        """This message as its typed record (:data:`CONTROL_RECORDS`); ``WireError`` for an unknown
+        kind or a missing field. The field *types* are the receiver's check
+        (``fedmarl.screen.control_problem``), made before it acts on a record."""
+        cls = CONTROL_RECORDS.get(self.kind)
+        if cls is None:
+            _fail(f"control kind {self.kind!r} is not one of {sorted(CONTROL_RECORDS)}")
+        return cls.from_data(self.data)
+
+    @classmethod
+    def of(cls, run: str, sender: str, record: ControlRecord) -> Control:
+        """The envelope of ``record`` sent by ``sender``."""
+        return cls(run=run, sender=sender, kind=record.KIND, data=record.to_data())
+
+
+# --------------------------------------------------------------------------- control records
+# The membership protocol (docs/wire.md, "control"): what the coordinator and a UAV tell each
+# other, one record per kind. Each field's ``check`` names how a receiver validates its value
+# (``fedmarl.screen``): NAT an int in [0, 2^53), TEXT a str, NUM an int or a non-infinite float,
+# NAMES distinct UAV names, COUNTS one NAT per world, ROWS flat maps of scalars, DROPS a map of
+# NATs. A field with a default is optional, and left out of ``data`` while it is ``None``.
+
+NAT, TEXT, NUM, NAMES, COUNTS, ROWS, DROPS = "nat", "text", "num", "names", "counts", "rows", "drops"
+
+
+def _req(check: str, key: str | None = None) -> Any:
+    return field(metadata={"check": check, "key": key})
+
+
+def _opt(check: str, key: str | None = None) -> Any:
+    return field(default=None, metadata={"check": check, "key": key})
+
+
+class ControlRecord:
+    """Common behaviour of the typed control records: to and from a ``Control.data`` map."""
+
+    __slots__ = ()
+    KIND: ClassVar[str] = ""
+    FROM_COORDINATOR: ClassVar[bool] = True
+
+    @classmethod
+    def data_key(cls, f: dataclasses.Field) -> str:
+        return f.metadata.get("key") or f.name
+
+    def to_data(self) -> dict[str, Any]:
+        out = {}
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if v is not None or f.default is dataclasses.MISSING:
+                out[self.data_key(f)] = v
+        return out
+
+    @classmethod
+    def from_data(cls, data: dict[str, Any]) -> ControlRecord:
+        kw = {}
+        for f in dataclasses.fields(cls):
+            k = cls.data_key(f)
+            if k in data:
+                kw[f.name] = data[k]
+            elif f.default is dataclasses.MISSING:
+                _fail(f"{cls.KIND}: field {k!r} missing")
+        return cls(**kw)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Poll(ControlRecord):
+    """Coordinator → all: who is here, and where do you stand? (start and resume handshake)"""
+
+    KIND: ClassVar[str] = "poll"
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Start(ControlRecord):
+    """Coordinator → all: an epoch begins with these members from these counters."""
+
+    KIND: ClassVar[str] = "start"
+    epoch: int = _req(NAT)
+    members: list[str] = _req(NAMES)
+    tick: int = _req(NAT)
+    e_done: int = _req(NAT)
+    next_round: int = _req(NAT)
+    next_episode: list[int] = _req(COUNTS)
+    global_round: int | None = _opt(NAT, key="global")  # the round of the global model to start from
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Pause(ControlRecord):
+    """Coordinator → all: halt (membership changes); an epoch follows."""
+
+    KIND: ClassVar[str] = "pause"
+    reason: str | None = _opt(TEXT)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Stop(ControlRecord):
+    """Coordinator → all: save and leave."""
+
+    KIND: ClassVar[str] = "stop"
+    reason: str | None = _opt(TEXT)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Bye(ControlRecord):
+    """Coordinator → all: it has every report; the sessions may close."""
+
+    KIND: ClassVar[str] = "bye"
+    status: str | None = _opt(TEXT)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Ready(ControlRecord):
+    """UAV → coordinator, answering a poll before its first epoch: where it stands."""
+
+    KIND: ClassVar[str] = "ready"
+    FROM_COORDINATOR: ClassVar[bool] = False
+    uav: str = _req(TEXT)
+    epoch: int = _req(NAT)
+    tick: int = _req(NAT)
+    e_done: int = _req(NAT)
+    next_round: int = _req(NAT)
+    next_episode: list[int] = _req(COUNTS)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Halted(ControlRecord):
+    """UAV → coordinator: it stopped ticking (a member was lost, or a pause), and where it stands."""
+
+    KIND: ClassVar[str] = "halted"
+    FROM_COORDINATOR: ClassVar[bool] = False
+    uav: str = _req(TEXT)
+    epoch: int = _req(NAT)
+    tick: int = _req(NAT)
+    e_done: int = _req(NAT)
+    next_round: int = _req(NAT)
+    next_episode: list[int] = _req(COUNTS)
+    reason: str | None = _opt(TEXT)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Started(ControlRecord):
+    """UAV → coordinator: it runs the epoch (the acknowledgement of a start)."""
+
+    KIND: ClassVar[str] = "started"
+    FROM_COORDINATOR: ClassVar[bool] = False
+    uav: str = _req(TEXT)
+    epoch: int = _req(NAT)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Done(ControlRecord):
+    """UAV → coordinator: it finished (``status``), with its counters and what its links did."""
+
+    KIND: ClassVar[str] = "done"
+    FROM_COORDINATOR: ClassVar[bool] = False
+    status: str = _req(TEXT)
+    uav: str | None = _opt(TEXT)
+    epoch: int | None = _opt(NAT)
+    tick: int | None = _opt(NAT)
+    e_done: int | None = _opt(NAT)
+    next_round: int | None = _opt(NAT)
+    next_episode: list[int] | None = _opt(COUNTS)
+    comm: list[dict] | None = _opt(ROWS)  # its receiving links' counters (comm.csv rows)
+    bad_messages: int | None = _opt(NAT)
+    dropped: dict[str, int] | None = _opt(DROPS)  # refusals by reason
+    ticks_run: int | None = _opt(NAT)
+    run_wall_s: float | None = _opt(NUM)
+    compute_s: float | None = _opt(NUM)
+
+
+CONTROL_RECORDS: dict[str, type[ControlRecord]] = {
+    c.KIND: c for c in (Poll, Start, Pause, Stop, Bye, Ready, Halted, Started, Done)}
+"""Every control kind and its record."""
 
 
 @dataclass(slots=True, kw_only=True, eq=False)

@@ -207,6 +207,13 @@ class Judgement:
         return f"Judgement(rewards={self.rewards!r}, terminated={self.terminated!r}, truncated={self.truncated!r})"
 
 
+def success_outcome(outcome) -> float:
+    """The ``success`` outcome of one episode row as 0.0 / 1.0 (missing or empty: 0): what
+    :meth:`Scenario.episode_success` reads unless a scenario says otherwise."""
+    v = outcome.get("success")
+    return 0.0 if v in (None, "") else float(v)
+
+
 class Scenario:
     """Base class of a scenario; subclasses fill the attributes and the pure functions.
 
@@ -233,6 +240,12 @@ class Scenario:
         if not isinstance(config, self.config_cls):
             raise TypeError(f"{type(self).__name__} needs a {self.config_cls.__name__}, got {type(config).__name__}")
         self.config = config
+
+    def episode_success(self, outcome) -> float:
+        """1.0 for an episode this scenario counts as a success, from one ``episodes.csv`` row or
+        outcome map (numbers, or their text as read back from the CSV; missing or empty: 0).
+        The default reads the ``success`` outcome; a scenario without one says what wins."""
+        return success_outcome(outcome)
 
     # -- derived, generic -----------------------------------------------------------------
     @property

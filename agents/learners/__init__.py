@@ -1,16 +1,19 @@
-"""Learners behind one interface (see ``agents.learners.base``)."""
+"""Learners behind one interface (see ``agents.learners.base``).
 
-from agents.learners.base import (
+The configs, the registry and ``Transition`` (``agents.learners.configs``) import without
+torch; ``Learner``, ``make_learner`` and ``load_learner`` load torch when first asked for.
+"""
+
+from agents.learners.configs import (
     ALGOS,
-    Learner,
     LearnerConfig,
     LearnerConfigError,
     Transition,
     build_config,
     learner_config_cls,
-    load_learner,
-    make_learner,
 )
+
+_WITH_TORCH = ("Learner", "load_learner", "make_learner")
 
 __all__ = [
     "ALGOS",
@@ -23,3 +26,11 @@ __all__ = [
     "load_learner",
     "make_learner",
 ]
+
+
+def __getattr__(name: str):
+    if name in _WITH_TORCH:
+        from agents.learners import base
+
+        return getattr(base, name)
+    raise AttributeError(f"module 'agents.learners' has no attribute {name!r}")

@@ -358,6 +358,12 @@ class Dogfight(Scenario):
         assert len(self._obs_spaces) == E
 
     # -- ownership -------------------------------------------------------------------------------
+    def episode_success(self, outcome) -> float:
+        """A won episode is one the blue team won (``winner`` +1; blue is the team that learns
+        by default); a draw or a red win is not."""
+        v = outcome.get("winner")
+        return 0.0 if v in (None, "") else float(float(v) > 0)
+
     def owned_rows(self, e: int) -> np.ndarray:
         """Rows the process of entity `e` steps: a fighter and its missile slots (none for a slot)."""
         e = int(e)

@@ -79,7 +79,7 @@ def test_agent_refuses_cpus_it_may_not_use(capsys):
 def test_run_mode_sweep_cells_side_by_side_get_cpus_of_their_own(monkeypatch):
     from types import SimpleNamespace
 
-    from coordinator.sweep import cpu_slots
+    from coordinator.experiments.sweep import cpu_slots
 
     monkeypatch.setattr(os, "sched_getaffinity", lambda pid: set(range(16)))
     slots = cpu_slots(SimpleNamespace(mode="run", jobs=3, procs_per_cell=4))

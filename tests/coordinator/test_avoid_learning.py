@@ -15,7 +15,8 @@ from __future__ import annotations
 
 import pytest
 
-from coordinator import assemble, evaluate, selection
+from coordinator import assemble
+from coordinator.experiments import evaluate, selection
 
 pytestmark = pytest.mark.slow
 

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from agents.learners.dqn import DQNLearner
-from coordinator import assemble, evaluate
+from coordinator import assemble
+from coordinator.experiments import evaluate
 from fedmarl.config import load_config
 from tests.coordinator.conftest import rows
 

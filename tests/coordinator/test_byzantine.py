@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from agents.attack import poison
-from coordinator import assemble, evaluate
+from coordinator import assemble
+from coordinator.experiments import evaluate
 from fedmarl.config import ConfigError, load_config
 from fedmarl.rundir import RunDir
 from tests.coordinator.conftest import rows

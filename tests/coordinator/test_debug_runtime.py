@@ -19,7 +19,7 @@ def build(tmp_path, extra=(), name="d"):
     plan = assemble.plan_from_config(cfg, tmp_path / name, "debug")
     hub = MemoryHub()
     coord = assemble.build_coordinator(plan, MemoryBus(hub))
-    agents = [assemble.build_agent(plan, u, MemoryBus(hub)) for u in plan.entities]
+    agents = [assemble.build_agent(plan, u, MemoryBus(hub)).open() for u in plan.entities]
     return plan, coord, agents
 
 

@@ -83,11 +83,15 @@ def test_dogfight_run_equals_debug_with_faults(tmp_path):
 
 
 def test_a_won_dogfight_counts_as_a_success(tmp_path):
-    from coordinator.coordinator import episode_success
+    from sim import make_core
+    from sim.core import success_outcome
 
-    assert episode_success({"success": "1.0"}) == 1.0 and episode_success({"success": "0.0", "winner": "1"}) == 0.0
-    assert episode_success({"winner": "1.0"}) == 1.0
-    assert episode_success({"winner": "-1.0"}) == 0.0 and episode_success({"winner": "0.0"}) == 0.0
+    # Each scenario says what a success is: the `success` outcome by default, a blue win in dogfight.
+    assert success_outcome({"success": "1.0"}) == 1.0 and success_outcome({"winner": "1"}) == 0.0
+    assert make_core("avoid_v0").episode_success({"success": 1.0, "winner": "1"}) == 1.0
+    won = make_core("dogfight_v0").episode_success
+    assert won({"winner": "1.0"}) == 1.0 and won({"winner": 1.0, "success": 0.0}) == 1.0
+    assert won({"winner": "-1.0"}) == 0.0 and won({"winner": "0.0"}) == 0.0 and won({"winner": ""}) == 0.0
     fedmarl("debug", "dogfight_5v5", "--quiet", "--out", str(tmp_path / "d"), *sets(SMALL))
     summary = json.loads((tmp_path / "d" / "summary.json").read_text())
     eps = [r for r in rows(tmp_path / "d" / "episodes.csv") if r["status"] == "done"]

@@ -11,7 +11,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import sim
-from coordinator import assemble, evaluate, plots, report, stats, sweep
+from coordinator import assemble
+from coordinator.experiments import evaluate, grid, plots, report, stats, sweep, tables
 from fedmarl import config as fconfig
 from fedmarl.config import ConfigError
 from tests.coordinator.conftest import TINY, fedmarl, rows
@@ -155,26 +156,26 @@ def test_an_unknown_grid_key_on_the_command_line(tmp_path):
 
 
 def test_grid_parsing():
-    assert sweep.split_values('a,["x","y"],\'p,q\', b') == ["a", '["x","y"]', "'p,q'", "b"]
-    assert sweep.parse_grid(["fed.params=[\"actor\"],[\"actor\",\"critic\"]", "run.episodes=1,2"]) == {
+    assert grid.split_values('a,["x","y"],\'p,q\', b') == ["a", '["x","y"]', "'p,q'", "b"]
+    assert grid.parse_grid(["fed.params=[\"actor\"],[\"actor\",\"critic\"]", "run.episodes=1,2"]) == {
         "fed.params": ['["actor"]', '["actor","critic"]'], "run.episodes": ["1", "2"]}
     for bad, where in ((["x"], "--grid"), (["a=1", "a=2"], "--grid a"), (["run.seed=1,2"], "--grid run.seed"),
                        (["a=1,,2"], "--grid a"), (["a=1,1"], "--grid a")):
         with pytest.raises(ConfigError) as e:
-            sweep.parse_grid(bad)
+            grid.parse_grid(bad)
         assert e.value.path == where
-    assert sweep.parse_seeds("0, 1,5") == [0, 1, 5]
+    assert grid.parse_seeds("0, 1,5") == [0, 1, 5]
     for bad in ("", "a", "1,1", "-1"):
         with pytest.raises(ConfigError):
-            sweep.parse_seeds(bad)
+            grid.parse_seeds(bad)
 
 
 @settings(max_examples=50, deadline=None)
 @given(st.dictionaries(st.text(min_size=1, max_size=12), st.text(min_size=1, max_size=30), min_size=1, max_size=4))
 def test_point_names_are_filesystem_safe(params):
-    name = sweep.point_name(params)
+    name = grid.point_name(params)
     assert name and "/" not in name and "\x00" not in name and name not in (".", "..")
-    assert len(name) <= sweep.MAX_NAME
+    assert len(name) <= grid.MAX_NAME
     assert all(ch.isascii() and (ch.isalnum() or ch in "._=+-") for ch in name)
 
 
@@ -500,7 +501,7 @@ def test_eval_sweep_refuses_training_flags(trained, tmp_path):
 
 
 def _team(trained, sw, cell):
-    return fconfig.load_config(trained / "config.toml", sweep.cell_overrides(sw.sets, cell.params)).faults.team
+    return fconfig.load_config(trained / "config.toml", grid.cell_overrides(sw.sets, cell.params)).faults.team
 
 
 def test_fault_study_grid_keys(trained, tmp_path):
@@ -532,13 +533,13 @@ def test_fault_study_grid_keys(trained, tmp_path):
     assert len(sw.cells) == 2
     assert not said
     # A knob the link model does not read there fails, saying what it needs ...
-    for grid, sets, hint in ((["faults.team.ge_p=0,0.1"], [], "loss=gilbert_elliott"),
+    for items, sets, hint in ((["faults.team.ge_p=0,0.1"], [], "loss=gilbert_elliott"),
                              (["faults.team.loss_p=0,0.3"], ["faults.team=degraded"], "loss=bernoulli"),
                              (["faults.team.blackout_duration_s=1,5"], [], "blackout_every_s=30"),
                              (["faults.fed.ge_r=0.1,0.5"], [], "faults.fed.loss=gilbert_elliott")):
         with pytest.raises(ConfigError, match=hint) as e:
-            plan(grid, sets)
-        assert e.value.path == f"--grid {grid[0].partition('=')[0]}"
+            plan(items, sets)
+        assert e.value.path == f"--grid {items[0].partition('=')[0]}"
     # ... and where it is read in some grid points only, the sweep says where it is not.
     plan(["faults.team=good,degraded", "faults.team.loss_p=0,0.3"])
     assert any("faults.team.loss_p has no effect in 2 of 4" in s and "faults.team=degraded" in s for s in said)
@@ -554,8 +555,8 @@ def test_grid_key_order_does_not_matter(items, n_base):
     """However the --grid flags are ordered, and whichever knobs are on the grid or in the base
     --set (there in the order --set reads them: later wins), a grid preset never wipes a knob."""
     base = sorted(items[:n_base], key=lambda s: s.partition("=")[0].count("."))
-    grid = dict(s.split("=") for s in items[n_base:])
-    lf = fconfig.load_config(None, sweep.cell_overrides(base, grid)).faults.team
+    point = dict(s.split("=") for s in items[n_base:])
+    lf = fconfig.load_config(None, grid.cell_overrides(base, point)).faults.team
     assert (lf.preset, lf.latency_ms, lf.loss, lf.loss_p, lf.jitter_ms) == ("degraded", 80.0, "bernoulli", 0.3, 20.0)
 
 
@@ -571,8 +572,8 @@ def test_round_metrics_by_hand():
                  "fed_late_per_round": pytest.approx(1 / 3), "fed_quorum_rate": pytest.approx(2 / 3)}
     none = stats.round_metrics([])
     assert none["fed_rounds"] == 0 and math.isnan(none["fed_dropped_per_round"])
-    assert not set(stats.ROUND_METRICS) & set(sweep.metric_columns({"success": "rate"}))
-    assert set(stats.ROUND_METRICS) <= set(sweep.metric_columns({"success": "rate"}, fed=True))
+    assert not set(stats.ROUND_METRICS) & set(tables.metric_columns({"success": "rate"}))
+    assert set(stats.ROUND_METRICS) <= set(tables.metric_columns({"success": "rate"}, fed=True))
 
 
 def test_training_sweep_reports_federation_rounds(tmp_path):

@@ -16,7 +16,7 @@ def _swarm(tmp_path, extra=()):
     plan = assemble.plan_from_config(load_config(None, TINY + list(extra)), tmp_path / "run", "debug")
     hub = MemoryHub()
     coord = assemble.build_coordinator(plan, MemoryBus(hub))
-    agents = [assemble.build_agent(plan, u, MemoryBus(hub)) for u in plan.entities]
+    agents = [assemble.build_agent(plan, u, MemoryBus(hub)).open() for u in plan.entities]
     return plan, coord, agents
 
 

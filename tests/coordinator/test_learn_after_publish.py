@@ -74,7 +74,7 @@ def test_a_step_pending_when_a_member_dies_is_taken_before_the_restart(tmp_path,
         plan = assemble.plan_from_config(cfg, tmp_path / f"dies_{int(after)}", "debug")
         hub = MemoryHub()
         coord = assemble.build_coordinator(plan, MemoryBus(hub))
-        agents = [assemble.build_agent(plan, u, MemoryBus(hub)) for u in plan.entities]
+        agents = [assemble.build_agent(plan, u, MemoryBus(hub)).open() for u in plan.entities]
         # defender_2 dies after defender_0's 100th tick: learning and rounds are under way, so
         # the restart hands defender_0 a global model right after its pending step.
         _drive_killing_right_after_a_tick(coord, agents, agents[0], agents[2], after_ticks=100)
@@ -103,14 +103,14 @@ def test_the_gradient_step_comes_after_the_state_message(tmp_path, monkeypatch):
     plan = assemble.plan_from_config(cfg, tmp_path / "order", "debug")
     hub = MemoryHub()
     coord = assemble.build_coordinator(plan, MemoryBus(hub))
-    agents = [assemble.build_agent(plan, u, MemoryBus(hub)) for u in plan.entities]
+    agents = [assemble.build_agent(plan, u, MemoryBus(hub)).open() for u in plan.entities]
     a = agents[0]
     log: list[str] = []
     a.learner = _Spy(a.learner, log)
-    publish, advance = a.bus.publish, a._advance
+    publish, advance = a.bus.publish, a._tick
     a.bus.publish = lambda key, data, echo=True: (log.append("state" if "/state/" in key else "other"),
                                                   publish(key, data, echo=echo))[1]
-    a._advance = lambda t, got: (log.append("tick("), advance(t, got), log.append(")"))[1]
+    a._tick = lambda t, got: (log.append("tick("), advance(t, got), log.append(")"))[1]
     while coord.phase != coord.DONE and log.count("update") < 20:
         coord.step()
         for x in agents:

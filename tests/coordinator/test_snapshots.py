@@ -9,8 +9,9 @@ from pathlib import Path
 import pytest
 
 from agents.checkpoint import read_meta
-from coordinator import assemble, evaluate, selection
+from coordinator import assemble
 from coordinator.cli import main
+from coordinator.experiments import evaluate, selection
 from fedmarl.config import ConfigError, load_config
 
 # Two UAVs in two worlds, short episodes: a few snapshots in a few seconds.

@@ -1,4 +1,4 @@
-"""coordinator.stats: Student-t quantiles and intervals, curves, generic episode metrics."""
+"""coordinator.experiments.stats: Student-t quantiles and intervals, curves, generic episode metrics."""
 
 import math
 
@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from coordinator import stats
+from coordinator.experiments import stats
 
 # Two-sided 95 % (p = 0.975) and a few other quantiles from a printed t table.
 T_TABLE = [
@@ -142,7 +142,7 @@ def test_json_safe_replaces_nan():
 def test_learning_curve_band_is_the_trailing_quartiles_and_absent_for_rates():
     import numpy as np
 
-    from coordinator.plots import _quartile_band
+    from coordinator.experiments.plots import _quartile_band
 
     y = np.arange(10, dtype=float)
     lo, hi = _quartile_band(y, 4)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import pytest
 
+from agents.stepper import OneWorldStepper
 from agents.uav import UavAgent
 from coordinator import assemble
 from fedmarl.bus import MemoryBus, MemoryHub
@@ -60,8 +61,8 @@ def _member_dies(tmp_path, fast: bool, monkeypatch) -> dict[str, bytes]:
     plan = assemble.plan_from_config(cfg, tmp_path / f"dies_{int(fast)}", "debug")
     hub = MemoryHub()
     coord = assemble.build_coordinator(plan, MemoryBus(hub))
-    agents = [assemble.build_agent(plan, u, MemoryBus(hub)) for u in plan.entities]
-    assert all((a._one is not None) == fast for a in agents)
+    agents = [assemble.build_agent(plan, u, MemoryBus(hub)).open() for u in plan.entities]
+    assert all(isinstance(a.stepper, OneWorldStepper) == fast for a in agents)
     drive_with_a_death(coord, agents, victim=agents[1], at_pass=120)
     assert coord.members == ["defender_0", "defender_2", "intruder_0"]
     return {f: (plan.run_dir / f).read_bytes() for f in FILES}

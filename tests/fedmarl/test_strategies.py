@@ -147,3 +147,28 @@ def test_aggregate_dispatch_and_staleness():
     assert staleness_weight(100, 1, "drop") is None
     assert staleness_weight(100, 2, "weight", decay=0.5, max_staleness=2) == 25.0
     assert staleness_weight(100, 3, "weight", max_staleness=2) is None
+
+
+def test_one_table_names_every_strategy_and_its_knobs():
+    import dataclasses
+    import typing
+
+    from fedmarl.config import FedConfig
+    from fedmarl.strategies import STRATEGIES, strategy_knobs
+
+    literal = typing.get_type_hints(FedConfig)["strategy"]
+    assert set(typing.get_args(literal)) == set(STRATEGIES)  # the config offers what the table has
+    fields = {f.name for f in dataclasses.fields(FedConfig)}
+    assert all(set(s.knobs) <= fields for s in STRATEGIES.values())
+    fed = FedConfig(strategy="fedavgm", server_lr=0.5, momentum=0.25)
+    assert strategy_knobs("fedavgm", fed) == {"server_lr": 0.5, "momentum": 0.25}
+    assert strategy_knobs("median", fed) == {}
+    ups = _updates(3)
+    cur = {k: np.full(s, 7.0, np.float32) for k, s in SHAPES.items()}
+    got = aggregate("fedavgm", ups, cur, **strategy_knobs("fedavgm", fed)).params
+    want = fedavgm(ups, cur, None, server_lr=0.5, momentum=0.25).params
+    default = aggregate("fedavgm", ups, cur).params
+    assert all(np.array_equal(got[k], want[k]) for k in cur)  # the knobs reached it
+    assert not all(np.array_equal(got[k], default[k]) for k in cur)
+    with pytest.raises(TypeError, match="trim_ratio"):
+        aggregate("fedavg", ups, cur, trim_ratio=0.2)

@@ -28,7 +28,7 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parents[2]))
 
-from coordinator.stats import mean_ci  # noqa: E402
+from coordinator.experiments.stats import mean_ci  # noqa: E402
 
 # The papers' success rates (001 Table 2: MAD3QN at 2-6 UAVs; Table 3: 6 UAVs, 4 obstacles).
 PAPER = {"avoid_mad3qn_n2": 99.5, "avoid_mad3qn_n3": 99.5, "avoid_mad3qn_n4": 99.0, "avoid_mad3qn_n5": 98.5,

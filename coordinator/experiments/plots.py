@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from coordinator.stats import moving_average
+from coordinator.experiments.stats import moving_average
 
 CURVE_SIZE = (960, 480)
 METRIC_SIZE = (720, 480)

@@ -13,8 +13,8 @@ Writes to ``--out`` (default ``RUN_DIR/report`` for one run, else ``<parent>/rep
     trajectories/<run>_worst.png and the one with the lowest, drawn by ``sim.render``
     eval/<run>/                  that evaluation (``fedmarl eval`` output)
 
-Trajectories: each run's trained policy is evaluated (``coordinator.evaluate``, the debug
-runtime: faults given with ``--set`` apply) with a :class:`~coordinator.evaluate.TrajectoryRecorder`
+Trajectories: each run's trained policy is evaluated (``coordinator.experiments.evaluate``, the debug
+runtime: faults given with ``--set`` apply) with a :class:`~coordinator.experiments.evaluate.TrajectoryRecorder`
 on the referee, which keeps the joint true state of every tick of every evaluated episode.
 The evaluation is deterministic in (checkpoint, config, seed), so these are exactly the
 episodes a replay from their seeds would give; recording them during the one evaluation run
@@ -31,7 +31,7 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from coordinator import stats
+from coordinator.experiments import stats
 
 CURVES = "curves"
 TRAJ = "trajectories"
@@ -153,7 +153,7 @@ def _can_eval(run: RunData) -> str | None:
 def make_report(run_dirs, out=None, last="0.2", eval_episodes: int = 10, seed: int | None = None, sets=(),
                 say=print) -> dict:
     """Write the report; returns the paths made and the comparison rows."""
-    from coordinator import evaluate, plots
+    from coordinator.experiments import evaluate, plots
     from fedmarl.rundir import RunDir
 
     if not run_dirs:

@@ -44,14 +44,11 @@ config, are reported.
 
 from __future__ import annotations
 
-import csv
 import hashlib
-import io
 import itertools
 import json
 import math
 import os
-import re
 import shutil
 import signal
 import subprocess
@@ -60,7 +57,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from coordinator import stats
+from coordinator.experiments import stats
+from coordinator.experiments.grid import Cell, cell_overrides, key_of, make_cells, parse_grid, parse_seeds, point_name
 from fedmarl import config as fconfig
 from fedmarl.config import ConfigError
 
@@ -68,122 +66,6 @@ MANIFEST = "sweep.json"
 CELL_LOG = "cell.log"
 CELL_JSON = "cell.json"
 EVAL_DIR = "eval"  # an eval cell's `fedmarl eval --out`, beside cell.log and cell.json
-MAX_NAME = 150
-RESULT_METRICS_FIRST = ("mean_return", "std_return")
-
-
-# --------------------------------------------------------------------------- parsing
-
-
-def split_values(text: str) -> list[str]:
-    """``"a,[1,2],'x,y'"`` → ``["a", "[1,2]", "'x,y'"]``: commas inside brackets or quotes stay."""
-    out, cur, depth, quote = [], [], 0, None
-    for ch in text:
-        if quote:
-            quote = None if ch == quote else quote
-        elif ch in "\"'":
-            quote = ch
-        elif ch in "[{":
-            depth += 1
-        elif ch in "]}":
-            depth -= 1
-        elif ch == "," and depth == 0:
-            out.append("".join(cur).strip())
-            cur = []
-            continue
-        cur.append(ch)
-    out.append("".join(cur).strip())
-    return out
-
-
-def parse_grid(items) -> dict[str, list[str]]:
-    """``["k=v1,v2", ...]`` → ``{k: [v1, v2]}`` (keys in the order given)."""
-    grid: dict[str, list[str]] = {}
-    for item in items:
-        key, sep, values = item.partition("=")
-        key = key.strip()
-        if not sep or not key:
-            raise ConfigError("--grid", f"{item!r}: expected KEY=V1,V2,..., e.g. faults.team.loss=0,0.1,0.3")
-        if key in grid:
-            raise ConfigError(f"--grid {key}", "given twice; list all its values in one --grid")
-        if key == "run.seed":
-            raise ConfigError("--grid run.seed", "use --seeds for seeds")
-        vals = split_values(values)
-        if any(v == "" for v in vals):
-            raise ConfigError(f"--grid {key}", f"empty value in {values!r}")
-        if len(set(vals)) != len(vals):
-            raise ConfigError(f"--grid {key}", f"repeated value in {values!r}")
-        grid[key] = vals
-    return grid
-
-
-def parse_seeds(text: str) -> list[int]:
-    try:
-        seeds = [int(s) for s in split_values(text)]
-    except ValueError:
-        raise ConfigError("--seeds", f"expected comma-separated integers, e.g. 0,1,2, got {text!r}") from None
-    if not seeds or any(s < 0 for s in seeds) or len(set(seeds)) != len(seeds):
-        raise ConfigError("--seeds", f"expected distinct integers >= 0, got {text!r}")
-    return seeds
-
-
-def _safe(text: str) -> str:
-    return re.sub(r"[^A-Za-z0-9._=+-]+", "_", text).strip("_") or "_"
-
-
-def point_name(params: dict[str, str]) -> str:
-    """The filesystem-safe name of a grid point (``base`` for no grid keys)."""
-    name = "__".join(f"{_safe(k)}={_safe(v)}" for k, v in params.items()) or "base"
-    if len(name) > MAX_NAME:
-        name = name[:MAX_NAME - 9] + "-" + hashlib.sha256(repr(params).encode()).hexdigest()[:8]
-    return name
-
-
-def _key_of(item: str) -> str:
-    return item.partition("=")[0].strip()
-
-
-def _under(key: str, table: str) -> bool:
-    return key.startswith(table + ".")
-
-
-def cell_overrides(base_sets, params: dict[str, str]) -> list[str]:
-    """The ``--set`` list of a grid point: base items, grid values (shallow keys first), then
-    the base items under a grid key, so a table set on the grid (a preset) keeps those knobs."""
-    keys = list(params)
-    grid = [f"{k}={params[k]}" for k in sorted(keys, key=lambda k: k.count("."))]  # stable
-    late = [s for s in base_sets if any(_under(_key_of(s), k) for k in keys)]
-    return [s for s in base_sets if s not in late] + grid + late
-
-
-@dataclass
-class Cell:
-    """One run of the sweep: a grid point and a seed."""
-
-    params: dict[str, str]
-    seed: int
-    name: str
-    dir: Path
-    point: str
-
-    @property
-    def sets(self) -> list[str]:
-        return [f"{k}={v}" for k, v in self.params.items()] + [f"run.seed={self.seed}"]
-
-
-def make_cells(grid: dict[str, list[str]], seeds: list[int], root: Path) -> list[Cell]:
-    cells, names = [], {}
-    keys = list(grid)
-    for combo in itertools.product(*[grid[k] for k in keys]):
-        params = dict(zip(keys, combo))
-        point = point_name(params)
-        if point in names and names[point] != params:  # two values that sanitize alike
-            point = point[:MAX_NAME - 9] + "-" + hashlib.sha256(repr(params).encode()).hexdigest()[:8]
-        names[point] = params
-        for s in seeds:
-            name = f"{point}__seed={s}"
-            cells.append(Cell(params, s, name, root / name, point))
-    return cells
 
 
 # --------------------------------------------------------------------------- the sweep
@@ -313,7 +195,8 @@ def plan_sweep(config: str | None, grid_items, seeds: str | None = None, mode: s
                policy: str | None = None) -> Sweep:
     """Parse and validate everything (every cell's config); create nothing yet. ``eval_source``
     (RUN_DIR|CHECKPOINT) makes it an eval sweep of that policy."""
-    from coordinator import assemble, evaluate
+    from coordinator import assemble
+    from coordinator.experiments import evaluate
 
     mode = _check_modes(config, mode, last, eval_source, episodes, policy)
     if jobs < 1:
@@ -324,7 +207,7 @@ def plan_sweep(config: str | None, grid_items, seeds: str | None = None, mode: s
         raise ConfigError("--last", str(exc)) from None
     grid = parse_grid(grid_items)
     sets = list(sets)
-    if any(_key_of(s) == "run.seed" for s in sets):
+    if any(key_of(s) == "run.seed" for s in sets):
         raise ConfigError("--set run.seed", "use --seeds for seeds")
     ev, fixed, plan_mode = None, [], mode
     if mode == "eval":
@@ -390,7 +273,7 @@ def plan_sweep(config: str | None, grid_items, seeds: str | None = None, mode: s
     return Sweep(None if ev else cfg_arg, sets, grid, seed_list, mode, root, cells, jobs, procs, last_v, outcome, ev)
 
 
-def _read_json(p: Path):
+def read_json(p: Path):
     try:
         return json.loads(p.read_text(encoding="utf-8"))
     except (FileNotFoundError, json.JSONDecodeError):
@@ -402,11 +285,11 @@ def cell_status(cell: Cell, ev: EvalSpec | None = None) -> str:
     ``failed``, ``unfinished`` when it has no summary). An eval cell is completed when its
     ``eval/eval.json`` is there for its seed and episode count (written last, only on success)."""
     if ev is not None:
-        doc = _read_json(cell.dir / EVAL_DIR / "eval.json")
+        doc = read_json(cell.dir / EVAL_DIR / "eval.json")
         if doc is not None and doc.get("episodes") == ev.episodes and doc.get("seed") == cell.seed:
             return "completed"
         return "unfinished" if (cell.dir / EVAL_DIR).exists() else "new"
-    s = _read_json(cell.dir / "summary.json")
+    s = read_json(cell.dir / "summary.json")
     if s is not None:
         return str(s.get("status"))
     return "unfinished" if (cell.dir / "episodes.csv").exists() or (cell.dir / "config.toml").exists() else "new"
@@ -415,7 +298,7 @@ def cell_status(cell: Cell, ev: EvalSpec | None = None) -> str:
 def _resumable(cell: Cell, mode: str) -> bool:
     if mode != "run":
         return False  # a debug run has no --resume; it restarts
-    meta = _read_json(cell.dir / CELL_JSON) or {}
+    meta = read_json(cell.dir / CELL_JSON) or {}
     attempts = meta.get("attempts", [])
     if attempts and attempts[-1].get("action") == "resume" and attempts[-1].get("status") != "completed":
         return False  # resuming failed once: start over
@@ -449,7 +332,7 @@ def command(sw: Sweep, cell: Cell, resume: bool) -> list[str]:
 
 
 def _check_manifest(sw: Sweep) -> None:
-    old = _read_json(sw.root / MANIFEST)
+    old = read_json(sw.root / MANIFEST)
     if old is None:
         return
     for k, mine in (("config", sw.config), ("sets", sw.sets), ("mode", sw.mode),
@@ -493,7 +376,7 @@ def cpu_slots(sw: Sweep) -> list[tuple[int, ...]] | None:
 def _record_attempt(cell: Cell, action: str, rc: int, wall: float, status: str, cmd: list[str]) -> None:
     from fedmarl.rundir import RunDir
 
-    meta = _read_json(cell.dir / CELL_JSON) or {"name": cell.name, "params": cell.params, "seed": cell.seed,
+    meta = read_json(cell.dir / CELL_JSON) or {"name": cell.name, "params": cell.params, "seed": cell.seed,
                                                 "overrides": cell.sets, "attempts": []}
     meta["attempts"].append({"action": action, "exit": rc, "status": status, "wall_s": round(wall, 3),
                              "command": cmd, "finished": time.strftime("%Y-%m-%dT%H:%M:%S")})
@@ -507,7 +390,7 @@ def run_sweep(sw: Sweep, say=print) -> int:
     _check_manifest(sw)
     status = {c.name: cell_status(c, sw.eval) for c in sw.cells}
     for c in sw.cells:  # a cell dir of another config (same name, other base) must not be reused
-        meta = _read_json(c.dir / CELL_JSON)
+        meta = read_json(c.dir / CELL_JSON)
         if meta is not None and meta.get("overrides") != c.sets:
             raise ConfigError("--out", f"{c.dir} was made with overrides {meta.get('overrides')}, not {c.sets}")
     write_manifest(sw, status)
@@ -578,6 +461,8 @@ def run_sweep(sw: Sweep, say=print) -> int:
     if interrupted:
         say(f"sweep: interrupted; rerun the same command (or --out {sw.root}) to continue")
         return 130
+    from coordinator.experiments.tables import write_results  # (it reads this module's cells)
+
     res = write_results(sw)
     say(f"sweep: results in {res['csv']} and {res['md']}; {len(res['plots'])} plots in {sw.root / 'plots'}")
     if failed:
@@ -589,9 +474,9 @@ def run_sweep(sw: Sweep, say=print) -> int:
 def _brief(sw: Sweep, cell: Cell) -> dict:
     """A finished cell's progress figures (summary.json, or eval.json's metrics)."""
     if sw.eval is not None:
-        s = (_read_json(cell.dir / EVAL_DIR / "eval.json") or {}).get("metrics", {})
+        s = (read_json(cell.dir / EVAL_DIR / "eval.json") or {}).get("metrics", {})
     else:
-        s = _read_json(cell.dir / "summary.json") or {}
+        s = read_json(cell.dir / "summary.json") or {}
     out = {k: v for k, v in s.items() if k in ("episodes", "rounds")}
     for k in ("success_rate", "mean_return"):
         v = s.get(k)
@@ -620,174 +505,3 @@ def _stop(running: list[_Running], say) -> None:
         r.log.close()
 
 
-# --------------------------------------------------------------------------- results
-
-
-def metric_columns(outcome_kinds: dict[str, str], eval_mode: bool = False, fed: bool = False) -> list[str]:
-    """The results' metrics: episode metrics; training adds convergence (and, when some cell
-    federates, the rounds' figures); an evaluation has no learning curve to converge."""
-    cols = [*RESULT_METRICS_FIRST, *[stats.metric_name(k, v) for k, v in outcome_kinds.items()], "mean_length"]
-    if eval_mode:
-        return cols
-    return cols + ["convergence_episode"] + (list(stats.ROUND_METRICS) if fed else [])
-
-
-@dataclass
-class _Done:
-    """A completed cell's data: the episodes its metrics are over, and what else they need."""
-
-    rows: list[dict]
-    run: object = None  # training: report.RunData (for the curves)
-    rounds: list[dict] | None = None  # training: rounds.csv
-    fed: bool = False  # training: the cell federated
-    eval: dict | None = None  # eval: eval.json
-
-
-def _read_rows(path: Path) -> list[dict]:
-    if not path.is_file():
-        return []
-    with path.open(newline="", encoding="utf-8") as f:
-        return list(csv.DictReader(f))
-
-
-def _load_done(sw: Sweep, c: Cell) -> _Done:
-    from coordinator import assemble, evaluate, report
-
-    if sw.eval is not None:
-        doc = _read_json(c.dir / EVAL_DIR / "eval.json")
-        n, w = int(doc["episodes"]), max(1, int(doc.get("worlds") or 1))
-        rows = evaluate.selected_rows(_read_rows(c.dir / EVAL_DIR / "episodes.csv"), math.ceil(n / w), n)
-        return _Done(rows, eval=doc)
-    run = report.load_run(c.dir)
-    cfg = run.config  # federating: fed on and something that learns (a random team sends no updates)
-    fed = cfg is not None and bool(cfg.fed.enabled) and cfg.learner.algo != assemble.NO_LEARNER
-    return _Done(stats.tail(run.rows, sw.last), run=run, rounds=_read_rows(c.dir / "rounds.csv"), fed=fed)
-
-
-def _cell_metrics(sw: Sweep, d: _Done, kinds: dict[str, str], fed: bool) -> dict:
-    from coordinator import report
-
-    if d.eval is not None:  # every evaluated episode, with the kinds of the whole sweep
-        timing = d.eval.get("timing") or {}
-        return {**stats.episode_metrics(d.rows, sw.outcome_keys, kinds),
-                "world_steps": timing.get("world_steps", math.nan), "wall_s": timing.get("wall_s", math.nan)}
-    m = report.run_metrics(d.run, sw.outcome_keys, sw.last, kinds)
-    return {**m, **stats.round_metrics(d.rounds or [])} if fed else m
-
-
-def _csv_text(rows: list[dict], cols: list[str]) -> str:
-    out = io.StringIO()
-    w = csv.DictWriter(out, fieldnames=cols, lineterminator="\n", extrasaction="ignore")
-    w.writeheader()
-    for r in rows:
-        w.writerow({c: ("" if (isinstance(r.get(c), float) and not math.isfinite(r[c])) else r.get(c))
-                    for c in cols})
-    return out.getvalue()
-
-
-def _pm(iv: stats.Interval) -> str:
-    if not math.isfinite(iv.mean):
-        return "–"
-    if not math.isfinite(iv.half_width):
-        return f"{iv.mean:.4g}"
-    return f"{iv.mean:.4g} ± {iv.half_width:.2g}"
-
-
-def write_results(sw: Sweep) -> dict:
-    """``cells.csv``, ``results.csv``, ``results.md`` and the plots, from the finished cells."""
-    from coordinator import plots
-    from fedmarl.rundir import RunDir
-
-    rd = RunDir(sw.root)
-    done = {c.name: _load_done(sw, c) for c in sw.cells if cell_status(c, sw.eval) == "completed"}
-    kinds = stats.outcome_kinds([r for d in done.values() for r in d.rows], sw.outcome_keys)
-    fed = any(d.fed for d in done.values())
-    metrics = metric_columns(kinds, eval_mode=sw.eval is not None, fed=fed)
-    keys = list(sw.grid)
-    cell_rows = []
-    per_cell = {}
-    for c in sw.cells:
-        if c.name not in done:
-            continue
-        m = _cell_metrics(sw, done[c.name], kinds, fed)
-        per_cell[c.name] = m
-        cell_rows.append({"cell": c.name, **c.params, "seed": c.seed, **m})
-    rd.write_text_atomic("cells.csv", _csv_text(cell_rows, ["cell", *keys, "seed", "episodes", *metrics,
-                                                            "world_steps", "wall_s"]))
-    points: dict[str, dict] = {}
-    for c in sw.cells:
-        points.setdefault(c.point, {"params": c.params, "cells": []})["cells"].append(c)
-    table, agg = [], {}
-    for point, d in points.items():
-        ok = [c for c in d["cells"] if c.name in per_cell]
-        ivs = {m: stats.mean_ci([per_cell[c.name].get(m, math.nan) for c in ok]) for m in metrics}
-        agg[point] = ivs
-        row = {**d["params"], "seeds": len(ok), "of_seeds": len(d["cells"])}
-        for m, iv in ivs.items():
-            row[f"{m}_mean"], row[f"{m}_ci95"] = iv.mean, iv.half_width
-        table.append(row)
-    cols = [*keys, "seeds", "of_seeds"] + [f"{m}_{s}" for m in metrics for s in ("mean", "ci95")]
-    csv_path = rd.write_text_atomic("results.csv", _csv_text(table, cols))
-    if sw.eval is not None:
-        what = (f"Mean ± 95 % CI (Student t) over evaluation seeds {sw.seeds} of {sw.eval.episodes} episodes of "
-                f"`{sw.eval.source}` (policy `{sw.eval.policy}`) per cell; no learning")
-    else:
-        what = (f"Mean ± 95 % CI (Student t) over seeds {sw.seeds} of each cell's last {_last_text(sw.last)} "
-                f"episodes; mode `{sw.mode}`, config `{sw.config or 'default'}`"
-                + ("; fed_* over all the run's rounds (rounds.csv)" if fed else ""))
-    md = [f"# Sweep results: {sw.root.name}", "",
-          what + (f", `--set {' '.join(sw.sets)}`" if sw.sets else "") + ".", "",
-          "| " + " | ".join([*keys, "seeds", *metrics]) + " |",
-          "|" + "---|" * (len(keys) + 1 + len(metrics))]
-    for point, d in points.items():
-        n_done = sum(1 for c in d["cells"] if c.name in per_cell)
-        md.append("| " + " | ".join([*[_md(d["params"][k]) for k in keys], f"{n_done}/{len(d['cells'])}",
-                                      *[_pm(agg[point][m]) for m in metrics]]) + " |")
-    md_path = rd.write_text_atomic("results.md", "\n".join(md) + "\n")
-    note = f"mean ± 95% CI over {len(sw.seeds)} {'evaluation ' if sw.eval else ''}seeds"
-    made = []
-    for p in keys:
-        others = [k for k in keys if k != p]
-        for m in metrics:
-            lines = {}
-            for combo in itertools.product(*[sw.grid[k] for k in others]):
-                fixed = dict(zip(others, combo))
-                label = ", ".join(f"{k}={v}" for k, v in fixed.items())
-                pts = []
-                for x in sw.grid[p]:
-                    params = {k: (x if k == p else fixed[k]) for k in keys}
-                    iv = agg[point_name(params)][m] if point_name(params) in agg else stats.mean_ci([])
-                    pts.append((iv.mean, iv.half_width))
-                lines[label] = pts
-            made.append(plots.metric_vs_param(sw.root / "plots" / f"{m}_vs_{_safe(p)}.png", p, m, sw.grid[p], lines,
-                                              note=note))
-    if sw.eval is None:
-        made += _curves(sw, points, {n: d.run for n, d in done.items()})
-    return {"csv": csv_path, "md": md_path, "plots": made, "table": table}
-
-
-def _curves(sw: Sweep, points: dict, runs: dict) -> list[Path]:
-    """Training only: learning curves per grid point, one line per seed."""
-    from coordinator import plots, report
-
-    made = []
-    success = next((k for k in sw.outcome_keys if k == "success"), None)
-    for point, d in points.items():
-        series = [(f"seed {c.seed}", runs[c.name]) for c in d["cells"] if c.name in runs]
-        if not series:
-            continue
-        n = max(len(r.rows) for _, r in series)
-        panels = [("mean return", [(lbl, [float(x["mean_return"]) for x in r.rows]) for lbl, r in series])]
-        if success:
-            panels.append((success, [(lbl, [stats._floats([x], success)[0] for x in r.rows]) for lbl, r in series]))
-        made.append(plots.learning_curves(sw.root / "plots" / "curves" / f"{point}.png", panels,
-                                          window=report.curve_window(n), title=point))
-    return made
-
-
-def _md(text: str) -> str:
-    return str(text).replace("|", "\\|")  # a value must not end its table cell
-
-
-def _last_text(last) -> str:
-    return f"{100 * last:g} %" if isinstance(last, float) else str(last)

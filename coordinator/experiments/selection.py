@@ -27,9 +27,10 @@ import shutil
 from pathlib import Path
 
 from coordinator.runfiles import replace_dir
+from fedmarl import streams
 from fedmarl.config import ConfigError
 
-VALIDATION_SEED_OFFSET = 2000
+VALIDATION_SEED_OFFSET = streams.VALIDATION_SEED_OFFSET  # (fedmarl.streams)
 FINAL = "final"
 
 
@@ -55,8 +56,8 @@ def candidates(run_dir: Path) -> list[tuple[str, Path, int | None]]:
 def select(run_dir, episodes: int = 100, seed: int | None = None, metric: str | None = None, say=print) -> dict:
     """Evaluate every candidate of ``run_dir``, copy the best to ``checkpoints/best``; returns
     what selection.json holds."""
-    from coordinator import evaluate
-    from coordinator.plots import metric_vs_param
+    from coordinator.experiments import evaluate
+    from coordinator.experiments.plots import metric_vs_param
     from fedmarl import config as fconfig
 
     run_dir = Path(run_dir).resolve()

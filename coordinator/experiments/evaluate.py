@@ -48,11 +48,12 @@ from pathlib import Path
 
 import numpy as np
 
-from coordinator import stats
+from coordinator.experiments import stats
 from fedmarl import config as fconfig
+from fedmarl import streams
 from fedmarl.config import ConfigError
 
-EVAL_SEED_OFFSET = 1000
+EVAL_SEED_OFFSET = streams.EVAL_SEED_OFFSET  # (fedmarl.streams)
 DEFAULT_EPISODES = 100
 OBS_KEYS = ("obs_teammates", "obs_intruders")
 MARKER = ".eval"

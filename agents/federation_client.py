@@ -1,0 +1,115 @@
+"""A member's side of the federation: when its rounds are, the updates it sends, the global
+models it adopts.
+
+Every decision is a function of simulated time, so ``run`` and ``debug`` agree byte for byte:
+a round is due at a tick (``fed.round_every_ticks``) or once the swarm's completed episodes pass
+a multiple of ``fed.round_every`` per world; its result is waited for at the round's tick plus
+``fed.deadline_ms`` (the tick does not run before it is here), then adopted after the
+downlink's simulated delay, or never when the ``fed`` fault model drops it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+from fedmarl import keys, wire
+
+
+class FederationClient:
+    """The rounds of one UAV's learner (nothing to do for a UAV outside every group).
+
+    Args:
+        spec: the agent's ``AgentSpec`` (group, round schedule, deadline, parameters, Byzantine role).
+        e: the UAV's entity index (a Byzantine member's noise stream).
+        learner: the UAV's learner, or ``None``.
+        faults: the run's ``fedmarl.faults.FaultModel`` (its ``fed`` downlink), or ``None``.
+        dt: the scenario's tick length (s).
+        publish: ``publish(key, message)`` onto the bus.
+        settle: takes the learner's pending gradient step (before its parameters are read).
+        saved: keeps the learner's state (after each round's update is out).
+        samples: transitions learned from since the last call (an update's weight).
+    """
+
+    def __init__(self, spec, e: int, learner, faults, dt: float, publish: Callable[[str, Any], None],
+                 settle: Callable[[], None], saved: Callable[[], None], samples: Callable[[], int]):
+        self.spec, self.e, self.learner, self.faults, self.dt = spec, e, learner, faults, dt
+        self._publish, self._settle, self._saved, self._samples = publish, settle, saved, samples
+        self.active = spec.group is not None and learner is not None and spec.learn
+        self.base_round = -1  # round of the last global model adopted (LocalUpdate.base_round)
+        self.last_global: dict | None = None  # the global model adopted last (a Byzantine member's reference)
+        self._globals: dict[int, Any] = {}  # round -> GlobalModel
+        self._round_wait: list[tuple[int, int]] = []  # (round, tick at which its global is due)
+        self._adopt: dict[int, Any] = {}  # tick -> (round, params) to adopt
+
+    def on_global(self, msg: wire.GlobalModel) -> None:
+        if msg.group == self.spec.group:
+            self._globals[msg.round] = msg
+
+    def waiting(self, t: int) -> bool:
+        """Whether tick ``t`` must wait: a round's result is due then and not here yet."""
+        return any(due == t and rnd not in self._globals for rnd, due in self._round_wait)
+
+    def restart(self, global_round: int | None) -> None:
+        """An epoch begins: no round in flight; start from the global model of ``global_round``
+        when it is here (the coordinator's latest, re-sent before every start)."""
+        self._round_wait.clear()
+        self._adopt.clear()
+        if global_round is not None and self.learner is not None:
+            g = self._globals.get(int(global_round))
+            if g is not None:
+                self.learner.set_params(dict(g.params))
+                self.base_round = int(global_round)
+
+    def round(self, t: int, prog) -> None:
+        """After tick ``t``: send this member's update if a round is due (``prog``: the swarm's
+        counters, ``next_round`` advanced here)."""
+        if not self.active:
+            return
+        spec = self.spec
+        if spec.round_every_ticks > 0:  # on the tick clock: t + 1 ticks have run
+            due = t + 1 >= prog.next_round * spec.round_every_ticks
+        else:
+            due = prog.e_done >= prog.next_round * spec.round_every * spec.worlds
+        if not due:
+            return
+        rnd = prog.next_round
+        prog.next_round += 1
+        self._settle()
+        params = self.learner.get_params(spec.fed_params)
+        if spec.byzantine is not None:
+            from agents.attack import poison
+
+            params = poison(spec.byzantine, params, self.last_global, spec.byzantine_scale,
+                            spec.seed, self.e, rnd)
+        self._publish(keys.fed_up(spec.run_id, spec.group, spec.uav),
+                      wire.LocalUpdate(run=spec.run_id, sender=spec.uav, group=spec.group, round=rnd, tick=t,
+                                       samples=int(self._samples()), params=params, base_round=self.base_round))
+        self._saved()
+        self._round_wait.append((rnd, t + max(spec.deadline_ticks, 1)))
+
+    def adopt_due(self, t: int) -> None:
+        """At a round's due tick its result is here (the tick waited for it): schedule adoption
+        after the downlink's simulated delay, or drop it as the fault model says; then adopt
+        whatever is due now, before acting."""
+        for rnd, due in list(self._round_wait):
+            if due != t:
+                continue
+            self._round_wait.remove((rnd, due))
+            g = self._globals.pop(rnd)
+            if not g.params:
+                continue  # quorum not met: keep the local model
+            lag = 0
+            if self.faults is not None:
+                d = self.faults.link(keys.COORDINATOR, self.spec.uav, "fed").send(
+                    rnd, due * self.dt, sum(a.nbytes for a in g.params.values()))
+                if d.dropped is not None or d.corrupt:  # corrupted: lost, like a failed decode
+                    continue
+                lag = math.ceil(d.delay_s / self.dt - 1e-9) if d.delay_s > 0 else 0
+            self._adopt[due + lag] = (rnd, dict(g.params))
+        got = self._adopt.pop(t, None)
+        if got is not None and self.learner is not None:
+            self.base_round, params = got
+            self.learner.set_params(params)
+            self.last_global = params
