@@ -197,8 +197,8 @@ def facts(cfg, mode: str, monkeypatch) -> dict:
     monkeypatch.setattr(coord_mod, "Coordinator", lambda spec, bus, rd, **kw: got.setdefault("spec", spec))
     spec = assemble.build_coordinator(plan, None)
     fed = spec.fed
-    out["coordinator"] = ({k: v for k, v in dataclasses.asdict(dataclasses.replace(spec, fed=None)).items()},
-                          (fed.max_update_norm, fed.update_norm, fed.norm_action))
+    out["coordinator"] = ({k: v for k, v in dataclasses.asdict(dataclasses.replace(spec, fed=None, success=None)).items()},
+                          (fed.max_update_norm, fed.update_norm, fed.norm_action), spec.success.__qualname__)
 
     class Bus:
         def __init__(self, **kw):
