@@ -3,9 +3,12 @@ models it adopts.
 
 Every decision is a function of simulated time, so ``run`` and ``debug`` agree byte for byte:
 a round is due at a tick (``fed.round_every_ticks``) or once the swarm's completed episodes pass
-a multiple of ``fed.round_every`` per world; its result is waited for at the round's tick plus
-``fed.deadline_ms`` (the tick does not run before it is here), then adopted after the
-downlink's simulated delay, or never when the ``fed`` fault model drops it.
+a multiple of ``fed.round_every`` per world. In ``sync`` mode its result is waited for at the
+round's tick plus ``fed.deadline_ms`` (the tick does not run before it is here), then adopted
+after the downlink's simulated delay, or never when the ``fed`` fault model drops it. In
+``async`` and ``buffered`` modes the result (the group's newest version, and the simulated time
+it was made) is waited for at the next tick; the member adopts that version when the downlink
+delivers it (made + delay), never going back to an older one, and trains on meanwhile.
 """
 
 from __future__ import annotations
@@ -41,10 +44,16 @@ class FederationClient:
         self.last_global: dict | None = None  # the global model adopted last (a Byzantine member's reference)
         self._globals: dict[int, Any] = {}  # round -> GlobalModel
         self._round_wait: list[tuple[int, int]] = []  # (round, tick at which its global is due)
-        self._adopt: dict[int, Any] = {}  # tick -> (round, params) to adopt
+        self._adopt: dict[int, Any] = {}  # tick -> (round or version, params) to adopt
+        self._latest: dict[int, Any] = {}  # async / buffered: version -> the group's latest model, re-sent at a start
+        self.asynchronous = spec.fed_mode != "sync"
 
     def on_global(self, msg: wire.GlobalModel) -> None:
-        if msg.group == self.spec.group:
+        if msg.group != self.spec.group:
+            return
+        if self.asynchronous and msg.version >= 0 and msg.time_s < 0:
+            self._latest = {msg.version: msg}  # (only the newest is ever started from)
+        else:
             self._globals[msg.round] = msg
 
     def waiting(self, t: int) -> bool:
@@ -57,7 +66,7 @@ class FederationClient:
         self._round_wait.clear()
         self._adopt.clear()
         if global_round is not None and self.learner is not None:
-            g = self._globals.get(int(global_round))
+            g = (self._latest if self.asynchronous else self._globals).get(int(global_round))
             if g is not None:
                 self.learner.set_params(dict(g.params))
                 self.base_round = int(global_round)
@@ -87,7 +96,8 @@ class FederationClient:
                       wire.LocalUpdate(run=spec.run_id, sender=spec.uav, group=spec.group, round=rnd, tick=t,
                                        samples=int(self._samples()), params=params, base_round=self.base_round))
         self._saved()
-        self._round_wait.append((rnd, t + max(spec.deadline_ticks, 1)))
+        # sync: the round's result is adopted at its deadline; async: it says when it was made
+        self._round_wait.append((rnd, t + (1 if self.asynchronous else max(spec.deadline_ticks, 1))))
 
     def adopt_due(self, t: int) -> None:
         """At a round's due tick its result is here (the tick waited for it): schedule adoption
@@ -99,7 +109,10 @@ class FederationClient:
             self._round_wait.remove((rnd, due))
             g = self._globals.pop(rnd)
             if not g.params:
-                continue  # quorum not met: keep the local model
+                continue  # sync: quorum not met; async: no new version; keep the local model
+            if self.asynchronous:
+                self._schedule_version(g, due)
+                continue
             lag = 0
             if self.faults is not None:
                 d = self.faults.link(keys.COORDINATOR, self.spec.uav, "fed").send(
@@ -110,6 +123,24 @@ class FederationClient:
             self._adopt[due + lag] = (rnd, dict(g.params))
         got = self._adopt.pop(t, None)
         if got is not None and self.learner is not None:
+            if self.asynchronous and got[0] <= self.base_round:
+                return  # a newer version got here first (its downlink was faster)
             self.base_round, params = got
             self.learner.set_params(params)
             self.last_global = params
+
+    def _schedule_version(self, g: wire.GlobalModel, due: int) -> None:
+        """async / buffered: version ``g`` reaches us ``g.time_s`` + the downlink's delay (its
+        message index: the version), adopted at the first tick at or after that, and no earlier
+        than ``due``; never, when the link drops it."""
+        arrive = g.time_s
+        if self.faults is not None:
+            d = self.faults.link(keys.COORDINATOR, self.spec.uav, "fed").send(
+                g.version, g.time_s, sum(a.nbytes for a in g.params.values()))
+            if d.dropped is not None or d.corrupt:
+                return
+            arrive += d.delay_s
+        tick = max(math.ceil(arrive / self.dt - 1e-9), due)
+        have = self._adopt.get(tick)
+        if have is None or have[0] < g.version:
+            self._adopt[tick] = (g.version, dict(g.params))

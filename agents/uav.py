@@ -77,6 +77,7 @@ class AgentSpec:
     byzantine: str | None = None  # a poisoned update in place of ours (fed.byzantine_attack; agents.attack)
     byzantine_scale: float = 100.0  # the factor of the "scale" attack (fed.byzantine_scale)
     coordinator_grace_s: float = 3.0  # wait this long for a vanished coordinator (transport.coordinator_grace_ms)
+    fed_mode: str = "sync"  # sync rounds, or async / buffered folding (fed.mode; agents.federation_client)
 
 
 @dataclass

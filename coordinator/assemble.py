@@ -327,7 +327,7 @@ def build_agent(plan: Plan, uav: str, bus, policy=None, shared_learner=None):
                      snapshot_every=cfg.run.snapshot_every,
                      byzantine=cfg.fed.byzantine_attack if learning and uav in cfg.fed.byzantine else None,
                      byzantine_scale=cfg.fed.byzantine_scale,
-                     coordinator_grace_s=cfg.transport.coordinator_grace_ms / 1000)
+                     coordinator_grace_s=cfg.transport.coordinator_grace_ms / 1000, fed_mode=cfg.fed.mode)
     keeps = plan.rundir is not None and learning and shared_learner is None  # a shared learner: its first member
     saver = plan.rundir.agent_saver(uav) if keeps else None
     snapshot = plan.rundir.snapshot_saver(uav) if keeps and cfg.run.snapshot_every else None

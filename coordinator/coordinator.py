@@ -14,16 +14,16 @@ same bytes; wall-clock figures go to ``events.jsonl`` and ``summary.json``.
 
 from __future__ import annotations
 
-import math
 import time
 from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
+from coordinator.federation import FederationServer, RoundState
 from coordinator.runfiles import EPISODE_KEY
-from fedmarl import keys, strategies, wire
+from fedmarl import keys, wire
 from fedmarl.mailbox import Mailbox
 from fedmarl.screen import Screen, episode_row_problem
 from sim.core import success_outcome
@@ -35,24 +35,6 @@ EMPTY_WAIT_S = 3.0  # how long a swarm with every member gone waits for one to c
 ROUND_KEY = ("group", "round")
 EPISODES_AHEAD = 8  # how many episodes per world a member's counters may be past the rows held
 ROUNDS_AHEAD = 64  # how far past the rounds it has seen an update's round may be (a bound on what is held)
-
-
-def _round_tick(rs: RoundState) -> int:
-    """The tick of a round: the one most of its updates name (the members make a round at the
-    same tick; one odd update cannot move the round's timing or the samples cap); ties: the
-    earliest."""
-    ticks = Counter(int(u.tick) for u in rs.updates.values())
-    return min(ticks, key=lambda t: (-ticks[t], t)) if ticks else rs.tick
-
-
-@dataclass
-class RoundState:
-    """Updates of one federation round of one group, as they come in."""
-
-    group: str
-    round: int
-    tick: int = -1
-    updates: dict[str, object] = field(default_factory=dict)
 
 
 @dataclass
@@ -103,7 +85,6 @@ class Coordinator:
                                Screen(spec.run_id, keys.COORDINATOR, spec.expected, spec.worlds)).open()
         self.screen = self.mailbox.screen
         self._refusals_told: dict[str, int] = {}
-        self._last_update_tick: dict[str, int] = {}  # member -> tick of its last update (the samples cap)
         self.screen_counts: Counter = Counter()  # updates capped, clipped, rejected by the screen
         self.alive: set[str] = set()
         self.phase = self.GATHER
@@ -115,8 +96,6 @@ class Coordinator:
         self._started: set[str] = set()
         self._done: dict[str, dict] = {}  # member -> its Done record's data (or {"status": "lost"})
         self.rounds: dict[tuple[str, int], RoundState] = {}
-        self.globals: dict[str, tuple[int, dict]] = {}  # group -> (round, params)
-        self.server_state: dict[str, dict] = {}  # group -> strategy state (FedAvgM velocity)
         self.stop_reason: str | None = None
         self.fail_reason: str | None = None
         self._paused_at: float | None = None  # wall time the swarm was paused (until the next epoch)
@@ -132,8 +111,22 @@ class Coordinator:
         self.next_round = 1
         self.last_tick = 0
         self.start_tick = 0
+        # The federation: every group's global model and server state (restored with the rows).
+        self.fed = FederationServer(spec.groups, spec.worlds, spec.dt, spec.strategy, spec.strategy_kwargs,
+                                    spec.quorum, spec.deadline_s, spec.fed, fault_model)
         self._restore(resume)
+        self.fed.start_tick = self.start_tick
         self.rd.event("start", members_expected=spec.expected, resume=resume is not None)
+
+    @property
+    def globals(self) -> dict[str, tuple[int, dict]]:
+        """group -> (its round in sync, its version in async / buffered; the global model)."""
+        return self.fed.globals
+
+    @property
+    def server_state(self) -> dict[str, dict]:
+        """group -> FedAvgM's velocity."""
+        return self.fed.server_state
 
     # ------------------------------------------------------------------ resume
     def _restore(self, resume: dict | None) -> None:
@@ -150,12 +143,16 @@ class Coordinator:
         for row in old:
             self.next_round = max(self.next_round, int(row["round"]) + 1)
             self.rounds_done += 1
-        # A run directory from before the update screen keeps its columns (a resume appends to it).
+        # A run directory from before the update screen (or the federation modes) keeps its
+        # columns (a resume appends to it).
         self._screen_columns = not old or "screened" in old[0]
+        self._mode_columns = not old or "version" in old[0]
         if resume:
             self.start_tick = int(resume.get("tick", self.last_tick + 1))
+            server = resume.get("server", {})
             for g, (rnd, params) in resume.get("globals", {}).items():
-                self.globals[g] = (rnd, params)
+                arrays, meta = server.get(g, (None, None))
+                self.fed.restore(g, rnd, params, arrays, meta)
         elif self.e_done or self.rounds_done:
             self.start_tick = self.last_tick + 1
 
@@ -276,9 +273,10 @@ class Coordinator:
         self.next_episode = np.maximum(self.next_episode, nxt)
         g = {grp: rnd for grp, (rnd, _) in self.globals.items()}
         for grp, (rnd, params) in self.globals.items():
+            # (async / buffered: the latest version, marked as such by time_s = -1)
             self.bus.publish(keys.fed_global(self.spec.run_id, grp), wire.encode(wire.GlobalModel(
                 run=self.spec.run_id, sender="coordinator", group=grp, round=rnd, params=params,
-                participants=[])))
+                participants=[], version=rnd if self.fed.mode != "sync" else -1)))
         self._start_msg = wire.Start(epoch=self.epoch, members=self.members, tick=tick,
                                      e_done=int(counters["e_done"]), next_round=int(counters["next_round"]),
                                      next_episode=self.next_episode.tolist(),
@@ -331,8 +329,9 @@ class Coordinator:
             self.screen.drop("round", f"round {msg.round} from {msg.sender}; next is {self.next_round}")
             return
         latest = self.globals[msg.group][0] if msg.group in self.globals else -1
-        if msg.base_round >= msg.round or msg.base_round > latest:
-            # It cannot start from a model not made yet (the member adopts a global only after its round).
+        # It cannot start from a model not made yet: in sync a member adopts a round's model only
+        # after its round; in async a version counts the folds, not the member's rounds.
+        if (self.fed.mode == "sync" and msg.base_round >= msg.round) or msg.base_round > latest:
             self.screen.drop("base_round", f"update of {msg.sender} for round {msg.round} claims to start from "
                                            f"round {msg.base_round}; the latest global model is round {latest}")
             return
@@ -362,82 +361,33 @@ class Coordinator:
         return busy
 
     def _aggregate(self, rs: RoundState, members: list[str]) -> None:
-        """Decide in simulated time which updates made the deadline, aggregate, publish."""
-        accepted, dropped, late = [], 0, 0
-        rs.tick = _round_tick(rs)
-        send_time = rs.tick * self.spec.dt
-        for m in sorted(members):
-            up = rs.updates[m]
-            if self.faults is not None:
-                size = sum(a.nbytes for a in up.params.values())
-                d = self.faults.link(m, "coordinator", "fed").send(rs.round, send_time, size)
-                if d.dropped is not None or d.corrupt:  # a corrupted update fails to decode: lost
-                    dropped += 1
-                    continue
-                if d.delay_s > self.spec.deadline_s + 1e-12:
-                    late += 1
-                    continue
-            accepted.append(m)
-        need = max(1, math.ceil(self.spec.quorum * len(members) - 1e-9))
-        params: dict = {}
-        rejected = 0
-        weights, screened = self._capped_weights(rs)
-        if len(accepted) >= need:
-            ups = [strategies.Update(params=dict(rs.updates[m].params), weight=weights[m], sender=m) for m in accepted]
-            prev = self.globals.get(rs.group)
-            fed = self.spec.fed
-            scr = strategies.screen_norms(ups, prev[1] if prev else None,
-                                          getattr(fed, "max_update_norm", 0.0) if fed is not None else 0.0,
-                                          norm=getattr(fed, "update_norm", "relative"),
-                                          action=getattr(fed, "norm_action", "clip"))
-            screened += [(accepted[i], "reject", why) for i, why in scr.rejected]
-            screened += [(accepted[i], "clip", f"distance {d:.4g} clipped to {scr.bound:.4g}") for i, d in scr.clipped]
-            direction = strategies.screen_directions(scr.updates, prev[1] if prev else None,
-                                                     getattr(fed, "min_step_cosine", -1.0) if fed is not None else -1.0)
-            screened += [(accepted[scr.kept[i]], "reject", why) for i, why in direction.rejected]
-            result = strategies.aggregate(self.spec.strategy, direction.updates, current=prev[1] if prev else None,
-                                          state=self.server_state.get(rs.group), **self.spec.strategy_kwargs)
-            params = result.params or {}
-            rejected = len(result.rejected) + len(scr.rejected) + len(direction.rejected)
-            if result.state is not None:
-                self.server_state[rs.group] = result.state
-            if params:
-                self.globals[rs.group] = (rs.round, params)
+        """Close a complete round (the federation server decides it in simulated time), publish
+        its result, write its row, its screen entries and its checkpoint."""
+        out = self.fed.close(rs, members)
         self.bus.publish(keys.fed_global(self.spec.run_id, rs.group), wire.encode(wire.GlobalModel(
-            run=self.spec.run_id, sender="coordinator", group=rs.group, round=rs.round, params=params,
-            participants=accepted)))
-        row = {"group": rs.group, "round": rs.round, "tick": rs.tick, "members": len(members),
-               "accepted": len(accepted) - rejected, "dropped": dropped, "late": late, "rejected": rejected,
-               "quorum_met": int(bool(params)), "participants": " ".join(accepted)}
+            run=self.spec.run_id, sender="coordinator", group=rs.group, round=rs.round, params=out.params,
+            participants=out.participants, version=out.version, time_s=out.time_s)))
+        row = dict(out.row)
+        screened = out.screened
         if self._screen_columns:
             row.update(capped=sum(1 for s in screened if s[1] == "cap"),
                        clipped=sum(1 for s in screened if s[1] == "clip"),
                        screened=" ".join(f"{m}:{what}" for m, what, _ in sorted(screened)))
+        if not self._mode_columns:
+            for k in ("mode", "version", "stale", "staleness", "retried", "recovered", "partial"):
+                row.pop(k)
         self.rd.append_csv("rounds.csv", [row], key=ROUND_KEY)
         for m, what, detail in sorted(screened):
             self.screen_counts[what] += 1
             self.rd.event("screened", group=rs.group, round=rs.round, uav=m, action=what, detail=detail)
         self.rounds_done += 1
         self.next_round = max(self.next_round, rs.round + 1)
-        if params and self.spec.checkpoint_every and rs.round % self.spec.checkpoint_every == 0:
-            path = self.rd.save_checkpoint(rs.round, rs.group, params)
+        if out.new_model and self.spec.checkpoint_every and rs.round % self.spec.checkpoint_every == 0:
+            key, params = self.globals[rs.group]
+            arrays, meta = self.fed.state_of(rs.group)
+            path = self.rd.save_checkpoint(key, rs.group, params, server=arrays, server_meta=meta)
             self.rd.event("checkpoint", group=rs.group, round=rs.round, path=str(path))
         self._progress()
-
-    def _capped_weights(self, rs: RoundState) -> tuple[dict[str, float], list[tuple[str, str, str]]]:
-        """Each update's FedAvg weight: its claimed ``samples``, capped at what the member could
-        have learned from since its last update (one transition per world per tick), and
-        the caps as ``(member, "cap", why)``."""
-        weights, screened = {}, []
-        for m in sorted(rs.updates):
-            prev = self._last_update_tick.get(m, self.start_tick - 1)
-            cap = self.spec.worlds * max(rs.tick - prev, 0)
-            claimed = int(rs.updates[m].samples)
-            if claimed > cap:
-                screened.append((m, "cap", f"samples {claimed} capped to {cap} (ticks {prev + 1}..{rs.tick})"))
-            weights[m] = float(max(min(claimed, cap), 1))
-            self._last_update_tick[m] = rs.tick
-        return weights, screened
 
     def _progress(self) -> None:
         if self.on_progress is not None:

@@ -85,21 +85,36 @@ class RunFiles:
         self.rd.write_text_atomic(name, text)
 
     # ------------------------------------------------------------------ checkpoints
-    def save_checkpoint(self, rnd: int, group: str, params: dict) -> Path:
-        """The global model of a round (safetensors), then the pointer to it (JSON), both atomic."""
+    def save_checkpoint(self, rnd: int, group: str, params: dict, server: dict | None = None,
+                        server_meta: dict | None = None) -> Path:
+        """The global model of a round (safetensors), the federation server's state beside it
+        (FedAvgM's velocity, FedBuff's buffer: safetensors; its counters: in the pointer), then
+        the pointer to them (JSON), each atomic."""
         name = f"checkpoints/round_{rnd:06d}/{group}.safetensors"
         path = self.rd.save_tensors_atomic(name, params, metadata={"round": rnd, "group": group})
+        entry = {"round": rnd, "file": name}
+        if server:
+            entry["server_file"] = f"checkpoints/round_{rnd:06d}/{group}.server.safetensors"
+            self.rd.save_tensors_atomic(entry["server_file"], server, metadata={"round": rnd, "group": group})
+        if server_meta is not None:
+            entry["server"] = dict(server_meta)
         latest = self.rd.read_json("checkpoints/latest.json") if self.rd.exists("checkpoints/latest.json") else {}
-        latest[group] = {"round": rnd, "file": name}
+        latest[group] = entry
         self.rd.write_json_atomic("checkpoints/latest.json", latest)
         return path
 
     def read_resume(self) -> dict:
-        """What a resumed coordinator starts from: the latest global model of each group."""
+        """What a resumed coordinator starts from: the latest global model of each group, and its
+        server state (``{"globals": {g: (round, params)}, "server": {g: (arrays, counters)}}``)."""
         if not self.rd.exists("checkpoints/latest.json"):
             return {}
         latest = self.rd.read_json("checkpoints/latest.json")
-        return {"globals": {g: (int(v["round"]), self.rd.load_tensors(v["file"])) for g, v in latest.items()}}
+        out = {"globals": {g: (int(v["round"]), self.rd.load_tensors(v["file"])) for g, v in latest.items()},
+               "server": {}}
+        for g, v in latest.items():
+            arrays = self.rd.load_tensors(v["server_file"]) if v.get("server_file") else {}
+            out["server"][g] = (arrays, v.get("server"))
+        return out
 
     def _agent_dir(self, uav: str) -> Path:
         return self.path / "checkpoints" / "agents" / uav

@@ -116,12 +116,36 @@ class FedConfig:
     """Simulated time after a round opens within which updates count."""
     params: tuple[str, ...] = ("actor",)
     """Which parameter groups are averaged: ``["actor"]``, ``["actor", "critic"]``, ..."""
-    staleness: Literal["drop", "weight"] = "drop"
-    """Updates computed from an older global model: dropped, or down-weighted by ``staleness_decay``."""
+    mode: Literal["sync", "async", "buffered"] = "sync"
+    """``sync``: rounds (every member's update of a round, then one aggregate, adopted at the
+    round's tick + ``deadline_ms``). ``async`` (FedAsync, Xie et al. 2019): each update that
+    reaches the coordinator is folded into the global model as it arrives, in simulated time,
+    mixed in by ``async_alpha`` times a function of its staleness (``staleness``), and members
+    adopt a newer global when the ``fed`` downlink delivers it. ``buffered`` (FedBuff, Nguyen et
+    al. 2022): the arrivals' steps are buffered and applied every ``buffer_size`` arrivals,
+    whatever their round. docs/internals.md, "Federation modes"."""
+    staleness: Literal["constant", "polynomial", "hinge"] = "polynomial"
+    """FedAsync's staleness function s(τ) of how many global versions an update missed (τ):
+    ``constant`` 1; ``polynomial`` (τ + 1)^-a; ``hinge`` 1 for τ <= b, else 1 / (a (τ - b) + 1),
+    with a = ``staleness_decay`` and b = ``staleness_hinge`` (``async`` and ``buffered`` modes)."""
     staleness_decay: float = 0.5
-    """Weight factor per round of staleness when ``staleness = "weight"``."""
-    max_staleness: int = 2
-    """Updates staler than this many rounds are dropped either way."""
+    """a of the staleness function (FedAsync: 0.5 for the polynomial, 10 for the hinge)."""
+    staleness_hinge: int = 4
+    """b of the hinge: versions an update may miss at full weight (FedAsync: 4)."""
+    max_staleness: int = 8
+    """An update based on a global model more than this many versions old is rejected and
+    counted (``stale`` in rounds.csv), in ``async`` and ``buffered`` modes."""
+    async_alpha: float = 0.6
+    """FedAsync's mixing weight α: the global moves to (1 - α s(τ)) x + α s(τ) x_update."""
+    buffer_size: int = 2
+    """FedBuff's K: the arrivals aggregated at once in ``buffered`` mode."""
+    partial: bool = False
+    """``sync``: a round that misses its quorum is closed with whoever arrived by the deadline
+    (``partial`` in rounds.csv) instead of leaving every member's model as it is."""
+    retries: int = 0
+    """Times a member retransmits an update its uplink lost, each ``deadline_ms`` / 2 after the
+    last try (0-3; ``retried`` and ``recovered`` in rounds.csv). Decided in simulated time like
+    the first try: the coordinator plays the retransmissions through the same link."""
     max_update_norm: float = 3.0
     """Bound on an update's L2 distance from the current global model (over the averaged
     tensors), applied before aggregation in every strategy; 0 = no bound. With no global yet
@@ -167,9 +191,19 @@ class FedConfig:
             raise ConfigError("trim_ratio", f"expected a number in [0, 0.5), got {self.trim_ratio!r}")
         if not 0.0 < self.quorum <= 1.0:
             raise ConfigError("quorum", f"expected a fraction in (0, 1], got {self.quorum!r}")
-        if not 0.0 < self.staleness_decay <= 1.0:
-            raise ConfigError("staleness_decay", f"expected a number in (0, 1], got {self.staleness_decay!r}")
+        _positive("staleness_decay", self.staleness_decay)
+        _at_least("staleness_hinge", self.staleness_hinge, 0)
         _at_least("max_staleness", self.max_staleness, 0)
+        if not 0.0 < self.async_alpha <= 1.0:
+            raise ConfigError("async_alpha", f"expected a number in (0, 1], got {self.async_alpha!r}")
+        _at_least("buffer_size", self.buffer_size, 1)
+        if not 0 <= self.retries <= 3:
+            raise ConfigError("retries", f"expected 0 to 3 retransmissions, got {self.retries!r}")
+        if self.mode != "sync" and self.strategy != "fedavg":
+            raise ConfigError("strategy", f"fed.mode = {self.mode!r} folds updates its own way (FedAsync / FedBuff); "
+                                          f"fed.strategy = {self.strategy!r} is for sync rounds")
+        if self.partial and self.mode != "sync":
+            raise ConfigError("partial", f"closes a sync round that missed its quorum; fed.mode = {self.mode!r} has no quorum")
         if not (self.max_update_norm >= 0 and self.max_update_norm < float("inf")):
             raise ConfigError("max_update_norm", f"expected a finite number >= 0 (0: no bound), got {self.max_update_norm!r}")
         if not self.params:

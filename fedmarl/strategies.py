@@ -20,7 +20,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 __all__ = ["Update", "Aggregate", "validate", "fedavg", "fedavgm", "median", "trimmed_mean", "aggregate",
-           "staleness_weight", "STRATEGIES", "Strategy", "strategy_knobs", "Screened", "screen_norms", "screen_directions", "update_distance"]
+           "STRATEGIES", "Strategy", "strategy_knobs", "Screened", "screen_norms", "screen_directions", "update_distance"]
 
 _F32 = np.dtype(np.float32)
 
@@ -169,24 +169,6 @@ def trimmed_mean(updates: list[Update], trim_ratio: float = 0.1, reference: Mapp
         s = np.sort(_stack(updates, acc, name).astype(np.float64), axis=0)
         out[name] = s[k : n - k].mean(axis=0).astype(np.float32)
     return Aggregate(out, acc, rej)
-
-
-def staleness_weight(samples: float, staleness: int, mode: str = "drop", decay: float = 0.5,
-                     max_staleness: int = 2) -> float | None:
-    """The weight of an update ``staleness`` rounds old, or ``None`` to drop it.
-
-    ``drop``: only fresh updates (staleness 0) count; ``weight``: ``samples · decay**staleness``
-    up to ``max_staleness`` rounds.
-    """
-    if staleness < 0:
-        raise ValueError(f"staleness must be >= 0, got {staleness}")
-    if staleness == 0:
-        return float(samples)
-    if mode == "drop" or staleness > max_staleness:
-        return None
-    if mode != "weight":
-        raise ValueError(f"unknown staleness mode {mode!r}; expected 'drop' or 'weight'")
-    return float(samples) * decay**staleness
 
 
 def update_distance(params: Mapping[str, np.ndarray], reference: Mapping[str, np.ndarray]) -> float:

@@ -161,6 +161,12 @@ class GlobalModel(_Message):
     """Members whose updates were averaged, sorted. (When to adopt it is the member's own
     deterministic rule: the round's tick + ``fed.deadline_ms``, plus the downlink's simulated
     delay; nothing on the wire decides it.)"""
+    version: int = -1
+    """``async`` / ``buffered`` federation: the version of ``params`` (-1: a sync round's result)."""
+    time_s: float = -1.0
+    """``async`` / ``buffered``: the simulated time that version was made (the member adopts it
+    that long plus the downlink's delay after); -1 with ``version`` >= 0: the group's latest
+    model, re-sent before an epoch starts."""
 
 
 @dataclass(slots=True, kw_only=True, eq=False)
@@ -470,6 +476,8 @@ def _enc_global(m: GlobalModel) -> dict:
     d = _head(m)
     d.update(group=m.group, round=m.round, params=_enc_params(m.params, "params"),
              participants=_plain(m.participants, "participants", 0))
+    if m.version >= 0:  # (left out of a sync round's result: the bytes it always had)
+        d.update(version=int(m.version), time_s=float(m.time_s))
     return d
 
 
@@ -724,8 +732,12 @@ def _dec_global(m: dict) -> GlobalModel:
     parts = m.get("participants", [])
     if type(parts) is not list or any(type(p) is not str or len(p) > MAX_NAME for p in parts):
         _fail("participants: expected a list of names")
+    time_s = m.get("time_s", -1.0)
+    if type(time_s) not in (int, float) or not (math.isfinite(time_s) and time_s >= -1.0):
+        _fail("time_s: expected a finite number >= -1")
     return GlobalModel(run=_name(m, "run"), sender=_name(m, "sender"), group=_name(m, "group"),
-                       round=_int(m, "round"), params=_params(_get(m, "params")), participants=parts)
+                       round=_int(m, "round"), params=_params(_get(m, "params")), participants=parts,
+                       version=_int(m, "version", -1, default=-1), time_s=float(time_s))
 
 
 def _dec_control(m: dict) -> Control:
@@ -801,6 +813,7 @@ def _samples() -> tuple:
         GlobalModel(run="demo", sender="coordinator", group="defender", round=3, params=p,
                     participants=["defender_0", "defender_1"]),
         GlobalModel(run="demo", sender="coordinator", group="defender", round=4, params={}),
+        GlobalModel(run="demo", sender="coordinator", group="defender", round=5, params=p, version=9, time_s=12.5),
         Control(run="demo", sender="coordinator", kind="membership",
                 data={"epoch": 2, "members": ["defender_0", "defender_1"], "next_episode": [3, 3, 4, 4],
                       "reason": None, "comm": [{"src": "a", "sent": 3, "mean_delay_ms": 1.5}]}),

@@ -281,21 +281,37 @@ def tail(rows: Sequence, last: float | int) -> list:
 # --------------------------------------------------------------------------- federation rounds
 
 ROUND_METRICS = ("fed_rounds", "fed_accepted_per_round", "fed_dropped_per_round", "fed_late_per_round",
-                 "fed_quorum_rate")
+                 "fed_quorum_rate", "fed_stale_per_round", "fed_recovered_per_round", "fed_staleness_mean")
+
+
+def staleness_values(rows: Sequence[Mapping]) -> list[int]:
+    """Every aggregated update's staleness (versions of the global model made after the one it
+    started from), from the ``staleness`` column of ``rounds.csv`` (``member:τ`` entries)."""
+    out = []
+    for r in rows:
+        for item in str(r.get("staleness") or "").split():
+            out.append(int(item.rsplit(":", 1)[1]))
+    return out
 
 
 def round_metrics(rows: Sequence[Mapping]) -> dict:
     """``rounds.csv`` rows (every group, the whole run) → the federation's side of a run.
 
     ``fed_rounds`` rounds done; per round, the mean number of member updates ``accepted`` into
-    the average, ``dropped`` by the fed link and ``late`` (past the deadline); ``fed_quorum_rate``
-    the fraction of rounds that produced a global model. NaN means where no round was done.
+    the average, ``dropped`` by the fed link, ``late`` (past the deadline), ``stale`` (rejected
+    for their staleness) and ``recovered`` by a retransmission; ``fed_quorum_rate`` the fraction
+    of rounds that produced a global model; ``fed_staleness_mean`` the mean staleness of the
+    updates that were aggregated. NaN means where no round was done (or a run before the
+    columns existed).
     """
     def mean(key):
         v = _floats(rows, key)
         v = v[np.isfinite(v)]
         return float(v.mean()) if v.size else math.nan
 
+    tau = staleness_values(rows)
     return {"fed_rounds": len(rows), "fed_accepted_per_round": mean("accepted"),
             "fed_dropped_per_round": mean("dropped"), "fed_late_per_round": mean("late"),
-            "fed_quorum_rate": mean("quorum_met")}
+            "fed_quorum_rate": mean("quorum_met"), "fed_stale_per_round": mean("stale"),
+            "fed_recovered_per_round": mean("recovered"),
+            "fed_staleness_mean": float(np.mean(tau)) if tau else math.nan}

@@ -33,8 +33,7 @@ OUTPUT_ONLY = {
     "run.log_every": "how often a progress line is written to a log (test_log_every_spaces_the_plain_progress_lines)",
 }
 
-# Read by nothing yet; asynchronous federation (another issue) owns them.
-NOT_OURS = {"fed.staleness", "fed.staleness_decay", "fed.max_staleness"}
+NOT_OURS: set[str] = set()  # keys another issue owns (none now)
 
 # Where a key matters only beside another setting, the settings to perturb it in (the first
 # that shows a change counts).
@@ -46,6 +45,15 @@ BASES: dict[str, list] = {
     "fed.trim_ratio": [["fed.strategy=trimmed_mean"]],
     "transport.certs": [["transport.secure=true"]],
     "fed.byzantine_attack": [['fed.byzantine=["defender_0"]']],
+    # the federation modes' knobs: read by the server in the mode they belong to
+    "fed.staleness": [["fed.mode=async"]],
+    "fed.staleness_decay": [["fed.mode=async"]],
+    "fed.staleness_hinge": [["fed.mode=async", "fed.staleness=hinge", "fed.staleness_decay=10"]],
+    "fed.max_staleness": [["fed.mode=async"]],
+    "fed.async_alpha": [["fed.mode=async"]],
+    "fed.buffer_size": [["fed.mode=buffered"]],
+    "fed.partial": [["faults.fed.loss_p=0.5"]],
+    "fed.retries": [["faults.fed.loss_p=0.5"]],
 }
 for _c in LINK_CLASSES:
     for _k in (f.name for f in dataclasses.fields(LinkFaults)):
@@ -59,6 +67,8 @@ SPECIAL = {  # TOML literals to try, where the generic rule below does not fit
     "learner.shared": ["true"],
     "fed.groups": ['{a = ["defender_0", "defender_1"], b = ["defender_2"]}'],
     "fed.quorum": ["0.5"],
+    "fed.mode": ['"async"', '"buffered"'],
+    "fed.staleness": ['"constant"', '"hinge"'],
     "fed.params": ['["actor", "critic"]'],
     "fed.byzantine": ['["defender_0"]'],
     "transport.listen": ['["tcp/0.0.0.0:7447"]'],
@@ -197,8 +207,9 @@ def facts(cfg, mode: str, monkeypatch) -> dict:
     monkeypatch.setattr(coord_mod, "Coordinator", lambda spec, bus, rd, **kw: got.setdefault("spec", spec))
     spec = assemble.build_coordinator(plan, None)
     fed = spec.fed
-    out["coordinator"] = ({k: v for k, v in dataclasses.asdict(dataclasses.replace(spec, fed=None)).items()},
-                          (fed.max_update_norm, fed.update_norm, fed.norm_action))
+    out["coordinator"] = ({k: v for k, v in dataclasses.asdict(dataclasses.replace(spec, fed=None, success=None)).items()},
+                          (fed.max_update_norm, fed.update_norm, fed.norm_action), spec.success.__qualname__)
+    out["federation"] = _federation_facts(spec, assemble.fault_model(plan))
 
     class Bus:
         def __init__(self, **kw):
@@ -230,6 +241,29 @@ def facts(cfg, mode: str, monkeypatch) -> dict:
                       for d in (lk.send(i, i * plan.dt, 2000 + 3000 * (i % 7)) for i in range(260))]
             noise = fm.position_noise(src, dst, cls, 3, (2, 1, 2))
             out[f"faults {cls} {src}->{dst}"] = (series, None if noise is None else noise.tolist())
+    return out
+
+
+def _federation_facts(spec, fault_model) -> list:
+    """What the coordinator's federation server makes of four rounds of fixed updates (every
+    member based on no global, so the staleness grows), through the run's fault model."""
+    import numpy as np
+
+    from coordinator.federation import FederationServer, RoundState
+    from fedmarl import wire
+
+    server = FederationServer(spec.groups, spec.worlds, spec.dt, spec.strategy, spec.strategy_kwargs, spec.quorum,
+                              spec.deadline_s, spec.fed, fault_model)
+    rng = np.random.default_rng(0)
+    out = []
+    for g, members in sorted(spec.groups.items()):
+        for rnd in range(1, 5):
+            rs = RoundState(g, rnd)
+            for m in members:
+                rs.updates[m] = wire.LocalUpdate(run="r", sender=m, group=g, round=rnd, tick=10 * rnd, samples=20,
+                                                 params={"actor.w": rng.normal(size=(3, 2)).astype(np.float32)})
+            c = server.close(rs, members)
+            out.append((c.row, sorted(c.screened), {k: v.tobytes() for k, v in c.params.items()}, c.version, c.time_s))
     return out
 
 
@@ -284,10 +318,11 @@ def test_every_leaf_of_the_run_config_changes_what_the_runtime_builds(monkeypatc
 
 
 def test_the_walk_catches_a_knob_that_is_read_by_nothing(monkeypatch):
-    """The check can fail: a field the runtime ignores (here fed.staleness_decay, not yet read)
-    changes nothing it builds."""
-    changed, how = perturbed("fed.staleness_decay", float, monkeypatch, {})
-    assert not changed, how
+    """The check can fail: a knob the runtime does not read where it is set (the staleness
+    function's decay in sync rounds) changes nothing it builds."""
+    one = facts(load_config(None, BASE), "run", monkeypatch)
+    other = facts(load_config(None, [*BASE, "fed.staleness_decay=0.9"]), "run", monkeypatch)
+    assert one == other
 
 
 def test_retired_knobs_fail_naming_them():

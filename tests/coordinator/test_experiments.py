@@ -568,8 +568,16 @@ def test_round_metrics_by_hand():
           {"accepted": "1", "dropped": "2", "late": "0", "quorum_met": "0"},
           {"accepted": "2", "dropped": "0", "late": "1", "quorum_met": "1"}]
     m = stats.round_metrics(rs)
-    assert m == {"fed_rounds": 3, "fed_accepted_per_round": 2.0, "fed_dropped_per_round": pytest.approx(2 / 3),
-                 "fed_late_per_round": pytest.approx(1 / 3), "fed_quorum_rate": pytest.approx(2 / 3)}
+    old = {"fed_rounds": 3, "fed_accepted_per_round": 2.0, "fed_dropped_per_round": pytest.approx(2 / 3),
+           "fed_late_per_round": pytest.approx(1 / 3), "fed_quorum_rate": pytest.approx(2 / 3)}
+    assert {k: m[k] for k in old} == old  # rows from before the modes' columns: the new ones NaN
+    assert all(math.isnan(m[k]) for k in ("fed_stale_per_round", "fed_recovered_per_round", "fed_staleness_mean"))
+    for r, n_stale, tau in zip(rs, ("0", "1", "0"), ("a:0 b:2", "c:4", "")):
+        r.update(stale=n_stale, recovered="1", staleness=tau)
+    m = stats.round_metrics(rs)
+    assert (m["fed_stale_per_round"], m["fed_recovered_per_round"], m["fed_staleness_mean"]) == (
+        pytest.approx(1 / 3), 1.0, 2.0)
+    assert stats.staleness_values(rs) == [0, 2, 4]
     none = stats.round_metrics([])
     assert none["fed_rounds"] == 0 and math.isnan(none["fed_dropped_per_round"])
     assert not set(stats.ROUND_METRICS) & set(tables.metric_columns({"success": "rate"}))

@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from fedmarl.strategies import Update, aggregate, fedavg, fedavgm, median, staleness_weight, trimmed_mean, validate
+from fedmarl.strategies import Update, aggregate, fedavg, fedavgm, median, trimmed_mean, validate
 
 SHAPES = {"w": (3, 4), "b": (4,)}
 
@@ -135,7 +135,7 @@ def test_reference_layout_wins_over_majority_and_nothing_accepted_gives_none():
     assert fedavg([]).params is None
 
 
-def test_aggregate_dispatch_and_staleness():
+def test_aggregate_dispatch():
     ups = _updates(3)
     cur = {k: np.zeros(s, np.float32) for k, s in SHAPES.items()}
     for name in ("fedavg", "fedavgm", "median", "trimmed_mean"):
@@ -143,10 +143,6 @@ def test_aggregate_dispatch_and_staleness():
     assert aggregate("fedavgm", ups, None).params is not None  # no global yet: plain FedAvg
     with pytest.raises(ValueError, match="unknown strategy"):
         aggregate("krum", ups, cur)
-    assert staleness_weight(100, 0) == 100.0
-    assert staleness_weight(100, 1, "drop") is None
-    assert staleness_weight(100, 2, "weight", decay=0.5, max_staleness=2) == 25.0
-    assert staleness_weight(100, 3, "weight", max_staleness=2) is None
 
 
 def test_one_table_names_every_strategy_and_its_knobs():
