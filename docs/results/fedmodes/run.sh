@@ -10,12 +10,13 @@
 # misses every sync deadline; dt is 1 s here), no update screen (fed.max_update_norm = 0), the
 # last 20 % of the episodes for the metrics. Seeds run in the outer loop, so an interrupted
 # study has whole seeds; rerunning continues where it stopped (a sweep skips finished cells).
+# Global models are kept at the end only (run.checkpoint_every = 0): 127 kB a round adds up.
 set -euo pipefail
 episodes=${1:-600}; out=${OUT:-runs/fedmodes}; jobs=${JOBS:-2}
 base=(--mode debug --jobs "$jobs" --last 0.2
       --set scenario.n_uavs=3 --set learner.shared=false --set learner.gradient_steps=1
       --set run.episodes="$episodes" --set run.snapshot_every=0 --set fed.deadline_ms=500
-      --set fed.max_update_norm=0)
+      --set fed.max_update_norm=0 --set run.checkpoint_every=0)
 for seeds in 0 0,1 0,1,2; do
   for variant in ${VARIANTS:-sync partial async buffered}; do
     case $variant in
