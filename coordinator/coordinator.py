@@ -96,6 +96,7 @@ class Coordinator:
         self._started: set[str] = set()
         self._done: dict[str, dict] = {}  # member -> its Done record's data (or {"status": "lost"})
         self.rounds: dict[tuple[str, int], RoundState] = {}
+        self._checkpointed: dict[str, tuple] = {}  # group -> (key, server counters) last saved
         self.stop_reason: str | None = None
         self.fail_reason: str | None = None
         self._paused_at: float | None = None  # wall time the swarm was paused (until the next epoch)
@@ -383,11 +384,18 @@ class Coordinator:
         self.rounds_done += 1
         self.next_round = max(self.next_round, rs.round + 1)
         if out.new_model and self.spec.checkpoint_every and rs.round % self.spec.checkpoint_every == 0:
-            key, params = self.globals[rs.group]
-            arrays, meta = self.fed.state_of(rs.group)
-            path = self.rd.save_checkpoint(key, rs.group, params, server=arrays, server_meta=meta)
-            self.rd.event("checkpoint", group=rs.group, round=rs.round, path=str(path))
+            self._checkpoint(rs.group)
         self._progress()
+
+    def _checkpoint(self, group: str) -> None:
+        """The group's global model and server state, unless this one is on disk already."""
+        key, params = self.globals[group]
+        arrays, meta = self.fed.state_of(group)
+        if self._checkpointed.get(group) == (key, meta):
+            return
+        path = self.rd.save_checkpoint(key, group, params, server=arrays, server_meta=meta)
+        self._checkpointed[group] = (key, meta)
+        self.rd.event("checkpoint", group=group, round=key, path=str(path))
 
     def _progress(self) -> None:
         if self.on_progress is not None:
@@ -493,6 +501,8 @@ class Coordinator:
     def _close(self) -> None:
         if self.status == "running":
             self.status = "completed"
+        for group in sorted(self.globals):  # the end's state, whatever run.checkpoint_every says
+            self._checkpoint(group)
         comm = []
         for m in sorted(self._done):
             comm.extend(self._done[m].get("comm", []))

@@ -281,7 +281,8 @@ class RunConfig:
     out: str = "runs"
     """Directory that holds run directories (``<out>/<name>/``)."""
     checkpoint_every: int = 1
-    """Federation rounds between checkpoints: 1 = a checkpoint per round (0 = only at the end)."""
+    """Federation rounds between checkpoints of the global models and the server's state: 1 = a
+    checkpoint per round, 0 = only at the end (the run's end always writes one)."""
     log_every: int = 10
     """World-episodes between progress lines where stderr is not a terminal (a log, a pipe); a
     terminal gets one live line instead."""
