@@ -148,7 +148,8 @@ def test_members_adopt_a_version_when_the_downlink_delivers_it(tmp_path):
     assert [s[0] for s in stale["slow"]] == [3 * k for k in range(len(stale["slow"]))], stale["slow"]
 
 
-@pytest.mark.parametrize("extra", [["fed.mode=buffered", "fed.buffer_size=2"], ["fed.strategy=fedavgm"]])
+@pytest.mark.parametrize("extra", [["fed.mode=buffered", "fed.buffer_size=2", "run.checkpoint_every=0"],
+                                   ["fed.strategy=fedavgm"]])
 def test_resume_keeps_the_server_state(tmp_path, extra):
     out = tmp_path / "r"
     fedmarl("debug", "--quiet", "--out", str(out), *sets(TINY, ["run.episodes=6", *extra]))
