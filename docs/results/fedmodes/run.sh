@@ -8,7 +8,9 @@
 # alpha 0.6), buffered (FedBuff, K = 2); each against fed-link loss {0, 0.3, 0.6} (no latency)
 # and latency {200, 1000} ms (no loss). Every cell: fed.deadline_ms = 500 (a 1,000 ms link
 # misses every sync deadline; dt is 1 s here), no update screen (fed.max_update_norm = 0), the
-# last 20 % of the episodes for the metrics. Seeds run in the outer loop, so an interrupted
+# last 20 % of the episodes for the metrics. Budget, for 2 cores: 600 episodes of at most 200
+# steps (the papers' 500 make the exploring start 2.5x longer; a flight home takes ~40), epsilon
+# 1 -> 0.05 over the first 300. Seeds run in the outer loop, so an interrupted
 # study has whole seeds; rerunning continues where it stopped (a sweep skips finished cells).
 # Global models are kept at the end only (run.checkpoint_every = 0): 127 kB a round adds up.
 set -euo pipefail
@@ -16,6 +18,7 @@ episodes=${1:-600}; out=${OUT:-runs/fedmodes}; jobs=${JOBS:-2}
 base=(--mode debug --jobs "$jobs" --last 0.2
       --set scenario.n_uavs=3 --set learner.shared=false --set learner.gradient_steps=1
       --set run.episodes="$episodes" --set run.snapshot_every=0 --set fed.deadline_ms=500
+      --set scenario.max_steps=200 --set learner.eps_decay_episodes=300
       --set fed.max_update_norm=0 --set run.checkpoint_every=0)
 for seeds in 0 0,1 0,1,2; do
   for variant in ${VARIANTS:-sync partial async buffered}; do
