@@ -66,10 +66,12 @@ class FederationClient:
         self._round_wait.clear()
         self._adopt.clear()
         if global_round is not None and self.learner is not None:
-            g = (self._latest if self.asynchronous else self._globals).get(int(global_round))
+            # (async: the group's latest version, re-sent before the start; the start names one
+            # group's version only, and groups count their versions apart)
+            g = next(iter(self._latest.values()), None) if self.asynchronous else self._globals.get(int(global_round))
             if g is not None:
                 self.learner.set_params(dict(g.params))
-                self.base_round = int(global_round)
+                self.base_round = g.version if self.asynchronous else int(global_round)
 
     def round(self, t: int, prog) -> None:
         """After tick ``t``: send this member's update if a round is due (``prog``: the swarm's
