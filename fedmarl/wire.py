@@ -476,8 +476,15 @@ def _enc_global(m: GlobalModel) -> dict:
     d = _head(m)
     d.update(group=m.group, round=m.round, params=_enc_params(m.params, "params"),
              participants=_plain(m.participants, "participants", 0))
-    if m.version >= 0:  # (left out of a sync round's result: the bytes it always had)
-        d.update(version=int(m.version), time_s=float(m.time_s))
+    if type(m.version) is not int or m.version < -1:
+        raise WireError(f"version: expected an int >= -1, got {m.version!r}")
+    if type(m.time_s) not in (int, float) or not (math.isfinite(m.time_s) and m.time_s >= -1.0):
+        raise WireError(f"time_s: expected a finite number >= -1, got {m.time_s!r}")
+    # (left out where they hold their defaults, as in a sync round's result: the bytes it always had)
+    if m.version != -1:
+        d["version"] = int(m.version)
+    if m.time_s != -1.0:
+        d["time_s"] = float(m.time_s)
     return d
 
 
