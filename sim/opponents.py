@@ -8,14 +8,26 @@ the controller needs no memory and any process computes the same action.
 
 | level | fires when the sensed target is | extra |
 |---|---|---|
-| easy | within 30° of the nose and in weapon range | pure pursuit at full throttle |
-| medium | within 15° | retreats: flees an incoming missile closer than `retreat_missile_range`, and a hostile closer than `retreat_range` |
-| hard | within 8° | range optimization: lead pursuit, throttle holding `d_opt` to the target; beams (turns across) an incoming missile closer than `evade_range` |
+| easy | within 30° of the nose and in weapon range | pure pursuit at full throttle, no evasion |
+| medium | within 15° | retreats from an incoming missile closer than `retreat_missile_range`: turns away from it until it is on the beam (90° off the nose) |
+| hard | within 8° | range optimization: throttle holding `d_opt` to the target; beams (turns across) an incoming missile closer than `evade_range` |
 
-Every level turns back toward the centre when its nose points out of the arena within
-`wall_lookahead`, breaks hard away from a fighter (hostile or teammate) closer than
-`avoid_range` ahead of it, and flies toward the centre when it senses no hostile.
-Measured at 5v5 over 20 episodes each (defaults): each level beats random in every episode.
+Every level flies pure pursuit (nose on the sensed target), turns back toward the centre when
+its nose points out of the arena within `wall_lookahead`, breaks hard away from a fighter
+(hostile or teammate) closer than `avoid_range` ahead of it, and flies toward the centre when
+it senses no hostile.
+
+Why these and not more (the paper gives only the tolerances, "retreating maneuvers" and "range
+optimization"; the rest is ours, chosen so that the levels are ordered by strength, issue 13,
+measured by `docs/results/dogfight/roundrobin.py`): the missile's seeker acquires less often
+the farther the target is off the nose at launch (`seeker_half_angle_deg`), so a wide firing
+tolerance buys volume of fire with duds; and a missile turns no faster than a fighter, so a
+beam turn started in time defeats it some of the time. A retreat that turns the tail to a
+missile (2.7 times a fighter's speed) never outruns it and is measured worse than flying on,
+so medium's retreat stops at the beam; medium no longer retreats from a near hostile (turning
+the tail to a pursuer hands it the shot: medium lost to easy 330-67 with it). Hard aims at the
+target, not a lead point: the missile flies pure pursuit and its seeker is keyed to the
+target's angle off the nose, so a lead angle is an off-boresight launch.
 """
 
 from __future__ import annotations
@@ -72,16 +84,13 @@ class RuleParams:
     omega_max: float
     min_range: float
     max_range: float
-    missile_speed: float
     d_opt: float
     wall_lookahead: float = 5.0
     """Distance ahead of the nose (arena units) that must stay inside the arena, else turn to the centre."""
     wall_margin: float = 2.0
     """The look-ahead point must stay this far inside the walls."""
-    retreat_range: float = 3.0
-    """Medium flees a hostile nearer than this (inside its own weapon's comfortable range)."""
     retreat_missile_range: float = 6.0
-    """Medium flees an incoming missile nearer than this."""
+    """Medium turns away from an incoming missile nearer than this, onto the beam (measured: a later turn is hit more often)."""
     evade_range: float = 5.0
     """Hard beams an incoming missile nearer than this."""
     range_gain: float = 0.5
@@ -101,30 +110,22 @@ def rule_based(level: str, pic: Picture, p: RuleParams) -> np.ndarray:
     tol = np.deg2rad(TOLERANCE_DEG[level])
     has = pic.h_flag[..., 0]
     rng, brg = pic.h_range[..., 0], pic.h_bearing[..., 0]
-    # Aim point: the target itself, or (hard) where it will be when a missile gets there.
-    ax, ay = pic.h_dx[..., 0], pic.h_dy[..., 0]
-    if level == "hard":
-        lead = rng / p.missile_speed
-        ax, ay = ax + pic.h_vx[..., 0] * lead, ay + pic.h_vy[..., 0] * lead
-    want = np.where(has, np.arctan2(ay, ax), np.arctan2(-pic.y, -pic.x))
+    # Aim point: the target itself (pure pursuit; see the module docstring for why hard does not lead).
+    want = np.where(has, np.arctan2(pic.h_dy[..., 0], pic.h_dx[..., 0]), np.arctan2(-pic.y, -pic.x))
     throttle = np.ones_like(pic.x)
     if level == "hard":
         throttle = np.where(has, np.clip((rng - p.d_opt) * p.range_gain, -1.0, 1.0), 1.0)
 
     m_has, m_rng = pic.m_flag[..., 0], pic.m_range[..., 0]
-    away_m = np.arctan2(-pic.m_dy[..., 0], -pic.m_dx[..., 0])
-    if level == "medium":
-        flee_m = m_has & (m_rng < p.retreat_missile_range)
-        flee_h = has & (rng < p.retreat_range)
-        want = np.where(flee_h, np.arctan2(-pic.h_dy[..., 0], -pic.h_dx[..., 0]), want)
-        want = np.where(flee_m, away_m, want)
-        throttle = np.where(flee_m | flee_h, 1.0, throttle)
-    elif level == "hard":
-        evade = m_has & (m_rng < p.evade_range)
-        # Beam: put the missile on the wing (90° off its line of sight), on the side we already face.
-        to_m = np.arctan2(pic.m_dy[..., 0], pic.m_dx[..., 0])
-        side = np.where(_wrap(pic.psi - to_m) >= 0.0, 1.0, -1.0)
-        want = np.where(evade, to_m + side * (0.5 * np.pi), want)
+    # Beam: put the nearest incoming missile on the wing (90° off its line of sight), on the side
+    # we already face, so the missile (no more agile than a fighter) has to turn hardest.
+    to_m = np.arctan2(pic.m_dy[..., 0], pic.m_dx[..., 0])
+    side = np.where(_wrap(pic.psi - to_m) >= 0.0, 1.0, -1.0)
+    beam = to_m + side * (0.5 * np.pi)
+    if level in ("medium", "hard"):
+        reach = p.retreat_missile_range if level == "medium" else p.evade_range
+        evade = m_has & (m_rng < reach)
+        want = np.where(evade, beam, want)
         throttle = np.where(evade, 1.0, throttle)
 
     # The walls win over the target: look ahead along the nose.

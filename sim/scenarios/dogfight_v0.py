@@ -119,6 +119,10 @@ FIRED = 9  # fighter: 0 no shot this tick, 1 wasted shot, 2 launch
 SLOT = 10  # fighter: slot number of this tick's launch (-1 none)
 SHOTS, HITS, KILLS, COLLS = 11, 12, 13, 14  # fighter: episode counters (kept by the referee)
 HIST = 15  # first column of the sensor delay line: (x, y, v, psi) per tick of delay
+# Missile-only meanings of two fighter columns (free in a missile row):
+DUD = FIRED  # missile: 1 its seeker did not acquire the target at launch (it flies straight), 0 guided
+OFF_BORESIGHT = SLOT  # missile: the target's angle off the missile's nose at launch, rad (0 for a free slot)
+SEEKER_STREAM = 0x5345454B  # "SEEK": the seeker's draws, apart from the random policy's (key, t, e) and the sensor's
 _HIST_COLS = (X, Y, V, PSI)
 
 REWARD_TERMS = ("hit", "kill", "survival", "wasted_shot", "out_of_bounds", "step", "alignment",
@@ -179,8 +183,10 @@ class DogfightConfig:
     """Seconds between two shots of one fighter (rounded to ticks, at least 2)."""
     missile_speed: float = 8.0
     """Missile speed in units/s (2.7× a fighter's top speed)."""
-    missile_omega_max: float = 4.0
-    """Missile turn-rate limit in rad/s: a 2 unit turn radius, as tight as a fighter's, so a hard turn can defeat it."""
+    missile_omega_max: float = 1.5
+    """Missile turn-rate limit in rad/s, a fighter's (ours): 2.7× as fast, it turns 2.7× as wide, so a beam turn in time can defeat it (at 4 rad/s none did)."""
+    seeker_half_angle_deg: float = 15.0
+    """Seeker acquires at launch with probability 2^-(θ/this)², θ the target's angle off the nose, degrees (ours: 1 dead ahead, 0.5 at medium's 15°, 0.06 at easy's 30°); 180 nearly always."""
     missile_life_s: float = 2.0
     """Seconds a missile flies before it expires (16 units of flight)."""
     hit_radius: float = 0.5
@@ -249,7 +255,7 @@ class DogfightConfig:
         require(1 <= self.missiles_per_fighter <= 16, self, "missiles_per_fighter", "expected 1 to 16")
         for name in ("arena_size", "dt", "v_max", "v_min", "a_max", "omega_max", "max_health", "missile_damage",
                      "weapon_max_range", "weapon_cone_deg", "cooldown_s", "missile_speed", "missile_omega_max",
-                     "missile_life_s", "hit_radius", "detection_range", "fov_deg", "standoff_d_opt", "spread_d_min"):
+                     "seeker_half_angle_deg", "missile_life_s", "hit_radius", "detection_range", "fov_deg", "standoff_d_opt", "spread_d_min"):
             require(getattr(self, name) > 0, self, name, "must be > 0")
         require(self.max_steps >= 1, self, "max_steps", "must be >= 1")
         require(self.v_min <= self.v_max, self, "v_min", "must be <= v_max")
@@ -258,6 +264,7 @@ class DogfightConfig:
         require(0 < self.missile_omega_max * self.dt < _PI, self, "missile_omega_max", "needs 0 < missile_omega_max*dt < pi")
         require(0 <= self.weapon_min_range < self.weapon_max_range, self, "weapon_min_range", "needs 0 <= min < weapon_max_range")
         require(self.weapon_cone_deg <= 180, self, "weapon_cone_deg", "must be <= 180")
+        require(self.seeker_half_angle_deg <= 180, self, "seeker_half_angle_deg", "must be in (0, 180] degrees")
         require(self.fov_deg <= 360, self, "fov_deg", "must be <= 360")
         require(round(self.cooldown_s / self.dt) >= 2, self, "cooldown_s", "must be at least 2 ticks (a launch takes one)")
         require(round(self.missile_life_s / self.dt) >= 1, self, "missile_life_s", "must be at least one tick")
@@ -333,6 +340,7 @@ class Dogfight(Scenario):
         self._slots = F + np.arange(F * M).reshape(F, M)  # [F, M] entity index of each slot
         self._cool_ticks = float(round(c.cooldown_s / c.dt))
         self._life_ticks = float(round(c.missile_life_s / c.dt))
+        self._seeker_half = np.deg2rad(c.seeker_half_angle_deg)
         self._cone = min(np.deg2rad(c.weapon_cone_deg), 0.5 * np.deg2rad(c.fov_deg))
         self._lock_range = min(c.weapon_max_range, c.detection_range)
         self._sensor = _sensors.SensorParams(
@@ -341,7 +349,7 @@ class Dogfight(Scenario):
         )
         self._rule = _opp.RuleParams(
             half_extent=self.half, dt=c.dt, omega_max=c.omega_max, min_range=c.weapon_min_range,
-            max_range=self._lock_range, missile_speed=c.missile_speed, d_opt=c.standoff_d_opt,
+            max_range=self._lock_range, d_opt=c.standoff_d_opt,
         )
         self._policy = {0: c.blue_policy, 1: c.red_policy}
         self._zero_act = np.zeros(3, dtype=_F32)
@@ -510,8 +518,17 @@ class Dogfight(Scenario):
         dx, dy = tx - x, ty - y
         cs, sn = np.cos(psi), np.sin(psi)
         err = np.arctan2(cs * dy - sn * dx, cs * dx + sn * dy)
+        # The seeker, once, at launch: it acquires the target with probability 2^-(θ/θ½)², θ the
+        # target's angle off the missile's nose (the launcher's heading). A missile that does not
+        # acquire flies straight on (it can still hit a target dead ahead). This is what a wide
+        # firing tolerance trades away: a shot taken early, 30° off the nose, is mostly wasted.
+        off = np.where(launching, np.abs(err), ent[..., OFF_BORESIGHT])
+        key = _rng.substream(np.asarray(world.static["key"], dtype=np.uint64)[:, None], SEEKER_STREAM)
+        u = _rng.uniforms(_rng.substream(key, world.t[:, None], idx[None, :]).reshape(-1), 1).reshape(key.shape[0], -1)
+        acquired = u < np.exp2(-np.square(off / self._seeker_half))
+        dud = np.where(launching, ~acquired, ent[..., DUD] > 0.5)
         turn_max = c.missile_omega_max * dt
-        turn = np.where(t_ok, np.clip(err, -turn_max, turn_max), 0.0)
+        turn = np.where(t_ok & ~dud, np.clip(err, -turn_max, turn_max), 0.0)
         psi2 = _sensors.wrap(psi + turn)
         step = c.missile_speed * dt
         x2 = x + step * np.cos(psi2)
@@ -526,6 +543,8 @@ class Dogfight(Scenario):
         out[..., ALIVE] = np.where(go, 1.0, 0.0)
         out[..., COOL] = np.where(go, flight + 1.0, 0.0)
         out[..., TARGET] = np.where(go, tgt, -1.0)
+        out[..., DUD] = np.where(go & dud, 1.0, 0.0)
+        out[..., OFF_BORESIGHT] = np.where(go, off, 0.0)
         return out
 
     # -- referee ---------------------------------------------------------------------------------
@@ -650,7 +669,7 @@ class Dogfight(Scenario):
         fr[..., KILLS] += kills_f
         fr[..., COLLS] += n_col
         gone = hit | expire
-        for col, val in ((ALIVE, 0.0), (V, 0.0), (OMEGA, 0.0), (COOL, 0.0), (TARGET, -1.0)):
+        for col, val in ((ALIVE, 0.0), (V, 0.0), (OMEGA, 0.0), (COOL, 0.0), (TARGET, -1.0), (DUD, 0.0), (OFF_BORESIGHT, 0.0)):
             mr[..., col] = np.where(gone, val, mr[..., col])
         world = now.replace(ent=ent)
 

@@ -142,7 +142,9 @@ def test_every_config_field_is_documented():
 @pytest.mark.parametrize("kw, field", [({"n_blue": 0}, "n_blue"), ({"red_policy": "ace"}, "red_policy"),
                                        ({"cooldown_s": 0.1}, "cooldown_s"), ({"weapon_min_range": 11.0}, "weapon_min_range"),
                                        ({"missiles_per_fighter": 0}, "missiles_per_fighter"), ({"fov_deg": 400.0}, "fov_deg"),
-                                       ({"sensor_delay": -1}, "sensor_delay"), ({"spawn_distance": 30.0}, "spawn_distance")])
+                                       ({"sensor_delay": -1}, "sensor_delay"), ({"spawn_distance": 30.0}, "spawn_distance"),
+                                       ({"seeker_half_angle_deg": 0.0}, "seeker_half_angle_deg"),
+                                       ({"seeker_half_angle_deg": 200.0}, "seeker_half_angle_deg")])
 def test_bad_config_names_the_field(kw, field):
     with pytest.raises(ValueError, match=field):
         sim.make_core("dogfight_v0", **kw)
@@ -310,6 +312,35 @@ def test_missile_out_of_reach_expires_with_miss_and_evasion():
     assert j.info["hit"][0, 0] == 0 and j.info["r_wasted_shot"][0, 0] == pytest.approx(-0.15)
     assert j.info["r_evasion"][0, 1] == pytest.approx(0.1) and j.info["evaded"][0, 1] == 1.0
     assert sum(float(j.info["hit"][0, 0]) for j in js) == 0 and js[-1].world.ent[0, 1, HEALTH] == 1.0
+
+
+def test_seeker_acquires_less_often_off_the_nose():
+    """At launch the seeker acquires with probability 2^-(θ/θ½)², θ off the missile's nose; a dud flies straight."""
+    W = 400
+    core = _duel()
+    fire = joint(core, W, blue_0=(-1, 0, 1), red_0=(-1, 0, -1))
+    coast = joint(core, W, blue_0=(-1, 0, -1), red_0=(-1, 0, -1))
+    m = core._slots[0, 0]
+    for deg in (0.0, 10.0, 20.0, 35.0):
+        th = np.deg2rad(deg)
+        world = build(core, {0: (0.0, 0.0, 0.0), 1: (6.0 * np.cos(th), 6.0 * np.sin(th), th)}, t=0, W=W)
+        js = run(core, world, lambda k: fire if k == 0 else coast, 3)
+        row = js[1].world.ent[:, m]  # in flight since the tick after the shot
+        assert np.all(row[:, ALIVE] == 1.0)
+        off = row[:, df.OFF_BORESIGHT]  # measured from the launcher's position and heading a tick on
+        assert np.allclose(off, off[0]) and abs(off[0] - th) < 0.02, (deg, off[0])
+        p = np.exp2(-((off[0] / np.deg2rad(15.0)) ** 2))
+        dud = row[:, df.DUD]
+        if deg == 0.0:
+            assert np.all(dud == 0.0)  # dead ahead: always acquired
+        assert abs(dud.mean() - (1 - p)) <= 4 * np.sqrt(p * (1 - p) / W) + 1e-9, (deg, dud.mean(), 1 - p)
+        guided = js[2].world.ent[:, m, df.OMEGA]
+        assert np.all(guided[dud == 1.0] == 0.0) and (deg == 0.0 or np.all(guided[dud == 0.0] != 0.0))
+        # The same seed draws the same duds; a different tick draws others.
+        again = run(core, world, lambda k: fire if k == 0 else coast, 2)[1].world.ent[:, m, df.DUD]
+        assert _equal(again, dud)
+    wide = sim.make_core("dogfight_v0", n_blue=1, n_red=1, red_agents=True, seeker_half_angle_deg=180.0)
+    assert wide._seeker_half == pytest.approx(np.pi)
 
 
 @pytest.mark.parametrize("pos, launches", [((1.5, 0.0), False), ((2.5, 0.0), True), ((9.5, 0.0), True),
@@ -552,6 +583,20 @@ def test_rule_based_beats_random(level):
     assert np.mean(out["winner"] == 1.0) >= 0.8, out["winner"]
     out = play("random", level, W=20, seed=6)  # and from the other side
     assert np.mean(out["winner"] == -1.0) >= 0.8, out["winner"]
+
+
+# Issue 13 item 3: random < easy < medium < hard. The full table is docs/results/dogfight/roundrobin.md
+# (200 episodes per side, seed 0); this checks the order on another seed, 60 episodes per side.
+@pytest.mark.slow
+@pytest.mark.parametrize("weak, strong", [("easy", "medium"), ("medium", "hard"), ("easy", "hard"),
+                                          ("random", "easy"), ("random", "medium"), ("random", "hard")])
+def test_scripted_levels_are_ordered_by_strength(weak, strong):
+    W = 60
+    a, b = play(strong, weak, W=W, seed=11), play(weak, strong, W=W, seed=12)
+    wins = int(np.sum(a["winner"] == 1.0) + np.sum(b["winner"] == -1.0))
+    losses = int(np.sum(a["winner"] == -1.0) + np.sum(b["winner"] == 1.0))
+    margin = 0.9 if weak == "random" else 0.1  # of the 2W games: random loses nearly all
+    assert wins - losses >= margin * 2 * W, (strong, weak, wins, losses)
 
 
 def test_outcome_columns_are_consistent():

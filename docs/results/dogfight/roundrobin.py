@@ -4,8 +4,10 @@
 
 Every ordered pair (blue level, red level) of random / easy / medium / hard plays `--episodes`
 5v5 episodes of dogfight_v0 (one batch of that many worlds, each to its first end), both teams
-scripted. Writes roundrobin.csv (wins, losses, draws of blue per pair) and roundrobin.md here,
-with each level's record against the others over both sides. Pure `sim`: no torch, no zenoh.
+scripted. Writes roundrobin.csv (wins, losses, draws of blue per pair, and per side its missiles:
+launched, hits, duds = the seeker did not acquire, misses = expired with the target alive) and
+roundrobin.md here, with each level's record against the others over both sides and each
+level's missile hit and miss rates. Pure `sim`: no torch, no zenoh.
 """
 
 from __future__ import annotations
@@ -22,25 +24,38 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parents[2]))
 
 import sim  # noqa: E402
+from sim.scenarios.dogfight_v0 import ALIVE, COOL, DUD, FIRED  # noqa: E402
 
 LEVELS = ("random", "easy", "medium", "hard")
 
 
 def play(blue: str, red: str, episodes: int, seed: int, **kw) -> dict[str, int]:
     core = sim.make_core("dogfight_v0", blue_agents=False, red_agents=False, blue_policy=blue, red_policy=red, **kw)
-    W = episodes
+    W, F, nb = episodes, core.n_fighters, core.n_blue
+    S = nb * core.n_slots  # blue's missile slots come first
     world = core.reset(seed, np.arange(W), np.zeros(W, dtype=np.int64))
     winner = np.full(W, np.nan)
     done = np.zeros(W, dtype=bool)
     none = np.zeros((W, 0, core.act_dim), dtype=np.float32)
+    n = {f"{t}_{k}": 0 for t in ("blue", "red") for k in ("launched", "hits", "duds", "misses")}
     while not done.all():
         j = core.tick(world, core.joint_actions(world, [], none))
+        live = ~done[:, None]
+        launched = (j.world.ent[:, :F, FIRED] == 2.0) & live
+        mr = j.world.ent[:, F:]
+        dud = (mr[..., ALIVE] > 0.5) & (mr[..., COOL] == 1.0) & (mr[..., DUD] > 0.5) & live  # first tick of flight
+        miss = j.info["evaded"][:, :F] * live  # counted at the target: the other team's misses
+        for t, me, them, slots in (("blue", slice(0, nb), slice(nb, F), slice(0, S)), ("red", slice(nb, F), slice(0, nb), slice(S, None))):
+            n[f"{t}_launched"] += int(launched[:, me].sum())
+            n[f"{t}_hits"] += int((j.info["hit"][:, me] * live).sum())
+            n[f"{t}_duds"] += int(dud[:, slots].sum())
+            n[f"{t}_misses"] += int(miss[:, them].sum())
         end = (j.terminated | j.truncated) & ~done
         winner[end] = j.outcome["winner"][end]
         done |= end
         world = j.world
     return {"blue_wins": int((winner == 1).sum()), "red_wins": int((winner == -1).sum()),
-            "draws": int((winner == 0).sum())}
+            "draws": int((winner == 0).sum()), **n}
 
 
 def _value(text: str):
@@ -85,7 +100,19 @@ def main(argv=None) -> int:
             draws = ab["draws"] + ba["draws"]
             cells.append(f"{wins}-{losses}-{draws}")
         lines.append(f"| **{a}** | " + " | ".join(cells) + " |")
-    lines += ["", "Each cell: wins-losses-draws of the row's level against the column's, over both sides."]
+    lines += ["", "Each cell: wins-losses-draws of the row's level against the column's, over both sides.", "",
+              "Missiles of each level over all its games: launched, hit (of launched), seeker duds (of launched),",
+              "missed = expired with the target alive (of launched; a missile whose target died first is neither):", "",
+              "| level | launched | hit | dud | missed |", "|---|---|---|---|---|"]
+    for a in LEVELS:
+        tot = dict.fromkeys(("launched", "hits", "duds", "misses"), 0)
+        for r in rows:
+            for side in ("blue", "red"):
+                if r[side] == a:
+                    for k in tot:
+                        tot[k] += r[f"{side}_{k}"]
+        pct = lambda k: f"{100.0 * tot[k] / max(tot['launched'], 1):.1f} %"  # noqa: E731
+        lines.append(f"| {a} | {tot['launched']} | {pct('hits')} | {pct('duds')} | {pct('misses')} |")
     (out / "roundrobin.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
