@@ -24,10 +24,12 @@ the farther the target is off the nose at launch (`seeker_half_angle_deg`), so a
 tolerance buys volume of fire with duds; and a missile turns no faster than a fighter, so a
 beam turn started in time defeats it some of the time. A retreat that turns the tail to a
 missile (2.7 times a fighter's speed) never outruns it and is measured worse than flying on,
-so medium's retreat stops at the beam; medium no longer retreats from a near hostile (turning
-the tail to a pursuer hands it the shot: medium lost to easy 330-67 with it). Hard aims at the
-target, not a lead point: the missile flies pure pursuit and its seeker is keyed to the
-target's angle off the nose, so a lead angle is an off-boresight launch.
+so medium's retreat stops at the beam; medium no longer retreats from a hostile nearer than 3 u
+(turning the tail to a pursuer hands it the shot: with that retreat easy beat medium 73-26 in
+100 games, without it 43-40, before the beam). Hard aims at the target, not a lead point: the
+missile flies pure pursuit and its seeker is keyed to the target's angle off the nose, so a
+lead angle is an off-boresight launch (hard beat easy 45-33 leading, 57-21 not). The figures
+and the rest of what was tried: docs/results.md, "Results: air combat".
 """
 
 from __future__ import annotations

@@ -4,7 +4,7 @@
 |---|---|
 | Agents | `blue_0 … blue_{N-1}` and `red_0 … red_{M-1}`; by default blue learns and red is scripted (`blue_agents`, `red_agents`, `blue_policy`, `red_policy`) |
 | Entities | N blue then M red fighters (defaults 5v5; 1v1 … 10v10 run), then `missiles_per_fighter` missile slots per fighter, `missile_blue_0_0 …`, in fighter order |
-| Entity row | `x, y, v, psi, omega, health, alive, cool, target, fired, slot, shots, hits, kills, collisions`, then the sensor delay line (4 columns per tick of `sensor_delay`); float64, arena centred on the origin |
+| Entity row | `x, y, v, psi, omega, health, alive, cool, target, fired, slot, shots, hits, kills, collisions`, then the sensor delay line (4 columns per tick of `sensor_delay`); float64, arena centred on the origin; a missile row keeps its seeker's `dud` flag in `fired` and the launch off-boresight angle in `slot` |
 | Action | `Box(-1, 1, (3,), float32)`: `[throttle, turn, fire]` → `a = u0·a_max`, `ω = u1·ω_max`, fire when `u2 > 0` |
 | Observation | `Box(-1, 1, (8 + 7·k_hostiles + 3·k_missiles + 3·k_mates,), float32)`, 41 with the defaults (the paper's size) |
 | State | `Box(-1, 1, (9F + 5S,), float32)` over F fighters and S missile slots, ego fighter first |
@@ -26,13 +26,21 @@ shot. If a hostile is in the weapon envelope (alive, `min_range ≤ d ≤ max_ra
 locks the one nearest its nose and writes the launch into its own row (`fired = 2`, `slot`,
 `target`); otherwise the shot is wasted (`fired = 1`, Algorithm 1's firing out of range).
 On the next step the missile slot reads its owner's row from the world and leaves from the
-owner's position and heading, so a missile is in flight one tick after the shot. In flight it
-flies at `missile_speed`, turning toward its target at most `missile_omega_max` (pure
-pursuit; the position uses the new heading). The referee scores a **hit** when the target
-came within `hit_radius` of the missile during the tick (closest approach of the relative
-segment, so a fast missile cannot jump through), and **expires** a missile whose flight
-reached `missile_life_s`, whose target is dead or gone, or that left the arena. A missile
-step reads other rows of the world (its owner, its target) but never reduces across the
+owner's position and heading, so a missile is in flight one tick after the shot. At that
+first step its **seeker** acquires the target with probability `2^-(θ/θ½)²`, θ the target's
+angle off the missile's nose (the launcher's heading) and θ½ = `seeker_half_angle_deg`
+(ours; the paper gives no weapon model): 1 dead ahead, 1/2 at θ½, so a wide firing
+tolerance trades hits for volume of fire. The draw is counter-based, from (world key,
+`SEEKER_STREAM`, tick, missile entity), so any process stepping the slot draws the same; the
+result (`DUD`) and θ (`OFF_BORESIGHT`) stay in the missile's row for its flight. A guided
+missile flies at `missile_speed`, turning toward its target at most `missile_omega_max`
+(pure pursuit; the position uses the new heading); a dud flies straight on (it can still hit
+a target dead ahead). The turn rate is a fighter's, so at 2.7 times the speed the missile
+turns 2.7 times as wide, and a fighter that turns across its path in time can make it miss.
+The referee scores a **hit** when the target came within `hit_radius` of the missile during
+the tick (closest approach of the relative segment, so a fast missile cannot jump through),
+and **expires** a missile whose flight reached `missile_life_s`, whose target is dead or
+gone, or that left the arena. A missile step reads other rows of the world (its owner, its target) but never reduces across the
 rows being stepped, so the shooter's process steps its fighter and slots alone
 (`owned_rows`) with the same bits as one process stepping everything. The slot rows'
 actions are ignored (the launch travels through the owner's row instead).
