@@ -162,7 +162,13 @@ def test_separate_hosts_in_network_namespaces_write_debugs_rows(tmp_path):
             for k, argv in enumerate(argvs[h]):
                 procs.append((h, net.popen(h, argv, open(logs / f"{h}{k}.log", "w"))))
         coord = procs[0][1]
-        assert coord.wait(timeout=240) == 0, (logs / f"{coordinator_host}0.log").read_text()[-2000:]
+        try:
+            rc = coord.wait(timeout=240)
+        except subprocess.TimeoutExpired:
+            rc = "still running after 240 s"
+        if rc != 0:  # every host's log tells what happened (a timeout before them says nothing)
+            tails = {f.name: f.read_text()[-1500:] for f in sorted(logs.iterdir())}
+            raise AssertionError(f"the coordinator: {rc}; " + "\n".join(f"--- {k}:\n{v}" for k, v in tails.items()))
         for h, p in procs[1:]:
             assert p.wait(timeout=30) == 0, h
         sent = net.sent_bytes(labels[-1])
