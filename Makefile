@@ -21,6 +21,7 @@ run: setup
 
 lint: setup
 	$(PY) -m ruff check .
+	$(PY) -m ruff format --check .
 
 test: setup
 	$(PY) -m pytest -q --durations=15

@@ -24,8 +24,15 @@ from fedmarl import streams
 KINDS = ("scale", "sign_flip", "random")
 
 
-def poison(kind: str, params: Mapping[str, np.ndarray], last_global: Mapping[str, np.ndarray] | None,
-           scale: float, seed: int, uav_index: int, rnd: int) -> dict[str, np.ndarray]:
+def poison(
+    kind: str,
+    params: Mapping[str, np.ndarray],
+    last_global: Mapping[str, np.ndarray] | None,
+    scale: float,
+    seed: int,
+    uav_index: int,
+    rnd: int,
+) -> dict[str, np.ndarray]:
     """The update a Byzantine member publishes in round ``rnd`` in place of ``params``."""
     if kind not in KINDS:
         raise ValueError(f"unknown attack {kind!r}; expected one of {KINDS}")

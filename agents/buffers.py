@@ -30,7 +30,9 @@ def _as_rows(name: str, value: np.ndarray, n: int, width: int) -> np.ndarray:
     elif arr.ndim > 2:
         arr = arr.reshape(arr.shape[0], -1)
     if arr.shape != (n, width):
-        raise ValueError(f"field {name!r}: expected shape ({n}, {width}) (or ({n},) for width 1), got {np.shape(value)}")
+        raise ValueError(
+            f"field {name!r}: expected shape ({n}, {width}) (or ({n},) for width 1), got {np.shape(value)}"
+        )
     return arr
 
 
@@ -164,7 +166,9 @@ class RolloutBuffer:
     def load_state_arrays(self, arrays: Mapping[str, np.ndarray]) -> None:
         data = np.asarray(arrays["data"], dtype=np.float32)
         if data.ndim != 3 or data.shape[0] > self.steps or data.shape[1:] != (self.streams, self.row_width):
-            raise ValueError(f"rollout state {data.shape} does not fit ({self.steps}, {self.streams}, {self.row_width})")
+            raise ValueError(
+                f"rollout state {data.shape} does not fit ({self.steps}, {self.streams}, {self.row_width})"
+            )
         self.t = data.shape[0]
         self.data[: self.t] = data
 
@@ -255,7 +259,9 @@ class NStepWindow:
             raise ValueError(f"n-step window state: {sorted(count)} ticks held, expected one count below {self.n}")
         t = next(iter(count))
         self.ticks = [
-            {k: (np.asarray(v[i], dtype=bool) if k in ("terminated", "done") else np.asarray(v[i], dtype=np.float32))
-             for k, v in arrays.items()}
+            {
+                k: (np.asarray(v[i], dtype=bool) if k in ("terminated", "done") else np.asarray(v[i], dtype=np.float32))
+                for k, v in arrays.items()
+            }
             for i in range(t)
         ]

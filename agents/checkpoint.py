@@ -82,8 +82,11 @@ def _pair(directory: str | os.PathLike) -> tuple[Path, Path]:
     """The (meta, arrays) files to read: the current pair, or the previous one when a write was
     cut between them (see :func:`write_checkpoint`)."""
     d = Path(directory)
-    if (d / META_PREV).exists() and not _consistent(d / META, d / TENSORS) \
-            and _consistent(d / META_PREV, d / TENSORS_PREV):
+    if (
+        (d / META_PREV).exists()
+        and not _consistent(d / META, d / TENSORS)
+        and _consistent(d / META_PREV, d / TENSORS_PREV)
+    ):
         return d / META_PREV, d / TENSORS_PREV
     return d / META, d / TENSORS
 
@@ -113,7 +116,9 @@ def read_meta(directory: str | os.PathLike) -> dict[str, Any]:
     if not isinstance(doc, dict):
         raise CheckpointError(f"{path}: not a checkpoint document")
     if doc.get("format") != FORMAT or doc.get("version") != VERSION:
-        raise CheckpointError(f"{path}: format {doc.get('format')!r} v{doc.get('version')!r}, expected {FORMAT!r} v{VERSION}")
+        raise CheckpointError(
+            f"{path}: format {doc.get('format')!r} v{doc.get('version')!r}, expected {FORMAT!r} v{VERSION}"
+        )
     if "meta_sha256" in doc and doc["meta_sha256"] != _doc_digest(doc):
         raise CheckpointError(f"{path}: damaged (its entries do not match their SHA-256)")
     return doc

@@ -35,8 +35,18 @@ class FederationClient:
         samples: transitions learned from since the last call (an update's weight).
     """
 
-    def __init__(self, spec, e: int, learner, faults, dt: float, publish: Callable[[str, Any], None],
-                 settle: Callable[[], None], saved: Callable[[], None], samples: Callable[[], int]):
+    def __init__(
+        self,
+        spec,
+        e: int,
+        learner,
+        faults,
+        dt: float,
+        publish: Callable[[str, Any], None],
+        settle: Callable[[], None],
+        saved: Callable[[], None],
+        samples: Callable[[], int],
+    ):
         self.spec, self.e, self.learner, self.faults, self.dt = spec, e, learner, faults, dt
         self._publish, self._settle, self._saved, self._samples = publish, settle, saved, samples
         self.active = spec.group is not None and learner is not None and spec.learn
@@ -92,11 +102,20 @@ class FederationClient:
         if spec.byzantine is not None:
             from agents.attack import poison
 
-            params = poison(spec.byzantine, params, self.last_global, spec.byzantine_scale,
-                            spec.seed, self.e, rnd)
-        self._publish(keys.fed_up(spec.run_id, spec.group, spec.uav),
-                      wire.LocalUpdate(run=spec.run_id, sender=spec.uav, group=spec.group, round=rnd, tick=t,
-                                       samples=int(self._samples()), params=params, base_round=self.base_round))
+            params = poison(spec.byzantine, params, self.last_global, spec.byzantine_scale, spec.seed, self.e, rnd)
+        self._publish(
+            keys.fed_up(spec.run_id, spec.group, spec.uav),
+            wire.LocalUpdate(
+                run=spec.run_id,
+                sender=spec.uav,
+                group=spec.group,
+                round=rnd,
+                tick=t,
+                samples=int(self._samples()),
+                params=params,
+                base_round=self.base_round,
+            ),
+        )
         self._saved()
         # sync: the round's result is adopted at its deadline; async: it says when it was made
         self._round_wait.append((rnd, t + (1 if self.asynchronous else max(spec.deadline_ticks, 1))))
@@ -118,7 +137,8 @@ class FederationClient:
             lag = 0
             if self.faults is not None:
                 d = self.faults.link(keys.COORDINATOR, self.spec.uav, "fed").send(
-                    rnd, due * self.dt, sum(a.nbytes for a in g.params.values()))
+                    rnd, due * self.dt, sum(a.nbytes for a in g.params.values())
+                )
                 if d.dropped is not None or d.corrupt:  # corrupted: lost, like a failed decode
                     continue
                 lag = math.ceil(d.delay_s / self.dt - 1e-9) if d.delay_s > 0 else 0
@@ -138,7 +158,8 @@ class FederationClient:
         arrive = g.time_s
         if self.faults is not None:
             d = self.faults.link(keys.COORDINATOR, self.spec.uav, "fed").send(
-                g.version, g.time_s, sum(a.nbytes for a in g.params.values()))
+                g.version, g.time_s, sum(a.nbytes for a in g.params.values())
+            )
             if d.dropped is not None or d.corrupt:
                 return
             arrive += d.delay_s

@@ -67,7 +67,9 @@ def build_actor(spec: dict[str, Any], gen: torch.Generator) -> nn.Module:
     if kind == "q_argmax":
         return QNetwork(obs_dim, hidden, int(spec["n_actions"]), gen, dueling=bool(spec["dueling"]))
     if kind == "gaussian_tanh":
-        mean = mlp(obs_dim, hidden, int(spec["act_dim"]), gen, activation=spec["activation"], init="orthogonal", out_gain=0.01)
+        mean = mlp(
+            obs_dim, hidden, int(spec["act_dim"]), gen, activation=spec["activation"], init="orthogonal", out_gain=0.01
+        )
         return GaussianActor(mean, int(spec["act_dim"]), spec.get("init_log_std", 0.0))
     if kind == "categorical":
         n_out = int(sum(spec["nvec"]))

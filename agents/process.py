@@ -15,8 +15,9 @@ from collections.abc import Iterable, Sequence
 from agents.uav import UavAgent
 
 
-def serve(agent: UavAgent, poll_s: float = 0.05, should_stop=None, linger_s: float = 10.0,
-          find_coordinator_s: float = 600.0) -> str:
+def serve(
+    agent: UavAgent, poll_s: float = 0.05, should_stop=None, linger_s: float = 10.0, find_coordinator_s: float = 600.0
+) -> str:
     """Run ``agent`` until it is done; returns its final status.
 
     A UAV that never hears of its coordinator (its token) within ``find_coordinator_s`` gives
@@ -58,7 +59,7 @@ def cpu_sets(n: int, per: int, available: Sequence[int]) -> list[tuple[int, ...]
         raise ValueError(f"cpu_sets needs n >= 0, per >= 1 and some CPUs, got n={n}, per={per}, {cpus}")
     if per >= len(cpus):
         return [tuple(cpus)] * n
-    blocks = [tuple(cpus[i:i + per]) for i in range(0, len(cpus) - per + 1, per)]
+    blocks = [tuple(cpus[i : i + per]) for i in range(0, len(cpus) - per + 1, per)]
     return [blocks[k % len(blocks)] for k in range(n)]
 
 
@@ -78,7 +79,9 @@ def pin_to_cpus(cpus: Iterable[int]) -> set[int]:
         raise ValueError("--cpus: this OS cannot pin a process to CPUs")
     allowed = os.sched_getaffinity(0)
     if not want or not want <= allowed:
-        raise ValueError(f"--cpus: {sorted(want - allowed) or 'none given'} not available to this process "
-                         f"(it may use CPUs {sorted(allowed)})")
+        raise ValueError(
+            f"--cpus: {sorted(want - allowed) or 'none given'} not available to this process "
+            f"(it may use CPUs {sorted(allowed)})"
+        )
     os.sched_setaffinity(0, want)
     return want

@@ -73,7 +73,7 @@ def rows_exact(net, rows: int, blocks: int, obs_dim: int, trials: int = 32) -> b
         for _ in range(trials):
             x = torch.rand((rows * blocks, obs_dim), generator=g) * 2.0 - 1.0
             full = net(x)
-            parts = torch.cat([net(x[k * rows:(k + 1) * rows].clone()) for k in range(blocks)])
+            parts = torch.cat([net(x[k * rows : (k + 1) * rows].clone()) for k in range(blocks)])
             if full.shape != parts.shape or full.numpy().tobytes() != parts.numpy().tobytes():
                 return False
     return True
@@ -172,8 +172,15 @@ class TickShare:
     def reset_put(self, sc, seed: int, now, idx: np.ndarray, episodes: np.ndarray, active: np.ndarray, members_only):
         """``now.put(idx, members_only(sc.reset(seed, idx, episodes)))``, once per tick."""
         c = self._put
-        if c is not None and c[0] is sc and c[1] == seed and same_world(c[2], now) and _eq(c[3], idx) \
-                and _eq(c[4], episodes) and _eq(c[5], active):
+        if (
+            c is not None
+            and c[0] is sc
+            and c[1] == seed
+            and same_world(c[2], now)
+            and _eq(c[3], idx)
+            and _eq(c[4], episodes)
+            and _eq(c[5], active)
+        ):
             self.hits["reset"] += 1
             return c[6]
         self.misses["reset"] += 1
@@ -256,14 +263,14 @@ class TickShare:
         f = ent.forward.get(id(learner))
         if f is None or f[0] != version:
             pos = [ent.pos[m] for m in members]
-            x = ent.stack[pos[0]:pos[-1] + 1] if pos == list(range(pos[0], pos[-1] + 1)) else ent.stack[pos]
+            x = ent.stack[pos[0] : pos[-1] + 1] if pos == list(range(pos[0], pos[-1] + 1)) else ent.stack[pos]
             out = policy.act_tensor(torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32).reshape(-1, d)))
             f = ent.forward[id(learner)] = (version, out, members)
             self.misses["forward"] += 1
         else:
             self.hits["forward"] += 1
         k = f[2].index(agent.e)
-        return f[1][k * W:(k + 1) * W]
+        return f[1][k * W : (k + 1) * W]
 
     def act(self, agent, obs: np.ndarray, explore: bool) -> np.ndarray | None:
         """``agent.learner.act(obs, explore, stream=agent.e)`` on the batched pass, or None."""

@@ -83,8 +83,9 @@ class ProcessStepper:
         ``now`` is the referee's World of this tick, nothing reset since."""
         ent = now.ent.copy()
         k = len(self.rows)
-        ent[:, self.rows] = self.sc.step_entities(now.ent[:, self.rows], self.rows,
-                                                  np.repeat(act[:, None, :], k, axis=1), now)
+        ent[:, self.rows] = self.sc.step_entities(
+            now.ent[:, self.rows], self.rows, np.repeat(act[:, None, :], k, axis=1), now
+        )
         return ent
 
 

@@ -66,9 +66,20 @@ class TransitionAssembler:
         from agents.learners import Transition  # torch-free module; imported lazily for scripted UAVs
 
         self.samples += self.worlds
-        return Transition(obs=q.obs, state=q.state, action=q.action, joint_action=q.joint_action,
-                          reward=q.reward, next_obs=q.next_obs, next_joint_obs=nxt, next_state=q.next_state,
-                          terminated=q.terminated, truncated=q.truncated, valid=q.valid, stream=self.e)
+        return Transition(
+            obs=q.obs,
+            state=q.state,
+            action=q.action,
+            joint_action=q.joint_action,
+            reward=q.reward,
+            next_obs=q.next_obs,
+            next_joint_obs=nxt,
+            next_state=q.next_state,
+            terminated=q.terminated,
+            truncated=q.truncated,
+            valid=q.valid,
+            stream=self.e,
+        )
 
     def close(self, judgement, actions: np.ndarray, arrival_obs: np.ndarray, next_state, prev_world) -> None:
         """The open transition gets what this tick's ``judgement`` decided: our reward, the team's

@@ -149,9 +149,18 @@ class UavAgent:
     LEARN_AFTER_PUBLISH = True  # step 7 of the module docstring (tests switch it off to compare)
     hold = False  # set by the debug scheduler: publish, but run no tick yet (coordinator.debug)
 
-    def __init__(self, spec: AgentSpec, scenario, bus, learner=None, policy=None, fault_model=None,
-                 saver: Callable[[Any], None] | None = None, clock: Callable[[], float] = time.monotonic,
-                 snapshot: Callable[[Any, int], None] | None = None):
+    def __init__(
+        self,
+        spec: AgentSpec,
+        scenario,
+        bus,
+        learner=None,
+        policy=None,
+        fault_model=None,
+        saver: Callable[[Any], None] | None = None,
+        clock: Callable[[], float] = time.monotonic,
+        snapshot: Callable[[Any, int], None] | None = None,
+    ):
         self.spec, self.sc, self.bus = spec, scenario, bus
         self.learner, self.policy, self.faults = learner, policy, fault_model
         self.saver, self.snapshot, self.clock = saver, snapshot, clock
@@ -171,31 +180,48 @@ class UavAgent:
         # The rows each process steps and sends: its UAV, plus what it owns (a fighter's missiles).
         self.rows_of = {j: np.asarray(scenario.owned_rows(j), dtype=np.intp) for j in process_entities(scenario)}
         if self.e not in self.rows_of:
-            raise ValueError(f"{spec.uav!r} is not a process of {type(scenario).__name__} "
-                             f"(processes: {[self.ents[j] for j in self.rows_of]})")
+            raise ValueError(
+                f"{spec.uav!r} is not a process of {type(scenario).__name__} "
+                f"(processes: {[self.ents[j] for j in self.rows_of]})"
+            )
         self.rows = self.rows_of[self.e]
         self._row_of = {j: int(r[0]) if len(r) == 1 else None for j, r in self.rows_of.items()}
         # Constant masks "every world" / "no world" (read-only: they are shared).
         self._all_w, self._no_end = np.ones(W, dtype=bool), np.zeros(W, dtype=bool)
         self._all_w.flags.writeable = self._no_end.flags.writeable = False
         self._index = {name: j for j, name in enumerate(self.ents)}
-        link_class = [None if j == self.e else ("team" if scenario.teams[j] == self.team else "sense")
-                      for j in range(len(self.ents))]
+        link_class = [
+            None if j == self.e else ("team" if scenario.teams[j] == self.team else "sense")
+            for j in range(len(self.ents))
+        ]
         self.tracker = ViewTracker(self.ents, self.e, link_class, fault_model, scenario.dt, rows_of=self.rows_of)
         # The parts: the scenario's side of a tick, the transitions, the rounds, the mailbox.
         self.stepper = process_stepper(scenario, self.e, self.rows, W, one_world=self.USE_ONE_WORLD)
         self.transitions = TransitionAssembler(scenario, self.e, self.peers, self.obs_dim, W)
-        self.fed = FederationClient(spec, self.e, learner, fault_model, scenario.dt, publish=self._publish,
-                                    settle=self._learn_now, saved=self._save, samples=self.transitions.take_samples)
+        self.fed = FederationClient(
+            spec,
+            self.e,
+            learner,
+            fault_model,
+            scenario.dt,
+            publish=self._publish,
+            settle=self._learn_now,
+            saved=self._save,
+            samples=self.transitions.take_samples,
+        )
         # Only what a UAV acts on: the others' traffic to the coordinator never reaches it, and
         # only the keys of the run's processes (one subscriber each), so a flood on any other key
         # is dropped by Zenoh before it costs this process anything.
         # (In secure mode the access control lets a UAV subscribe to just these: its group's global.)
-        self.mailbox = Mailbox(bus, spec.run_id, spec.uav,
-                               [keys.state(spec.run_id, e) for e in self.ents if e != spec.uav]
-                               + [keys.ctl_from(spec.run_id, keys.COORDINATOR)]
-                               + ([keys.fed_global(spec.run_id, spec.group)] if spec.group else []),
-                               Screen.for_agent(spec.run_id, spec.uav, scenario, W))  # what it admits (issue 15)
+        self.mailbox = Mailbox(
+            bus,
+            spec.run_id,
+            spec.uav,
+            [keys.state(spec.run_id, e) for e in self.ents if e != spec.uav]
+            + [keys.ctl_from(spec.run_id, keys.COORDINATOR)]
+            + ([keys.fed_global(spec.run_id, spec.group)] if spec.group else []),
+            Screen.for_agent(spec.run_id, spec.uav, scenario, W),
+        )  # what it admits (issue 15)
         self.screen = self.mailbox.screen
         self._own_state_key = keys.state(spec.run_id, spec.uav)
         # Membership and the swarm's counters.
@@ -256,8 +282,10 @@ class UavAgent:
         return data
 
     def _tell(self, record: wire.ControlRecord) -> None:
-        self._publish(keys.ctl(self.spec.run_id, self.spec.uav, record.KIND),
-                      wire.Control.of(self.spec.run_id, self.spec.uav, record))
+        self._publish(
+            keys.ctl(self.spec.run_id, self.spec.uav, record.KIND),
+            wire.Control.of(self.spec.run_id, self.spec.uav, record),
+        )
 
     def wait(self, timeout: float) -> None:
         """Block until a message arrives or ``timeout`` passes (used by the process loop).
@@ -282,8 +310,9 @@ class UavAgent:
         for size, msg in self.mailbox.messages():  # decoded, this run's, from whom its key names
             if isinstance(msg, wire.StateMsg):
                 j = self._index.get(msg.sender)
-                if self.screen.state(msg, j, self.prog.epoch, self.prog.tick, self.phase == self.RUN,
-                                     self._states.get(msg.tick)):
+                if self.screen.state(
+                    msg, j, self.prog.epoch, self.prog.tick, self.phase == self.RUN, self._states.get(msg.tick)
+                ):
                     self._states.setdefault(msg.tick, {})[j] = msg
                     self._sizes.setdefault(msg.tick, {})[j] = size
             elif isinstance(msg, wire.GlobalModel):
@@ -292,8 +321,11 @@ class UavAgent:
                 controls.append(msg.record())
         for name, alive in self.mailbox.liveliness():
             self._on_liveliness(name, alive)
-        if (self._coordinator_lost_at is not None and self.phase != self.DONE
-                and self.clock() - self._coordinator_lost_at >= self.spec.coordinator_grace_s):
+        if (
+            self._coordinator_lost_at is not None
+            and self.phase != self.DONE
+            and self.clock() - self._coordinator_lost_at >= self.spec.coordinator_grace_s
+        ):
             self.coordinator_gone = True
             self.stop_reason = "coordinator gone"
             self._finish("coordinator_lost")
@@ -335,20 +367,33 @@ class UavAgent:
             self._tell(wire.Ready(**self._where()) if self.phase == self.WAIT_START else wire.Halted(**self._where()))
 
     def _where(self) -> dict:
-        return {"uav": self.spec.uav, "epoch": self.prog.epoch, "tick": self.prog.tick,
-                "e_done": self.prog.e_done, "next_round": self.prog.next_round,
-                "next_episode": self.prog.next_episode.tolist()}
+        return {
+            "uav": self.spec.uav,
+            "epoch": self.prog.epoch,
+            "tick": self.prog.tick,
+            "e_done": self.prog.e_done,
+            "next_round": self.prog.next_round,
+            "next_episode": self.prog.next_episode.tolist(),
+        }
 
     # ------------------------------------------------------------------ epochs
     def _begin_epoch(self, start: wire.Start) -> None:
         """Start (or restart after a membership change) every world from fresh episodes."""
         W = self.spec.worlds
-        self.prog = Progress(tick=start.tick, epoch=start.epoch, e_done=start.e_done, next_round=start.next_round,
-                             next_episode=np.asarray(start.next_episode, dtype=np.int64).copy())
+        self.prog = Progress(
+            tick=start.tick,
+            epoch=start.epoch,
+            e_done=start.e_done,
+            next_round=start.next_round,
+            next_episode=np.asarray(start.next_episode, dtype=np.int64).copy(),
+        )
         self.members = sorted(self.ents.index(m) for m in start.members)
         self._need = [j for j in self.members if j != self.e]
-        self.reporter = self.ents[min(j for j in self.members if j in self.sc.learning)] \
-            if any(j in self.sc.learning for j in self.members) else self.ents[self.members[0]]
+        self.reporter = (
+            self.ents[min(j for j in self.members if j in self.sc.learning)]
+            if any(j in self.sc.learning for j in self.members)
+            else self.ents[self.members[0]]
+        )
         self.active = np.zeros(len(self.ents), dtype=bool)
         for j in self.members:  # a departed process takes the rows it owns with it
             self.active[self.rows_of[j]] = True
@@ -385,15 +430,26 @@ class UavAgent:
             return
         self.phase = self.DONE
         self.status = status
-        self._save(with_buffer=self.spec.save_buffers == "always" or
-                   (self.spec.save_buffers == "interrupted" and status != "completed"))
+        self._save(
+            with_buffer=self.spec.save_buffers == "always"
+            or (self.spec.save_buffers == "interrupted" and status != "completed")
+        )
         rows = self.tracker.comm_rows()
         if self.faults is not None and self.spec.group is not None:
             rows += [r for r in self.faults.counter_rows() if r["class"] == "fed"]  # our downlink
         busy_s = self.clock() - self._t_first if self._t_first is not None else 0.0
-        self._tell(wire.Done(status=status, comm=rows, bad_messages=self.bad_messages + self.screen.dropped,
-                             dropped=dict(self.screen.drops), ticks_run=self.ticks_run,
-                             run_wall_s=busy_s, compute_s=self.compute_s, **self._where()))
+        self._tell(
+            wire.Done(
+                status=status,
+                comm=rows,
+                bad_messages=self.bad_messages + self.screen.dropped,
+                dropped=dict(self.screen.drops),
+                ticks_run=self.ticks_run,
+                run_wall_s=busy_s,
+                compute_s=self.compute_s,
+                **self._where(),
+            )
+        )
 
     def _learn_now(self) -> None:
         """Take the gradient step still pending (see step 7 of the module docstring)."""
@@ -438,10 +494,15 @@ class UavAgent:
         # [W, D] for one owned row, [W, k·D] for k (the receivers know k from the scenario).
         r = self._row_of[self.e]
         own = self.world.ent[:, r] if r is not None else self.world.ent[:, self.rows].reshape(self.spec.worlds, -1)
-        msg = wire.StateMsg(run=self.spec.run_id, sender=self.spec.uav, tick=t, epoch=self.prog.epoch,
-                            state=np.ascontiguousarray(own, dtype=np.float64),
-                            action=np.ascontiguousarray(self.prev_actions[:, self.e]),
-                            obs=self.own_arrival_obs)
+        msg = wire.StateMsg(
+            run=self.spec.run_id,
+            sender=self.spec.uav,
+            tick=t,
+            epoch=self.prog.epoch,
+            state=np.ascontiguousarray(own, dtype=np.float64),
+            action=np.ascontiguousarray(self.prev_actions[:, self.e]),
+            obs=self.own_arrival_obs,
+        )
         data = self._publish(self._own_state_key, msg, echo=False)  # we would drop our own echo
         self._sent[t] = data
         self._sent.pop(t - 2, None)
@@ -471,8 +532,9 @@ class UavAgent:
                 self._close_episodes(t, judgement, ended)
         self._learn_from(self.transitions.take(peer_arrival, self.active))  # tick t-2's, complete now
         # What we see of the others, before and after the resets of ended worlds.
-        self.tracker.record(t, now.ent, list(got), [sizes.get(j, 0) for j in got],
-                            started=self._all_w if first else self._no_end)
+        self.tracker.record(
+            t, now.ent, list(got), [sizes.get(j, 0) for j in got], started=self._all_w if first else self._no_end
+        )
         arrival_view, age = self._view(t, now)
         arrival_obs = self.stepper.observe(arrival_view, age)
         next_state = self._global_state(now, arrival_view) if self.learning else None
@@ -532,8 +594,7 @@ class UavAgent:
     def _reset_worlds(self, t: int, now, ended: np.ndarray):
         """``now`` with the ended worlds at their next episodes (the same seed rule everywhere)."""
         idx = np.nonzero(ended)[0]
-        now = self.stepper.reset(self.spec.seed, now, idx, self.prog.next_episode[idx], self.active,
-                                 self._members_only)
+        now = self.stepper.reset(self.spec.seed, now, idx, self.prog.next_episode[idx], self.active, self._members_only)
         self.episode_index[idx] = self.prog.next_episode[idx]
         self.prog.next_episode[idx] += 1
         self.episode_start[idx] = t
@@ -542,8 +603,9 @@ class UavAgent:
         return now
 
     def _end_tick(self, t: int) -> None:
-        done = (self.spec.episodes_budget and self.prog.e_done >= self.spec.episodes_budget) or \
-               (self.spec.max_ticks and t + 1 >= self.spec.max_ticks)
+        done = (self.spec.episodes_budget and self.prog.e_done >= self.spec.episodes_budget) or (
+            self.spec.max_ticks and t + 1 >= self.spec.max_ticks
+        )
         self.prog.tick = t + 1
         if done:
             self._finish("completed")
@@ -577,17 +639,25 @@ class UavAgent:
         rows = []
         learners = [j for j in self.sc.learning if self.active[j]]
         for w in np.nonzero(ended)[0]:
-            row = {"world": int(w), "episode": int(self.episode_index[w]), "status": "done",
-                   "end_tick": t, "length": int(self.tally.lengths[w]),
-                   "terminated": bool(j_.terminated[w]), "truncated": bool(j_.truncated[w]),
-                   "mean_return": float(np.mean(self.tally.returns[w, learners])) if learners else 0.0}
+            row = {
+                "world": int(w),
+                "episode": int(self.episode_index[w]),
+                "status": "done",
+                "end_tick": t,
+                "length": int(self.tally.lengths[w]),
+                "terminated": bool(j_.terminated[w]),
+                "truncated": bool(j_.truncated[w]),
+                "mean_return": float(np.mean(self.tally.returns[w, learners])) if learners else 0.0,
+            }
             for k in self.sc.outcome_keys:
                 row[k] = float(j_.outcome[k][w])
             for j in self.sc.learning:
                 row[f"return_{self.ents[j]}"] = float(self.tally.returns[w, j])
             rows.append(row)
-        self._publish(keys.episodes(self.spec.run_id, self.spec.uav),
-                      wire.EpisodeReport(run=self.spec.run_id, sender=self.spec.uav, rows=rows))
+        self._publish(
+            keys.episodes(self.spec.run_id, self.spec.uav),
+            wire.EpisodeReport(run=self.spec.run_id, sender=self.spec.uav, rows=rows),
+        )
 
     def _take_snapshot(self, before: int) -> None:
         """A copy of the learner as it is now (a pending gradient step stays pending, so

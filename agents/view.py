@@ -56,8 +56,10 @@ class ViewTracker:
         for j, r in self.rows_of.items():
             self._owner[r] = j
         # A sender's rows as a slice when they are consecutive (basic indexing: no gather).
-        self._slice = {j: slice(int(r[0]), int(r[-1]) + 1) if len(r) and (np.diff(r) == 1).all() else r
-                       for j, r in self.rows_of.items()}
+        self._slice = {
+            j: slice(int(r[0]), int(r[-1]) + 1) if len(r) and (np.diff(r) == 1).all() else r
+            for j, r in self.rows_of.items()
+        }
         self._vis = [-1] * n  # newest visible tick per sender (Python ints: read every tick)
         self._senders = sorted(j for j in self.rows_of if j != ego)
         own = np.nonzero(self._owner == ego)[0]
@@ -65,8 +67,9 @@ class ViewTracker:
         self._shortcut = True  # the all-fresh case without selections (tests switch it off to compare)
         self._pending: list[list[tuple[int, int]]] = [[] for _ in range(n)]  # (arrival, tick)
         model = fault_model if fault_model is not None else FaultModel(0, None)
-        self.links = {j: model.link(self.entities[j], self.entities[ego], self.link_class[j])
-                      for j in self.rows_of if j != ego}
+        self.links = {
+            j: model.link(self.entities[j], self.entities[ego], self.link_class[j]) for j in self.rows_of if j != ego
+        }
         self.expired = 0  # delivered later than the history reaches: treated as lost
 
     @property
@@ -139,8 +142,7 @@ class ViewTracker:
                 lk = self.links[j]
                 if lk.faults.noise_std > 0.0:  # a noisy fix of x, y (faults.<class>.noise_std)
                     seen = self._last_seen[:, rows]
-                    seen[..., :2] += lk.model.position_noise(lk.src, lk.dst, lk.link_class, newest,
-                                                             seen[..., :2].shape)
+                    seen[..., :2] += lk.model.position_noise(lk.src, lk.dst, lk.link_class, newest, seen[..., :2].shape)
                     self._last_seen[:, rows] = seen
         own = self._own
         if self._shortcut and self._senders and min(vis[j] for j in self._senders) > int(episode_start.max()):

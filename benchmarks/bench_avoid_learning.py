@@ -55,20 +55,41 @@ def first_greedy_hit(out: Path, t0_wall: float, target: float, episodes: int) ->
     seed = tomllib.loads((out / "config.toml").read_text())["run"]["seed"] + 2000 if snaps else 0
     for d in snaps:
         ev = out / "bench_eval" / d.name
-        subprocess.run([sys.executable, "-m", "coordinator.cli", "eval", str(d), "--episodes", str(episodes),
-                        "--seed", str(seed), "--out", str(ev)], cwd=ROOT, check=True, capture_output=True)
+        subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "coordinator.cli",
+                "eval",
+                str(d),
+                "--episodes",
+                str(episodes),
+                "--seed",
+                str(seed),
+                "--out",
+                str(ev),
+            ],
+            cwd=ROOT,
+            check=True,
+            capture_output=True,
+        )
         rate = json.loads((ev / "eval.json").read_text())["metrics"]["success_rate"]
         e_done = int(d.name[2:])
         print(f"  {d.name}: greedy success {rate:.0%}", flush=True)
         if rate >= target:
             written = max(f.stat().st_mtime for f in d.rglob("*") if f.is_file())
-            return {"episodes": e_done, "wall_s": round(written - t0_wall, 1), "greedy_success": rate,
-                    "world_steps": sum(int(r["length"]) for r in rows[:e_done])}
+            return {
+                "episodes": e_done,
+                "wall_s": round(written - t0_wall, 1),
+                "greedy_success": rate,
+                "world_steps": sum(int(r["length"]) for r in rows[:e_done]),
+            }
     return None
 
 
-def train_until(mode: str, config: str, out: Path, target: float, window: int, limit_s: float, sets: list[str],
-                greedy: bool = False) -> dict:
+def train_until(
+    mode: str, config: str, out: Path, target: float, window: int, limit_s: float, sets: list[str], greedy: bool = False
+) -> dict:
     """Train ``config`` in ``mode`` until the rolling success reaches ``target`` (or, ``greedy``,
     for the whole budget, then read the target on the snapshots); the figures."""
     cmd = [sys.executable, "-m", "coordinator.cli", mode, config, "--quiet", "--out", str(out)]
@@ -78,8 +99,9 @@ def train_until(mode: str, config: str, out: Path, target: float, window: int, l
     log = open(out.parent / f"{mode}.log", "w")
     t0 = time.monotonic()
     t0_wall = time.time()
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, text=True,
-                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    proc = subprocess.Popen(
+        cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"}
+    )
     reached = None
     last_print = 0.0
     try:
@@ -90,12 +112,17 @@ def train_until(mode: str, config: str, out: Path, target: float, window: int, l
             if len(rows) >= window:
                 rate = sum(float(r["success"]) for r in rows[-window:]) / window
                 if now - last_print > 30:
-                    print(f"  {mode}: {len(rows)} episodes, success over the last {window}: {rate:.0%}, {now:.0f} s",
-                          flush=True)
+                    print(
+                        f"  {mode}: {len(rows)} episodes, success over the last {window}: {rate:.0%}, {now:.0f} s",
+                        flush=True,
+                    )
                     last_print = now
                 if rate >= target and reached is None and not greedy:
-                    reached = {"episodes": len(rows), "wall_s": round(now, 1),
-                               "world_steps": sum(int(r["length"]) for r in rows)}
+                    reached = {
+                        "episodes": len(rows),
+                        "wall_s": round(now, 1),
+                        "world_steps": sum(int(r["length"]) for r in rows),
+                    }
                     break
             if now > limit_s:
                 break
@@ -115,9 +142,14 @@ def train_until(mode: str, config: str, out: Path, target: float, window: int, l
     rows = _done_rows(out / "episodes.csv")
     if greedy:
         reached = first_greedy_hit(out, t0_wall, target, 100)
-    return {"mode": mode, "reached": reached, "episodes": len(rows),
-            "world_steps_per_s": summary.get("world_steps_per_s"), "wall_s": round(time.monotonic() - t0, 1),
-            "status": summary.get("status")}
+    return {
+        "mode": mode,
+        "reached": reached,
+        "episodes": len(rows),
+        "world_steps_per_s": summary.get("world_steps_per_s"),
+        "wall_s": round(time.monotonic() - t0, 1),
+        "status": summary.get("status"),
+    }
 
 
 def main(argv=None) -> int:
@@ -130,8 +162,12 @@ def main(argv=None) -> int:
     ap.add_argument("--set", dest="sets", action="append", default=[], help="extra --set for both modes")
     ap.add_argument("--out", help="keep the runs here (default: a temporary directory)")
     ap.add_argument("--json", help="also write the figures to this file")
-    ap.add_argument("--greedy", action=argparse.BooleanOptionalAction, default=True,
-                    help="read the target on greedy evaluations of the snapshots (default) instead of training success")
+    ap.add_argument(
+        "--greedy",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="read the target on greedy evaluations of the snapshots (default) instead of training success",
+    )
     ap.add_argument("--episodes", type=int, default=2500, help="with --greedy: the training budget of each mode")
     args = ap.parse_args(argv)
     modes = [m for m in args.modes.split(",") if m]
@@ -141,23 +177,35 @@ def main(argv=None) -> int:
     base = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="bench_avoid_"))
     results = []
     for m in modes:
-        print(f"{m}: training {args.config} until {args.target:.0%} success over {args.window} episodes "
-              f"(at most {args.limit_s:.0f} s)", flush=True)
+        print(
+            f"{m}: training {args.config} until {args.target:.0%} success over {args.window} episodes "
+            f"(at most {args.limit_s:.0f} s)",
+            flush=True,
+        )
         sets = [*args.sets, f"run.episodes={args.episodes}"] if args.greedy else args.sets
-        results.append(train_until(m, args.config, base / m, args.target, args.window, args.limit_s, sets,
-                                   greedy=args.greedy))
-    how = "greedy success of a snapshot (100 validation episodes)" if args.greedy else \
-        f"success over the last {args.window} training episodes"
+        results.append(
+            train_until(m, args.config, base / m, args.target, args.window, args.limit_s, sets, greedy=args.greedy)
+        )
+    how = (
+        "greedy success of a snapshot (100 validation episodes)"
+        if args.greedy
+        else f"success over the last {args.window} training episodes"
+    )
     print(f"\n{args.config}, target {args.target:.0%} {how}")
     print(f"{'mode':6} {'world-steps/s':>14} {'wall s to target':>17} {'episodes':>9} {'world-steps':>12}")
     for r in results:
         hit = r["reached"]
-        print(f"{r['mode']:6} {r['world_steps_per_s'] or float('nan'):14.1f} "
-              f"{hit['wall_s'] if hit else 'not reached':>17} {hit['episodes'] if hit else r['episodes']:>9} "
-              f"{hit['world_steps'] if hit else '':>12}")
+        print(
+            f"{r['mode']:6} {r['world_steps_per_s'] or float('nan'):14.1f} "
+            f"{hit['wall_s'] if hit else 'not reached':>17} {hit['episodes'] if hit else r['episodes']:>9} "
+            f"{hit['world_steps'] if hit else '':>12}"
+        )
     if args.json:
-        Path(args.json).write_text(json.dumps({"config": args.config, "target": args.target, "window": args.window,
-                                               "results": results}, indent=2))
+        Path(args.json).write_text(
+            json.dumps(
+                {"config": args.config, "target": args.target, "window": args.window, "results": results}, indent=2
+            )
+        )
     return 0
 
 

@@ -45,7 +45,11 @@ def timed(fn, *, block: int, repeats: int) -> float:
 
 
 def transitions(rng, n, obs_dim, act, state_dim, n_agents):
-    ja = np.concatenate([act[:, None], rng.uniform(-1, 1, (n, n_agents - 1, act.shape[1])).astype(np.float32)], 1) if n_agents > 1 else act[:, None]
+    ja = (
+        np.concatenate([act[:, None], rng.uniform(-1, 1, (n, n_agents - 1, act.shape[1])).astype(np.float32)], 1)
+        if n_agents > 1
+        else act[:, None]
+    )
     return Transition(
         obs=rng.normal(size=(n, obs_dim)).astype(np.float32),
         action=act,
@@ -62,7 +66,16 @@ def transitions(rng, n, obs_dim, act, state_dim, n_agents):
 
 def bench_off_policy(algo, obs_dim, space, state_dim, n_agents, quick, **kw):
     rng = np.random.default_rng(0)
-    learner = make_learner(algo, obs_dim=obs_dim, action_space=space, state_dim=state_dim, n_agents=n_agents, seed=0, learning_starts=1, **kw)
+    learner = make_learner(
+        algo,
+        obs_dim=obs_dim,
+        action_space=space,
+        state_dim=state_dim,
+        n_agents=n_agents,
+        seed=0,
+        learning_starts=1,
+        **kw,
+    )
     fill = 20_000
     obs = rng.normal(size=(fill, obs_dim)).astype(np.float32)
     learner.observe(transitions(rng, fill, obs_dim, learner.act(obs, explore=True), state_dim, n_agents))
@@ -95,22 +108,34 @@ def main() -> None:
     box2, box3 = gym.spaces.Box(-1, 1, (2,), np.float32), gym.spaces.Box(-1, 1, (3,), np.float32)
     rows = []
 
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} thread, CPU capability {torch.backends.cpu.get_cpu_capability()}")
-    print(f"{'learner':<28}{'update ms':>10}{'observe16 ms':>14}{'act16 ms':>10}{'act16+explore':>15}{'Policy16 ms':>13}")
+    print(
+        f"torch {torch.__version__}, {torch.get_num_threads()} thread, CPU capability {torch.backends.cpu.get_cpu_capability()}"
+    )
+    print(
+        f"{'learner':<28}{'update ms':>10}{'observe16 ms':>14}{'act16 ms':>10}{'act16+explore':>15}{'Policy16 ms':>13}"
+    )
     for algo in ("matd3", "maddpg"):
         for impl in ("foreach", "fused", "single"):
             learner, step, obs_ms = bench_off_policy(algo, 16, box2, 20, 3, q, adam_impl=impl)
             inf = bench_inference(learner, 16, q) if impl == "fused" else (float("nan"),) * 3
             rows.append((f"{algo} adam={impl}", step, obs_ms, *inf))
-            print(f"{rows[-1][0]:<28}{step:>10.2f}{obs_ms:>14.3f}{inf[0]:>10.3f}{inf[1]:>15.3f}{inf[2]:>13.3f}", flush=True)
+            print(
+                f"{rows[-1][0]:<28}{step:>10.2f}{obs_ms:>14.3f}{inf[0]:>10.3f}{inf[1]:>15.3f}{inf[2]:>13.3f}",
+                flush=True,
+            )
     for algo in ("mad3qn", "d3qn", "madqn", "idqn"):
         learner, step, obs_ms = bench_off_policy(algo, 52, gym.spaces.Discrete(9), 0, 1, q, adam_impl="fused")
         inf = bench_inference(learner, 52, q)
-        print(f"{algo + ' adam=fused':<28}{step:>10.2f}{obs_ms:>14.3f}{inf[0]:>10.3f}{inf[1]:>15.3f}{inf[2]:>13.3f}", flush=True)
+        print(
+            f"{algo + ' adam=fused':<28}{step:>10.2f}{obs_ms:>14.3f}{inf[0]:>10.3f}{inf[1]:>15.3f}{inf[2]:>13.3f}",
+            flush=True,
+        )
 
     for algo, space in (("ppo", box3), ("ippo", gym.spaces.MultiDiscrete([3, 3, 2])), ("mappo", box3)):
         rng = np.random.default_rng(0)
-        learner = make_learner(algo, obs_dim=41, action_space=space, state_dim=60, n_agents=5, seed=0, adam_impl="fused")
+        learner = make_learner(
+            algo, obs_dim=41, action_space=space, state_dim=60, n_agents=5, seed=0, adam_impl="fused"
+        )
         ro_obs = rng.normal(size=(4096, 41)).astype(np.float32)
         act = learner.act(ro_obs, explore=True)
         batch = transitions(rng, 4096, 41, act, 60, 5)
@@ -133,7 +158,10 @@ def main() -> None:
         obs_ms = timed(lambda: learner.observe(small), block=50, repeats=3)
         learner.rollout.clear()
         inf = bench_inference(learner, 41, q)
-        print(f"{algo + ' (minibatch 4096)':<28}{step:>10.2f}{obs_ms:>14.3f}{inf[0]:>10.3f}{inf[1]:>15.3f}{inf[2]:>13.3f}", flush=True)
+        print(
+            f"{algo + ' (minibatch 4096)':<28}{step:>10.2f}{obs_ms:>14.3f}{inf[0]:>10.3f}{inf[1]:>15.3f}{inf[2]:>13.3f}",
+            flush=True,
+        )
         if algo == "ppo" and not args.no_ppo_full and not q:
             big = transitions(rng, 4096, 41, act, 60, 5)
             learner.rollout = None
@@ -141,7 +169,9 @@ def main() -> None:
                 learner.observe(big)
             t = time.perf_counter()
             stats = learner.update()
-            print(f"{'ppo full update (40960x4)':<28}{(time.perf_counter() - t) * 1e3:>10.0f}  ({int(stats['gradient_steps'])} gradient steps)")
+            print(
+                f"{'ppo full update (40960x4)':<28}{(time.perf_counter() - t) * 1e3:>10.0f}  ({int(stats['gradient_steps'])} gradient steps)"
+            )
 
 
 if __name__ == "__main__":

@@ -31,8 +31,16 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-SETS = ["scenario.worlds=2", "scenario.max_steps=60", "run.episodes=100000", "learner.batch_size=32",
-        "learner.learning_starts=64", "learner.buffer_size=4096", "fed.round_every=1", "fed.deadline_ms=100"]
+SETS = [
+    "scenario.worlds=2",
+    "scenario.max_steps=60",
+    "run.episodes=100000",
+    "learner.batch_size=32",
+    "learner.learning_starts=64",
+    "learner.buffer_size=4096",
+    "fed.round_every=1",
+    "fed.deadline_ms=100",
+]
 
 
 def _events(run_dir: Path) -> list[dict]:
@@ -75,10 +83,14 @@ def _lose(run_dir: Path, pids: dict[str, int], uav: str, sig: int) -> tuple[floa
     epoch without it."""
     t = time.time()
     os.kill(pids[uav], sig)
-    loss = _wait(lambda: _event_after(run_dir, t, lambda e: e["event"] == "loss" and e["uav"] == uav),
-                 30, f"the loss of {uav}")
-    ep = _wait(lambda: _event_after(run_dir, t, lambda e: e["event"] == "epoch" and uav not in e["members"]),
-               30, f"an epoch without {uav}")
+    loss = _wait(
+        lambda: _event_after(run_dir, t, lambda e: e["event"] == "loss" and e["uav"] == uav), 30, f"the loss of {uav}"
+    )
+    ep = _wait(
+        lambda: _event_after(run_dir, t, lambda e: e["event"] == "epoch" and uav not in e["members"]),
+        30,
+        f"an epoch without {uav}",
+    )
     return loss["time"] - t, ep["time"] - t
 
 
@@ -99,8 +111,11 @@ def trial(tmp: Path, k: int) -> dict[str, float]:
         time.sleep(3.0)
         t = time.time()
         os.kill(pids["defender_1"], signal.SIGCONT)
-        back = _wait(lambda: _event_after(run_dir, t, lambda e: e["event"] == "epoch"
-                                          and "defender_1" in e["members"]), 30, "an epoch with it again")
+        back = _wait(
+            lambda: _event_after(run_dir, t, lambda e: e["event"] == "epoch" and "defender_1" in e["members"]),
+            30,
+            "an epoch with it again",
+        )
         r["sigcont_rejoin_s"] = back["time"] - t
         time.sleep(1.0)
 

@@ -149,8 +149,12 @@ def raw_barrier_tick(n: int, ticks: int) -> float:
     from fedmarl.zenoh_bus import free_tcp_ports
 
     eps = ",".join(f"tcp/127.0.0.1:{p}" for p in free_tcp_ports(n))
-    procs = [subprocess.Popen([sys.executable, "-c", RAW_BARRIER, str(i), eps, str(ticks)], cwd=ROOT,
-                              stdout=subprocess.PIPE, text=True) for i in range(n)]
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", RAW_BARRIER, str(i), eps, str(ticks)], cwd=ROOT, stdout=subprocess.PIPE, text=True
+        )
+        for i in range(n)
+    ]
     outs = [p.communicate(timeout=300)[0] for p in procs]
     return statistics.median(json.loads(o.strip().splitlines()[-1])["tick_us"] for o in outs)
 
@@ -162,8 +166,15 @@ def barrier_tick(n: int, ticks: int, busy_us: float = 0.0) -> float:
     from fedmarl.zenoh_bus import free_tcp_ports
 
     eps = ",".join(f"tcp/127.0.0.1:{p}" for p in free_tcp_ports(n))
-    procs = [subprocess.Popen([sys.executable, "-c", BARRIER, str(i), eps, str(ticks), str(busy_us)], cwd=ROOT,
-                              stdout=subprocess.PIPE, text=True) for i in range(n)]
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", BARRIER, str(i), eps, str(ticks), str(busy_us)],
+            cwd=ROOT,
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        for i in range(n)
+    ]
     outs = [p.communicate(timeout=300)[0] for p in procs]
     return statistics.median(json.loads(o.strip().splitlines()[-1])["tick_us"] for o in outs)
 
@@ -210,7 +221,11 @@ def fedmarl(verb: str, out: Path, sets: list[str], config: str | None = None) ->
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--quick", action="store_true", help="smaller budgets (a first look, not the figures: (b) then ends before most learning starts)")
+    ap.add_argument(
+        "--quick",
+        action="store_true",
+        help="smaller budgets (a first look, not the figures: (b) then ends before most learning starts)",
+    )
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--parts", default="abc", help="which of (a), (b), (s), (c) to run, e.g. --parts a (default abc)")
     args = ap.parse_args()
@@ -235,8 +250,14 @@ def part_a(args, ticks: int, tmp: Path) -> float:
     """(a); returns the round trip (µs) that (c) is read against."""
     print("(a) per-tick cost, 4 UAV processes, W=1, learning off, vs raw Zenoh round trip")
     rtts, ticks_ms, compute_ms, barrier, alone_ms, raw, unpinned, busy = [], [], [], [], [], [], [], []
-    sets_a = ["learner.algo=random", "scenario.worlds=1", f"run.max_ticks={ticks}", "run.episodes=1000000",
-              "fed.enabled=false", "run.pin_cpus=always"]
+    sets_a = [
+        "learner.algo=random",
+        "scenario.worlds=1",
+        f"run.max_ticks={ticks}",
+        "run.episodes=1000000",
+        "fed.enabled=false",
+        "run.pin_cpus=always",
+    ]
     for r in range(args.repeats):
         rtts.append(zenoh_rtt(1000 if args.quick else 3000))
         raw.append(raw_barrier_tick(4, ticks * 2))
@@ -254,20 +275,32 @@ def part_a(args, ticks: int, tmp: Path) -> float:
     runs = lambda xs, k=1.0: ", ".join(f"{k * x:.0f}" for x in xs)  # noqa: E731
     print(f"    zenoh round trip (2 procs)   p50 {rtt:8.1f} us   (runs: {runs(rtts)})")
     rb = statistics.median(raw)
-    print(f"    raw zenoh barrier (4 procs)  p50 {rb:8.1f} us   (runs: {runs(raw)})   = {rb / rtt:.2f}x round trip"
-          "   (plain zenoh-python, no fedmarl code)")
-    print(f"    barrier only (4 procs)       p50 {bar:8.1f} us   (runs: {runs(barrier)})   = {bar / rtt:.2f}x round trip"
-          "   (ZenohBus + StateMsg codec)")
+    print(
+        f"    raw zenoh barrier (4 procs)  p50 {rb:8.1f} us   (runs: {runs(raw)})   = {rb / rtt:.2f}x round trip"
+        "   (plain zenoh-python, no fedmarl code)"
+    )
+    print(
+        f"    barrier only (4 procs)       p50 {bar:8.1f} us   (runs: {runs(barrier)})   = {bar / rtt:.2f}x round trip"
+        "   (ZenohBus + StateMsg codec)"
+    )
     bb = statistics.median(busy)
-    print(f"    barrier + 100 us spin        p50 {bb:8.1f} us   (runs: {runs(busy)})   = {bb / rtt:.2f}x round trip"
-          "   (what 100 us of own work per process costs on these cores)")
+    print(
+        f"    barrier + 100 us spin        p50 {bb:8.1f} us   (runs: {runs(busy)})   = {bb / rtt:.2f}x round trip"
+        "   (what 100 us of own work per process costs on these cores)"
+    )
     print(f"    runtime tick (4 procs)       p50 {1e3 * tick:8.1f} us   (runs: {runs(ticks_ms, 1e3)})   pinned to CPUs")
     unp = statistics.median(unpinned)
-    print(f"      the same, unpinned         p50 {1e3 * unp:8.1f} us   (runs: {runs(unpinned, 1e3)})   = {unp / tick:.2f}x pinned"
-          "   (run.pin_cpus=never)")
-    print(f"      of which own work/process  p50 {1e3 * comp:8.1f} us   (judge, view, observe, act, step, codec, publish)")
+    print(
+        f"      the same, unpinned         p50 {1e3 * unp:8.1f} us   (runs: {runs(unpinned, 1e3)})   = {unp / tick:.2f}x pinned"
+        "   (run.pin_cpus=never)"
+    )
+    print(
+        f"      of which own work/process  p50 {1e3 * comp:8.1f} us   (judge, view, observe, act, step, codec, publish)"
+    )
     print(f"      own work in one process        {1e3 * alone:8.1f} us   (debug mode, same swarm: no core sharing)")
-    print(f"      sync = tick - own work         {1e3 * (tick - comp):8.1f} us   = {1e3 * (tick - comp) / rtt:.2f}x round trip")
+    print(
+        f"      sync = tick - own work         {1e3 * (tick - comp):8.1f} us   = {1e3 * (tick - comp) / rtt:.2f}x round trip"
+    )
     print(f"    ratio tick / round trip = {1e3 * tick / rtt:.2f}  (bar: <= 3)")
     return rtt
 
@@ -287,8 +320,14 @@ def part_b(args, tmp: Path) -> None:
 
 def part_s(args, ticks: int, tmp: Path) -> None:
     print("(s) secure mode (mutual TLS + access control) vs plain TCP, interleaved")
-    sets_a = ["learner.algo=random", "scenario.worlds=1", f"run.max_ticks={ticks}", "run.episodes=1000000",
-              "fed.enabled=false", "run.pin_cpus=always"]
+    sets_a = [
+        "learner.algo=random",
+        "scenario.worlds=1",
+        f"run.max_ticks={ticks}",
+        "run.episodes=1000000",
+        "fed.enabled=false",
+        "run.pin_cpus=always",
+    ]
     budget = ["run.episodes=48" if args.quick else "run.episodes=96"]
     tick = {False: [], True: []}
     steps = {False: [], True: []}
@@ -301,7 +340,9 @@ def part_s(args, ticks: int, tmp: Path) -> None:
     t0, t1 = statistics.median(tick[False]), statistics.median(tick[True])
     w0, w1 = statistics.median(steps[False]), statistics.median(steps[True])
     print(f"    runtime tick, tcp            p50 {1e3 * t0:8.1f} us   (runs: {runs(tick[False], 1e3)})")
-    print(f"    runtime tick, secure         p50 {1e3 * t1:8.1f} us   (runs: {runs(tick[True], 1e3)})   = {t1 / t0:.2f}x")
+    print(
+        f"    runtime tick, secure         p50 {1e3 * t1:8.1f} us   (runs: {runs(tick[True], 1e3)})   = {t1 / t0:.2f}x"
+    )
     print(f"    default run, tcp             {w0:9.1f} world-steps/s   (runs: {runs(steps[False])})")
     print(f"    default run, secure          {w1:9.1f} world-steps/s   (runs: {runs(steps[True])})   = {w1 / w0:.2f}x")
 
@@ -309,11 +350,22 @@ def part_s(args, ticks: int, tmp: Path) -> None:
 def part_c(ticks: int, tmp: Path, rtt: float) -> None:
     print("(c) per-tick cost vs number of UAV processes (W=1, learning off)")
     for n in (2, 4, 8, 12, 16):
-        s = fedmarl("run", tmp / f"c{n}", ["learner.algo=random", "scenario.worlds=1", f"scenario.n_defenders={n - 1}",
-                                           f"run.max_ticks={ticks // 2}", "run.episodes=1000000",
-                                           "fed.enabled=false"])
-        print(f"    {n:2d} processes: {1e3 * s['tick_ms']:8.1f} us per tick   = {1e3 * s['tick_ms'] / rtt:5.2f}x round trip"
-              f"   ({os.cpu_count()} CPUs here)")
+        s = fedmarl(
+            "run",
+            tmp / f"c{n}",
+            [
+                "learner.algo=random",
+                "scenario.worlds=1",
+                f"scenario.n_defenders={n - 1}",
+                f"run.max_ticks={ticks // 2}",
+                "run.episodes=1000000",
+                "fed.enabled=false",
+            ],
+        )
+        print(
+            f"    {n:2d} processes: {1e3 * s['tick_ms']:8.1f} us per tick   = {1e3 * s['tick_ms'] / rtt:5.2f}x round trip"
+            f"   ({os.cpu_count()} CPUs here)"
+        )
 
 
 if __name__ == "__main__":

@@ -88,7 +88,8 @@ def bench_mpe2(seed: int):
     env.reset(seed=seed)
     rng = np.random.default_rng(seed)
     pool = [
-        {a: rng.uniform(0, 1, env.action_space(a).shape).astype(np.float32) for a in env.possible_agents} for _ in range(POOL)
+        {a: rng.uniform(0, 1, env.action_space(a).shape).astype(np.float32) for a in env.possible_agents}
+        for _ in range(POOL)
     ]
 
     def run(k):
@@ -122,8 +123,13 @@ def bench_vmas(seed: int, worlds: int):
     import vmas
 
     env = vmas.make_env(
-        "simple_tag", num_envs=worlds, device="cpu", continuous_actions=True, seed=seed,
-        num_good_agents=1, num_adversaries=3,
+        "simple_tag",
+        num_envs=worlds,
+        device="cpu",
+        continuous_actions=True,
+        seed=seed,
+        num_good_agents=1,
+        num_adversaries=3,
     )
     env.reset()
     gen = torch.Generator().manual_seed(seed)
@@ -186,7 +192,10 @@ def bench_scenario_vec(name: str, seed: int, worlds: int, **kw):
     return run
 
 
-EXTRA = {"avoid_v0 (6 UAVs)": ("avoid_v0", dict(n_uavs=6)), "dogfight_v0 (5v5)": ("dogfight_v0", dict(n_blue=5, n_red=5))}
+EXTRA = {
+    "avoid_v0 (6 UAVs)": ("avoid_v0", dict(n_uavs=6)),
+    "dogfight_v0 (5v5)": ("dogfight_v0", dict(n_blue=5, n_red=5)),
+}
 EXTRA_WORLDS = 1024
 
 
@@ -196,7 +205,10 @@ def informational(seed: int, repeats: int, seconds: float) -> None:
     runs = {}
     for label, (name, kw) in EXTRA.items():
         runs[f"{label} ParallelEnv W=1"] = (bench_scenario_parallel(name, seed, **kw), "steps/s")
-        runs[f"{label} make_vec W={EXTRA_WORLDS}"] = (bench_scenario_vec(name, seed, EXTRA_WORLDS, **kw), "world-steps/s")
+        runs[f"{label} make_vec W={EXTRA_WORLDS}"] = (
+            bench_scenario_vec(name, seed, EXTRA_WORLDS, **kw),
+            "world-steps/s",
+        )
     rates: dict[str, list[float]] = {k: [] for k in runs}
     for _ in range(repeats):
         for k, (run, _) in runs.items():
@@ -215,8 +227,10 @@ def _peer(factory, *args, required: bool = True):
         return factory(*args)
     except ImportError as exc:
         if required:
-            raise PeerMissing(f"{factory.__name__}: cannot import the peer ({exc}); install the bench extra "
-                              f"(pip install -e \".[bench]\") or pass --no-peers to measure ours alone") from None
+            raise PeerMissing(
+                f"{factory.__name__}: cannot import the peer ({exc}); install the bench extra "
+                f'(pip install -e ".[bench]") or pass --no-peers to measure ours alone'
+            ) from None
         print(f"  {factory.__name__}: not installed (--no-peers), no ratio")
         return None
 
@@ -228,7 +242,9 @@ def main(argv=None) -> int:
     ap.add_argument("--worlds", type=int, default=4096)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--check", action="store_true", help="exit 1 when a bar is missed")
-    ap.add_argument("--no-extra", action="store_true", help="skip (c), the informational avoid_v0 / dogfight_v0 figures")
+    ap.add_argument(
+        "--no-extra", action="store_true", help="skip (c), the informational avoid_v0 / dogfight_v0 figures"
+    )
     ap.add_argument("--no-peers", action="store_true", help="measure without a peer that is not installed (no ratio)")
     args = ap.parse_args(argv)
 

@@ -106,8 +106,22 @@ def runtime_ws(tree: Path, mode: str, cfg_name: str, sets: list[str], ticks: int
     of ``tree``; None when it failed. The CPU figure is for debug only (one process)."""
     with tempfile.TemporaryDirectory(prefix="bench_training_") as d:
         out = Path(d) / "run"
-        cmd = [sys.executable, "-c", DRIVER, mode, cfg_name, "--out", str(out), "--quiet",
-               "--set", f"run.max_ticks={ticks}", "--set", "run.episodes=1000000", "--set", "run.name=bench"]
+        cmd = [
+            sys.executable,
+            "-c",
+            DRIVER,
+            mode,
+            cfg_name,
+            "--out",
+            str(out),
+            "--quiet",
+            "--set",
+            f"run.max_ticks={ticks}",
+            "--set",
+            "run.episodes=1000000",
+            "--set",
+            "run.name=bench",
+        ]
         for s in sets:
             cmd += ["--set", s]
         env = dict(os.environ, PYTHONPATH=str(tree))
@@ -169,14 +183,20 @@ def _transition(rng, learner, W: int, act_space):
     else:
         act = rng.uniform(-1, 1, (W,) + act_space.shape).astype(np.float32)
     ja = np.repeat(act[:, None], n, axis=1)
-    return Transition(obs=rng.uniform(-1, 1, (W, od)).astype(np.float32), action=act,
-                      reward=rng.normal(size=W).astype(np.float32),
-                      next_obs=rng.uniform(-1, 1, (W, od)).astype(np.float32),
-                      terminated=rng.random(W) < 0.005, truncated=np.zeros(W, bool),
-                      state=rng.uniform(-1, 1, (W, sd)).astype(np.float32)[:, :learner.state_dim] if learner.state_dim else None,
-                      joint_action=ja, next_state=rng.uniform(-1, 1, (W, sd)).astype(np.float32)[:, :learner.state_dim]
-                      if learner.state_dim else None,
-                      next_joint_obs=rng.uniform(-1, 1, (W, n, od)).astype(np.float32))
+    return Transition(
+        obs=rng.uniform(-1, 1, (W, od)).astype(np.float32),
+        action=act,
+        reward=rng.normal(size=W).astype(np.float32),
+        next_obs=rng.uniform(-1, 1, (W, od)).astype(np.float32),
+        terminated=rng.random(W) < 0.005,
+        truncated=np.zeros(W, bool),
+        state=rng.uniform(-1, 1, (W, sd)).astype(np.float32)[:, : learner.state_dim] if learner.state_dim else None,
+        joint_action=ja,
+        next_state=rng.uniform(-1, 1, (W, sd)).astype(np.float32)[:, : learner.state_dim]
+        if learner.state_dim
+        else None,
+        next_joint_obs=rng.uniform(-1, 1, (W, n, od)).astype(np.float32),
+    )
 
 
 def learn_ws(plan, seconds: float) -> float | None:
@@ -205,8 +225,10 @@ def learn_ws(plan, seconds: float) -> float | None:
         if key in built:  # teammates have the same networks and batch: time one, count each
             total += built[key]
             continue
-        p = dataclasses.replace(plan, learner_params={**plan.learner_params,
-                                                      **({"learning_starts": 1} if _has(plan, "learning_starts") else {})})
+        p = dataclasses.replace(
+            plan,
+            learner_params={**plan.learner_params, **({"learning_starts": 1} if _has(plan, "learning_starts") else {})},
+        )
         learner = build_learner(p, uav)
         space = sc.action_space(sc.entity_index(uav))
         batches = [[_transition(rng, learner, W, space) for _ in range(feeds)] for _ in range(8)]
@@ -238,12 +260,17 @@ def _has(plan, name: str) -> bool:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--cases", default=",".join(shipped() + [SHARED]),
-                    help=f"comma-separated shipped config names and/or {SHARED} (default: all)")
+    ap.add_argument(
+        "--cases",
+        default=",".join(shipped() + [SHARED]),
+        help=f"comma-separated shipped config names and/or {SHARED} (default: all)",
+    )
     ap.add_argument("--modes", default="debug,run")
     ap.add_argument("--ticks", type=int, default=300, help="ticks per runtime measurement")
     ap.add_argument("--repeats", type=int, default=1, help="runtime measurements per tree (median)")
-    ap.add_argument("--base", type=Path, help="another tree (e.g. a `git worktree` of an older commit) to measure beside")
+    ap.add_argument(
+        "--base", type=Path, help="another tree (e.g. a `git worktree` of an older commit) to measure beside"
+    )
     ap.add_argument("--bound-seconds", type=float, default=2.0, help="seconds for each bound measurement")
     ap.add_argument("--no-bounds", action="store_true", help="skip the sim and learner bounds")
     ap.add_argument("--timeout", type=float, default=600.0, help="seconds before a runtime run is given up")
@@ -278,9 +305,18 @@ def main(argv=None) -> int:
                             cpu[name].append(v[1])
             med = {name: statistics.median(v) if v else None for name, v in got.items()}
             med_cpu = {name: statistics.median(v) if v else None for name, v in cpu.items()}
-            row = {"case": case, "mode": mode, "W": plan.config.scenario.worlds, "sim": s_ws, "learn": l_ws,
-                   "bound": bound, **{f"ws_{k}": v for k, v in med.items()},
-                   **{f"cpu_{k}": v for k, v in med_cpu.items()}, "runs": got, "runs_cpu": cpu}
+            row = {
+                "case": case,
+                "mode": mode,
+                "W": plan.config.scenario.worlds,
+                "sim": s_ws,
+                "learn": l_ws,
+                "bound": bound,
+                **{f"ws_{k}": v for k, v in med.items()},
+                **{f"cpu_{k}": v for k, v in med_cpu.items()},
+                "runs": got,
+                "runs_cpu": cpu,
+            }
             rows.append(row)
             print(_fmt(row, [n for n, _ in trees]), flush=True)
     print()

@@ -35,9 +35,15 @@ MB = 1024 * 1024
 
 def state_msg() -> wire.StateMsg:
     rng = np.random.default_rng(0)
-    return wire.StateMsg(run="bench", sender="defender_0", tick=12345, epoch=1, state=rng.standard_normal((W, D)),
-                         obs=rng.standard_normal((W, OBS)).astype(np.float32),
-                         action=rng.uniform(-1, 1, (W, ACT)).astype(np.float32))
+    return wire.StateMsg(
+        run="bench",
+        sender="defender_0",
+        tick=12345,
+        epoch=1,
+        state=rng.standard_normal((W, D)),
+        obs=rng.standard_normal((W, OBS)).astype(np.float32),
+        action=rng.uniform(-1, 1, (W, ACT)).astype(np.float32),
+    )
 
 
 def best_per_call(fn, number: int, repeat: int = 7) -> float:
@@ -57,8 +63,10 @@ def bench_codec(quick: bool) -> None:
     n = 2000 if quick else 20000
     enc = best_per_call(lambda: wire.encode(m), n // 7 + 1)
     dec = best_per_call(lambda: wire.decode(data), n // 7 + 1)
-    print(f"codec  state W={W} ({len(data)} B): encode {enc * 1e6:6.2f} us  decode {dec * 1e6:6.2f} us  "
-          f"sum {(enc + dec) * 1e6:6.2f} us  (bar <= 20 us)")
+    print(
+        f"codec  state W={W} ({len(data)} B): encode {enc * 1e6:6.2f} us  decode {dec * 1e6:6.2f} us  "
+        f"sum {(enc + dec) * 1e6:6.2f} us  (bar <= 20 us)"
+    )
     p = {"actor.w": np.random.default_rng(1).standard_normal(10 * MB // 4).astype(np.float32)}
     u = wire.LocalUpdate(run="bench", sender="defender_0", group="defender", round=1, samples=100, params=p)
     blob = wire.encode(u)
@@ -66,8 +74,10 @@ def bench_codec(quick: bool) -> None:
     enc = best_per_call(lambda: wire.encode(u), k, 3)
     dec = best_per_call(lambda: wire.decode(blob), k, 3)
     nbytes = p["actor.w"].nbytes
-    print(f"codec  update 10 MiB float32: encode {nbytes / enc / 1e9:5.2f} GB/s ({enc * 1e3:.2f} ms)  "
-          f"decode {nbytes / dec / 1e9:5.2f} GB/s ({dec * 1e3:.2f} ms)  (bar >= 1 GB/s)")
+    print(
+        f"codec  update 10 MiB float32: encode {nbytes / enc / 1e9:5.2f} GB/s ({enc * 1e3:.2f} ms)  "
+        f"decode {nbytes / dec / 1e9:5.2f} GB/s ({dec * 1e3:.2f} ms)  (bar >= 1 GB/s)"
+    )
 
 
 def echo(endpoint: str, shm: bool) -> None:
@@ -92,8 +102,9 @@ def bench_zenoh(shm: bool, quick: bool) -> None:
     (port,) = free_tcp_ports(1)
     ep = tcp_endpoint(port)
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    child = subprocess.Popen([sys.executable, __file__, "--echo", ep, "1" if shm else "0"],
-                             stdout=subprocess.PIPE, text=True, env=env)
+    child = subprocess.Popen(
+        [sys.executable, __file__, "--echo", ep, "1" if shm else "0"], stdout=subprocess.PIPE, text=True, env=env
+    )
     try:
         assert child.stdout.readline().strip() == "READY"
         with ZenohBus(connect=[ep], shared_memory=shm) as bus:
@@ -118,8 +129,10 @@ def bench_zenoh(shm: bool, quick: bool) -> None:
                 assert item is not None
             rtts.sort()
             label = "shm on " if shm else "shm off"
-            print(f"zenoh  {label} state RTT ({len(data)} B): p50 {rtts[n // 2] * 1e6:7.1f} us  "
-                  f"p99 {rtts[int(n * 0.99)] * 1e6:7.1f} us  (n={n})")
+            print(
+                f"zenoh  {label} state RTT ({len(data)} B): p50 {rtts[n // 2] * 1e6:7.1f} us  "
+                f"p99 {rtts[int(n * 0.99)] * 1e6:7.1f} us  (n={n})"
+            )
             for size, reps in ((MB, 10 if quick else 40), (10 * MB, 4 if quick else 15)):
                 payload = np.random.default_rng(2).bytes(size)
                 times = []
@@ -131,8 +144,10 @@ def bench_zenoh(shm: bool, quick: bool) -> None:
                     times.append(time.perf_counter() - t0)
                 times = times[1:]  # the first one pays for publisher set-up
                 med = statistics.median(times)
-                print(f"zenoh  {label} blob {size // MB:2d} MiB: median {med * 1e3:7.2f} ms  "
-                      f"({size / med / 1e9:5.2f} GB/s incl. ack)  min {min(times) * 1e3:7.2f} ms  (n={reps})")
+                print(
+                    f"zenoh  {label} blob {size // MB:2d} MiB: median {med * 1e3:7.2f} ms  "
+                    f"({size / med / 1e9:5.2f} GB/s incl. ack)  min {min(times) * 1e3:7.2f} ms  (n={reps})"
+                )
             bus.publish("bench/in/stop", b"")
     finally:
         try:

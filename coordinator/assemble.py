@@ -98,15 +98,21 @@ def _validate_shared(cfg: Config, mode: str) -> bool:
     if not isinstance(shared, bool):
         raise ConfigError("learner.shared", f"expected true or false, got {shared!r}")
     if shared and mode != "debug" and not cfg.fed.enabled:
-        raise ConfigError("learner.shared", "one learner for a whole team lives in one process: in `fedmarl run` "
-                                            "federation stands in for it, so set fed.enabled=true (or use `fedmarl debug`)")
+        raise ConfigError(
+            "learner.shared",
+            "one learner for a whole team lives in one process: in `fedmarl run` "
+            "federation stands in for it, so set fed.enabled=true (or use `fedmarl debug`)",
+        )
     if shared and cfg.learner.algo == NO_LEARNER:
         raise ConfigError("learner.shared", f"learner.algo = {NO_LEARNER!r} has no learner to share")
     if shared and learner_config_cls(cfg.learner.algo).ON_POLICY:
         # Its rollout takes one time step of every stream per observe; the members would feed it
         # one after another as if they were consecutive ticks.
-        raise ConfigError("learner.shared", f"{cfg.learner.algo} is on-policy: its rollout is one batch per tick; "
-                                            "share an off-policy learner (matd3, maddpg, the DQN family)")
+        raise ConfigError(
+            "learner.shared",
+            f"{cfg.learner.algo} is on-policy: its rollout is one batch per tick; "
+            "share an off-policy learner (matd3, maddpg, the DQN family)",
+        )
     return shared and mode == "debug"
 
 
@@ -117,8 +123,9 @@ def _validate_learner(cfg: Config, needed: bool = True) -> tuple[dict, str]:
     params.pop("shared", None)  # checked by _validate_shared
     critic_input = params.pop("critic_input", "truth")
     if critic_input not in RUNTIME_LEARNER_KEYS["critic_input"]:
-        raise ConfigError("learner.critic_input", f"expected one of {RUNTIME_LEARNER_KEYS['critic_input']}, "
-                                                  f"got {critic_input!r}")
+        raise ConfigError(
+            "learner.critic_input", f"expected one of {RUNTIME_LEARNER_KEYS['critic_input']}, got {critic_input!r}"
+        )
     if cfg.learner.algo == NO_LEARNER:
         # No learner, so no hyperparameters; those of the config being overridden
         # (`--set learner.algo=random` on a MATD3 config) simply do not apply.
@@ -162,12 +169,16 @@ def _validate_byzantine(cfg: Config, groups: dict[str, list[str]]) -> None:
     members = {m for ms in groups.values() for m in ms}
     for u in cfg.fed.byzantine:
         if u not in members:
-            raise ConfigError("fed.byzantine", f"{u!r} is not a member of a federation group "
-                                               f"(members: {sorted(members) or 'none: federation is off'})")
+            raise ConfigError(
+                "fed.byzantine",
+                f"{u!r} is not a member of a federation group "
+                f"(members: {sorted(members) or 'none: federation is off'})",
+            )
 
 
-def plan_from_config(cfg: Config, run_dir: Path | None, mode: str, run_id: str | None = None,
-                     uav: str | None = None) -> Plan:
+def plan_from_config(
+    cfg: Config, run_dir: Path | None, mode: str, run_id: str | None = None, uav: str | None = None
+) -> Plan:
     """Validate ``cfg``; ``uav`` names the one UAV a process is for (a scripted one needs no torch)."""
     scenario = _validate_scenario(cfg)
     needed = uav is None or uav in [scenario.entities[e] for e in scenario.learning]
@@ -180,18 +191,40 @@ def plan_from_config(cfg: Config, run_dir: Path | None, mode: str, run_id: str |
     learning = [scenario.entities[e] for e in scenario.learning if scenario.entities[e] in entities]
     _validate_byzantine(cfg, groups)
     rid = run_id or _run_id(run_dir.name if run_dir is not None else cfg.run.name)
-    cols = ["world", "episode", "status", "end_tick", "length", "terminated", "truncated", "mean_return",
-            *scenario.outcome_keys, *[f"return_{u}" for u in learning]]
-    plan = Plan(config=cfg, run_dir=run_dir, run_id=rid, scenario=scenario, entities=entities, learning=learning,
-                groups=groups, learner_params=learner_params, critic_input=critic_input, mode=mode, shared=shared,
-                episode_columns=cols)
+    cols = [
+        "world",
+        "episode",
+        "status",
+        "end_tick",
+        "length",
+        "terminated",
+        "truncated",
+        "mean_return",
+        *scenario.outcome_keys,
+        *[f"return_{u}" for u in learning],
+    ]
+    plan = Plan(
+        config=cfg,
+        run_dir=run_dir,
+        run_id=rid,
+        scenario=scenario,
+        entities=entities,
+        learning=learning,
+        groups=groups,
+        learner_params=learner_params,
+        critic_input=critic_input,
+        mode=mode,
+        shared=shared,
+        episode_columns=cols,
+    )
     if run_dir is not None:
         plan.rundir = RunFiles(run_dir, episode_columns=cols)
     return plan
 
 
-def plan_new(source, sets, out, mode: str, run_id: str | None = None, zenoh_config: str | None = None,
-             uav: str | None = None) -> Plan:
+def plan_new(
+    source, sets, out, mode: str, run_id: str | None = None, zenoh_config: str | None = None, uav: str | None = None
+) -> Plan:
     """Validate a config and create its run directory (not for `agent`, which writes no rows)."""
     if zenoh_config:
         sets = list(sets) + [f'transport.zenoh_config="{zenoh_config}"']
@@ -232,8 +265,11 @@ def plan_resume(run_dir: Path, sets, mode: str = "run") -> Plan:
     for item in sets:
         key = item.partition("=")[0].strip()
         if key not in RESUME_SETTABLE:
-            raise ConfigError(key or "--set", "a resumed run keeps its config except its budget "
-                                              f"({', '.join(RESUME_SETTABLE)}); start a new run to change it")
+            raise ConfigError(
+                key or "--set",
+                "a resumed run keeps its config except its budget "
+                f"({', '.join(RESUME_SETTABLE)}); start a new run to change it",
+            )
     if not sets:
         plan = plan_existing(run_dir, mode=mode)
     else:
@@ -256,15 +292,20 @@ def open_bus(cfg: Config, listen, connect, zenoh_config=None, identity=None):
     """A Zenoh session on ``listen`` / ``connect`` (the command line's ``--listen`` / ``--connect``),
     or, where those are empty, on ``transport.listen`` / ``transport.connect``."""
     if cfg.transport.bus == "memory":
-        raise ConfigError("transport.bus", "the in-memory bus joins processes of one interpreter only: "
-                                           "use `fedmarl debug` for it")
+        raise ConfigError(
+            "transport.bus", "the in-memory bus joins processes of one interpreter only: use `fedmarl debug` for it"
+        )
     from fedmarl.zenoh_bus import ZenohBus
 
-    return ZenohBus(listen=list(listen) or list(cfg.transport.listen),
-                    connect=list(connect) or list(cfg.transport.connect),
-                    zenoh_config=zenoh_config or cfg.transport.zenoh_config,
-                    shared_memory=cfg.transport.shared_memory, lease_ms=cfg.transport.lease_ms,
-                    mode=cfg.transport.mode, identity=identity)
+    return ZenohBus(
+        listen=list(listen) or list(cfg.transport.listen),
+        connect=list(connect) or list(cfg.transport.connect),
+        zenoh_config=zenoh_config or cfg.transport.zenoh_config,
+        shared_memory=cfg.transport.shared_memory,
+        lease_ms=cfg.transport.lease_ms,
+        mode=cfg.transport.mode,
+        identity=identity,
+    )
 
 
 def fault_model(plan: Plan) -> FaultModel:
@@ -286,9 +327,15 @@ def build_learner(plan: Plan, uav: str):
     e = plan.scenario.entity_index(uav)
     team = sc.teams[e]
     peers = [j for j in sc.learning if sc.teams[j] == team]
-    return make_learner(plan.config.learner.algo, obs_dim=sc.observation_space(e).shape[0], action_space=sc.action_space(e),
-                        state_dim=sc.state_dim, n_agents=len(peers), seed=learner_seed(plan, uav),
-                        **plan.learner_params)
+    return make_learner(
+        plan.config.learner.algo,
+        obs_dim=sc.observation_space(e).shape[0],
+        action_space=sc.action_space(e),
+        state_dim=sc.state_dim,
+        n_agents=len(peers),
+        seed=learner_seed(plan, uav),
+        **plan.learner_params,
+    )
 
 
 def build_agent(plan: Plan, uav: str, bus, policy=None, shared_learner=None):
@@ -318,21 +365,41 @@ def build_agent(plan: Plan, uav: str, bus, policy=None, shared_learner=None):
 
                 learner = load_learner(saved)
     group = plan.group_of(uav) if learning else None
-    spec = AgentSpec(run_id=plan.run_id, uav=uav, seed=cfg.run.seed, worlds=cfg.scenario.worlds,
-                     episodes_budget=cfg.run.episodes, max_ticks=cfg.run.max_ticks or 0, group=group,
-                     round_every=cfg.fed.round_every,
-                     round_every_ticks=cfg.fed.round_every_ticks, deadline_ticks=plan.deadline_ticks,
-                     fed_params=tuple(cfg.fed.params), critic_input=plan.critic_input, learn=learning,
-                     updates=shared_learner is None, save_buffers=cfg.run.save_buffers,
-                     snapshot_every=cfg.run.snapshot_every,
-                     byzantine=cfg.fed.byzantine_attack if learning and uav in cfg.fed.byzantine else None,
-                     byzantine_scale=cfg.fed.byzantine_scale,
-                     coordinator_grace_s=cfg.transport.coordinator_grace_ms / 1000, fed_mode=cfg.fed.mode)
+    spec = AgentSpec(
+        run_id=plan.run_id,
+        uav=uav,
+        seed=cfg.run.seed,
+        worlds=cfg.scenario.worlds,
+        episodes_budget=cfg.run.episodes,
+        max_ticks=cfg.run.max_ticks or 0,
+        group=group,
+        round_every=cfg.fed.round_every,
+        round_every_ticks=cfg.fed.round_every_ticks,
+        deadline_ticks=plan.deadline_ticks,
+        fed_params=tuple(cfg.fed.params),
+        critic_input=plan.critic_input,
+        learn=learning,
+        updates=shared_learner is None,
+        save_buffers=cfg.run.save_buffers,
+        snapshot_every=cfg.run.snapshot_every,
+        byzantine=cfg.fed.byzantine_attack if learning and uav in cfg.fed.byzantine else None,
+        byzantine_scale=cfg.fed.byzantine_scale,
+        coordinator_grace_s=cfg.transport.coordinator_grace_ms / 1000,
+        fed_mode=cfg.fed.mode,
+    )
     keeps = plan.rundir is not None and learning and shared_learner is None  # a shared learner: its first member
     saver = plan.rundir.agent_saver(uav) if keeps else None
     snapshot = plan.rundir.snapshot_saver(uav) if keeps and cfg.run.snapshot_every else None
-    return UavAgent(spec, plan.scenario, bus, learner=learner, policy=policy, fault_model=fault_model(plan),
-                    saver=saver, snapshot=snapshot)
+    return UavAgent(
+        spec,
+        plan.scenario,
+        bus,
+        learner=learner,
+        policy=policy,
+        fault_model=fault_model(plan),
+        saver=saver,
+        snapshot=snapshot,
+    )
 
 
 def random_policy(plan: Plan, uav: str):
@@ -353,14 +420,24 @@ def build_coordinator(plan: Plan, bus, on_progress=None):
 
     cfg = plan.config
     kwargs = strategies.strategy_knobs(cfg.fed.strategy, cfg.fed)
-    spec = CoordinatorSpec(run_id=plan.run_id, expected=list(plan.entities), groups=plan.groups,
-                           success=plan.scenario.episode_success,
-                           worlds=cfg.scenario.worlds, episodes_budget=cfg.run.episodes, dt=plan.dt,
-                           strategy=cfg.fed.strategy, strategy_kwargs=kwargs, quorum=cfg.fed.quorum,
-                           deadline_s=cfg.fed.deadline_ms / 1000.0, checkpoint_every=cfg.run.checkpoint_every,
-                           fed=cfg.fed)
-    return Coordinator(spec, bus, plan.rundir, fault_model=fault_model(plan), resume=plan.resume,
-                       on_progress=on_progress)
+    spec = CoordinatorSpec(
+        run_id=plan.run_id,
+        expected=list(plan.entities),
+        groups=plan.groups,
+        success=plan.scenario.episode_success,
+        worlds=cfg.scenario.worlds,
+        episodes_budget=cfg.run.episodes,
+        dt=plan.dt,
+        strategy=cfg.fed.strategy,
+        strategy_kwargs=kwargs,
+        quorum=cfg.fed.quorum,
+        deadline_s=cfg.fed.deadline_ms / 1000.0,
+        checkpoint_every=cfg.run.checkpoint_every,
+        fed=cfg.fed,
+    )
+    return Coordinator(
+        spec, bus, plan.rundir, fault_model=fault_model(plan), resume=plan.resume, on_progress=on_progress
+    )
 
 
 # --------------------------------------------------------------------------- runners
@@ -387,8 +464,13 @@ def run_debug(plan: Plan, show_progress: bool = True) -> int:
         if plan.shared and agent.learner is not None:
             team_learner.setdefault(team, agent.learner)  # the first member builds and trains it
         agents.append(agent)
-    plan.rundir.write_json("processes.json", {"coordinator_endpoint": "memory", "processes": [
-        {"role": "debug", "uav": None, "pid": __import__("os").getpid(), "endpoint": "memory"}]})
+    plan.rundir.write_json(
+        "processes.json",
+        {
+            "coordinator_endpoint": "memory",
+            "processes": [{"role": "debug", "uav": None, "pid": __import__("os").getpid(), "endpoint": "memory"}],
+        },
+    )
     interrupted = []
     old = signal.signal(signal.SIGINT, lambda *a: interrupted.append(1))
     try:
@@ -406,8 +488,10 @@ def exit_status(plan: Plan, coord) -> int:
     """The exit code of a verb that ran a coordinator, and one line on stderr unless it completed:
     0 completed, 130 stopped (resumable), 1 failed."""
     if coord.status == "stopped":
-        print(f"stopped ({coord.stop_reason or 'stop'}); resume with: fedmarl {plan.mode} --resume {plan.run_dir}",
-              file=sys.stderr)
+        print(
+            f"stopped ({coord.stop_reason or 'stop'}); resume with: fedmarl {plan.mode} --resume {plan.run_dir}",
+            file=sys.stderr,
+        )
         return 130
     if coord.status != "completed":
         why = getattr(coord, "fail_reason", None) or "see events.jsonl"

@@ -26,18 +26,34 @@ from pathlib import Path
 
 
 def _zenoh_flags(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--listen", action="append", default=[], metavar="EP",
-                   help="Zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)")
-    p.add_argument("--connect", action="append", default=[], metavar="EP",
-                   help="Zenoh endpoint to connect to, e.g. tcp/10.0.0.5:7447 (repeatable)")
+    p.add_argument(
+        "--listen",
+        action="append",
+        default=[],
+        metavar="EP",
+        help="Zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)",
+    )
+    p.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="EP",
+        help="Zenoh endpoint to connect to, e.g. tcp/10.0.0.5:7447 (repeatable)",
+    )
     p.add_argument("--zenoh-config", metavar="FILE", help="your own Zenoh JSON5 config file, passed through")
 
 
 def _config_flags(p: argparse.ArgumentParser, positional: bool = True) -> None:
     if positional:
         p.add_argument("config", nargs="?", help="TOML file or shipped config name (default: the embedded default)")
-    p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
-                   help="override one config key, e.g. --set run.episodes=200 (repeatable)")
+    p.add_argument(
+        "--set",
+        dest="sets",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override one config key, e.g. --set run.episodes=200 (repeatable)",
+    )
 
 
 def parser() -> argparse.ArgumentParser:
@@ -47,14 +63,19 @@ def parser() -> argparse.ArgumentParser:
     p = sub.add_parser("run", help="coordinator + one OS process per UAV over Zenoh")
     _config_flags(p)
     p.add_argument("--out", metavar="DIR", help="run directory (default runs/<name>-<time>)")
-    p.add_argument("--resume", metavar="DIR", help="continue a stopped run from its last checkpoint; "
-                                                   "--set may then only extend run.episodes / run.max_ticks")
+    p.add_argument(
+        "--resume",
+        metavar="DIR",
+        help="continue a stopped run from its last checkpoint; --set may then only extend run.episodes / run.max_ticks",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress line")
 
     p = sub.add_parser("debug", help="the whole swarm in one process on the in-memory bus")
     _config_flags(p)
     p.add_argument("--out", metavar="DIR")
-    p.add_argument("--resume", metavar="DIR", help="continue a stopped run (made by run or debug) from its last checkpoint")
+    p.add_argument(
+        "--resume", metavar="DIR", help="continue a stopped run (made by run or debug) from its last checkpoint"
+    )
     p.add_argument("--quiet", action="store_true")
 
     p = sub.add_parser("coordinator", help="only the coordinator (agents are started by hand)")
@@ -76,49 +97,94 @@ def parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("certs", help="a run CA and a certificate per process of a run, for transport.secure")
     p.add_argument("dir", metavar="DIR", help="where the certificates go (kept if there: only missing ones are made)")
-    p.add_argument("--run", dest="run_config", metavar="CONFIG", default=None,
-                   help="the run's config (TOML file or shipped name; default: the embedded default)")
+    p.add_argument(
+        "--run",
+        dest="run_config",
+        metavar="CONFIG",
+        default=None,
+        help="the run's config (TOML file or shipped name; default: the embedded default)",
+    )
     _config_flags(p, positional=False)
-    p.add_argument("--host", action="append", default=[], metavar="H",
-                   help="an address or DNS name the processes listen on, put in every certificate "
-                        "(repeatable; default 127.0.0.1 and localhost)")
+    p.add_argument(
+        "--host",
+        action="append",
+        default=[],
+        metavar="H",
+        help="an address or DNS name the processes listen on, put in every certificate "
+        "(repeatable; default 127.0.0.1 and localhost)",
+    )
 
     p = sub.add_parser("sweep", help="a grid of configs x seeds, one run each, then a results table and plots")
     _config_flags(p)
-    p.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2,...",
-                   help="a swept key and its values, parsed like --set values (repeatable: the grid is the product)")
-    p.add_argument("--seeds", default=None,
-                   help="comma-separated seeds, each cell runs once per seed (default 0,1,2; with --eval the "
-                        "evaluation seeds, default the run's seed + 1000,1001,1002)")
-    p.add_argument("--mode", choices=("run", "debug"), default=None,
-                   help="how each cell runs: `fedmarl debug` (one process, default) or `fedmarl run` (one per UAV)")
+    p.add_argument(
+        "--grid",
+        action="append",
+        default=[],
+        metavar="KEY=V1,V2,...",
+        help="a swept key and its values, parsed like --set values (repeatable: the grid is the product)",
+    )
+    p.add_argument(
+        "--seeds",
+        default=None,
+        help="comma-separated seeds, each cell runs once per seed (default 0,1,2; with --eval the "
+        "evaluation seeds, default the run's seed + 1000,1001,1002)",
+    )
+    p.add_argument(
+        "--mode",
+        choices=("run", "debug"),
+        default=None,
+        help="how each cell runs: `fedmarl debug` (one process, default) or `fedmarl run` (one per UAV)",
+    )
     p.add_argument("--jobs", type=int, default=1, help="cells run at once (capped so the cores are not oversubscribed)")
-    p.add_argument("--last", default=None, metavar="K",
-                   help="metrics over each run's last K episodes: a fraction (0.2, 20%%) or a count (default 0.2)")
-    p.add_argument("--eval", dest="eval_source", metavar="RUN_DIR|CHECKPOINT",
-                   help="eval mode: every cell is `fedmarl eval` of this trained policy under the cell's --set "
-                        "(nothing is trained; no CONFIG, --mode or --last)")
-    p.add_argument("--episodes", type=int, default=None,
-                   help="with --eval: episodes evaluated per cell (default 100)")
-    p.add_argument("--policy", choices=("uav", "global"), default=None,
-                   help="with --eval: each UAV's own learner (default) or its group's latest global model")
-    p.add_argument("--out", metavar="DIR", help="sweep directory (default <run.out>/sweep-<name>-<digest>); "
-                                                "a rerun with the same DIR skips finished cells")
+    p.add_argument(
+        "--last",
+        default=None,
+        metavar="K",
+        help="metrics over each run's last K episodes: a fraction (0.2, 20%%) or a count (default 0.2)",
+    )
+    p.add_argument(
+        "--eval",
+        dest="eval_source",
+        metavar="RUN_DIR|CHECKPOINT",
+        help="eval mode: every cell is `fedmarl eval` of this trained policy under the cell's --set "
+        "(nothing is trained; no CONFIG, --mode or --last)",
+    )
+    p.add_argument("--episodes", type=int, default=None, help="with --eval: episodes evaluated per cell (default 100)")
+    p.add_argument(
+        "--policy",
+        choices=("uav", "global"),
+        default=None,
+        help="with --eval: each UAV's own learner (default) or its group's latest global model",
+    )
+    p.add_argument(
+        "--out",
+        metavar="DIR",
+        help="sweep directory (default <run.out>/sweep-<name>-<digest>); "
+        "a rerun with the same DIR skips finished cells",
+    )
     p.add_argument("--results-only", action="store_true", help="only (re)write the results of finished cells")
 
     p = sub.add_parser("eval", help="run a trained policy without learning and tabulate the outcomes")
-    p.add_argument("source", metavar="RUN_DIR|CHECKPOINT",
-                   help="a run directory, a learner checkpoint (checkpoints/agents/<uav>), a directory of them "
-                        "(checkpoints/best, checkpoints/snapshots/e_NNNNNNN) or a global model")
+    p.add_argument(
+        "source",
+        metavar="RUN_DIR|CHECKPOINT",
+        help="a run directory, a learner checkpoint (checkpoints/agents/<uav>), a directory of them "
+        "(checkpoints/best, checkpoints/snapshots/e_NNNNNNN) or a global model",
+    )
     _config_flags(p, positional=False)
     p.add_argument("--episodes", type=int, default=100, help="evaluated episodes (default 100)")
     p.add_argument("--seed", type=int, help="seed of the evaluation episodes (default: the run's seed + 1000)")
-    p.add_argument("--policy", choices=("uav", "global"), default="uav",
-                   help="each UAV's own learner (default) or its federation group's latest global model")
+    p.add_argument(
+        "--policy",
+        choices=("uav", "global"),
+        default="uav",
+        help="each UAV's own learner (default) or its federation group's latest global model",
+    )
     p.add_argument("--out", metavar="DIR", help="output directory (default RUN_DIR/eval/<digest>)")
 
-    p = sub.add_parser("select", help="evaluate a run's snapshots on validation episodes, keep the best "
-                                      "as checkpoints/best")
+    p = sub.add_parser(
+        "select", help="evaluate a run's snapshots on validation episodes, keep the best as checkpoints/best"
+    )
     p.add_argument("run_dir", metavar="RUN_DIR")
     p.add_argument("--episodes", type=int, default=100, help="validation episodes per candidate (default 100)")
     p.add_argument("--seed", type=int, help="seed of the validation episodes (default: the run's seed + 2000)")
@@ -127,11 +193,16 @@ def parser() -> argparse.ArgumentParser:
     p = sub.add_parser("report", help="learning curves, a comparison table and best/worst trajectories of runs")
     p.add_argument("runs", nargs="+", metavar="RUN_DIR")
     _config_flags(p, positional=False)
-    p.add_argument("--out", metavar="DIR",
-                   help="report directory (default RUN_DIR/report, or <parent>/report-<digest>)")
+    p.add_argument(
+        "--out", metavar="DIR", help="report directory (default RUN_DIR/report, or <parent>/report-<digest>)"
+    )
     p.add_argument("--last", default="0.2", metavar="K", help="training metrics over the last K episodes (default 0.2)")
-    p.add_argument("--eval-episodes", type=int, default=10,
-                   help="episodes evaluated per run for the trajectories (0: none; default 10)")
+    p.add_argument(
+        "--eval-episodes",
+        type=int,
+        default=10,
+        help="episodes evaluated per run for the trajectories (0: none; default 10)",
+    )
     p.add_argument("--seed", type=int, help="seed of the evaluation episodes (default: the run's seed + 1000)")
     return ap
 
@@ -183,11 +254,14 @@ def cmd_certs(args) -> int:
     except CertError as exc:
         return _fail(str(exc), 1)
     # For reading only: every process derives the same rules from the config when it starts.
-    (d / "access_control.json").write_text(json.dumps(access_control(plan.run_id, plan.entities, plan.groups),
-                                                      indent=1) + "\n")
+    (d / "access_control.json").write_text(
+        json.dumps(access_control(plan.run_id, plan.entities, plan.groups), indent=1) + "\n"
+    )
     _say(f"certs: run CA {d / 'ca.pem'} and a certificate per process: {', '.join(names)}")
-    _say("each process needs ca.pem, <name>.pem and <name>.key; start them with "
-         "--set transport.secure=true --set transport.certs=DIR and tls/ endpoints (docs/security.md)")
+    _say(
+        "each process needs ca.pem, <name>.pem and <name>.key; start them with "
+        "--set transport.secure=true --set transport.certs=DIR and tls/ endpoints (docs/security.md)"
+    )
     return 0
 
 
@@ -224,8 +298,7 @@ def cmd_coordinator(args) -> int:
     plan = assemble.plan_new(args.config, args.sets, args.out, mode="run", zenoh_config=args.zenoh_config)
     listen = args.listen or list(plan.config.transport.listen)
     print(f"run directory: {plan.run_dir}; run id {plan.run_id}; listening on {listen}", file=sys.stderr)
-    return assemble.run_coordinator_only(plan, listen=args.listen, connect=args.connect,
-                                         show_progress=not args.quiet)
+    return assemble.run_coordinator_only(plan, listen=args.listen, connect=args.connect, show_progress=not args.quiet)
 
 
 def cmd_agent(args) -> int:
@@ -247,10 +320,10 @@ def cmd_agent(args) -> int:
     if args.run_dir:
         plan = assemble.plan_existing(Path(args.run_dir), uav=args.uav)
     else:
-        plan = assemble.plan_new(args.config, args.sets, None, mode="agent", run_id=args.run_id,
-                                 zenoh_config=args.zenoh_config, uav=args.uav)
-    rc = assemble.run_agent(plan, args.uav, listen=args.listen, connect=args.connect,
-                            zenoh_config=args.zenoh_config)
+        plan = assemble.plan_new(
+            args.config, args.sets, None, mode="agent", run_id=args.run_id, zenoh_config=args.zenoh_config, uav=args.uav
+        )
+    rc = assemble.run_agent(plan, args.uav, listen=args.listen, connect=args.connect, zenoh_config=args.zenoh_config)
     # An agent process ends here: its files are closed and its session too. Skip the
     # interpreter's final garbage collection over torch's objects, which took 4-5 s of a busy
     # machine's CPU after a lost coordinator (benchmarks/bench_reaction.py); the OS frees it all.
@@ -266,9 +339,20 @@ def _say(text: str) -> None:
 def cmd_sweep(args) -> int:
     from coordinator.experiments import sweep, tables
 
-    sw = sweep.plan_sweep(args.config, args.grid, seeds=args.seeds, mode=args.mode, jobs=args.jobs, out=args.out,
-                          sets=args.sets, last=args.last, say=_say, eval_source=args.eval_source,
-                          episodes=args.episodes, policy=args.policy)
+    sw = sweep.plan_sweep(
+        args.config,
+        args.grid,
+        seeds=args.seeds,
+        mode=args.mode,
+        jobs=args.jobs,
+        out=args.out,
+        sets=args.sets,
+        last=args.last,
+        say=_say,
+        eval_source=args.eval_source,
+        episodes=args.episodes,
+        policy=args.policy,
+    )
     if args.results_only:
         res = tables.write_results(sw)
         _say(f"sweep: results in {res['csv']} and {res['md']}")
@@ -281,8 +365,9 @@ def cmd_eval(args) -> int:
     from coordinator.experiments import evaluate
 
     try:
-        res = evaluate.evaluate(args.source, args.sets, episodes=args.episodes, seed=args.seed, out=args.out,
-                                policy=args.policy)
+        res = evaluate.evaluate(
+            args.source, args.sets, episodes=args.episodes, seed=args.seed, out=args.out, policy=args.policy
+        )
     except CheckpointError as exc:
         return _fail(f"bad checkpoint: {exc}")
     print(evaluate.markdown(res), end="")
@@ -298,8 +383,10 @@ def cmd_select(args) -> int:
         res = selection.select(args.run_dir, episodes=args.episodes, seed=args.seed, metric=args.metric, say=_say)
     except CheckpointError as exc:
         return _fail(f"bad checkpoint: {exc}")
-    _say(f"select: {res['chosen']} ({res['metric']} {res['value']:.4g} on {res['validation_episodes']} validation "
-         f"episodes, seed {res['validation_seed']}) copied to {res['best']}")
+    _say(
+        f"select: {res['chosen']} ({res['metric']} {res['value']:.4g} on {res['validation_episodes']} validation "
+        f"episodes, seed {res['validation_seed']}) copied to {res['best']}"
+    )
     return 0
 
 
@@ -308,17 +395,33 @@ def cmd_report(args) -> int:
     from coordinator.experiments import report
 
     try:
-        res = report.make_report(args.runs, out=args.out, last=args.last, eval_episodes=args.eval_episodes,
-                                 seed=args.seed, sets=args.sets, say=_say)
+        res = report.make_report(
+            args.runs,
+            out=args.out,
+            last=args.last,
+            eval_episodes=args.eval_episodes,
+            seed=args.seed,
+            sets=args.sets,
+            say=_say,
+        )
     except (CheckpointError, ValueError) as exc:  # a broken checkpoint, a bad --last
         return _fail(str(exc))
     _say(f"report: {res['root'] / 'report.md'} ({len(res['plots'])} pictures)")
     return 0
 
 
-VERBS = {"run": cmd_run, "debug": cmd_debug, "coordinator": cmd_coordinator, "agent": cmd_agent,
-         "configs": cmd_configs, "certs": cmd_certs, "sweep": cmd_sweep, "eval": cmd_eval, "select": cmd_select,
-         "report": cmd_report}
+VERBS = {
+    "run": cmd_run,
+    "debug": cmd_debug,
+    "coordinator": cmd_coordinator,
+    "agent": cmd_agent,
+    "configs": cmd_configs,
+    "certs": cmd_certs,
+    "sweep": cmd_sweep,
+    "eval": cmd_eval,
+    "select": cmd_select,
+    "report": cmd_report,
+}
 
 
 if __name__ == "__main__":

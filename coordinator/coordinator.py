@@ -63,10 +63,24 @@ class Coordinator:
     """Drives one run. ``step()`` returns False when it has nothing to do until messages arrive."""
 
     GATHER, STARTING, RUNNING, PAUSING, FINISHING, DONE = (
-        "gather", "starting", "running", "pausing", "finishing", "done")
+        "gather",
+        "starting",
+        "running",
+        "pausing",
+        "finishing",
+        "done",
+    )
 
-    def __init__(self, spec: CoordinatorSpec, bus, rundir, fault_model=None, resume: dict | None = None,
-                 clock: Callable[[], float] = time.monotonic, on_progress: Callable[[dict], None] | None = None):
+    def __init__(
+        self,
+        spec: CoordinatorSpec,
+        bus,
+        rundir,
+        fault_model=None,
+        resume: dict | None = None,
+        clock: Callable[[], float] = time.monotonic,
+        on_progress: Callable[[dict], None] | None = None,
+    ):
         self.spec = spec
         self.bus = bus
         self.rd = rundir
@@ -78,11 +92,15 @@ class Coordinator:
         # Only the keys of the run's processes (one subscriber each): a flood on any other key is
         # dropped by Zenoh before it reaches this process's queue.
         # The screen decodes and admits what comes in: this run's, from whom its key names, in the protocol.
-        self.mailbox = Mailbox(bus, spec.run_id, keys.COORDINATOR,
-                               [keys.episodes(spec.run_id, u) for u in spec.expected]
-                               + [keys.fed_up(spec.run_id, g, u) for g, us in spec.groups.items() for u in us]
-                               + [keys.ctl_from(spec.run_id, u) for u in spec.expected],
-                               Screen(spec.run_id, keys.COORDINATOR, spec.expected, spec.worlds)).open()
+        self.mailbox = Mailbox(
+            bus,
+            spec.run_id,
+            keys.COORDINATOR,
+            [keys.episodes(spec.run_id, u) for u in spec.expected]
+            + [keys.fed_up(spec.run_id, g, u) for g, us in spec.groups.items() for u in us]
+            + [keys.ctl_from(spec.run_id, u) for u in spec.expected],
+            Screen(spec.run_id, keys.COORDINATOR, spec.expected, spec.worlds),
+        ).open()
         self.screen = self.mailbox.screen
         self._refusals_told: dict[str, int] = {}
         self.screen_counts: Counter = Counter()  # updates capped, clipped, rejected by the screen
@@ -113,8 +131,17 @@ class Coordinator:
         self.last_tick = 0
         self.start_tick = 0
         # The federation: every group's global model and server state (restored with the rows).
-        self.fed = FederationServer(spec.groups, spec.worlds, spec.dt, spec.strategy, spec.strategy_kwargs,
-                                    spec.quorum, spec.deadline_s, spec.fed, fault_model)
+        self.fed = FederationServer(
+            spec.groups,
+            spec.worlds,
+            spec.dt,
+            spec.strategy,
+            spec.strategy_kwargs,
+            spec.quorum,
+            spec.deadline_s,
+            spec.fed,
+            fault_model,
+        )
         self._restore(resume)
         self.fed.start_tick = self.start_tick
         self.rd.event("start", members_expected=spec.expected, resume=resume is not None)
@@ -159,8 +186,10 @@ class Coordinator:
 
     # ------------------------------------------------------------------ plumbing
     def _tell(self, record: wire.ControlRecord) -> None:
-        self.bus.publish(keys.ctl(self.spec.run_id, keys.COORDINATOR, record.KIND),
-                         wire.encode(wire.Control.of(self.spec.run_id, keys.COORDINATOR, record)))
+        self.bus.publish(
+            keys.ctl(self.spec.run_id, keys.COORDINATOR, record.KIND),
+            wire.encode(wire.Control.of(self.spec.run_id, keys.COORDINATOR, record)),
+        )
 
     def request_stop(self, reason: str = "interrupted") -> None:
         """Ask the swarm to stop at its next tick (Ctrl-C); the run directory stays resumable."""
@@ -206,8 +235,7 @@ class Coordinator:
             else:
                 self.alive.discard(name)
                 # when (wall time, and the newest tick the rows hold) and in which phase
-                self.rd.event("loss", uav=name, tick=self.last_tick, phase=self.phase,
-                              member=name in self.members)
+                self.rd.event("loss", uav=name, tick=self.last_tick, phase=self.phase, member=name in self.members)
                 if name in self.members and self.phase in (self.RUNNING, self.PAUSING, self.STARTING):
                     self._pause(f"lost {name}")
                 elif self.phase == self.FINISHING and name not in self._done:
@@ -275,22 +303,42 @@ class Coordinator:
         g = {grp: rnd for grp, (rnd, _) in self.globals.items()}
         for grp, (rnd, params) in self.globals.items():
             # (async / buffered: the latest version, marked as such by time_s = -1)
-            self.bus.publish(keys.fed_global(self.spec.run_id, grp), wire.encode(wire.GlobalModel(
-                run=self.spec.run_id, sender="coordinator", group=grp, round=rnd, params=params,
-                participants=[], version=rnd if self.fed.mode != "sync" else -1)))
-        self._start_msg = wire.Start(epoch=self.epoch, members=self.members, tick=tick,
-                                     e_done=int(counters["e_done"]), next_round=int(counters["next_round"]),
-                                     next_episode=self.next_episode.tolist(),
-                                     global_round=next(iter(g.values())) if g else None)
+            self.bus.publish(
+                keys.fed_global(self.spec.run_id, grp),
+                wire.encode(
+                    wire.GlobalModel(
+                        run=self.spec.run_id,
+                        sender="coordinator",
+                        group=grp,
+                        round=rnd,
+                        params=params,
+                        participants=[],
+                        version=rnd if self.fed.mode != "sync" else -1,
+                    )
+                ),
+            )
+        self._start_msg = wire.Start(
+            epoch=self.epoch,
+            members=self.members,
+            tick=tick,
+            e_done=int(counters["e_done"]),
+            next_round=int(counters["next_round"]),
+            next_episode=self.next_episode.tolist(),
+            global_round=next(iter(g.values())) if g else None,
+        )
         self._started: set[str] = set()
         self.phase = self.STARTING
         self._last_poll = -1e9
         gap = {}
         if self._paused_at is not None:  # what the halt cost: who left or came back, how long, what was lost
             before = set(self._paused_members)
-            gap = {"left": sorted(before - set(self.members)), "joined": sorted(set(self.members) - before),
-                   "paused_s": round(self.clock() - self._paused_at, 6), "aborted": len(aborted),
-                   "aborted_episodes": [[r["world"], r["episode"]] for r in aborted]}
+            gap = {
+                "left": sorted(before - set(self.members)),
+                "joined": sorted(set(self.members) - before),
+                "paused_s": round(self.clock() - self._paused_at, 6),
+                "aborted": len(aborted),
+                "aborted_episodes": [[r["world"], r["episode"]] for r in aborted],
+            }
             self._paused_at = None
         self.rd.event("epoch", epoch=self.epoch, members=self.members, tick=tick, **gap)
 
@@ -333,8 +381,11 @@ class Coordinator:
         # It cannot start from a model not made yet: in sync a member adopts a round's model only
         # after its round; in async a version counts the folds, not the member's rounds.
         if (self.fed.mode == "sync" and msg.base_round >= msg.round) or msg.base_round > latest:
-            self.screen.drop("base_round", f"update of {msg.sender} for round {msg.round} claims to start from "
-                                           f"round {msg.base_round}; the latest global model is round {latest}")
+            self.screen.drop(
+                "base_round",
+                f"update of {msg.sender} for round {msg.round} claims to start from "
+                f"round {msg.base_round}; the latest global model is round {latest}",
+            )
             return
         key = (msg.group, int(msg.round))
         rs = self.rounds.get(key)
@@ -365,15 +416,29 @@ class Coordinator:
         """Close a complete round (the federation server decides it in simulated time), publish
         its result, write its row, its screen entries and its checkpoint."""
         out = self.fed.close(rs, members)
-        self.bus.publish(keys.fed_global(self.spec.run_id, rs.group), wire.encode(wire.GlobalModel(
-            run=self.spec.run_id, sender="coordinator", group=rs.group, round=rs.round, params=out.params,
-            participants=out.participants, version=out.version, time_s=out.time_s)))
+        self.bus.publish(
+            keys.fed_global(self.spec.run_id, rs.group),
+            wire.encode(
+                wire.GlobalModel(
+                    run=self.spec.run_id,
+                    sender="coordinator",
+                    group=rs.group,
+                    round=rs.round,
+                    params=out.params,
+                    participants=out.participants,
+                    version=out.version,
+                    time_s=out.time_s,
+                )
+            ),
+        )
         row = dict(out.row)
         screened = out.screened
         if self._screen_columns:
-            row.update(capped=sum(1 for s in screened if s[1] == "cap"),
-                       clipped=sum(1 for s in screened if s[1] == "clip"),
-                       screened=" ".join(f"{m}:{what}" for m, what, _ in sorted(screened)))
+            row.update(
+                capped=sum(1 for s in screened if s[1] == "cap"),
+                clipped=sum(1 for s in screened if s[1] == "clip"),
+                screened=" ".join(f"{m}:{what}" for m, what, _ in sorted(screened)),
+            )
         if not self._mode_columns:
             for k in ("mode", "version", "stale", "staleness", "retried", "recovered", "partial"):
                 row.pop(k)
@@ -403,18 +468,29 @@ class Coordinator:
 
     def progress(self) -> dict:
         recent = self.successes[-100:]
-        return {"episodes": self.e_done, "budget": self.spec.episodes_budget,
-                "success_rate": float(np.mean(recent)) if recent else 0.0,
-                "mean_return": float(np.mean(self.returns[-100:])) if self.returns else 0.0,
-                "rounds": self.rounds_done, "tick": self.last_tick, "members": len(self.members),
-                "ticks_this_session": max(self.last_tick - self.start_tick + 1, 0),
-                "wall_s": self.clock() - self.t0, "phase": self.phase, "refused": self.screen.dropped,
-                "clipped": self.screen_counts["clip"] + self.screen_counts["cap"],
-                "rejected": self.screen_counts["reject"]}
+        return {
+            "episodes": self.e_done,
+            "budget": self.spec.episodes_budget,
+            "success_rate": float(np.mean(recent)) if recent else 0.0,
+            "mean_return": float(np.mean(self.returns[-100:])) if self.returns else 0.0,
+            "rounds": self.rounds_done,
+            "tick": self.last_tick,
+            "members": len(self.members),
+            "ticks_this_session": max(self.last_tick - self.start_tick + 1, 0),
+            "wall_s": self.clock() - self.t0,
+            "phase": self.phase,
+            "refused": self.screen.dropped,
+            "clipped": self.screen_counts["clip"] + self.screen_counts["cap"],
+            "rejected": self.screen_counts["reject"],
+        }
 
     # ------------------------------------------------------------------ the loop
-    def serve(self, stop_check: Callable[[], bool] | None = None, each_pass: Callable[[bool], bool] | None = None,
-              idle: Callable[[], None] | None = None) -> None:
+    def serve(
+        self,
+        stop_check: Callable[[], bool] | None = None,
+        each_pass: Callable[[bool], bool] | None = None,
+        idle: Callable[[], None] | None = None,
+    ) -> None:
         """Step until done: the one drive loop of `fedmarl debug`, `run` and `coordinator`.
 
         Each pass asks once for an orderly stop when ``stop_check()`` says so (Ctrl-C), steps the
@@ -443,8 +519,15 @@ class Coordinator:
                 self._last_poll = now
             ready = [m for m in self.spec.expected if m in self._acks]
             if len(ready) == len(self.spec.expected):
-                self._begin(ready, {"tick": self.start_tick, "next_episode": self.next_episode.tolist(),
-                                    "e_done": self.e_done, "next_round": self.next_round})
+                self._begin(
+                    ready,
+                    {
+                        "tick": self.start_tick,
+                        "next_episode": self.next_episode.tolist(),
+                        "e_done": self.e_done,
+                        "next_round": self.next_round,
+                    },
+                )
                 busy = True
             elif now - self.t0 > self.spec.start_timeout_s:
                 missing = [m for m in self.spec.expected if m not in self._acks]

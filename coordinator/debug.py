@@ -32,8 +32,9 @@ def _trains_a_shared_learner(agent, agents) -> bool:
     return sum(getattr(b, "learner", None) is learner for b in agents) > 1
 
 
-def drive(coordinator: Coordinator, agents: list, stop_check=None, idle_sleep_s: float = 0.001,
-          share: bool | None = None) -> None:
+def drive(
+    coordinator: Coordinator, agents: list, stop_check=None, idle_sleep_s: float = 0.001, share: bool | None = None
+) -> None:
     """Step everyone until the coordinator is done.
 
     ``stop_check()`` returning True asks for an orderly stop (Ctrl-C in the CLI). A pass in

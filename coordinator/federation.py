@@ -85,10 +85,26 @@ class FederationServer:
         start_tick: the first tick of this session (the samples cap's origin).
     """
 
-    def __init__(self, groups: dict[str, list[str]], worlds: int, dt: float, strategy: str, strategy_kwargs: dict,
-                 quorum: float, deadline_s: float, fed: FedConfig | None, faults=None, start_tick: int = 0):
+    def __init__(
+        self,
+        groups: dict[str, list[str]],
+        worlds: int,
+        dt: float,
+        strategy: str,
+        strategy_kwargs: dict,
+        quorum: float,
+        deadline_s: float,
+        fed: FedConfig | None,
+        faults=None,
+        start_tick: int = 0,
+    ):
         self.groups, self.worlds, self.dt = groups, worlds, dt
-        self.strategy, self.strategy_kwargs, self.quorum, self.deadline_s = strategy, strategy_kwargs, quorum, deadline_s
+        self.strategy, self.strategy_kwargs, self.quorum, self.deadline_s = (
+            strategy,
+            strategy_kwargs,
+            quorum,
+            deadline_s,
+        )
         self.cfg = fed if fed is not None else FedConfig()
         self.faults = faults
         self.start_tick = start_tick
@@ -143,8 +159,9 @@ class FederationServer:
         one round's updates: the kept ones, in order, and how many were left out."""
         prev = self.globals.get(group)
         cfg = self.cfg
-        scr = strategies.screen_norms(ups, prev[1] if prev else None, cfg.max_update_norm, norm=cfg.update_norm,
-                                      action=cfg.norm_action)
+        scr = strategies.screen_norms(
+            ups, prev[1] if prev else None, cfg.max_update_norm, norm=cfg.update_norm, action=cfg.norm_action
+        )
         screened += [(names[i], "reject", why) for i, why in scr.rejected]
         screened += [(names[i], "clip", f"distance {d:.4g} clipped to {scr.bound:.4g}") for i, d in scr.clipped]
         direction = strategies.screen_directions(scr.updates, prev[1] if prev else None, cfg.min_step_cosine)
@@ -184,14 +201,21 @@ class FederationServer:
         params: dict = {}
         rejected = 0
         weights, screened = self._capped_weights(rs)
-        stale = {m: self._staleness(rs.group, self._version_of_round.get(rs.group, {}).get(
-            rs.updates[m].base_round, 0)) for m in accepted}
+        stale = {
+            m: self._staleness(rs.group, self._version_of_round.get(rs.group, {}).get(rs.updates[m].base_round, 0))
+            for m in accepted
+        }
         if len(accepted) >= need or partial:
             ups = [strategies.Update(params=dict(rs.updates[m].params), weight=weights[m], sender=m) for m in accepted]
             kept_ups, _, rejected = self._screens(rs.group, ups, accepted, screened)
             prev = self.globals.get(rs.group)
-            result = strategies.aggregate(self.strategy, kept_ups, current=prev[1] if prev else None,
-                                          state=self.server_state.get(rs.group), **self.strategy_kwargs)
+            result = strategies.aggregate(
+                self.strategy,
+                kept_ups,
+                current=prev[1] if prev else None,
+                state=self.server_state.get(rs.group),
+                **self.strategy_kwargs,
+            )
             params = result.params or {}
             rejected += len(result.rejected)
             if result.state is not None:
@@ -200,9 +224,21 @@ class FederationServer:
                 self.globals[rs.group] = (rs.round, params)
                 self.versions[rs.group] = self.versions.get(rs.group, 0) + 1
                 self._version_of_round.setdefault(rs.group, {})[rs.round] = self.versions[rs.group]
-        row = self._row(rs, members, accepted=len(accepted) - rejected, dropped=dropped, late=late, rejected=rejected,
-                        quorum_met=int(bool(params)), participants=accepted, stale=0, staleness=stale,
-                        retried=retried, recovered=recovered, partial=int(partial and bool(params)))
+        row = self._row(
+            rs,
+            members,
+            accepted=len(accepted) - rejected,
+            dropped=dropped,
+            late=late,
+            rejected=rejected,
+            quorum_met=int(bool(params)),
+            participants=accepted,
+            stale=0,
+            staleness=stale,
+            retried=retried,
+            recovered=recovered,
+            partial=int(partial and bool(params)),
+        )
         return Closed(row, screened, params, accepted, new_model=bool(params))
 
     # ------------------------------------------------------------------ async and buffered
@@ -230,8 +266,13 @@ class FederationServer:
             staleness[m] = tau
             if tau > cfg.max_staleness:
                 stale += 1
-                screened.append((m, "stale", f"based on version {rs.updates[m].base_round}, "
-                                             f"{tau} behind version {self.versions.get(g, 0)}"))
+                screened.append(
+                    (
+                        m,
+                        "stale",
+                        f"based on version {rs.updates[m].base_round}, {tau} behind version {self.versions.get(g, 0)}",
+                    )
+                )
                 continue
             s = asynchronous.staleness_factor(tau, cfg.staleness, cfg.staleness_decay, cfg.staleness_hinge)
             made = self._fold_one(g, rs.updates[m], up.params, s)
@@ -241,12 +282,31 @@ class FederationServer:
                 new = True
         version = self.versions.get(g, 0)
         folded.sort()  # (the order they were folded in is the staleness column's)
-        row = self._row(rs, members, accepted=len(folded), dropped=dropped, late=0, rejected=rejected,
-                        quorum_met=int(new), participants=folded, stale=stale, staleness=staleness,
-                        retried=retried, recovered=recovered, partial=0)
+        row = self._row(
+            rs,
+            members,
+            accepted=len(folded),
+            dropped=dropped,
+            late=0,
+            rejected=rejected,
+            quorum_met=int(new),
+            participants=folded,
+            stale=stale,
+            staleness=staleness,
+            retried=retried,
+            recovered=recovered,
+            partial=0,
+        )
         params = self.globals[g][1] if new else {}
-        return Closed(row, screened, params, folded, version=version if new else -1,
-                      time_s=self.made_at.get(g, -1.0) if new else -1.0, new_model=new)
+        return Closed(
+            row,
+            screened,
+            params,
+            folded,
+            version=version if new else -1,
+            time_s=self.made_at.get(g, -1.0) if new else -1.0,
+            new_model=new,
+        )
 
     def _fold_one(self, g: str, up, params: dict, s: float) -> dict | None:
         """One arrival into group ``g``: the new global model it makes, or None (a buffer not full)."""
@@ -260,8 +320,9 @@ class FederationServer:
             # then the step is taken from the current global model.
             base = self._history.get(g, {}).get(up.base_round, cur[1])
         buf = self.buffers.setdefault(g, asynchronous.StepBuffer())
-        return asynchronous.buffer_arrival(buf, cur[1] if cur else None, params, base, s, self.cfg.buffer_size,
-                                           server_lr=self.cfg.server_lr)
+        return asynchronous.buffer_arrival(
+            buf, cur[1] if cur else None, params, base, s, self.cfg.buffer_size, server_lr=self.cfg.server_lr
+        )
 
     def _new_version(self, g: str, params: dict, made_at: float) -> None:
         v = self.versions.get(g, 0) + 1
@@ -274,13 +335,25 @@ class FederationServer:
 
     # ------------------------------------------------------------------ rows and state
     def _row(self, rs: RoundState, members, *, participants, staleness: dict, **counts) -> dict:
-        return {"group": rs.group, "round": rs.round, "tick": rs.tick, "members": len(members),
-                "accepted": counts["accepted"], "dropped": counts["dropped"], "late": counts["late"],
-                "rejected": counts["rejected"], "quorum_met": counts["quorum_met"],
-                "participants": " ".join(participants), "mode": self.mode,
-                "version": self.versions.get(rs.group, 0), "stale": counts["stale"],
-                "staleness": " ".join(f"{m}:{t}" for m, t in sorted(staleness.items())),
-                "retried": counts["retried"], "recovered": counts["recovered"], "partial": counts["partial"]}
+        return {
+            "group": rs.group,
+            "round": rs.round,
+            "tick": rs.tick,
+            "members": len(members),
+            "accepted": counts["accepted"],
+            "dropped": counts["dropped"],
+            "late": counts["late"],
+            "rejected": counts["rejected"],
+            "quorum_met": counts["quorum_met"],
+            "participants": " ".join(participants),
+            "mode": self.mode,
+            "version": self.versions.get(rs.group, 0),
+            "stale": counts["stale"],
+            "staleness": " ".join(f"{m}:{t}" for m, t in sorted(staleness.items())),
+            "retried": counts["retried"],
+            "recovered": counts["recovered"],
+            "partial": counts["partial"],
+        }
 
     def state_of(self, g: str) -> tuple[dict, dict]:
         """What a checkpoint keeps of group ``g`` besides its global model: arrays (FedAvgM's
@@ -290,8 +363,12 @@ class FederationServer:
         buf = self.buffers.get(g)
         if buf is not None:
             arrays.update({f"buffer/{k}": np.asarray(v, np.float64) for k, v in buf.sums.items()})
-        meta = {"version": self.versions.get(g, 0), "made_at": self.made_at.get(g, -1.0),
-                "buffer_count": buf.count if buf else 0, "buffer_weights": buf.weights if buf else 0.0}
+        meta = {
+            "version": self.versions.get(g, 0),
+            "made_at": self.made_at.get(g, -1.0),
+            "buffer_count": buf.count if buf else 0,
+            "buffer_weights": buf.weights if buf else 0.0,
+        }
         return arrays, meta
 
     def restore(self, g: str, key: int, params: dict, arrays: dict | None, meta: dict | None) -> None:
@@ -308,5 +385,6 @@ class FederationServer:
             self.server_state[g] = vel
         sums = {k.split("/", 1)[1]: np.asarray(v, np.float64) for k, v in arrays.items() if k.startswith("buffer/")}
         if sums or meta.get("buffer_count"):
-            self.buffers[g] = asynchronous.StepBuffer(sums=sums, weights=float(meta.get("buffer_weights", 0.0)),
-                                                       count=int(meta.get("buffer_count", 0)))
+            self.buffers[g] = asynchronous.StepBuffer(
+                sums=sums, weights=float(meta.get("buffer_weights", 0.0)), count=int(meta.get("buffer_count", 0))
+            )

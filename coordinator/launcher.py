@@ -27,8 +27,19 @@ from fedmarl.zenoh_bus import free_tcp_ports, tcp_endpoint
 
 
 def agent_command(plan: Plan, uav: str, listen: str, connect: list[str], cpus=None) -> list[str]:
-    cmd = [sys.executable, "-m", "coordinator.cli", "agent", "--uav", uav, "--run-dir", str(plan.run_dir),
-           "--listen", listen, "--supervised"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "coordinator.cli",
+        "agent",
+        "--uav",
+        uav,
+        "--run-dir",
+        str(plan.run_dir),
+        "--listen",
+        listen,
+        "--supervised",
+    ]
     if cpus:
         cmd += ["--cpus", ",".join(map(str, cpus))]
     for c in connect:
@@ -95,8 +106,11 @@ class Launcher:
         if secure:  # a run CA and a certificate per process, unless the config names its own
             from fedmarl.security import make_certs
 
-            make_certs(plan.config.transport.certs or plan.run_dir / "certs", [COORDINATOR, *uavs],
-                       hosts=sorted({host, "127.0.0.1", "localhost"}))
+            make_certs(
+                plan.config.transport.certs or plan.run_dir / "certs",
+                [COORDINATOR, *uavs],
+                hosts=sorted({host, "127.0.0.1", "localhost"}),
+            )
         bus = open_bus(plan.config, listen=[coord_ep], connect=[], identity=identity_of(plan, COORDINATOR))
         old = signal.signal(signal.SIGINT, self._on_sigint)
         logs = plan.run_dir / "logs"
@@ -110,20 +124,34 @@ class Launcher:
                 connect = [coord_ep] + [eps[v] for v in uavs[:k]]
                 log = open(logs / f"{u}.log", "ab")
                 self.children[u] = subprocess.Popen(
-                    agent_command(plan, u, eps[u], connect, cpus), stdout=log, stderr=subprocess.STDOUT,
-                    stdin=subprocess.DEVNULL, start_new_session=True, cwd=os.getcwd(),
-                    env={**os.environ, "PYTHONUNBUFFERED": "1"})
+                    agent_command(plan, u, eps[u], connect, cpus),
+                    stdout=log,
+                    stderr=subprocess.STDOUT,
+                    stdin=subprocess.DEVNULL,
+                    start_new_session=True,
+                    cwd=os.getcwd(),
+                    env={**os.environ, "PYTHONUNBUFFERED": "1"},
+                )
                 log.close()
-                procs.append({"role": "agent", "uav": u, "pid": self.children[u].pid, "endpoint": eps[u],
-                              "cpus": list(cpus) if cpus else None})
+                procs.append(
+                    {
+                        "role": "agent",
+                        "uav": u,
+                        "pid": self.children[u].pid,
+                        "endpoint": eps[u],
+                        "cpus": list(cpus) if cpus else None,
+                    }
+                )
             plan.rundir.write_json("processes.json", {"coordinator_endpoint": coord_ep, "processes": procs})
 
             def watch_children(busy: bool) -> bool:
                 if coord.epoch < 0 or (coord.epoch == 0 and coord.phase == coord.STARTING):
                     dead = {u: p.returncode for u, p in self.children.items() if p.poll() is not None}
                     if dead:
-                        raise RuntimeError("UAV processes exited before the run started: " + ", ".join(
-                            f"{u} (exit {rc}; see {logs / (u + '.log')})" for u, rc in dead.items()))
+                        raise RuntimeError(
+                            "UAV processes exited before the run started: "
+                            + ", ".join(f"{u} (exit {rc}; see {logs / (u + '.log')})" for u, rc in dead.items())
+                        )
                 if all(p.poll() is not None for p in self.children.values()) and coord.phase != coord.DONE:
                     # Nobody left to report: close what we have.
                     coord.request_stop("all UAV processes exited")
@@ -141,12 +169,16 @@ class Launcher:
                 print(f"stopped; resume with: fedmarl run --resume {plan.run_dir}", file=sys.stderr)
                 return 130
             if status == "failed":  # no silent success: every UAV gone is a failed run
-                print("run failed: " + ", ".join(sorted(self.plan.entities)) + " all left; see events.jsonl",
-                      file=sys.stderr)
+                print(
+                    "run failed: " + ", ".join(sorted(self.plan.entities)) + " all left; see events.jsonl",
+                    file=sys.stderr,
+                )
                 return 1
             if failed and status != "completed":
-                print("UAV processes failed: " + ", ".join(f"{u} (exit {rc})" for u, rc in failed.items()),
-                      file=sys.stderr)
+                print(
+                    "UAV processes failed: " + ", ".join(f"{u} (exit {rc})" for u, rc in failed.items()),
+                    file=sys.stderr,
+                )
                 return 1
             return 0
         finally:

@@ -20,8 +20,14 @@ class Progress:
     every ``plain_every_s`` when that is ``None``.
     """
 
-    def __init__(self, stream=None, every_s: float = 0.5, plain_every_s: float = 5.0, enabled: bool = True,
-                 every_episodes: int | None = None):
+    def __init__(
+        self,
+        stream=None,
+        every_s: float = 0.5,
+        plain_every_s: float = 5.0,
+        enabled: bool = True,
+        every_episodes: int | None = None,
+    ):
         self.stream = stream or sys.stderr
         self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
         self.every = every_s if self.tty else plain_every_s
@@ -43,9 +49,10 @@ class Progress:
             head = f"[{bar}] {done}/{budget} episodes"
         else:
             head = f"{done} episodes"
-        return (f"{head} | success {100 * p['success_rate']:5.1f}% | return {p['mean_return']:8.2f} | "
-                f"rounds {p['rounds']} | {tps:7.1f} ticks/s | {p.get('members', 0)} UAVs | {wall:6.1f}s"
-                + _screened(p))
+        return (
+            f"{head} | success {100 * p['success_rate']:5.1f}% | return {p['mean_return']:8.2f} | "
+            f"rounds {p['rounds']} | {tps:7.1f} ticks/s | {p.get('members', 0)} UAVs | {wall:6.1f}s" + _screened(p)
+        )
 
     def __call__(self, p: dict, force: bool = False) -> None:
         if not self.enabled:

@@ -1,15 +1,15 @@
 """The files of one run directory, in the runtime's own terms, on top of `fedmarl.rundir.RunDir`.
 
-    config.toml        the resolved config
-    episodes.csv       one row per (world, episode): simulation facts only
-    rounds.csv         one row per (group, round): simulation facts only
-    comm.csv           per-link counters (receiver side)
-    events.jsonl       joins, losses, rejoins, pauses, checkpoints, stop — with wall time
-    processes.json     role, UAV id and pid of every OS process, the coordinator's endpoint
-    checkpoints/       round_NNNNNN/<group>.safetensors (global models), latest.json,
-                       agents/<uav>/ (each learner's full state, replaced atomically),
-                       snapshots/e_NNNNNNN/<uav>/ (run.snapshot_every: the learners, no buffers)
-    summary.json       totals at the end
+config.toml        the resolved config
+episodes.csv       one row per (world, episode): simulation facts only
+rounds.csv         one row per (group, round): simulation facts only
+comm.csv           per-link counters (receiver side)
+events.jsonl       joins, losses, rejoins, pauses, checkpoints, stop — with wall time
+processes.json     role, UAV id and pid of every OS process, the coordinator's endpoint
+checkpoints/       round_NNNNNN/<group>.safetensors (global models), latest.json,
+                   agents/<uav>/ (each learner's full state, replaced atomically),
+                   snapshots/e_NNNNNNN/<uav>/ (run.snapshot_every: the learners, no buffers)
+summary.json       totals at the end
 """
 
 from __future__ import annotations
@@ -85,8 +85,9 @@ class RunFiles:
         self.rd.write_text_atomic(name, text)
 
     # ------------------------------------------------------------------ checkpoints
-    def save_checkpoint(self, rnd: int, group: str, params: dict, server: dict | None = None,
-                        server_meta: dict | None = None) -> Path:
+    def save_checkpoint(
+        self, rnd: int, group: str, params: dict, server: dict | None = None, server_meta: dict | None = None
+    ) -> Path:
         """The global model of a round (safetensors), the federation server's state beside it
         (FedAvgM's velocity, FedBuff's buffer: safetensors; its counters: in the pointer), then
         the pointer to them (JSON), each atomic."""
@@ -109,8 +110,10 @@ class RunFiles:
         if not self.rd.exists("checkpoints/latest.json"):
             return {}
         latest = self.rd.read_json("checkpoints/latest.json")
-        out = {"globals": {g: (int(v["round"]), self.rd.load_tensors(v["file"])) for g, v in latest.items()},
-               "server": {}}
+        out = {
+            "globals": {g: (int(v["round"]), self.rd.load_tensors(v["file"])) for g, v in latest.items()},
+            "server": {},
+        }
         for g, v in latest.items():
             arrays = self.rd.load_tensors(v["server_file"]) if v.get("server_file") else {}
             out["server"][g] = (arrays, v.get("server"))
@@ -124,14 +127,16 @@ class RunFiles:
         when asked), swapped in so a crash leaves old or new."""
         final = self._agent_dir(uav)
         return lambda learner, with_buffer=False: replace_dir(
-            final, lambda tmp: learner.save(tmp, include_buffer=with_buffer))
+            final, lambda tmp: learner.save(tmp, include_buffer=with_buffer)
+        )
 
     def snapshot_saver(self, uav: str):
         """``snap(learner, e_done)``: the learner's state without its buffer, kept as
         ``checkpoints/snapshots/e_<e_done>/<uav>`` (a resumed run passing a mark again replaces it)."""
         snaps = self.path / "checkpoints" / "snapshots"
         return lambda learner, e_done: replace_dir(
-            snaps / f"e_{e_done:07d}" / uav, lambda tmp: learner.save(tmp, include_buffer=False))
+            snaps / f"e_{e_done:07d}" / uav, lambda tmp: learner.save(tmp, include_buffer=False)
+        )
 
     def latest_agent_checkpoint(self, uav: str) -> Path | None:
         d = self._agent_dir(uav)

@@ -36,8 +36,11 @@ def write_summary(plan, coord, wall_s: float) -> dict:
         "ticks_per_s": round(session_steps / W / wall_s, 3) if wall_s > 0 else 0.0,
     }
     # Steady state, start-up excluded: each UAV timed its own ticks from first to last.
-    per_uav = [d["ticks_run"] / d["run_wall_s"] for d in getattr(coord, "_done", {}).values()
-               if d.get("run_wall_s") and d.get("ticks_run")]
+    per_uav = [
+        d["ticks_run"] / d["run_wall_s"]
+        for d in getattr(coord, "_done", {}).values()
+        if d.get("run_wall_s") and d.get("ticks_run")
+    ]
     if per_uav:
         tps = float(np.median(per_uav))
         summary["steady_ticks_per_s"] = round(tps, 3)
@@ -45,8 +48,11 @@ def write_summary(plan, coord, wall_s: float) -> dict:
         summary["tick_ms"] = round(1e3 / tps, 4)
         # Own work per tick (publish, judge, view, act, step, learn) vs the rest of the tick,
         # which is waiting for the others: the synchronization cost.
-        compute = [d["compute_s"] / d["ticks_run"] for d in coord._done.values()
-                   if d.get("compute_s") is not None and d.get("ticks_run")]
+        compute = [
+            d["compute_s"] / d["ticks_run"]
+            for d in coord._done.values()
+            if d.get("compute_s") is not None and d.get("ticks_run")
+        ]
         if compute:
             summary["compute_ms"] = round(1e3 * float(np.median(compute)), 4)
             summary["compute_ms_max"] = round(1e3 * float(np.max(compute)), 4)

@@ -50,8 +50,12 @@ def mix(current: Mapping[str, np.ndarray], update: Mapping[str, np.ndarray], wei
         raise ValueError("an update's tensors differ from the global model's")
     if not 0.0 <= weight <= 1.0:
         raise ValueError(f"a mixing weight is in [0, 1], got {weight}")
-    return {k: ((1.0 - weight) * np.asarray(current[k], np.float64)
-                + weight * np.asarray(update[k], np.float64)).astype(np.float32) for k in sorted(current)}
+    return {
+        k: ((1.0 - weight) * np.asarray(current[k], np.float64) + weight * np.asarray(update[k], np.float64)).astype(
+            np.float32
+        )
+        for k in sorted(current)
+    }
 
 
 @dataclass
@@ -76,9 +80,15 @@ class StepBuffer:
         self.sums, self.weights, self.count = {}, 0.0, 0
 
 
-def buffer_arrival(buf: StepBuffer, current: Mapping[str, np.ndarray] | None, update: Mapping[str, np.ndarray],
-                   base: Mapping[str, np.ndarray] | None, weight: float, k: int,
-                   server_lr: float = 1.0) -> dict[str, np.ndarray] | None:
+def buffer_arrival(
+    buf: StepBuffer,
+    current: Mapping[str, np.ndarray] | None,
+    update: Mapping[str, np.ndarray],
+    base: Mapping[str, np.ndarray] | None,
+    weight: float,
+    k: int,
+    server_lr: float = 1.0,
+) -> dict[str, np.ndarray] | None:
     """One arrival in ``buffered`` mode: the new global model when it fills the buffer to ``k``
     (the buffer then empties), else ``None``. ``base`` is the version the update started from
     (``None`` with no global yet: the models themselves are averaged, weighted by ``weight``)."""
@@ -93,7 +103,9 @@ def buffer_arrival(buf: StepBuffer, current: Mapping[str, np.ndarray] | None, up
     if current is None:
         out = {n: (s / buf.weights).astype(np.float32) for n, s in buf.sums.items()}
     else:
-        out = {n: (np.asarray(current[n], np.float64) + server_lr * buf.sums[n] / buf.count).astype(np.float32)
-               for n in sorted(current)}
+        out = {
+            n: (np.asarray(current[n], np.float64) + server_lr * buf.sums[n] / buf.count).astype(np.float32)
+            for n in sorted(current)
+        }
     buf.clear()
     return out

@@ -54,15 +54,22 @@ class Subscription(Generic[T]):
     ``maxlen`` items or ``max_bytes`` bytes, the oldest.
     """
 
-    def __init__(self, key_expr: str | Sequence[str], maxlen: int = DEFAULT_MAXLEN,
-                 on_close: Callable[[], None] | None = None, per_key: int | None = None,
-                 per_key_bytes: int = PER_KEY_BYTES, max_bytes: int = MAX_BYTES):
+    def __init__(
+        self,
+        key_expr: str | Sequence[str],
+        maxlen: int = DEFAULT_MAXLEN,
+        on_close: Callable[[], None] | None = None,
+        per_key: int | None = None,
+        per_key_bytes: int = PER_KEY_BYTES,
+        max_bytes: int = MAX_BYTES,
+    ):
         if maxlen < 1:
             raise ValueError(f"maxlen must be >= 1, got {maxlen}")
         self.per_key = max(1, maxlen // PER_KEY_SHARE) if per_key is None else int(per_key)
         if self.per_key < 1 or per_key_bytes < 1 or max_bytes < 1:
-            raise ValueError(f"per_key, per_key_bytes and max_bytes must be >= 1, got "
-                             f"{self.per_key}, {per_key_bytes}, {max_bytes}")
+            raise ValueError(
+                f"per_key, per_key_bytes and max_bytes must be >= 1, got {self.per_key}, {per_key_bytes}, {max_bytes}"
+            )
         self.per_key_bytes, self.max_bytes = int(per_key_bytes), int(max_bytes)
         self._held: dict[str, list[int]] = {}  # key -> [items, bytes] queued now
         self._bytes = 0

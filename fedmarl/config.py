@@ -200,14 +200,21 @@ class FedConfig:
         if not 0 <= self.retries <= 3:
             raise ConfigError("retries", f"expected 0 to 3 retransmissions, got {self.retries!r}")
         if self.mode != "sync" and self.strategy != "fedavg":
-            raise ConfigError("strategy", f"fed.mode = {self.mode!r} folds updates its own way (FedAsync / FedBuff); "
-                                          f"fed.strategy = {self.strategy!r} is for sync rounds")
+            raise ConfigError(
+                "strategy",
+                f"fed.mode = {self.mode!r} folds updates its own way (FedAsync / FedBuff); "
+                f"fed.strategy = {self.strategy!r} is for sync rounds",
+            )
         if self.partial and self.mode != "sync":
-            raise ConfigError("partial", f"closes a sync round that missed its quorum; fed.mode = {self.mode!r} has no quorum")
+            raise ConfigError(
+                "partial", f"closes a sync round that missed its quorum; fed.mode = {self.mode!r} has no quorum"
+            )
         if not (self.max_update_norm >= 0 and self.max_update_norm < float("inf")):
-            raise ConfigError("max_update_norm", f"expected a finite number >= 0 (0: no bound), got {self.max_update_norm!r}")
+            raise ConfigError(
+                "max_update_norm", f"expected a finite number >= 0 (0: no bound), got {self.max_update_norm!r}"
+            )
         if not self.params:
-            raise ConfigError("params", "expected at least one parameter group, e.g. [\"actor\"]")
+            raise ConfigError("params", 'expected at least one parameter group, e.g. ["actor"]')
         if not (abs(self.byzantine_scale) < float("inf")):
             raise ConfigError("byzantine_scale", f"expected a finite number, got {self.byzantine_scale!r}")
         if len(set(self.byzantine)) != len(self.byzantine):
@@ -357,8 +364,7 @@ def shipped_configs() -> dict[str, str]:
     root = resources.files("fedmarl") / "configs"
     out = {}
     for name in list_configs():
-        first = next((ln for ln in (root / f"{name}.toml").read_text(encoding="utf-8").splitlines()
-                      if ln.strip()), "")
+        first = next((ln for ln in (root / f"{name}.toml").read_text(encoding="utf-8").splitlines() if ln.strip()), "")
         out[name] = first.lstrip("#").strip() if first.lstrip().startswith("#") else ""
     return out
 
@@ -374,8 +380,11 @@ def _read_source(source: str | Path | None) -> tuple[str, str]:
         return p.read_text(encoding="utf-8"), str(p)
     res = resources.files("fedmarl") / "configs" / f"{text_path}.toml"
     if not res.is_file():
-        raise ConfigError("", f"no packaged config named {text_path!r}; known: {', '.join(list_configs())} "
-                              "(or give a path to a .toml file)")
+        raise ConfigError(
+            "",
+            f"no packaged config named {text_path!r}; known: {', '.join(list_configs())} "
+            "(or give a path to a .toml file)",
+        )
     return res.read_text(encoding="utf-8"), f"fedmarl/configs/{text_path}.toml"
 
 

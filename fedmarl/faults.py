@@ -189,20 +189,38 @@ def _make_presets() -> None:
     PRESETS["perfect"] = LinkFaults()
     _PERFECT_KNOBS.update(_knobs(PRESETS["perfect"]))
     # A clean short-range radio link.
-    PRESETS["good"] = LinkFaults(
-        preset="good", latency_ms=5.0, jitter_ms=2.0, jitter_dist="normal", loss_p=0.01
-    )
+    PRESETS["good"] = LinkFaults(preset="good", latency_ms=5.0, jitter_ms=2.0, jitter_dist="normal", loss_p=0.01)
     # A congested or distant link: tens of ms, bursty loss of ~11 % on average.
     PRESETS["degraded"] = LinkFaults(
-        preset="degraded", latency_ms=50.0, jitter_ms=20.0, jitter_dist="normal",
-        loss="gilbert_elliott", ge_p=0.05, ge_r=0.3, ge_k=0.99, ge_h=0.3, duplicate_p=0.005,
+        preset="degraded",
+        latency_ms=50.0,
+        jitter_ms=20.0,
+        jitter_dist="normal",
+        loss="gilbert_elliott",
+        ge_p=0.05,
+        ge_r=0.3,
+        ge_k=0.99,
+        ge_h=0.3,
+        duplicate_p=0.005,
     )
     # Jamming: heavy-tailed delay, ~32 % bursty loss, 1 s blackouts every 10 s, 1 Mbit/s.
     PRESETS["contested"] = LinkFaults(
-        preset="contested", latency_ms=150.0, jitter_ms=75.0, jitter_dist="pareto",
-        loss="gilbert_elliott", ge_p=0.1, ge_r=0.2, ge_k=0.97, ge_h=0.1,
-        blackout_every_s=10.0, blackout_duration_s=1.0, blackout_offset_s=5.0,
-        bandwidth_bytes_s=125_000.0, queue_bytes=262_144, duplicate_p=0.01, corrupt_p=0.01,
+        preset="contested",
+        latency_ms=150.0,
+        jitter_ms=75.0,
+        jitter_dist="pareto",
+        loss="gilbert_elliott",
+        ge_p=0.1,
+        ge_r=0.2,
+        ge_k=0.97,
+        ge_h=0.1,
+        blackout_every_s=10.0,
+        blackout_duration_s=1.0,
+        blackout_offset_s=5.0,
+        bandwidth_bytes_s=125_000.0,
+        queue_bytes=262_144,
+        duplicate_p=0.01,
+        corrupt_p=0.01,
     )
 
 
@@ -240,7 +258,9 @@ class LinkOverride:
         knobs = {}
         for k, v in self.knobs.items():
             if k not in hints or k == "preset":
-                raise ConfigError(k, f"unknown link-fault knob; expected one of: {', '.join(n for n in hints if n != 'preset')}")
+                raise ConfigError(
+                    k, f"unknown link-fault knob; expected one of: {', '.join(n for n in hints if n != 'preset')}"
+                )
             knobs[k] = coerce(types_[k], v, k)
         object.__setattr__(self, "knobs", knobs)
         self.apply(LinkFaults())  # validates the combination
@@ -328,8 +348,10 @@ class FaultsConfig:
 
     def __post_init__(self) -> None:
         if self.fed.noise_std:
-            raise ConfigError("fed.noise_std", "federation messages carry parameters, not positions; "
-                                               "position noise is for the team and sense links")
+            raise ConfigError(
+                "fed.noise_std",
+                "federation messages carry parameters, not positions; position noise is for the team and sense links",
+            )
 
 
 # --------------------------------------------------------------------------- random draws
@@ -339,8 +361,19 @@ _GAMMA = 0x9E3779B97F4A7C15
 _INV53 = 1.0 / (1 << 53)
 
 # One independent key per purpose, so draws for different decisions never coincide.
-_STREAMS = ("loss", "ge", "jitter", "jitter2", "dup", "dup_jitter", "dup_jitter2", "corrupt", "corrupt_bit",
-            "noise", "noise2")
+_STREAMS = (
+    "loss",
+    "ge",
+    "jitter",
+    "jitter2",
+    "dup",
+    "dup_jitter",
+    "dup_jitter2",
+    "corrupt",
+    "corrupt_bit",
+    "noise",
+    "noise2",
+)
 
 
 def _mix64(x: int) -> int:
@@ -438,8 +471,11 @@ class _LinkStatic:
         self.faults = faults
         self.perfect_faults = faults.perfect
         self.keys = {s: _key("fedmarl.faults", seed, link_class, src, dst, s) for s in _STREAMS}
-        sched = [_Schedule(faults.blackout_every_s, faults.blackout_duration_s, faults.blackout_offset_s,
-                           faults.blackout_windows)]
+        sched = [
+            _Schedule(
+                faults.blackout_every_s, faults.blackout_duration_s, faults.blackout_offset_s, faults.blackout_windows
+            )
+        ]
         for b in cfg.blackouts:
             if (not b.classes or link_class in b.classes) and (not b.nodes or src in b.nodes or dst in b.nodes):
                 sched.append(_Schedule(b.every_s, b.duration_s, b.offset_s, b.windows))
@@ -532,12 +568,14 @@ class FaultModel:
             with self._lock:
                 st = self._static.get(k)
                 if st is None:
-                    st = self._static[k] = _LinkStatic(self.seed, src, dst, link_class,
-                                                       self.faults_for(src, dst, link_class), self.config)
+                    st = self._static[k] = _LinkStatic(
+                        self.seed, src, dst, link_class, self.faults_for(src, dst, link_class), self.config
+                    )
         return st
 
-    def decide(self, src: str, dst: str, link_class: str, index: int, send_time_s: float,
-               size_bytes: int = 0) -> Delivery:
+    def decide(
+        self, src: str, dst: str, link_class: str, index: int, send_time_s: float, size_bytes: int = 0
+    ) -> Delivery:
         """The fate of message ``index`` (≥ 0, e.g. the tick or the round) on link ``src → dst``.
 
         Pure: the same arguments give the same answer in any process, in any order. The delay
@@ -567,8 +605,9 @@ class FaultModel:
         if lost:
             return Delivery(dropped="loss", delay_s=delay)
         dup = f.duplicate_p > 0.0 and _uniform(keys["dup"], index) < f.duplicate_p
-        dup_delay = (tx + _jitter(f, _uniform(keys["dup_jitter"], index), _uniform(keys["dup_jitter2"], index))
-                     if dup else 0.0)
+        dup_delay = (
+            tx + _jitter(f, _uniform(keys["dup_jitter"], index), _uniform(keys["dup_jitter2"], index)) if dup else 0.0
+        )
         corrupt = f.corrupt_p > 0.0 and _uniform(keys["corrupt"], index) < f.corrupt_p
         return Delivery(dropped=None, delay_s=delay, duplicate=dup, duplicate_delay_s=dup_delay, corrupt=corrupt)
 
@@ -614,10 +653,22 @@ class FaultModel:
 # --------------------------------------------------------------------------- per-link state
 
 COMM_COLUMNS = (
-    "src", "dst", "class", "sent", "delivered", "dropped",
+    "src",
+    "dst",
+    "class",
+    "sent",
+    "delivered",
+    "dropped",
     *(f"dropped_{c}" for c in DROP_CAUSES),
-    "duplicated", "corrupted", "mean_delay_ms", "max_delay_ms",
-    "first_loss_s", "last_loss_s", "longest_outage_s", "longest_outage_from_s", "longest_outage_msgs",
+    "duplicated",
+    "corrupted",
+    "mean_delay_ms",
+    "max_delay_ms",
+    "first_loss_s",
+    "last_loss_s",
+    "longest_outage_s",
+    "longest_outage_from_s",
+    "longest_outage_msgs",
 )
 
 
@@ -690,13 +741,22 @@ class LinkCounters:
             if (open_[0], open_[2]) > (longest[0], longest[2]):
                 longest = open_
         return {
-            "src": self.src, "dst": self.dst, "class": self.link_class,
-            "sent": self.sent, "delivered": self.delivered, "dropped": sum(self.dropped.values()),
+            "src": self.src,
+            "dst": self.dst,
+            "class": self.link_class,
+            "sent": self.sent,
+            "delivered": self.delivered,
+            "dropped": sum(self.dropped.values()),
             **{f"dropped_{c}": self.dropped.get(c, 0) for c in DROP_CAUSES},
-            "duplicated": self.duplicated, "corrupted": self.corrupted,
-            "mean_delay_ms": 1e3 * self.mean_delay_s, "max_delay_ms": 1e3 * self.delay_max_s,
-            "first_loss_s": self.first_loss_s, "last_loss_s": self.last_loss_s,
-            "longest_outage_s": longest[0], "longest_outage_from_s": longest[1], "longest_outage_msgs": longest[2],
+            "duplicated": self.duplicated,
+            "corrupted": self.corrupted,
+            "mean_delay_ms": 1e3 * self.mean_delay_s,
+            "max_delay_ms": 1e3 * self.delay_max_s,
+            "first_loss_s": self.first_loss_s,
+            "last_loss_s": self.last_loss_s,
+            "longest_outage_s": longest[0],
+            "longest_outage_from_s": longest[1],
+            "longest_outage_msgs": longest[2],
         }
 
 
@@ -719,13 +779,18 @@ class Link:
     def send(self, index: int, send_time_s: float, size_bytes: int = 0) -> Delivery:
         """The fate of message ``index`` including queueing (tail drop) and FIFO order; counted."""
         if index <= self._last_index:
-            raise ValueError(f"link {self.src}->{self.dst} ({self.link_class}): index {index} after "
-                             f"{self._last_index}; messages must be sent in increasing index order")
+            raise ValueError(
+                f"link {self.src}->{self.dst} ({self.link_class}): index {index} after "
+                f"{self._last_index}; messages must be sent in increasing index order"
+            )
         self._last_index = index
         if self._perfect is None:
             f = self.faults
-            self._perfect = (self.model._link_static(self.src, self.dst, self.link_class).perfect
-                             and f.bandwidth_bytes_s == 0.0 and f.reorder)
+            self._perfect = (
+                self.model._link_static(self.src, self.dst, self.link_class).perfect
+                and f.bandwidth_bytes_s == 0.0
+                and f.reorder
+            )
         if self._perfect:  # what the general path below does with a zero-delay delivery
             c = self.counters
             c.sent += 1

@@ -37,8 +37,9 @@ class Mailbox:
 
     def __init__(self, bus, run: str, me: str, subscriptions: Sequence[str], screen: Screen):
         if screen.run != run or screen.me != me:
-            raise ValueError(f"a mailbox of {me!r} in run {run!r} needs that screen, not "
-                             f"{screen.me!r} of {screen.run!r}")
+            raise ValueError(
+                f"a mailbox of {me!r} in run {run!r} needs that screen, not {screen.me!r} of {screen.run!r}"
+            )
         self.bus, self.run, self.me = bus, run, me
         self.screen = screen
         self._keys = list(subscriptions)

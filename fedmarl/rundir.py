@@ -119,7 +119,7 @@ class RunDir:
 
     def file(self, name: str) -> Path:
         """The path of ``name`` inside the run directory (parents created)."""
-        p = (self.path / name)
+        p = self.path / name
         if not p.resolve().is_relative_to(self.path.resolve()):
             raise ValueError(f"{name!r} is outside the run directory")
         p.parent.mkdir(parents=True, exist_ok=True)
@@ -201,8 +201,9 @@ class RunDir:
     def read_json(self, name: str) -> Any:
         return json.loads((self.path / name).read_text(encoding="utf-8"))
 
-    def save_tensors_atomic(self, name: str, tensors: Mapping[str, np.ndarray],
-                            metadata: Mapping[str, str] | None = None) -> Path:
+    def save_tensors_atomic(
+        self, name: str, tensors: Mapping[str, np.ndarray], metadata: Mapping[str, str] | None = None
+    ) -> Path:
         """Save named arrays as safetensors, atomically."""
         from safetensors.numpy import save
 
@@ -231,10 +232,10 @@ def _sorted_header(data: bytes) -> bytes:
     as they are; the header is padded with spaces to 8 bytes, as the format asks.
     """
     n = int.from_bytes(data[:8], "little")
-    header = json.loads(data[8:8 + n])
+    header = json.loads(data[8 : 8 + n])
     text = json.dumps(header, sort_keys=True, separators=(",", ":")).encode()
     text += b" " * (-len(text) % 8)
-    return len(text).to_bytes(8, "little") + text + data[8 + n:]
+    return len(text).to_bytes(8, "little") + text + data[8 + n :]
 
 
 def _json_default(o: Any) -> Any:

@@ -30,8 +30,7 @@ import numpy as np
 
 from fedmarl import keys, wire
 
-__all__ = ["Screen", "control_problem", "episode_row_problem", "COORDINATOR_KINDS", "MEMBER_KINDS",
-           "position_limit"]
+__all__ = ["Screen", "control_problem", "episode_row_problem", "COORDINATOR_KINDS", "MEMBER_KINDS", "position_limit"]
 
 COORDINATOR = keys.COORDINATOR
 
@@ -62,6 +61,7 @@ def _decode(data) -> Any:
     _remember(_decoded, id(data), (data, msg))
     return msg
 
+
 # ---------------------------------------------------------------------------- the protocol
 
 _BIG = 1 << 53  # counters beyond this are no run's (and would overflow the next message's int64)
@@ -84,16 +84,24 @@ def _names(v: Any) -> bool:
 
 
 def _rows(v: Any) -> bool:
-    return type(v) is list and all(type(r) is dict and all(
-        x is None or type(x) in (bool, int, float, str) for x in r.values()) for r in v)
+    return type(v) is list and all(
+        type(r) is dict and all(x is None or type(x) in (bool, int, float, str) for x in r.values()) for r in v
+    )
 
 
 def _counts(v: Any, worlds: int) -> bool:
     return type(v) is list and len(v) == worlds and all(_nat(x) for x in v)
 
 
-_CHECKS: dict[str, Any] = {wire.NAT: _nat, wire.TEXT: _text, wire.NUM: _num, wire.NAMES: _names,
-                           wire.ROWS: _rows, wire.COUNTS: "counts", wire.DROPS: "drops"}
+_CHECKS: dict[str, Any] = {
+    wire.NAT: _nat,
+    wire.TEXT: _text,
+    wire.NUM: _num,
+    wire.NAMES: _names,
+    wire.ROWS: _rows,
+    wire.COUNTS: "counts",
+    wire.DROPS: "drops",
+}
 
 
 def _kinds(from_coordinator: bool) -> dict[str, tuple[dict, dict]]:
@@ -151,8 +159,16 @@ def control_problem(msg: wire.Control, worlds: int, names: Iterable[str]) -> str
 
 # ---------------------------------------------------------------------------- episode rows
 
-_FIXED = {"world": "nat", "episode": "nat", "status": "done", "end_tick": "nat", "length": "nat",
-          "terminated": "bool", "truncated": "bool", "mean_return": "finite"}
+_FIXED = {
+    "world": "nat",
+    "episode": "nat",
+    "status": "done",
+    "end_tick": "nat",
+    "length": "nat",
+    "terminated": "bool",
+    "truncated": "bool",
+    "mean_return": "finite",
+}
 
 
 def episode_row_problem(row: dict, columns: Iterable[str], next_episode: np.ndarray) -> str | None:
@@ -193,6 +209,7 @@ def episode_row_problem(row: dict, columns: Iterable[str], next_episode: np.ndar
 
 # ---------------------------------------------------------------------------- state bounds
 
+
 def position_limit(scenario: Any) -> float | None:
     """How far from the origin (m, per axis) a state row's ``x, y`` (its first two columns) may
     be: twice the arena's half-size of ``scenario.render_info`` (the scenarios clamp positions
@@ -210,8 +227,13 @@ def position_limit(scenario: Any) -> float | None:
 
 # ---------------------------------------------------------------------------- the screen
 
-_TYPE_OF_KEY = {"state": wire.StateMsg, "fed_up": wire.LocalUpdate, "fed_global": wire.GlobalModel,
-                "ctl": wire.Control, "episodes": wire.EpisodeReport}
+_TYPE_OF_KEY = {
+    "state": wire.StateMsg,
+    "fed_up": wire.LocalUpdate,
+    "fed_global": wire.GlobalModel,
+    "ctl": wire.Control,
+    "episodes": wire.EpisodeReport,
+}
 
 
 class Screen:
@@ -228,9 +250,16 @@ class Screen:
         row_dim: D, the columns of one entity row (to find each owned row's ``x, y``).
     """
 
-    def __init__(self, run: str, me: str, names: Iterable[str], worlds: int,
-                 shapes: dict[int, tuple[tuple, tuple, tuple]] | None = None, pos_limit: float | None = None,
-                 row_dim: int | None = None):
+    def __init__(
+        self,
+        run: str,
+        me: str,
+        names: Iterable[str],
+        worlds: int,
+        shapes: dict[int, tuple[tuple, tuple, tuple]] | None = None,
+        pos_limit: float | None = None,
+        row_dim: int | None = None,
+    ):
         self.run, self.me, self.worlds = run, me, int(worlds)
         self.names = list(names)
         self._known = set(self.names) | {COORDINATOR}
@@ -253,10 +282,17 @@ class Screen:
         ents = list(scenario.entities)
         procs = list(scenario.process_entities)
         d = int(scenario.entity_dim)
-        shapes = {j: ((worlds, len(scenario.owned_rows(j)) * d), (worlds, scenario.observation_space(j).shape[0]),
-                      (worlds, int(scenario.act_dim))) for j in procs}
-        return cls(run, uav, [ents[j] for j in procs], worlds, shapes=shapes, pos_limit=position_limit(scenario),
-                   row_dim=d)
+        shapes = {
+            j: (
+                (worlds, len(scenario.owned_rows(j)) * d),
+                (worlds, scenario.observation_space(j).shape[0]),
+                (worlds, int(scenario.act_dim)),
+            )
+            for j in procs
+        }
+        return cls(
+            run, uav, [ents[j] for j in procs], worlds, shapes=shapes, pos_limit=position_limit(scenario), row_dim=d
+        )
 
     @property
     def dropped(self) -> int:
@@ -323,8 +359,7 @@ class Screen:
             return None
         return msg
 
-    def state(self, msg: wire.StateMsg, j: int | None, epoch: int, tick: int, running: bool,
-              held: dict | None) -> bool:
+    def state(self, msg: wire.StateMsg, j: int | None, epoch: int, tick: int, running: bool, held: dict | None) -> bool:
         """Whether the state message ``msg`` of UAV index ``j`` goes to the barrier at ``tick``.
 
         Its arrays must have the sender's shapes and be finite, with every row's ``x, y``
@@ -366,8 +401,7 @@ class Screen:
         finite or beyond the arena's bound; None if they pass (a pure function of the message)."""
         state_shape, obs_shape, act_shape = shapes
         s, obs, act = msg.state, msg.obs, msg.action
-        if (s.shape != state_shape or obs is None or obs.shape != obs_shape
-                or act is None or act.shape != act_shape):
+        if s.shape != state_shape or obs is None or obs.shape != obs_shape or act is None or act.shape != act_shape:
             return "shape", f"{msg.sender}: state {s.shape}"
         # This runs for every peer every tick: one sum per array (NaN and Inf carry through a
         # sum; a finite state so large its sum overflows is refused too), in plain Python for

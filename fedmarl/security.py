@@ -56,8 +56,9 @@ def _openssl(*args: str, cwd: Path) -> None:
         raise CertError(f"openssl {args[0]} failed: {p.stderr.strip()[-400:]}")
 
 
-def make_certs(certs: str | Path, names: Iterable[str], hosts: Iterable[str] = ("127.0.0.1", "localhost"),
-               days: int = DAYS) -> Path:
+def make_certs(
+    certs: str | Path, names: Iterable[str], hosts: Iterable[str] = ("127.0.0.1", "localhost"), days: int = DAYS
+) -> Path:
     """Make (or complete) a run's certificates in ``certs``: ``ca.pem`` / ``ca.key`` (kept if
     there) and ``<name>.pem`` / ``<name>.key`` for each name not yet there, signed by the CA,
     with common name ``name`` and ``hosts`` as subject alternative names (IPs and DNS names
@@ -67,23 +68,72 @@ def make_certs(certs: str | Path, names: Iterable[str], hosts: Iterable[str] = (
     os.chmod(d, 0o700)
     san = ",".join(f"IP:{h}" if _is_ip(h) else f"DNS:{h}" for h in hosts)
     if not (d / "ca.pem").exists() or not (d / "ca.key").exists():
-        _openssl("req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes",
-                 "-keyout", "ca.key", "-out", "ca.pem", "-days", str(days), "-subj", "/CN=fedmarl run CA",
-                 "-addext", "basicConstraints=critical,CA:TRUE", "-addext", "keyUsage=critical,keyCertSign,cRLSign",
-                 cwd=d)
+        _openssl(
+            "req",
+            "-x509",
+            "-newkey",
+            "ec",
+            "-pkeyopt",
+            "ec_paramgen_curve:prime256v1",
+            "-nodes",
+            "-keyout",
+            "ca.key",
+            "-out",
+            "ca.pem",
+            "-days",
+            str(days),
+            "-subj",
+            "/CN=fedmarl run CA",
+            "-addext",
+            "basicConstraints=critical,CA:TRUE",
+            "-addext",
+            "keyUsage=critical,keyCertSign,cRLSign",
+            cwd=d,
+        )
     for name in names:
         keys.check_name(name, "process name")
         pem, key = cert_files(d, name)
         if pem.exists() and key.exists():
             continue
         ext = d / f".{name}.ext"
-        ext.write_text(f"subjectAltName={san}\nbasicConstraints=critical,CA:FALSE\n"
-                       "keyUsage=critical,digitalSignature\nextendedKeyUsage=serverAuth,clientAuth\n")
+        ext.write_text(
+            f"subjectAltName={san}\nbasicConstraints=critical,CA:FALSE\n"
+            "keyUsage=critical,digitalSignature\nextendedKeyUsage=serverAuth,clientAuth\n"
+        )
         try:
-            _openssl("req", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes",
-                     "-keyout", key.name, "-out", f".{name}.csr", "-subj", f"/CN={name}", cwd=d)
-            _openssl("x509", "-req", "-in", f".{name}.csr", "-CA", "ca.pem", "-CAkey", "ca.key", "-CAcreateserial",
-                     "-out", pem.name, "-days", str(days), "-extfile", ext.name, cwd=d)
+            _openssl(
+                "req",
+                "-newkey",
+                "ec",
+                "-pkeyopt",
+                "ec_paramgen_curve:prime256v1",
+                "-nodes",
+                "-keyout",
+                key.name,
+                "-out",
+                f".{name}.csr",
+                "-subj",
+                f"/CN={name}",
+                cwd=d,
+            )
+            _openssl(
+                "x509",
+                "-req",
+                "-in",
+                f".{name}.csr",
+                "-CA",
+                "ca.pem",
+                "-CAkey",
+                "ca.key",
+                "-CAcreateserial",
+                "-out",
+                pem.name,
+                "-days",
+                str(days),
+                "-extfile",
+                ext.name,
+                cwd=d,
+            )
         finally:
             ext.unlink(missing_ok=True)
             (d / f".{name}.csr").unlink(missing_ok=True)
@@ -102,8 +152,17 @@ def _is_ip(h: str) -> bool:
         return False
 
 
-_ALL = ["put", "delete", "declare_subscriber", "query", "declare_queryable", "reply", "liveliness_token",
-        "declare_liveliness_subscriber", "liveliness_query"]
+_ALL = [
+    "put",
+    "delete",
+    "declare_subscriber",
+    "query",
+    "declare_queryable",
+    "reply",
+    "liveliness_token",
+    "declare_liveliness_subscriber",
+    "liveliness_query",
+]
 
 
 def access_control(run: str, uavs: Iterable[str], groups: Mapping[str, Iterable[str]]) -> dict[str, Any]:
@@ -117,29 +176,61 @@ def access_control(run: str, uavs: Iterable[str], groups: Mapping[str, Iterable[
     uavs = list(uavs)
     group_of = {m: g for g, ms in groups.items() for m in ms}
     rules: list[dict] = [
-        {"id": "egress", "permission": "allow", "flows": ["egress"], "messages": _ALL,
-         "key_exprs": [keys.run_prefix(run) + "/**"]},
-        {"id": "watch", "permission": "allow", "flows": ["ingress"],
-         "messages": ["declare_liveliness_subscriber", "liveliness_query", "reply"],
-         "key_exprs": [keys.alive_all(run)]},
+        {
+            "id": "egress",
+            "permission": "allow",
+            "flows": ["egress"],
+            "messages": _ALL,
+            "key_exprs": [keys.run_prefix(run) + "/**"],
+        },
+        {
+            "id": "watch",
+            "permission": "allow",
+            "flows": ["ingress"],
+            "messages": ["declare_liveliness_subscriber", "liveliness_query", "reply"],
+            "key_exprs": [keys.alive_all(run)],
+        },
     ]
     subjects: list[dict] = []
     policies: list[dict] = []
 
     def own(name: str, puts: list[str], reads: list[str]) -> None:
         rid = f"own:{name}"
-        rules.append({"id": f"{rid}:put", "permission": "allow", "flows": ["ingress"], "messages": ["put"],
-                      "key_exprs": puts})
-        rules.append({"id": f"{rid}:token", "permission": "allow", "flows": ["ingress"],
-                      "messages": ["liveliness_token"], "key_exprs": [keys.alive(run, name)]})
-        rules.append({"id": f"{rid}:read", "permission": "allow", "flows": ["ingress"],
-                      "messages": ["declare_subscriber"], "key_exprs": reads})
+        rules.append(
+            {"id": f"{rid}:put", "permission": "allow", "flows": ["ingress"], "messages": ["put"], "key_exprs": puts}
+        )
+        rules.append(
+            {
+                "id": f"{rid}:token",
+                "permission": "allow",
+                "flows": ["ingress"],
+                "messages": ["liveliness_token"],
+                "key_exprs": [keys.alive(run, name)],
+            }
+        )
+        rules.append(
+            {
+                "id": f"{rid}:read",
+                "permission": "allow",
+                "flows": ["ingress"],
+                "messages": ["declare_subscriber"],
+                "key_exprs": reads,
+            }
+        )
         subjects.append({"id": name, "cert_common_names": [name]})
-        policies.append({"id": f"policy:{name}", "subjects": [name],
-                         "rules": ["egress", "watch", f"{rid}:put", f"{rid}:token", f"{rid}:read"]})
+        policies.append(
+            {
+                "id": f"policy:{name}",
+                "subjects": [name],
+                "rules": ["egress", "watch", f"{rid}:put", f"{rid}:token", f"{rid}:read"],
+            }
+        )
 
-    own(COORDINATOR, [keys.fed_global_all(run), keys.ctl_from(run, COORDINATOR)],
-        [keys.episodes_all(run), keys.fed_up_all(run), keys.ctl_all(run)])
+    own(
+        COORDINATOR,
+        [keys.fed_global_all(run), keys.ctl_from(run, COORDINATOR)],
+        [keys.episodes_all(run), keys.fed_up_all(run), keys.ctl_all(run)],
+    )
     for u in uavs:
         puts = [keys.state(run, u), keys.episodes(run, u), keys.ctl_from(run, u)]
         reads = [keys.state_all(run), keys.ctl_from(run, COORDINATOR)]
@@ -148,8 +239,7 @@ def access_control(run: str, uavs: Iterable[str], groups: Mapping[str, Iterable[
             puts.append(keys.fed_up(run, g, u))
             reads.append(keys.fed_global(run, g))
         own(u, puts, reads)
-    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
-            "policies": policies}
+    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
 
 
 @dataclass(frozen=True)
@@ -167,9 +257,15 @@ class Identity:
     def tls_config(self) -> dict[str, Any]:
         """``transport/link/tls``: our certificate both ways, peers checked against the run CA."""
         cert, key, ca = str(self.cert), str(self.key), str(self.ca)
-        return {"root_ca_certificate": ca, "listen_certificate": cert, "listen_private_key": key,
-                "connect_certificate": cert, "connect_private_key": key, "enable_mtls": True,
-                "verify_name_on_connect": False}  # peers are known by their CN below, not by host names
+        return {
+            "root_ca_certificate": ca,
+            "listen_certificate": cert,
+            "listen_private_key": key,
+            "connect_certificate": cert,
+            "connect_private_key": key,
+            "enable_mtls": True,
+            "verify_name_on_connect": False,
+        }  # peers are known by their CN below, not by host names
 
     def apply(self, conf: Any) -> None:
         """Put TLS and access control into a ``zenoh.Config``."""
@@ -178,8 +274,14 @@ class Identity:
             conf.insert_json5("access_control", json.dumps(self.acl))
 
 
-def identity(transport: Any, run: str, uavs: Iterable[str], groups: Mapping[str, Iterable[str]], name: str,
-             run_dir: str | Path | None = None) -> Identity | None:
+def identity(
+    transport: Any,
+    run: str,
+    uavs: Iterable[str],
+    groups: Mapping[str, Iterable[str]],
+    name: str,
+    run_dir: str | Path | None = None,
+) -> Identity | None:
     """The identity of process ``name`` of a run, or ``None`` when ``transport.secure`` is off.
 
     Its files are in ``transport.certs``, else ``<run_dir>/certs``; they must be there
@@ -193,8 +295,10 @@ def identity(transport: Any, run: str, uavs: Iterable[str], groups: Mapping[str,
     ca = Path(certs) / "ca.pem"
     missing = [str(p) for p in (ca, cert, key) if not p.is_file()]
     if missing:
-        raise ConfigError("transport.certs", f"secure mode: missing {', '.join(missing)} "
-                                             f"(make them with `fedmarl certs {certs} --run CONFIG`)")
+        raise ConfigError(
+            "transport.certs",
+            f"secure mode: missing {', '.join(missing)} (make them with `fedmarl certs {certs} --run CONFIG`)",
+        )
     return Identity(name=name, ca=ca, cert=cert, key=key, acl=access_control(run, uavs, groups))
 
 

@@ -19,8 +19,23 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-__all__ = ["Update", "Aggregate", "validate", "fedavg", "fedavgm", "median", "trimmed_mean", "aggregate",
-           "STRATEGIES", "Strategy", "strategy_knobs", "Screened", "screen_norms", "screen_directions", "update_distance"]
+__all__ = [
+    "Update",
+    "Aggregate",
+    "validate",
+    "fedavg",
+    "fedavgm",
+    "median",
+    "trimmed_mean",
+    "aggregate",
+    "STRATEGIES",
+    "Strategy",
+    "strategy_knobs",
+    "Screened",
+    "screen_norms",
+    "screen_directions",
+    "update_distance",
+]
 
 _F32 = np.dtype(np.float32)
 
@@ -57,7 +72,12 @@ def _problem(u: Any, ref: dict[str, tuple]) -> str | None:
     if not isinstance(u, Update):
         return f"not an Update ({type(u).__name__})"
     w = u.weight
-    if isinstance(w, bool) or not isinstance(w, (int, float, np.integer, np.floating)) or not math.isfinite(w) or w <= 0:
+    if (
+        isinstance(w, bool)
+        or not isinstance(w, (int, float, np.integer, np.floating))
+        or not math.isfinite(w)
+        or w <= 0
+    ):
         return f"weight must be a finite number > 0, got {w!r}"
     names = set(u.params)
     missing, extra = sorted(set(ref) - names), sorted(names - set(ref))
@@ -78,8 +98,9 @@ def _problem(u: Any, ref: dict[str, tuple]) -> str | None:
     return None
 
 
-def validate(updates: list[Update], reference: Mapping[str, np.ndarray] | None = None
-             ) -> tuple[list[int], list[tuple[int, str]]]:
+def validate(
+    updates: list[Update], reference: Mapping[str, np.ndarray] | None = None
+) -> tuple[list[int], list[tuple[int, str]]]:
     """Accepted indices in summation order ``(sender, index)``, and ``(index, reason)`` of the rejected."""
     if reference is not None:
         ref = {k: tuple(np.shape(v)) for k, v in reference.items()}
@@ -89,8 +110,9 @@ def validate(updates: list[Update], reference: Mapping[str, np.ndarray] | None =
             ref = {}
         else:
             # Most common layout; ties go to the layout of the first in summation order.
-            order = sorted((i for i, u in enumerate(updates) if isinstance(u, Update)),
-                           key=lambda i: (updates[i].sender, i))
+            order = sorted(
+                (i for i, u in enumerate(updates) if isinstance(u, Update)), key=lambda i: (updates[i].sender, i)
+            )
             best = max(layouts.values())
             first = next(_layout(updates[i].params) for i in order if layouts[_layout(updates[i].params)] == best)
             ref = dict(first)
@@ -124,8 +146,13 @@ def fedavg(updates: list[Update], reference: Mapping[str, np.ndarray] | None = N
     return Aggregate(out, acc, rej)
 
 
-def fedavgm(updates: list[Update], current: Mapping[str, np.ndarray], velocity: Mapping[str, np.ndarray] | None = None,
-            server_lr: float = 1.0, momentum: float = 0.9) -> Aggregate:
+def fedavgm(
+    updates: list[Update],
+    current: Mapping[str, np.ndarray],
+    velocity: Mapping[str, np.ndarray] | None = None,
+    server_lr: float = 1.0,
+    momentum: float = 0.9,
+) -> Aggregate:
     """FedAvg with server momentum (Hsu et al. 2019).
 
     Δ = current − fedavg(updates); v ← momentum·v + Δ; new = current − server_lr·v. With
@@ -138,7 +165,11 @@ def fedavgm(updates: list[Update], current: Mapping[str, np.ndarray], velocity: 
     for name in sorted(current):
         cur = np.asarray(current[name], dtype=np.float64)
         delta = cur - avg.params[name].astype(np.float64)
-        v = delta if velocity is None or name not in velocity else momentum * np.asarray(velocity[name], np.float64) + delta
+        v = (
+            delta
+            if velocity is None or name not in velocity
+            else momentum * np.asarray(velocity[name], np.float64) + delta
+        )
         vel[name] = v.astype(np.float32)
         new[name] = (cur - server_lr * v).astype(np.float32)
     return Aggregate(new, avg.accepted, avg.rejected, vel)
@@ -149,13 +180,16 @@ def median(updates: list[Update], reference: Mapping[str, np.ndarray] | None = N
     acc, rej = validate(updates, reference)
     if not acc:
         return Aggregate(None, acc, rej)
-    out = {name: np.median(_stack(updates, acc, name), axis=0).astype(np.float32)
-           for name in sorted(updates[acc[0]].params)}
+    out = {
+        name: np.median(_stack(updates, acc, name), axis=0).astype(np.float32)
+        for name in sorted(updates[acc[0]].params)
+    }
     return Aggregate(out, acc, rej)
 
 
-def trimmed_mean(updates: list[Update], trim_ratio: float = 0.1, reference: Mapping[str, np.ndarray] | None = None
-                 ) -> Aggregate:
+def trimmed_mean(
+    updates: list[Update], trim_ratio: float = 0.1, reference: Mapping[str, np.ndarray] | None = None
+) -> Aggregate:
     """Coordinate-wise trimmed mean: drop ``floor(trim_ratio·n)`` lowest and highest values, average the rest."""
     if not 0.0 <= trim_ratio < 0.5:
         raise ValueError(f"trim_ratio must be in [0, 0.5), got {trim_ratio}")
@@ -181,8 +215,9 @@ def update_distance(params: Mapping[str, np.ndarray], reference: Mapping[str, np
 
 
 def _l2(params: Mapping[str, np.ndarray]) -> float:
-    return math.sqrt(sum(float(np.dot(np.ravel(v).astype(np.float64), np.ravel(v).astype(np.float64)))
-                         for v in params.values()))
+    return math.sqrt(
+        sum(float(np.dot(np.ravel(v).astype(np.float64), np.ravel(v).astype(np.float64))) for v in params.values())
+    )
 
 
 class Screened(NamedTuple):
@@ -198,8 +233,13 @@ class Screened(NamedTuple):
     """The bound used (absolute L2 distance)."""
 
 
-def screen_norms(updates: list[Update], reference: Mapping[str, np.ndarray] | None, max_norm: float,
-                 norm: str = "relative", action: str = "clip") -> Screened:
+def screen_norms(
+    updates: list[Update],
+    reference: Mapping[str, np.ndarray] | None,
+    max_norm: float,
+    norm: str = "relative",
+    action: str = "clip",
+) -> Screened:
     """Bound each update's L2 distance from ``reference`` (the current global model).
 
     ``norm`` (``fed.update_norm``): ``relative``: the bound is ``max_norm · ‖reference‖``;
@@ -225,8 +265,10 @@ def screen_norms(updates: list[Update], reference: Mapping[str, np.ndarray] | No
     if not acc:
         return Screened(list(updates), list(range(len(updates))), [], [], math.inf)
     if reference is None:
-        reference = {k: np.median(np.stack([updates[i].params[k] for i in acc]).astype(np.float64), axis=0)
-                     for k in updates[acc[0]].params}
+        reference = {
+            k: np.median(np.stack([updates[i].params[k] for i in acc]).astype(np.float64), axis=0)
+            for k in updates[acc[0]].params
+        }
         scale = float(np.median([_l2(updates[i].params) for i in acc]))
     else:
         scale = _l2(reference)
@@ -244,17 +286,24 @@ def screen_norms(updates: list[Update], reference: Mapping[str, np.ndarray] | No
                     rejected.append((i, f"distance {dist:.4g} from the global model beyond {bound:.4g}"))
                     continue
                 f = bound / dist
-                u = Update(params={k: (np.asarray(reference[k], np.float64)
-                                       + (np.asarray(u.params[k], np.float64) - reference[k]) * f).astype(np.float32)
-                                   for k in sorted(u.params)}, weight=u.weight, sender=u.sender)
+                u = Update(
+                    params={
+                        k: (
+                            np.asarray(reference[k], np.float64)
+                            + (np.asarray(u.params[k], np.float64) - reference[k]) * f
+                        ).astype(np.float32)
+                        for k in sorted(u.params)
+                    },
+                    weight=u.weight,
+                    sender=u.sender,
+                )
                 clipped.append((i, dist))
         out.append(u)
         kept.append(i)
     return Screened(out, kept, rejected, clipped, bound)
 
 
-def screen_directions(updates: list[Update], reference: Mapping[str, np.ndarray] | None,
-                      min_cosine: float) -> Screened:
+def screen_directions(updates: list[Update], reference: Mapping[str, np.ndarray] | None, min_cosine: float) -> Screened:
     """Leave out each update whose step from ``reference`` points away from the round's
     coordinate-wise median step: cosine similarity below ``min_cosine`` (``fed.min_step_cosine``).
 
@@ -272,8 +321,15 @@ def screen_directions(updates: list[Update], reference: Mapping[str, np.ndarray]
     if len(acc) < 3:
         return keep_all
     names = sorted(reference)
-    steps = {i: np.concatenate([(np.asarray(updates[i].params[k], np.float64)
-                                 - np.asarray(reference[k], np.float64)).ravel() for k in names]) for i in acc}
+    steps = {
+        i: np.concatenate(
+            [
+                (np.asarray(updates[i].params[k], np.float64) - np.asarray(reference[k], np.float64)).ravel()
+                for k in names
+            ]
+        )
+        for i in acc
+    }
     med = np.median(np.stack([steps[i] for i in acc]), axis=0)
     med_norm = float(np.linalg.norm(med))
     if med_norm == 0.0:
@@ -330,8 +386,13 @@ def _strategy(name: str) -> Strategy:
 _DEFAULT_KNOBS = {"server_lr": 1.0, "momentum": 0.9, "trim_ratio": 0.1}
 
 
-def aggregate(strategy: str, updates: list[Update], current: Mapping[str, np.ndarray] | None = None,
-              state: Mapping[str, np.ndarray] | None = None, **knobs: float) -> Aggregate:
+def aggregate(
+    strategy: str,
+    updates: list[Update],
+    current: Mapping[str, np.ndarray] | None = None,
+    state: Mapping[str, np.ndarray] | None = None,
+    **knobs: float,
+) -> Aggregate:
     """One round with the strategy named in ``fed.strategy`` (``knobs`` as in ``[fed]``; those it
     does not read are refused, the missing ones take the config's defaults).
 

@@ -64,8 +64,20 @@ MAX_DEPTH = 4  # nesting of Control.data values
 #: Allowed array dtypes, by wire name; all are carried little-endian.
 DTYPES: dict[str, np.dtype] = {
     name: np.dtype(name).newbyteorder("<")
-    for name in ("bool", "int8", "uint8", "int16", "uint16", "int32", "uint32", "int64", "uint64",
-                 "float16", "float32", "float64")
+    for name in (
+        "bool",
+        "int8",
+        "uint8",
+        "int16",
+        "uint16",
+        "int32",
+        "uint32",
+        "int64",
+        "uint64",
+        "float16",
+        "float32",
+        "float64",
+    )
 }
 _CODES: dict[np.dtype, str] = {dt: name for name, dt in DTYPES.items()}
 _F32 = np.dtype("<f4")
@@ -95,8 +107,13 @@ class _Message:
 
 def _same(a: Any, b: Any) -> bool:
     if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
-        return (isinstance(a, np.ndarray) and isinstance(b, np.ndarray) and a.dtype == b.dtype
-                and a.shape == b.shape and np.array_equal(a, b, equal_nan=a.dtype.kind == "f"))
+        return (
+            isinstance(a, np.ndarray)
+            and isinstance(b, np.ndarray)
+            and a.dtype == b.dtype
+            and a.shape == b.shape
+            and np.array_equal(a, b, equal_nan=a.dtype.kind == "f")
+        )
     if isinstance(a, dict) and isinstance(b, dict):
         return list(a) == list(b) and all(_same(a[k], b[k]) for k in a)
     if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
@@ -180,7 +197,6 @@ class Control(_Message):
     """One of :data:`CONTROL_RECORDS` (``poll``, ``start``, ``ready``, ...): :meth:`record` types it."""
     data: dict[str, Any] = field(default_factory=dict)
     """JSON-like: None, bool, int, float, str, and lists / maps of those (nesting ≤ 4)."""
-
 
     def record(self) -> ControlRecord:
         """This message as its typed record (:data:`CONTROL_RECORDS`); ``WireError`` for an unknown
@@ -352,7 +368,8 @@ class Done(ControlRecord):
 
 
 CONTROL_RECORDS: dict[str, type[ControlRecord]] = {
-    c.KIND: c for c in (Poll, Start, Pause, Stop, Bye, Ready, Halted, Started, Done)}
+    c.KIND: c for c in (Poll, Start, Pause, Stop, Bye, Ready, Halted, Started, Done)
+}
 """Every control kind and its record."""
 
 
@@ -445,15 +462,24 @@ def _enc_fixed(a: Any, name: str, dt: np.dtype, code: str, ndim: int, w: int) ->
             raise WireError(f"{name}: cannot convert to {code}: {e}") from None
     shape = a.shape
     if len(shape) != ndim or (w >= 0 and shape[0] != w):
-        raise WireError(f"{name}: expected a {ndim}-D array" + (f" with {w} worlds" if w >= 0 else "")
-                        + f", got shape {shape}")
+        raise WireError(
+            f"{name}: expected a {ndim}-D array" + (f" with {w} worlds" if w >= 0 else "") + f", got shape {shape}"
+        )
     return [code, list(shape), a.data]
 
 
 def _enc_state(m: StateMsg) -> dict:
     run, sender, tick, epoch = m.run, m.sender, m.tick, m.epoch
-    if not (type(run) is str and type(sender) is str and 0 < len(run) <= MAX_NAME and 0 < len(sender) <= MAX_NAME
-            and type(tick) is int and type(epoch) is int and tick >= 0 and epoch >= 0):
+    if not (
+        type(run) is str
+        and type(sender) is str
+        and 0 < len(run) <= MAX_NAME
+        and 0 < len(sender) <= MAX_NAME
+        and type(tick) is int
+        and type(epoch) is int
+        and tick >= 0
+        and epoch >= 0
+    ):
         _check_head_out(m)  # says what is wrong
     state = _enc_fixed(m.state, "state", _F64, "float64", 2, -1)
     w = state[1][0]
@@ -467,15 +493,25 @@ def _enc_state(m: StateMsg) -> dict:
 
 def _enc_update(m: LocalUpdate) -> dict:
     d = _head(m)
-    d.update(group=m.group, round=m.round, tick=m.tick, samples=m.samples, base_round=m.base_round,
-             params=_enc_params(m.params, "params"))
+    d.update(
+        group=m.group,
+        round=m.round,
+        tick=m.tick,
+        samples=m.samples,
+        base_round=m.base_round,
+        params=_enc_params(m.params, "params"),
+    )
     return d
 
 
 def _enc_global(m: GlobalModel) -> dict:
     d = _head(m)
-    d.update(group=m.group, round=m.round, params=_enc_params(m.params, "params"),
-             participants=_plain(m.participants, "participants", 0))
+    d.update(
+        group=m.group,
+        round=m.round,
+        params=_enc_params(m.params, "params"),
+        participants=_plain(m.participants, "participants", 0),
+    )
     if type(m.version) is not int or m.version < -1:
         raise WireError(f"version: expected an int >= -1, got {m.version!r}")
     if type(m.time_s) not in (int, float) or not (math.isfinite(m.time_s) and m.time_s >= -1.0):
@@ -500,8 +536,13 @@ def _enc_episodes(m: EpisodeReport) -> dict:
     return d
 
 
-_ENCODERS = {StateMsg: _enc_state, LocalUpdate: _enc_update, GlobalModel: _enc_global, Control: _enc_control,
-             EpisodeReport: _enc_episodes}
+_ENCODERS = {
+    StateMsg: _enc_state,
+    LocalUpdate: _enc_update,
+    GlobalModel: _enc_global,
+    Control: _enc_control,
+    EpisodeReport: _enc_episodes,
+}
 
 
 def encode(msg: Any) -> bytes:
@@ -515,7 +556,9 @@ def encode(msg: Any) -> bytes:
     """
     enc = _ENCODERS.get(type(msg))
     if enc is None:
-        raise WireError(f"cannot encode {type(msg).__name__}; expected one of {', '.join(c.__name__ for c in _ENCODERS)}")
+        raise WireError(
+            f"cannot encode {type(msg).__name__}; expected one of {', '.join(c.__name__ for c in _ENCODERS)}"
+        )
     try:
         data = msgpack.packb(enc(msg), use_bin_type=True)
     except WireError:
@@ -552,8 +595,11 @@ def _seal(body: bytes) -> bytes:
     n, h = _map_header(body)
     crc = zlib.crc32(memoryview(body)[h:])
     n += 1
-    head = bytes([0x80 | n]) if n <= 15 else (b"\xde" + n.to_bytes(2, "big") if n < 1 << 16
-                                              else b"\xdf" + n.to_bytes(4, "big"))
+    head = (
+        bytes([0x80 | n])
+        if n <= 15
+        else (b"\xde" + n.to_bytes(2, "big") if n < 1 << 16 else b"\xdf" + n.to_bytes(4, "big"))
+    )
     return b"".join((head, memoryview(body)[h:], _CRC_KEY, crc.to_bytes(4, "big")))
 
 
@@ -564,9 +610,9 @@ def _check_crc(data, m: dict) -> None:
         _fail(f"crc: expected an int, got {_show(crc)}")
     view = memoryview(data)
     n, h = _map_header(view)
-    if len(view) < h + _CRC_LEN or view[len(view) - _CRC_LEN:len(view) - 4] != _CRC_KEY:
+    if len(view) < h + _CRC_LEN or view[len(view) - _CRC_LEN : len(view) - 4] != _CRC_KEY:
         _fail("crc: must be the map's last entry")
-    if zlib.crc32(view[h:len(view) - _CRC_LEN]) != crc:
+    if zlib.crc32(view[h : len(view) - _CRC_LEN]) != crc:
         _fail("crc mismatch: the payload was damaged")
 
 
@@ -723,16 +769,31 @@ def _dec_state(m: dict) -> StateMsg:
         if action.shape[0] != w:
             _fail(f"action: {action.shape[0]} worlds, state has {w}")
     run, sender, tick, epoch = m.get("run"), m.get("sender"), m.get("tick"), m.get("epoch")
-    if not (type(run) is str and type(sender) is str and 0 < len(run) <= MAX_NAME and 0 < len(sender) <= MAX_NAME
-            and type(tick) is int and type(epoch) is int and tick >= 0 and epoch >= 0):
+    if not (
+        type(run) is str
+        and type(sender) is str
+        and 0 < len(run) <= MAX_NAME
+        and 0 < len(sender) <= MAX_NAME
+        and type(tick) is int
+        and type(epoch) is int
+        and tick >= 0
+        and epoch >= 0
+    ):
         run, sender, tick, epoch = _name(m, "run"), _name(m, "sender"), _int(m, "tick"), _int(m, "epoch")
     return StateMsg(run=run, sender=sender, tick=tick, epoch=epoch, state=state, obs=obs, action=action)
 
 
 def _dec_update(m: dict) -> LocalUpdate:
-    return LocalUpdate(run=_name(m, "run"), sender=_name(m, "sender"), group=_name(m, "group"),
-                       round=_int(m, "round"), tick=_int(m, "tick", default=0), samples=_int(m, "samples"),
-                       params=_params(_get(m, "params")), base_round=_int(m, "base_round", -1, default=-1))
+    return LocalUpdate(
+        run=_name(m, "run"),
+        sender=_name(m, "sender"),
+        group=_name(m, "group"),
+        round=_int(m, "round"),
+        tick=_int(m, "tick", default=0),
+        samples=_int(m, "samples"),
+        params=_params(_get(m, "params")),
+        base_round=_int(m, "base_round", -1, default=-1),
+    )
 
 
 def _dec_global(m: dict) -> GlobalModel:
@@ -742,9 +803,16 @@ def _dec_global(m: dict) -> GlobalModel:
     time_s = m.get("time_s", -1.0)
     if type(time_s) not in (int, float) or not (math.isfinite(time_s) and time_s >= -1.0):
         _fail("time_s: expected a finite number >= -1")
-    return GlobalModel(run=_name(m, "run"), sender=_name(m, "sender"), group=_name(m, "group"),
-                       round=_int(m, "round"), params=_params(_get(m, "params")), participants=parts,
-                       version=_int(m, "version", -1, default=-1), time_s=float(time_s))
+    return GlobalModel(
+        run=_name(m, "run"),
+        sender=_name(m, "sender"),
+        group=_name(m, "group"),
+        round=_int(m, "round"),
+        params=_params(_get(m, "params")),
+        participants=parts,
+        version=_int(m, "version", -1, default=-1),
+        time_s=float(time_s),
+    )
 
 
 def _dec_control(m: dict) -> Control:
@@ -758,12 +826,20 @@ def _dec_episodes(m: dict) -> EpisodeReport:
     rows = _get(m, "rows")
     if type(rows) is not list:
         _fail("rows: expected a list of maps")
-    return EpisodeReport(run=_name(m, "run"), sender=_name(m, "sender"),
-                         rows=[_scalar_map(r, f"rows[{i}]", False) for i, r in enumerate(rows)])
+    return EpisodeReport(
+        run=_name(m, "run"),
+        sender=_name(m, "sender"),
+        rows=[_scalar_map(r, f"rows[{i}]", False) for i, r in enumerate(rows)],
+    )
 
 
-_DECODERS = {"state": _dec_state, "update": _dec_update, "global": _dec_global, "control": _dec_control,
-             "episodes": _dec_episodes}
+_DECODERS = {
+    "state": _dec_state,
+    "update": _dec_update,
+    "global": _dec_global,
+    "control": _dec_control,
+    "episodes": _dec_episodes,
+}
 
 
 def decode(data: bytes | bytearray | memoryview, max_bytes: int = MAX_MESSAGE_BYTES) -> Any:
@@ -782,8 +858,17 @@ def decode(data: bytes | bytearray | memoryview, max_bytes: int = MAX_MESSAGE_BY
     if n > max_bytes:
         raise WireError(f"message of {n} bytes exceeds the limit of {max_bytes}")
     try:
-        m = msgpack.unpackb(data, raw=False, strict_map_key=True, use_list=True, max_bin_len=max_bytes,
-                            max_str_len=MAX_TEXT, max_array_len=MAX_ITEMS, max_map_len=MAX_ITEMS, max_ext_len=0)
+        m = msgpack.unpackb(
+            data,
+            raw=False,
+            strict_map_key=True,
+            use_list=True,
+            max_bin_len=max_bytes,
+            max_str_len=MAX_TEXT,
+            max_array_len=MAX_ITEMS,
+            max_map_len=MAX_ITEMS,
+            max_ext_len=0,
+        )
     except Exception as e:  # msgpack raises many types for bad input; all mean "malformed"
         raise WireError(f"not a msgpack message: {type(e).__name__}: {e}") from None
     if type(m) is not dict:
@@ -808,26 +893,54 @@ def decode(data: bytes | bytearray | memoryview, max_bytes: int = MAX_MESSAGE_BY
 def _samples() -> tuple:
     rng = np.random.default_rng(0)
     w, d, o, a = 4, 5, 12, 2
-    p = {"actor.0.weight": rng.standard_normal((64, o)).astype(np.float32),
-         "actor.0.bias": np.zeros(64, dtype=np.float32)}
+    p = {
+        "actor.0.weight": rng.standard_normal((64, o)).astype(np.float32),
+        "actor.0.bias": np.zeros(64, dtype=np.float32),
+    }
     return (
-        StateMsg(run="demo", sender="defender_0", tick=7, epoch=1, state=rng.standard_normal((w, d)),
-                 obs=rng.standard_normal((w, o)).astype(np.float32),
-                 action=rng.uniform(-1, 1, (w, a)).astype(np.float32)),
+        StateMsg(
+            run="demo",
+            sender="defender_0",
+            tick=7,
+            epoch=1,
+            state=rng.standard_normal((w, d)),
+            obs=rng.standard_normal((w, o)).astype(np.float32),
+            action=rng.uniform(-1, 1, (w, a)).astype(np.float32),
+        ),
         StateMsg(run="demo", sender="intruder_0", tick=0, state=np.zeros((w, d))),
-        LocalUpdate(run="demo", sender="defender_1", group="defender", round=3, tick=900, samples=2400,
-                    params=p, base_round=2),
-        GlobalModel(run="demo", sender="coordinator", group="defender", round=3, params=p,
-                    participants=["defender_0", "defender_1"]),
+        LocalUpdate(
+            run="demo", sender="defender_1", group="defender", round=3, tick=900, samples=2400, params=p, base_round=2
+        ),
+        GlobalModel(
+            run="demo",
+            sender="coordinator",
+            group="defender",
+            round=3,
+            params=p,
+            participants=["defender_0", "defender_1"],
+        ),
         GlobalModel(run="demo", sender="coordinator", group="defender", round=4, params={}),
         GlobalModel(run="demo", sender="coordinator", group="defender", round=5, params=p, version=9, time_s=12.5),
-        Control(run="demo", sender="coordinator", kind="membership",
-                data={"epoch": 2, "members": ["defender_0", "defender_1"], "next_episode": [3, 3, 4, 4],
-                      "reason": None, "comm": [{"src": "a", "sent": 3, "mean_delay_ms": 1.5}]}),
+        Control(
+            run="demo",
+            sender="coordinator",
+            kind="membership",
+            data={
+                "epoch": 2,
+                "members": ["defender_0", "defender_1"],
+                "next_episode": [3, 3, 4, 4],
+                "reason": None,
+                "comm": [{"src": "a", "sent": 3, "mean_delay_ms": 1.5}],
+            },
+        ),
         Control(run="demo", sender="coordinator", kind="stop", data={"reason": "budget"}),
-        EpisodeReport(run="demo", sender="defender_0",
-                      rows=[{"world": 0, "episode": 3, "success": 1.0, "status": "done", "truncated": False,
-                             "capture_time": None}]),
+        EpisodeReport(
+            run="demo",
+            sender="defender_0",
+            rows=[
+                {"world": 0, "episode": 3, "success": 1.0, "status": "done", "truncated": False, "capture_time": None}
+            ],
+        ),
     )
 
 

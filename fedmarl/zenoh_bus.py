@@ -70,9 +70,16 @@ def tcp_endpoint(port: int, host: str = "127.0.0.1", secure: bool = False) -> st
     return f"{'tls' if secure else 'tcp'}/{host}:{port}"
 
 
-def make_zenoh_config(*, listen: Iterable[str] = (), connect: Iterable[str] = (), zenoh_config: str | None = None,
-                      shared_memory: bool = False, lease_ms: int | None = 1000, mode: str = "peer",
-                      identity: Any = None) -> zenoh.Config:
+def make_zenoh_config(
+    *,
+    listen: Iterable[str] = (),
+    connect: Iterable[str] = (),
+    zenoh_config: str | None = None,
+    shared_memory: bool = False,
+    lease_ms: int | None = 1000,
+    mode: str = "peer",
+    identity: Any = None,
+) -> zenoh.Config:
     """The ``zenoh.Config`` a :class:`ZenohBus` opens with (exposed for inspection and tests).
 
     ``identity`` (a ``fedmarl.security.Identity``): secure mode, mutual TLS and the run's
@@ -129,11 +136,26 @@ class ZenohBus:
         identity: a ``fedmarl.security.Identity`` for secure mode (mutual TLS, access control).
     """
 
-    def __init__(self, *, listen: Iterable[str] = (), connect: Iterable[str] = (), zenoh_config: str | None = None,
-                 shared_memory: bool = False, lease_ms: int | None = 1000, mode: str = "peer",
-                 identity: Any = None):
-        conf = make_zenoh_config(listen=listen, connect=connect, zenoh_config=zenoh_config,
-                                 shared_memory=shared_memory, lease_ms=lease_ms, mode=mode, identity=identity)
+    def __init__(
+        self,
+        *,
+        listen: Iterable[str] = (),
+        connect: Iterable[str] = (),
+        zenoh_config: str | None = None,
+        shared_memory: bool = False,
+        lease_ms: int | None = 1000,
+        mode: str = "peer",
+        identity: Any = None,
+    ):
+        conf = make_zenoh_config(
+            listen=listen,
+            connect=connect,
+            zenoh_config=zenoh_config,
+            shared_memory=shared_memory,
+            lease_ms=lease_ms,
+            mode=mode,
+            identity=identity,
+        )
         self._session = zenoh.open(conf)
         self._lock = threading.Lock()
         self._pubs: dict[tuple[str, bool], Any] = {}  # (key, echo) -> publisher
@@ -144,13 +166,18 @@ class ZenohBus:
         _OPEN.add(self)
 
     @classmethod
-    def from_config(cls, transport: Any, *, listen: Iterable[str] | None = None,
-                    connect: Iterable[str] | None = None) -> ZenohBus:
+    def from_config(
+        cls, transport: Any, *, listen: Iterable[str] | None = None, connect: Iterable[str] | None = None
+    ) -> ZenohBus:
         """From a ``fedmarl.config.TransportConfig``; ``listen``/``connect`` replace its lists when given."""
-        return cls(listen=transport.listen if listen is None else listen,
-                   connect=transport.connect if connect is None else connect,
-                   zenoh_config=transport.zenoh_config, shared_memory=transport.shared_memory,
-                   lease_ms=transport.lease_ms, mode=transport.mode)
+        return cls(
+            listen=transport.listen if listen is None else listen,
+            connect=transport.connect if connect is None else connect,
+            zenoh_config=transport.zenoh_config,
+            shared_memory=transport.shared_memory,
+            lease_ms=transport.lease_ms,
+            mode=transport.mode,
+        )
 
     # ------------------------------------------------------------------ info
     @property
@@ -186,8 +213,8 @@ class ZenohBus:
                 if pub is None:
                     where = zenoh.Locality.ANY if echo else zenoh.Locality.REMOTE
                     pub = self._pubs[(key, echo)] = self._session.declare_publisher(
-                        key, congestion_control=zenoh.CongestionControl.BLOCK, express=True,
-                        allowed_destination=where)
+                        key, congestion_control=zenoh.CongestionControl.BLOCK, express=True, allowed_destination=where
+                    )
         try:
             pub.put(payload)
         except zenoh.ZError:

@@ -150,7 +150,9 @@ class Judgement:
         self._outcome, self._info, self._info_array, self._lanes = outcome, info, info_array, None
 
     @classmethod
-    def from_lanes(cls, world, L, rewards: list, terminated, truncated, outcome: list, info: list, outcome_keys, info_keys) -> Judgement:
+    def from_lanes(
+        cls, world, L, rewards: list, terminated, truncated, outcome: list, info: list, outcome_keys, info_keys
+    ) -> Judgement:
         """From lane values: `rewards` (E values), `terminated`, `truncated`, `outcome` (one value
         per outcome key), `info` (one list of E values per info key); bools read as 1.0 / 0.0."""
         j = cls.__new__(cls)
@@ -171,7 +173,7 @@ class Judgement:
         o = E + 2 + len(outcome)
         self._rewards = arr[:, :E]
         self._terminated, self._truncated = arr[:, E] > 0.5, arr[:, E + 1] > 0.5
-        self._outcome = dict(zip(okeys, arr[:, E + 2:o].T))
+        self._outcome = dict(zip(okeys, arr[:, E + 2 : o].T))
         self._info_array = arr[:, o:].reshape(-1, K, E).transpose(1, 0, 2)  # [K, W, E]
         self._info = dict(zip(ikeys, self._info_array))
 
@@ -423,7 +425,9 @@ def check_fields(cfg) -> None:
         else:
             ok = True
         if not ok:
-            raise ValueError(f"{type(cfg).__name__}.{f.name}: expected a finite {getattr(want, '__name__', want)}, got {val!r}")
+            raise ValueError(
+                f"{type(cfg).__name__}.{f.name}: expected a finite {getattr(want, '__name__', want)}, got {val!r}"
+            )
 
 
 def require(cond: bool, cfg, name: str, why: str) -> None:
@@ -449,5 +453,7 @@ def make_config(config_cls, kwargs: dict[str, Any]):
     names = {f.name for f in dataclasses.fields(config_cls)}
     unknown = sorted(set(kwargs) - names)
     if unknown:
-        raise TypeError(f"unknown keyword(s) {', '.join(map(repr, unknown))} for {config_cls.__name__}; valid: {', '.join(sorted(names))}")
+        raise TypeError(
+            f"unknown keyword(s) {', '.join(map(repr, unknown))} for {config_cls.__name__}; valid: {', '.join(sorted(names))}"
+        )
     return config_cls(**kwargs)

@@ -158,5 +158,8 @@ def step_rows(L, rows, actions: np.ndarray, lims, dt: float, half_extent: float 
     if L is ScalarLanes:
         new = _step_rows_scalar(rows, us, lims, dt, half_extent, cs, sn)
     else:
-        new = [unicycle_row(L, rows[e], us[e][0], us[e][1], lims[e], dt, half_extent, cs[e], sn[e]) for e in range(len(lims))]
+        new = [
+            unicycle_row(L, rows[e], us[e][0], us[e][1], lims[e], dt, half_extent, cs[e], sn[e])
+            for e in range(len(lims))
+        ]
     return L.pack(new)

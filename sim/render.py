@@ -22,8 +22,18 @@ from pathlib import Path
 import numpy as np
 
 _TEAM_COLORS = ["tab:blue", "tab:red", "tab:green", "tab:purple", "tab:orange", "tab:brown"]
-_ENTITY_COLORS = ["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple",
-                  "tab:brown", "tab:pink", "tab:olive", "tab:cyan", "tab:gray"]
+_ENTITY_COLORS = [
+    "tab:blue",
+    "tab:orange",
+    "tab:green",
+    "tab:red",
+    "tab:purple",
+    "tab:brown",
+    "tab:pink",
+    "tab:olive",
+    "tab:cyan",
+    "tab:gray",
+]
 _CIRCLE_STYLE = {
     "zone": dict(color="tab:green", fill=False, linestyle="--", linewidth=1.2),
     "asset": dict(color="black", fill=True, alpha=0.8),
@@ -113,10 +123,17 @@ def draw(ax, snapshots, missile_tail: int | None = MISSILE_TAIL) -> None:
         if missile and missile_tail is not None:  # only the flight under way, its last ticks
             runs = [(max(a, b - missile_tail), b) for a, b in runs if b == T]
         for a, b in runs:
-            seg = trail[a:min(b + 1, T), e]  # + the point where it stopped being drawn
+            seg = trail[a : min(b + 1, T), e]  # + the point where it stopped being drawn
             if missile:
-                ax.plot(seg[:, 0], seg[:, 1], color=col, linewidth=0.7, linestyle=(0, (2, 1)), alpha=0.9,
-                        gid=f"trail:{names[e]}")  # dashed: not mistaken for a fighter's track
+                ax.plot(
+                    seg[:, 0],
+                    seg[:, 1],
+                    color=col,
+                    linewidth=0.7,
+                    linestyle=(0, (2, 1)),
+                    alpha=0.9,
+                    gid=f"trail:{names[e]}",
+                )  # dashed: not mistaken for a fighter's track
             else:
                 ax.plot(seg[:, 0], seg[:, 1], color=col, linewidth=1.0, alpha=0.7, gid=f"trail:{names[e]}")
         if not shown[-1, e]:
@@ -127,8 +144,16 @@ def draw(ax, snapshots, missile_tail: int | None = MISSILE_TAIL) -> None:
             continue
         ax.plot([x], [y], marker="o", color=col, markersize=5, gid=f"body:{names[e]}")
         h = float(last["heading"][e])
-        ax.arrow(x, y, 2.5 * scale * np.cos(h), 2.5 * scale * np.sin(h), color=col, width=0.3 * scale,
-                 length_includes_head=True, gid=f"body:{names[e]}")
+        ax.arrow(
+            x,
+            y,
+            2.5 * scale * np.cos(h),
+            2.5 * scale * np.sin(h),
+            color=col,
+            width=0.3 * scale,
+            length_includes_head=True,
+            gid=f"body:{names[e]}",
+        )
     for label, col in legend.items():
         ax.plot([], [], color=col, label=label, gid=f"legend:{label}")
     ax.legend(loc="upper right", fontsize=7)

@@ -134,4 +134,4 @@ def delayed(hist: np.ndarray, current: np.ndarray, delay: int) -> np.ndarray:
     if delay == 0:
         return current
     f = current.shape[-1]
-    return hist[..., (delay - 1) * f: delay * f]
+    return hist[..., (delay - 1) * f : delay * f]

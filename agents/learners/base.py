@@ -157,7 +157,9 @@ def adam(params: Iterable[torch.Tensor], lr: float, impl: str) -> torch.optim.Ad
     try:
         return torch.optim.Adam(list(params), lr=lr, **kw)
     except RuntimeError as e:  # torch < 2.4 has no fused Adam on CPU
-        raise LearnerConfigError("learner.adam_impl", f"{impl!r} is not available in torch {torch.__version__} ({e})") from e
+        raise LearnerConfigError(
+            "learner.adam_impl", f"{impl!r} is not available in torch {torch.__version__} ({e})"
+        ) from e
 
 
 class Learner(abc.ABC):
@@ -236,7 +238,9 @@ class Learner(abc.ABC):
             nets = []
             for g in groups:
                 if g not in self.groups:
-                    raise ValueError(f"unknown parameter group {g!r} for {self.algo}; expected some of {sorted(self.groups)}")
+                    raise ValueError(
+                        f"unknown parameter group {g!r} for {self.algo}; expected some of {sorted(self.groups)}"
+                    )
                 nets += [n for n in self.groups[g] if n not in nets]
         return [k for k in self._named_params() if k.split(".", 1)[0] in nets]
 
@@ -315,7 +319,9 @@ class Learner(abc.ABC):
         self.torch_gen.set_state(torch.from_numpy(np.array(arrays["rng.torch"])))
         self.np_rng.bit_generator.state = meta["rng_numpy"]
         self._load_counters(meta["counters"])
-        self._load_extra_arrays({k[6:]: v for k, v in arrays.items() if k.startswith("extra.")}, bool(meta["has_buffer"]))
+        self._load_extra_arrays(
+            {k[6:]: v for k, v in arrays.items() if k.startswith("extra.")}, bool(meta["has_buffer"])
+        )
 
     @abc.abstractmethod
     def _counters(self) -> dict[str, Any]:

@@ -104,7 +104,9 @@ class LearnerConfig:
             raise LearnerConfigError(name, f"expected {expected}, got {getattr(self, name)!r}")
 
     def to_dict(self) -> dict[str, Any]:
-        return {f.name: (list(v) if isinstance(v := getattr(self, f.name), tuple) else v) for f in dataclasses.fields(self)}
+        return {
+            f.name: (list(v) if isinstance(v := getattr(self, f.name), tuple) else v) for f in dataclasses.fields(self)
+        }
 
 
 def _coerce(name: str, value: Any, hint: Any) -> Any:
@@ -253,8 +255,11 @@ class DQNConfig(LearnerConfig):
             self._need(k, getattr(self, k) >= 0, ">= 0")
         self._need("lr_end", self.lr_end > 0, "> 0")
         if self.eps_decay_episodes > 0:
-            self._need("eps_decay_steps", self.eps_decay_steps == 0,
-                       "0 when eps_decay_episodes is set (one schedule at a time)")
+            self._need(
+                "eps_decay_steps",
+                self.eps_decay_steps == 0,
+                "0 when eps_decay_episodes is set (one schedule at a time)",
+            )
         for k in ("eps_start", "eps_end"):
             self._need(k, 0.0 <= getattr(self, k) <= 1.0, "0 <= eps <= 1")
         self._need("max_grad_norm", self.max_grad_norm >= 0, ">= 0")
@@ -372,7 +377,9 @@ def learner_config_cls(algo: str) -> type[LearnerConfig]:
     try:
         return ALGOS[algo][0]
     except KeyError:
-        raise LearnerConfigError("learner.algo", f"unknown algorithm {algo!r}; expected one of {sorted(ALGOS)}") from None
+        raise LearnerConfigError(
+            "learner.algo", f"unknown algorithm {algo!r}; expected one of {sorted(ALGOS)}"
+        ) from None
 
 
 def build_config(algo: str, params: Mapping[str, Any]) -> LearnerConfig:

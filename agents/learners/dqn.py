@@ -134,11 +134,21 @@ class DQNLearner(Learner):
                 raise ValueError(f"Transition.valid: expected shape [{n}], got {list(valid.shape)}")
             rows = None if valid.all() else np.nonzero(valid)[0]
         if rows is None:
-            self.buffer.add(obs=batch.obs, action=a, reward=batch.reward,
-                            terminated=term.astype(np.float32), next_obs=batch.next_obs)
+            self.buffer.add(
+                obs=batch.obs,
+                action=a,
+                reward=batch.reward,
+                terminated=term.astype(np.float32),
+                next_obs=batch.next_obs,
+            )
         elif len(rows):
-            self.buffer.add(obs=np.asarray(batch.obs)[rows], action=a[rows], reward=np.asarray(batch.reward)[rows],
-                            terminated=term[rows].astype(np.float32), next_obs=np.asarray(batch.next_obs)[rows])
+            self.buffer.add(
+                obs=np.asarray(batch.obs)[rows],
+                action=a[rows],
+                reward=np.asarray(batch.reward)[rows],
+                terminated=term[rows].astype(np.float32),
+                next_obs=np.asarray(batch.next_obs)[rows],
+            )
         self.episode_ends += int(ended.sum() if rows is None else ended[rows].sum())
         self.streams.add(int(batch.stream))
         self.ticks += 1
@@ -184,8 +194,13 @@ class DQNLearner(Learner):
     # -- checkpoint hooks ------------------------------------------------------------------
 
     def _counters(self) -> dict[str, Any]:
-        return {"ticks": self.ticks, "last_train_tick": self.last_train_tick, "grad_steps": self.grad_steps,
-                "episode_ends": self.episode_ends, "streams": sorted(self.streams)}
+        return {
+            "ticks": self.ticks,
+            "last_train_tick": self.last_train_tick,
+            "grad_steps": self.grad_steps,
+            "episode_ends": self.episode_ends,
+            "streams": sorted(self.streams),
+        }
 
     def _load_counters(self, counters: Mapping[str, Any]) -> None:
         for k in ("ticks", "last_train_tick", "grad_steps"):

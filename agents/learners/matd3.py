@@ -94,7 +94,15 @@ class MATD3Learner(Learner):
         )
         n, a, o, s = self.n_agents, self.act_dim, self.obs_dim, self.state_dim
         # state and joint_action are adjacent, so the critic input (s, a) is a view of the sampled rows.
-        fields = {"obs": o, "state": s, "joint_action": n * a, "reward": 1, "terminated": 1, "next_state": s, "next_joint_obs": n * o}
+        fields = {
+            "obs": o,
+            "state": s,
+            "joint_action": n * a,
+            "reward": 1,
+            "terminated": 1,
+            "next_state": s,
+            "next_joint_obs": n * o,
+        }
         # n-step: each stored row carries its own discount γ^m (m < n where the episode ended);
         # one window per stream of ticks (Transition.stream), made at its first batch.
         self.windows: dict[int, NStepWindow] | None = None
@@ -159,17 +167,21 @@ class MATD3Learner(Learner):
         )
         if self.windows is None:
             self.buffer.add(reward=batch.reward, terminated=np.asarray(batch.terminated, dtype=np.float32), **rows)
-        elif (ready := self._window(int(batch.stream)).push(batch.reward, batch.terminated, batch.truncated,
-                                                            **rows)) is not None:
+        elif (
+            ready := self._window(int(batch.stream)).push(batch.reward, batch.terminated, batch.truncated, **rows)
+        ) is not None:
             self.buffer.add(**ready)
         self._noise(int(batch.stream)).reset(np.logical_or(batch.terminated, batch.truncated))
         self.ticks += 1
 
     def _window(self, stream: int) -> NStepWindow:
         if stream not in self.windows:
-            self.windows[stream] = NStepWindow(self.config.n_step, self.config.gamma,
-                                               head=("obs", "state", "joint_action"),
-                                               tail=("next_state", "next_joint_obs"))
+            self.windows[stream] = NStepWindow(
+                self.config.n_step,
+                self.config.gamma,
+                head=("obs", "state", "joint_action"),
+                tail=("next_state", "next_joint_obs"),
+            )
         return self.windows[stream]
 
     # -- learning ------------------------------------------------------------------------

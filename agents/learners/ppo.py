@@ -81,7 +81,12 @@ class PPOLearner(Learner):
     def __init__(self, config: PPOConfig, **kw: Any) -> None:
         super().__init__(config, **kw)
         c, g, space = config, self.torch_gen, self.action_space
-        spec: dict[str, Any] = {"obs_dim": self.obs_dim, "hidden": list(c.hidden), "activation": c.activation, "prefix": "actor."}
+        spec: dict[str, Any] = {
+            "obs_dim": self.obs_dim,
+            "hidden": list(c.hidden),
+            "activation": c.activation,
+            "prefix": "actor.",
+        }
         if isinstance(space, gym.spaces.Box) and len(space.shape) == 1:
             if not (np.all(space.low == -1.0) and np.all(space.high == 1.0)):
                 raise ValueError(f"{self.algo}: Box bounds must be [-1, 1] (the scenario rescales), got {space!r}")
@@ -91,7 +96,9 @@ class PPOLearner(Learner):
         elif isinstance(space, gym.spaces.MultiDiscrete) and space.nvec.ndim == 1:
             spec.update(kind="categorical", act_dim=len(space.nvec), nvec=[int(n) for n in space.nvec])
         else:
-            raise ValueError(f"{self.algo} needs a 1-D Box, a Discrete (start 0) or a 1-D MultiDiscrete space, got {space!r}")
+            raise ValueError(
+                f"{self.algo} needs a 1-D Box, a Discrete (start 0) or a 1-D MultiDiscrete space, got {space!r}"
+            )
         if c.centralized_value and self.state_dim < 1:
             raise ValueError(f"{self.algo}: a centralized value function needs state_dim >= 1")
         self.act_dim = int(spec["act_dim"])
@@ -165,12 +172,19 @@ class PPOLearner(Learner):
         c = self.config
         need = ("state", "next_state") if c.centralized_value else ()
         n = check_transition(
-            batch, obs_dim=self.obs_dim, act_dim=self.act_dim, state_dim=self.state_dim, n_agents=self.n_agents, need=need
+            batch,
+            obs_dim=self.obs_dim,
+            act_dim=self.act_dim,
+            state_dim=self.state_dim,
+            n_agents=self.n_agents,
+            need=need,
         )
         if self.rollout is None:
             self.rollout = self._new_rollout(n)
         elif n != self.rollout.streams:
-            raise ValueError(f"{self.algo}: observe got {n} transitions, but this rollout has {self.rollout.streams} streams")
+            raise ValueError(
+                f"{self.algo}: observe got {n} transitions, but this rollout has {self.rollout.streams} streams"
+            )
         if self.rollout.full:
             raise RuntimeError(f"{self.algo}: rollout is full; call update() before observing more")
         obs = canonical(torch.from_numpy(np.asarray(batch.obs, dtype=np.float32)))
@@ -212,7 +226,15 @@ class PPOLearner(Learner):
             return {}
         c = self.config
         col = {k: ro.field(k) for k in ro.fields}
-        adv, ret = gae(col["reward"][..., 0], col["value"][..., 0], col["next_value"][..., 0], col["terminated"][..., 0], col["cut"][..., 0], c.gamma, c.gae_lambda)
+        adv, ret = gae(
+            col["reward"][..., 0],
+            col["value"][..., 0],
+            col["next_value"][..., 0],
+            col["terminated"][..., 0],
+            col["cut"][..., 0],
+            c.gamma,
+            c.gae_lambda,
+        )
         n = ro.steps * ro.streams
         flat = {k: torch.from_numpy(v.reshape(n, -1)) for k, v in col.items()}
         adv_t, ret_t = torch.from_numpy(adv.reshape(n)), torch.from_numpy(ret.reshape(n))

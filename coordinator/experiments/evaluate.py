@@ -73,8 +73,9 @@ def _find_run_dir(p: Path) -> Path:
     for d in [p, *p.parents]:
         if (d / "config.toml").is_file():
             return d
-    raise FileNotFoundError(f"{p}: no config.toml here or in a parent directory; "
-                            "give a run directory or a checkpoint inside one")
+    raise FileNotFoundError(
+        f"{p}: no config.toml here or in a parent directory; give a run directory or a checkpoint inside one"
+    )
 
 
 def resolve_source(arg: str | Path) -> Source:
@@ -92,8 +93,10 @@ def resolve_source(arg: str | Path) -> Source:
         return Source("global", p, _find_run_dir(p), {p.stem: p})
     if p.is_dir() and sorted(p.glob("*.safetensors")):
         return Source("global", p, _find_run_dir(p), {f.stem: f for f in sorted(p.glob("*.safetensors"))})
-    raise FileNotFoundError(f"{arg}: not a run directory (config.toml), a learner checkpoint (meta.json), "
-                            "a directory of them or a global model (*.safetensors)")
+    raise FileNotFoundError(
+        f"{arg}: not a run directory (config.toml), a learner checkpoint (meta.json), "
+        "a directory of them or a global model (*.safetensors)"
+    )
 
 
 # --------------------------------------------------------------------------- policies
@@ -126,10 +129,13 @@ def _global_policy(file: Path, spec_dir: Path) -> Loaded:
         raise FileNotFoundError(f"{spec_dir}: checkpoint has no policy spec")
     prefix = spec["prefix"]
     params = RunDir(file.parent).load_tensors(file.name)
-    state = {k[len(prefix):]: torch.from_numpy(np.array(v)) for k, v in params.items() if k.startswith(prefix)}
+    state = {k[len(prefix) :]: torch.from_numpy(np.array(v)) for k, v in params.items() if k.startswith(prefix)}
     if not state:
-        raise ConfigError("fed.params", f"{file} holds no {prefix}* tensors (the run did not federate the actor), "
-                                        "so it cannot act; evaluate the run's learner checkpoints instead")
+        raise ConfigError(
+            "fed.params",
+            f"{file} holds no {prefix}* tensors (the run did not federate the actor), "
+            "so it cannot act; evaluate the run's learner checkpoints instead",
+        )
     net = build_actor(spec, torch.Generator().manual_seed(0))
     net.load_state_dict(state, strict=True)
     net.eval()
@@ -147,8 +153,9 @@ def trained_policies(src: Source, trained, policy: str = "uav") -> dict[str, Loa
         if src.kind in ("run", "agents"):
             latest = src.run_dir / "checkpoints" / "latest.json"
             if not latest.is_file():
-                raise FileNotFoundError(f"{src.run_dir}: no global model (checkpoints/latest.json); "
-                                        "the run kept none — use --policy uav")
+                raise FileNotFoundError(
+                    f"{src.run_dir}: no global model (checkpoints/latest.json); the run kept none — use --policy uav"
+                )
             files = {g: src.run_dir / v["file"] for g, v in json.loads(latest.read_text()).items()}
         out = {}
         for g, f in files.items():
@@ -157,8 +164,9 @@ def trained_policies(src: Source, trained, policy: str = "uav") -> dict[str, Loa
                 raise ConfigError("fed.groups", f"{f}: the trained run has no federation group {g!r}")
             spec_dir = next((agents_dir / m for m in members if (agents_dir / m / "meta.json").is_file()), None)
             if spec_dir is None:
-                raise FileNotFoundError(f"{agents_dir}: no learner checkpoint of group {g!r} "
-                                        "to read the actor's shape from")
+                raise FileNotFoundError(
+                    f"{agents_dir}: no learner checkpoint of group {g!r} to read the actor's shape from"
+                )
             one = _global_policy(f, spec_dir)
             out.update({m: one for m in members})
         return out
@@ -166,7 +174,9 @@ def trained_policies(src: Source, trained, policy: str = "uav") -> dict[str, Loa
     if getattr(trained, "shared", False):  # one learner per team, kept by its first member
         for u in trained.learning:
             team = trained.scenario.teams[trained.scenario.entity_index(u)]
-            first = next(v for v in trained.learning if trained.scenario.teams[trained.scenario.entity_index(v)] == team)
+            first = next(
+                v for v in trained.learning if trained.scenario.teams[trained.scenario.entity_index(v)] == team
+            )
             # A config with learner.shared flown by `fedmarl run` federated instead: each
             # member kept its own learner, and flies it.
             if first != u and not (agents_dir / u / "meta.json").is_file():
@@ -196,8 +206,10 @@ def assign(eval_plan, trained, have: dict[str, Loaded]) -> dict[str, Loaded]:
         team = sc_e.teams[eval_plan.scenario.entity_index(u)]
         mates = [v for v in trained.learning if sc_t.teams[trained.scenario.entity_index(v)] == team and v in have]
         if not mates:
-            raise ConfigError("scenario", f"{u} (team {team!r}) has no trained policy: the trained run's learning "
-                                          f"UAVs were {trained.learning}")
+            raise ConfigError(
+                "scenario",
+                f"{u} (team {team!r}) has no trained policy: the trained run's learning UAVs were {trained.learning}",
+            )
         k = [v for v in eval_plan.learning if sc_e.teams[eval_plan.scenario.entity_index(v)] == team].index(u)
         out[u] = have[mates[k % len(mates)]]
     return out
@@ -251,8 +263,14 @@ class EvalPlan:
     source: Source
 
 
-def prepare(arg, sets=(), episodes: int = DEFAULT_EPISODES, seed: int | None = None, out: str | Path | None = None,
-            policy: str = "uav") -> EvalPlan:
+def prepare(
+    arg,
+    sets=(),
+    episodes: int = DEFAULT_EPISODES,
+    seed: int | None = None,
+    out: str | Path | None = None,
+    policy: str = "uav",
+) -> EvalPlan:
     """Validate everything and create the output directory; nothing runs yet."""
     from coordinator import assemble
 
@@ -290,12 +308,15 @@ def prepare(arg, sets=(), episodes: int = DEFAULT_EPISODES, seed: int | None = N
                 bad = _mismatch(plan, pol)
             if bad:
                 u, want, got = bad[0]
-                hint = (f"set scenario.{OBS_KEYS[0]} / scenario.{OBS_KEYS[1]} to the trained team's counts"
-                        if any(k in fields for k in OBS_KEYS) else
-                        f"scenario {cfg.scenario.name!r} has no {OBS_KEYS[0]} / {OBS_KEYS[1]} keys to keep the "
-                        "trained observation size, so this team size cannot be evaluated zero-shot")
-                raise ConfigError("scenario", f"{u} observes {got} values here but its policy was trained on "
-                                              f"{want}; {hint}")
+                hint = (
+                    f"set scenario.{OBS_KEYS[0]} / scenario.{OBS_KEYS[1]} to the trained team's counts"
+                    if any(k in fields for k in OBS_KEYS)
+                    else f"scenario {cfg.scenario.name!r} has no {OBS_KEYS[0]} / {OBS_KEYS[1]} keys to keep the "
+                    "trained observation size, so this team size cannot be evaluated zero-shot"
+                )
+                raise ConfigError(
+                    "scenario", f"{u} observes {got} values here but its policy was trained on {want}; {hint}"
+                )
     W = cfg.scenario.worlds
     m = math.ceil(episodes / W)
     # Episode k of a world ends by tick (k + 1) * max_steps: this budget lets all m of every world end.
@@ -364,7 +385,7 @@ class TrajectoryRecorder:
             fr = self.frames.get(key)
             if fr is None:
                 fr = self.frames[key] = [self._take(prev, w)]  # the episode's start state
-                self.static[key] = {k: np.asarray(v)[w:w + 1].copy() for k, v in prev.static.items()}
+                self.static[key] = {k: np.asarray(v)[w : w + 1].copy() for k, v in prev.static.items()}
             fr.append(self._take(j.world, w))
 
     def snapshots(self, world: int, episode: int) -> list[dict]:
@@ -375,8 +396,10 @@ class TrajectoryRecorder:
         if key not in self.frames:
             raise KeyError(f"episode {episode} of world {world} was not recorded")
         st = self.static[key]
-        return [self.sc.snapshot(World(ent=e[None], t=np.array([t]), static=st, active=a[None]), 0)
-                for e, t, a in self.frames[key]]
+        return [
+            self.sc.snapshot(World(ent=e[None], t=np.array([t]), static=st, active=a[None]), 0)
+            for e, t, a in self.frames[key]
+        ]
 
 
 class _Recording:
@@ -442,8 +465,10 @@ def run(ep: EvalPlan, recorder: TrajectoryRecorder | None = None) -> dict:
     summary = write_summary(plan, coord, wall_s=wall)
     rows = selected_rows(plan.rundir.read_csv("episodes.csv"), ep.per_world, ep.episodes)
     if len(rows) < ep.episodes:
-        raise RuntimeError(f"evaluation ended with {len(rows)} of {ep.episodes} episodes "
-                           f"(status {summary['status']}); see {plan.run_dir}")
+        raise RuntimeError(
+            f"evaluation ended with {len(rows)} of {ep.episodes} episodes "
+            f"(status {summary['status']}); see {plan.run_dir}"
+        )
     keys = list(plan.scenario.outcome_keys)
     result = {
         "source": str(ep.source.path),
@@ -482,9 +507,13 @@ def _fmt(v) -> str:
 
 def markdown(result: dict) -> str:
     m = result["metrics"]
-    lines = [f"# Evaluation of {result['source']}", "",
-             f"{result['episodes']} episodes of {result['scenario']}, seed {result['seed']}, "
-             f"{result['worlds']} worlds; overrides: `{' '.join(result['overrides'])}`", ""]
+    lines = [
+        f"# Evaluation of {result['source']}",
+        "",
+        f"{result['episodes']} episodes of {result['scenario']}, seed {result['seed']}, "
+        f"{result['worlds']} worlds; overrides: `{' '.join(result['overrides'])}`",
+        "",
+    ]
     if result["policies"]:
         lines += ["Policies: " + "; ".join(f"{u} ← `{o}`" for u, o in result["policies"].items()), ""]
     lines += ["| metric | value |", "|---|---|"]
@@ -492,7 +521,14 @@ def markdown(result: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def evaluate(arg, sets=(), episodes: int = DEFAULT_EPISODES, seed: int | None = None, out=None,
-             policy: str = "uav", recorder: TrajectoryRecorder | None = None) -> dict:
+def evaluate(
+    arg,
+    sets=(),
+    episodes: int = DEFAULT_EPISODES,
+    seed: int | None = None,
+    out=None,
+    policy: str = "uav",
+    recorder: TrajectoryRecorder | None = None,
+) -> dict:
     """:func:`prepare` then :func:`run`."""
     return run(prepare(arg, sets, episodes, seed, out, policy), recorder)

@@ -78,7 +78,7 @@ def point_name(params: dict[str, str]) -> str:
     """The filesystem-safe name of a grid point (``base`` for no grid keys)."""
     name = "__".join(f"{safe_name(k)}={safe_name(v)}" for k, v in params.items()) or "base"
     if len(name) > MAX_NAME:
-        name = name[:MAX_NAME - 9] + "-" + hashlib.sha256(repr(params).encode()).hexdigest()[:8]
+        name = name[: MAX_NAME - 9] + "-" + hashlib.sha256(repr(params).encode()).hexdigest()[:8]
     return name
 
 
@@ -121,11 +121,9 @@ def make_cells(grid: dict[str, list[str]], seeds: list[int], root: Path) -> list
         params = dict(zip(keys, combo))
         point = point_name(params)
         if point in names and names[point] != params:  # two values that sanitize alike
-            point = point[:MAX_NAME - 9] + "-" + hashlib.sha256(repr(params).encode()).hexdigest()[:8]
+            point = point[: MAX_NAME - 9] + "-" + hashlib.sha256(repr(params).encode()).hexdigest()[:8]
         names[point] = params
         for s in seeds:
             name = f"{point}__seed={s}"
             cells.append(Cell(params, s, name, root / name, point))
     return cells
-
-

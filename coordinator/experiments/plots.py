@@ -18,8 +18,18 @@ from coordinator.experiments.stats import moving_average
 CURVE_SIZE = (960, 480)
 METRIC_SIZE = (720, 480)
 DPI = 100
-_COLORS = ["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink",
-           "tab:gray", "tab:olive", "tab:cyan"]
+_COLORS = [
+    "tab:blue",
+    "tab:orange",
+    "tab:green",
+    "tab:red",
+    "tab:purple",
+    "tab:brown",
+    "tab:pink",
+    "tab:gray",
+    "tab:olive",
+    "tab:cyan",
+]
 
 
 def color(i: int) -> str:
@@ -53,8 +63,14 @@ def png_size(path) -> tuple[int, int]:
     return struct.unpack(">II", head[16:24])
 
 
-def learning_curves(path, panels: Sequence[tuple[str, Sequence[tuple[str, Sequence[float]]]]], window: int,
-                    title: str = "", xlabel: str = "episode", size_px: tuple[int, int] = CURVE_SIZE) -> Path:
+def learning_curves(
+    path,
+    panels: Sequence[tuple[str, Sequence[tuple[str, Sequence[float]]]]],
+    window: int,
+    title: str = "",
+    xlabel: str = "episode",
+    size_px: tuple[int, int] = CURVE_SIZE,
+) -> Path:
     """One subplot per panel ``(ylabel, [(label, values), ...])``: each series' moving average
     (``window`` episodes) over its raw values drawn faintly."""
     fig = _figure(size_px)
@@ -75,8 +91,7 @@ def learning_curves(path, panels: Sequence[tuple[str, Sequence[tuple[str, Sequen
         if any(len(v) for _, v in series) and len(series) <= 12:
             ax.legend(fontsize=7, loc="best")
     if title:
-        fig.suptitle(f"{title}  (moving average over {window} episodes; band: quartiles of the raw values)",
-                     fontsize=9)
+        fig.suptitle(f"{title}  (moving average over {window} episodes; band: quartiles of the raw values)", fontsize=9)
     fig.tight_layout()
     return _save(fig, path)
 
@@ -104,8 +119,15 @@ def _numeric(values: Sequence) -> bool:
     return True
 
 
-def metric_vs_param(path, param: str, metric: str, x_values: Sequence, lines: Mapping[str, Sequence[tuple]],
-                    size_px: tuple[int, int] = METRIC_SIZE, note: str = "") -> Path:
+def metric_vs_param(
+    path,
+    param: str,
+    metric: str,
+    x_values: Sequence,
+    lines: Mapping[str, Sequence[tuple]],
+    size_px: tuple[int, int] = METRIC_SIZE,
+    note: str = "",
+) -> Path:
     """``metric`` against ``param``: one line per label, each point ``(mean, half_width)`` at
     the matching entry of ``x_values``, with its 95 % CI as error bars. A non-numeric parameter
     (a preset name) is drawn on evenly spaced ticks."""
@@ -124,8 +146,16 @@ def metric_vs_param(path, param: str, metric: str, x_values: Sequence, lines: Ma
         # Dodge the lines sideways a little so equal values do not hide each other.
         span = float(xs.max() - xs.min()) if xs.size > 1 else 1.0
         dx = (i - (len(lines) - 1) / 2.0) * 0.012 * span if len(lines) > 1 else 0.0
-        ax.errorbar(xs[ok] + dx, mean[ok], yerr=err[ok], color=color(i), marker="o", capsize=3, linewidth=1.4,
-                    label=label or metric)
+        ax.errorbar(
+            xs[ok] + dx,
+            mean[ok],
+            yerr=err[ok],
+            color=color(i),
+            marker="o",
+            capsize=3,
+            linewidth=1.4,
+            label=label or metric,
+        )
         drawn += 1
     if not drawn:  # e.g. capture_time when nothing was ever captured
         ax.text(0.5, 0.5, "no finite values", transform=ax.transAxes, ha="center", va="center", color="0.4")
@@ -140,4 +170,3 @@ def metric_vs_param(path, param: str, metric: str, x_values: Sequence, lines: Ma
     ax.set_title(f"{metric} vs {param}" + (f"  ({note})" if note else ""), fontsize=9)
     fig.tight_layout()
     return _save(fig, path)
-

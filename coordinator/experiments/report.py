@@ -53,7 +53,7 @@ def _outcome_from_header(header: list[str]) -> list[str]:
     """The scenario's outcome columns: between ``mean_return`` and the per-UAV returns."""
     if "mean_return" not in header:
         return []
-    rest = header[header.index("mean_return") + 1:]
+    rest = header[header.index("mean_return") + 1 :]
     return [c for c in rest if not c.startswith("return_")]
 
 
@@ -150,8 +150,9 @@ def _can_eval(run: RunData) -> str | None:
     return None
 
 
-def make_report(run_dirs, out=None, last="0.2", eval_episodes: int = 10, seed: int | None = None, sets=(),
-                say=print) -> dict:
+def make_report(
+    run_dirs, out=None, last="0.2", eval_episodes: int = 10, seed: int | None = None, sets=(), say=print
+) -> dict:
     """Write the report; returns the paths made and the comparison rows."""
     from coordinator.experiments import evaluate, plots
     from fedmarl.rundir import RunDir
@@ -173,29 +174,50 @@ def make_report(run_dirs, out=None, last="0.2", eval_episodes: int = 10, seed: i
     for r in runs:
         keys += [k for k in r.outcome_keys if k not in keys]
     kinds = stats.outcome_kinds([x for r in runs for x in stats.tail(r.rows, last_v)], keys)
-    made = [plots.learning_curves(root / "learning_curves.png", _panels(runs),
-                                  window=curve_window(max([len(r.rows) for r in runs] + [0])),
-                                  title="learning curves")]
+    made = [
+        plots.learning_curves(
+            root / "learning_curves.png",
+            _panels(runs),
+            window=curve_window(max([len(r.rows) for r in runs] + [0])),
+            title="learning curves",
+        )
+    ]
     for r in runs:
-        made.append(plots.learning_curves(root / CURVES / f"{r.name}.png", _panels([r]),
-                                          window=curve_window(len(r.rows)), title=r.name))
-    metrics = ["mean_return", "std_return", *[stats.metric_name(k, v) for k, v in kinds.items()], "mean_length",
-               "convergence_episode"]
+        made.append(
+            plots.learning_curves(
+                root / CURVES / f"{r.name}.png", _panels([r]), window=curve_window(len(r.rows)), title=r.name
+            )
+        )
+    metrics = [
+        "mean_return",
+        "std_return",
+        *[stats.metric_name(k, v) for k, v in kinds.items()],
+        "mean_length",
+        "convergence_episode",
+    ]
     comp, ev_rows, traj = [], [], {}
     for r in runs:
         m = run_metrics(r, keys, last_v, kinds)
         cfg = r.config
-        comp.append({"run": r.name, "scenario": cfg.scenario.name if cfg else "",
-                     "algo": cfg.learner.algo if cfg else "",
-                     "status": r.summary.get("status", "unfinished"), "episodes_total": len(r.rows),
-                     "last_episodes": m["episodes"], **m})
+        comp.append(
+            {
+                "run": r.name,
+                "scenario": cfg.scenario.name if cfg else "",
+                "algo": cfg.learner.algo if cfg else "",
+                "status": r.summary.get("status", "unfinished"),
+                "episodes_total": len(r.rows),
+                "last_episodes": m["episodes"],
+                **m,
+            }
+        )
         why = _can_eval(r) if eval_episodes > 0 else "no evaluation asked for"
         if why is not None:
             say(f"report: {r.name}: no trajectories ({why})")
             continue
         rec = evaluate.TrajectoryRecorder()
-        res = evaluate.evaluate(r.path, sets, episodes=eval_episodes, seed=seed, out=root / "eval" / r.name,
-                                recorder=rec)
+        res = evaluate.evaluate(
+            r.path, sets, episodes=eval_episodes, seed=seed, out=root / "eval" / r.name, recorder=rec
+        )
         ev_rows.append({"run": r.name, "seed": res["seed"], **res["metrics"]})
         chosen = res["rows"]
         if not chosen:
@@ -209,30 +231,55 @@ def make_report(run_dirs, out=None, last="0.2", eval_episodes: int = 10, seed: i
             w, k = int(row["world"]), int(row["episode"])
             path = save_episode_png(rec.snapshots(w, k), root / TRAJ / f"{r.name}_{tag}.png")
             made.append(path)
-            traj[r.name][tag] = {"path": path, "world": w, "episode": k, "mean_return": float(row["mean_return"]),
-                                 "outcome": {o: row.get(o) for o in res["outcome_keys"]}}
+            traj[r.name][tag] = {
+                "path": path,
+                "world": w,
+                "episode": k,
+                "mean_return": float(row["mean_return"]),
+                "outcome": {o: row.get(o) for o in res["outcome_keys"]},
+            }
     cols = ["run", "scenario", "algo", "status", "episodes_total", "last_episodes", *metrics, "world_steps", "wall_s"]
     csv_text, md_text = _table(comp, cols)
     rd.write_text_atomic("comparison.csv", csv_text)
-    parts = [f"Training: metrics over each run's last {_last(last_v)} episodes "
-             "(convergence_episode: from where the moving average of the mean return stays "
-             "within 10 % of its range of the final level).", "", md_text]
+    parts = [
+        f"Training: metrics over each run's last {_last(last_v)} episodes "
+        "(convergence_episode: from where the moving average of the mean return stays "
+        "within 10 % of its range of the final level).",
+        "",
+        md_text,
+    ]
     if ev_rows:
-        ecols = ["run", "seed", "episodes", "mean_return", "std_return",
-                 *[c for c in ev_rows[0] if c not in ("run", "seed", "episodes", "mean_return", "std_return")]]
+        ecols = [
+            "run",
+            "seed",
+            "episodes",
+            "mean_return",
+            "std_return",
+            *[c for c in ev_rows[0] if c not in ("run", "seed", "episodes", "mean_return", "std_return")],
+        ]
         e_csv, e_md = _table(ev_rows, ecols)
         rd.write_text_atomic("eval.csv", e_csv)
         parts += ["", f"Evaluation ({eval_episodes} episodes each, no learning, no exploration):", "", e_md]
     rd.write_text_atomic("comparison.md", "\n".join(parts))
-    doc = ["# Report: " + ", ".join(r.name for r in runs), "", *parts, "", "## Learning curves", "",
-           "![learning curves](learning_curves.png)", ""]
+    doc = [
+        "# Report: " + ", ".join(r.name for r in runs),
+        "",
+        *parts,
+        "",
+        "## Learning curves",
+        "",
+        "![learning curves](learning_curves.png)",
+        "",
+    ]
     doc += [f"![{r.name}]({CURVES}/{r.name}.png)" for r in runs]
     if traj:
         doc += ["", "## Best and worst evaluation episode", ""]
         for name, d in traj.items():
             for tag, t in d.items():
-                doc.append(f"**{name}, {tag}** (world {t['world']}, episode {t['episode']}, mean return "
-                           f"{t['mean_return']:.2f}): ![{name} {tag}]({TRAJ}/{name}_{tag}.png)")
+                doc.append(
+                    f"**{name}, {tag}** (world {t['world']}, episode {t['episode']}, mean return "
+                    f"{t['mean_return']:.2f}): ![{name} {tag}]({TRAJ}/{name}_{tag}.png)"
+                )
                 doc.append("")
     rd.write_text_atomic("report.md", "\n".join(doc) + "\n")
     return {"root": root, "plots": made, "comparison": comp, "eval": ev_rows, "trajectories": traj}

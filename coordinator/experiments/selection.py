@@ -65,8 +65,9 @@ def select(run_dir, episodes: int = 100, seed: int | None = None, metric: str | 
         raise FileNotFoundError(f"{run_dir}: not a run directory (no config.toml)")
     cands = candidates(run_dir)
     if not cands:
-        raise FileNotFoundError(f"{run_dir}: no learner checkpoints to choose from "
-                                "(train with run.snapshot_every > 0 to keep snapshots)")
+        raise FileNotFoundError(
+            f"{run_dir}: no learner checkpoints to choose from (train with run.snapshot_every > 0 to keep snapshots)"
+        )
     cfg = fconfig.load_config(run_dir / "config.toml")
     s = cfg.run.seed + VALIDATION_SEED_OFFSET if seed is None else int(seed)
     rows = []
@@ -76,8 +77,16 @@ def select(run_dir, episodes: int = 100, seed: int | None = None, metric: str | 
         key = metric or ("success_rate" if "success_rate" in m else "mean_return")
         if key not in m:
             raise ConfigError("--metric", f"{key!r} is not an evaluation metric here; have {sorted(m)}")
-        rows.append({"label": label, "episodes_trained": "" if e_done is None else e_done, "metric": key,
-                     "value": float(m[key]), "mean_return": float(m["mean_return"]), "path": str(path)})
+        rows.append(
+            {
+                "label": label,
+                "episodes_trained": "" if e_done is None else e_done,
+                "metric": key,
+                "value": float(m[key]),
+                "mean_return": float(m["mean_return"]),
+                "path": str(path),
+            }
+        )
         say(f"select: {i + 1}/{len(cands)} {label}: {key} {m[key]:.4g}")
     best = max(range(len(rows)), key=lambda i: (rows[i]["value"], rows[i]["mean_return"], i))
     chosen = rows[best]
@@ -88,13 +97,25 @@ def select(run_dir, episodes: int = 100, seed: int | None = None, metric: str | 
     w.writeheader()
     w.writerows(rows)
     (out / "selection.csv").write_text(buf.getvalue())
-    result = {"chosen": chosen["label"], "metric": chosen["metric"], "value": chosen["value"],
-              "episodes_trained": chosen["episodes_trained"], "validation_seed": s, "validation_episodes": episodes,
-              "best": str(run_dir / "checkpoints" / "best"), "candidates": rows}
+    result = {
+        "chosen": chosen["label"],
+        "metric": chosen["metric"],
+        "value": chosen["value"],
+        "episodes_trained": chosen["episodes_trained"],
+        "validation_seed": s,
+        "validation_episodes": episodes,
+        "best": str(run_dir / "checkpoints" / "best"),
+        "candidates": rows,
+    }
     (out / "selection.json").write_text(json.dumps(result, indent=2) + "\n")
     xs = [r["episodes_trained"] if r["episodes_trained"] != "" else r["label"] for r in rows]
     if all(isinstance(x, int) for x in xs):
-        metric_vs_param(out / "selection.png", "world-episodes trained", chosen["metric"], xs,
-                        {"validation": [(r["value"], 0.0) for r in rows]},
-                        note=f"{episodes} validation episodes per point, seed {s}; chosen: {chosen['label']}")
+        metric_vs_param(
+            out / "selection.png",
+            "world-episodes trained",
+            chosen["metric"],
+            xs,
+            {"validation": [(r["value"], 0.0) for r in rows]},
+            note=f"{episodes} validation episodes per point, seed {s}; chosen: {chosen['label']}",
+        )
     return result

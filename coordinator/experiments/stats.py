@@ -160,7 +160,7 @@ def convergence_episode(x: Sequence[float], window: int, last: int, tol: float =
     if a.size == 0:
         return None
     ma = moving_average(a, window)
-    level = float(a[-min(last, a.size):].mean())
+    level = float(a[-min(last, a.size) :].mean())
     span = float(ma.max() - ma.min())
     band = tol * span if span > 0 else 0.0
     outside = np.nonzero(np.abs(ma - level) > band + 1e-12)[0]
@@ -275,13 +275,21 @@ def tail(rows: Sequence, last: float | int) -> list:
     if n == 0:
         return []
     k = max(1, math.ceil(last * n - 1e-9)) if isinstance(last, float) else max(1, int(last))
-    return list(rows[-min(k, n):])
+    return list(rows[-min(k, n) :])
 
 
 # --------------------------------------------------------------------------- federation rounds
 
-ROUND_METRICS = ("fed_rounds", "fed_accepted_per_round", "fed_dropped_per_round", "fed_late_per_round",
-                 "fed_quorum_rate", "fed_stale_per_round", "fed_recovered_per_round", "fed_staleness_mean")
+ROUND_METRICS = (
+    "fed_rounds",
+    "fed_accepted_per_round",
+    "fed_dropped_per_round",
+    "fed_late_per_round",
+    "fed_quorum_rate",
+    "fed_stale_per_round",
+    "fed_recovered_per_round",
+    "fed_staleness_mean",
+)
 
 
 def staleness_values(rows: Sequence[Mapping]) -> list[int]:
@@ -304,14 +312,20 @@ def round_metrics(rows: Sequence[Mapping]) -> dict:
     updates that were aggregated. NaN means where no round was done (or a run before the
     columns existed).
     """
+
     def mean(key):
         v = _floats(rows, key)
         v = v[np.isfinite(v)]
         return float(v.mean()) if v.size else math.nan
 
     tau = staleness_values(rows)
-    return {"fed_rounds": len(rows), "fed_accepted_per_round": mean("accepted"),
-            "fed_dropped_per_round": mean("dropped"), "fed_late_per_round": mean("late"),
-            "fed_quorum_rate": mean("quorum_met"), "fed_stale_per_round": mean("stale"),
-            "fed_recovered_per_round": mean("recovered"),
-            "fed_staleness_mean": float(np.mean(tau)) if tau else math.nan}
+    return {
+        "fed_rounds": len(rows),
+        "fed_accepted_per_round": mean("accepted"),
+        "fed_dropped_per_round": mean("dropped"),
+        "fed_late_per_round": mean("late"),
+        "fed_quorum_rate": mean("quorum_met"),
+        "fed_stale_per_round": mean("stale"),
+        "fed_recovered_per_round": mean("recovered"),
+        "fed_staleness_mean": float(np.mean(tau)) if tau else math.nan,
+    }

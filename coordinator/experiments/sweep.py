@@ -136,8 +136,9 @@ def _check_modes(config, mode, last, eval_source, episodes, policy) -> str:
             raise ConfigError("--mode", f"expected 'run' or 'debug', got {mode!r}")
         return mode
     if config is not None:
-        raise ConfigError("--eval", f"evaluates with the trained run's config.toml; drop CONFIG ({config!r}) "
-                                    "and change it with --set")
+        raise ConfigError(
+            "--eval", f"evaluates with the trained run's config.toml; drop CONFIG ({config!r}) and change it with --set"
+        )
     if mode not in (None, "debug"):
         raise ConfigError("--mode", "an evaluation runs in the debug runtime; drop --mode with --eval")
     if last is not None:
@@ -165,8 +166,10 @@ def inert(cfg, key: str) -> str | None:
     cls, knob = parts[1], parts[2]
     lf = getattr(cfg.faults, cls)
     if knob in ("ge_p", "ge_r", "ge_k", "ge_h") and lf.loss != "gilbert_elliott":
-        return (f"faults.{cls}.loss is {lf.loss!r}, so the Gilbert–Elliott knobs do nothing; add "
-                f"--set faults.{cls}.loss=gilbert_elliott (or a preset that uses it: degraded, contested)")
+        return (
+            f"faults.{cls}.loss is {lf.loss!r}, so the Gilbert–Elliott knobs do nothing; add "
+            f"--set faults.{cls}.loss=gilbert_elliott (or a preset that uses it: degraded, contested)"
+        )
     if knob == "loss_p" and lf.loss != "bernoulli":
         src = f" (preset {lf.preset!r})" if lf.preset != "perfect" else ""
         return f"faults.{cls}.loss is {lf.loss!r}{src}, so loss_p does nothing; add --set faults.{cls}.loss=bernoulli"
@@ -185,14 +188,27 @@ def _warn_same(configs: dict[str, list[dict]], say) -> None:
         if len(same) < 2:
             continue
         keys = [k for k in same[0] if len({p[k] for p in same}) > 1]
-        say(f"sweep: warning: grid points {', '.join(point_name(p) for p in same[:4])}"
+        say(
+            f"sweep: warning: grid points {', '.join(point_name(p) for p in same[:4])}"
             f"{' …' if len(same) > 4 else ''} resolve to the same config: --grid {', '.join(keys)} has no effect "
-            "there (does it need another key? e.g. ge_* apply only with faults.<class>.loss=gilbert_elliott)")
+            "there (does it need another key? e.g. ge_* apply only with faults.<class>.loss=gilbert_elliott)"
+        )
 
 
-def plan_sweep(config: str | None, grid_items, seeds: str | None = None, mode: str | None = None, jobs: int = 1,
-               out: str | None = None, sets=(), last=None, say=print, eval_source=None, episodes: int | None = None,
-               policy: str | None = None) -> Sweep:
+def plan_sweep(
+    config: str | None,
+    grid_items,
+    seeds: str | None = None,
+    mode: str | None = None,
+    jobs: int = 1,
+    out: str | None = None,
+    sets=(),
+    last=None,
+    say=print,
+    eval_source=None,
+    episodes: int | None = None,
+    policy: str | None = None,
+) -> Sweep:
     """Parse and validate everything (every cell's config); create nothing yet. ``eval_source``
     (RUN_DIR|CHECKPOINT) makes it an eval sweep of that policy."""
     from coordinator import assemble
@@ -212,8 +228,7 @@ def plan_sweep(config: str | None, grid_items, seeds: str | None = None, mode: s
     ev, fixed, plan_mode = None, [], mode
     if mode == "eval":
         src = evaluate.resolve_source(eval_source)
-        ev = EvalSpec(str(src.path), evaluate.DEFAULT_EPISODES if episodes is None else int(episodes),
-                      policy or "uav")
+        ev = EvalSpec(str(src.path), evaluate.DEFAULT_EPISODES if episodes is None else int(episodes), policy or "uav")
         cfg_arg = str(src.run_dir / "config.toml")  # the trained run's config, as `fedmarl eval` reads it
         fixed, plan_mode = ["fed.enabled=false"], "debug"  # what evaluate.eval_sets adds
     else:
@@ -250,8 +265,11 @@ def plan_sweep(config: str | None, grid_items, seeds: str | None = None, mode: s
             raise ConfigError(f"--grid {k}", f"has no effect in any cell: {where[0][1]}")
         if where:
             others = sorted({f"{o}={p[o]}" for p, _ in where for o in keys if o != k})
-            say(f"sweep: warning: --grid {k} has no effect in {len(where)} of {n_points} grid points"
-                + (f" (those with {', '.join(others[:6])})" if others else "") + f": {where[0][1]}")
+            say(
+                f"sweep: warning: --grid {k} has no effect in {len(where)} of {n_points} grid points"
+                + (f" (those with {', '.join(others[:6])})" if others else "")
+                + f": {where[0][1]}"
+            )
     _warn_same(resolved, say)
     if out:
         root = Path(out)
@@ -265,8 +283,11 @@ def plan_sweep(config: str | None, grid_items, seeds: str | None = None, mode: s
     n = cores()
     cap = max(1, n // procs)
     if jobs > cap:
-        what = {"run": f"a run-mode cell runs {procs} processes", "debug": "a debug cell is one process",
-                "eval": "an eval cell is one process"}[mode]
+        what = {
+            "run": f"a run-mode cell runs {procs} processes",
+            "debug": "a debug cell is one process",
+            "eval": "an eval cell is one process",
+        }[mode]
         say(f"sweep: --jobs {jobs} would oversubscribe {n} cores ({what}); running {cap} at a time")
         jobs = cap
     cells = make_cells(grid, seed_list, root)
@@ -318,8 +339,16 @@ def command(sw: Sweep, cell: Cell, resume: bool) -> list[str]:
     cli = [sys.executable, "-m", "coordinator.cli"]
     sets = cell_overrides(sw.sets, cell.params)
     if sw.eval is not None:
-        cmd = cli + ["eval", sw.eval.source, "--episodes", str(sw.eval.episodes), "--seed", str(cell.seed),
-                     "--policy", sw.eval.policy]
+        cmd = cli + [
+            "eval",
+            sw.eval.source,
+            "--episodes",
+            str(sw.eval.episodes),
+            "--seed",
+            str(cell.seed),
+            "--policy",
+            sw.eval.policy,
+        ]
         for s in sets:
             cmd += ["--set", s]
         return cmd + ["--out", str(cell.dir / EVAL_DIR)]
@@ -335,21 +364,44 @@ def _check_manifest(sw: Sweep) -> None:
     old = read_json(sw.root / MANIFEST)
     if old is None:
         return
-    for k, mine in (("config", sw.config), ("sets", sw.sets), ("mode", sw.mode),
-                    ("eval", sw.eval.doc() if sw.eval else None)):
+    for k, mine in (
+        ("config", sw.config),
+        ("sets", sw.sets),
+        ("mode", sw.mode),
+        ("eval", sw.eval.doc() if sw.eval else None),
+    ):
         if old.get(k) != mine:
-            raise ConfigError("--out", f"{sw.root} holds a sweep with {k} = {old.get(k)!r}, not {mine!r}; "
-                                       "choose another --out")
+            raise ConfigError(
+                "--out", f"{sw.root} holds a sweep with {k} = {old.get(k)!r}, not {mine!r}; choose another --out"
+            )
 
 
 def write_manifest(sw: Sweep, status: dict[str, str]) -> None:
     from fedmarl.rundir import RunDir
 
-    doc = {"format": "fedmarl.sweep", "version": 1, "config": sw.config, "sets": sw.sets, "grid": sw.grid,
-           "seeds": sw.seeds, "mode": sw.mode, "eval": sw.eval.doc() if sw.eval else None,
-           "last": None if sw.eval else sw.last, "updated": time.strftime("%Y-%m-%dT%H:%M:%S"),
-           "cells": [{"name": c.name, "dir": c.name, "params": c.params, "seed": c.seed,
-                      "overrides": c.sets, "status": status.get(c.name, "new")} for c in sw.cells]}
+    doc = {
+        "format": "fedmarl.sweep",
+        "version": 1,
+        "config": sw.config,
+        "sets": sw.sets,
+        "grid": sw.grid,
+        "seeds": sw.seeds,
+        "mode": sw.mode,
+        "eval": sw.eval.doc() if sw.eval else None,
+        "last": None if sw.eval else sw.last,
+        "updated": time.strftime("%Y-%m-%dT%H:%M:%S"),
+        "cells": [
+            {
+                "name": c.name,
+                "dir": c.name,
+                "params": c.params,
+                "seed": c.seed,
+                "overrides": c.sets,
+                "status": status.get(c.name, "new"),
+            }
+            for c in sw.cells
+        ],
+    }
     RunDir(sw.root).write_json_atomic(MANIFEST, doc)
 
 
@@ -376,10 +428,23 @@ def cpu_slots(sw: Sweep) -> list[tuple[int, ...]] | None:
 def _record_attempt(cell: Cell, action: str, rc: int, wall: float, status: str, cmd: list[str]) -> None:
     from fedmarl.rundir import RunDir
 
-    meta = read_json(cell.dir / CELL_JSON) or {"name": cell.name, "params": cell.params, "seed": cell.seed,
-                                                "overrides": cell.sets, "attempts": []}
-    meta["attempts"].append({"action": action, "exit": rc, "status": status, "wall_s": round(wall, 3),
-                             "command": cmd, "finished": time.strftime("%Y-%m-%dT%H:%M:%S")})
+    meta = read_json(cell.dir / CELL_JSON) or {
+        "name": cell.name,
+        "params": cell.params,
+        "seed": cell.seed,
+        "overrides": cell.sets,
+        "attempts": [],
+    }
+    meta["attempts"].append(
+        {
+            "action": action,
+            "exit": rc,
+            "status": status,
+            "wall_s": round(wall, 3),
+            "command": cmd,
+            "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
+        }
+    )
     RunDir(cell.dir).write_json_atomic(CELL_JSON, meta)
 
 
@@ -395,8 +460,10 @@ def run_sweep(sw: Sweep, say=print) -> int:
             raise ConfigError("--out", f"{c.dir} was made with overrides {meta.get('overrides')}, not {c.sets}")
     write_manifest(sw, status)
     todo = [c for c in sw.cells if status[c.name] != "completed"]
-    say(f"sweep: {len(sw.cells)} cells in {sw.root} ({len(sw.cells) - len(todo)} done before, {len(todo)} to run; "
-        f"mode {sw.mode}, {sw.jobs} at a time)")
+    say(
+        f"sweep: {len(sw.cells)} cells in {sw.root} ({len(sw.cells) - len(todo)} done before, {len(todo)} to run; "
+        f"mode {sw.mode}, {sw.jobs} at a time)"
+    )
     interrupted = []
     old = signal.signal(signal.SIGINT, lambda *a: interrupted.append(1))
     running: list[_Running] = []
@@ -422,9 +489,15 @@ def run_sweep(sw: Sweep, say=print) -> int:
                 slot = min(set(range(sw.jobs)) - {r.slot for r in running})
                 # preexec_fn is safe here: the sweep process runs no threads of its own.
                 pin = (lambda cpus=slots[slot]: os.sched_setaffinity(0, cpus)) if slots else None
-                proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                        start_new_session=True, env={**os.environ, "PYTHONUNBUFFERED": "1"},
-                                        preexec_fn=pin)
+                proc = subprocess.Popen(
+                    cmd,
+                    stdout=log,
+                    stderr=subprocess.STDOUT,
+                    stdin=subprocess.DEVNULL,
+                    start_new_session=True,
+                    env={**os.environ, "PYTHONUNBUFFERED": "1"},
+                    preexec_fn=pin,
+                )
                 running.append(_Running(c, proc, action, time.monotonic(), log, slot))
                 say(f"sweep: {action} {c.name}")
             time.sleep(0.05)
@@ -442,9 +515,11 @@ def run_sweep(sw: Sweep, say=print) -> int:
                 head = f"sweep: [{finished}/{len(todo)}] {r.cell.name}"
                 if st == "completed":
                     s = _brief(sw, r.cell)
-                    say(f"{head}: completed in {wall:.1f}s, {s.get('episodes', '?')} episodes, "
+                    say(
+                        f"{head}: completed in {wall:.1f}s, {s.get('episodes', '?')} episodes, "
                         f"success {s['success_rate']:.3f}, return {s['mean_return']:.2f}"
-                        + (f", {s['rounds']} rounds" if "rounds" in s else ""))
+                        + (f", {s['rounds']} rounds" if "rounds" in s else "")
+                    )
                 else:
                     failed.append(r.cell)
                     say(f"{head}: {st} (exit {rc}) after {wall:.1f}s; see {r.cell.dir / CELL_LOG}")
@@ -455,8 +530,9 @@ def run_sweep(sw: Sweep, say=print) -> int:
             _stop(running, say)
             for r in running:
                 status[r.cell.name] = cell_status(r.cell, sw.eval)
-                _record_attempt(r.cell, r.action, r.proc.returncode, time.monotonic() - r.t0, status[r.cell.name],
-                                r.proc.args)
+                _record_attempt(
+                    r.cell, r.action, r.proc.returncode, time.monotonic() - r.t0, status[r.cell.name], r.proc.args
+                )
             write_manifest(sw, status)
     if interrupted:
         say(f"sweep: interrupted; rerun the same command (or --out {sw.root}) to continue")
@@ -503,5 +579,3 @@ def _stop(running: list[_Running], say) -> None:
                 pass
             r.proc.wait()
         r.log.close()
-
-

@@ -67,8 +67,11 @@ def _cell_metrics(sw: Sweep, d: _Done, kinds: dict[str, str], fed: bool) -> dict
 
     if d.eval is not None:  # every evaluated episode, with the kinds of the whole sweep
         timing = d.eval.get("timing") or {}
-        return {**stats.episode_metrics(d.rows, sw.outcome_keys, kinds),
-                "world_steps": timing.get("world_steps", math.nan), "wall_s": timing.get("wall_s", math.nan)}
+        return {
+            **stats.episode_metrics(d.rows, sw.outcome_keys, kinds),
+            "world_steps": timing.get("world_steps", math.nan),
+            "wall_s": timing.get("wall_s", math.nan),
+        }
     m = report.run_metrics(d.run, sw.outcome_keys, sw.last, kinds)
     return {**m, **stats.round_metrics(d.rounds or [])} if fed else m
 
@@ -78,8 +81,7 @@ def _csv_text(rows: list[dict], cols: list[str]) -> str:
     w = csv.DictWriter(out, fieldnames=cols, lineterminator="\n", extrasaction="ignore")
     w.writeheader()
     for r in rows:
-        w.writerow({c: ("" if (isinstance(r.get(c), float) and not math.isfinite(r[c])) else r.get(c))
-                    for c in cols})
+        w.writerow({c: ("" if (isinstance(r.get(c), float) and not math.isfinite(r[c])) else r.get(c)) for c in cols})
     return out.getvalue()
 
 
@@ -110,8 +112,9 @@ def write_results(sw: Sweep) -> dict:
         m = _cell_metrics(sw, done[c.name], kinds, fed)
         per_cell[c.name] = m
         cell_rows.append({"cell": c.name, **c.params, "seed": c.seed, **m})
-    rd.write_text_atomic("cells.csv", _csv_text(cell_rows, ["cell", *keys, "seed", "episodes", *metrics,
-                                                            "world_steps", "wall_s"]))
+    rd.write_text_atomic(
+        "cells.csv", _csv_text(cell_rows, ["cell", *keys, "seed", "episodes", *metrics, "world_steps", "wall_s"])
+    )
     points: dict[str, dict] = {}
     for c in sw.cells:
         points.setdefault(c.point, {"params": c.params, "cells": []})["cells"].append(c)
@@ -127,20 +130,37 @@ def write_results(sw: Sweep) -> dict:
     cols = [*keys, "seeds", "of_seeds"] + [f"{m}_{s}" for m in metrics for s in ("mean", "ci95")]
     csv_path = rd.write_text_atomic("results.csv", _csv_text(table, cols))
     if sw.eval is not None:
-        what = (f"Mean ± 95 % CI (Student t) over evaluation seeds {sw.seeds} of {sw.eval.episodes} episodes of "
-                f"`{sw.eval.source}` (policy `{sw.eval.policy}`) per cell; no learning")
+        what = (
+            f"Mean ± 95 % CI (Student t) over evaluation seeds {sw.seeds} of {sw.eval.episodes} episodes of "
+            f"`{sw.eval.source}` (policy `{sw.eval.policy}`) per cell; no learning"
+        )
     else:
-        what = (f"Mean ± 95 % CI (Student t) over seeds {sw.seeds} of each cell's last {_last_text(sw.last)} "
-                f"episodes; mode `{sw.mode}`, config `{sw.config or 'default'}`"
-                + ("; fed_* over all the run's rounds (rounds.csv)" if fed else ""))
-    md = [f"# Sweep results: {sw.root.name}", "",
-          what + (f", `--set {' '.join(sw.sets)}`" if sw.sets else "") + ".", "",
-          "| " + " | ".join([*keys, "seeds", *metrics]) + " |",
-          "|" + "---|" * (len(keys) + 1 + len(metrics))]
+        what = (
+            f"Mean ± 95 % CI (Student t) over seeds {sw.seeds} of each cell's last {_last_text(sw.last)} "
+            f"episodes; mode `{sw.mode}`, config `{sw.config or 'default'}`"
+            + ("; fed_* over all the run's rounds (rounds.csv)" if fed else "")
+        )
+    md = [
+        f"# Sweep results: {sw.root.name}",
+        "",
+        what + (f", `--set {' '.join(sw.sets)}`" if sw.sets else "") + ".",
+        "",
+        "| " + " | ".join([*keys, "seeds", *metrics]) + " |",
+        "|" + "---|" * (len(keys) + 1 + len(metrics)),
+    ]
     for point, d in points.items():
         n_done = sum(1 for c in d["cells"] if c.name in per_cell)
-        md.append("| " + " | ".join([*[_md(d["params"][k]) for k in keys], f"{n_done}/{len(d['cells'])}",
-                                      *[_pm(agg[point][m]) for m in metrics]]) + " |")
+        md.append(
+            "| "
+            + " | ".join(
+                [
+                    *[_md(d["params"][k]) for k in keys],
+                    f"{n_done}/{len(d['cells'])}",
+                    *[_pm(agg[point][m]) for m in metrics],
+                ]
+            )
+            + " |"
+        )
     md_path = rd.write_text_atomic("results.md", "\n".join(md) + "\n")
     note = f"mean ± 95% CI over {len(sw.seeds)} {'evaluation ' if sw.eval else ''}seeds"
     made = []
@@ -157,8 +177,11 @@ def write_results(sw: Sweep) -> dict:
                     iv = agg[point_name(params)][m] if point_name(params) in agg else stats.mean_ci([])
                     pts.append((iv.mean, iv.half_width))
                 lines[label] = pts
-            made.append(plots.metric_vs_param(sw.root / "plots" / f"{m}_vs_{safe_name(p)}.png", p, m, sw.grid[p], lines,
-                                              note=note))
+            made.append(
+                plots.metric_vs_param(
+                    sw.root / "plots" / f"{m}_vs_{safe_name(p)}.png", p, m, sw.grid[p], lines, note=note
+                )
+            )
     if sw.eval is None:
         made += _curves(sw, points, {n: d.run for n, d in done.items()})
     return {"csv": csv_path, "md": md_path, "plots": made, "table": table}
@@ -178,8 +201,11 @@ def _curves(sw: Sweep, points: dict, runs: dict) -> list[Path]:
         panels = [("mean return", [(lbl, [float(x["mean_return"]) for x in r.rows]) for lbl, r in series])]
         if success:
             panels.append((success, [(lbl, [stats._floats([x], success)[0] for x in r.rows]) for lbl, r in series]))
-        made.append(plots.learning_curves(sw.root / "plots" / "curves" / f"{point}.png", panels,
-                                          window=report.curve_window(n), title=point))
+        made.append(
+            plots.learning_curves(
+                sw.root / "plots" / "curves" / f"{point}.png", panels, window=report.curve_window(n), title=point
+            )
+        )
     return made
 
 

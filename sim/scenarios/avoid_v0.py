@@ -154,9 +154,24 @@ class AvoidConfig:
         check_fields(self)
         require(self.n_uavs >= 1, self, "n_uavs", "need at least one UAV")
         require(self.n_obstacles >= 0, self, "n_obstacles", "must be >= 0")
-        require(0 <= self.n_scripted <= self.n_uavs - 1, self, "n_scripted", "must be in [0, n_uavs - 1]: at least one UAV is an agent")
+        require(
+            0 <= self.n_scripted <= self.n_uavs - 1,
+            self,
+            "n_scripted",
+            "must be in [0, n_uavs - 1]: at least one UAV is an agent",
+        )
         require(self.scripted in ("greedy", "random"), self, "scripted", 'expected "greedy" or "random"')
-        for name in ("arena_size", "dt", "v_max", "heading_step_deg", "speed_step", "R_c", "R_g", "sense_range", "obstacle_radius"):
+        for name in (
+            "arena_size",
+            "dt",
+            "v_max",
+            "heading_step_deg",
+            "speed_step",
+            "R_c",
+            "R_g",
+            "sense_range",
+            "obstacle_radius",
+        ):
             require(getattr(self, name) > 0, self, name, "must be > 0")
         require(self.max_steps >= 1, self, "max_steps", "must be >= 1")
         require(self.n_sectors >= 1, self, "n_sectors", "must be >= 1")
@@ -165,14 +180,34 @@ class AvoidConfig:
         require(self.v_min <= self.greedy_speed <= self.v_max, self, "greedy_speed", "must be in [v_min, v_max]")
         require(self.heading_step_deg < 180, self, "heading_step_deg", "must be < 180")
         half = self.arena_size / 2
-        require(0 < self.spawn_r_min <= self.spawn_r_max < half, self, "spawn_r_min", f"needs 0 < spawn_r_min <= spawn_r_max < {half}")
-        require(0 <= self.obstacle_r_min <= self.obstacle_r_max, self, "obstacle_r_min", "needs 0 <= obstacle_r_min <= obstacle_r_max")
+        require(
+            0 < self.spawn_r_min <= self.spawn_r_max < half,
+            self,
+            "spawn_r_min",
+            f"needs 0 < spawn_r_min <= spawn_r_max < {half}",
+        )
+        require(
+            0 <= self.obstacle_r_min <= self.obstacle_r_max,
+            self,
+            "obstacle_r_min",
+            "needs 0 <= obstacle_r_min <= obstacle_r_max",
+        )
         clear = self.spawn_r_min - self.obstacle_r_max - self.obstacle_radius
-        require(clear > self.R_c + self.R_g, self, "obstacle_r_max", "obstacles must stay clear of the spawn/goal ring by more than R_c + R_g")
+        require(
+            clear > self.R_c + self.R_g,
+            self,
+            "obstacle_r_max",
+            "obstacles must stay clear of the spawn/goal ring by more than R_c + R_g",
+        )
         # Sector spawning: neighbours are at least half a sector apart on the inner ring.
         if self.n_uavs > 1:
             gap = 2 * self.spawn_r_min * np.sin(_PI / (2 * self.n_uavs))
-            require(gap > 2 * self.R_c, self, "n_uavs", f"too many UAVs for the spawn ring: neighbours would start {gap:.1f} m apart")
+            require(
+                gap > 2 * self.R_c,
+                self,
+                "n_uavs",
+                f"too many UAVs for the spawn ring: neighbours would start {gap:.1f} m apart",
+            )
         require(self.spawn_heading_noise >= 0, self, "spawn_heading_noise", "must be >= 0")
         require(self.goal_angle_noise >= 0, self, "goal_angle_noise", "must be >= 0")
 
@@ -227,9 +262,28 @@ class Avoid(Scenario):
         self.diag = c.arena_size * np.sqrt(2.0)
         self.dpsi = np.deg2rad(c.heading_step_deg)
         self.K = c.n_sectors
-        self.outcome_keys = ["success", "collisions_uav", "collisions_obstacle", "arrived", "timeout", "path_length", "flight_time"]
+        self.outcome_keys = [
+            "success",
+            "collisions_uav",
+            "collisions_obstacle",
+            "arrived",
+            "timeout",
+            "path_length",
+            "flight_time",
+        ]
         self.outcome_keys += [f"path_length_{i}" for i in range(n)] + [f"flight_time_{i}" for i in range(n)]
-        self.info_keys = ["arrived", "conflict_uav", "conflict_obs", "r_goal", "r_dist", "r_head", "r_coll", "r_smooth", "success", "timeout"]
+        self.info_keys = [
+            "arrived",
+            "conflict_uav",
+            "conflict_obs",
+            "r_goal",
+            "r_dist",
+            "r_head",
+            "r_coll",
+            "r_smooth",
+            "success",
+            "timeout",
+        ]
         obs = spaces.Box(-1.0, 1.0, (4 + 6 * self.K,), np.float32)
         act = spaces.Discrete(9)
         self._obs_spaces = [obs] * n
@@ -247,25 +301,25 @@ class Avoid(Scenario):
         u = _rng.uniforms(keys, 2 + 5 * n + 2 * m)
         k = len(worlds)
         sector = _TWO_PI / n
-        q = (0.5 * sector)  # |jitter| <= a quarter sector: sectors never overlap
+        q = 0.5 * sector  # |jitter| <= a quarter sector: sectors never overlap
         idx = np.arange(n)
-        theta = u[:, :1] * _TWO_PI + idx * sector + (u[:, 1:1 + n] - 0.5) * q
-        r0 = c.spawn_r_min + u[:, 1 + n:1 + 2 * n] * (c.spawn_r_max - c.spawn_r_min)
+        theta = u[:, :1] * _TWO_PI + idx * sector + (u[:, 1 : 1 + n] - 0.5) * q
+        r0 = c.spawn_r_min + u[:, 1 + n : 1 + 2 * n] * (c.spawn_r_max - c.spawn_r_min)
         q_goal = min(q, 2.0 * c.goal_angle_noise)  # goals across the centre, at most this far off
-        phi = theta + _PI + (u[:, 1 + 2 * n:1 + 3 * n] - 0.5) * q_goal
-        r1 = c.spawn_r_min + u[:, 1 + 3 * n:1 + 4 * n] * (c.spawn_r_max - c.spawn_r_min)
+        phi = theta + _PI + (u[:, 1 + 2 * n : 1 + 3 * n] - 0.5) * q_goal
+        r1 = c.spawn_r_min + u[:, 1 + 3 * n : 1 + 4 * n] * (c.spawn_r_max - c.spawn_r_min)
         ent = np.zeros((k, n, AVOID_DIM))
         ent[:, :, X], ent[:, :, Y] = r0 * np.cos(theta), r0 * np.sin(theta)
         goals = np.stack([r1 * np.cos(phi), r1 * np.sin(phi)], axis=-1)
         to_goal = np.arctan2(goals[..., 1] - ent[:, :, Y], goals[..., 0] - ent[:, :, X])
-        ent[:, :, PSI] = _wrap(to_goal + (2 * u[:, 1 + 4 * n:1 + 5 * n] - 1) * c.spawn_heading_noise)
+        ent[:, :, PSI] = _wrap(to_goal + (2 * u[:, 1 + 4 * n : 1 + 5 * n] - 1) * c.spawn_heading_noise)
         ent[:, :, V] = c.v_init
         o = 1 + 5 * n
         obstacles = np.zeros((k, m, 3))
         if m:
             osec = _TWO_PI / m
-            ang = u[:, o:o + 1] * _TWO_PI + np.arange(m) * osec + (u[:, o + 1:o + 1 + m] - 0.5) * (0.5 * osec)
-            rad = c.obstacle_r_min + u[:, o + 1 + m:o + 1 + 2 * m] * (c.obstacle_r_max - c.obstacle_r_min)
+            ang = u[:, o : o + 1] * _TWO_PI + np.arange(m) * osec + (u[:, o + 1 : o + 1 + m] - 0.5) * (0.5 * osec)
+            rad = c.obstacle_r_min + u[:, o + 1 + m : o + 1 + 2 * m] * (c.obstacle_r_max - c.obstacle_r_min)
             obstacles[..., 0], obstacles[..., 1] = rad * np.cos(ang), rad * np.sin(ang)
             obstacles[..., 2] = c.obstacle_radius
         static = {"key": keys, "goals": goals, "obstacles": obstacles}
@@ -300,7 +354,7 @@ class Avoid(Scenario):
         new[..., DPSI], new[..., DV] = s_psi, s_v
         new[..., PATH] = ent[..., PATH] + np.sqrt(dx * dx + dy * dy)
         new[..., TIME] = ent[..., TIME] + c.dt
-        return np.where(ent[..., ARRIVED:ARRIVED + 1] > 0.5, ent, new)
+        return np.where(ent[..., ARRIVED : ARRIVED + 1] > 0.5, ent, new)
 
     # -- referee -------------------------------------------------------------------------------
     def judge(self, prev: World, now: World, actions: np.ndarray) -> Judgement:
@@ -388,9 +442,20 @@ class Avoid(Scenario):
             outcome[f"flight_time_{i}"] = ent[:, i, TIME].copy()
 
         per = lambda b: np.broadcast_to(b[:, None], act.shape)  # noqa: E731  (world fact to every UAV)
-        info_arr = np.stack([
-            arrived, in_uav & act, in_obs & flying, r_goal, r_dist, r_head, r_coll, r_smooth, per(success), per(truncated),
-        ]).astype(np.float64)
+        info_arr = np.stack(
+            [
+                arrived,
+                in_uav & act,
+                in_obs & flying,
+                r_goal,
+                r_dist,
+                r_head,
+                r_coll,
+                r_smooth,
+                per(success),
+                per(truncated),
+            ]
+        ).astype(np.float64)
         return Judgement(world, rewards, terminated, truncated, outcome, dict(zip(self.info_keys, info_arr)), info_arr)
 
     def alive(self, world: World) -> np.ndarray:
@@ -412,7 +477,7 @@ class Avoid(Scenario):
         me = ent[:, es]  # [W, k, D]
         cs, sn = _cos_sin(me[..., PSI])
         c_, s_ = cs[..., None], sn[..., None]
-        x0, y0 = me[..., X:X + 1], me[..., Y:Y + 1]
+        x0, y0 = me[..., X : X + 1], me[..., Y : Y + 1]
 
         def body(dx, dy):
             """Distance and bearing from the nose of (dx, dy) offsets `[W, k, j]`."""
@@ -442,7 +507,7 @@ class Avoid(Scenario):
         o_pick, o_has = self._nearest_per_sector(d_ob, b_ob, seen_ob)
         take = lambda a, i: np.take_along_axis(a, i, axis=2)  # noqa: E731  [W, k, K] from [W, k, j]
         v_j = take(np.broadcast_to(ent[:, None, :, V], d_u.shape), u_pick) / c.v_max
-        dpsi = _wrap(np.broadcast_to(ent[:, None, :, PSI], d_u.shape) - me[..., PSI:PSI + 1])
+        dpsi = _wrap(np.broadcast_to(ent[:, None, :, PSI], d_u.shape) - me[..., PSI : PSI + 1])
         uav = [v_j, take(dpsi, u_pick) / _PI, 1.0 - take(d_u, u_pick) / c.sense_range, take(b_u, u_pick) / _PI]
         uav = [np.where(u_has, f, 0.0) for f in uav]
         obs_f = [1.0 - take(d_ob, o_pick) / c.sense_range, take(b_ob, o_pick) / _PI]
@@ -477,8 +542,19 @@ class Avoid(Scenario):
         goals = world.static["goals"][:, order]
         cs, sn = _cos_sin(ent[..., PSI])
         h = self.half
-        f = np.stack([ent[..., X] / h, ent[..., Y] / h, ent[..., V] / c.v_max, cs, sn,
-                      (goals[..., 0] - ent[..., X]) / (2 * h), (goals[..., 1] - ent[..., Y]) / (2 * h), ent[..., ARRIVED]], axis=-1)
+        f = np.stack(
+            [
+                ent[..., X] / h,
+                ent[..., Y] / h,
+                ent[..., V] / c.v_max,
+                cs,
+                sn,
+                (goals[..., 0] - ent[..., X]) / (2 * h),
+                (goals[..., 1] - ent[..., Y]) / (2 * h),
+                ent[..., ARRIVED],
+            ],
+            axis=-1,
+        )
         f = np.where(world.active[:, order, None], f, 0.0).reshape(ent.shape[0], -1)
         obst = world.static["obstacles"] / h
         out = np.concatenate([f, obst.reshape(obst.shape[0], -1)], axis=1)
@@ -492,8 +568,19 @@ class Avoid(Scenario):
         W = ent.shape[0]
         cs, sn = _cos_sin(ent[..., PSI])
         h = self.half
-        f = np.stack([ent[..., X] / h, ent[..., Y] / h, ent[..., V] / c.v_max, cs, sn,
-                      (goals[..., 0] - ent[..., X]) / (2 * h), (goals[..., 1] - ent[..., Y]) / (2 * h), ent[..., ARRIVED]], axis=-1)
+        f = np.stack(
+            [
+                ent[..., X] / h,
+                ent[..., Y] / h,
+                ent[..., V] / c.v_max,
+                cs,
+                sn,
+                (goals[..., 0] - ent[..., X]) / (2 * h),
+                (goals[..., 1] - ent[..., Y]) / (2 * h),
+                ent[..., ARRIVED],
+            ],
+            axis=-1,
+        )
         f = np.where(world.active[..., None], f, 0.0)  # [W, n, 8]
         orders = np.array([[e] + [j for j in range(n) if j != e] for e in egos], dtype=np.intp)  # [k, n]
         per = f[:, orders].reshape(W, len(orders), -1)  # [W, k, 8n], ego first

@@ -133,8 +133,21 @@ OFF_BORESIGHT = SLOT  # missile: the target's angle off the missile's nose at la
 SEEKER_STREAM = 0x5345454B  # "SEEK": the seeker's draws, apart from the random policy's (key, t, e) and the sensor's
 _HIST_COLS = (X, Y, V, PSI)
 
-REWARD_TERMS = ("hit", "kill", "survival", "wasted_shot", "out_of_bounds", "step", "alignment",
-                "standoff", "focus_fire", "target_share", "spread", "evasion", "collision")
+REWARD_TERMS = (
+    "hit",
+    "kill",
+    "survival",
+    "wasted_shot",
+    "out_of_bounds",
+    "step",
+    "alignment",
+    "standoff",
+    "focus_fire",
+    "target_share",
+    "spread",
+    "evasion",
+    "collision",
+)
 POLICIES = ("easy", "medium", "hard", "random")
 
 
@@ -261,23 +274,55 @@ class DogfightConfig:
         require(self.blue_policy in POLICIES, self, "blue_policy", f"expected one of {POLICIES}")
         require(self.red_policy in POLICIES, self, "red_policy", f"expected one of {POLICIES}")
         require(1 <= self.missiles_per_fighter <= 16, self, "missiles_per_fighter", "expected 1 to 16")
-        for name in ("arena_size", "dt", "v_max", "v_min", "a_max", "omega_max", "max_health", "missile_damage",
-                     "weapon_max_range", "weapon_cone_deg", "cooldown_s", "missile_speed", "missile_omega_max",
-                     "seeker_half_angle_deg", "missile_life_s", "hit_radius", "detection_range", "fov_deg", "standoff_d_opt", "spread_d_min"):
+        for name in (
+            "arena_size",
+            "dt",
+            "v_max",
+            "v_min",
+            "a_max",
+            "omega_max",
+            "max_health",
+            "missile_damage",
+            "weapon_max_range",
+            "weapon_cone_deg",
+            "cooldown_s",
+            "missile_speed",
+            "missile_omega_max",
+            "seeker_half_angle_deg",
+            "missile_life_s",
+            "hit_radius",
+            "detection_range",
+            "fov_deg",
+            "standoff_d_opt",
+            "spread_d_min",
+        ):
             require(getattr(self, name) > 0, self, name, "must be > 0")
         require(self.max_steps >= 1, self, "max_steps", "must be >= 1")
         require(self.v_min <= self.v_max, self, "v_min", "must be <= v_max")
         require(self.v_min <= self.spawn_speed <= self.v_max, self, "spawn_speed", "must be in [v_min, v_max]")
         require(0 < self.omega_max * self.dt < _PI, self, "omega_max", "needs 0 < omega_max*dt < pi")
-        require(0 < self.missile_omega_max * self.dt < _PI, self, "missile_omega_max", "needs 0 < missile_omega_max*dt < pi")
-        require(0 <= self.weapon_min_range < self.weapon_max_range, self, "weapon_min_range", "needs 0 <= min < weapon_max_range")
+        require(
+            0 < self.missile_omega_max * self.dt < _PI, self, "missile_omega_max", "needs 0 < missile_omega_max*dt < pi"
+        )
+        require(
+            0 <= self.weapon_min_range < self.weapon_max_range,
+            self,
+            "weapon_min_range",
+            "needs 0 <= min < weapon_max_range",
+        )
         require(self.weapon_cone_deg <= 180, self, "weapon_cone_deg", "must be <= 180")
         require(self.seeker_half_angle_deg <= 180, self, "seeker_half_angle_deg", "must be in (0, 180] degrees")
         require(self.fov_deg <= 360, self, "fov_deg", "must be <= 360")
-        require(round(self.cooldown_s / self.dt) >= 2, self, "cooldown_s", "must be at least 2 ticks (a launch takes one)")
+        require(
+            round(self.cooldown_s / self.dt) >= 2, self, "cooldown_s", "must be at least 2 ticks (a launch takes one)"
+        )
         require(round(self.missile_life_s / self.dt) >= 1, self, "missile_life_s", "must be at least one tick")
-        require(self.collision_radius >= 0 and self.collision_damage >= 0, self, "collision_radius",
-                "collision_radius and collision_damage must be >= 0")
+        require(
+            self.collision_radius >= 0 and self.collision_damage >= 0,
+            self,
+            "collision_radius",
+            "collision_radius and collision_damage must be >= 0",
+        )
         require(self.range_noise_std >= 0, self, "range_noise_std", "must be >= 0")
         require(self.bearing_noise_std_deg >= 0, self, "bearing_noise_std_deg", "must be >= 0")
         require(0 <= self.sensor_delay <= 100, self, "sensor_delay", "expected 0 to 100 ticks")
@@ -285,7 +330,12 @@ class DogfightConfig:
             require(0 <= getattr(self, name) <= 32, self, name, "expected 0 to 32")
         require(self.standoff_cap >= 0, self, "standoff_cap", "must be >= 0")
         half = self.arena_size / 2
-        require(0 < self.spawn_distance < 0.8 * half, self, "spawn_distance", f"must be in (0, {0.8 * half}) to spawn inside the arena")
+        require(
+            0 < self.spawn_distance < 0.8 * half,
+            self,
+            "spawn_distance",
+            f"must be in (0, {0.8 * half}) to spawn inside the arena",
+        )
 
 
 def _nearest(key: np.ndarray, feats: np.ndarray, k: int) -> np.ndarray:
@@ -329,9 +379,11 @@ class Dogfight(Scenario):
         self.dt = c.dt
         self.max_steps = c.max_steps
         self.entity_dim = HIST + 4 * c.sensor_delay
-        self.outcome_keys = ["winner", "duration", "timeout"] + [
-            f"{t}_{k}" for t in ("blue", "red") for k in ("shots", "hits", "accuracy", "kills", "survivors")
-        ] + ["collisions"]
+        self.outcome_keys = (
+            ["winner", "duration", "timeout"]
+            + [f"{t}_{k}" for t in ("blue", "red") for k in ("shots", "hits", "accuracy", "kills", "survivors")]
+            + ["collisions"]
+        )
         self.info_keys = ["winner", "died", "shot", "hit", "kill", "wasted", "evaded", "collided", "out_of_bounds"] + [
             f"r_{k}" for k in REWARD_TERMS
         ]
@@ -352,12 +404,19 @@ class Dogfight(Scenario):
         self._cone = min(np.deg2rad(c.weapon_cone_deg), 0.5 * np.deg2rad(c.fov_deg))
         self._lock_range = min(c.weapon_max_range, c.detection_range)
         self._sensor = _sensors.SensorParams(
-            detection_range=c.detection_range, fov=np.deg2rad(c.fov_deg), range_std=c.range_noise_std,
-            bearing_std=np.deg2rad(c.bearing_noise_std_deg), delay=c.sensor_delay,
+            detection_range=c.detection_range,
+            fov=np.deg2rad(c.fov_deg),
+            range_std=c.range_noise_std,
+            bearing_std=np.deg2rad(c.bearing_noise_std_deg),
+            delay=c.sensor_delay,
         )
         self._rule = _opp.RuleParams(
-            half_extent=self.half, dt=c.dt, omega_max=c.omega_max, min_range=c.weapon_min_range,
-            max_range=self._lock_range, d_opt=c.standoff_d_opt,
+            half_extent=self.half,
+            dt=c.dt,
+            omega_max=c.omega_max,
+            min_range=c.weapon_min_range,
+            max_range=self._lock_range,
+            d_opt=c.standoff_d_opt,
         )
         self._policy = {0: c.blue_policy, 1: c.red_policy}
         self._zero_act = np.zeros(3, dtype=_F32)
@@ -409,12 +468,12 @@ class Dogfight(Scenario):
         for lo, n, sign in ((0, nb, -1.0), (nb, nr, 1.0)):
             gap = min(4.0, 1.2 * self.half / max(n - 1, 1))  # line at most 1.2 h long: inside the inscribed circle
             slots = (np.arange(n) - 0.5 * (n - 1)) * gap
-            ju = u[:, 1 + lo:1 + lo + n]
-            jv = u[:, 1 + F + lo:1 + F + lo + n]
-            jh = u[:, 1 + 2 * F + lo:1 + 2 * F + lo + n]
-            across[:, lo:lo + n] = slots + (ju - 0.5) * (0.5 * gap)  # |jitter| <= gap/4: never closer than gap/2
-            along[:, lo:lo + n] = sign * (c.spawn_distance + (jv - 0.5) * 2.0)
-            head[:, lo:lo + n] = (phi + (_PI if sign > 0 else 0.0)) + (2.0 * jh - 1.0) * 0.3
+            ju = u[:, 1 + lo : 1 + lo + n]
+            jv = u[:, 1 + F + lo : 1 + F + lo + n]
+            jh = u[:, 1 + 2 * F + lo : 1 + 2 * F + lo + n]
+            across[:, lo : lo + n] = slots + (ju - 0.5) * (0.5 * gap)  # |jitter| <= gap/4: never closer than gap/2
+            along[:, lo : lo + n] = sign * (c.spawn_distance + (jv - 0.5) * 2.0)
+            head[:, lo : lo + n] = (phi + (_PI if sign > 0 else 0.0)) + (2.0 * jh - 1.0) * 0.3
         E = len(self.entities)
         ent = np.zeros((k, E, self.entity_dim))
         ent[:, :F, X] = along * ax + across * px
@@ -480,7 +539,7 @@ class Dogfight(Scenario):
 
         # The weapon, on the state of this tick (what the shooter sees now).
         wf = world.ent[:, :F]
-        ok = (self._hostile[idx][None] & (wf[:, None, :, ALIVE] > 0.5) & world.active[:, None, :F])
+        ok = self._hostile[idx][None] & (wf[:, None, :, ALIVE] > 0.5) & world.active[:, None, :F]
         has, tgt = self._lock(x, y, psi, wf[..., X], wf[..., Y], ok)
         slot_busy = world.ent[:, self._slots[idx], ALIVE] > 0.5  # [W, k, M]
         pending = ent[..., SLOT][..., None] == np.arange(M)  # launched last step, flies from this one
@@ -620,7 +679,7 @@ class Dogfight(Scenario):
         evaded = (to & miss[..., None]).sum(axis=1).astype(np.float64)  # [W, F] by target
 
         # Ends.
-        blue_any, red_any = alive2[:, :self.n_blue].any(axis=-1), alive2[:, self.n_blue:].any(axis=-1)
+        blue_any, red_any = alive2[:, : self.n_blue].any(axis=-1), alive2[:, self.n_blue :].any(axis=-1)
         terminated = ~(blue_any & red_any)
         truncated = (now.t >= self.max_steps) & ~terminated
         done = terminated | truncated
@@ -649,7 +708,7 @@ class Dogfight(Scenario):
         dmin = c.spread_d_min
         spread = np.zeros((W, F))
         for j in range(F):  # a left-to-right fold over teammates (same bits for any W)
-            close = self._mate[None, :, j] & f_alive[:, j:j + 1] & (d[:, :, j] < dmin)
+            close = self._mate[None, :, j] & f_alive[:, j : j + 1] & (d[:, :, j] < dmin)
             spread = spread + np.where(close, dmin - d[:, :, j], 0.0)
         wall = np.maximum(np.abs(gx), np.abs(gy)) >= self.half
 
@@ -683,11 +742,23 @@ class Dogfight(Scenario):
         fr[..., KILLS] += kills_f
         fr[..., COLLS] += n_col
         gone = hit | expire
-        for col, val in ((ALIVE, 0.0), (V, 0.0), (OMEGA, 0.0), (COOL, 0.0), (TARGET, -1.0), (DUD, 0.0), (OFF_BORESIGHT, 0.0)):
+        for col, val in (
+            (ALIVE, 0.0),
+            (V, 0.0),
+            (OMEGA, 0.0),
+            (COOL, 0.0),
+            (TARGET, -1.0),
+            (DUD, 0.0),
+            (OFF_BORESIGHT, 0.0),
+        ):
             mr[..., col] = np.where(gone, val, mr[..., col])
         world = now.replace(ent=ent)
 
-        out: dict[str, np.ndarray] = {"winner": winner, "duration": now.t * self.dt, "timeout": truncated.astype(np.float64)}
+        out: dict[str, np.ndarray] = {
+            "winner": winner,
+            "duration": now.t * self.dt,
+            "timeout": truncated.astype(np.float64),
+        }
         for name, sl in (("blue", slice(0, self.n_blue)), ("red", slice(self.n_blue, F))):
             shots = fr[:, sl, SHOTS].sum(axis=-1)
             hits = fr[:, sl, HITS].sum(axis=-1)
@@ -700,8 +771,17 @@ class Dogfight(Scenario):
 
         rewards = np.zeros((W, E))
         rewards[:, :F] = rew
-        facts = [np.broadcast_to(winner[:, None], (W, F)), died, shot, hits_f, kills_f, dry + miss_f, evaded,
-                 n_col, wall & f_alive] + [terms[k] for k in REWARD_TERMS]
+        facts = [
+            np.broadcast_to(winner[:, None], (W, F)),
+            died,
+            shot,
+            hits_f,
+            kills_f,
+            dry + miss_f,
+            evaded,
+            n_col,
+            wall & f_alive,
+        ] + [terms[k] for k in REWARD_TERMS]
         info_arr = np.zeros((len(self.info_keys), W, E))
         info_arr[:, :, :F] = np.stack([np.asarray(a, dtype=np.float64) for a in facts])
         return Judgement(world, rewards, terminated, truncated, out, dict(zip(self.info_keys, info_arr)), info_arr)
@@ -738,8 +818,18 @@ class Dogfight(Scenario):
         cand = known[..., :F] & self._hostile[es][None]
         r = _sensors.sense(self._sensor, ocx, ocy, opsi[..., None], hs[..., 0], hs[..., 1], cand, zr, zb)
         hv = np.where(r.detected, hs[..., 2], 0.0)
-        feats = np.stack([r.detected.astype(np.float64), r.dx, r.dy, r.range, r.bearing,
-                          hv * np.cos(hs[..., 3]), hv * np.sin(hs[..., 3])], axis=-1)
+        feats = np.stack(
+            [
+                r.detected.astype(np.float64),
+                r.dx,
+                r.dy,
+                r.range,
+                r.bearing,
+                hv * np.cos(hs[..., 3]),
+                hv * np.sin(hs[..., 3]),
+            ],
+            axis=-1,
+        )
         h = _nearest(np.where(r.detected, r.range, np.inf), feats, c.k_hostiles)
 
         # Incoming missiles: hostile missiles in flight locked on the observer, within range.
@@ -766,7 +856,14 @@ class Dogfight(Scenario):
         has_slot = (~busy & ~pending).any(axis=-1) & me_alive
         cool = own[..., COOL]
         pic = {
-            "x": ox, "y": oy, "psi": opsi, "v": ov, "alive": me_alive, "h": h, "m": m, "t": t,
+            "x": ox,
+            "y": oy,
+            "psi": opsi,
+            "v": ov,
+            "alive": me_alive,
+            "h": h,
+            "m": m,
+            "t": t,
             "readiness": np.where(has_slot, 1.0 - cool / self._cool_ticks, 0.0),
             "ready": has_slot & (cool <= 0.0),
             "health": np.where(me_alive, own[..., HEALTH] / c.max_health, 0.0),
@@ -778,12 +875,28 @@ class Dogfight(Scenario):
     def _opponent_picture(self, p: dict) -> _opp.Picture:
         h, m, t = p["h"], p["m"], p["t"]
         return _opp.Picture(
-            x=p["x"], y=p["y"], psi=p["psi"], v=p["v"], health=p["health"], ready=p["ready"], alive=p["alive"],
-            h_flag=_pad(h[..., 0] > 0.5, 1), h_dx=_pad(h[..., 1], 1), h_dy=_pad(h[..., 2], 1),
-            h_range=_pad(h[..., 3], 1), h_bearing=_pad(h[..., 4], 1), h_vx=_pad(h[..., 5], 1), h_vy=_pad(h[..., 6], 1),
-            m_flag=_pad(m[..., 0] > 0.5, 1), m_dx=_pad(m[..., 1], 1), m_dy=_pad(m[..., 2], 1),
-            m_range=_pad(m[..., 3], 1), m_closing=_pad(m[..., 4], 1),
-            t_flag=_pad(t[..., 0] > 0.5, 1), t_dx=_pad(t[..., 1], 1), t_dy=_pad(t[..., 2], 1),
+            x=p["x"],
+            y=p["y"],
+            psi=p["psi"],
+            v=p["v"],
+            health=p["health"],
+            ready=p["ready"],
+            alive=p["alive"],
+            h_flag=_pad(h[..., 0] > 0.5, 1),
+            h_dx=_pad(h[..., 1], 1),
+            h_dy=_pad(h[..., 2], 1),
+            h_range=_pad(h[..., 3], 1),
+            h_bearing=_pad(h[..., 4], 1),
+            h_vx=_pad(h[..., 5], 1),
+            h_vy=_pad(h[..., 6], 1),
+            m_flag=_pad(m[..., 0] > 0.5, 1),
+            m_dx=_pad(m[..., 1], 1),
+            m_dy=_pad(m[..., 2], 1),
+            m_range=_pad(m[..., 3], 1),
+            m_closing=_pad(m[..., 4], 1),
+            t_flag=_pad(t[..., 0] > 0.5, 1),
+            t_dx=_pad(t[..., 1], 1),
+            t_dy=_pad(t[..., 2], 1),
         )
 
     def observe(self, view: World, e: int, age: np.ndarray | None = None) -> np.ndarray:
@@ -809,9 +922,18 @@ class Dogfight(Scenario):
         hb, flag = p["h"], p["h"][..., 0]
         on = flag > 0.5
         brg = hb[..., 4]
-        hostiles = np.stack([flag, hb[..., 1] / diag, hb[..., 2] / diag, np.where(on, np.sin(brg), 0.0),
-                             np.where(on, np.cos(brg), 0.0), np.where(on, (hb[..., 5] - vx[..., None]) / (2 * vm), 0.0),
-                             np.where(on, (hb[..., 6] - vy[..., None]) / (2 * vm), 0.0)], axis=-1)
+        hostiles = np.stack(
+            [
+                flag,
+                hb[..., 1] / diag,
+                hb[..., 2] / diag,
+                np.where(on, np.sin(brg), 0.0),
+                np.where(on, np.cos(brg), 0.0),
+                np.where(on, (hb[..., 5] - vx[..., None]) / (2 * vm), 0.0),
+                np.where(on, (hb[..., 6] - vy[..., None]) / (2 * vm), 0.0),
+            ],
+            axis=-1,
+        )
         mb = p["m"]
         reach = c.missile_speed * c.missile_life_s
         missiles = np.stack([mb[..., 0], mb[..., 3] / reach, mb[..., 4] / (c.missile_speed + vm)], axis=-1)
@@ -836,12 +958,27 @@ class Dogfight(Scenario):
         al = (fr[..., ALIVE] > 0.5) & world.active[:, order]
         cs, sn = np.cos(fr[..., PSI]), np.sin(fr[..., PSI])
         ready = 1.0 - fr[..., COOL] / self._cool_ticks
-        f = np.stack([fr[..., X] / h, fr[..., Y] / h, fr[..., V] * cs / c.v_max, fr[..., V] * sn / c.v_max, cs, sn,
-                      fr[..., HEALTH] / c.max_health, ready, np.ones_like(cs)], axis=-1)
+        f = np.stack(
+            [
+                fr[..., X] / h,
+                fr[..., Y] / h,
+                fr[..., V] * cs / c.v_max,
+                fr[..., V] * sn / c.v_max,
+                cs,
+                sn,
+                fr[..., HEALTH] / c.max_health,
+                ready,
+                np.ones_like(cs),
+            ],
+            axis=-1,
+        )
         f = np.where(al[..., None], f, 0.0)
         mr = world.ent[:, F:]
         mal = (mr[..., ALIVE] > 0.5) & world.active[:, F:]
-        m = np.stack([np.ones_like(mr[..., X]), mr[..., X] / h, mr[..., Y] / h, np.cos(mr[..., PSI]), np.sin(mr[..., PSI])], axis=-1)
+        m = np.stack(
+            [np.ones_like(mr[..., X]), mr[..., X] / h, mr[..., Y] / h, np.cos(mr[..., PSI]), np.sin(mr[..., PSI])],
+            axis=-1,
+        )
         m = np.where(mal[..., None], m, 0.0)
         W = world.ent.shape[0]
         out = np.concatenate([f.reshape(W, -1), m.reshape(W, -1)], axis=-1)
@@ -883,5 +1020,9 @@ class Dogfight(Scenario):
         """The arena and `entity_kind [E]` ("fighter" / "missile"; a free slot has `alive` False)."""
         h = self.half
         kind = ["fighter"] * self.n_fighters + ["missile"] * (self.n_fighters * self.n_slots)
-        return {"arena": np.array([-h, -h, h, h]), "circles": np.zeros((0, 3)), "circle_kind": np.array([], dtype=str),
-                "entity_kind": np.array(kind)}
+        return {
+            "arena": np.array([-h, -h, h, h]),
+            "circles": np.zeros((0, 3)),
+            "circle_kind": np.array([], dtype=str),
+            "entity_kind": np.array(kind),
+        }

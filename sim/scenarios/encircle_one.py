@@ -165,7 +165,9 @@ class EncircleOneWorld:
         scripted = None
         if self.apf_scripted:
             p = self.apf
-            scripted = [apf_finish_scalar(along, err, om[e], p) for e, along, err in zip(self.scripted, apf, bearing[b:])]
+            scripted = [
+                apf_finish_scalar(along, err, om[e], p) for e, along, err in zip(self.scripted, apf, bearing[b:])
+            ]
         return _View(rows, c, s, obs, scripted)
 
     # -- the tick ----------------------------------------------------------------------------

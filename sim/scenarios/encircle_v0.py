@@ -191,7 +191,12 @@ class EncircleConfig:
         require(self.n_intruders >= 1, self, "n_intruders", "need at least one intruder")
         require(self.intruder_policy in ("apf", "random"), self, "intruder_policy", 'expected "apf" or "random"')
         require(self.obs_teammates >= -1, self, "obs_teammates", "expected -1 (= n_defenders - 1) or a slot count >= 0")
-        require(self.obs_intruders == -1 or self.obs_intruders >= 1, self, "obs_intruders", "expected -1 (= n_intruders) or a slot count >= 1")
+        require(
+            self.obs_intruders == -1 or self.obs_intruders >= 1,
+            self,
+            "obs_intruders",
+            "expected -1 (= n_intruders) or a slot count >= 1",
+        )
         for name in ("arena_size", "d_safe_zone", "d_cap", "d_saf", "r_asset", "dt"):
             require(getattr(self, name) > 0, self, name, "must be > 0")
         require(self.max_steps >= 1, self, "max_steps", "must be >= 1")
@@ -200,12 +205,27 @@ class EncircleConfig:
         for team in ("defender", "intruder"):
             require(getattr(self, f"{team}_v_max") > 0, self, f"{team}_v_max", "must be > 0")
             require(getattr(self, f"{team}_a_max") > 0, self, f"{team}_a_max", "must be > 0")
-            require(getattr(self, f"{team}_a_min") < getattr(self, f"{team}_a_max"), self, f"{team}_a_min", "must be < a_max")
+            require(
+                getattr(self, f"{team}_a_min") < getattr(self, f"{team}_a_max"),
+                self,
+                f"{team}_a_min",
+                "must be < a_max",
+            )
             require(getattr(self, f"{team}_alpha_max") > 0, self, f"{team}_alpha_max", "must be > 0")
             om = getattr(self, f"{team}_omega_max")
             require(0 < om * self.dt < _PI, self, f"{team}_omega_max", "needs 0 < omega_max*dt < pi")
-        require(0 < self.defender_spawn_r_min <= self.defender_spawn_r_max, self, "defender_spawn_r_min", "needs 0 < r_min <= r_max")
-        require(self.intruder_spawn_r_min <= self.intruder_spawn_r_max, self, "intruder_spawn_r_min", "must be <= intruder_spawn_r_max")
+        require(
+            0 < self.defender_spawn_r_min <= self.defender_spawn_r_max,
+            self,
+            "defender_spawn_r_min",
+            "needs 0 < r_min <= r_max",
+        )
+        require(
+            self.intruder_spawn_r_min <= self.intruder_spawn_r_max,
+            self,
+            "intruder_spawn_r_min",
+            "must be <= intruder_spawn_r_max",
+        )
         require(self.intruder_spawn_r_max < half, self, "intruder_spawn_r_max", f"must be inside the arena (< {half})")
         require(
             self.intruder_spawn_r_min - self._defender_r_lo() >= 2 * self.d_saf,
@@ -216,9 +236,29 @@ class EncircleConfig:
         require(self.defender_spawn_r_max < half, self, "defender_spawn_r_max", f"must be inside the arena (< {half})")
         require(self.intruder_spawn_speed_max >= 0, self, "intruder_spawn_speed_max", "must be >= 0")
         require(self.intruder_spawn_heading_noise >= 0, self, "intruder_spawn_heading_noise", "must be >= 0")
-        for name in ("apf_k_attr", "apf_k_rep", "apf_d_rep", "apf_k_bound", "apf_k_heading", "apf_k_omega", "apf_d_min", "r3_d_min"):
+        for name in (
+            "apf_k_attr",
+            "apf_k_rep",
+            "apf_d_rep",
+            "apf_k_bound",
+            "apf_k_heading",
+            "apf_k_omega",
+            "apf_d_min",
+            "r3_d_min",
+        ):
             require(getattr(self, name) > 0, self, name, "must be > 0")
-        for name in ("lambda1", "lambda2", "lambda3", "lambda4", "lambda5", "R_capture", "R_collision", "R_intrusion", "intruder_lambda", "r4_spread_cap"):
+        for name in (
+            "lambda1",
+            "lambda2",
+            "lambda3",
+            "lambda4",
+            "lambda5",
+            "R_capture",
+            "R_collision",
+            "R_intrusion",
+            "intruder_lambda",
+            "r4_spread_cap",
+        ):
             require(getattr(self, name) >= 0, self, name, "must be >= 0")
 
     def _defender_r_lo(self) -> float:
@@ -367,9 +407,17 @@ class Encircle(Scenario):
         self._coll_of = [[j for j in range(E) if j != e and (e < n or j < n)] for e in range(E)]
         self._ego_order = [[e] + [j for j in range(E) if j != e] for e in range(E)]
         self._apf = ApfParams(
-            half_extent=self.half, k_attr=c.apf_k_attr, k_rep=c.apf_k_rep, d_rep=c.apf_d_rep,
-            k_bound=c.apf_k_bound, d_min=c.apf_d_min, a_min=c.intruder_a_min, a_max=c.intruder_a_max,
-            omega_max=c.intruder_omega_max, alpha_max=c.intruder_alpha_max, k_heading=c.apf_k_heading,
+            half_extent=self.half,
+            k_attr=c.apf_k_attr,
+            k_rep=c.apf_k_rep,
+            d_rep=c.apf_d_rep,
+            k_bound=c.apf_k_bound,
+            d_min=c.apf_d_min,
+            a_min=c.intruder_a_min,
+            a_max=c.intruder_a_max,
+            omega_max=c.intruder_omega_max,
+            alpha_max=c.intruder_alpha_max,
+            k_heading=c.apf_k_heading,
             k_omega=c.apf_k_omega,
         )
 
@@ -387,22 +435,22 @@ class Encircle(Scenario):
         r_lo = c._defender_r_lo()
         r_hi = max(c.defender_spawn_r_max, r_lo)
         sector = _TWO_PI / n
-        jitter = (u[:, 1:1 + n] - 0.5) * (0.5 * sector)  # |jitter| <= sector/4: sectors never overlap
+        jitter = (u[:, 1 : 1 + n] - 0.5) * (0.5 * sector)  # |jitter| <= sector/4: sectors never overlap
         theta = u[:, :1] * _TWO_PI + np.arange(n) * sector + jitter
-        r = r_lo + u[:, 1 + n:1 + 2 * n] * (r_hi - r_lo)
+        r = r_lo + u[:, 1 + n : 1 + 2 * n] * (r_hi - r_lo)
         ent[:, :n, X] = r * np.cos(theta)
         ent[:, :n, Y] = r * np.sin(theta)
-        ent[:, :n, PSI] = u[:, 1 + 2 * n:1 + 3 * n] * _TWO_PI - _PI
+        ent[:, :n, PSI] = u[:, 1 + 2 * n : 1 + 3 * n] * _TWO_PI - _PI
 
         o = 1 + 3 * n
         sector = _TWO_PI / m
-        phi = u[:, o:o + 1] * _TWO_PI + np.arange(m) * sector + (u[:, o + 1:o + 1 + m] - 0.5) * (0.5 * sector)
-        r = c.intruder_spawn_r_min + u[:, o + 1 + m:o + 1 + 2 * m] * (c.intruder_spawn_r_max - c.intruder_spawn_r_min)
+        phi = u[:, o : o + 1] * _TWO_PI + np.arange(m) * sector + (u[:, o + 1 : o + 1 + m] - 0.5) * (0.5 * sector)
+        r = c.intruder_spawn_r_min + u[:, o + 1 + m : o + 1 + 2 * m] * (c.intruder_spawn_r_max - c.intruder_spawn_r_min)
         ent[:, n:, X] = r * np.cos(phi)
         ent[:, n:, Y] = r * np.sin(phi)
-        head = phi + _PI + (2 * u[:, o + 1 + 2 * m:o + 1 + 3 * m] - 1) * c.intruder_spawn_heading_noise
+        head = phi + _PI + (2 * u[:, o + 1 + 2 * m : o + 1 + 3 * m] - 1) * c.intruder_spawn_heading_noise
         ent[:, n:, PSI] = np.mod(head + _PI, _TWO_PI) - _PI
-        ent[:, n:, V] = u[:, o + 1 + 3 * m:o + 1 + 4 * m] * c.intruder_spawn_speed_max
+        ent[:, n:, V] = u[:, o + 1 + 3 * m : o + 1 + 4 * m] * c.intruder_spawn_speed_max
         return World(ent, np.zeros(k, dtype=np.int64), {"key": keys}, np.ones((k, n + m), dtype=bool))
 
     # -- dynamics ------------------------------------------------------------------------------
@@ -463,7 +511,9 @@ class Encircle(Scenario):
 
         info = [[success] * E, coll, [intrusion] * E, [truncated] * E, in_ring + captured, r1s, r2s, r3s, r4s, r5s]
         outcome = [success, collision, intrusion, truncated, where(success, t * self.dt, np.nan)]
-        return Judgement.from_lanes(now, L, rew, terminated, truncated, outcome, info, self.outcome_keys, self.info_keys)
+        return Judgement.from_lanes(
+            now, L, rew, terminated, truncated, outcome, info, self.outcome_keys, self.info_keys
+        )
 
     def _events_all_active(self, g: _Geom):
         """judge's events and reward terms with every entity active: `_events_masked` without
@@ -606,7 +656,12 @@ class Encircle(Scenario):
                 for j, vn in zip(self._opps[i], self._vn[i]):
                     dvx = vx[j] - vxi
                     dvy = vy[j] - vyi
-                    f += (di[j] * inv_diag, next(bearing) * inv_pi, (ci * dvx + si * dvy) / vn, (ci * dvy - si * dvx) / vn)
+                    f += (
+                        di[j] * inv_diag,
+                        next(bearing) * inv_pi,
+                        (ci * dvx + si * dvy) / vn,
+                        (ci * dvy - si * dvx) / vn,
+                    )
                 f.append(gap[i] * inv_h)
                 rows.append(f)
         for i in () if plain_all else es:  # the general loop: masks and slots
@@ -633,8 +688,12 @@ class Encircle(Scenario):
             if not plain:
                 if self._slotted[i]:
                     k_mates, k_opps = self._slots[i]
-                    mates = _nearest_slots(L, [di[j] for j in self._mates[i]], [known[j] for j in self._mates[i]], k_mates, mates, 3)
-                    opps = _nearest_slots(L, [di[j] for j in self._opps[i]], [known[j] for j in self._opps[i]], k_opps, opps, 4)
+                    mates = _nearest_slots(
+                        L, [di[j] for j in self._mates[i]], [known[j] for j in self._mates[i]], k_mates, mates, 3
+                    )
+                    opps = _nearest_slots(
+                        L, [di[j] for j in self._opps[i]], [known[j] for j in self._opps[i]], k_opps, opps, 4
+                    )
                 for fs in mates + opps:
                     f += fs
             f.append(gap[i] * inv_h)
@@ -656,8 +715,18 @@ class Encircle(Scenario):
         f = []
         for e in order:
             a = g.act[e]
-            f += [L.where(a, q, 0.0) for q in (g.x[e] * inv_h, g.y[e] * inv_h, g.vx[e] / self._vmax[e],
-                                                 g.vy[e] / self._vmax[e], g.c[e], g.s[e], g.om[e] / self._omax[e])]
+            f += [
+                L.where(a, q, 0.0)
+                for q in (
+                    g.x[e] * inv_h,
+                    g.y[e] * inv_h,
+                    g.vx[e] / self._vmax[e],
+                    g.vy[e] / self._vmax[e],
+                    g.c[e],
+                    g.s[e],
+                    g.om[e] / self._omax[e],
+                )
+            ]
         out = L.pack(f)
         return np.minimum(np.maximum(out, -1.0), 1.0).astype(_F32)
 
@@ -678,7 +747,9 @@ class Encircle(Scenario):
         x, y, d, act = g.x, g.y, g.d, g.act
         threats = [(x[e] - x[i], y[e] - y[i], d[i][e], act[i]) for i in self.def_idx]
         if L is not ArrayLanes:
-            return np.array([apf_action_scalar(x[e], y[e], g.r2[e], threats, g.c[e], g.s[e], g.om[e], self._apf)], dtype=_F32)
+            return np.array(
+                [apf_action_scalar(x[e], y[e], g.r2[e], threats, g.c[e], g.s[e], g.om[e], self._apf)], dtype=_F32
+            )
         fx, fy = apf_force(L, g.x[e], g.y[e], g.r2[e], threats, self._apf)
         u0, u1 = force_to_action(L, fx, fy, g.c[e], g.s[e], g.om[e], self._apf)
         return L.pack([u0, u1], dtype=_F32)

@@ -89,22 +89,27 @@ def test_run_mode_sweep_cells_side_by_side_get_cpus_of_their_own(monkeypatch):
 
 
 @linux_only
-@pytest.mark.parametrize("cpus, mode, threads, want", [
-    (2, "auto", 1, [(0,), (1,), (0,), (1,)]),  # 4 UAVs fill 2 CPUs: pinned
-    (4, "auto", 1, [(0,), (1,), (2,), (3,)]),  # exactly full
-    (16, "auto", 1, [None] * 4),  # room to spare: the OS places them, other runs keep their CPUs
-    (16, "auto", 4, [(0, 1, 2, 3), (4, 5, 6, 7), (8, 9, 10, 11), (12, 13, 14, 15)]),  # 4 x 4 threads fill 16
-    (16, "always", 1, [(0,), (1,), (2,), (3,)]),
-    (2, "never", 1, [None] * 4),
-])
+@pytest.mark.parametrize(
+    "cpus, mode, threads, want",
+    [
+        (2, "auto", 1, [(0,), (1,), (0,), (1,)]),  # 4 UAVs fill 2 CPUs: pinned
+        (4, "auto", 1, [(0,), (1,), (2,), (3,)]),  # exactly full
+        (16, "auto", 1, [None] * 4),  # room to spare: the OS places them, other runs keep their CPUs
+        (16, "auto", 4, [(0, 1, 2, 3), (4, 5, 6, 7), (8, 9, 10, 11), (12, 13, 14, 15)]),  # 4 x 4 threads fill 16
+        (16, "always", 1, [(0,), (1,), (2,), (3,)]),
+        (2, "never", 1, [None] * 4),
+    ],
+)
 def test_the_launcher_pins_once_the_processes_fill_the_cpus(monkeypatch, cpus, mode, threads, want):
     from types import SimpleNamespace
 
     from coordinator.launcher import Launcher
 
     monkeypatch.setattr(os, "sched_getaffinity", lambda pid: set(range(cpus)))
-    plan = SimpleNamespace(entities=["defender_0", "defender_1", "defender_2", "intruder_0"],
-                           config=SimpleNamespace(run=SimpleNamespace(pin_cpus=mode, threads=threads, log_every=10)))
+    plan = SimpleNamespace(
+        entities=["defender_0", "defender_1", "defender_2", "intruder_0"],
+        config=SimpleNamespace(run=SimpleNamespace(pin_cpus=mode, threads=threads, log_every=10)),
+    )
     assert Launcher(plan, show_progress=False).placement() == want
 
 

@@ -19,11 +19,18 @@ def hand_net(algo: str):
     def head(col):
         return np.stack([np.asarray(col, np.float32), np.zeros(3, np.float32)], axis=1)
 
-    learner.set_params({
-        "q.trunk.0.weight": eye, "q.trunk.0.bias": zero2, "q.head.weight": head([1, 3, 2]), "q.head.bias": zero3,
-        "target_q.trunk.0.weight": eye, "target_q.trunk.0.bias": zero2,
-        "target_q.head.weight": head([5, 0, 4]), "target_q.head.bias": zero3,
-    })
+    learner.set_params(
+        {
+            "q.trunk.0.weight": eye,
+            "q.trunk.0.bias": zero2,
+            "q.head.weight": head([1, 3, 2]),
+            "q.head.bias": zero3,
+            "target_q.trunk.0.weight": eye,
+            "target_q.trunk.0.bias": zero2,
+            "target_q.head.weight": head([5, 0, 4]),
+            "target_q.head.bias": zero3,
+        }
+    )
     return learner
 
 
@@ -57,7 +64,14 @@ def test_variants_are_settings_of_one_learner():
     # the paper's Table 1
     c = cfg["mad3qn"]
     assert (c.lr, c.gamma, c.batch_size, c.buffer_size, c.target_update_every, c.eps_start, c.eps_end, c.hidden) == (
-        1e-3, 0.995, 256, 100_000, 50, 1.0, 0.05, (128, 64)
+        1e-3,
+        0.995,
+        256,
+        100_000,
+        50,
+        1.0,
+        0.05,
+        (128, 64),
     )
     assert "q.advantage.weight" in small_learner("mad3qn").get_params()
     assert "q.head.weight" in small_learner("madqn").get_params()
@@ -133,9 +147,16 @@ def _ends(learner, b, ended_rows, valid=None, stream=0):
     obs = np.arange(b * 6, dtype=np.float32).reshape(b, 6)
     term = np.zeros(b, dtype=bool)
     term[list(ended_rows)] = True
-    return Transition(obs=obs, action=np.zeros((b, 1), np.float32), reward=np.arange(b, dtype=np.float32),
-                      next_obs=obs + 1, terminated=term, truncated=np.zeros(b, dtype=bool),
-                      valid=None if valid is None else np.asarray(valid, dtype=bool), stream=stream)
+    return Transition(
+        obs=obs,
+        action=np.zeros((b, 1), np.float32),
+        reward=np.arange(b, dtype=np.float32),
+        next_obs=obs + 1,
+        terminated=term,
+        truncated=np.zeros(b, dtype=bool),
+        valid=None if valid is None else np.asarray(valid, dtype=bool),
+        stream=stream,
+    )
 
 
 def test_rows_of_an_agent_out_of_its_episode_are_not_stored():
@@ -171,8 +192,16 @@ def test_learning_rate_decays_over_episodes_and_reaches_the_optimizer():
     with pytest.raises(Exception, match="lr_end"):
         small_learner("mad3qn", lr_end=0.0)
     constant = small_learner("mad3qn", eps_decay_steps=0, eps_decay_episodes=10)
-    learner = small_learner("mad3qn", lr=1e-3, lr_end=1e-4, lr_decay_episodes=4, eps_decay_steps=0,
-                            eps_decay_episodes=10, learning_starts=1, batch_size=4)
+    learner = small_learner(
+        "mad3qn",
+        lr=1e-3,
+        lr_end=1e-4,
+        lr_decay_episodes=4,
+        eps_decay_steps=0,
+        eps_decay_episodes=10,
+        learning_starts=1,
+        batch_size=4,
+    )
     assert learner.learning_rate == pytest.approx(1e-3)
     for _ in range(2):
         for lrn in (learner, constant):

@@ -80,7 +80,14 @@ def test_unknown_algo_and_bad_dims():
 def test_matd3_defaults_are_table_4():
     c = learner_config_cls("matd3")()
     assert (c.actor_hidden, c.critic_hidden, c.buffer_size, c.batch_size, c.gamma, c.actor_lr, c.critic_lr, c.tau) == (
-        (64, 64), (128, 128), 1_000_000, 512, 0.95, 1e-4, 1e-3, 0.01
+        (64, 64),
+        (128, 128),
+        1_000_000,
+        512,
+        0.95,
+        1e-4,
+        1e-3,
+        0.01,
     )
     assert (c.policy_delay, c.exploration, c.noise_theta, c.noise_sigma, c.twin_critics) == (2, "ou", 0.15, 0.2, True)
 
@@ -132,7 +139,9 @@ def test_set_params_is_strict():
 
 
 @settings(max_examples=10, deadline=None)
-@given(algo=st.sampled_from(ALL), weight=st.floats(0.05, 0.95), seeds=st.tuples(st.integers(0, 99), st.integers(100, 199)))
+@given(
+    algo=st.sampled_from(ALL), weight=st.floats(0.05, 0.95), seeds=st.tuples(st.integers(0, 99), st.integers(100, 199))
+)
 def test_fedavg_of_two_learners_is_the_weighted_average(algo, weight, seeds):
     a, b = small_learner(algo, seed=seeds[0]), small_learner(algo, seed=seeds[1])
     run(a, 6, seed=1), run(b, 6, seed=2)
@@ -185,7 +194,9 @@ def test_checkpoint_without_buffer_is_smaller_and_still_learns(tmp_path):
     run(a, 10, seed=0)
     a.save(tmp_path / "full", include_buffer=True)
     a.save(tmp_path / "lean")
-    assert (tmp_path / "lean" / "state.safetensors").stat().st_size < (tmp_path / "full" / "state.safetensors").stat().st_size
+    assert (tmp_path / "lean" / "state.safetensors").stat().st_size < (
+        tmp_path / "full" / "state.safetensors"
+    ).stat().st_size
     b = load_learner(tmp_path / "lean")
     assert len(b.buffer) == 0 and b.critic_updates == a.critic_updates
     assert run(b, 5, seed=1)[-1]
@@ -257,10 +268,12 @@ def test_a_damaged_or_cut_checkpoint_fails_to_load_and_never_loads_other_numbers
     ref = load_learner(src).get_params()
     rng = random.Random(16)
     n = len(good[TENSORS])
-    cases = [(TENSORS, "flip", rng.randrange(n * 8)) for _ in range(60)] + \
-            [(TENSORS, "cut", rng.randrange(n)) for _ in range(20)] + \
-            [(META, "flip", rng.randrange(len(good[META]) * 8)) for _ in range(60)] + \
-            [(META, "cut", rng.randrange(len(good[META]))) for _ in range(10)]
+    cases = (
+        [(TENSORS, "flip", rng.randrange(n * 8)) for _ in range(60)]
+        + [(TENSORS, "cut", rng.randrange(n)) for _ in range(20)]
+        + [(META, "flip", rng.randrange(len(good[META]) * 8)) for _ in range(60)]
+        + [(META, "cut", rng.randrange(len(good[META]))) for _ in range(10)]
+    )
     loaded = 0
     for k, (name, how, at) in enumerate(cases):
         d = tmp_path / f"c{k}"

@@ -111,7 +111,9 @@ def evaluate_gym(learner, env_id: str, episodes: int = 20, explore: bool = False
     return total / episodes
 
 
-def train_gym(learner, env_id: str, worlds: int, budget: int, eval_every: int, threshold: float, seed: int) -> tuple[int, float]:
+def train_gym(
+    learner, env_id: str, worlds: int, budget: int, eval_every: int, threshold: float, seed: int
+) -> tuple[int, float]:
     """Train on ``worlds`` copies of a discrete gymnasium env; returns (steps used, best eval)."""
     envs = [gym.make(env_id) for _ in range(worlds)]
     obs = np.stack([e.reset(seed=seed + i)[0] for i, e in enumerate(envs)]).astype(np.float32)
@@ -254,8 +256,15 @@ def test_matd3_and_maddpg_learn_to_meet(algo):
             j = 1 - i
             lrn.observe(
                 Transition(
-                    obs=obs[i], action=acts[i], reward=r, next_obs=nobs[i], terminated=term, truncated=trunc,
-                    state=state[i], joint_action=np.stack([acts[i], acts[j]], 1), next_state=nstate[i],
+                    obs=obs[i],
+                    action=acts[i],
+                    reward=r,
+                    next_obs=nobs[i],
+                    terminated=term,
+                    truncated=trunc,
+                    state=state[i],
+                    joint_action=np.stack([acts[i], acts[j]], 1),
+                    next_state=nstate[i],
                     next_joint_obs=np.stack([nobs[i], nobs[j]], 1),
                 )
             )

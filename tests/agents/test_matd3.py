@@ -13,26 +13,42 @@ from tests.agents.conftest import BOX1, random_transition, small_learner
 def tiny(algo: str, **kw):
     """obs 1, act 1, state 1, 2 agents, one hidden unit: outputs computable by hand."""
     return make_learner(
-        algo, obs_dim=1, action_space=BOX1, state_dim=1, n_agents=2, seed=0,
-        actor_hidden=(1,), critic_hidden=(1,), gamma=0.95, **kw,
+        algo,
+        obs_dim=1,
+        action_space=BOX1,
+        state_dim=1,
+        n_agents=2,
+        seed=0,
+        actor_hidden=(1,),
+        critic_hidden=(1,),
+        gamma=0.95,
+        **kw,
     )
 
 
 def set_tiny_targets(learner):
     p = {
         # target actor: a = tanh(1 * relu(1 * o))
-        "target_actor.0.weight": [[1.0]], "target_actor.0.bias": [0.0],
-        "target_actor.2.weight": [[1.0]], "target_actor.2.bias": [0.0],
+        "target_actor.0.weight": [[1.0]],
+        "target_actor.0.bias": [0.0],
+        "target_actor.2.weight": [[1.0]],
+        "target_actor.2.bias": [0.0],
         # target critic 1: Q1' = 2 * relu(s' + a0 + a1)
-        "target_critic1.0.weight": [[1.0, 1.0, 1.0]], "target_critic1.0.bias": [0.0],
-        "target_critic1.2.weight": [[2.0]], "target_critic1.2.bias": [0.0],
+        "target_critic1.0.weight": [[1.0, 1.0, 1.0]],
+        "target_critic1.0.bias": [0.0],
+        "target_critic1.2.weight": [[2.0]],
+        "target_critic1.2.bias": [0.0],
     }
     if "target_critic2.0.weight" in learner.get_params():
         # target critic 2: Q2' = relu(s') + 0.5
-        p.update({
-            "target_critic2.0.weight": [[1.0, 0.0, 0.0]], "target_critic2.0.bias": [0.0],
-            "target_critic2.2.weight": [[1.0]], "target_critic2.2.bias": [0.5],
-        })
+        p.update(
+            {
+                "target_critic2.0.weight": [[1.0, 0.0, 0.0]],
+                "target_critic2.0.bias": [0.0],
+                "target_critic2.2.weight": [[1.0]],
+                "target_critic2.2.bias": [0.5],
+            }
+        )
     learner.set_params({k: np.asarray(v, np.float32) for k, v in p.items()})
 
 
@@ -53,7 +69,9 @@ def test_clipped_double_q_target_by_hand():
 def test_maddpg_target_uses_the_single_critic_by_hand():
     learner = tiny("maddpg")
     set_tiny_targets(learner)
-    y = learner.td_target(torch.tensor([[1.0]]), torch.tensor([[0.0]]), torch.tensor([[0.3]]), torch.tensor([[[0.5], [-1.0]]]))
+    y = learner.td_target(
+        torch.tensor([[1.0]]), torch.tensor([[0.0]]), torch.tensor([[0.3]]), torch.tensor([[[0.5], [-1.0]]])
+    )
     assert y.item() == pytest.approx(1.0 + 0.95 * 2.0 * (0.3 + math.tanh(0.5)), abs=1e-6)
 
 
@@ -175,7 +193,9 @@ def test_exploration_noise_is_bounded_and_reset_on_episode_end(rng):
     assert noisy.dtype == np.float32 and noisy.shape == (4, 2)
     assert np.all(np.abs(noisy) <= 1.0) and not np.array_equal(noisy, greedy)
     tr = random_transition(rng, learner, b=4)
-    tr = Transition(**{**tr.__dict__, "terminated": np.array([True, False, False, False]), "truncated": np.zeros(4, bool)})
+    tr = Transition(
+        **{**tr.__dict__, "terminated": np.array([True, False, False, False]), "truncated": np.zeros(4, bool)}
+    )
     learner.observe(tr)
     assert np.all(learner.noise.x[0] == 0) and np.any(learner.noise.x[1] != 0)
 
@@ -207,8 +227,9 @@ def test_each_stream_explores_with_its_own_noise_process(rng, tmp_path):
     # OU from mu after one step is sigma * eps: the same size as stream 0's first step, not its state.
     assert np.abs(learner.noises[2].x).max() < 4 * 0.5
     tr = random_transition(rng, learner, b=2, explore=False)  # greedy: draws no noise
-    ended = Transition(**{**tr.__dict__, "terminated": np.array([True, True]), "truncated": np.zeros(2, bool),
-                          "stream": 2})
+    ended = Transition(
+        **{**tr.__dict__, "terminated": np.array([True, True]), "truncated": np.zeros(2, bool), "stream": 2}
+    )
     learner.observe(ended)
     assert np.all(learner.noises[2].x == 0) and np.array_equal(learner.noises[0].x, x0)
     learner.save(tmp_path / "s")

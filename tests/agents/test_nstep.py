@@ -12,8 +12,13 @@ from tests.agents.conftest import random_transition, small_learner
 
 
 def push(win, r, term, trunc, nxt, obs):
-    return win.push(np.asarray(r, np.float32), np.asarray(term), np.asarray(trunc),
-                    obs=np.asarray(obs, np.float32)[:, None], next_obs=np.asarray(nxt, np.float32)[:, None])
+    return win.push(
+        np.asarray(r, np.float32),
+        np.asarray(term),
+        np.asarray(trunc),
+        obs=np.asarray(obs, np.float32)[:, None],
+        next_obs=np.asarray(nxt, np.float32)[:, None],
+    )
 
 
 def test_window_by_hand_stops_at_the_episode_end():
@@ -55,8 +60,13 @@ def reference(rewards, terms, truncs, n, gamma):
 
 
 @settings(max_examples=60, deadline=None)
-@given(n=st.integers(2, 6), b=st.integers(1, 4), t=st.integers(1, 20), seed=st.integers(0, 2**31 - 1),
-       gamma=st.floats(0.5, 1.0))
+@given(
+    n=st.integers(2, 6),
+    b=st.integers(1, 4),
+    t=st.integers(1, 20),
+    seed=st.integers(0, 2**31 - 1),
+    gamma=st.floats(0.5, 1.0),
+)
 def test_window_matches_a_per_stream_loop(n, b, t, seed, gamma):
     rng = np.random.default_rng(seed)
     r = rng.normal(size=(t, b)).astype(np.float32)
@@ -154,6 +164,10 @@ def test_each_stream_has_its_own_window(rng):
             learner.observe(dataclasses.replace(tr, stream=s))
     rows = learner.buffer.data[: len(learner.buffer)]
     r = rows[:, learner.buffer.cols["reward"]][:, 0]
-    want = [ticks[0][0].reward + 0.5 * ticks[1][0].reward, ticks[0][1].reward + 0.5 * ticks[1][1].reward,
-            ticks[1][0].reward + 0.5 * ticks[2][0].reward, ticks[1][1].reward + 0.5 * ticks[2][1].reward]
+    want = [
+        ticks[0][0].reward + 0.5 * ticks[1][0].reward,
+        ticks[0][1].reward + 0.5 * ticks[1][1].reward,
+        ticks[1][0].reward + 0.5 * ticks[2][0].reward,
+        ticks[1][1].reward + 0.5 * ticks[2][1].reward,
+    ]
     assert np.allclose(r, np.concatenate(want), atol=1e-6)

@@ -69,7 +69,10 @@ def test_categorical_log_prob_and_entropy_match_torch():
     act = torch.stack([torch.randint(0, 3, (10,)), torch.randint(0, 4, (10,))], dim=1).float()
     logp, ent = learner.log_prob_entropy(obs, act)
     logits = learner.actor(obs)
-    d1, d2 = torch.distributions.Categorical(logits=logits[:, :3]), torch.distributions.Categorical(logits=logits[:, 3:])
+    d1, d2 = (
+        torch.distributions.Categorical(logits=logits[:, :3]),
+        torch.distributions.Categorical(logits=logits[:, 3:]),
+    )
     assert torch.allclose(logp, d1.log_prob(act[:, 0].long()) + d2.log_prob(act[:, 1].long()), atol=1e-5)
     assert torch.allclose(ent, d1.entropy() + d2.entropy(), atol=1e-5)
 
@@ -146,8 +149,17 @@ def test_learning_rate_decays_linearly(rng):
 
 def test_paper_defaults():
     c = learner_config_cls("ppo")()
-    assert (c.minibatch_size, c.buffer_size, c.lr, c.entropy_coef, c.clip, c.gae_lambda, c.epochs, c.hidden, c.gamma, c.time_horizon) == (
-        4096, 40_960, 2.5e-4, 3e-3, 0.18, 0.96, 4, (512, 512, 512), 0.995, 512
-    )
+    assert (
+        c.minibatch_size,
+        c.buffer_size,
+        c.lr,
+        c.entropy_coef,
+        c.clip,
+        c.gae_lambda,
+        c.epochs,
+        c.hidden,
+        c.gamma,
+        c.time_horizon,
+    ) == (4096, 40_960, 2.5e-4, 3e-3, 0.18, 0.96, 4, (512, 512, 512), 0.995, 512)
     with pytest.raises(ValueError, match=r"\[-1, 1\]"):
         make_learner("ppo", obs_dim=3, action_space=gym.spaces.Box(-2, 2, (1,)), seed=0)

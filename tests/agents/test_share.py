@@ -20,9 +20,18 @@ from coordinator.debug import drive
 from fedmarl.bus import MemoryBus, MemoryHub
 from fedmarl.config import load_config
 
-AVOID = ["scenario.name=\"avoid_v0\"", "scenario.n_uavs=4", "scenario.n_obstacles=4", "scenario.max_steps=60",
-         "learner.algo=\"mad3qn\"", "learner.batch_size=32", "learner.learning_starts=64",
-         "learner.buffer_size=4096", "learner.eps_decay_steps=400", "run.checkpoint_every=1"]
+AVOID = [
+    'scenario.name="avoid_v0"',
+    "scenario.n_uavs=4",
+    "scenario.n_obstacles=4",
+    "scenario.max_steps=60",
+    'learner.algo="mad3qn"',
+    "learner.batch_size=32",
+    "learner.learning_starts=64",
+    "learner.buffer_size=4096",
+    "learner.eps_decay_steps=400",
+    "run.checkpoint_every=1",
+]
 
 
 def _run(tmp_path, name, extra, share, config="avoid_4uav", base=AVOID):
@@ -44,12 +53,16 @@ def _rows(plan):
     return (plan.run_dir / "episodes.csv").read_bytes(), rounds.read_bytes() if rounds.exists() else b""
 
 
-@pytest.mark.parametrize("extra", [
-    ["scenario.worlds=3", "run.episodes=10"],  # federated, a learner per UAV
-    ["scenario.worlds=3", "run.episodes=10", "faults.team.latency_ms=1500", "faults.team.loss_p=0.3"],
-    ["scenario.worlds=8", "run.episodes=12", "fed.enabled=false", "learner.shared=true"],
-    ["scenario.worlds=3", "run.episodes=8", "fed.enabled=false", "learner.shared=true"],
-], ids=["federated", "faulty", "shared-w8", "shared-w3"])
+@pytest.mark.parametrize(
+    "extra",
+    [
+        ["scenario.worlds=3", "run.episodes=10"],  # federated, a learner per UAV
+        ["scenario.worlds=3", "run.episodes=10", "faults.team.latency_ms=1500", "faults.team.loss_p=0.3"],
+        ["scenario.worlds=8", "run.episodes=12", "fed.enabled=false", "learner.shared=true"],
+        ["scenario.worlds=3", "run.episodes=8", "fed.enabled=false", "learner.shared=true"],
+    ],
+    ids=["federated", "faulty", "shared-w8", "shared-w3"],
+)
 def test_sharing_writes_the_same_rows(tmp_path, extra, monkeypatch):
     """With the share on, each shared referee call is checked against the agent's own."""
     calls = {"judge": 0, "hit": 0}
@@ -79,10 +92,22 @@ def test_sharing_writes_the_same_rows(tmp_path, extra, monkeypatch):
 # encircle_v0 (the default config: 3 MATD3 defenders, one scripted intruder), every fault class
 # on. Its observe returns column-major arrays while the share hands out row-major rows: the
 # actor must give both the same bits (agents.policy.canonical), or debug leaves run's rows.
-ENCIRCLE = ["scenario.worlds=2", "scenario.max_steps=30", "run.episodes=4", "learner.batch_size=32",
-            "learner.learning_starts=16", "learner.buffer_size=4096", "fed.round_every=1", "fed.deadline_ms=100",
-            "faults.team.latency_ms=60", "faults.team.jitter_ms=30", "faults.team.loss_p=0.2",
-            "faults.team.blackout_every_s=1.0", "faults.team.blackout_duration_s=0.2", "faults.fed.loss_p=0.3"]
+ENCIRCLE = [
+    "scenario.worlds=2",
+    "scenario.max_steps=30",
+    "run.episodes=4",
+    "learner.batch_size=32",
+    "learner.learning_starts=16",
+    "learner.buffer_size=4096",
+    "fed.round_every=1",
+    "fed.deadline_ms=100",
+    "faults.team.latency_ms=60",
+    "faults.team.jitter_ms=30",
+    "faults.team.loss_p=0.2",
+    "faults.team.blackout_every_s=1.0",
+    "faults.team.blackout_duration_s=0.2",
+    "faults.fed.loss_p=0.3",
+]
 
 
 def test_sharing_writes_the_same_rows_on_encircle_with_faults(tmp_path):
@@ -98,8 +123,16 @@ def _learner(seed=5):
     from agents.learners import make_learner
 
     sc = sim.make_core("avoid_v0", n_uavs=4)
-    return sc, make_learner("mad3qn", obs_dim=52, action_space=sc.action_space(0), state_dim=sc.state_dim,
-                            n_agents=4, seed=seed, eps_decay_steps=10, eps_end=0.3)
+    return sc, make_learner(
+        "mad3qn",
+        obs_dim=52,
+        action_space=sc.action_space(0),
+        state_dim=sc.state_dim,
+        n_agents=4,
+        seed=seed,
+        eps_decay_steps=10,
+        eps_end=0.3,
+    )
 
 
 @pytest.mark.parametrize("W", [8, 3, 16])
@@ -184,7 +217,7 @@ def _layouts(x: np.ndarray):
     row-major starting 4 bytes past an aligned address."""
     buf = np.zeros(x.size + 16, dtype=np.float32)
     off = (-(buf.ctypes.data // 4) % 16) + 1  # one float past a 64-byte boundary
-    shifted = buf[off:off + x.size].reshape(x.shape)
+    shifted = buf[off : off + x.size].reshape(x.shape)
     shifted[...] = x
     return [x, np.ascontiguousarray(x), np.asfortranarray(x), shifted]
 

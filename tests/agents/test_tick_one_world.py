@@ -48,8 +48,12 @@ def _actions(rng, E: int) -> np.ndarray:
 
 
 @settings(max_examples=20, deadline=None)
-@given(cfg=st.sampled_from(range(len(CONFIGS))), seed=st.integers(0, 2**31 - 1),
-       episode=st.integers(0, 40), lag=st.integers(0, 6))
+@given(
+    cfg=st.sampled_from(range(len(CONFIGS))),
+    seed=st.integers(0, 2**31 - 1),
+    episode=st.integers(0, 40),
+    lag=st.integers(0, 6),
+)
 def test_process_path_equals_the_pure_functions(cfg, seed, episode, lag):
     core = sim.make_core("encircle_v0", **CONFIGS[cfg])
     E = core.n_entities
@@ -109,9 +113,14 @@ def _tracker(cfg, seed, shortcut=True, W=2):
 
 
 @settings(max_examples=30, deadline=None)
-@given(p=st.sampled_from([0.0, 0.0, 0.3, 1.0]), latency=st.sampled_from([0.0, 0.0, 60.0, 200.0]),
-       jitter=st.sampled_from([0.0, 40.0]), seed=st.integers(0, 2**31 - 1), W=st.integers(1, 3),
-       ends=st.lists(st.integers(1, 40), max_size=6))
+@given(
+    p=st.sampled_from([0.0, 0.0, 0.3, 1.0]),
+    latency=st.sampled_from([0.0, 0.0, 60.0, 200.0]),
+    jitter=st.sampled_from([0.0, 40.0]),
+    seed=st.integers(0, 2**31 - 1),
+    W=st.integers(1, 3),
+    ends=st.lists(st.integers(1, 40), max_size=6),
+)
 def test_view_shortcut_equals_the_general_selections(p, latency, jitter, seed, W, ends):
     """Views and ages with the all-fresh shortcut equal those of the general code, over resets
     of random worlds at random ticks (the second record of a tick, as the agent does)."""

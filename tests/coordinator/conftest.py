@@ -43,8 +43,15 @@ def sets(*groups):
 def fedmarl(*args, timeout=240, check=True, **kw):
     """Run the CLI as a subprocess (the way a user does), from the repo root."""
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    p = subprocess.run([sys.executable, "-m", "coordinator.cli", *args], cwd=ROOT, env=env, capture_output=True,
-                       text=True, timeout=timeout, **kw)
+    p = subprocess.run(
+        [sys.executable, "-m", "coordinator.cli", *args],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        **kw,
+    )
     if check and p.returncode != 0:
         raise AssertionError(f"fedmarl {' '.join(args)} exited {p.returncode}\n{p.stdout}\n{p.stderr}")
     return p

@@ -26,8 +26,9 @@ EPISODES = 5000
 
 @pytest.mark.timeout(3600)
 def test_shared_mad3qn_flies_two_uavs_home_within_the_papers_budget(tmp_path):
-    untrained = assemble.plan_new("avoid_mad3qn_n2", ["run.episodes=1", "learner.learning_starts=1000000"],
-                                  tmp_path / "untrained", "debug")  # no gradient step: the initial network
+    untrained = assemble.plan_new(
+        "avoid_mad3qn_n2", ["run.episodes=1", "learner.learning_starts=1000000"], tmp_path / "untrained", "debug"
+    )  # no gradient step: the initial network
     assert assemble.run_debug(untrained, show_progress=False) == 0
     before = evaluate.evaluate(untrained.run_dir, episodes=64, out=tmp_path / "e0")["metrics"]["success_rate"]
     assert before < 0.2
@@ -37,5 +38,7 @@ def test_shared_mad3qn_flies_two_uavs_home_within_the_papers_budget(tmp_path):
     chosen = selection.select(plan.run_dir, episodes=100, say=lambda *_: None)
     best = plan.run_dir / "checkpoints" / "best"
     after = evaluate.evaluate(best, episodes=200, out=tmp_path / "e1")["metrics"]["success_rate"]
-    assert after >= THRESHOLD, (f"greedy test success {after:.0%} of {chosen['chosen']} "
-                                f"(validation {chosen['value']:.0%}) after {EPISODES} episodes (untrained {before:.0%})")
+    assert after >= THRESHOLD, (
+        f"greedy test success {after:.0%} of {chosen['chosen']} "
+        f"(validation {chosen['value']:.0%}) after {EPISODES} episodes (untrained {before:.0%})"
+    )

@@ -6,8 +6,16 @@ import pytest
 
 from tests.coordinator.conftest import FAULTY, fedmarl, rows, sets
 
-SMALL = ["scenario.n_uavs=2", "scenario.n_obstacles=2", "scenario.worlds=2", "scenario.max_steps=60",
-         "run.episodes=4", "learner.batch_size=32", "learner.learning_starts=64", "learner.buffer_size=4096"]
+SMALL = [
+    "scenario.n_uavs=2",
+    "scenario.n_obstacles=2",
+    "scenario.worlds=2",
+    "scenario.max_steps=60",
+    "run.episodes=4",
+    "learner.batch_size=32",
+    "learner.learning_starts=64",
+    "learner.buffer_size=4096",
+]
 
 
 def test_debug_runtime_trains_mad3qn_on_avoid(tmp_path):

@@ -17,9 +17,18 @@ from tests.coordinator.conftest import rows
 
 CONFIGS = Path(__file__).resolve().parents[2] / "fedmarl" / "configs"
 # Two UAVs in two worlds, episodes short enough that both endings (arrival, time limit) occur.
-SMALL = ["scenario.n_uavs=2", "scenario.n_obstacles=1", "scenario.worlds=2", "scenario.max_steps=70",
-         "run.episodes=6", "learner.batch_size=16", "learner.learning_starts=32", "learner.buffer_size=2048",
-         "learner.eps_decay_episodes=4", "fed.deadline_ms=100"]
+SMALL = [
+    "scenario.n_uavs=2",
+    "scenario.n_obstacles=1",
+    "scenario.worlds=2",
+    "scenario.max_steps=70",
+    "run.episodes=6",
+    "learner.batch_size=16",
+    "learner.learning_starts=32",
+    "learner.buffer_size=2048",
+    "learner.eps_decay_episodes=4",
+    "fed.deadline_ms=100",
+]
 
 
 _OBSERVE = DQNLearner.observe
@@ -98,8 +107,7 @@ def test_epsilon_counts_each_uav_episodes_once_shared_or_federated(tmp_path, mon
 
 
 def test_rounds_on_the_tick_clock(tmp_path):
-    cfg = load_config("avoid_mad3qn_n2", [*SMALL, "learner.shared=false", "fed.round_every_ticks=7",
-                                          "run.episodes=2"])
+    cfg = load_config("avoid_mad3qn_n2", [*SMALL, "learner.shared=false", "fed.round_every_ticks=7", "run.episodes=2"])
     plan = assemble.plan_from_config(cfg, tmp_path / "r", "debug")
     assert assemble.run_debug(plan, show_progress=False) == 0
     ticks = [int(r["tick"]) for r in rows(plan.run_dir / "rounds.csv")]
@@ -128,10 +136,22 @@ def test_eval_stops_once_every_world_has_played_its_episodes(tmp_path, monkeypat
 
 
 # Keys a table config may set differently from avoid_mad3qn_n6 (docs/results.md says why).
-TABLE_KEYS = {"scenario.n_uavs", "learner.algo", "learner.shared", "run.name", "run.episodes",
-              "fed.enabled", "fed.grouping", "fed.round_every_ticks", "fed.params",
-              "learner.eps_decay_steps", "learner.eps_decay_episodes", "learner.gradient_steps",
-              "learner.buffer_size", "run.snapshot_every"}  # the last five: random has no learner
+TABLE_KEYS = {
+    "scenario.n_uavs",
+    "learner.algo",
+    "learner.shared",
+    "run.name",
+    "run.episodes",
+    "fed.enabled",
+    "fed.grouping",
+    "fed.round_every_ticks",
+    "fed.params",
+    "learner.eps_decay_steps",
+    "learner.eps_decay_episodes",
+    "learner.gradient_steps",
+    "learner.buffer_size",
+    "run.snapshot_every",
+}  # the last five: random has no learner
 
 
 def _flat(d: dict, prefix: str = "") -> dict:
@@ -141,8 +161,10 @@ def _flat(d: dict, prefix: str = "") -> dict:
     return out
 
 
-@pytest.mark.parametrize("name", [*(f"avoid_mad3qn_n{n}" for n in range(2, 6)),
-                                  *(f"avoid_{a}_n6" for a in ("d3qn", "madqn", "idqn", "random"))])
+@pytest.mark.parametrize(
+    "name",
+    [*(f"avoid_mad3qn_n{n}" for n in range(2, 6)), *(f"avoid_{a}_n6" for a in ("d3qn", "madqn", "idqn", "random"))],
+)
 def test_the_table_configs_differ_only_in_the_listed_keys(name):
     base = _flat(tomllib.loads((CONFIGS / "avoid_mad3qn_n6.toml").read_text()))
     other = _flat(tomllib.loads((CONFIGS / f"{name}.toml").read_text()))

@@ -32,10 +32,21 @@ def test_the_attacks_are_the_honest_step_scaled_reversed_or_noise():
         poison("nonsense", W, G, 1.0, 0, 1, 1)
 
 
-SMALL = ["scenario.n_uavs=3", "scenario.n_obstacles=1", "scenario.worlds=2", "scenario.max_steps=40",
-         "run.episodes=6", "learner.batch_size=16", "learner.learning_starts=32", "learner.buffer_size=2048",
-         "learner.eps_decay_episodes=4", "learner.gradient_steps=1", "learner.shared=false", "fed.deadline_ms=100",
-         "run.snapshot_every=0"]
+SMALL = [
+    "scenario.n_uavs=3",
+    "scenario.n_obstacles=1",
+    "scenario.worlds=2",
+    "scenario.max_steps=40",
+    "run.episodes=6",
+    "learner.batch_size=16",
+    "learner.learning_starts=32",
+    "learner.buffer_size=2048",
+    "learner.eps_decay_episodes=4",
+    "learner.gradient_steps=1",
+    "learner.shared=false",
+    "fed.deadline_ms=100",
+    "run.snapshot_every=0",
+]
 
 
 def _run(tmp_path, name, sets):
@@ -55,9 +66,9 @@ def _global_norm(run_dir) -> float:
 
 def test_an_unscreened_federation_is_taken_over_and_the_screen_holds_the_attacker(tmp_path):
     honest = _run(tmp_path, "honest", ["fed.max_update_norm=0"])
-    open_ = _run(tmp_path, "open", ["fed.max_update_norm=0", "fed.byzantine=[\"uav_2\"]"])
-    relative = _run(tmp_path, "relative", ["fed.byzantine=[\"uav_2\"]"])  # the default: 3x the global's norm
-    screened = _run(tmp_path, "screened", ["fed.byzantine=[\"uav_2\"]", "fed.update_norm=median_step"])
+    open_ = _run(tmp_path, "open", ["fed.max_update_norm=0", 'fed.byzantine=["uav_2"]'])
+    relative = _run(tmp_path, "relative", ['fed.byzantine=["uav_2"]'])  # the default: 3x the global's norm
+    screened = _run(tmp_path, "screened", ['fed.byzantine=["uav_2"]', "fed.update_norm=median_step"])
     n_honest, n_open, n_rel, n_screened = (_global_norm(d) for d in (honest, open_, relative, screened))
     assert n_open > 20 * n_honest  # 100x steps each round: the global is the attacker's
     # A bound relative to the model's size holds each round, yet compounds over the rounds;
@@ -71,9 +82,9 @@ def test_an_unscreened_federation_is_taken_over_and_the_screen_holds_the_attacke
 
 def test_byzantine_members_must_be_federated_and_an_attacked_run_evaluates(tmp_path):
     with pytest.raises(ConfigError, match="fed.byzantine"):
-        assemble.plan_from_config(load_config("avoid_mad3qn_n3", [*SMALL, "fed.byzantine=[\"uav_7\"]"]), None, "debug")
+        assemble.plan_from_config(load_config("avoid_mad3qn_n3", [*SMALL, 'fed.byzantine=["uav_7"]']), None, "debug")
     with pytest.raises(ConfigError, match="federation is off"):  # debug's shared learner has no federation
-        assemble.plan_from_config(load_config("avoid_mad3qn_n3", ["fed.byzantine=[\"uav_0\"]"]), None, "debug")
-    run = _run(tmp_path, "attacked", ["fed.byzantine=[\"uav_1\"]", "fed.byzantine_attack=sign_flip"])
+        assemble.plan_from_config(load_config("avoid_mad3qn_n3", ['fed.byzantine=["uav_0"]']), None, "debug")
+    run = _run(tmp_path, "attacked", ['fed.byzantine=["uav_1"]', "fed.byzantine_attack=sign_flip"])
     res = evaluate.evaluate(run, episodes=2, out=tmp_path / "ev")
     assert "fed.byzantine=[]" in res["overrides"]

@@ -30,12 +30,34 @@ def test_configs_lists_the_shipped_configs_with_their_first_line():
 def test_certs_makes_a_ca_and_one_certificate_per_process(tmp_path):
     fedmarl("certs", str(tmp_path / "certs"), "--run", "avoid_mad3qn_n2", "--host", "10.0.0.5")
     made = sorted(p.name for p in (tmp_path / "certs").iterdir())
-    for name in ("ca.pem", "ca.key", "coordinator.pem", "coordinator.key", "uav_0.pem", "uav_0.key",
-                 "uav_1.pem", "uav_1.key", "access_control.json"):
+    for name in (
+        "ca.pem",
+        "ca.key",
+        "coordinator.pem",
+        "coordinator.key",
+        "uav_0.pem",
+        "uav_0.key",
+        "uav_1.pem",
+        "uav_1.key",
+        "access_control.json",
+    ):
         assert name in made, made
     assert (tmp_path / "certs" / "uav_0.key").stat().st_mode & 0o077 == 0  # keys for their owner only
-    text = subprocess.run(["openssl", "x509", "-in", str(tmp_path / "certs" / "uav_1.pem"), "-noout", "-subject",
-                           "-ext", "subjectAltName"], capture_output=True, text=True, check=True).stdout
+    text = subprocess.run(
+        [
+            "openssl",
+            "x509",
+            "-in",
+            str(tmp_path / "certs" / "uav_1.pem"),
+            "-noout",
+            "-subject",
+            "-ext",
+            "subjectAltName",
+        ],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
     assert "CN=uav_1" in text.replace(" ", "") and "10.0.0.5" in text
     # A bad run config is named, not a traceback.
     p = fedmarl("certs", str(tmp_path / "c2"), "--run", "no_such_config", check=False)
@@ -58,13 +80,36 @@ def test_coordinator_and_hand_started_agents_on_loopback_write_debugs_rows(tmp_p
     base = [sys.executable, "-m", "coordinator.cli"]
     procs = []
     try:
-        procs.append(subprocess.Popen([*base, "coordinator", *sets(TINY), "--listen", coord_ep, "--quiet",
-                                       "--out", str(out)], cwd=ROOT, stdout=subprocess.PIPE,
-                                      stderr=subprocess.STDOUT, text=True))
+        procs.append(
+            subprocess.Popen(
+                [*base, "coordinator", *sets(TINY), "--listen", coord_ep, "--quiet", "--out", str(out)],
+                cwd=ROOT,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT,
+                text=True,
+            )
+        )
         for uav in ("defender_0", "defender_1", "defender_2", "intruder_0"):
-            procs.append(subprocess.Popen([*base, "agent", "--uav", uav, *sets(TINY), "--run-id", "field",
-                                           "--connect", coord_ep, "--listen", f"tcp/127.0.0.1:{_free_port()}"],
-                                          cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+            procs.append(
+                subprocess.Popen(
+                    [
+                        *base,
+                        "agent",
+                        "--uav",
+                        uav,
+                        *sets(TINY),
+                        "--run-id",
+                        "field",
+                        "--connect",
+                        coord_ep,
+                        "--listen",
+                        f"tcp/127.0.0.1:{_free_port()}",
+                    ],
+                    cwd=ROOT,
+                    stdout=subprocess.DEVNULL,
+                    stderr=subprocess.DEVNULL,
+                )
+            )
         output, _ = procs[0].communicate(timeout=240)
         assert procs[0].returncode == 0, output
         for p in procs[1:]:

@@ -29,8 +29,17 @@ def test_debug_run_writes_the_run_directory(tmp_path):
     eps = rows(plan.run_dir / "episodes.csv")
     done = [r for r in eps if r["status"] == "done"]
     assert len(done) >= 8
-    assert {"world", "episode", "status", "length", "success", "mean_return", "collision", "intrusion",
-            "timeout"} <= set(eps[0])
+    assert {
+        "world",
+        "episode",
+        "status",
+        "length",
+        "success",
+        "mean_return",
+        "collision",
+        "intrusion",
+        "timeout",
+    } <= set(eps[0])
     # Episode numbers per world are 0, 1, 2, ... with no gap or repeat.
     for w in ("0", "1"):
         ks = [int(r["episode"]) for r in eps if r["world"] == w]
@@ -139,7 +148,9 @@ def test_shared_learner_object_and_its_errors(tmp_path):
         assert not spread.shared and spread.groups == {"defender": ["defender_0", "defender_1", "defender_2"]}
     from fedmarl.config import loads_config
 
-    ppo = loads_config('[scenario]\nname = "encircle_v0"\n[learner]\nalgo = "ppo"\nshared = true\n[fed]\nenabled = false\n')
+    ppo = loads_config(
+        '[scenario]\nname = "encircle_v0"\n[learner]\nalgo = "ppo"\nshared = true\n[fed]\nenabled = false\n'
+    )
     with pytest.raises(ConfigError, match="learner.shared.*on-policy"):
         assemble.plan_from_config(ppo, tmp_path / "s5", "debug")
 
@@ -186,8 +197,9 @@ def test_random_actions_are_numpys_uniform_draws_in_the_action_box(tmp_path):
     plan = build(tmp_path, ["learner.algo=random"])[0]
     space = plan.scenario.action_space(plan.scenario.entity_index("defender_0"))
     policy = assemble.random_policy(plan, "defender_0")
-    rng = np.random.default_rng(np.random.SeedSequence([plan.config.run.seed, 13,
-                                                        plan.scenario.entity_index("defender_0")]))
+    rng = np.random.default_rng(
+        np.random.SeedSequence([plan.config.run.seed, 13, plan.scenario.entity_index("defender_0")])
+    )
     for _ in range(50):
         got = policy(np.zeros((3, 4), dtype=np.float32))
         want = rng.uniform(space.low.astype(np.float32), space.high.astype(np.float32), size=(3,) + space.shape)

@@ -15,8 +15,16 @@ import pytest
 import sim
 from tests.coordinator.conftest import FAULTY, fedmarl, rows, sets
 
-SMALL = ["scenario.n_blue=2", "scenario.n_red=2", "scenario.worlds=2", "run.episodes=4", "run.seed=3",
-         "scenario.max_steps=200", "learner.algo=random", "fed.enabled=false"]
+SMALL = [
+    "scenario.n_blue=2",
+    "scenario.n_red=2",
+    "scenario.worlds=2",
+    "run.episodes=4",
+    "run.seed=3",
+    "scenario.max_steps=200",
+    "learner.algo=random",
+    "fed.enabled=false",
+]
 
 
 def _core_episodes(seed: int, W: int, n_episodes_per_world: int, **kw):
@@ -46,8 +54,10 @@ def _core_episodes(seed: int, W: int, n_episodes_per_world: int, **kw):
         world = j.world
         ended = j.terminated | j.truncated
         for w in np.nonzero(ended)[0]:
-            out[(int(w), int(episode[w]))] = {"winner": float(j.outcome["winner"][w]),
-                                              "returns": returns[w, blue].copy()}
+            out[(int(w), int(episode[w]))] = {
+                "winner": float(j.outcome["winner"][w]),
+                "returns": returns[w, blue].copy(),
+            }
         if ended.any():
             idx = np.nonzero(ended)[0]
             world = world.put(idx, core.reset(seed, idx, nxt[idx].copy()))

@@ -127,8 +127,11 @@ def leaves() -> list[tuple[str, Any]]:
 def _current(cfg, key: str):
     node: Any = cfg
     for part in key.split("."):
-        node = node.params.get(part) if dataclasses.is_dataclass(node) and not hasattr(node, part) \
-            and hasattr(node, "params") else getattr(node, part, None)
+        node = (
+            node.params.get(part)
+            if dataclasses.is_dataclass(node) and not hasattr(node, part) and hasattr(node, "params")
+            else getattr(node, part, None)
+        )
     return node
 
 
@@ -182,8 +185,18 @@ def facts(cfg, mode: str, monkeypatch) -> dict:
 
     plan = assemble.plan_from_config(cfg, None, mode)
     out: dict[str, Any] = {
-        "plan": (plan.run_id, plan.entities, plan.learning, plan.groups, plan.learner_params, plan.critic_input,
-                 plan.shared, plan.episode_columns, plan.dt, plan.deadline_ticks),
+        "plan": (
+            plan.run_id,
+            plan.entities,
+            plan.learning,
+            plan.groups,
+            plan.learner_params,
+            plan.critic_input,
+            plan.shared,
+            plan.episode_columns,
+            plan.dt,
+            plan.deadline_ticks,
+        ),
         "scenario": (type(plan.scenario).__name__, repr(plan.scenario.config)),
     }
     import agents.learners
@@ -198,8 +211,12 @@ def facts(cfg, mode: str, monkeypatch) -> dict:
     try:
         for u in dict.fromkeys([plan.entities[0], plan.entities[-1]]):
             a = assemble.build_agent(plan, u, MemoryBus(hub))
-            out[f"agent {u}"] = (dataclasses.asdict(a.spec), a.learner.made if a.learner is not None else None,
-                                 a.policy is not None, a.scripted)
+            out[f"agent {u}"] = (
+                dataclasses.asdict(a.spec),
+                a.learner.made if a.learner is not None else None,
+                a.policy is not None,
+                a.scripted,
+            )
             a.bus.close()
     finally:
         torch.set_num_threads(threads)
@@ -207,8 +224,11 @@ def facts(cfg, mode: str, monkeypatch) -> dict:
     monkeypatch.setattr(coord_mod, "Coordinator", lambda spec, bus, rd, **kw: got.setdefault("spec", spec))
     spec = assemble.build_coordinator(plan, None)
     fed = spec.fed
-    out["coordinator"] = ({k: v for k, v in dataclasses.asdict(dataclasses.replace(spec, fed=None, success=None)).items()},
-                          (fed.max_update_norm, fed.update_norm, fed.norm_action), spec.success.__qualname__)
+    out["coordinator"] = (
+        {k: v for k, v in dataclasses.asdict(dataclasses.replace(spec, fed=None, success=None)).items()},
+        (fed.max_update_norm, fed.update_norm, fed.norm_action),
+        spec.success.__qualname__,
+    )
     out["federation"] = _federation_facts(spec, assemble.fault_model(plan))
 
     class Bus:
@@ -237,8 +257,10 @@ def facts(cfg, mode: str, monkeypatch) -> dict:
     for cls in LINK_CLASSES:
         for src, dst in ((a, b), ("coordinator", a)):
             lk = fm.link(src, dst, cls)
-            series = [(d.dropped, d.delay_s, d.duplicate, d.duplicate_delay_s, d.corrupt)
-                      for d in (lk.send(i, i * plan.dt, 2000 + 3000 * (i % 7)) for i in range(260))]
+            series = [
+                (d.dropped, d.delay_s, d.duplicate, d.duplicate_delay_s, d.corrupt)
+                for d in (lk.send(i, i * plan.dt, 2000 + 3000 * (i % 7)) for i in range(260))
+            ]
             noise = fm.position_noise(src, dst, cls, 3, (2, 1, 2))
             out[f"faults {cls} {src}->{dst}"] = (series, None if noise is None else noise.tolist())
     return out
@@ -252,16 +274,32 @@ def _federation_facts(spec, fault_model) -> list:
     from coordinator.federation import FederationServer, RoundState
     from fedmarl import wire
 
-    server = FederationServer(spec.groups, spec.worlds, spec.dt, spec.strategy, spec.strategy_kwargs, spec.quorum,
-                              spec.deadline_s, spec.fed, fault_model)
+    server = FederationServer(
+        spec.groups,
+        spec.worlds,
+        spec.dt,
+        spec.strategy,
+        spec.strategy_kwargs,
+        spec.quorum,
+        spec.deadline_s,
+        spec.fed,
+        fault_model,
+    )
     rng = np.random.default_rng(0)
     out = []
     for g, members in sorted(spec.groups.items()):
         for rnd in range(1, 5):
             rs = RoundState(g, rnd)
             for m in members:
-                rs.updates[m] = wire.LocalUpdate(run="r", sender=m, group=g, round=rnd, tick=10 * rnd, samples=20,
-                                                 params={"actor.w": rng.normal(size=(3, 2)).astype(np.float32)})
+                rs.updates[m] = wire.LocalUpdate(
+                    run="r",
+                    sender=m,
+                    group=g,
+                    round=rnd,
+                    tick=10 * rnd,
+                    samples=20,
+                    params={"actor.w": rng.normal(size=(3, 2)).astype(np.float32)},
+                )
             c = server.close(rs, members)
             out.append((c.row, sorted(c.screened), {k: v.tobytes() for k, v in c.params.items()}, c.version, c.time_s))
     return out
@@ -310,9 +348,20 @@ def test_every_leaf_of_the_run_config_changes_what_the_runtime_builds(monkeypatc
             dead.append(f"{key}: nothing changed for {how}")
     assert not dead, "keys that validate and then do nothing:\n  " + "\n  ".join(dead)
     # the walk saw them all: every table, every knob of every link class
-    for must in ("run.log_every", "transport.listen", "transport.connect", "transport.base_port",
-                 "faults.sense.noise_std", "faults.team.corrupt_p", "faults.fed.preset", "fed.norm_action",
-                 "learner.shared", "learner.critic_input", "scenario.n_defenders", "faults.partitions"):
+    for must in (
+        "run.log_every",
+        "transport.listen",
+        "transport.connect",
+        "transport.base_port",
+        "faults.sense.noise_std",
+        "faults.team.corrupt_p",
+        "faults.fed.preset",
+        "fed.norm_action",
+        "learner.shared",
+        "learner.critic_input",
+        "scenario.n_defenders",
+        "faults.partitions",
+    ):
         assert must in walked, must
     assert len(walked) > 90
 

@@ -67,12 +67,15 @@ class _Agent:
         self.stop_reason = reason
 
 
-@pytest.mark.parametrize("status, reason, code", [
-    ("completed", None, 0),
-    ("stopped", "interrupted", 130),  # the coordinator stopped the run: resumable
-    ("coordinator_lost", "coordinator gone", 1),
-    ("stopped", "no coordinator of run 'x' within 600 s", 1),
-])
+@pytest.mark.parametrize(
+    "status, reason, code",
+    [
+        ("completed", None, 0),
+        ("stopped", "interrupted", 130),  # the coordinator stopped the run: resumable
+        ("coordinator_lost", "coordinator gone", 1),
+        ("stopped", "no coordinator of run 'x' within 600 s", 1),
+    ],
+)
 def test_an_agent_exits_by_how_its_uav_ended(monkeypatch, capsys, status, reason, code):
     import agents.process
 
@@ -91,12 +94,15 @@ def test_an_agent_exits_by_how_its_uav_ended(monkeypatch, capsys, status, reason
         assert reason in err[0]
 
 
-@pytest.mark.parametrize("exc, code, words", [
-    (RuntimeError("evaluation ended with 3 of 10 episodes (status stopped)"), 1, "eval did not finish"),
-    (TimeoutError("agents never came up: defender_1"), 1, "defender_1"),
-    (KeyboardInterrupt(), 130, "interrupted"),
-    (FileNotFoundError("runs/x is not a run directory"), 2, "not a run directory"),
-])
+@pytest.mark.parametrize(
+    "exc, code, words",
+    [
+        (RuntimeError("evaluation ended with 3 of 10 episodes (status stopped)"), 1, "eval did not finish"),
+        (TimeoutError("agents never came up: defender_1"), 1, "defender_1"),
+        (KeyboardInterrupt(), 130, "interrupted"),
+        (FileNotFoundError("runs/x is not a run directory"), 2, "not a run directory"),
+    ],
+)
 def test_every_verb_turns_what_stopped_it_into_one_line_and_a_code(monkeypatch, capsys, exc, code, words):
     def verb(args):
         raise exc

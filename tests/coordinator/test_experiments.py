@@ -43,8 +43,9 @@ def _moving(ep):
     evaluating row by row so the result does not depend on the batch size."""
     for lp in {id(v): v for v in ep.policies.values()}.values():
         f = lp.policy.act
-        lp.policy.act = lambda o, f=f: np.concatenate([np.clip(-20 * f(o[i:i + 1]), -1, 1)
-                                                       for i in range(len(o))]).astype(np.float32)
+        lp.policy.act = lambda o, f=f: np.concatenate(
+            [np.clip(-20 * f(o[i : i + 1]), -1, 1) for i in range(len(o))]
+        ).astype(np.float32)
 
 
 # --------------------------------------------------------------------------- sweep
@@ -73,12 +74,25 @@ def test_sweep_grid_by_seeds_table_plots_and_rerun(tmp_path):
 
     res = rows(out / "results.csv")
     assert len(res) == 4
-    assert {"scenario.max_steps", "faults.team.latency_ms", "seeds", "success_rate_mean", "success_rate_ci95",
-            "mean_return_mean", "mean_return_ci95", "timeout_rate_mean", "capture_time_mean"} <= set(res[0])
+    assert {
+        "scenario.max_steps",
+        "faults.team.latency_ms",
+        "seeds",
+        "success_rate_mean",
+        "success_rate_ci95",
+        "mean_return_mean",
+        "mean_return_ci95",
+        "timeout_rate_mean",
+        "capture_time_mean",
+    } <= set(res[0])
     # Aggregation by hand: mean and t-interval over the two seeds of each grid point.
     for r in res:
-        mine = [float(c["mean_return"]) for c in cells if c["scenario.max_steps"] == r["scenario.max_steps"]
-                and c["faults.team.latency_ms"] == r["faults.team.latency_ms"]]
+        mine = [
+            float(c["mean_return"])
+            for c in cells
+            if c["scenario.max_steps"] == r["scenario.max_steps"]
+            and c["faults.team.latency_ms"] == r["faults.team.latency_ms"]
+        ]
         assert len(mine) == 2 and r["seeds"] == "2"
         assert float(r["mean_return_mean"]) == pytest.approx(np.mean(mine))
         assert float(r["mean_return_ci95"]) == pytest.approx(12.7062047 * np.std(mine, ddof=1) / math.sqrt(2))
@@ -91,12 +105,16 @@ def test_sweep_grid_by_seeds_table_plots_and_rerun(tmp_path):
     assert len(curves) == 4 and all(plots.png_size(c) == plots.CURVE_SIZE for c in curves)
 
     # A rerun runs nothing: no cell's files change, no log gets a new attempt.
-    before = {c["dir"]: ((out / c["dir"] / "episodes.csv").stat().st_mtime_ns,
-                         (out / c["dir"] / sweep.CELL_LOG).read_text()) for c in man["cells"]}
+    before = {
+        c["dir"]: ((out / c["dir"] / "episodes.csv").stat().st_mtime_ns, (out / c["dir"] / sweep.CELL_LOG).read_text())
+        for c in man["cells"]
+    }
     p = fedmarl(*args, timeout=120)
     assert "8 done before, 0 to run" in p.stderr and "start" not in p.stderr
-    after = {c["dir"]: ((out / c["dir"] / "episodes.csv").stat().st_mtime_ns,
-                        (out / c["dir"] / sweep.CELL_LOG).read_text()) for c in man["cells"]}
+    after = {
+        c["dir"]: ((out / c["dir"] / "episodes.csv").stat().st_mtime_ns, (out / c["dir"] / sweep.CELL_LOG).read_text())
+        for c in man["cells"]
+    }
     assert after == before
 
     # A half-finished cell (no summary) is started again from scratch; the others are not.
@@ -112,8 +130,9 @@ def test_sweep_grid_by_seeds_table_plots_and_rerun(tmp_path):
 
 
 def test_a_crashing_cell_does_not_stop_the_sweep(tmp_path, monkeypatch):
-    sw = sweep.plan_sweep(None, ["scenario.max_steps=20"], seeds="0,1", out=str(tmp_path / "sw"), sets=CELL,
-                          say=lambda *_: None)
+    sw = sweep.plan_sweep(
+        None, ["scenario.max_steps=20"], seeds="0,1", out=str(tmp_path / "sw"), sets=CELL, say=lambda *_: None
+    )
     real = sweep.command
 
     def crash_seed_1(s, cell, resume):
@@ -137,9 +156,16 @@ def test_a_crashing_cell_does_not_stop_the_sweep(tmp_path, monkeypatch):
     assert rows(sw.root / "results.csv")[0]["seeds"] == "2"
 
 
-@pytest.mark.parametrize("key,value", [("scenario.max_stepz", "20,30"), ("foo.bar", "1"),
-                                       ("learner.batch_sise", "8"), ("faults.team.latncy", "5"),
-                                       ("run.episodes", "many")])
+@pytest.mark.parametrize(
+    "key,value",
+    [
+        ("scenario.max_stepz", "20,30"),
+        ("foo.bar", "1"),
+        ("learner.batch_sise", "8"),
+        ("faults.team.latncy", "5"),
+        ("run.episodes", "many"),
+    ],
+)
 def test_an_unknown_grid_key_fails_before_anything_runs(tmp_path, key, value):
     out = tmp_path / "sw"
     with pytest.raises(ConfigError) as e:
@@ -157,10 +183,17 @@ def test_an_unknown_grid_key_on_the_command_line(tmp_path):
 
 def test_grid_parsing():
     assert grid.split_values('a,["x","y"],\'p,q\', b') == ["a", '["x","y"]', "'p,q'", "b"]
-    assert grid.parse_grid(["fed.params=[\"actor\"],[\"actor\",\"critic\"]", "run.episodes=1,2"]) == {
-        "fed.params": ['["actor"]', '["actor","critic"]'], "run.episodes": ["1", "2"]}
-    for bad, where in ((["x"], "--grid"), (["a=1", "a=2"], "--grid a"), (["run.seed=1,2"], "--grid run.seed"),
-                       (["a=1,,2"], "--grid a"), (["a=1,1"], "--grid a")):
+    assert grid.parse_grid(['fed.params=["actor"],["actor","critic"]', "run.episodes=1,2"]) == {
+        "fed.params": ['["actor"]', '["actor","critic"]'],
+        "run.episodes": ["1", "2"],
+    }
+    for bad, where in (
+        (["x"], "--grid"),
+        (["a=1", "a=2"], "--grid a"),
+        (["run.seed=1,2"], "--grid run.seed"),
+        (["a=1,,2"], "--grid a"),
+        (["a=1,1"], "--grid a"),
+    ):
         with pytest.raises(ConfigError) as e:
             grid.parse_grid(bad)
         assert e.value.path == where
@@ -184,8 +217,9 @@ def test_jobs_are_capped_by_the_cores(tmp_path, monkeypatch):
     said = []
     sw = sweep.plan_sweep(None, [], seeds="0", mode="run", jobs=4, out=str(tmp_path / "a"), sets=CELL, say=said.append)
     assert sw.jobs == 1 and sw.procs_per_cell == 4 and "oversubscribe 2 cores" in said[0]
-    sw = sweep.plan_sweep(None, [], seeds="0", mode="debug", jobs=4, out=str(tmp_path / "b"), sets=CELL,
-                          say=said.append)
+    sw = sweep.plan_sweep(
+        None, [], seeds="0", mode="debug", jobs=4, out=str(tmp_path / "b"), sets=CELL, say=said.append
+    )
     assert sw.jobs == 2
     assert sweep.command(sw, sw.cells[0], False)[3:5] == ["debug", "--set"]
 
@@ -200,16 +234,28 @@ def test_eval_of_a_checkpoint_gives_the_same_numbers_twice(trained, tmp_path):
     assert (tmp_path / "a" / "episodes.csv").read_bytes() == (tmp_path / "b" / "episodes.csv").read_bytes()
     m = a["metrics"]
     assert m["episodes"] == 5
-    assert {"success_rate", "collision_rate", "intrusion_rate", "timeout_rate", "mean_return", "std_return",
-            "capture_time"} <= set(m)
+    assert {
+        "success_rate",
+        "collision_rate",
+        "intrusion_rate",
+        "timeout_rate",
+        "mean_return",
+        "std_return",
+        "capture_time",
+    } <= set(m)
     saved = json.loads((tmp_path / "a" / "eval.json").read_text())
     assert saved["metrics"]["mean_return"] == pytest.approx(m["mean_return"])
     assert saved["seed"] == 1000 and "fed.enabled=false" in saved["overrides"]
     assert saved["policies"]["defender_1"].endswith("checkpoints/agents/defender_1")
     assert "| success_rate |" in (tmp_path / "a" / "eval.md").read_text()
     # The evaluated episodes: 0..2 of both worlds, the first 5 in (episode, world) order.
-    assert [(r["episode"], r["world"]) for r in a["rows"]] == [("0", "0"), ("0", "1"), ("1", "0"), ("1", "1"),
-                                                              ("2", "0")]
+    assert [(r["episode"], r["world"]) for r in a["rows"]] == [
+        ("0", "0"),
+        ("0", "1"),
+        ("1", "0"),
+        ("1", "1"),
+        ("2", "0"),
+    ]
     # The run's own files are untouched and a second eval into the same --out replaces the first.
     evaluate.evaluate(trained, episodes=2, out=tmp_path / "a")
     assert json.loads((tmp_path / "a" / "eval.json").read_text())["episodes"] == 2
@@ -258,13 +304,23 @@ def test_eval_zero_shot_team_size(trained, tmp_path):
     assert not any("obs_" in s for s in same["overrides"])  # nothing to fix at the trained size
     # Given by the user, the keys are left alone: a size that does not fit fails, naming both sizes.
     with pytest.raises(ConfigError, match="observes 13 values here but its policy was trained on 16"):
-        evaluate.evaluate(trained, ["scenario.n_defenders=2", "scenario.obs_teammates=1"], episodes=2,
-                          out=tmp_path / "zbad")
+        evaluate.evaluate(
+            trained, ["scenario.n_defenders=2", "scenario.obs_teammates=1"], episodes=2, out=tmp_path / "zbad"
+        )
 
 
 def test_eval_on_the_command_line(trained, tmp_path):
-    p = fedmarl("eval", str(trained), "--episodes", "2", "--set", "faults.team=degraded", "--out", str(tmp_path / "e"),
-                timeout=120)
+    p = fedmarl(
+        "eval",
+        str(trained),
+        "--episodes",
+        "2",
+        "--set",
+        "faults.team=degraded",
+        "--out",
+        str(tmp_path / "e"),
+        timeout=120,
+    )
     assert "| success_rate |" in p.stdout and "eval.json" in p.stderr
     assert json.loads((tmp_path / "e" / "eval.json").read_text())["metrics"]["episodes"] == 2
 
@@ -354,15 +410,27 @@ def test_plots_are_png_images_of_the_asked_size(tmp_path):
     from matplotlib.image import imread
 
     y = np.sin(np.arange(50) / 5.0)
-    p1 = plots.learning_curves(tmp_path / "c.png", [("return", [("a", y), ("b", y + 1)]), ("success", [("a", y > 0)])],
-                               window=5, title="t", size_px=(640, 320))
-    p2 = plots.metric_vs_param(tmp_path / "m.png", "faults.team.loss", "success_rate", ["0", "0.1", "0.3"],
-                               {"round_every=1": [(0.9, 0.05), (0.7, math.nan), (0.4, 0.1)],
-                                "round_every=5": [(math.nan, math.nan)] * 3}, size_px=(500, 400))
-    p3 = plots.metric_vs_param(tmp_path / "preset.png", "faults.team", "mean_return", ["perfect", "degraded"],
-                               {"": [(1.0, 0.5), (0.5, 0.2)]})
-    p4 = plots.metric_vs_param(tmp_path / "empty.png", "k", "capture_time", ["1", "2"],
-                               {"": [(math.nan, math.nan)] * 2})
+    p1 = plots.learning_curves(
+        tmp_path / "c.png",
+        [("return", [("a", y), ("b", y + 1)]), ("success", [("a", y > 0)])],
+        window=5,
+        title="t",
+        size_px=(640, 320),
+    )
+    p2 = plots.metric_vs_param(
+        tmp_path / "m.png",
+        "faults.team.loss",
+        "success_rate",
+        ["0", "0.1", "0.3"],
+        {"round_every=1": [(0.9, 0.05), (0.7, math.nan), (0.4, 0.1)], "round_every=5": [(math.nan, math.nan)] * 3},
+        size_px=(500, 400),
+    )
+    p3 = plots.metric_vs_param(
+        tmp_path / "preset.png", "faults.team", "mean_return", ["perfect", "degraded"], {"": [(1.0, 0.5), (0.5, 0.2)]}
+    )
+    p4 = plots.metric_vs_param(
+        tmp_path / "empty.png", "k", "capture_time", ["1", "2"], {"": [(math.nan, math.nan)] * 2}
+    )
     for p, size in ((p1, (640, 320)), (p2, (500, 400)), (p3, plots.METRIC_SIZE), (p4, plots.METRIC_SIZE)):
         assert plots.png_size(p) == size
         img = imread(p)
@@ -384,8 +452,21 @@ def _eval_rows(d):
 
 def test_eval_sweep_latency_grid_table_plots_and_rerun(trained, tmp_path):
     out = tmp_path / "es"
-    args = ["sweep", "--eval", str(trained), "--episodes", "2", "--grid", "faults.team.latency_ms=0,100",
-            "--seeds", "0,1", "--jobs", "2", "--out", str(out)]
+    args = [
+        "sweep",
+        "--eval",
+        str(trained),
+        "--episodes",
+        "2",
+        "--grid",
+        "faults.team.latency_ms=0,100",
+        "--seeds",
+        "0,1",
+        "--jobs",
+        "2",
+        "--out",
+        str(out),
+    ]
     p = fedmarl(*args, timeout=200)
     assert "4 to run" in p.stderr and "mode eval" in p.stderr
     man = json.loads((out / sweep.MANIFEST).read_text())
@@ -411,16 +492,29 @@ def test_eval_sweep_latency_grid_table_plots_and_rerun(trained, tmp_path):
     # Same numbers as one `fedmarl eval` with the cell's arguments.
     direct = evaluate.evaluate(trained, ["faults.team.latency_ms=100"], episodes=2, seed=1, out=tmp_path / "d")
     assert float(cells["faults.team.latency_ms=100__seed=1"]["mean_return"]) == pytest.approx(
-        direct["metrics"]["mean_return"])
+        direct["metrics"]["mean_return"]
+    )
 
     res = rows(out / "results.csv")
     assert [r["faults.team.latency_ms"] for r in res] == ["0", "100"]
-    assert {"success_rate_mean", "success_rate_ci95", "mean_return_mean", "mean_return_ci95", "collision_rate_mean",
-            "intrusion_rate_mean", "timeout_rate_mean", "capture_time_mean", "std_return_mean"} <= set(res[0])
+    assert {
+        "success_rate_mean",
+        "success_rate_ci95",
+        "mean_return_mean",
+        "mean_return_ci95",
+        "collision_rate_mean",
+        "intrusion_rate_mean",
+        "timeout_rate_mean",
+        "capture_time_mean",
+        "std_return_mean",
+    } <= set(res[0])
     assert not any(k.startswith(("convergence_episode", "fed_")) for k in res[0])  # nothing was trained
     for r in res:
-        mine = [float(c["mean_return"]) for c in cells.values()
-                if c["faults.team.latency_ms"] == r["faults.team.latency_ms"]]
+        mine = [
+            float(c["mean_return"])
+            for c in cells.values()
+            if c["faults.team.latency_ms"] == r["faults.team.latency_ms"]
+        ]
         assert r["seeds"] == "2" and float(r["mean_return_mean"]) == pytest.approx(np.mean(mine))
         if np.std(mine) > 0:
             assert float(r["mean_return_ci95"]) == pytest.approx(12.7062047 * np.std(mine, ddof=1) / math.sqrt(2))
@@ -431,12 +525,22 @@ def test_eval_sweep_latency_grid_table_plots_and_rerun(trained, tmp_path):
     assert not (out / "plots" / "curves").exists()
 
     # A rerun evaluates nothing; one more seed evaluates only its cells.
-    before = {c["dir"]: ((out / c["dir"] / "eval" / "eval.json").stat().st_mtime_ns,
-                         (out / c["dir"] / sweep.CELL_LOG).read_text()) for c in man["cells"]}
+    before = {
+        c["dir"]: (
+            (out / c["dir"] / "eval" / "eval.json").stat().st_mtime_ns,
+            (out / c["dir"] / sweep.CELL_LOG).read_text(),
+        )
+        for c in man["cells"]
+    }
     p = fedmarl(*args, timeout=120)
     assert "4 done before, 0 to run" in p.stderr and "start" not in p.stderr
-    assert before == {c["dir"]: ((out / c["dir"] / "eval" / "eval.json").stat().st_mtime_ns,
-                                 (out / c["dir"] / sweep.CELL_LOG).read_text()) for c in man["cells"]}
+    assert before == {
+        c["dir"]: (
+            (out / c["dir"] / "eval" / "eval.json").stat().st_mtime_ns,
+            (out / c["dir"] / sweep.CELL_LOG).read_text(),
+        )
+        for c in man["cells"]
+    }
     more = [a if a != "0,1" else "0,1,2" for a in args]
     p = fedmarl(*more, timeout=120)
     assert "4 done before, 2 to run" in p.stderr
@@ -455,18 +559,52 @@ def test_eval_sweep_defaults_and_commands(trained, tmp_path):
     cell = sw.cells[4]
     assert cell.params == {"faults.team.loss_p": "0.1"} and cell.seed == 1001
     assert sweep.command(sw, cell, False)[3:] == [
-        "eval", str(trained), "--episodes", "100", "--seed", "1001", "--policy", "uav",
-        "--set", "faults.team.loss_p=0.1", "--out", str(cell.dir / "eval")]
+        "eval",
+        str(trained),
+        "--episodes",
+        "100",
+        "--seed",
+        "1001",
+        "--policy",
+        "uav",
+        "--set",
+        "faults.team.loss_p=0.1",
+        "--out",
+        str(cell.dir / "eval"),
+    ]
     ck = trained / "checkpoints" / "agents" / "defender_0"
-    sw = sweep.plan_sweep(None, ["faults.team.latency_ms=0,500"], seeds="3", eval_source=str(ck), episodes=7,
-                          policy="global", out=str(tmp_path / "x"), say=lambda *_: None)
-    assert sweep.command(sw, sw.cells[1], False)[4:11] == [str(ck), "--episodes", "7", "--seed", "3",
-                                                          "--policy", "global"]
+    sw = sweep.plan_sweep(
+        None,
+        ["faults.team.latency_ms=0,500"],
+        seeds="3",
+        eval_source=str(ck),
+        episodes=7,
+        policy="global",
+        out=str(tmp_path / "x"),
+        say=lambda *_: None,
+    )
+    assert sweep.command(sw, sw.cells[1], False)[4:11] == [
+        str(ck),
+        "--episodes",
+        "7",
+        "--seed",
+        "3",
+        "--policy",
+        "global",
+    ]
 
 
-@pytest.mark.parametrize("key,value", [("faults.team.latncy", "0,50"), ("faults.tem.latency_ms", "0"),
-                                       ("faults.team.ge_pp", "0.1"), ("faults.team.blackout_every", "30"),
-                                       ("faults.team", "perfect,jammed"), ("faults.team.loss_p", "0,1.5")])
+@pytest.mark.parametrize(
+    "key,value",
+    [
+        ("faults.team.latncy", "0,50"),
+        ("faults.tem.latency_ms", "0"),
+        ("faults.team.ge_pp", "0.1"),
+        ("faults.team.blackout_every", "30"),
+        ("faults.team", "perfect,jammed"),
+        ("faults.team.loss_p", "0,1.5"),
+    ],
+)
 def test_eval_sweep_bad_grid_key_fails_before_anything_runs(trained, tmp_path, key, value):
     out = tmp_path / "es"
     with pytest.raises(ConfigError) as e:
@@ -477,22 +615,35 @@ def test_eval_sweep_bad_grid_key_fails_before_anything_runs(trained, tmp_path, k
 
 def test_eval_sweep_unknown_key_on_the_command_line(trained, tmp_path):
     out = tmp_path / "es"
-    p = fedmarl("sweep", "--eval", str(trained), "--grid", "faults.team.latncy=0,100", "--out", str(out),
-                check=False, timeout=60)
+    p = fedmarl(
+        "sweep",
+        "--eval",
+        str(trained),
+        "--grid",
+        "faults.team.latncy=0,100",
+        "--out",
+        str(out),
+        check=False,
+        timeout=60,
+    )
     assert p.returncode == 2 and "--grid faults.team.latncy" in p.stderr and "latency_ms" in p.stderr
     assert not out.exists()
 
 
 def test_eval_sweep_refuses_training_flags(trained, tmp_path):
     def plan(**kw):
-        return sweep.plan_sweep(kw.pop("config", None), ["faults.team.latency_ms=0"], out=str(tmp_path / "x"),
-                                say=lambda *_: None, **kw)
+        return sweep.plan_sweep(
+            kw.pop("config", None), ["faults.team.latency_ms=0"], out=str(tmp_path / "x"), say=lambda *_: None, **kw
+        )
 
-    for kw, where in (({"config": "encircle_3v1", "eval_source": str(trained)}, "--eval"),
-                      ({"mode": "run", "eval_source": str(trained)}, "--mode"),
-                      ({"last": "0.5", "eval_source": str(trained)}, "--last"),
-                      ({"episodes": 0, "eval_source": str(trained)}, "--episodes"),
-                      ({"episodes": 5}, "--episodes"), ({"policy": "global"}, "--policy")):
+    for kw, where in (
+        ({"config": "encircle_3v1", "eval_source": str(trained)}, "--eval"),
+        ({"mode": "run", "eval_source": str(trained)}, "--mode"),
+        ({"last": "0.5", "eval_source": str(trained)}, "--last"),
+        ({"episodes": 0, "eval_source": str(trained)}, "--episodes"),
+        ({"episodes": 5}, "--episodes"),
+        ({"policy": "global"}, "--policy"),
+    ):
         with pytest.raises(ConfigError) as e:
             plan(**kw)
         assert e.value.path == where, kw
@@ -508,12 +659,14 @@ def test_fault_study_grid_keys(trained, tmp_path):
     said = []
 
     def plan(grid, sets=()):
-        return sweep.plan_sweep(None, grid, seeds="0", sets=list(sets), eval_source=str(trained),
-                                out=str(tmp_path / "x"), say=said.append)
+        return sweep.plan_sweep(
+            None, grid, seeds="0", sets=list(sets), eval_source=str(trained), out=str(tmp_path / "x"), say=said.append
+        )
 
     # Presets: a string value replaces the link's table; the knobs given beside it stay on top.
-    sw = plan(["faults.team.latency_ms=0,500", "faults.team=perfect,good,degraded,contested"],
-              ["faults.team.jitter_ms=7"])
+    sw = plan(
+        ["faults.team.latency_ms=0,500", "faults.team=perfect,good,degraded,contested"], ["faults.team.jitter_ms=7"]
+    )
     for c in sw.cells:
         lf = _team(trained, sw, c)
         assert lf.preset == c.params["faults.team"] and lf.latency_ms == float(c.params["faults.team.latency_ms"])
@@ -522,21 +675,32 @@ def test_fault_study_grid_keys(trained, tmp_path):
     # Bernoulli loss, Gilbert–Elliott bursts and periodic blackouts are plain knobs.
     sw = plan(["faults.team.loss_p=0,0.1,0.3,0.5"])
     assert [_team(trained, sw, c).loss_p for c in sw.cells] == [0.0, 0.1, 0.3, 0.5]
-    sw = plan(["faults.team.ge_p=0.05,0.2", "faults.team.ge_r=0.1,0.5"],
-              ["faults.team.loss=gilbert_elliott", "faults.team.ge_h=0.1"])
+    sw = plan(
+        ["faults.team.ge_p=0.05,0.2", "faults.team.ge_r=0.1,0.5"],
+        ["faults.team.loss=gilbert_elliott", "faults.team.ge_h=0.1"],
+    )
     assert [(lf.ge_p, lf.ge_r, lf.ge_h) for lf in (_team(trained, sw, c) for c in sw.cells)] == [
-        (0.05, 0.1, 0.1), (0.05, 0.5, 0.1), (0.2, 0.1, 0.1), (0.2, 0.5, 0.1)]
+        (0.05, 0.1, 0.1),
+        (0.05, 0.5, 0.1),
+        (0.2, 0.1, 0.1),
+        (0.2, 0.5, 0.1),
+    ]
     sw = plan(["faults.team.blackout_duration_s=0,1,5"], ["faults.team.blackout_every_s=30"])
     assert [(lf.blackout_every_s, lf.blackout_duration_s) for lf in (_team(trained, sw, c) for c in sw.cells)] == [
-        (30.0, 0.0), (30.0, 1.0), (30.0, 5.0)]
-    sw = plan(['faults.blackouts=[],[{every_s=30.0,duration_s=5.0}]'])
+        (30.0, 0.0),
+        (30.0, 1.0),
+        (30.0, 5.0),
+    ]
+    sw = plan(["faults.blackouts=[],[{every_s=30.0,duration_s=5.0}]"])
     assert len(sw.cells) == 2
     assert not said
     # A knob the link model does not read there fails, saying what it needs ...
-    for items, sets, hint in ((["faults.team.ge_p=0,0.1"], [], "loss=gilbert_elliott"),
-                             (["faults.team.loss_p=0,0.3"], ["faults.team=degraded"], "loss=bernoulli"),
-                             (["faults.team.blackout_duration_s=1,5"], [], "blackout_every_s=30"),
-                             (["faults.fed.ge_r=0.1,0.5"], [], "faults.fed.loss=gilbert_elliott")):
+    for items, sets, hint in (
+        (["faults.team.ge_p=0,0.1"], [], "loss=gilbert_elliott"),
+        (["faults.team.loss_p=0,0.3"], ["faults.team=degraded"], "loss=bernoulli"),
+        (["faults.team.blackout_duration_s=1,5"], [], "blackout_every_s=30"),
+        (["faults.fed.ge_r=0.1,0.5"], [], "faults.fed.loss=gilbert_elliott"),
+    ):
         with pytest.raises(ConfigError, match=hint) as e:
             plan(items, sets)
         assert e.value.path == f"--grid {items[0].partition('=')[0]}"
@@ -549,8 +713,12 @@ def test_fault_study_grid_keys(trained, tmp_path):
 
 
 @settings(max_examples=20, deadline=None)
-@given(st.permutations(["faults.team=degraded", "faults.team.latency_ms=80", "faults.team.loss=bernoulli",
-                        "faults.team.loss_p=0.3"]), st.integers(0, 4))
+@given(
+    st.permutations(
+        ["faults.team=degraded", "faults.team.latency_ms=80", "faults.team.loss=bernoulli", "faults.team.loss_p=0.3"]
+    ),
+    st.integers(0, 4),
+)
 def test_grid_key_order_does_not_matter(items, n_base):
     """However the --grid flags are ordered, and whichever knobs are on the grid or in the base
     --set (there in the order --set reads them: later wins), a grid preset never wipes a knob."""
@@ -564,19 +732,29 @@ def test_grid_key_order_does_not_matter(items, n_base):
 
 
 def test_round_metrics_by_hand():
-    rs = [{"accepted": "3", "dropped": "0", "late": "0", "quorum_met": "1"},
-          {"accepted": "1", "dropped": "2", "late": "0", "quorum_met": "0"},
-          {"accepted": "2", "dropped": "0", "late": "1", "quorum_met": "1"}]
+    rs = [
+        {"accepted": "3", "dropped": "0", "late": "0", "quorum_met": "1"},
+        {"accepted": "1", "dropped": "2", "late": "0", "quorum_met": "0"},
+        {"accepted": "2", "dropped": "0", "late": "1", "quorum_met": "1"},
+    ]
     m = stats.round_metrics(rs)
-    old = {"fed_rounds": 3, "fed_accepted_per_round": 2.0, "fed_dropped_per_round": pytest.approx(2 / 3),
-           "fed_late_per_round": pytest.approx(1 / 3), "fed_quorum_rate": pytest.approx(2 / 3)}
+    old = {
+        "fed_rounds": 3,
+        "fed_accepted_per_round": 2.0,
+        "fed_dropped_per_round": pytest.approx(2 / 3),
+        "fed_late_per_round": pytest.approx(1 / 3),
+        "fed_quorum_rate": pytest.approx(2 / 3),
+    }
     assert {k: m[k] for k in old} == old  # rows from before the modes' columns: the new ones NaN
     assert all(math.isnan(m[k]) for k in ("fed_stale_per_round", "fed_recovered_per_round", "fed_staleness_mean"))
     for r, n_stale, tau in zip(rs, ("0", "1", "0"), ("a:0 b:2", "c:4", "")):
         r.update(stale=n_stale, recovered="1", staleness=tau)
     m = stats.round_metrics(rs)
     assert (m["fed_stale_per_round"], m["fed_recovered_per_round"], m["fed_staleness_mean"]) == (
-        pytest.approx(1 / 3), 1.0, 2.0)
+        pytest.approx(1 / 3),
+        1.0,
+        2.0,
+    )
     assert stats.staleness_values(rs) == [0, 2, 4]
     none = stats.round_metrics([])
     assert none["fed_rounds"] == 0 and math.isnan(none["fed_dropped_per_round"])
@@ -587,10 +765,30 @@ def test_round_metrics_by_hand():
 def test_training_sweep_reports_federation_rounds(tmp_path):
     """`--grid faults.fed.loss_p=... --grid fed.round_every=...` in debug mode: rounds beside episodes."""
     out = tmp_path / "fs"
-    base = ["scenario.worlds=2", "scenario.max_steps=20", "run.episodes=6", "learner.batch_size=32",
-            "learner.learning_starts=32", "learner.buffer_size=4096", "fed.deadline_ms=100"]
-    fedmarl("sweep", "--grid", "faults.fed.loss_p=0,0.6", "--grid", "fed.round_every=1,3", "--seeds", "0",
-            "--jobs", "2", *_sets(base), "--out", str(out), timeout=240)
+    base = [
+        "scenario.worlds=2",
+        "scenario.max_steps=20",
+        "run.episodes=6",
+        "learner.batch_size=32",
+        "learner.learning_starts=32",
+        "learner.buffer_size=4096",
+        "fed.deadline_ms=100",
+    ]
+    fedmarl(
+        "sweep",
+        "--grid",
+        "faults.fed.loss_p=0,0.6",
+        "--grid",
+        "fed.round_every=1,3",
+        "--seeds",
+        "0",
+        "--jobs",
+        "2",
+        *_sets(base),
+        "--out",
+        str(out),
+        timeout=240,
+    )
     cells = {(c["faults.fed.loss_p"], c["fed.round_every"]): c for c in rows(out / "cells.csv")}
     assert len(cells) == 4
     for (loss, every), c in cells.items():
@@ -602,8 +800,14 @@ def test_training_sweep_reports_federation_rounds(tmp_path):
     assert float(cells[("0", "1")]["fed_dropped_per_round"]) == 0.0 and float(cells[("0", "1")]["fed_quorum_rate"]) == 1
     assert float(cells[("0.6", "1")]["fed_dropped_per_round"]) > 0
     res = rows(out / "results.csv")
-    assert {"fed_rounds_mean", "fed_dropped_per_round_mean", "fed_quorum_rate_mean", "success_rate_mean",
-            "mean_return_mean", "convergence_episode_mean"} <= set(res[0])
+    assert {
+        "fed_rounds_mean",
+        "fed_dropped_per_round_mean",
+        "fed_quorum_rate_mean",
+        "success_rate_mean",
+        "mean_return_mean",
+        "convergence_episode_mean",
+    } <= set(res[0])
     assert "| fed_rounds | fed_accepted_per_round | fed_dropped_per_round |" in (out / "results.md").read_text()
     assert plots.png_size(out / "plots" / "fed_dropped_per_round_vs_faults.fed.loss_p.png") == plots.METRIC_SIZE
     assert len(list((out / "plots" / "curves").glob("*.png"))) == 4

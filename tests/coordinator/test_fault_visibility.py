@@ -34,8 +34,9 @@ def test_a_lost_member_its_time_the_pause_and_the_aborted_episodes_are_in_events
     assert epoch["left"] == ["defender_1"] and epoch["joined"] == []
     assert epoch["members"] == ["defender_0", "defender_2", "intruder_0"]
     assert 0.0 <= epoch["paused_s"] < 60.0 and epoch["time"] >= loss["time"]
-    aborted = [[int(r["world"]), int(r["episode"])] for r in rows(plan.run_dir / "episodes.csv")
-               if r["status"] == "aborted"]
+    aborted = [
+        [int(r["world"]), int(r["episode"])] for r in rows(plan.run_dir / "episodes.csv") if r["status"] == "aborted"
+    ]
     assert epoch["aborted"] == len(aborted) > 0 and epoch["aborted_episodes"] == aborted
     first = next(e for e in ev if e["event"] == "epoch")
     assert "paused_s" not in first  # the first epoch followed no halt
@@ -43,9 +44,13 @@ def test_a_lost_member_its_time_the_pause_and_the_aborted_episodes_are_in_events
 
 def test_comm_csv_says_what_each_link_lost_when_and_for_how_long(tmp_path):
     # team links dark for [2.0, 3.0) s of simulated time; the fed uplink of defender_0 loses all
-    plan, coord, agents = _swarm(tmp_path, ["faults.team.blackout_windows=[[2.0, 3.0]]",
-                                            'faults.links=[{src = "defender_0", dst = "coordinator", '
-                                            'link_class = "fed", loss_p = 1.0}]'])
+    plan, coord, agents = _swarm(
+        tmp_path,
+        [
+            "faults.team.blackout_windows=[[2.0, 3.0]]",
+            'faults.links=[{src = "defender_0", dst = "coordinator", link_class = "fed", loss_p = 1.0}]',
+        ],
+    )
     drive_with_a_death(coord, agents, victim=None, at_pass=-1)
     assert coord.status == "completed"
     comm = rows(plan.run_dir / "comm.csv")

@@ -28,9 +28,16 @@ def _server(fed: FedConfig, fed_faults: dict | None = None, quorum: float = 1.0,
 def _round(rnd: int, values: dict[str, float], base: dict[str, int] | None = None, tick: int | None = None):
     rs = RoundState("g", rnd)
     for m, v in values.items():
-        rs.updates[m] = wire.LocalUpdate(run="r", sender=m, group="g", round=rnd, tick=tick or 10 * rnd, samples=20,
-                                         params={"w": np.full(4, v, np.float32)},
-                                         base_round=(base or {}).get(m, -1))
+        rs.updates[m] = wire.LocalUpdate(
+            run="r",
+            sender=m,
+            group="g",
+            round=rnd,
+            tick=tick or 10 * rnd,
+            samples=20,
+            params={"w": np.full(4, v, np.float32)},
+            base_round=(base or {}).get(m, -1),
+        )
     return rs
 
 
@@ -111,9 +118,13 @@ def test_a_lost_update_is_retransmitted_and_the_tries_are_counted():
 def test_knobs_of_another_mode_fail_naming_them():
     from fedmarl.config import ConfigError
 
-    for bad, name in ((["fed.mode=async", "fed.strategy=median"], "strategy"),
-                      (["fed.mode=buffered", "fed.partial=true"], "partial"), (["fed.retries=4"], "retries"),
-                      (["fed.async_alpha=0"], "async_alpha"), (["fed.mode=eventual"], "mode")):
+    for bad, name in (
+        (["fed.mode=async", "fed.strategy=median"], "strategy"),
+        (["fed.mode=buffered", "fed.partial=true"], "partial"),
+        (["fed.retries=4"], "retries"),
+        (["fed.async_alpha=0"], "async_alpha"),
+        (["fed.mode=eventual"], "mode"),
+    ):
         with pytest.raises(ConfigError, match=name):
             load_config(None, bad)
 
@@ -140,16 +151,22 @@ def test_members_adopt_a_version_when_the_downlink_delivers_it(tmp_path):
     slower than the rounds are apart, from none, so their staleness keeps growing."""
     stale = {}
     for name, latency in (("fast", 0), ("slow", 60_000)):
-        fedmarl("debug", "--quiet", "--out", str(tmp_path / name),
-                *sets(TINY, ["fed.mode=async", "fed.max_staleness=100", f"faults.fed.latency_ms={latency}"]))
+        fedmarl(
+            "debug",
+            "--quiet",
+            "--out",
+            str(tmp_path / name),
+            *sets(TINY, ["fed.mode=async", "fed.max_staleness=100", f"faults.fed.latency_ms={latency}"]),
+        )
         rs = rows(tmp_path / name / "rounds.csv")
         stale[name] = [sorted(int(x.split(":")[1]) for x in r["staleness"].split()) for r in rs]
     assert all(s == [0, 1, 2] for s in stale["fast"]), stale["fast"]
     assert [s[0] for s in stale["slow"]] == [3 * k for k in range(len(stale["slow"]))], stale["slow"]
 
 
-@pytest.mark.parametrize("extra", [["fed.mode=buffered", "fed.buffer_size=2", "run.checkpoint_every=0"],
-                                   ["fed.strategy=fedavgm"]])
+@pytest.mark.parametrize(
+    "extra", [["fed.mode=buffered", "fed.buffer_size=2", "run.checkpoint_every=0"], ["fed.strategy=fedavgm"]]
+)
 def test_resume_keeps_the_server_state(tmp_path, extra):
     out = tmp_path / "r"
     fedmarl("debug", "--quiet", "--out", str(out), *sets(TINY, ["run.episodes=6", *extra]))

@@ -86,8 +86,13 @@ def _max_end_tick(run_dir) -> int:
 def test_a_flood_from_outside_neither_stalls_the_swarm_nor_grows_its_memory_and_is_counted(tmp_path):
     out = tmp_path / "run"
     extra = ["run.episodes=80"]
-    proc = subprocess.Popen([sys.executable, "-m", "coordinator.cli", "run", "--quiet", "--out", str(out),
-                             *sets(TINY, extra)], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "coordinator.cli", "run", "--quiet", "--out", str(out), *sets(TINY, extra)],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     flooder = None
     try:
         deadline = time.monotonic() + 120
@@ -100,8 +105,13 @@ def test_a_flood_from_outside_neither_stalls_the_swarm_nor_grows_its_memory_and_
         time.sleep(FLOOD_S)
         quiet_rate = (_max_end_tick(out) - k0) / (time.monotonic() - t0)
         rss0 = {p: _rss_mb(p) for p in pids}
-        flooder = subprocess.Popen([sys.executable, "-c", FLOODER, str(out), "run", str(FLOOD_S)], cwd=ROOT,
-                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        flooder = subprocess.Popen(
+            [sys.executable, "-c", FLOODER, str(out), "run", str(FLOOD_S)],
+            cwd=ROOT,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         t1, k1, peak = time.monotonic(), _max_end_tick(out), dict(rss0)
         while flooder.poll() is None:
             for p in pids:
@@ -121,8 +131,10 @@ def test_a_flood_from_outside_neither_stalls_the_swarm_nor_grows_its_memory_and_
     assert proc.returncode == 0, output
     n, nbytes = int(sent[0]), int(sent[1])
     growth = {p: peak[p] - rss0[p] for p in pids if rss0[p] is not None}
-    print(f"flood: {n} messages, {nbytes / 2**20:.0f} MiB in {float(sent[2]):.1f} s; ticks/s quiet {quiet_rate:.1f},"
-          f" flooded {flood_rate:.1f}; RSS growth MB {sorted(round(g) for g in growth.values())}")
+    print(
+        f"flood: {n} messages, {nbytes / 2**20:.0f} MiB in {float(sent[2]):.1f} s; ticks/s quiet {quiet_rate:.1f},"
+        f" flooded {flood_rate:.1f}; RSS growth MB {sorted(round(g) for g in growth.values())}"
+    )
     assert n > 10_000
     assert max(growth.values()) < RSS_GROWTH_MB, growth
     assert flood_rate >= MIN_TICK_SHARE * quiet_rate, (flood_rate, quiet_rate)
@@ -138,8 +150,9 @@ def test_a_flood_from_outside_neither_stalls_the_swarm_nor_grows_its_memory_and_
     eps = rows_of(out / "episodes.csv")
     assert len({(r["world"], r["episode"]) for r in eps}) == len(eps)
     for w in {r["world"] for r in eps}:
-        assert sorted(int(r["episode"]) for r in eps if r["world"] == w) == list(range(
-            len([r for r in eps if r["world"] == w])))
+        assert sorted(int(r["episode"]) for r in eps if r["world"] == w) == list(
+            range(len([r for r in eps if r["world"] == w]))
+        )
     assert len([r for r in eps if r["status"] == "done"]) >= 80
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "completed" and len(summary["members"]) == 4

@@ -42,56 +42,140 @@ def forged(run: str, worlds: int, tick: int, rng: np.random.Generator) -> list[t
     out = []
     # 1. a poisoned update on defender_0's key, but sent as another member, and as a stranger
     for sender in ("defender_1", "mallory"):
-        out.append((keys.fed_up(run, "defender", "defender_0"), wire.encode(wire.LocalUpdate(
-            run=run, sender=sender, group="defender", round=1, samples=10**9, params={"actor.0.weight": big}))))
-    out.append((keys.fed_up(run, "defender", "mallory"), wire.encode(wire.LocalUpdate(
-        run=run, sender="mallory", group="defender", round=1, samples=10**9, params={"actor.0.weight": big}))))
+        out.append(
+            (
+                keys.fed_up(run, "defender", "defender_0"),
+                wire.encode(
+                    wire.LocalUpdate(
+                        run=run, sender=sender, group="defender", round=1, samples=10**9, params={"actor.0.weight": big}
+                    )
+                ),
+            )
+        )
+    out.append(
+        (
+            keys.fed_up(run, "defender", "mallory"),
+            wire.encode(
+                wire.LocalUpdate(
+                    run=run, sender="mallory", group="defender", round=1, samples=10**9, params={"actor.0.weight": big}
+                )
+            ),
+        )
+    )
     # 2. stop / halt / pause "from the coordinator": on the old keys, on a UAV's keys, and by a UAV
     for kind in ("stop", "halt", "pause"):
         c = wire.encode(wire.Control(run=run, sender="coordinator", kind=kind, data={"reason": "attack"}))
         out += [(f"fedmarl/{run}/ctl/{kind}", c), (keys.ctl(run, "defender_0", kind), c)]
-        out.append((keys.ctl(run, "coordinator", kind),
-                    wire.encode(wire.Control(run=run, sender="defender_0", kind=kind, data={}))))
-        out.append((keys.ctl(run, "defender_0", kind),
-                    wire.encode(wire.Control(run=run, sender="defender_0", kind=kind, data={}))))
+        out.append(
+            (
+                keys.ctl(run, "coordinator", kind),
+                wire.encode(wire.Control(run=run, sender="defender_0", kind=kind, data={})),
+            )
+        )
+        out.append(
+            (
+                keys.ctl(run, "defender_0", kind),
+                wire.encode(wire.Control(run=run, sender="defender_0", kind=kind, data={})),
+            )
+        )
     # 3. state of intruder_0 ahead of the swarm, positions of 1e3 (and the same, as someone else)
     for t in (tick + 1, tick + 2, tick + 50):
-        s = wire.StateMsg(run=run, sender="intruder_0", tick=t, epoch=0, state=np.full((W, 5), 1e3),
-                          obs=np.zeros((W, 18), np.float32),  # intruder_0 of encircle_v0 3v1 sees 18
-                          action=np.zeros((W, 2), np.float32))
+        s = wire.StateMsg(
+            run=run,
+            sender="intruder_0",
+            tick=t,
+            epoch=0,
+            state=np.full((W, 5), 1e3),
+            obs=np.zeros((W, 18), np.float32),  # intruder_0 of encircle_v0 3v1 sees 18
+            action=np.zeros((W, 2), np.float32),
+        )
         out.append((keys.state(run, "intruder_0"), wire.encode(s)))
         s.sender = "defender_2"
         out.append((keys.state(run, "intruder_0"), wire.encode(s)))
     # 4. episode rows without mean_return, with episode 10^9, a world of another run, text as numbers
-    good = {"world": 0, "episode": 0, "status": "done", "end_tick": 5, "length": 5, "terminated": True,
-            "truncated": False, "mean_return": -1.0, "success": 1.0, "collision": 0.0, "intrusion": 0.0,
-            "timeout": 0.0, "capture_time": 0.5, "return_defender_0": -1.0, "return_defender_1": -1.0,
-            "return_defender_2": -1.0}
-    bad_rows = [{k: v for k, v in good.items() if k != "mean_return"}, {**good, "episode": 10**9},
-                {**good, "world": 99}, {**good, "mean_return": "lots"}, {**good, "success": "yes"},
-                {**good, "episode": -1}, {**good, "status": "won"}]
+    good = {
+        "world": 0,
+        "episode": 0,
+        "status": "done",
+        "end_tick": 5,
+        "length": 5,
+        "terminated": True,
+        "truncated": False,
+        "mean_return": -1.0,
+        "success": 1.0,
+        "collision": 0.0,
+        "intrusion": 0.0,
+        "timeout": 0.0,
+        "capture_time": 0.5,
+        "return_defender_0": -1.0,
+        "return_defender_1": -1.0,
+        "return_defender_2": -1.0,
+    }
+    bad_rows = [
+        {k: v for k, v in good.items() if k != "mean_return"},
+        {**good, "episode": 10**9},
+        {**good, "world": 99},
+        {**good, "mean_return": "lots"},
+        {**good, "success": "yes"},
+        {**good, "episode": -1},
+        {**good, "status": "won"},
+    ]
     for r in bad_rows:
-        out.append((keys.episodes(run, "defender_0"), _pack({"v": 1, "type": "episodes", "run": run,
-                                                             "sender": "defender_0", "rows": [r]})))
+        out.append(
+            (
+                keys.episodes(run, "defender_0"),
+                _pack({"v": 1, "type": "episodes", "run": run, "sender": "defender_0", "rows": [r]}),
+            )
+        )
     # 5. plausible-but-wrong protocol: acks with the wrong fields, a start naming strangers
-    out.append((keys.ctl(run, "defender_0", "ready"), wire.encode(wire.Control(
-        run=run, sender="defender_0", kind="ready", data={"uav": "defender_0", "tick": "now"}))))
-    out.append((keys.ctl(run, "defender_0", "done"), wire.encode(wire.Control(
-        run=run, sender="defender_0", kind="done", data={"status": "completed", "ticks_run": "x"}))))
-    out.append((keys.ctl(run, "coordinator", "start"), wire.encode(wire.Control(
-        run=run, sender="defender_0", kind="start", data={"members": ["mallory"]}))))
+    out.append(
+        (
+            keys.ctl(run, "defender_0", "ready"),
+            wire.encode(
+                wire.Control(run=run, sender="defender_0", kind="ready", data={"uav": "defender_0", "tick": "now"})
+            ),
+        )
+    )
+    out.append(
+        (
+            keys.ctl(run, "defender_0", "done"),
+            wire.encode(
+                wire.Control(run=run, sender="defender_0", kind="done", data={"status": "completed", "ticks_run": "x"})
+            ),
+        )
+    )
+    out.append(
+        (
+            keys.ctl(run, "coordinator", "start"),
+            wire.encode(wire.Control(run=run, sender="defender_0", kind="start", data={"members": ["mallory"]})),
+        )
+    )
     # 6. random bytes and random msgpack maps on every key kind
-    ks = [keys.state(run, "defender_1"), keys.fed_up(run, "defender", "defender_1"), keys.ctl(run, "defender_1", "ready"),
-          keys.episodes(run, "defender_0"), keys.fed_global(run, "defender"), keys.ctl(run, "coordinator", "start")]
+    ks = [
+        keys.state(run, "defender_1"),
+        keys.fed_up(run, "defender", "defender_1"),
+        keys.ctl(run, "defender_1", "ready"),
+        keys.episodes(run, "defender_0"),
+        keys.fed_global(run, "defender"),
+        keys.ctl(run, "coordinator", "start"),
+    ]
     for i in range(600):
         k = ks[i % len(ks)]
         if i % 3 == 0:
             data = rng.bytes(int(rng.integers(1, 300)))
         else:
-            data = _pack({"v": 1, "type": ["state", "update", "control", "episodes", "global"][i % 5], "run": run,
-                          "sender": ["defender_1", "coordinator", "x"][i % 3], "tick": int(rng.integers(0, 10**9)),
-                          "rows": [{"world": int(rng.integers(0, 4)), "episode": int(rng.integers(0, 10**9))}],
-                          "kind": ["start", "ready", "done", "stop"][i % 4], "data": {"members": [1, 2]}})
+            data = _pack(
+                {
+                    "v": 1,
+                    "type": ["state", "update", "control", "episodes", "global"][i % 5],
+                    "run": run,
+                    "sender": ["defender_1", "coordinator", "x"][i % 3],
+                    "tick": int(rng.integers(0, 10**9)),
+                    "rows": [{"world": int(rng.integers(0, 4)), "episode": int(rng.integers(0, 10**9))}],
+                    "kind": ["start", "ready", "done", "stop"][i % 4],
+                    "data": {"members": [1, 2]},
+                }
+            )
         out.append((k, data))
     return out
 
@@ -114,8 +198,9 @@ def test_the_sender_must_be_the_one_its_key_names():
     assert agent.admit(keys.fed_global(RUN, "defender"), wire.encode(g)) is None  # only the coordinator's
     g.sender = "coordinator"
     assert agent.admit(keys.fed_global(RUN, "defender"), wire.encode(g)) is not None
-    assert agent.admit("fedmarl/d/ctl/stop", wire.encode(wire.Control(run=RUN, sender="coordinator",
-                                                                       kind="stop"))) is None
+    assert (
+        agent.admit("fedmarl/d/ctl/stop", wire.encode(wire.Control(run=RUN, sender="coordinator", kind="stop"))) is None
+    )
     assert agent.drops == {"sender": 1, "key": 1}
     assert agent.admit(keys.fed_up(RUN, "defender", "defender_1"), b"\x00") is None  # our own key: skipped
     assert agent.drops == {"sender": 1, "key": 1}
@@ -126,27 +211,50 @@ def test_control_kinds_belong_to_roles_and_carry_the_protocol_fields():
     where = {"uav": "defender_0", "epoch": 0, "tick": 3, "e_done": 0, "next_round": 1, "next_episode": [1, 1]}
     ok = wire.Control(run=RUN, sender="defender_0", kind="ready", data=where)
     assert control_problem(ok, 2, names) is None
-    for kind, data, sender in [("stop", {}, "defender_0"), ("ready", {**where, "tick": -1}, "defender_0"),
-                               ("ready", {**where, "next_episode": [1]}, "defender_0"),
-                               ("ready", {**where, "uav": "intruder_0"}, "defender_0"),
-                               ("ready", {**where, "tick": 1 << 60}, "defender_0"),
-                               ("ready", where, "coordinator"), ("bogus", {}, "coordinator"),
-                               ("start", {"epoch": 0, "members": ["mallory"], "tick": 0, "e_done": 0,
-                                          "next_round": 1, "next_episode": [0, 0]}, "coordinator"),
-                               ("done", {"status": "completed", "ticks_run": "x"}, "defender_0")]:
+    for kind, data, sender in [
+        ("stop", {}, "defender_0"),
+        ("ready", {**where, "tick": -1}, "defender_0"),
+        ("ready", {**where, "next_episode": [1]}, "defender_0"),
+        ("ready", {**where, "uav": "intruder_0"}, "defender_0"),
+        ("ready", {**where, "tick": 1 << 60}, "defender_0"),
+        ("ready", where, "coordinator"),
+        ("bogus", {}, "coordinator"),
+        (
+            "start",
+            {"epoch": 0, "members": ["mallory"], "tick": 0, "e_done": 0, "next_round": 1, "next_episode": [0, 0]},
+            "coordinator",
+        ),
+        ("done", {"status": "completed", "ticks_run": "x"}, "defender_0"),
+    ]:
         assert control_problem(wire.Control(run=RUN, sender=sender, kind=kind, data=data), 2, names), (kind, data)
 
 
 def test_episode_rows_follow_the_columns_and_each_worlds_counter():
     cols = ["world", "episode", "status", "end_tick", "length", "terminated", "truncated", "mean_return", "success"]
-    row = {"world": 1, "episode": 4, "status": "done", "end_tick": 40, "length": 10, "terminated": True,
-           "truncated": False, "mean_return": -2.5, "success": float("nan")}
+    row = {
+        "world": 1,
+        "episode": 4,
+        "status": "done",
+        "end_tick": 40,
+        "length": 10,
+        "terminated": True,
+        "truncated": False,
+        "mean_return": -2.5,
+        "success": float("nan"),
+    }
     nxt = np.array([0, 4])
     assert episode_row_problem(row, cols, nxt) is None
     assert episode_row_problem({**row, "episode": 3}, cols, nxt) is None  # a repeat: the CSV skips it
-    for bad in [{**row, "episode": 5}, {**row, "world": 2}, {**row, "mean_return": float("inf")},
-                {k: v for k, v in row.items() if k != "mean_return"}, {**row, "length": 42},
-                {**row, "terminated": 1}, {**row, "success": "1"}, {**row, "world": True}]:
+    for bad in [
+        {**row, "episode": 5},
+        {**row, "world": 2},
+        {**row, "mean_return": float("inf")},
+        {k: v for k, v in row.items() if k != "mean_return"},
+        {**row, "length": 42},
+        {**row, "terminated": 1},
+        {**row, "success": "1"},
+        {**row, "world": True},
+    ]:
         assert episode_row_problem(bad, cols, nxt), bad
 
 
@@ -241,16 +349,26 @@ print(n, flush=True)
 def test_a_real_run_attacked_from_a_plain_zenoh_session_writes_the_rows_of_the_quiet_run(tmp_path):
     out = tmp_path / "run"
     extra = ["run.episodes=16"]
-    proc = subprocess.Popen([sys.executable, "-m", "coordinator.cli", "run", "--quiet", "--out", str(out),
-                             *sets(TINY, extra)], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "coordinator.cli", "run", "--quiet", "--out", str(out), *sets(TINY, extra)],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     outsider = None
     try:
         deadline = time.monotonic() + 120
         while not (out / "processes.json").exists() or not (out / "episodes.csv").exists():
             assert time.monotonic() < deadline and proc.poll() is None, "the run never started"
             time.sleep(0.05)
-        outsider = subprocess.run([sys.executable, "-c", OUTSIDER, str(out), "run", str(ROOT), "3"], cwd=ROOT,
-                                  capture_output=True, text=True, timeout=60)
+        outsider = subprocess.run(
+            [sys.executable, "-c", OUTSIDER, str(out), "run", str(ROOT), "3"],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
         assert outsider.returncode == 0, outsider.stderr
         output, _ = proc.communicate(timeout=180)
     finally:
@@ -279,10 +397,15 @@ def test_state_messages_are_checked_against_shapes_bounds_the_tick_window_and_re
     shapes = sc._shapes[j]
 
     def msg(tick=5, epoch=0, state=None, obs=None, act=None):
-        m = wire.StateMsg(run=RUN, sender=core.entities[j], tick=tick, epoch=epoch,
-                          state=np.zeros(shapes[0]) if state is None else state,
-                          obs=np.zeros(shapes[1], np.float32) if obs is None else obs,
-                          action=np.zeros(shapes[2], np.float32) if act is None else act)
+        m = wire.StateMsg(
+            run=RUN,
+            sender=core.entities[j],
+            tick=tick,
+            epoch=epoch,
+            state=np.zeros(shapes[0]) if state is None else state,
+            obs=np.zeros(shapes[1], np.float32) if obs is None else obs,
+            action=np.zeros(shapes[2], np.float32) if act is None else act,
+        )
         return wire.decode(wire.encode(m))
 
     good = msg()
@@ -293,8 +416,12 @@ def test_state_messages_are_checked_against_shapes_bounds_the_tick_window_and_re
     nan[-1, -1] = np.nan
     far = np.zeros(shapes[0])
     far[-1, 0] = 1e3
-    for bad in (msg(obs=nan), msg(state=far), msg(state=np.full(shapes[0], np.inf)),
-                msg(act=np.full(shapes[2], -np.inf))):
+    for bad in (
+        msg(obs=nan),
+        msg(state=far),
+        msg(state=np.full(shapes[0], np.inf)),
+        msg(act=np.full(shapes[2], -np.inf)),
+    ):
         assert not sc.state(bad, j, 0, 5, True, None)
     assert sc.drops == {"bounds": 4}
     assert not sc.state(msg(tick=7), j, 0, 5, True, None) and sc.drops["tick"] == 1

@@ -20,15 +20,16 @@ from tests.coordinator.conftest import TINY
 
 def _tensors(run_dir):
     """Every checkpoint file's bytes (global models per round, each learner's state)."""
-    return {str(p.relative_to(run_dir)): p.read_bytes() for p in sorted((run_dir / "checkpoints").rglob("*.safetensors"))}
+    return {
+        str(p.relative_to(run_dir)): p.read_bytes() for p in sorted((run_dir / "checkpoints").rglob("*.safetensors"))
+    }
 
 
 def _run(tmp_path, name, sets, after: bool, monkeypatch):
     monkeypatch.setattr(UavAgent, "LEARN_AFTER_PUBLISH", after)
     plan = assemble.plan_new(None, sets, str(tmp_path / f"{name}_{int(after)}"), mode="debug")
     assert assemble.run_debug(plan, show_progress=False) == 0
-    files = {f: (plan.run_dir / f).read_bytes() for f in ("episodes.csv", "rounds.csv")
-             if (plan.run_dir / f).exists()}
+    files = {f: (plan.run_dir / f).read_bytes() for f in ("episodes.csv", "rounds.csv") if (plan.run_dir / f).exists()}
     return files, _tensors(plan.run_dir)
 
 
@@ -108,8 +109,10 @@ def test_the_gradient_step_comes_after_the_state_message(tmp_path, monkeypatch):
     log: list[str] = []
     a.learner = _Spy(a.learner, log)
     publish, advance = a.bus.publish, a._tick
-    a.bus.publish = lambda key, data, echo=True: (log.append("state" if "/state/" in key else "other"),
-                                                  publish(key, data, echo=echo))[1]
+    a.bus.publish = lambda key, data, echo=True: (
+        log.append("state" if "/state/" in key else "other"),
+        publish(key, data, echo=echo),
+    )[1]
     a._tick = lambda t, got: (log.append("tick("), advance(t, got), log.append(")"))[1]
     while coord.phase != coord.DONE and log.count("update") < 20:
         coord.step()

@@ -115,8 +115,13 @@ class Hosts:
         return _sh("ip", "netns", "exec", ns, *cmd)
 
     def popen(self, h, argv, log):
-        return subprocess.Popen(["ip", "netns", "exec", self.ns[h], *argv], cwd=ROOT, stdout=log,
-                                stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        return subprocess.Popen(
+            ["ip", "netns", "exec", self.ns[h], *argv],
+            cwd=ROOT,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )
 
 
 def test_readme_recipe_is_what_this_test_runs():

@@ -40,9 +40,13 @@ def _wait_for(cond, timeout, what):
 
 
 def _launch(run_dir, extra):
-    return subprocess.Popen([sys.executable, "-m", "coordinator.cli", "run", "--quiet", "--out", str(run_dir),
-                             *sets(TINY, extra)], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True)
+    return subprocess.Popen(
+        [sys.executable, "-m", "coordinator.cli", "run", "--quiet", "--out", str(run_dir), *sets(TINY, extra)],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
 
 
 def _signal_and_see_the_loss(out, uav, sig, within):
@@ -65,8 +69,15 @@ def _done_rows(run_dir):
 def test_smoke_each_uav_is_its_own_process(tmp_path):
     out = tmp_path / "smoke"
     fedmarl("run", "--quiet", "--out", str(out), *sets(TINY))
-    for name in ("config.toml", "episodes.csv", "rounds.csv", "comm.csv", "events.jsonl", "processes.json",
-                 "summary.json"):
+    for name in (
+        "config.toml",
+        "episodes.csv",
+        "rounds.csv",
+        "comm.csv",
+        "events.jsonl",
+        "processes.json",
+        "summary.json",
+    ):
         assert (out / name).is_file(), name
     procs = json.loads((out / "processes.json").read_text())
     agents = [p for p in procs["processes"] if p["role"] == "agent"]
@@ -80,8 +91,16 @@ def test_smoke_each_uav_is_its_own_process(tmp_path):
     assert procs["coordinator_endpoint"].startswith("tcp/127.0.0.1:")
     summary = json.loads((out / "summary.json").read_text())
     assert summary["episodes"] >= 8 and summary["status"] == "completed"
-    for k in ("episodes", "success_rate", "mean_return", "rounds", "members", "world_steps", "wall_s",
-              "world_steps_per_s"):
+    for k in (
+        "episodes",
+        "success_rate",
+        "mean_return",
+        "rounds",
+        "members",
+        "world_steps",
+        "wall_s",
+        "world_steps_per_s",
+    ):
         assert k in summary
     assert len(list((out / "checkpoints").glob("round_*/defender.safetensors"))) >= 1
     comm = rows(out / "comm.csv")
@@ -97,8 +116,13 @@ def test_run_and_debug_write_the_same_rows_with_faults_on(tmp_path):
     rounds = rows(tmp_path / "run" / "rounds.csv")
     assert any(int(r["dropped"]) for r in rounds), "fed loss 0.3 should drop some updates"
     # The checkpoints too, byte for byte: each learner's whole state (and any round's global model).
-    ckpt = {m: {str(p.relative_to(tmp_path / m)): p.read_bytes()
-                for p in sorted((tmp_path / m / "checkpoints").rglob("*.safetensors"))} for m in ("run", "debug")}
+    ckpt = {
+        m: {
+            str(p.relative_to(tmp_path / m)): p.read_bytes()
+            for p in sorted((tmp_path / m / "checkpoints").rglob("*.safetensors"))
+        }
+        for m in ("run", "debug")
+    }
     assert ckpt["run"] == ckpt["debug"] and len(ckpt["run"]) >= 3
 
 
@@ -115,10 +139,24 @@ def test_sigkill_of_a_uav_is_seen_and_the_run_completes_and_it_rejoins(tmp_path)
         assert delay <= 2.0
         # Restart it by hand: it rejoins at the next epoch with the latest global model.
         others = [p["endpoint"] for p in procs["processes"] if p["uav"] not in ("defender_1",)]
-        rejoin = subprocess.Popen([sys.executable, "-m", "coordinator.cli", "agent", "--uav", "defender_1",
-                                   "--run-dir", str(out), "--listen", victim["endpoint"],
-                                   *sum((["--connect", e] for e in others), [])], cwd=ROOT,
-                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        rejoin = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "coordinator.cli",
+                "agent",
+                "--uav",
+                "defender_1",
+                "--run-dir",
+                str(out),
+                "--listen",
+                victim["endpoint"],
+                *sum((["--connect", e] for e in others), []),
+            ],
+            cwd=ROOT,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
         output, _ = proc.communicate(timeout=180)
         assert proc.returncode == 0, output
         rejoin.wait(timeout=30)
@@ -163,8 +201,11 @@ def test_sigstop_of_a_uav_the_swarm_goes_on_and_on_sigcont_it_rejoins(tmp_path):
         time.sleep(max(0.0, 4.0 - (time.time() - t_stop)))  # frozen for a good few leases
         t_cont = time.time()
         os.kill(victim["pid"], signal.SIGCONT)
-        _wait_for(lambda: any(e["time"] > t_cont and "defender_1" in e["members"] for e in _epochs(out)), 30,
-                  "an epoch with it again")
+        _wait_for(
+            lambda: any(e["time"] > t_cont and "defender_1" in e["members"] for e in _epochs(out)),
+            30,
+            "an epoch with it again",
+        )
         back = next(e for e in _epochs(out) if e["time"] > t_cont and "defender_1" in e["members"])
         print(f"rejoined at epoch {back['epoch']} {1e3 * (back['time'] - t_cont):.0f} ms after SIGCONT")
         output, _ = proc.communicate(timeout=300)

@@ -69,8 +69,13 @@ with zenoh.open(c) as s:
 
 
 def _attack(out, run, certs, name, scheme, seconds=4):
-    p = subprocess.run([sys.executable, "-c", ATTACKER, str(out), run, str(certs), name, scheme, str(seconds),
-                        str(ROOT)], cwd=ROOT, capture_output=True, text=True, timeout=90)
+    p = subprocess.run(
+        [sys.executable, "-c", ATTACKER, str(out), run, str(certs), name, scheme, str(seconds), str(ROOT)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=90,
+    )
     assert p.returncode == 0, p.stderr
     return json.loads(p.stdout.strip().splitlines()[-1])
 
@@ -81,8 +86,13 @@ def test_a_secure_run_refuses_outsiders_and_a_member_forging_others_keys(tmp_pat
     # at 24 episodes a quiet machine finished first, and the member's session found no peer.
     extra = ["run.episodes=120", "transport.secure=true"]
     other = make_certs(tmp_path / "other", ["defender_1"])  # a CA the run does not know
-    proc = subprocess.Popen([sys.executable, "-m", "coordinator.cli", "run", "--quiet", "--out", str(out),
-                             *sets(TINY, extra)], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "coordinator.cli", "run", "--quiet", "--out", str(out), *sets(TINY, extra)],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     try:
         deadline = time.monotonic() + 180
         while not (out / "episodes.csv").exists():

@@ -15,9 +15,17 @@ from coordinator.experiments import evaluate, selection
 from fedmarl.config import ConfigError, load_config
 
 # Two UAVs in two worlds, short episodes: a few snapshots in a few seconds.
-SMALL = ["scenario.n_uavs=2", "scenario.n_obstacles=1", "scenario.worlds=2", "scenario.max_steps=40",
-         "run.episodes=8", "learner.batch_size=16", "learner.learning_starts=32", "learner.buffer_size=2048",
-         "learner.eps_decay_episodes=4"]
+SMALL = [
+    "scenario.n_uavs=2",
+    "scenario.n_obstacles=1",
+    "scenario.worlds=2",
+    "scenario.max_steps=40",
+    "run.episodes=8",
+    "learner.batch_size=16",
+    "learner.learning_starts=32",
+    "learner.buffer_size=2048",
+    "learner.eps_decay_episodes=4",
+]
 
 
 def _train(tmp_path: Path, name: str, sets: list[str], cfg_name: str = "avoid_mad3qn_n2"):

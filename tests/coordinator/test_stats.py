@@ -11,9 +11,21 @@ from coordinator.experiments import stats
 
 # Two-sided 95 % (p = 0.975) and a few other quantiles from a printed t table.
 T_TABLE = [
-    (0.975, 1, 12.7062), (0.975, 2, 4.3027), (0.975, 3, 3.1824), (0.975, 4, 2.7764), (0.975, 5, 2.5706),
-    (0.975, 9, 2.2622), (0.975, 10, 2.2281), (0.975, 29, 2.0452), (0.975, 30, 2.0423), (0.975, 120, 1.9799),
-    (0.95, 1, 6.3138), (0.95, 10, 1.8125), (0.995, 1, 63.6567), (0.995, 5, 4.0321), (0.9, 3, 1.6377),
+    (0.975, 1, 12.7062),
+    (0.975, 2, 4.3027),
+    (0.975, 3, 3.1824),
+    (0.975, 4, 2.7764),
+    (0.975, 5, 2.5706),
+    (0.975, 9, 2.2622),
+    (0.975, 10, 2.2281),
+    (0.975, 29, 2.0452),
+    (0.975, 30, 2.0423),
+    (0.975, 120, 1.9799),
+    (0.95, 1, 6.3138),
+    (0.95, 10, 1.8125),
+    (0.995, 1, 63.6567),
+    (0.995, 5, 4.0321),
+    (0.9, 3, 1.6377),
 ]
 
 
@@ -76,7 +88,7 @@ def test_moving_average_is_the_trailing_mean(x, window):
     ma = stats.moving_average(x, window)
     assert ma.shape == (len(x),)
     for i in range(len(x)):
-        assert ma[i] == pytest.approx(np.mean(x[max(0, i + 1 - window): i + 1]), abs=1e-6)
+        assert ma[i] == pytest.approx(np.mean(x[max(0, i + 1 - window) : i + 1]), abs=1e-6)
 
 
 def test_moving_average_rejects_a_bad_window():
@@ -114,10 +126,12 @@ def test_episode_metrics_generic_over_outcome_keys():
 
 
 def test_done_in_order_tail_and_parse_last():
-    rows = [{"world": "1", "episode": "0", "end_tick": "40", "status": "done"},
-            {"world": "0", "episode": "0", "end_tick": "40", "status": "done"},
-            {"world": "0", "episode": "1", "end_tick": "25", "status": "aborted"},
-            {"world": "0", "episode": "1", "end_tick": "30", "status": "done"}]
+    rows = [
+        {"world": "1", "episode": "0", "end_tick": "40", "status": "done"},
+        {"world": "0", "episode": "0", "end_tick": "40", "status": "done"},
+        {"world": "0", "episode": "1", "end_tick": "25", "status": "aborted"},
+        {"world": "0", "episode": "1", "end_tick": "30", "status": "done"},
+    ]
     order = stats.done_in_order(rows)
     assert [(r["world"], r["episode"]) for r in order] == [("0", "1"), ("0", "0"), ("1", "0")]
     assert stats.tail(list(range(10)), 0.2) == [8, 9]
@@ -135,8 +149,12 @@ def test_done_in_order_tail_and_parse_last():
 
 
 def test_json_safe_replaces_nan():
-    assert stats.json_safe({"a": [1.0, float("nan")], "b": np.float32(2.0), "c": np.int64(3), "d": float("inf")}) \
-        == {"a": [1.0, None], "b": 2.0, "c": 3, "d": None}
+    assert stats.json_safe({"a": [1.0, float("nan")], "b": np.float32(2.0), "c": np.int64(3), "d": float("inf")}) == {
+        "a": [1.0, None],
+        "b": 2.0,
+        "c": 3,
+        "d": None,
+    }
 
 
 def test_learning_curve_band_is_the_trailing_quartiles_and_absent_for_rates():

@@ -32,8 +32,8 @@ def _run(tmp_path, name: str, sets: list[str], fast: bool, monkeypatch, config=N
 CASES = {
     "faults": RANDOM + ["run.max_ticks=500", *FAULTY],
     "random_intruder": RANDOM + ["run.max_ticks=300", "scenario.intruder_policy=random", "scenario.max_steps=40"],
-    "intruder_agents": RANDOM + ["run.max_ticks=300", "scenario.intruders_as_agents=true", "scenario.n_intruders=2",
-                        "scenario.max_steps=50"],
+    "intruder_agents": RANDOM
+    + ["run.max_ticks=300", "scenario.intruders_as_agents=true", "scenario.n_intruders=2", "scenario.max_steps=50"],
     "avoid": RANDOM + ["scenario.n_uavs=2", "scenario.n_obstacles=2", "scenario.max_steps=60", "run.max_ticks=200"],
     "dogfight": RANDOM + ["scenario.n_blue=2", "scenario.n_red=2", "scenario.max_steps=100", "run.max_ticks=300"],
 }

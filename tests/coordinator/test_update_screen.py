@@ -24,8 +24,10 @@ RNG = np.random.default_rng(3)
 
 
 def _model(scale=1.0, shift=0.0):
-    return {"actor.0.weight": (RNG.standard_normal((8, 4)) * scale + shift).astype(np.float32),
-            "actor.0.bias": (RNG.standard_normal(8) * scale + shift).astype(np.float32)}
+    return {
+        "actor.0.weight": (RNG.standard_normal((8, 4)) * scale + shift).astype(np.float32),
+        "actor.0.bias": (RNG.standard_normal(8) * scale + shift).astype(np.float32),
+    }
 
 
 def _near(g, eps):
@@ -86,9 +88,20 @@ W = 4
 
 
 def _coordinator(tmp_path, **fed):
-    spec = CoordinatorSpec(run_id="s", expected=MEMBERS, groups={"defender": MEMBERS}, worlds=W, episodes_budget=0,
-                           dt=0.1, strategy=fed.pop("strategy", "fedavg"), strategy_kwargs={}, quorum=1.0,
-                           deadline_s=1.0, checkpoint_every=0, fed=FedConfig(**fed))
+    spec = CoordinatorSpec(
+        run_id="s",
+        expected=MEMBERS,
+        groups={"defender": MEMBERS},
+        worlds=W,
+        episodes_budget=0,
+        dt=0.1,
+        strategy=fed.pop("strategy", "fedavg"),
+        strategy_kwargs={},
+        quorum=1.0,
+        deadline_s=1.0,
+        checkpoint_every=0,
+        fed=FedConfig(**fed),
+    )
     hub = MemoryHub()
     coord = Coordinator(spec, MemoryBus(hub), RunFiles(tmp_path, episode_columns=["world", "episode", "status"]))
     coord.members, coord.phase, coord.epoch = list(MEMBERS), coord.RUNNING, 0
@@ -96,8 +109,14 @@ def _coordinator(tmp_path, **fed):
 
 
 def _send(bus, uav, rnd, tick, samples, params):
-    bus.publish(keys.fed_up("s", "defender", uav), wire.encode(wire.LocalUpdate(
-        run="s", sender=uav, group="defender", round=rnd, tick=tick, samples=samples, params=params)))
+    bus.publish(
+        keys.fed_up("s", "defender", uav),
+        wire.encode(
+            wire.LocalUpdate(
+                run="s", sender=uav, group="defender", round=rnd, tick=tick, samples=samples, params=params
+            )
+        ),
+    )
 
 
 def _rounds(tmp_path):
@@ -132,8 +151,9 @@ def test_the_poisoned_update_of_the_issue_stays_within_the_bound_in_every_strate
         assert r["screened"] == "defender_2:cap defender_2:clip", r
         assert r["accepted"] == "3" and r["rejected"] == "0"
     ev = _events(tmp_path, "screened")
-    assert [(e["round"], e["uav"], e["action"]) for e in ev] == [(r, "defender_2", a) for r in (1, 2, 3)
-                                                                  for a in ("cap", "clip")]
+    assert [(e["round"], e["uav"], e["action"]) for e in ev] == [
+        (r, "defender_2", a) for r in (1, 2, 3) for a in ("cap", "clip")
+    ]
     assert "samples 1000000000 capped to 204" in ev[0]["detail"]
     p = coord.progress()
     assert p["clipped"] == 6 and p["rejected"] == 0
@@ -201,8 +221,10 @@ def test_a_reversed_step_is_left_out_by_direction_and_passes_every_norm_bound():
 
     g = _model()
     common = {k: 0.05 * RNG.standard_normal(v.shape) for k, v in g.items()}  # the majority's direction
-    honest = [Update(_stepped(g, {k: common[k] + 0.02 * RNG.standard_normal(v.shape) for k, v in g.items()}), 1,
-                     f"h{i}") for i in range(3)]
+    honest = [
+        Update(_stepped(g, {k: common[k] + 0.02 * RNG.standard_normal(v.shape) for k, v in g.items()}), 1, f"h{i}")
+        for i in range(3)
+    ]
     own = {k: common[k] + 0.02 * RNG.standard_normal(v.shape) for k, v in g.items()}
     flipped = Update(_stepped(g, {k: -own[k] for k in own}), 1, "flip")
     ups = honest + [flipped]
@@ -223,8 +245,9 @@ def test_the_coordinator_rejects_a_sign_flipped_update_and_counts_it(tmp_path):
     g = _model()
     coord.globals["defender"] = (0, g)
     common = {k: 0.05 * RNG.standard_normal(v.shape) for k, v in g.items()}
-    ups = {u: _stepped(g, {k: common[k] + 0.01 * RNG.standard_normal(v.shape) for k, v in g.items()})
-           for u in MEMBERS[:2]}
+    ups = {
+        u: _stepped(g, {k: common[k] + 0.01 * RNG.standard_normal(v.shape) for k, v in g.items()}) for u in MEMBERS[:2]
+    }
     for u, p in ups.items():
         _send(bus, u, 1, 10, 40, p)
     _send(bus, "defender_2", 1, 10, 40, _stepped(g, {k: -common[k] for k in common}))

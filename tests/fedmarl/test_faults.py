@@ -134,6 +134,7 @@ def test_node_and_global_blackouts_and_partitions():
         partitions=(Partition(groups=(("a", "b"), ("c",)), start_s=3.0, end_s=4.0),),
     )
     fm = FaultModel(0, cfg)
+
     def d(s, r, t, cls="team"):
         return fm.decide(s, r, cls, int(t * 20), t, 10).dropped
 
@@ -151,11 +152,14 @@ def _ks(sample: np.ndarray, cdf) -> float:
     return max(np.max(np.arange(1, n + 1) / n - f), np.max(f - np.arange(n) / n))
 
 
-@pytest.mark.parametrize("dist,lat,jit,cdf", [
-    ("uniform", 50.0, 10.0, lambda x: min(max((x - 40.0) / 20.0, 0.0), 1.0)),
-    ("normal", 100.0, 10.0, lambda x: 0.5 * (1 + math.erf((x - 100.0) / (10.0 * math.sqrt(2))))),
-    ("pareto", 20.0, 10.0, lambda x: 0.0 if x < 20 else 1 - (1 + (x - 20.0) / 20.0) ** -3.0),
-])
+@pytest.mark.parametrize(
+    "dist,lat,jit,cdf",
+    [
+        ("uniform", 50.0, 10.0, lambda x: min(max((x - 40.0) / 20.0, 0.0), 1.0)),
+        ("normal", 100.0, 10.0, lambda x: 0.5 * (1 + math.erf((x - 100.0) / (10.0 * math.sqrt(2))))),
+        ("pareto", 20.0, 10.0, lambda x: 0.0 if x < 20 else 1 - (1 + (x - 20.0) / 20.0) ** -3.0),
+    ],
+)
 def test_latency_distribution_matches(dist, lat, jit, cdf):
     n = 20_000
     fm = model(5, latency_ms=lat, jitter_ms=jit, jitter_dist=dist)
@@ -216,8 +220,9 @@ def test_position_noise_is_normal_pure_and_per_message():
     z = fm.position_noise("a", "b", "team", 5, (4000, 1, 2))
     assert z.shape == (4000, 1, 2) and abs(z.mean()) < 4 * 2.0 / math.sqrt(8000)
     assert abs(z.std() - 2.0) < 0.1
-    assert np.array_equal(z, FaultModel(3, FaultsConfig(team=LinkFaults(noise_std=2.0))).position_noise(
-        "a", "b", "team", 5, (4000, 1, 2)))
+    assert np.array_equal(
+        z, FaultModel(3, FaultsConfig(team=LinkFaults(noise_std=2.0))).position_noise("a", "b", "team", 5, (4000, 1, 2))
+    )
     assert not np.array_equal(z, fm.position_noise("a", "b", "team", 6, (4000, 1, 2)))
     assert not np.array_equal(z, fm.position_noise("b", "a", "team", 5, (4000, 1, 2)))
     assert model(3).position_noise("a", "b", "team", 5, (2, 1, 2)) is None
@@ -240,10 +245,13 @@ def test_links_and_seeds_are_independent():
 
 def test_per_link_overrides_and_presets():
     cfg = load_config(None, ["faults.team=good"]).faults
-    cfg = dataclasses.replace(cfg, links=(
-        LinkOverride(src="a", knobs={"latency_ms": 200}),
-        LinkOverride(dst="z", link_class="team", preset="contested"),
-    ))
+    cfg = dataclasses.replace(
+        cfg,
+        links=(
+            LinkOverride(src="a", knobs={"latency_ms": 200}),
+            LinkOverride(dst="z", link_class="team", preset="contested"),
+        ),
+    )
     fm = FaultModel(0, cfg)
     assert fm.faults_for("a", "b", "team").latency_ms == 200.0
     assert fm.faults_for("a", "b", "team").loss_p == PRESETS["good"].loss_p
@@ -290,8 +298,12 @@ def _decision_tuples(fm, queries):
 
 def test_decisions_agree_across_processes_and_query_orders(python, env):
     rng = random.Random(5)
-    links = [("defender_0", "defender_1", "team"), ("defender_1", "defender_0", "team"),
-             ("defender_2", "coordinator", "fed"), ("coordinator", "defender_2", "fed")]
+    links = [
+        ("defender_0", "defender_1", "team"),
+        ("defender_1", "defender_0", "team"),
+        ("defender_2", "coordinator", "fed"),
+        ("coordinator", "defender_2", "fed"),
+    ]
     queries = [(*rng.choice(links), i, round(i * 0.05, 10), rng.randrange(50, 5000)) for i in range(3_000)]
     rng.shuffle(queries)
     code = (
@@ -306,8 +318,9 @@ def test_decisions_agree_across_processes_and_query_orders(python, env):
         "    out.append([x.dropped, repr(x.delay_s), x.duplicate, repr(x.duplicate_delay_s), x.corrupt])\n"
         "print(json.dumps(out))\n"
     )
-    res = subprocess.run([python, "-c", code, "42"], input=json.dumps(queries), capture_output=True, text=True,
-                         env=env, timeout=60)
+    res = subprocess.run(
+        [python, "-c", code, "42"], input=json.dumps(queries), capture_output=True, text=True, env=env, timeout=60
+    )
     assert res.returncode == 0, res.stderr
     theirs = json.loads(res.stdout)
     fm = FaultModel(42, load_config(None, ["faults.team=contested", "faults.fed=degraded"]).faults)

@@ -20,8 +20,13 @@ def test_default_config():
     c = load_config()
     assert c == load_config(None) == load_config("default")
     assert c.scenario.name == "encircle_v0" and c.scenario.worlds == 16
-    assert c.scenario.params == {"n_defenders": 3, "n_intruders": 1, "defender_a_max": 6.0,
-                                 "defender_a_min": -6.0, "defender_alpha_max": 30.0}
+    assert c.scenario.params == {
+        "n_defenders": 3,
+        "n_intruders": 1,
+        "defender_a_max": 6.0,
+        "defender_a_min": -6.0,
+        "defender_alpha_max": 30.0,
+    }
     assert c.learner.algo == "matd3" and c.fed.enabled and c.fed.grouping == "team"
     assert c.learner.params == {"gamma": 0.99, "n_step": 5, "buffer_size": 200000, "learning_starts": 4000}
     assert c.run.episodes == 1500
@@ -57,26 +62,31 @@ def test_configs_are_frozen():
         c.run.seed = 3  # type: ignore[misc]
 
 
-@pytest.mark.parametrize("override,check", [
-    ("run.seed=7", lambda c: c.run.seed == 7),
-    ("run.name=007", lambda c: c.run.name == "007"),  # a str field keeps the text
-    ("fed.quorum=0.5", lambda c: c.fed.quorum == 0.5),
-    ("fed.deadline_ms=250", lambda c: c.fed.deadline_ms == 250.0 and isinstance(c.fed.deadline_ms, float)),
-    ("fed.enabled=false", lambda c: c.fed.enabled is False),
-    ("fed.params=actor,critic", lambda c: c.fed.params == ("actor", "critic")),
-    ('fed.params=["actor"]', lambda c: c.fed.params == ("actor",)),
-    ("fed.strategy=median", lambda c: c.fed.strategy == "median"),
-    ("run.max_ticks=500", lambda c: c.run.max_ticks == 500),
-    ("transport.connect=tcp/10.0.0.1:7447", lambda c: c.transport.connect == ("tcp/10.0.0.1:7447",)),
-    ("scenario.n_defenders=5", lambda c: c.scenario.params["n_defenders"] == 5),
-    ("learner.lr_actor=1e-4", lambda c: c.learner.params["lr_actor"] == 1e-4),
-    ("learner.hidden=[64, 64]", lambda c: c.learner.params["hidden"] == [64, 64]),
-    ("learner.noise=ou", lambda c: c.learner.params["noise"] == "ou"),  # not TOML: kept as a string
-    ("faults.team=degraded", lambda c: c.faults.team == PRESETS["degraded"]),
-    ("faults.team.latency_ms=80", lambda c: c.faults.team.latency_ms == 80.0 and c.faults.team.preset == "perfect"),
-    ("fed.groups={defender = [\"defender_0\", \"defender_1\"]}",
-     lambda c: c.fed.groups == {"defender": ("defender_0", "defender_1")}),
-])
+@pytest.mark.parametrize(
+    "override,check",
+    [
+        ("run.seed=7", lambda c: c.run.seed == 7),
+        ("run.name=007", lambda c: c.run.name == "007"),  # a str field keeps the text
+        ("fed.quorum=0.5", lambda c: c.fed.quorum == 0.5),
+        ("fed.deadline_ms=250", lambda c: c.fed.deadline_ms == 250.0 and isinstance(c.fed.deadline_ms, float)),
+        ("fed.enabled=false", lambda c: c.fed.enabled is False),
+        ("fed.params=actor,critic", lambda c: c.fed.params == ("actor", "critic")),
+        ('fed.params=["actor"]', lambda c: c.fed.params == ("actor",)),
+        ("fed.strategy=median", lambda c: c.fed.strategy == "median"),
+        ("run.max_ticks=500", lambda c: c.run.max_ticks == 500),
+        ("transport.connect=tcp/10.0.0.1:7447", lambda c: c.transport.connect == ("tcp/10.0.0.1:7447",)),
+        ("scenario.n_defenders=5", lambda c: c.scenario.params["n_defenders"] == 5),
+        ("learner.lr_actor=1e-4", lambda c: c.learner.params["lr_actor"] == 1e-4),
+        ("learner.hidden=[64, 64]", lambda c: c.learner.params["hidden"] == [64, 64]),
+        ("learner.noise=ou", lambda c: c.learner.params["noise"] == "ou"),  # not TOML: kept as a string
+        ("faults.team=degraded", lambda c: c.faults.team == PRESETS["degraded"]),
+        ("faults.team.latency_ms=80", lambda c: c.faults.team.latency_ms == 80.0 and c.faults.team.preset == "perfect"),
+        (
+            'fed.groups={defender = ["defender_0", "defender_1"]}',
+            lambda c: c.fed.groups == {"defender": ("defender_0", "defender_1")},
+        ),
+    ],
+)
 def test_overrides_are_coerced(override, check):
     assert check(load_config(None, [override]))
 
@@ -89,23 +99,26 @@ def test_preset_then_knob_override():
     assert '[faults.team]\npreset = "contested"\nlatency_ms = 10.0' in dump_toml(c)
 
 
-@pytest.mark.parametrize("override,path,expect", [
-    ("run.seed=abc", "run.seed", "expected integer"),
-    ("run.seed=1.5", "run.seed", "expected integer"),
-    ("run.sed=1", "run.sed", "did you mean 'seed'"),
-    ("fed.enabled=yes", "fed.enabled", "boolean"),
-    ("fed.strategy=krum", "fed.strategy", "one of 'fedavg'"),
-    ("fed.quorum=0", "fed.quorum", "(0, 1]"),
-    ("fed.params=[1, 2]", "fed.params[0]", "expected string"),
-    ("transport.bus=carrier-pigeon", "transport.bus", "one of"),
-    ("faults.team=jammed", "faults.team", "unknown preset 'jammed'"),
-    ("faults.team.lossp=0.1", "faults.team.lossp", "did you mean 'loss_p'"),
-    ("faults.radio=good", "faults.radio", "unknown key"),
-    ("nope.x=1", "nope", "unknown key"),
-    ("run.seed", "", "expected KEY=VALUE"),
-    ("run.name=a/b", "run.name", "letters, digits"),
-    ("scenario.worlds=0", "scenario.worlds", ">= 1"),
-])
+@pytest.mark.parametrize(
+    "override,path,expect",
+    [
+        ("run.seed=abc", "run.seed", "expected integer"),
+        ("run.seed=1.5", "run.seed", "expected integer"),
+        ("run.sed=1", "run.sed", "did you mean 'seed'"),
+        ("fed.enabled=yes", "fed.enabled", "boolean"),
+        ("fed.strategy=krum", "fed.strategy", "one of 'fedavg'"),
+        ("fed.quorum=0", "fed.quorum", "(0, 1]"),
+        ("fed.params=[1, 2]", "fed.params[0]", "expected string"),
+        ("transport.bus=carrier-pigeon", "transport.bus", "one of"),
+        ("faults.team=jammed", "faults.team", "unknown preset 'jammed'"),
+        ("faults.team.lossp=0.1", "faults.team.lossp", "did you mean 'loss_p'"),
+        ("faults.radio=good", "faults.radio", "unknown key"),
+        ("nope.x=1", "nope", "unknown key"),
+        ("run.seed", "", "expected KEY=VALUE"),
+        ("run.name=a/b", "run.name", "letters, digits"),
+        ("scenario.worlds=0", "scenario.worlds", ">= 1"),
+    ],
+)
 def test_errors_name_the_path(override, path, expect):
     with pytest.raises(ConfigError) as e:
         load_config(None, [override])
@@ -119,7 +132,7 @@ def test_errors_in_files_name_the_path():
     with pytest.raises(ConfigError, match=r"faults\.links\[0\]\.latency_mz"):
         loads_config('[[faults.links]]\nsrc = "a"\nlatency_mz = 3\n')
     with pytest.raises(ConfigError, match=r"fed: expected a table"):
-        loads_config('fed = 3\n')
+        loads_config("fed = 3\n")
     with pytest.raises(ConfigError, match="invalid TOML"):
         loads_config("[run\n")
 
@@ -186,18 +199,24 @@ end_s = 45
     f = c.faults
     assert f.team.preset == "degraded" and f.team.jitter_dist == "pareto" and f.team.ge_p == PRESETS["degraded"].ge_p
     assert f.fed.preset == "perfect" and f.fed.queue_bytes == 1048576
-    assert f.links == (LinkOverride(src="defender_0", link_class="team", preset="contested",
-                                    knobs={"latency_ms": 400.0}),)
+    assert f.links == (
+        LinkOverride(src="defender_0", link_class="team", preset="contested", knobs={"latency_ms": 400.0}),
+    )
     assert f.blackouts == (Blackout(nodes=("defender_1",), every_s=10.0, duration_s=1.5),)
-    assert f.partitions == (Partition(groups=(("defender_0", "defender_1"), ("defender_2", "coordinator")),
-                                      start_s=30.0, end_s=45.0),)
+    assert f.partitions == (
+        Partition(groups=(("defender_0", "defender_1"), ("defender_2", "coordinator")), start_s=30.0, end_s=45.0),
+    )
     assert loads_config(dump_toml(c)) == c
-    assert math.isinf(loads_config(dump_toml(loads_config("[[faults.partitions]]\ngroups=[['a'],['b']]\n")))
-                      .faults.partitions[0].end_s)
+    assert math.isinf(
+        loads_config(dump_toml(loads_config("[[faults.partitions]]\ngroups=[['a'],['b']]\n")))
+        .faults.partitions[0]
+        .end_s
+    )
 
 
 def test_every_optional_field_defaults_to_none():
     """TOML has no null: an Optional field is written by leaving it out, so its default must be None."""
+
     def walk(cls):
         hints = typing.get_type_hints(cls)
         for f in dataclasses.fields(cls):
@@ -207,6 +226,7 @@ def test_every_optional_field_defaults_to_none():
             for a in (tp, *typing.get_args(tp)):
                 if dataclasses.is_dataclass(a):
                     walk(a)
+
     walk(Config)
 
 
@@ -219,27 +239,36 @@ def test_every_field_has_a_docstring():
     for mod in (config, faults):
         tree = ast.parse(inspect.getsource(mod))
         for node in tree.body:
-            if isinstance(node, ast.ClassDef) and node.name.endswith(("Config", "Faults", "Override", "Blackout",
-                                                                      "Partition")):
+            if isinstance(node, ast.ClassDef) and node.name.endswith(
+                ("Config", "Faults", "Override", "Blackout", "Partition")
+            ):
                 body = node.body
                 for i, stmt in enumerate(body):
                     if isinstance(stmt, ast.AnnAssign):
                         nxt = body[i + 1] if i + 1 < len(body) else None
-                        assert isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant), \
+                        assert isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant), (
                             f"{node.name}.{stmt.target.id} has no docstring"
+                        )
 
 
 _names = st.from_regex(r"[A-Za-z0-9_.-]{1,12}", fullmatch=True)
 
 
 @settings(max_examples=50, deadline=None)
-@given(seed=st.integers(0, 2**31), worlds=st.integers(1, 64), name=_names,
-       quorum=st.floats(0.01, 1.0), lat=st.floats(0, 500, allow_nan=False),
-       preset=st.sampled_from(list(PRESETS)), params=st.lists(st.sampled_from(["actor", "critic", "target"]),
-                                                               min_size=1, max_size=3),
-       free=st.dictionaries(st.from_regex(r"[a-z][a-z_]{0,8}", fullmatch=True).filter(
-           lambda k: k not in ("name", "worlds", "params")),
-           st.integers(-5, 5) | st.floats(-1, 1, allow_nan=False) | st.text(max_size=6) | st.booleans(), max_size=3))
+@given(
+    seed=st.integers(0, 2**31),
+    worlds=st.integers(1, 64),
+    name=_names,
+    quorum=st.floats(0.01, 1.0),
+    lat=st.floats(0, 500, allow_nan=False),
+    preset=st.sampled_from(list(PRESETS)),
+    params=st.lists(st.sampled_from(["actor", "critic", "target"]), min_size=1, max_size=3),
+    free=st.dictionaries(
+        st.from_regex(r"[a-z][a-z_]{0,8}", fullmatch=True).filter(lambda k: k not in ("name", "worlds", "params")),
+        st.integers(-5, 5) | st.floats(-1, 1, allow_nan=False) | st.text(max_size=6) | st.booleans(),
+        max_size=3,
+    ),
+)
 def test_dump_then_load_gives_an_equal_config(seed, worlds, name, quorum, lat, preset, params, free):
     base = load_config()
     c = dataclasses.replace(

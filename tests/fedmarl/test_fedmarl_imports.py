@@ -5,8 +5,19 @@ from __future__ import annotations
 import json
 import subprocess
 
-MODULES = ["fedmarl", "fedmarl.config", "fedmarl.schema", "fedmarl.wire", "fedmarl.keys", "fedmarl.keyexpr",
-           "fedmarl.bus", "fedmarl.zenoh_bus", "fedmarl.faults", "fedmarl.strategies", "fedmarl.rundir"]
+MODULES = [
+    "fedmarl",
+    "fedmarl.config",
+    "fedmarl.schema",
+    "fedmarl.wire",
+    "fedmarl.keys",
+    "fedmarl.keyexpr",
+    "fedmarl.bus",
+    "fedmarl.zenoh_bus",
+    "fedmarl.faults",
+    "fedmarl.strategies",
+    "fedmarl.rundir",
+]
 
 
 def test_fedmarl_imports_nothing_above_it(python, env):

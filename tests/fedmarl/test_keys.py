@@ -34,8 +34,14 @@ def test_names_must_be_plain_chunks(bad):
 
 
 def test_every_key_is_valid_for_zenoh_and_parses_back():
-    ks = [keys.state("r", "u"), keys.fed_up("r", "g", "u"), keys.fed_global("r", "g"), keys.ctl("r", "u", "ready"),
-          keys.episodes("r", "u"), keys.alive("r", "u")]
+    ks = [
+        keys.state("r", "u"),
+        keys.fed_up("r", "g", "u"),
+        keys.fed_global("r", "g"),
+        keys.ctl("r", "u", "ready"),
+        keys.episodes("r", "u"),
+        keys.alive("r", "u"),
+    ]
     for k in ks:
         zenoh.KeyExpr(k)
         assert intersects(keys.run_prefix("r") + "/**", k)
@@ -46,8 +52,14 @@ def test_every_key_is_valid_for_zenoh_and_parses_back():
     assert keys.parse(ks[4]) == keys.Key("r", "episodes", "u", None, "u")
     # Every key names the one process that may put on it (the sender check and the ACL rest on it).
     assert all(keys.parse(k).sender for k in ks)
-    for bad in ["other/r/state/u", "fedmarl/r/state", "fedmarl/r/state/u/x", "fedmarl/r/fed/up/g",
-                "fedmarl/r/ctl/stop", "fedmarl/r/episodes"]:
+    for bad in [
+        "other/r/state/u",
+        "fedmarl/r/state",
+        "fedmarl/r/state/u/x",
+        "fedmarl/r/fed/up/g",
+        "fedmarl/r/ctl/stop",
+        "fedmarl/r/episodes",
+    ]:
         with pytest.raises(ValueError):
             keys.parse(bad)
 
@@ -97,11 +109,21 @@ def test_intersection_agrees_with_zenoh(a, b):
     assert intersects(a, b) == intersects(b, a)
 
 
-@pytest.mark.parametrize("a,b,expected", [
-    ("a/**", "a", True), ("a/*", "a", False), ("**", "@x", False), ("a/**", "a/@b/c", False),
-    ("**/@b", "a/@b", True), ("a$*b", "ab", True), ("*/**", "a", True), ("a/**/b", "a/b", True),
-    ("a/*/c", "a/c", False), ("a$*", "@ab", False),
-])
+@pytest.mark.parametrize(
+    "a,b,expected",
+    [
+        ("a/**", "a", True),
+        ("a/*", "a", False),
+        ("**", "@x", False),
+        ("a/**", "a/@b/c", False),
+        ("**/@b", "a/@b", True),
+        ("a$*b", "ab", True),
+        ("*/**", "a", True),
+        ("a/**/b", "a/b", True),
+        ("a/*/c", "a/c", False),
+        ("a$*", "@ab", False),
+    ],
+)
 def test_known_cases(a, b, expected):
     assert intersects(a, b) is expected
     assert zenoh.KeyExpr(a).intersects(zenoh.KeyExpr(b)) is expected

@@ -36,8 +36,9 @@ class _CountingBus(MemoryBus):
 
 
 def _coordinator_box(bus):
-    return Mailbox(bus, RUN, keys.COORDINATOR, [keys.ctl_from(RUN, u) for u in NAMES],
-                   Screen(RUN, keys.COORDINATOR, NAMES, W))
+    return Mailbox(
+        bus, RUN, keys.COORDINATOR, [keys.ctl_from(RUN, u) for u in NAMES], Screen(RUN, keys.COORDINATOR, NAMES, W)
+    )
 
 
 def _ready(sender="u0", **change):
@@ -90,13 +91,21 @@ def test_wait_keeps_what_it_took_for_the_next_drain():
     assert [m.record().KIND for _, m in box.messages()] == ["ready"]
 
 
-@pytest.mark.parametrize("record", [
-    wire.Poll(), wire.Pause(reason="lost u1"), wire.Stop(), wire.Bye(status="completed"),
-    wire.Start(epoch=2, members=["u0", "u1"], tick=9, e_done=4, next_round=3, next_episode=[5, 5]),
-    wire.Start(epoch=2, members=["u0"], tick=9, e_done=4, next_round=3, next_episode=[5, 5], global_round=2),
-    wire.Ready(**WHERE), wire.Halted(reason="pause", **WHERE), wire.Started(uav="u0", epoch=1),
-    wire.Done(status="completed", comm=[{"src": "u1", "sent": 3}], dropped={"shed": 2}, run_wall_s=1.5, **WHERE),
-])
+@pytest.mark.parametrize(
+    "record",
+    [
+        wire.Poll(),
+        wire.Pause(reason="lost u1"),
+        wire.Stop(),
+        wire.Bye(status="completed"),
+        wire.Start(epoch=2, members=["u0", "u1"], tick=9, e_done=4, next_round=3, next_episode=[5, 5]),
+        wire.Start(epoch=2, members=["u0"], tick=9, e_done=4, next_round=3, next_episode=[5, 5], global_round=2),
+        wire.Ready(**WHERE),
+        wire.Halted(reason="pause", **WHERE),
+        wire.Started(uav="u0", epoch=1),
+        wire.Done(status="completed", comm=[{"src": "u1", "sent": 3}], dropped={"shed": 2}, run_wall_s=1.5, **WHERE),
+    ],
+)
 def test_every_record_survives_the_wire_and_passes_the_receiver_s_check(record):
     sender = keys.COORDINATOR if record.FROM_COORDINATOR else "u0"
     msg = wire.decode(wire.encode(wire.Control.of(RUN, sender, record)))
@@ -115,7 +124,9 @@ def test_the_receiver_s_tables_are_the_records_fields():
     # A required field missing, or a mistyped one, is refused, naming it.
     start = wire.Start(epoch=1, members=["u0"], tick=0, e_done=0, next_round=1, next_episode=[0, 0]).to_data()
     for k in start:
-        bad = wire.Control(run=RUN, sender=keys.COORDINATOR, kind="start", data={x: v for x, v in start.items() if x != k})
+        bad = wire.Control(
+            run=RUN, sender=keys.COORDINATOR, kind="start", data={x: v for x, v in start.items() if x != k}
+        )
         assert k in control_problem(bad, W, NAMES)
         with pytest.raises(wire.WireError, match=k):
             bad.record()

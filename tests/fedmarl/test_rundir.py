@@ -23,7 +23,9 @@ def test_append_csv_writes_header_once_and_skips_duplicate_keys(tmp_path):
     assert rd.append_csv("episodes.csv", rows[:4], key=("world", "episode")) == 4
     assert rd.append_csv("episodes.csv", rows, key=("world", "episode")) == 2  # 4 already there
     got = _read_csv(rd.path / "episodes.csv")
-    assert [(int(r["world"]), int(r["episode"])) for r in got] == [(r["world"], r["episode"]) for r in rows[:4] + rows[4:]]
+    assert [(int(r["world"]), int(r["episode"])) for r in got] == [
+        (r["world"], r["episode"]) for r in rows[:4] + rows[4:]
+    ]
     assert float(got[1]["return"]) == rows[1]["return"]
 
 
@@ -89,8 +91,10 @@ def test_failed_atomic_write_keeps_the_old_file(tmp_path):
 
 def test_tensors_round_trip_atomically(tmp_path):
     rd = RunDir(tmp_path)
-    t = {"actor.w": np.random.default_rng(0).standard_normal((4, 3)).astype(np.float32),
-         "step": np.array([7], np.int64)}
+    t = {
+        "actor.w": np.random.default_rng(0).standard_normal((4, 3)).astype(np.float32),
+        "step": np.array([7], np.int64),
+    }
     rd.save_tensors_atomic("checkpoints/round_3.safetensors", t, metadata={"round": 3})
     back = rd.load_tensors("checkpoints/round_3.safetensors")
     assert set(back) == set(t)

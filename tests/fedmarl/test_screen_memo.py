@@ -18,8 +18,17 @@ def _screen(me):
 def _state(sender, x=0.0, tick=1):
     s = np.zeros((2, 5))
     s[:, 0] = x
-    return wire.encode(wire.StateMsg(run=RUN, sender=sender, tick=tick, epoch=0, state=s,
-                                     obs=np.zeros((2, 4), np.float32), action=np.zeros((2, 2), np.float32)))
+    return wire.encode(
+        wire.StateMsg(
+            run=RUN,
+            sender=sender,
+            tick=tick,
+            epoch=0,
+            state=s,
+            obs=np.zeros((2, 4), np.float32),
+            action=np.zeros((2, 2), np.float32),
+        )
+    )
 
 
 def test_one_bytes_object_is_decoded_once_and_each_receiver_judges_it_alike():

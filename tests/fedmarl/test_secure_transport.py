@@ -64,16 +64,36 @@ COORD_READS = [keys.episodes_all(RUN), keys.fed_up_all(RUN), keys.ctl_all(RUN)]
 
 
 def _listener(certs, name, ep, acl, seconds):
-    p = subprocess.Popen([sys.executable, "-c", CHILD, "listen", name, str(certs), ep, str(acl), str(seconds),
-                          json.dumps(COORD_READS + ["fedmarl/**"])],
-                         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    p = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            CHILD,
+            "listen",
+            name,
+            str(certs),
+            ep,
+            str(acl),
+            str(seconds),
+            json.dumps(COORD_READS + ["fedmarl/**"]),
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     assert p.stdout.readline().strip() == "READY", p.stderr.read()
     return p
 
 
 def _put(certs, name, ep, acl, puts, seconds=6.0):
-    p = subprocess.run([sys.executable, "-c", CHILD, "put", name, str(certs), ep, str(acl), str(seconds), "[]", *puts],
-                       cwd=ROOT, capture_output=True, text=True, timeout=60)
+    p = subprocess.run(
+        [sys.executable, "-c", CHILD, "put", name, str(certs), ep, str(acl), str(seconds), "[]", *puts],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert p.returncode == 0, p.stderr
     return json.loads(p.stdout.strip().splitlines()[-1])
 
@@ -97,15 +117,25 @@ def certs(tmp_path_factory):
 def test_certificates_name_their_process_and_keys_are_private(certs):
     run = certs / "run"
     for n in ["coordinator", *UAVS]:
-        text = subprocess.run(["openssl", "x509", "-in", str(run / f"{n}.pem"), "-noout", "-subject", "-ext",
-                               "subjectAltName"], capture_output=True, text=True, check=True).stdout
+        text = subprocess.run(
+            ["openssl", "x509", "-in", str(run / f"{n}.pem"), "-noout", "-subject", "-ext", "subjectAltName"],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout
         assert f"CN = {n}" in text and "127.0.0.1" in text
-        v = subprocess.run(["openssl", "verify", "-CAfile", str(run / "ca.pem"), str(run / f"{n}.pem")],
-                           capture_output=True, text=True)
+        v = subprocess.run(
+            ["openssl", "verify", "-CAfile", str(run / "ca.pem"), str(run / f"{n}.pem")], capture_output=True, text=True
+        )
         assert v.returncode == 0, v.stderr
         assert (run / f"{n}.key").stat().st_mode & 0o077 == 0
-    assert subprocess.run(["openssl", "verify", "-CAfile", str(run / "ca.pem"), str(certs / "other" / "defender_0.pem")],
-                          capture_output=True).returncode != 0
+    assert (
+        subprocess.run(
+            ["openssl", "verify", "-CAfile", str(run / "ca.pem"), str(certs / "other" / "defender_0.pem")],
+            capture_output=True,
+        ).returncode
+        != 0
+    )
     before = (run / "defender_0.pem").read_bytes()
     make_certs(run, ["coordinator", *UAVS])  # idempotent: nothing remade
     assert (run / "defender_0.pem").read_bytes() == before
@@ -127,11 +157,20 @@ def test_a_member_can_put_on_its_own_keys_only(certs):
     (port,) = free_tcp_ports(1)
     ep = f"tls/127.0.0.1:{port}"
     lis = _listener(certs / "run", "coordinator", ep, certs / "acl.json", 10)
-    own = [keys.fed_up(RUN, "defender", "defender_1"), keys.ctl(RUN, "defender_1", "ready"),
-           keys.episodes(RUN, "defender_1")]
-    forged = [keys.fed_up(RUN, "defender", "defender_0"), keys.ctl(RUN, "coordinator", "stop"),
-              keys.ctl(RUN, "defender_0", "done"), keys.fed_global(RUN, "defender"), keys.episodes(RUN, "defender_0"),
-              keys.state(RUN, "intruder_0"), "fedmarl/other/ctl/coordinator/stop"]
+    own = [
+        keys.fed_up(RUN, "defender", "defender_1"),
+        keys.ctl(RUN, "defender_1", "ready"),
+        keys.episodes(RUN, "defender_1"),
+    ]
+    forged = [
+        keys.fed_up(RUN, "defender", "defender_0"),
+        keys.ctl(RUN, "coordinator", "stop"),
+        keys.ctl(RUN, "defender_0", "done"),
+        keys.fed_global(RUN, "defender"),
+        keys.episodes(RUN, "defender_0"),
+        keys.state(RUN, "intruder_0"),
+        "fedmarl/other/ctl/coordinator/stop",
+    ]
     sent = _put(certs / "run", "defender_1", ep, certs / "acl.json", own + forged)
     got = _result(lis)
     assert sent["peers"] == 1 and got["peers"] == 0  # (the member left before the listener printed)

@@ -16,8 +16,10 @@ SHAPES = {"w": (3, 4), "b": (4,)}
 def _updates(n: int, seed: int = 0, weights=None) -> list[Update]:
     rng = np.random.default_rng(seed)
     ws = weights if weights is not None else rng.integers(1, 1000, n)
-    return [Update({k: rng.standard_normal(s).astype(np.float32) for k, s in SHAPES.items()}, float(ws[i]),
-                   sender=f"u{i}") for i in range(n)]
+    return [
+        Update({k: rng.standard_normal(s).astype(np.float32) for k, s in SHAPES.items()}, float(ws[i]), sender=f"u{i}")
+        for i in range(n)
+    ]
 
 
 _finite32 = st.floats(-1e3, 1e3, width=32)
@@ -65,7 +67,7 @@ def test_trimmed_mean_matches_sort_and_cut(ups, ratio):
     k = int(np.floor(ratio * n))
     for name in ("a", "b"):
         s = np.sort(np.stack([u.params[name] for u in ups]).astype(np.float64), axis=0)
-        np.testing.assert_allclose(res.params[name], s[k:n - k].mean(axis=0), rtol=1e-6, atol=1e-5)
+        np.testing.assert_allclose(res.params[name], s[k : n - k].mean(axis=0), rtol=1e-6, atol=1e-5)
 
 
 @settings(max_examples=40, deadline=None)
@@ -100,15 +102,20 @@ def test_fedavgm_momentum():
     np.testing.assert_allclose(plain.params["w"], fedavg(_updates(3)).params["w"], atol=1e-6)
 
 
-@pytest.mark.parametrize("bad,reason", [
-    ({"w": np.full((3, 4), np.nan, np.float32), "b": np.zeros(4, np.float32)}, "NaN or Inf"),
-    ({"w": np.full((3, 4), np.inf, np.float32), "b": np.zeros(4, np.float32)}, "NaN or Inf"),
-    ({"w": np.zeros((4, 3), np.float32), "b": np.zeros(4, np.float32)}, "shape"),
-    ({"w": np.zeros((3, 4), np.float64), "b": np.zeros(4, np.float32)}, "dtype"),
-    ({"w": np.zeros((3, 4), np.float32)}, "missing tensors: b"),
-    ({"w": np.zeros((3, 4), np.float32), "b": np.zeros(4, np.float32), "x": np.zeros(1, np.float32)},
-     "unexpected tensors: x"),
-])
+@pytest.mark.parametrize(
+    "bad,reason",
+    [
+        ({"w": np.full((3, 4), np.nan, np.float32), "b": np.zeros(4, np.float32)}, "NaN or Inf"),
+        ({"w": np.full((3, 4), np.inf, np.float32), "b": np.zeros(4, np.float32)}, "NaN or Inf"),
+        ({"w": np.zeros((4, 3), np.float32), "b": np.zeros(4, np.float32)}, "shape"),
+        ({"w": np.zeros((3, 4), np.float64), "b": np.zeros(4, np.float32)}, "dtype"),
+        ({"w": np.zeros((3, 4), np.float32)}, "missing tensors: b"),
+        (
+            {"w": np.zeros((3, 4), np.float32), "b": np.zeros(4, np.float32), "x": np.zeros(1, np.float32)},
+            "unexpected tensors: x",
+        ),
+    ],
+)
 def test_bad_updates_are_rejected_with_a_reason(bad, reason):
     ups = _updates(4)
     ups.insert(1, Update(bad, 10.0, "bad"))

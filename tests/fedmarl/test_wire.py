@@ -50,8 +50,9 @@ def test_state_arrays_are_zero_copy_read_only_views():
 
 
 def test_encode_converts_to_the_schema_dtypes():
-    m = wire.StateMsg(run="r", sender="s", tick=1, state=np.ones((2, 3), np.float32),
-                      obs=np.ones((2, 4)), action=[[0.5], [1.0]])
+    m = wire.StateMsg(
+        run="r", sender="s", tick=1, state=np.ones((2, 3), np.float32), obs=np.ones((2, 4)), action=[[0.5], [1.0]]
+    )
     back = wire.decode(wire.encode(m))
     assert back.state.dtype == np.float64 and back.obs.dtype == np.float32 and back.action.dtype == np.float32
     np.testing.assert_array_equal(back.action, [[0.5], [1.0]])
@@ -69,13 +70,17 @@ _dtypes = st.sampled_from(list(wire.DTYPES.values()))
 
 
 @settings(max_examples=60, deadline=None)
-@given(st.dictionaries(st.text(min_size=1, max_size=12),
-                       hnp.arrays(_dtypes, hnp.array_shapes(min_dims=0, max_dims=4, min_side=0, max_side=5)),
-                       max_size=4),
-       st.integers(0, 2**40), st.integers(0, 2**31))
+@given(
+    st.dictionaries(
+        st.text(min_size=1, max_size=12),
+        hnp.arrays(_dtypes, hnp.array_shapes(min_dims=0, max_dims=4, min_side=0, max_side=5)),
+        max_size=4,
+    ),
+    st.integers(0, 2**40),
+    st.integers(0, 2**31),
+)
 def test_update_round_trip_over_generated_arrays(params, rnd, samples):
-    m = wire.LocalUpdate(run="run-1", sender="defender_0", group="defender", round=rnd, samples=samples,
-                         params=params)
+    m = wire.LocalUpdate(run="run-1", sender="defender_0", group="defender", round=rnd, samples=samples, params=params)
     back = wire.decode(wire.encode(m))
     assert back == m
     for k, a in params.items():
@@ -86,16 +91,23 @@ def test_update_round_trip_over_generated_arrays(params, rnd, samples):
 @given(st.integers(1, 16), st.integers(1, 12), st.integers(0, 30), st.integers(1, 4), st.booleans())
 def test_state_round_trip_over_generated_shapes(w, d, obs_dim, act_dim, with_obs):
     rng = np.random.default_rng(w * 100 + d)
-    m = wire.StateMsg(run="r", sender="u", tick=w * d, epoch=3, state=rng.standard_normal((w, d)),
-                      obs=rng.standard_normal((w, obs_dim)).astype(np.float32) if with_obs else None,
-                      action=rng.standard_normal((w, act_dim)).astype(np.float32))
+    m = wire.StateMsg(
+        run="r",
+        sender="u",
+        tick=w * d,
+        epoch=3,
+        state=rng.standard_normal((w, d)),
+        obs=rng.standard_normal((w, obs_dim)).astype(np.float32) if with_obs else None,
+        action=rng.standard_normal((w, act_dim)).astype(np.float32),
+    )
     assert wire.decode(wire.encode(m)) == m
 
 
-_json = st.recursive(st.none() | st.booleans() | st.integers(-2**63, 2**63 - 1) | st.floats(allow_nan=False)
-                     | st.text(max_size=20),
-                     lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=8), inner, max_size=4),
-                     max_leaves=12)
+_json = st.recursive(
+    st.none() | st.booleans() | st.integers(-(2**63), 2**63 - 1) | st.floats(allow_nan=False) | st.text(max_size=20),
+    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=8), inner, max_size=4),
+    max_leaves=12,
+)
 
 
 @settings(max_examples=60, deadline=None)
@@ -163,8 +175,11 @@ def test_decode_rejects_oversized_and_non_bytes():
 
 def test_encode_rejects_what_decode_would():
     with pytest.raises(WireError, match="dtype"):
-        wire.encode(wire.LocalUpdate(run="r", sender="s", group="g", round=0, samples=1,
-                                     params={"w": np.zeros(2, np.complex64)}))
+        wire.encode(
+            wire.LocalUpdate(
+                run="r", sender="s", group="g", round=0, samples=1, params={"w": np.zeros(2, np.complex64)}
+            )
+        )
     with pytest.raises(WireError, match="sender"):
         wire.encode(wire.StateMsg(run="r", sender="", tick=0, state=np.zeros((1, 1))))
     with pytest.raises(WireError, match="cannot go on the wire"):
@@ -196,8 +211,28 @@ def _mutations(rng: random.Random, seeds: list[bytes]):
             data = data[: rng.randrange(len(data))] if rng.random() < 0.7 else data + bytes(rng.randrange(1, 9))
         elif r == 3:  # overwrite a byte with a msgpack type marker
             j = rng.randrange(len(data))
-            data[j] = rng.choice([0xC0, 0xC1, 0xC2, 0xC4, 0xC5, 0xC6, 0xC7, 0xCC, 0xD0, 0xD9, 0xDC, 0xDE, 0xDF,
-                                  0x90, 0x80, 0xA0, 0xFF, 0x7F])
+            data[j] = rng.choice(
+                [
+                    0xC0,
+                    0xC1,
+                    0xC2,
+                    0xC4,
+                    0xC5,
+                    0xC6,
+                    0xC7,
+                    0xCC,
+                    0xD0,
+                    0xD9,
+                    0xDC,
+                    0xDE,
+                    0xDF,
+                    0x90,
+                    0x80,
+                    0xA0,
+                    0xFF,
+                    0x7F,
+                ]
+            )
         else:  # splice two messages
             other = rng.choice(seeds)
             a, b = rng.randrange(len(data)), rng.randrange(len(other))
@@ -220,8 +255,26 @@ def test_fuzz_decode_raises_only_wire_error():
 
 
 def _structural_mutants(rng: random.Random):
-    values = [None, True, -1, 0, 2**63 - 1, 1.5, float("nan"), "", "x" * 300, b"", b"\x00" * 8, [], [1], {},
-              {"a": 1}, ["float64", [1], b"\x00" * 8], ["float32", [2, 2], b"\x00" * 4], ["int8", "bad", b""]]
+    values = [
+        None,
+        True,
+        -1,
+        0,
+        2**63 - 1,
+        1.5,
+        float("nan"),
+        "",
+        "x" * 300,
+        b"",
+        b"\x00" * 8,
+        [],
+        [1],
+        {},
+        {"a": 1},
+        ["float64", [1], b"\x00" * 8],
+        ["float32", [2, 2], b"\x00" * 4],
+        ["int8", "bad", b""],
+    ]
     seeds = [_raw(m) for m in wire.SAMPLE_MESSAGES]
     for _ in range(3_000):
         m = dict(rng.choice(seeds))
@@ -257,29 +310,54 @@ def test_messages_built_as_docs_wire_md_says_decode():
     """A third party with plain msgpack, following docs/wire.md, is understood."""
     a = np.arange(6, dtype=np.float64).reshape(3, 2)
     arr = [a.dtype.name, list(a.shape), np.ascontiguousarray(a, a.dtype.newbyteorder("<")).tobytes()]
-    state = msgpack.packb({"v": 1, "type": "state", "run": "default", "sender": "my-tool", "tick": 4, "epoch": 0,
-                           "state": arr, "extra_field": "ignored"}, use_bin_type=True)
+    state = msgpack.packb(
+        {
+            "v": 1,
+            "type": "state",
+            "run": "default",
+            "sender": "my-tool",
+            "tick": 4,
+            "epoch": 0,
+            "state": arr,
+            "extra_field": "ignored",
+        },
+        use_bin_type=True,
+    )
     m = wire.decode(state)
     assert isinstance(m, wire.StateMsg) and m.tick == 4 and m.obs is None
     np.testing.assert_array_equal(m.state, a)
     # Fields of earlier drafts (a state's `reward`, an update's `stats`, a global's `adopt_tick`)
     # are unknown keys now: ignored, like any other. The `metrics` type is gone: refused.
-    old = msgpack.packb({"v": 1, "type": "state", "run": "default", "sender": "my-tool", "tick": 4, "epoch": 0,
-                         "state": arr, "reward": ["float64", [3], b"\x00" * 24]}, use_bin_type=True)
+    old = msgpack.packb(
+        {
+            "v": 1,
+            "type": "state",
+            "run": "default",
+            "sender": "my-tool",
+            "tick": 4,
+            "epoch": 0,
+            "state": arr,
+            "reward": ["float64", [3], b"\x00" * 24],
+        },
+        use_bin_type=True,
+    )
     assert wire.decode(old) == m and not hasattr(wire.decode(old), "reward")
     g = _raw(wire.SAMPLE_MESSAGES[3])
     assert wire.decode(msgpack.packb({**g, "adopt_tick": 905}, use_bin_type=True)) == wire.SAMPLE_MESSAGES[3]
     u = _raw(wire.SAMPLE_MESSAGES[2])
     assert wire.decode(msgpack.packb({**u, "stats": {"x": 1.0}}, use_bin_type=True)) == wire.SAMPLE_MESSAGES[2]
-    metrics = msgpack.packb({"v": 1, "type": "metrics", "run": "default", "sender": "my-tool", "tick": 0,
-                             "values": {"battery": 0.93}}, use_bin_type=True)
+    metrics = msgpack.packb(
+        {"v": 1, "type": "metrics", "run": "default", "sender": "my-tool", "tick": 0, "values": {"battery": 0.93}},
+        use_bin_type=True,
+    )
     with pytest.raises(WireError, match="unknown message type"):
         wire.decode(metrics)
     # And what fedmarl sends reads back with the doc's recipe.
     raw = msgpack.unpackb(wire.encode(wire.SAMPLE_MESSAGES[0]))
     dtype, shape, data = raw["state"]
-    np.testing.assert_array_equal(np.frombuffer(data, dtype=np.dtype(dtype).newbyteorder("<")).reshape(shape),
-                                  wire.SAMPLE_MESSAGES[0].state)
+    np.testing.assert_array_equal(
+        np.frombuffer(data, dtype=np.dtype(dtype).newbyteorder("<")).reshape(shape), wire.SAMPLE_MESSAGES[0].state
+    )
 
 
 # ---------------------------------------------------------------------------- real corrupted bytes

@@ -20,16 +20,23 @@ KILL_BOUND_S = 2.0
 
 def _state(tick: int) -> wire.StateMsg:
     rng = np.random.default_rng(tick)
-    return wire.StateMsg(run=RUN, sender="parent", tick=tick, epoch=0, state=rng.standard_normal((8, 5)),
-                         obs=rng.standard_normal((8, 12)).astype(np.float32),
-                         action=rng.standard_normal((8, 2)).astype(np.float32))
+    return wire.StateMsg(
+        run=RUN,
+        sender="parent",
+        tick=tick,
+        epoch=0,
+        state=rng.standard_normal((8, 5)),
+        obs=rng.standard_normal((8, 12)).astype(np.float32),
+        action=rng.standard_normal((8, 2)).astype(np.float32),
+    )
 
 
 def test_two_processes_exchange_messages_and_see_a_killed_token_vanish(python, env):
     (port,) = free_tcp_ports(1)
     ep = tcp_endpoint(port)
-    proc = subprocess.Popen([python, str(CHILD), ep, RUN], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, env=env)
+    proc = subprocess.Popen(
+        [python, str(CHILD), ep, RUN], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env
+    )
     try:
         assert proc.stdout.readline().strip() == "READY", proc.stderr.read()
         with ZenohBus(connect=[ep], lease_ms=500) as bus:
@@ -101,8 +108,7 @@ def test_ctrl_c_interrupts_a_blocking_recv(python, env):
         "    except KeyboardInterrupt:\n"
         "        print('interrupted', flush=True)\n"
     )
-    proc = subprocess.Popen([python, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env=env)
+    proc = subprocess.Popen([python, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:
         assert proc.stdout.readline().strip() == "waiting"
         time.sleep(0.2)

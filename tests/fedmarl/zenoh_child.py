@@ -26,8 +26,15 @@ def main() -> None:
             msg = wire.decode(item[1])
             if msg.tick < 0:
                 break
-            reply = wire.StateMsg(run=run, sender="child", tick=msg.tick, epoch=msg.epoch, state=msg.state * 2,
-                                  obs=msg.obs, action=msg.action)
+            reply = wire.StateMsg(
+                run=run,
+                sender="child",
+                tick=msg.tick,
+                epoch=msg.epoch,
+                state=msg.state * 2,
+                obs=msg.obs,
+                action=msg.action,
+            )
             bus.publish(keys.state(run, "child"), wire.encode(reply))
 
 

@@ -22,5 +22,3 @@ def judge_rows(core, rows, *, t=1, active=None):
     prev = world_of(core, rows, t=t - 1, active=active)
     acts = np.zeros((1, core.n_entities, core.act_dim), dtype=np.float32)
     return core.judge(prev, now, acts)
-
-

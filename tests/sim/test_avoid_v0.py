@@ -56,7 +56,15 @@ def info(j, key, e):
 # -- PettingZoo ---------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("kw", [{}, {"n_uavs": 2, "n_obstacles": 0}, {"n_uavs": 3, "n_scripted": 1}, {"n_uavs": 4, "scripted": "random", "n_scripted": 2}])
+@pytest.mark.parametrize(
+    "kw",
+    [
+        {},
+        {"n_uavs": 2, "n_obstacles": 0},
+        {"n_uavs": 3, "n_scripted": 1},
+        {"n_uavs": 4, "scripted": "random", "n_scripted": 2},
+    ],
+)
 def test_parallel_api_and_seed(kw):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
@@ -76,11 +84,20 @@ def test_agents_spaces_and_sizes():
     assert sim.make_core("avoid_v0", n_sectors=4).observation_space(0).shape == (28,)
 
 
-@pytest.mark.parametrize("kw, field", [
-    ({"n_uavs": 0}, "n_uavs"), ({"n_obstacles": -1}, "n_obstacles"), ({"R_c": 0}, "R_c"), ({"scripted": "apf"}, "scripted"),
-    ({"n_scripted": 3, "n_uavs": 3}, "n_scripted"), ({"obstacle_r_max": 400.0}, "obstacle_r_max"), ({"n_uavs": 200}, "n_uavs"),
-    ({"v_init": 30.0}, "v_init"), ({"n_uavs": 2.5}, "n_uavs"),
-])
+@pytest.mark.parametrize(
+    "kw, field",
+    [
+        ({"n_uavs": 0}, "n_uavs"),
+        ({"n_obstacles": -1}, "n_obstacles"),
+        ({"R_c": 0}, "R_c"),
+        ({"scripted": "apf"}, "scripted"),
+        ({"n_scripted": 3, "n_uavs": 3}, "n_scripted"),
+        ({"obstacle_r_max": 400.0}, "obstacle_r_max"),
+        ({"n_uavs": 200}, "n_uavs"),
+        ({"v_init": 30.0}, "v_init"),
+        ({"n_uavs": 2.5}, "n_uavs"),
+    ],
+)
 def test_bad_config_names_the_field(kw, field):
     with pytest.raises(ValueError, match=field):
         sim.make_core("avoid_v0", **kw)
@@ -176,10 +193,14 @@ def test_uav_and_obstacle_conflicts_are_penalized_every_tick_and_counted_once():
     j = judge_move(core, counted, counted, goals, obst)
     assert info(j, "r_coll", 0) == c.C_uav and j.world.ent[0, 0, HITS_UAV] == 1.0
     # Obstacle: within R_c of the surface (distance to centre < r + R_c).
-    j = judge_move(core, [uav(0.0, 250.0, 10.0), uav(-200.0, 0.0)], [uav(0.0, 262.0, 10.0), uav(-200.0, 0.0)], goals, obst)
+    j = judge_move(
+        core, [uav(0.0, 250.0, 10.0), uav(-200.0, 0.0)], [uav(0.0, 262.0, 10.0), uav(-200.0, 0.0)], goals, obst
+    )
     assert info(j, "conflict_obs", 0) == 1.0 and info(j, "r_coll", 0) == c.C_obs and info(j, "conflict_obs", 1) == 0.0
     assert j.world.ent[0, 0, HITS_OBS] == 1.0 and j.outcome["collisions_obstacle"][0] == 1.0
-    j = judge_move(core, [uav(0.0, 250.0, 10.0), uav(-200.0, 0.0)], [uav(0.0, 259.0, 10.0), uav(-200.0, 0.0)], goals, obst)
+    j = judge_move(
+        core, [uav(0.0, 250.0, 10.0), uav(-200.0, 0.0)], [uav(0.0, 259.0, 10.0), uav(-200.0, 0.0)], goals, obst
+    )
     assert info(j, "conflict_obs", 0) == 0.0  # 16 m from the surface
 
 
@@ -187,7 +208,12 @@ def test_head_on_uavs_cannot_tunnel_through_each_other():
     core = sim.make_core("avoid_v0", n_uavs=2, n_obstacles=0)
     goals = [(400.0, 0.0), (-400.0, 0.0)]
     # They swap places within one tick: 40 m apart before and after, crossing in the middle.
-    j = judge_move(core, [uav(-20.0, 0.0, 25.0), uav(20.0, 0.0, 25.0, np.pi)], [uav(20.0, 0.0, 25.0), uav(-20.0, 0.0, 25.0, np.pi)], goals)
+    j = judge_move(
+        core,
+        [uav(-20.0, 0.0, 25.0), uav(20.0, 0.0, 25.0, np.pi)],
+        [uav(20.0, 0.0, 25.0), uav(-20.0, 0.0, 25.0, np.pi)],
+        goals,
+    )
     assert info(j, "conflict_uav", 0) == 1.0 and info(j, "conflict_uav", 1) == 1.0
 
 
@@ -207,7 +233,12 @@ def test_smoothness_counts_changes_of_the_steps():
 def test_arrival_stops_the_uav_and_it_stays_an_obstacle():
     core = sim.make_core("avoid_v0", n_uavs=2, n_obstacles=0)
     goals = [(100.0, 0.0), (-400.0, 0.0)]
-    j = judge_move(core, [uav(85.0, 0.0, 20.0, dpsi=1.0), uav(-300.0, 0.0, 10.0)], [uav(95.0, 0.0, 20.0, dpsi=1.0), uav(-310.0, 0.0, 10.0)], goals)
+    j = judge_move(
+        core,
+        [uav(85.0, 0.0, 20.0, dpsi=1.0), uav(-300.0, 0.0, 10.0)],
+        [uav(95.0, 0.0, 20.0, dpsi=1.0), uav(-310.0, 0.0, 10.0)],
+        goals,
+    )
     row = j.world.ent[0, 0]
     assert row[ARRIVED] == 1.0 and row[V] == 0.0 and row[DPSI] == 0.0
     assert not j.terminated[0]  # uav_1 still flying
@@ -241,7 +272,9 @@ def test_terminate_on_collision_ends_the_episode():
     goals = [(400.0, 0.0), (-400.0, 0.0)]
     b, a = [uav(0.0, 0.0, 10.0), uav(40.0, 0.0, 10.0)], [uav(0.0, 0.0, 10.0), uav(10.0, 0.0, 10.0)]
     assert not judge_move(sim.make_core("avoid_v0", n_uavs=2, n_obstacles=0), b, a, goals).terminated[0]
-    assert judge_move(sim.make_core("avoid_v0", n_uavs=2, n_obstacles=0, terminate_on_collision=True), b, a, goals).terminated[0]
+    assert judge_move(
+        sim.make_core("avoid_v0", n_uavs=2, n_obstacles=0, terminate_on_collision=True), b, a, goals
+    ).terminated[0]
 
 
 def test_outcome_path_length_and_flight_time_per_uav():
@@ -274,8 +307,12 @@ def test_inactive_uav_is_ignored():
 
 @settings(max_examples=200, deadline=None)
 @given(
-    x=st.floats(-500, 500), y=st.floats(-500, 500), v=st.floats(0, 25), psi=st.floats(-np.pi, np.pi),
-    a=st.integers(0, 8), arrived=st.booleans(),
+    x=st.floats(-500, 500),
+    y=st.floats(-500, 500),
+    v=st.floats(0, 25),
+    psi=st.floats(-np.pi, np.pi),
+    a=st.integers(0, 8),
+    arrived=st.booleans(),
 )
 def test_kinematic_limits(x, y, v, psi, a, arrived):
     core = sim.make_core("avoid_v0", n_uavs=1)
@@ -362,7 +399,9 @@ def test_each_uav_alone_equals_all_at_once(worlds):
     for _ in range(80):
         acts = rng.integers(0, 9, (worlds, 6, 1)).astype(np.float32)
         together = core.step_entities(w.ent, core._all_idx, acts, w)
-        alone = np.concatenate([core.step_entities(w.ent[:, [e]], np.array([e]), acts[:, [e]], w) for e in range(6)], axis=1)
+        alone = np.concatenate(
+            [core.step_entities(w.ent[:, [e]], np.array([e]), acts[:, [e]], w) for e in range(6)], axis=1
+        )
         assert _equal(together, alone)
         w = core.judge(w, w.advanced(together), acts).world
 
@@ -471,10 +510,21 @@ def test_sharded_loop_equals_one_process_tick():
         greedy = np.stack([core.scripted_policy(w_one, e, None) for e in range(4)], axis=1)
         acts = np.where(rng.random((1, 4, 1)) < 0.2, rng.integers(0, 9, (1, 4, 1)), greedy).astype(np.float32)
         j1 = core.tick(w_one, acts)
-        rows = [core.step_entities(w_sh.ent[:, [e]], np.array([e]), acts[:, [e]],
-                                   World(w_sh.ent.copy(), w_sh.t.copy(), dict(w_sh.static), w_sh.active.copy())) for e in range(4)]
+        rows = [
+            core.step_entities(
+                w_sh.ent[:, [e]],
+                np.array([e]),
+                acts[:, [e]],
+                World(w_sh.ent.copy(), w_sh.t.copy(), dict(w_sh.static), w_sh.active.copy()),
+            )
+            for e in range(4)
+        ]
         j2 = core.judge(w_sh, w_sh.advanced(np.concatenate(rows, axis=1)), acts)
-        assert _equal(j1.world.ent, j2.world.ent) and _equal(j1.rewards, j2.rewards) and _equal(j1.info_array, j2.info_array)
+        assert (
+            _equal(j1.world.ent, j2.world.ent)
+            and _equal(j1.rewards, j2.rewards)
+            and _equal(j1.info_array, j2.info_array)
+        )
         for e in range(4):
             assert _equal(core.observe(j1.world, e), core.observe(j2.world, e))
         w_one, w_sh = j1.world, j2.world

@@ -139,12 +139,21 @@ def test_every_config_field_is_documented():
     assert not [f.name for f in dataclasses.fields(cls) if not docs.get(f.name)]
 
 
-@pytest.mark.parametrize("kw, field", [({"n_blue": 0}, "n_blue"), ({"red_policy": "ace"}, "red_policy"),
-                                       ({"cooldown_s": 0.1}, "cooldown_s"), ({"weapon_min_range": 11.0}, "weapon_min_range"),
-                                       ({"missiles_per_fighter": 0}, "missiles_per_fighter"), ({"fov_deg": 400.0}, "fov_deg"),
-                                       ({"sensor_delay": -1}, "sensor_delay"), ({"spawn_distance": 30.0}, "spawn_distance"),
-                                       ({"seeker_half_angle_deg": 0.0}, "seeker_half_angle_deg"),
-                                       ({"seeker_half_angle_deg": 200.0}, "seeker_half_angle_deg")])
+@pytest.mark.parametrize(
+    "kw, field",
+    [
+        ({"n_blue": 0}, "n_blue"),
+        ({"red_policy": "ace"}, "red_policy"),
+        ({"cooldown_s": 0.1}, "cooldown_s"),
+        ({"weapon_min_range": 11.0}, "weapon_min_range"),
+        ({"missiles_per_fighter": 0}, "missiles_per_fighter"),
+        ({"fov_deg": 400.0}, "fov_deg"),
+        ({"sensor_delay": -1}, "sensor_delay"),
+        ({"spawn_distance": 30.0}, "spawn_distance"),
+        ({"seeker_half_angle_deg": 0.0}, "seeker_half_angle_deg"),
+        ({"seeker_half_angle_deg": 200.0}, "seeker_half_angle_deg"),
+    ],
+)
 def test_bad_config_names_the_field(kw, field):
     with pytest.raises(ValueError, match=field):
         sim.make_core("dogfight_v0", **kw)
@@ -169,10 +178,12 @@ def test_owned_rows_alone_equal_all_at_once(W):
         parts = np.empty_like(together)
         for e in core.process_entities:  # one process per fighter: its row and its missile slots
             rows = core.owned_rows(e)
-            parts[:, rows] = core.step_entities(world.ent[:, rows], rows, np.repeat(acts[:, [e]], len(rows), axis=1), world)
+            parts[:, rows] = core.step_entities(
+                world.ent[:, rows], rows, np.repeat(acts[:, [e]], len(rows), axis=1), world
+            )
         assert _equal(together, parts)
         j = core.judge(world, world.advanced(together), acts)
-        launched += int((j.world.ent[:, core.n_fighters:, ALIVE] > 0.5).sum())
+        launched += int((j.world.ent[:, core.n_fighters :, ALIVE] > 0.5).sum())
         world = j.world
     assert launched > 0  # missiles flew during the comparison
 
@@ -192,7 +203,9 @@ def _sharded(kw, actions):
         ent = world.ent.copy()
         for e in core.process_entities:
             rows = core.owned_rows(e)
-            ent[:, rows] = core.step_entities(world.ent[:, rows], rows, np.repeat(acts[:, [e]], len(rows), axis=1), view(world))
+            ent[:, rows] = core.step_entities(
+                world.ent[:, rows], rows, np.repeat(acts[:, [e]], len(rows), axis=1), view(world)
+            )
         j = core.judge(world, world.advanced(ent), acts)
         obs = np.stack([core.observe(view(j.world), e) for e in core.learning], axis=1)
         out.append((obs[0], j.rewards[0, core.learning], bool(j.terminated[0]), bool(j.truncated[0])))
@@ -203,9 +216,21 @@ def _sharded(kw, actions):
     return out
 
 
-@pytest.mark.parametrize("kw", [{"n_blue": 2, "n_red": 2, "max_steps": 150},
-                                {"n_blue": 2, "n_red": 3, "red_policy": "random", "range_noise_std": 0.3,
-                                 "bearing_noise_std_deg": 2.0, "sensor_delay": 2, "max_steps": 150}])
+@pytest.mark.parametrize(
+    "kw",
+    [
+        {"n_blue": 2, "n_red": 2, "max_steps": 150},
+        {
+            "n_blue": 2,
+            "n_red": 3,
+            "red_policy": "random",
+            "range_noise_std": 0.3,
+            "bearing_noise_std_deg": 2.0,
+            "sensor_delay": 2,
+            "max_steps": 150,
+        },
+    ],
+)
 def test_parallel_env_make_vec_and_sharded_loop_agree(kw):
     rng = np.random.default_rng(1)
     env = sim.make("dogfight_v0", **kw)
@@ -299,7 +324,6 @@ def test_fast_missile_cannot_jump_through_its_target():
     assert j.info["hit"][0, 0] == 1.0  # neither end is within 0.5 u, the path between is
 
 
-
 def test_missile_out_of_reach_expires_with_miss_and_evasion():
     core = _duel(missile_life_s=0.5)
     world = build(core, {0: (0.0, 0.0, 0.0), 1: (9.0, 0.0, 0.0, 3.0)}, t=0)  # flees at v_max: 3.5 u closed in 0.5 s
@@ -343,9 +367,17 @@ def test_seeker_acquires_less_often_off_the_nose():
     assert wide._seeker_half == pytest.approx(np.pi)
 
 
-@pytest.mark.parametrize("pos, launches", [((1.5, 0.0), False), ((2.5, 0.0), True), ((9.5, 0.0), True),
-                                           ((10.5, 0.0), False), ((8 * np.cos(0.5), 8 * np.sin(0.5)), True),
-                                           ((8 * np.cos(1.0), 8 * np.sin(1.0)), False)])
+@pytest.mark.parametrize(
+    "pos, launches",
+    [
+        ((1.5, 0.0), False),
+        ((2.5, 0.0), True),
+        ((9.5, 0.0), True),
+        ((10.5, 0.0), False),
+        ((8 * np.cos(0.5), 8 * np.sin(0.5)), True),
+        ((8 * np.cos(1.0), 8 * np.sin(1.0)), False),
+    ],
+)
 def test_launch_only_inside_min_max_range_and_cone(pos, launches):
     core = _duel()
     world = build(core, {0: (0.0, 0.0, 0.0), 1: (pos[0], pos[1], 0.0)}, t=0)
@@ -380,8 +412,9 @@ def test_two_hits_kill_and_the_dead_leave_the_agents():
     env.world = build(core, {0: (0.0, 0.0, 0.0), 1: (6.0, 0.0, 0.0, 1.0, 0.5), 2: (-15.0, -15.0, np.pi)}, t=0)
     died_at = None
     for k in range(20):
-        obs, rew, term, trunc, infos = env.step({a: np.array([-1, 0, 1 if (k == 0 and a == "blue_0") else -1], np.float32)
-                                                for a in env.agents})
+        obs, rew, term, trunc, infos = env.step(
+            {a: np.array([-1, 0, 1 if (k == 0 and a == "blue_0") else -1], np.float32) for a in env.agents}
+        )
         if "red_0" not in env.agents and died_at is None:
             died_at = k
             assert term["red_0"] and not term["blue_0"] and infos["red_0"]["died"] == 1.0
@@ -410,7 +443,7 @@ def test_collision_destroys_both():
 
 
 def _hostile_block(core, obs, k=0):
-    return obs[..., 8 + 7 * k: 15 + 7 * k]
+    return obs[..., 8 + 7 * k : 15 + 7 * k]
 
 
 def test_hostiles_out_of_range_or_fov_are_zeros():
@@ -424,12 +457,16 @@ def test_hostiles_out_of_range_or_fov_are_zeros():
         assert np.all(_hostile_block(core, core.observe(w, 0)[0]) == 0.0)
     # The default sensor sees the whole arena all around.
     full = _duel()
-    assert _hostile_block(full, full.observe(build(full, {0: (-19.0, -19.0, 0.0), 1: (19.0, 19.0, 0.0)}), 0)[0])[0] == 1.0
+    assert (
+        _hostile_block(full, full.observe(build(full, {0: (-19.0, -19.0, 0.0), 1: (19.0, 19.0, 0.0)}), 0)[0])[0] == 1.0
+    )
 
 
 def test_incoming_missile_and_teammates_blocks():
     core = sim.make_core("dogfight_v0", n_blue=2, n_red=1, red_agents=True)
-    w = with_missile(core, build(core, {0: (0.0, 0.0, 0.0), 1: (0.0, 3.0, 0.0), 2: (10.0, 0.0, np.pi)}), 2, 0, 0, 4.0, 0.0, np.pi)
+    w = with_missile(
+        core, build(core, {0: (0.0, 0.0, 0.0), 1: (0.0, 3.0, 0.0), 2: (10.0, 0.0, np.pi)}), 2, 0, 0, 4.0, 0.0, np.pi
+    )
     o = core.observe(w, 0)[0]
     m = o[29:35]
     assert m[0] == 1.0 and m[1] == pytest.approx(4.0 / 16.0, abs=1e-6)
@@ -527,7 +564,11 @@ def test_team_terms_by_hand():
     assert _r(j, "spread", 2) == 0.0
     fighters[2] = (0.0, -4.0, np.pi)  # blue_2 turns away: N = 2
     j = _judge(core, fighters)
-    assert _r(j, "focus_fire", 0) == pytest.approx(0.003) and _r(j, "target_share", 0) == 0.0 and _r(j, "focus_fire", 2) == 0.0
+    assert (
+        _r(j, "focus_fire", 0) == pytest.approx(0.003)
+        and _r(j, "target_share", 0) == 0.0
+        and _r(j, "focus_fire", 2) == 0.0
+    )
 
 
 def test_hit_kill_and_survival_by_hand():
@@ -588,8 +629,17 @@ def test_rule_based_beats_random(level):
 # Issue 13 item 3: random < easy < medium < hard. The full table is docs/results/dogfight/roundrobin.md
 # (200 episodes per side, seed 0); this checks the order on another seed, 60 episodes per side.
 @pytest.mark.slow
-@pytest.mark.parametrize("weak, strong", [("easy", "medium"), ("medium", "hard"), ("easy", "hard"),
-                                          ("random", "easy"), ("random", "medium"), ("random", "hard")])
+@pytest.mark.parametrize(
+    "weak, strong",
+    [
+        ("easy", "medium"),
+        ("medium", "hard"),
+        ("easy", "hard"),
+        ("random", "easy"),
+        ("random", "medium"),
+        ("random", "hard"),
+    ],
+)
 def test_scripted_levels_are_ordered_by_strength(weak, strong):
     W = 60
     a, b = play(strong, weak, W=W, seed=11), play(weak, strong, W=W, seed=12)

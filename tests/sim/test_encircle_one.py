@@ -115,7 +115,12 @@ def test_long_rollout_equals_general_and_array_paths(n, m):
     fast, ref = _pair(n_defenders=n, n_intruders=m)
     rng = np.random.default_rng(n * 10 + m)
     # A defender leaves mid-episode and rejoins; later the intruder leaves for a while.
-    toggles = {200: ("defender_1", False), 260: ("defender_1", True), 700: (f"intruder_{m - 1}", False), 760: (f"intruder_{m - 1}", True)}
+    toggles = {
+        200: ("defender_1", False),
+        260: ("defender_1", True),
+        700: (f"intruder_{m - 1}", False),
+        760: (f"intruder_{m - 1}", True),
+    }
     used = _run(fast, ref, seed=n + m, steps=1200, rng=rng, toggles=toggles, array_check=True)
     assert used > 900  # the fast path really ran (and the fallback too, while someone was away)
 

@@ -42,15 +42,27 @@ def _sharded_rollout(name, seed, actions, kw):
     episode, out = 0, []
     for a in actions:
         # Each process observes from its own view: a copy of the truth it holds.
-        views = {e: World(world.ent.copy(), world.t.copy(), dict(world.static), world.active.copy()) for e in range(core.n_entities)}
+        views = {
+            e: World(world.ent.copy(), world.t.copy(), dict(world.static), world.active.copy())
+            for e in range(core.n_entities)
+        }
         joint = np.zeros((1, core.n_entities, core.act_dim), dtype=np.float32)
         joint[:, core.learning] = a
         for e in core.scripted:
             joint[:, e] = core.scripted_policy(views[e], e, None)
-        rows = [core.step_entities(world.ent[:, [e]], np.array([e]), joint[:, [e]], views[e]) for e in range(core.n_entities)]
+        rows = [
+            core.step_entities(world.ent[:, [e]], np.array([e]), joint[:, [e]], views[e])
+            for e in range(core.n_entities)
+        ]
         now = world.advanced(np.concatenate(rows, axis=1))
         j = core.judge(world, now, joint)
-        obs = np.stack([core.observe(World(now.ent.copy(), now.t.copy(), dict(now.static), now.active.copy()), e) for e in core.learning], axis=1)
+        obs = np.stack(
+            [
+                core.observe(World(now.ent.copy(), now.t.copy(), dict(now.static), now.active.copy()), e)
+                for e in core.learning
+            ],
+            axis=1,
+        )
         out.append((obs[0], j.rewards[0, core.learning], bool(j.terminated[0]), bool(j.truncated[0])))
         world = j.world
         if j.terminated[0] or j.truncated[0]:
@@ -59,7 +71,14 @@ def _sharded_rollout(name, seed, actions, kw):
     return out
 
 
-@pytest.mark.parametrize("kw", [{"max_steps": 120}, {"intruder_policy": "random", "max_steps": 120}, {"n_defenders": 2, "n_intruders": 2, "max_steps": 120}])
+@pytest.mark.parametrize(
+    "kw",
+    [
+        {"max_steps": 120},
+        {"intruder_policy": "random", "max_steps": 120},
+        {"n_defenders": 2, "n_intruders": 2, "max_steps": 120},
+    ],
+)
 def test_parallel_env_make_vec_and_sharded_loop_agree(kw):
     rng = np.random.default_rng(1)
     env = sim.make("encircle_v0", **kw)
@@ -130,7 +149,7 @@ def test_reset_of_one_world_equals_its_row_in_a_batch():
     batch = core.reset(SEED, np.arange(8), np.arange(8) % 3)
     for w in range(8):
         alone = core.reset(SEED, [w], [w % 3])
-        assert _equal(alone.ent[0], batch.ent[w]) and _equal(alone.static["key"], batch.static["key"][w:w + 1])
+        assert _equal(alone.ent[0], batch.ent[w]) and _equal(alone.static["key"], batch.static["key"][w : w + 1])
 
 
 @pytest.mark.parametrize("worlds", [1, 4])

@@ -49,14 +49,23 @@ def test_no_action_sequence_breaks_a_limit(start, actions):
 @given(w=st.integers(1, 7), steps=st.integers(1, 30), seed=st.integers(0, 2**31))
 def test_one_world_and_many_worlds_give_the_same_bits(w, steps, seed):
     rng = np.random.default_rng(seed)
-    cols = [rng.uniform(-40, 40, (w, 2)), rng.uniform(-40, 40, (w, 2)), rng.uniform(0, 6, (w, 2)),
-            rng.uniform(-np.pi, np.pi, (w, 2)), rng.uniform(-1, 1, (w, 2))]
+    cols = [
+        rng.uniform(-40, 40, (w, 2)),
+        rng.uniform(-40, 40, (w, 2)),
+        rng.uniform(0, 6, (w, 2)),
+        rng.uniform(-np.pi, np.pi, (w, 2)),
+        rng.uniform(-1, 1, (w, 2)),
+    ]
     s = np.stack(cols, axis=-1)  # [w, 2 entities, 5]
     for _ in range(steps):
         u = rng.uniform(-1.5, 1.5, (w, 2, 2)).astype(np.float32)
         together = step_unicycle(s, u, LIMS, DT, HALF)
         one_by_one = np.concatenate(
-            [step_unicycle(s[i:i + 1, e:e + 1], u[i:i + 1, e:e + 1], LIMS.take([e]), DT, HALF) for i in range(w) for e in range(2)]
+            [
+                step_unicycle(s[i : i + 1, e : e + 1], u[i : i + 1, e : e + 1], LIMS.take([e]), DT, HALF)
+                for i in range(w)
+                for e in range(2)
+            ]
         ).reshape(w, 2, 5)
         assert together.tobytes() == one_by_one.tobytes()
         s = together
@@ -101,7 +110,8 @@ _ODD = st.one_of(st.floats(-3, 3), st.sampled_from([np.nan, np.inf, -np.inf, -0.
 @settings(max_examples=300, deadline=None)
 @given(
     row=st.tuples(st.floats(-60, 60), st.floats(-60, 60), st.floats(0, 7), st.floats(-4, 4), st.floats(-2, 2)),
-    u0=_ODD, u1=_ODD,
+    u0=_ODD,
+    u1=_ODD,
 )
 def test_inlined_one_world_step_equals_the_lane_step(row, u0, u1):
     """`_step_rows_scalar` (the ParallelEnv's path) against `unicycle_row` in both lanes."""
@@ -112,8 +122,17 @@ def test_inlined_one_world_step_equals_the_lane_step(row, u0, u1):
     c, s = np.cos(np.array([row[3]])).tolist()[0], np.sin(np.array([row[3]])).tolist()[0]
     fast = _step_rows_scalar([list(row)], [[u0, u1]], [lim], DT, HALF, [c], [s])[0]
     lane = unicycle_row(ScalarLanes, list(row), u0, u1, lim, DT, HALF, c, s)
-    arr = unicycle_row(ArrayLanes, [np.array([q]) for q in row], np.array([u0]), np.array([u1]), lim, DT, HALF,
-                       np.array([c]), np.array([s]))
+    arr = unicycle_row(
+        ArrayLanes,
+        [np.array([q]) for q in row],
+        np.array([u0]),
+        np.array([u1]),
+        lim,
+        DT,
+        HALF,
+        np.array([c]),
+        np.array([s]),
+    )
     assert np.array(fast).tobytes() == np.array(lane).tobytes()
     # W worlds agree too, except for the sign of a heading of exactly zero: np.rint(-0.0) is -0.0
     # where Python's round gives 0 (a pre-existing difference of the two lanes, kept as is).

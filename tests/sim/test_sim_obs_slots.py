@@ -14,14 +14,17 @@ OWN = 5  # own block: x, y, vx, vy, psi
 
 def _blocks(obs, k_mates, k_opps):
     """Split one defender observation into (own, [mate slots], [intruder slots], gap)."""
-    mates = [obs[OWN + MATE * k:OWN + MATE * (k + 1)] for k in range(k_mates)]
+    mates = [obs[OWN + MATE * k : OWN + MATE * (k + 1)] for k in range(k_mates)]
     o = OWN + MATE * k_mates
-    opps = [obs[o + OPP * k:o + OPP * (k + 1)] for k in range(k_opps)]
-    return obs[:OWN], mates, opps, obs[o + OPP * k_opps:]
+    opps = [obs[o + OPP * k : o + OPP * (k + 1)] for k in range(k_opps)]
+    return obs[:OWN], mates, opps, obs[o + OPP * k_opps :]
 
 
 def test_default_equals_explicit_counts_bit_for_bit():
-    a, b = sim.make_vec("encircle_v0", num_worlds=3), sim.make_vec("encircle_v0", num_worlds=3, obs_teammates=2, obs_intruders=1)
+    a, b = (
+        sim.make_vec("encircle_v0", num_worlds=3),
+        sim.make_vec("encircle_v0", num_worlds=3, obs_teammates=2, obs_intruders=1),
+    )
     oa, ob = a.reset(seed=4), b.reset(seed=4)
     rng = np.random.default_rng(0)
     for _ in range(40):
@@ -52,7 +55,13 @@ def test_four_v_one_with_two_slots_keeps_the_two_nearest_in_entity_order(far):
     slotted = sim.make_core("encircle_v0", n_defenders=4, obs_teammates=2)
     full = sim.make_core("encircle_v0", n_defenders=4)
     assert slotted.observation_space(0).shape == (16,)
-    rows = [(0.0, 0.0, 1.0, 0.2), (6.0, 0.0, 2.0, 1.0), (0.0, -7.0, 3.0, -2.0), (-8.0, 1.0, 0.5, 3.0), (30.0, 20.0, 4.0, 1.0)]
+    rows = [
+        (0.0, 0.0, 1.0, 0.2),
+        (6.0, 0.0, 2.0, 1.0),
+        (0.0, -7.0, 3.0, -2.0),
+        (-8.0, 1.0, 0.5, 3.0),
+        (30.0, 20.0, 4.0, 1.0),
+    ]
     x, y, *rest = rows[far]
     rows[far] = (x * 4, y * 4, *rest)  # teammate `far` is now the farthest from defender_0
     w_s, w_f = world_of(slotted, rows), world_of(full, rows)

@@ -74,7 +74,9 @@ def test_random_policy_is_uniform_bounded_and_counter_based():
 
 @settings(max_examples=300, deadline=None)
 @given(
-    pos=st.tuples(st.floats(-50, 50), st.floats(-50, 50)), psi=st.floats(-np.pi, np.pi), om=st.floats(-3, 3),
+    pos=st.tuples(st.floats(-50, 50), st.floats(-50, 50)),
+    psi=st.floats(-np.pi, np.pi),
+    om=st.floats(-3, 3),
     threats=st.lists(st.tuples(st.floats(-60, 60), st.floats(-60, 60), st.booleans()), min_size=0, max_size=4),
 )
 def test_inlined_one_world_apf_equals_the_lane_apf(pos, psi, om, threats):

@@ -40,7 +40,7 @@ def _png_size(path) -> tuple[int, int]:
 
 
 def _gids(ax, prefix: str) -> set[str]:
-    return {a.get_gid()[len(prefix):] for a in ax.get_children() if (a.get_gid() or "").startswith(prefix)}
+    return {a.get_gid()[len(prefix) :] for a in ax.get_children() if (a.get_gid() or "").startswith(prefix)}
 
 
 def _axes(snaps, **kw):
@@ -132,7 +132,7 @@ def test_a_dead_fighters_trail_ends_where_it_died():
         name = snaps[-1]["name"][e]
         k = next(t for t, s in enumerate(snaps) if not s["alive"][e])  # first tick seen dead
         (line,) = _trail(ax, name)
-        np.testing.assert_array_equal(line, np.stack([s["pos"][e] for s in snaps[:k + 1]]))
+        np.testing.assert_array_equal(line, np.stack([s["pos"][e] for s in snaps[: k + 1]]))
         assert name not in _gids(ax, "body:")
     # The live frame keeps the dead fighter's track but not its body.
     assert {snaps[-1]["name"][e] for e in dead}.isdisjoint(_gids(_axes(snaps), "body:"))
@@ -141,9 +141,16 @@ def test_a_dead_fighters_trail_ends_where_it_died():
 def _one_entity_episode(mask, kind="missile"):
     """Snapshots of one entity moving 1 m a tick along x, alive where `mask`."""
     return [
-        {"name": np.array(["m"]), "team": np.array(["blue"]), "pos": np.array([[float(t), 0.0]]),
-         "heading": np.zeros(1), "alive": np.array([bool(a)]), "active": np.ones(1, bool),
-         "entity_kind": np.array([kind]), "t": np.array(t)}
+        {
+            "name": np.array(["m"]),
+            "team": np.array(["blue"]),
+            "pos": np.array([[float(t), 0.0]]),
+            "heading": np.zeros(1),
+            "alive": np.array([bool(a)]),
+            "active": np.ones(1, bool),
+            "entity_kind": np.array([kind]),
+            "t": np.array(t),
+        }
         for t, a in enumerate(mask)
     ]
 
@@ -163,14 +170,17 @@ def test_trails_cover_the_ticks_alive_plus_the_stop(mask, kind):
                 t += 1
             want.append(list(range(a, min(t + 1, T))))
         t += 1
-    got = [line[:, 0].astype(int).tolist() for line in _trail(_axes(_one_entity_episode(mask, kind), missile_tail=None), "m")]
+    got = [
+        line[:, 0].astype(int).tolist()
+        for line in _trail(_axes(_one_entity_episode(mask, kind), missile_tail=None), "m")
+    ]
     assert got == want
     # The live frame: a missile shows only its flight under way, at most MISSILE_TAIL ticks of it.
     live = [line[:, 0].astype(int).tolist() for line in _trail(_axes(_one_entity_episode(mask, kind)), "m")]
     if kind == "fighter":
         assert live == want
     elif m[-1]:
-        assert live == [want[-1][-render.MISSILE_TAIL:]]
+        assert live == [want[-1][-render.MISSILE_TAIL :]]
     else:
         assert live == []
     assert ("m" in _gids(_axes(_one_entity_episode(mask, kind)), "body:")) == bool(m[-1])

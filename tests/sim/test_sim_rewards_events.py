@@ -53,7 +53,10 @@ def test_r4_formation_variance_and_capped_spacing(core3):
 
 
 def _ring(center, radius, n=3, phase=0.0):
-    return [(center[0] + radius * np.cos(phase + 2 * np.pi * k / n), center[1] + radius * np.sin(phase + 2 * np.pi * k / n)) for k in range(n)]
+    return [
+        (center[0] + radius * np.cos(phase + 2 * np.pi * k / n), center[1] + radius * np.sin(phase + 2 * np.pi * k / n))
+        for k in range(n)
+    ]
 
 
 def test_capture_when_every_defender_is_in_the_ring(core3):
@@ -64,7 +67,9 @@ def test_capture_when_every_defender_is_in_the_ring(core3):
     np.testing.assert_allclose(j.outcome["capture_time"][0], 40 * C.dt)
     np.testing.assert_array_equal(_info(j, "captured"), [1, 1, 1, 1])
     np.testing.assert_allclose(_info(j, "r5")[:3], C.R_capture)
-    np.testing.assert_allclose(j.rewards[0, :3], sum(_info(j, k)[:3] for k in ("r1", "r2", "r3", "r4", "r5")), rtol=1e-12)
+    np.testing.assert_allclose(
+        j.rewards[0, :3], sum(_info(j, k)[:3] for k in ("r1", "r2", "r3", "r4", "r5")), rtol=1e-12
+    )
 
 
 @pytest.mark.parametrize("radius", [C.d_cap + 1.0, C.d_saf - 0.5])
@@ -177,7 +182,9 @@ def _guard_actions(ent, n, rho=4.0):
     base = np.arctan2(I[:, 1], I[:, 0]) + np.pi
     slots = [(rho * np.cos(base + 2 * np.pi * k / n), rho * np.sin(base + 2 * np.pi * k / n)) for k in range(n)]
     perms = list(itertools.permutations(range(n)))
-    cost = np.stack([sum(np.hypot(slots[p[i]][0] - D[:, i, 0], slots[p[i]][1] - D[:, i, 1]) for i in range(n)) for p in perms], 1)
+    cost = np.stack(
+        [sum(np.hypot(slots[p[i]][0] - D[:, i, 0], slots[p[i]][1] - D[:, i, 1]) for i in range(n)) for p in perms], 1
+    )
     pick = cost.argmin(1)
     out = np.zeros((ent.shape[0], n, 2), dtype=np.float32)
     for i in range(n):
@@ -185,7 +192,9 @@ def _guard_actions(ent, n, rho=4.0):
         tx, ty = np.choose(k, [s[0] for s in slots]), np.choose(k, [s[1] for s in slots])
         x, y, v, psi, om = (D[:, i, c] for c in range(5))
         err = np.mod(np.arctan2(ty - y, tx - x) - psi + np.pi, 2 * np.pi) - np.pi
-        u1 = np.clip(10 * (np.clip(4 * err, -C.defender_omega_max, C.defender_omega_max) - om) / C.defender_alpha_max, -1, 1)
+        u1 = np.clip(
+            10 * (np.clip(4 * err, -C.defender_omega_max, C.defender_omega_max) - om) / C.defender_alpha_max, -1, 1
+        )
         v_ref = np.clip(np.hypot(tx - x, ty - y), 0, C.defender_v_max) * np.clip(np.cos(err), 0.2, 1)
         out[:, i] = np.stack([np.clip(4 * (v_ref - v) / C.defender_a_max, -1, 1), u1], -1)
     return out

@@ -22,8 +22,7 @@ EPISODES, SEED = 200, 1000
 
 
 def level(n: int) -> dict:
-    venv = sim.make_vec("avoid_v0", num_worlds=EPISODES, n_uavs=n, n_obstacles=4, n_scripted=n - 1,
-                        scripted="greedy")
+    venv = sim.make_vec("avoid_v0", num_worlds=EPISODES, n_uavs=n, n_obstacles=4, n_scripted=n - 1, scripted="greedy")
     venv.reset(SEED)
     core, agent = venv.core, int(venv._agent_idx[0])
     done = np.zeros(EPISODES, dtype=bool)

@@ -31,14 +31,25 @@ sys.path.insert(0, str(HERE.parents[2]))
 from coordinator.experiments.stats import mean_ci  # noqa: E402
 
 # The papers' success rates (001 Table 2: MAD3QN at 2-6 UAVs; Table 3: 6 UAVs, 4 obstacles).
-PAPER = {"avoid_mad3qn_n2": 99.5, "avoid_mad3qn_n3": 99.5, "avoid_mad3qn_n4": 99.0, "avoid_mad3qn_n5": 98.5,
-         "avoid_mad3qn_n6": 98.0, "avoid_d3qn_n6": 83.5, "avoid_madqn_n6": 86.5, "avoid_idqn_n6": 79.5,
-         "avoid_random_n6": 3.0}
+PAPER = {
+    "avoid_mad3qn_n2": 99.5,
+    "avoid_mad3qn_n3": 99.5,
+    "avoid_mad3qn_n4": 99.0,
+    "avoid_mad3qn_n5": 98.5,
+    "avoid_mad3qn_n6": 98.0,
+    "avoid_d3qn_n6": 83.5,
+    "avoid_madqn_n6": 86.5,
+    "avoid_idqn_n6": 79.5,
+    "avoid_random_n6": 3.0,
+}
 ORDER = list(PAPER)
 # (column, eval metric, scale) of the selected policy's test evaluation.
-COLUMNS = [("UAV-UAV collisions / episode", "collisions_uav", 1.0),
-           ("UAV-obstacle collisions / episode", "collisions_obstacle", 1.0),
-           ("path m", "path_length", 1.0), ("flight time s", "flight_time", 1.0)]
+COLUMNS = [
+    ("UAV-UAV collisions / episode", "collisions_uav", 1.0),
+    ("UAV-obstacle collisions / episode", "collisions_obstacle", 1.0),
+    ("path m", "path_length", 1.0),
+    ("flight time s", "flight_time", 1.0),
+]
 
 
 def metric(m: dict, key: str) -> float:
@@ -119,12 +130,16 @@ def main() -> int:
         for d in ds:
             sel = d / "select" / "selection.json"
             chosen.append(str(json.loads(sel.read_text())["episodes_trained"]) if sel.is_file() else "–")
-        row = {"config": config, "seeds": " ".join(d.name.rsplit("_s", 1)[1] for d in ds),
-               "paper success %": PAPER.get(config, ""),
-               "success % (selected)": fmt([metric(m, "success") for m in best], 100.0, 1),
-               "success % (last)": fmt([metric(m, "success") for m in final], 100.0, 1),
-               "per seed (selected / last)": " · ".join(f"{100 * metric(b, 'success'):.1f} / {100 * metric(f, 'success'):.1f}"
-                                                         for b, f in zip(best, final))}
+        row = {
+            "config": config,
+            "seeds": " ".join(d.name.rsplit("_s", 1)[1] for d in ds),
+            "paper success %": PAPER.get(config, ""),
+            "success % (selected)": fmt([metric(m, "success") for m in best], 100.0, 1),
+            "success % (last)": fmt([metric(m, "success") for m in final], 100.0, 1),
+            "per seed (selected / last)": " · ".join(
+                f"{100 * metric(b, 'success'):.1f} / {100 * metric(f, 'success'):.1f}" for b, f in zip(best, final)
+            ),
+        }
         for col, key, scale in COLUMNS:
             row[col] = fmt([metric(m, key) for m in best], scale, 2)
         row["selected at episode"] = " / ".join(chosen)

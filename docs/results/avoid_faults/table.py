@@ -13,11 +13,19 @@ import sys
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-FAMILIES = {"latency": "faults.team.latency_ms", "loss": "faults.team.loss_p", "ge": "faults.team.ge_p",
-            "blackout": "faults.team.blackout_duration_s"}
+FAMILIES = {
+    "latency": "faults.team.latency_ms",
+    "loss": "faults.team.loss_p",
+    "ge": "faults.team.ge_p",
+    "blackout": "faults.team.blackout_duration_s",
+}
 # (column, metric): the sweeps name a 0/1 outcome `<key>_rate` and a count `<key>`.
-METRICS = [("success", "success_rate"), ("UAV-UAV collisions / episode", "collisions_uav"),
-           ("UAV-obstacle collisions / episode", "collisions_obstacle"), ("mean return", "mean_return")]
+METRICS = [
+    ("success", "success_rate"),
+    ("UAV-UAV collisions / episode", "collisions_uav"),
+    ("UAV-obstacle collisions / episode", "collisions_obstacle"),
+    ("mean return", "mean_return"),
+]
 
 
 def cell(row: dict, key: str) -> str:

@@ -31,11 +31,14 @@ from coordinator.experiments.stats import mean_ci  # noqa: E402
 RUNS = ROOT / "runs" / "byzantine"
 NAME = re.compile(r"^(?P<setting>\d+of\d+)_(?P<cell>.+)_s(?P<seed>\d+)$")
 ATTACKS = ["scale", "sign_flip", "random"]
-DEFENCES = [("fedavg", "FedAvg, no screen"), ("screened", "FedAvg, median-step screen, clip"),
-            ("rejected", "FedAvg, median-step screen, reject"),
-            ("directed", "FedAvg, median-step screen, reject, and steps against the median (cosine < 0)"),
-            ("median", "coordinate-wise median"),
-            ("trimmed", "trimmed mean")]
+DEFENCES = [
+    ("fedavg", "FedAvg, no screen"),
+    ("screened", "FedAvg, median-step screen, clip"),
+    ("rejected", "FedAvg, median-step screen, reject"),
+    ("directed", "FedAvg, median-step screen, reject, and steps against the median (cosine < 0)"),
+    ("median", "coordinate-wise median"),
+    ("trimmed", "trimmed mean"),
+]
 
 
 def collect(runs: Path = RUNS) -> None:
@@ -73,10 +76,17 @@ def cells() -> dict[tuple[str, str], list[dict]]:
         ev = json.loads((d / "eval_test" / "eval.json").read_text())["metrics"]
         summary = json.loads((d / "summary.json").read_text())
         screen = json.loads((d / "screen.json").read_text())
-        out[(m["setting"], m["cell"])].append({
-            "seed": int(m["seed"]), "success": 100 * ev["success_rate"], "return": ev["mean_return"],
-            "collisions": _per_episode(ev, "collisions_uav") + _per_episode(ev, "collisions_obstacle"),
-            "train_last100": 100 * summary["last_100_success"], "wall_s": summary["wall_s"], **screen})
+        out[(m["setting"], m["cell"])].append(
+            {
+                "seed": int(m["seed"]),
+                "success": 100 * ev["success_rate"],
+                "return": ev["mean_return"],
+                "collisions": _per_episode(ev, "collisions_uav") + _per_episode(ev, "collisions_obstacle"),
+                "train_last100": 100 * summary["last_100_success"],
+                "wall_s": summary["wall_s"],
+                **screen,
+            }
+        )
     return out
 
 
@@ -100,24 +110,31 @@ def table() -> None:
     lines, csv_rows = [], []
     for setting in sorted({s for s, _ in data}):
         honest = data.get((setting, "honest"), [])
-        lines += [f"### {setting.replace('of', ' of ')} members attacking", "",
-                  "| cell | seeds | test success % | test return | collisions / episode | train success, last 100 % "
-                  "| clipped | rejected |", "|---|---|---|---|---|---|---|---|"]
+        lines += [
+            f"### {setting.replace('of', ' of ')} members attacking",
+            "",
+            "| cell | seeds | test success % | test return | collisions / episode | train success, last 100 % "
+            "| clipped | rejected |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
         for cell, label in order(setting):
             rs = data.get((setting, cell))
             if not rs:
                 continue
             n = len(rs)
             mean = lambda k: sum(r[k] for r in rs) / n  # noqa: E731
-            lines.append(f"| {label} | {n} | {_fmt([r['success'] for r in rs])} | {_fmt([r['return'] for r in rs])} "
-                         f"| {_fmt([r['collisions'] for r in rs], 3)} | {_fmt([r['train_last100'] for r in rs])} "
-                         f"| {mean('clipped'):.0f} | {mean('rejected'):.0f} |")
+            lines.append(
+                f"| {label} | {n} | {_fmt([r['success'] for r in rs])} | {_fmt([r['return'] for r in rs])} "
+                f"| {_fmt([r['collisions'] for r in rs], 3)} | {_fmt([r['train_last100'] for r in rs])} "
+                f"| {mean('clipped'):.0f} | {mean('rejected'):.0f} |"
+            )
             for r in rs:
                 csv_rows.append({"setting": setting, "cell": cell, **r})
         if honest:
             lines.append("")
-            lines.append(f"Honest run: {_fmt([r['success'] for r in honest])} % over seeds "
-                         f"{sorted(r['seed'] for r in honest)}.")
+            lines.append(
+                f"Honest run: {_fmt([r['success'] for r in honest])} % over seeds {sorted(r['seed'] for r in honest)}."
+            )
         lines.append("")
     (HERE / "table.md").write_text("\n".join(lines))
     if csv_rows:

@@ -101,8 +101,11 @@ def main(argv=None) -> int:
                     for e in ENDS:
                         tot[level][k][e] += n[side][k][e]
                         at[target][k][e] += n[side][k][e]
-    print(f"dogfight_v0 5v5, every pair of easy / medium / hard, {args.episodes} episodes per side, seed {args.seed}"
-          + (f", {' '.join(args.set)}" if args.set else "") + ":\n")
+    print(
+        f"dogfight_v0 5v5, every pair of easy / medium / hard, {args.episodes} episodes per side, seed {args.seed}"
+        + (f", {' '.join(args.set)}" if args.set else "")
+        + ":\n"
+    )
     pct = lambda c, m: " / ".join(f"{100.0 * c[e] / max(m, 1):.1f} %" for e in ENDS)  # noqa: E731
     for title, table in (("shooter", tot), ("target", at)):
         print(f"| {title} | missiles | duds | guided: hit / missed (evaded) / void | duds: hit / missed / void |")

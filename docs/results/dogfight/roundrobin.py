@@ -45,7 +45,10 @@ def play(blue: str, red: str, episodes: int, seed: int, **kw) -> dict[str, int]:
         mr = j.world.ent[:, F:]
         dud = (mr[..., ALIVE] > 0.5) & (mr[..., COOL] == 1.0) & (mr[..., DUD] > 0.5) & live  # first tick of flight
         miss = j.info["evaded"][:, :F] * live  # counted at the target: the other team's misses
-        for t, me, them, slots in (("blue", slice(0, nb), slice(nb, F), slice(0, S)), ("red", slice(nb, F), slice(0, nb), slice(S, None))):
+        for t, me, them, slots in (
+            ("blue", slice(0, nb), slice(nb, F), slice(0, S)),
+            ("red", slice(nb, F), slice(0, nb), slice(S, None)),
+        ):
             n[f"{t}_launched"] += int(launched[:, me].sum())
             n[f"{t}_hits"] += int((j.info["hit"][:, me] * live).sum())
             n[f"{t}_duds"] += int(dud[:, slots].sum())
@@ -54,8 +57,12 @@ def play(blue: str, red: str, episodes: int, seed: int, **kw) -> dict[str, int]:
         winner[end] = j.outcome["winner"][end]
         done |= end
         world = j.world
-    return {"blue_wins": int((winner == 1).sum()), "red_wins": int((winner == -1).sum()),
-            "draws": int((winner == 0).sum()), **n}
+    return {
+        "blue_wins": int((winner == 1).sum()),
+        "red_wins": int((winner == -1).sum()),
+        "draws": int((winner == 0).sum()),
+        **n,
+    }
 
 
 def _value(text: str):
@@ -80,17 +87,25 @@ def main(argv=None) -> int:
         for red in LEVELS:
             r = play(blue, red, args.episodes, args.seed, **kw)
             rows.append({"blue": blue, "red": red, **r})
-            print(f"{blue:>6} vs {red:<6}  blue wins {r['blue_wins']:4d}  red wins {r['red_wins']:4d}  "
-                  f"draws {r['draws']:4d}   ({time.time() - t0:.0f} s)", flush=True)
+            print(
+                f"{blue:>6} vs {red:<6}  blue wins {r['blue_wins']:4d}  red wins {r['red_wins']:4d}  "
+                f"draws {r['draws']:4d}   ({time.time() - t0:.0f} s)",
+                flush=True,
+            )
     out = Path(args.out)
     with open(out / "roundrobin.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
     # Each level's record against each other level, both sides pooled (2 x episodes games).
-    lines = [f"dogfight_v0 5v5, both teams scripted, {args.episodes} episodes per side and pair, seed {args.seed}"
-             + (f", {' '.join(args.set)}" if args.set else "") + ":", "",
-             "| level \\ against | " + " | ".join(LEVELS) + " |", "|---|" + "---|" * len(LEVELS)]
+    lines = [
+        f"dogfight_v0 5v5, both teams scripted, {args.episodes} episodes per side and pair, seed {args.seed}"
+        + (f", {' '.join(args.set)}" if args.set else "")
+        + ":",
+        "",
+        "| level \\ against | " + " | ".join(LEVELS) + " |",
+        "|---|" + "---|" * len(LEVELS),
+    ]
     for a in LEVELS:
         cells = []
         for b in LEVELS:
@@ -100,10 +115,16 @@ def main(argv=None) -> int:
             draws = ab["draws"] + ba["draws"]
             cells.append(f"{wins}-{losses}-{draws}")
         lines.append(f"| **{a}** | " + " | ".join(cells) + " |")
-    lines += ["", "Each cell: wins-losses-draws of the row's level against the column's, over both sides.", "",
-              "Missiles of each level over all its games: launched, hit (of launched), seeker duds (of launched),",
-              "missed = expired with the target alive (of launched; a missile whose target died first is neither):", "",
-              "| level | launched | hit | dud | missed |", "|---|---|---|---|---|"]
+    lines += [
+        "",
+        "Each cell: wins-losses-draws of the row's level against the column's, over both sides.",
+        "",
+        "Missiles of each level over all its games: launched, hit (of launched), seeker duds (of launched),",
+        "missed = expired with the target alive (of launched; a missile whose target died first is neither):",
+        "",
+        "| level | launched | hit | dud | missed |",
+        "|---|---|---|---|---|",
+    ]
     for a in LEVELS:
         tot = dict.fromkeys(("launched", "hits", "duds", "misses"), 0)
         for r in rows:

@@ -28,12 +28,22 @@ sys.path.insert(0, str(ROOT))
 from coordinator.experiments.stats import staleness_values  # noqa: E402
 
 RUNS = ROOT / "runs" / "fedmodes"
-VARIANTS = [("sync", "sync rounds (quorum 1.0)"), ("partial", "sync, partial rounds"),
-            ("async", "async (FedAsync)"), ("buffered", "buffered (FedBuff, K = 2)")]
-FACTORS = [("loss", "faults.fed.loss_p", "fed-link loss p"), ("latency", "faults.fed.latency_ms", "fed-link latency (ms)")]
-METRICS = [("success_rate", "success", 100.0, "{:.1f}"), ("mean_return", "mean return", 1.0, "{:.1f}"),
-           ("fed_quorum_rate", "rounds with a new model", 100.0, "{:.0f} %"),
-           ("fed_staleness_mean", "mean staleness", 1.0, "{:.2f}")]
+VARIANTS = [
+    ("sync", "sync rounds (quorum 1.0)"),
+    ("partial", "sync, partial rounds"),
+    ("async", "async (FedAsync)"),
+    ("buffered", "buffered (FedBuff, K = 2)"),
+]
+FACTORS = [
+    ("loss", "faults.fed.loss_p", "fed-link loss p"),
+    ("latency", "faults.fed.latency_ms", "fed-link latency (ms)"),
+]
+METRICS = [
+    ("success_rate", "success", 100.0, "{:.1f}"),
+    ("mean_return", "mean return", 1.0, "{:.1f}"),
+    ("fed_quorum_rate", "rounds with a new model", 100.0, "{:.0f} %"),
+    ("fed_staleness_mean", "mean staleness", 1.0, "{:.2f}"),
+]
 
 
 def _read(path: Path) -> list[dict]:
@@ -71,8 +81,10 @@ def collect(runs: Path = RUNS) -> None:
                         shutil.copy2(src / entry[key], out / entry[key])
             counts = Counter(staleness_values(_read(src / "rounds.csv")))
             value = next(iter(cell["params"].values()))
-            hist += [{"cell": cell["dir"], "value": value, "seed": cell["seed"], "staleness": t, "count": n}
-                     for t, n in sorted(counts.items())]
+            hist += [
+                {"cell": cell["dir"], "value": value, "seed": cell["seed"], "staleness": t, "count": n}
+                for t, n in sorted(counts.items())
+            ]
         with open(dst / "staleness.csv", "w", newline="") as f:
             w = csv.DictWriter(f, ["cell", "value", "seed", "staleness", "count"])
             w.writeheader()
@@ -114,8 +126,11 @@ def table() -> str:
             lines.append("| variant | " + " | ".join(f"{x:g}" for x in values) + " |")
             lines.append("|---|" + "---|" * len(values))
             for v, vlabel in VARIANTS:
-                lines.append(f"| {vlabel} | " + " | ".join(_fmt(pts[(v, f)].get(x), metric, scale, pattern)
-                                                      for x in values) + " |")
+                lines.append(
+                    f"| {vlabel} | "
+                    + " | ".join(_fmt(pts[(v, f)].get(x), metric, scale, pattern) for x in values)
+                    + " |"
+                )
             lines.append("")
     return "\n".join(lines)
 
