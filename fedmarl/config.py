@@ -404,9 +404,23 @@ def loads_config(text: str, overrides: Iterable[str] = (), origin: str = "<strin
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ConfigError("", f"{origin}: invalid TOML: {e}") from None
+    _upgrade(raw)
     for item in overrides:
         apply_override(raw, item)
     return build_dataclass(Config, raw, "")
+
+
+# Values a config written by an earlier version holds where nothing read them: a run directory's
+# config.toml (every field resolved) still loads, with the field's default. Given as an override
+# they fail like any other bad value.
+_RETIRED_VALUES = {("fed", "staleness"): ("drop", "weight")}  # before fed.mode: sync rounds never read it
+
+
+def _upgrade(raw: dict[str, Any]) -> None:
+    for (table, key), values in _RETIRED_VALUES.items():
+        t = raw.get(table)
+        if isinstance(t, dict) and t.get(key) in values:
+            del t[key]
 
 
 def apply_override(raw: dict[str, Any], item: str) -> None:

@@ -14,7 +14,7 @@ from fedmarl import wire
 from fedmarl.asynchronous import mix, staleness_factor
 from fedmarl.config import FaultsConfig, FedConfig, load_config
 from fedmarl.faults import FaultModel, LinkFaults
-from tests.coordinator.conftest import FAULTY, TINY, fedmarl, rows, sets
+from tests.coordinator.conftest import FAULTY, ROOT, TINY, fedmarl, rows, sets
 
 M = ["d0", "d1", "d2"]
 DT = 0.1
@@ -184,3 +184,15 @@ def test_resume_keeps_the_server_state(tmp_path, extra):
         saved = plan.rundir.read_resume()["server"]["defender"][0]
         assert vel and all(np.array_equal(vel[k], saved[f"velocity/{k}"]) for k in vel)
         assert not math.isnan(float(next(iter(vel.values())).sum()))
+
+
+def test_a_config_from_before_the_modes_still_loads_and_the_old_values_are_refused_when_given():
+    from fedmarl.config import ConfigError
+
+    old = (ROOT / "docs" / "results" / "avoid" / "avoid_mad3qn_n2_s0" / "config.toml").read_text()
+    assert 'staleness = "drop"' in old  # (every field resolved; nothing read it before fed.mode)
+    assert load_config(ROOT / "docs" / "results" / "avoid" / "avoid_mad3qn_n2_s0" / "config.toml").fed.staleness == (
+        "polynomial"
+    )
+    with pytest.raises(ConfigError, match="fed.staleness"):
+        load_config(None, ["fed.staleness=drop"])
