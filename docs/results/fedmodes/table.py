@@ -25,7 +25,7 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[2]
 sys.path.insert(0, str(ROOT))
 
-from coordinator.experiments.stats import staleness_values  # noqa: E402
+from coordinator.experiments.stats import mean_ci, staleness_values  # noqa: E402
 
 RUNS = ROOT / "runs" / "fedmodes"
 VARIANTS = [
@@ -39,8 +39,9 @@ FACTORS = [
     ("latency", "faults.fed.latency_ms", "fed-link latency (ms)"),
 ]
 METRICS = [
-    ("success_rate", "success", 100.0, "{:.1f}"),
-    ("mean_return", "mean return", 1.0, "{:.1f}"),
+    ("success_rate", "success, last 20 % of the episodes (%)", 100.0, "{:.1f}"),
+    ("whole_success", "success over every episode (%): how fast it learned", 100.0, "{:.1f}"),
+    ("mean_return", "mean return, last 20 %", 1.0, "{:.1f}"),
     ("fed_quorum_rate", "rounds with a new model", 100.0, "{:.0f} %"),
     ("fed_staleness_mean", "mean staleness", 1.0, "{:.2f}"),
 ]
@@ -105,6 +106,23 @@ def _points() -> dict:
     return out
 
 
+def _whole_run(v: str, f: str) -> dict:
+    """fault value -> the success over every episode of its cells (``summary.json``: how fast
+    they learned, beside the last 20 %), mean and CI over the seeds."""
+    by_value: dict = defaultdict(list)
+    for s in (HERE / f"{v}-{f}").glob("*/summary.json"):
+        value = float(s.parent.name.split("__")[0].split("=", 1)[1])
+        by_value[value].append(json.loads(s.read_text())["success_rate"])
+    if f == "latency":  # its 0 is the loss sweep's no-fault point
+        for s in (HERE / f"{v}-loss").glob("faults.fed.loss_p=0__*/summary.json"):
+            by_value[0.0].append(json.loads(s.read_text())["success_rate"])
+    out = {}
+    for value, xs in by_value.items():
+        iv = mean_ci(xs)
+        out[value] = {"whole_success_mean": str(iv.mean), "whole_success_ci95": str(iv.half_width)}
+    return out
+
+
 def _fmt(row: dict | None, metric: str, scale: float, pattern: str) -> str:
     if row is None or row.get(f"{metric}_mean") in (None, "", "nan"):
         return "–"
@@ -121,6 +139,10 @@ def table() -> str:
     lines = []
     for f, _, label in FACTORS:
         values = sorted({x for v, _ in VARIANTS for x in pts[(v, f)]})
+        for v, _ in VARIANTS:
+            whole = _whole_run(v, f)
+            for x, r in pts[(v, f)].items():
+                r.update(whole.get(x, {}))
         for metric, mlabel, scale, pattern in METRICS:
             lines.append(f"**{mlabel}** against {label} (mean ± 95 % CI over seeds; seeds in brackets)\n")
             lines.append("| variant | " + " | ".join(f"{x:g}" for x in values) + " |")
