@@ -54,6 +54,12 @@ def collect(runs: Path = RUNS) -> None:
         shutil.copy2(run / "eval_test" / "eval.json", dst / "eval_test" / "eval.json")
         last = max((d for d in (run / "checkpoints").glob("round_*") if d.is_dir()), key=lambda d: d.name)
         shutil.copytree(last, dst / "checkpoints" / last.name)
+        # What `fedmarl eval --policy global` reads beside it: the pointer to the last global
+        # model and a member's checkpoint meta for the actor's shape (the weights stay behind).
+        shutil.copy2(run / "checkpoints" / "latest.json", dst / "checkpoints" / "latest.json")
+        for meta in sorted((run / "checkpoints" / "agents").glob("*/meta.json")):
+            (dst / "checkpoints" / "agents" / meta.parent.name).mkdir(parents=True, exist_ok=True)
+            shutil.copy2(meta, dst / "checkpoints" / "agents" / meta.parent.name / "meta.json")
         with open(run / "rounds.csv", newline="") as f:
             rounds = list(csv.DictReader(f))
         screen = {k: sum(int(r[k] or 0) for r in rounds) for k in ("capped", "clipped", "rejected", "dropped")}
