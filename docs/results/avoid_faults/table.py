@@ -1,9 +1,23 @@
-"""The avoid_v0 fault study's compact table from the sweeps' results.csv beside this script.
+"""The avoid_v0 fault study's tables from the sweeps' results.csv files under this folder.
 
-    python docs/results/avoid_faults/table.py     # writes table.md here
+    python docs/results/avoid_faults/table.py     # writes every table.md / trained.md below
 
-Each `<family>/results.csv` is what `fedmarl sweep --eval` wrote (mean and 95 % CI over the
-three evaluation seeds of 100 episodes each); `<family>/plots/` are its plots.
+Two policies were swept (docs/experiments.md, section 4):
+
+- ``best_mad3qn_n6_s0/``: the selected 6-UAV MAD3QN policy of the second avoid stop
+  (``docs/results/avoid/avoid_mad3qn_n6_s0/checkpoints/best``, 99.5 % on the 200 test
+  episodes). Its sweeps are ``best_mad3qn_n6_s0/<family>/``; ``best_mad3qn_n6_s0/trained_perfect``
+  and ``trained_degraded`` fly it and the policy trained under degraded team links
+  (``best_mad3qn_n6_degraded_s0/``, the run directory) on perfect and degraded links.
+  Tables: ``best_mad3qn_n6_s0/table.md`` and ``best_mad3qn_n6_s0/trained.md``.
+- the first stop's 85.5 % policy (``policy_mad3qn_n6_s0``): its sweeps are ``<family>/`` here,
+  its trained comparison ``trained_mad3qn_n6_s0`` / ``trained_mad3qn_n6_degraded_s0``. Tables:
+  ``table.md`` and ``trained.md`` here.
+
+Each ``results.csv`` is what ``fedmarl sweep --eval`` wrote (mean and 95 % CI, Student t, over
+the three evaluation seeds of 100 episodes each), ``cells.csv`` its per-seed rows (the "failed
+episodes" column pools them; the first policy's sweeps predate it and show "–");
+``<family>/plots/`` are its plots. ``best_mad3qn_n6_s0/run.sh`` made and copied everything there.
 """
 
 from __future__ import annotations
@@ -14,10 +28,18 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 FAMILIES = {"latency": "faults.team.latency_ms", "loss": "faults.team.loss_p", "ge": "faults.team.ge_p",
-            "blackout": "faults.team.blackout_duration_s"}
+            "blackout": "faults.team.blackout_duration_s",
+            "blind": "faults.team.loss_p"}  # the diagnostic: a team that hears (almost) nothing of itself
 # (column, metric): the sweeps name a 0/1 outcome `<key>_rate` and a count `<key>`.
 METRICS = [("success", "success_rate"), ("UAV-UAV collisions / episode", "collisions_uav"),
            ("UAV-obstacle collisions / episode", "collisions_obstacle"), ("mean return", "mean_return")]
+# (folder of the fault sweeps, [(trained-comparison folder, "trained on" label)])
+STUDIES = [
+    (HERE, [("trained_mad3qn_n6_s0", "perfect links (5,000 episodes)"),
+            ("trained_mad3qn_n6_degraded_s0", "degraded links (2,268 episodes)")]),
+    (HERE / "best_mad3qn_n6_s0", [("trained_perfect", "perfect links (5,000 episodes, selected)"),
+                                  ("trained_degraded", "degraded links (5,000 episodes, selected)")]),
+]
 
 
 def cell(row: dict, key: str) -> str:
@@ -28,18 +50,66 @@ def cell(row: dict, key: str) -> str:
     return "–"
 
 
-def main() -> int:
-    lines = ["| fault | value | " + " | ".join(c for c, _ in METRICS) + " |", "|" + "---|" * (2 + len(METRICS))]
+def read(path: Path) -> list[dict]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def failed(folder: Path, key: str) -> dict[str, tuple[int, int]]:
+    """value -> (failed episodes, episodes), pooled over the evaluation seeds of ``cells.csv``."""
+    path = folder / "cells.csv"
+    out: dict[str, tuple[int, int]] = {}
+    if not path.is_file():
+        return out
+    for r in read(path):
+        n = int(float(r["episodes"]))
+        f, t = out.get(r[key], (0, 0))
+        out[r[key]] = (f + round((1.0 - float(r["success_rate"])) * n), t + n)
+    return out
+
+
+def fault_table(folder: Path) -> list[str]:
+    lines = ["| fault | value | " + " | ".join(c for c, _ in METRICS) + " | failed episodes |",
+             "|" + "---|" * (3 + len(METRICS))]
     for family, key in FAMILIES.items():
-        path = HERE / family / "results.csv"
+        path = folder / family / "results.csv"
         if not path.is_file():
             continue
-        with open(path, newline="") as f:
-            rows = sorted(csv.DictReader(f), key=lambda r: float(r[key]))
-        for r in rows:
-            lines.append(f"| {family} | {r[key]} | " + " | ".join(cell(r, m) for _, m in METRICS) + " |")
-    (HERE / "table.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+        fails = failed(folder / family, key)
+        for r in sorted(read(path), key=lambda r: float(r[key])):
+            f, n = fails.get(r[key], (None, None))
+            lines.append(f"| {family} | {r[key]} | " + " | ".join(cell(r, m) for _, m in METRICS)
+                         + (f" | {f} / {n} |" if f is not None else " | – |"))
+    return lines
+
+
+def trained_table(folder: Path, cells: list[tuple[str, str]]) -> list[str]:
+    lines = ["| trained on | success, perfect links | success, degraded links "
+             "| UAV–UAV collisions / episode, perfect | UAV–UAV collisions / episode, degraded "
+             "| UAV–obstacle collisions / episode, perfect | UAV–obstacle collisions / episode, degraded |",
+             "|" + "---|" * 7]
+    for name, label in cells:
+        path = folder / name / "results.csv"
+        if not path.is_file():
+            continue
+        by = {r["faults.team"]: r for r in read(path)}
+        p, d = by.get("perfect", {}), by.get("degraded", {})
+        lines.append(f"| {label} | {cell(p, 'success_rate')} | {cell(d, 'success_rate')} "
+                     f"| {cell(p, 'collisions_uav')} | {cell(d, 'collisions_uav')} "
+                     f"| {cell(p, 'collisions_obstacle')} | {cell(d, 'collisions_obstacle')} |")
+    return lines
+
+
+def main() -> int:
+    for folder, cells in STUDIES:
+        if not folder.is_dir():
+            continue
+        for name, lines in (("table.md", fault_table(folder)), ("trained.md", trained_table(folder, cells))):
+            if len(lines) <= 2:
+                continue
+            (folder / name).write_text("\n".join(lines) + "\n")
+            print(f"## {(folder / name).relative_to(HERE.parents[2])}\n")
+            print("\n".join(lines) + "\n")
     return 0
 
 
