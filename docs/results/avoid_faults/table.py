@@ -9,7 +9,8 @@ Two policies were swept (docs/experiments.md, section 4):
   episodes). Its sweeps are ``best_mad3qn_n6_s0/<family>/``; ``best_mad3qn_n6_s0/trained_perfect``
   and ``trained_degraded`` fly it and the policy trained under degraded team links
   (``best_mad3qn_n6_degraded_s0/``, the run directory) on perfect and degraded links.
-  Tables: ``best_mad3qn_n6_s0/table.md`` and ``best_mad3qn_n6_s0/trained.md``.
+  Tables: ``best_mad3qn_n6_s0/table.md`` and ``best_mad3qn_n6_s0/trained.md``;
+  ``compare.md`` sets both policies side by side, cell by cell.
 - the first stop's 85.5 % policy (``policy_mad3qn_n6_s0``): its sweeps are ``<family>/`` here,
   its trained comparison ``trained_mad3qn_n6_s0`` / ``trained_mad3qn_n6_degraded_s0``. Tables:
   ``table.md`` and ``trained.md`` here.
@@ -100,6 +101,24 @@ def trained_table(folder: Path, cells: list[tuple[str, str]]) -> list[str]:
     return lines
 
 
+def compare_table(first: Path, best: Path) -> list[str]:
+    """Both policies cell by cell: success and UAV-UAV / UAV-obstacle collisions per episode."""
+    lines = ["| fault | value | success, first policy | success, selected policy "
+             "| UAV–UAV collisions / episode, first | UAV–UAV, selected "
+             "| UAV–obstacle collisions / episode, first | UAV–obstacle, selected |", "|" + "---|" * 8]
+    for family, key in FAMILIES.items():
+        a, b = first / family / "results.csv", best / family / "results.csv"
+        if not (a.is_file() and b.is_file()):
+            continue
+        ra, rb = {float(r[key]): r for r in read(a)}, {float(r[key]): r for r in read(b)}
+        for v in sorted(set(ra) & set(rb)):
+            x, y = ra[v], rb[v]
+            lines.append(f"| {family} | {x[key]} | {cell(x, 'success_rate')} | {cell(y, 'success_rate')} "
+                         f"| {cell(x, 'collisions_uav')} | {cell(y, 'collisions_uav')} "
+                         f"| {cell(x, 'collisions_obstacle')} | {cell(y, 'collisions_obstacle')} |")
+    return lines
+
+
 def main() -> int:
     for folder, cells in STUDIES:
         if not folder.is_dir():
@@ -110,6 +129,9 @@ def main() -> int:
             (folder / name).write_text("\n".join(lines) + "\n")
             print(f"## {(folder / name).relative_to(HERE.parents[2])}\n")
             print("\n".join(lines) + "\n")
+    lines = compare_table(HERE, HERE / "best_mad3qn_n6_s0")
+    (HERE / "compare.md").write_text("\n".join(lines) + "\n")
+    print("## docs/results/avoid_faults/compare.md\n\n" + "\n".join(lines))
     return 0
 
 

@@ -19,9 +19,11 @@ tick (until it arrives), measures on the joint truth (not on what the policy see
   (collision: 15 m);
 - ``min_sep_m``: per episode the closest approach of any two UAVs (median over episodes);
 - ``same_side``: the share of a team's UAVs that pass the arena's centre on the team's majority
-  side (left or right of their own start-goal line, sign of the mean cross product over the
-  flight): 1.0 means all pass alike, a roundabout; 0.5 is as many each way;
-- ``right_side``: the share of UAVs that pass the centre on their right.
+  side (their path left or right of their own start-goal line, sign of the mean cross product
+  over the flight): 1.0 means all pass alike, a roundabout; 0.5 is as many each way;
+- ``right_side``: the share of UAVs whose path lies right of their start-goal line: they pass
+  right of the centre, keeping it on their left (all of them: a counter-clockwise roundabout,
+  as in right-hand traffic; none: clockwise).
 """
 
 from __future__ import annotations
@@ -133,7 +135,7 @@ def table() -> int:
     pct = lambda v: f"{100 * float(v):.1f} %"  # noqa: E731
     lines = ["| flown | episodes | success | flying ticks with a teammate in view (< 250 m) | ... within 60 m "
              "| ... within 30 m | closest approach per episode, median | UAVs passing the centre on the team's "
-             "majority side | UAVs passing it on their right |", "|" + "---|" * 9]
+             "majority side | UAVs passing right of the centre (it on their left) |", "|" + "---|" * 9]
     for r in rows:
         lines.append(f"| {r['case']} | {r['episodes']} | {pct(r['success'])} | {pct(r['in_view'])} | "
                      f"{pct(r['near_60'])} | {pct(r['near_30'])} | {float(r['min_sep_m']):.0f} m | "
