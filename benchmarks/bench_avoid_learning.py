@@ -111,13 +111,17 @@ def train_until(mode: str, config: str, out: Path, target: float, window: int, l
     if proc.returncode not in (0, 130):
         tail = (out.parent / f"{mode}.log").read_text()[-2000:]
         raise SystemExit(f"fedmarl {mode} {config} exited {proc.returncode}:\n{tail}")
+    train_s = round(time.monotonic() - t0, 1)  # the training command's wall time, start-up included
     summary = json.loads((out / "summary.json").read_text()) if (out / "summary.json").is_file() else {}
     rows = _done_rows(out / "episodes.csv")
     if greedy:
         reached = first_greedy_hit(out, t0_wall, target, 100)
+    # "wall_s" is the training's alone: the greedy evaluations of the snapshots come after it and
+    # are not part of the learning speed (they were counted in it before).
     return {"mode": mode, "reached": reached, "episodes": len(rows),
-            "world_steps_per_s": summary.get("world_steps_per_s"), "wall_s": round(time.monotonic() - t0, 1),
-            "status": summary.get("status")}
+            "world_steps_per_s": summary.get("world_steps_per_s"), "wall_s": train_s,
+            "eval_s": round(time.monotonic() - t0 - train_s, 1), "status": summary.get("status"),
+            "world_steps": summary.get("world_steps"), "stopped_at_limit": train_s > limit_s}
 
 
 def main(argv=None) -> int:
@@ -149,12 +153,14 @@ def main(argv=None) -> int:
     how = "greedy success of a snapshot (100 validation episodes)" if args.greedy else \
         f"success over the last {args.window} training episodes"
     print(f"\n{args.config}, target {args.target:.0%} {how}")
-    print(f"{'mode':6} {'world-steps/s':>14} {'wall s to target':>17} {'episodes':>9} {'world-steps':>12}")
+    print(f"{'mode':6} {'world-steps/s':>14} {'wall s to target':>17} {'episodes':>9} {'world-steps':>12} "
+          f"{'training wall s':>16}")
     for r in results:
         hit = r["reached"]
+        cut = " (stopped at --limit-s)" if r["stopped_at_limit"] else ""
         print(f"{r['mode']:6} {r['world_steps_per_s'] or float('nan'):14.1f} "
               f"{hit['wall_s'] if hit else 'not reached':>17} {hit['episodes'] if hit else r['episodes']:>9} "
-              f"{hit['world_steps'] if hit else '':>12}")
+              f"{hit['world_steps'] if hit else '':>12} {r['wall_s']:>16}{cut}")
     if args.json:
         Path(args.json).write_text(json.dumps({"config": args.config, "target": args.target, "window": args.window,
                                                "results": results}, indent=2))
