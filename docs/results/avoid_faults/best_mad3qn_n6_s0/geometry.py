@@ -87,7 +87,7 @@ def measure(episodes: list[np.ndarray]) -> dict:
 
 
 def fly_policy(policy: Path, sets: list[str], tag: str) -> tuple[list[np.ndarray], float]:
-    from coordinator import evaluate
+    from coordinator.experiments import evaluate
 
     rec = evaluate.TrajectoryRecorder()
     out = ROOT / "runs" / "geometry" / tag
