@@ -55,14 +55,14 @@ class FederationClient:
         self._globals: dict[int, Any] = {}  # round -> GlobalModel
         self._round_wait: list[tuple[int, int]] = []  # (round, tick at which its global is due)
         self._adopt: dict[int, Any] = {}  # tick -> (round or version, params) to adopt
-        self._latest: dict[int, Any] = {}  # async / buffered: version -> the group's latest model, re-sent at a start
+        self._latest: wire.GlobalModel | None = None  # async / buffered: the group's latest model, re-sent at a start
         self.asynchronous = spec.fed_mode != "sync"
 
     def on_global(self, msg: wire.GlobalModel) -> None:
         if msg.group != self.spec.group:
             return
         if self.asynchronous and msg.version >= 0 and msg.time_s < 0:
-            self._latest = {msg.version: msg}  # (only the newest is ever started from)
+            self._latest = msg  # (only the newest is ever started from)
         else:
             self._globals[msg.round] = msg
 
@@ -78,7 +78,7 @@ class FederationClient:
         if global_round is not None and self.learner is not None:
             # (async: the group's latest version, re-sent before the start; the start names one
             # group's version only, and groups count their versions apart)
-            g = next(iter(self._latest.values()), None) if self.asynchronous else self._globals.get(int(global_round))
+            g = self._latest if self.asynchronous else self._globals.get(int(global_round))
             if g is not None:
                 self.learner.set_params(dict(g.params))
                 self.base_round = g.version if self.asynchronous else int(global_round)

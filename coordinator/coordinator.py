@@ -131,17 +131,7 @@ class Coordinator:
         self.last_tick = 0
         self.start_tick = 0
         # The federation: every group's global model and server state (restored with the rows).
-        self.fed = FederationServer(
-            spec.groups,
-            spec.worlds,
-            spec.dt,
-            spec.strategy,
-            spec.strategy_kwargs,
-            spec.quorum,
-            spec.deadline_s,
-            spec.fed,
-            fault_model,
-        )
+        self.fed = FederationServer.for_spec(spec, fault_model)
         self._restore(resume)
         self.fed.start_tick = self.start_tick
         self.rd.event("start", members_expected=spec.expected, resume=resume is not None)

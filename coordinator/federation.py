@@ -68,7 +68,7 @@ class Closed:
 @dataclass
 class _Arrival:
     member: str
-    time_s: float  # simulated arrival at the coordinator
+    time_s: float | None  # simulated arrival at the coordinator (None: every try lost)
     tries: int  # 1 = the first try arrived
 
 
@@ -117,15 +117,31 @@ class FederationServer:
         self._version_of_round: dict[str, dict[int, int]] = {}  # sync: group -> round -> version
         self._last_update_tick: dict[str, int] = {}  # member -> tick of its last update (the samples cap)
 
+    @classmethod
+    def for_spec(cls, spec, faults=None) -> FederationServer:
+        """The server of a ``coordinator.coordinator.CoordinatorSpec``."""
+        return cls(
+            spec.groups,
+            spec.worlds,
+            spec.dt,
+            spec.strategy,
+            spec.strategy_kwargs,
+            spec.quorum,
+            spec.deadline_s,
+            spec.fed,
+            faults,
+        )
+
     @property
     def mode(self) -> str:
         return self.cfg.mode
 
     # ------------------------------------------------------------------ shared steps
-    def _uplink(self, m: str, rs: RoundState, send_time: float) -> tuple[_Arrival | None, int]:
-        """When member ``m``'s update reaches the coordinator (None: every try lost) and the tries made."""
+    def _uplink(self, m: str, rs: RoundState, send_time: float) -> _Arrival:
+        """When member ``m``'s update reaches the coordinator (``time_s`` None: every try lost),
+        and the tries made."""
         if self.faults is None:
-            return _Arrival(m, send_time, 1), 1
+            return _Arrival(m, send_time, 1)
         up = rs.updates[m]
         size = sum(a.nbytes for a in up.params.values())
         link = self.faults.link(m, "coordinator", "fed")
@@ -136,8 +152,22 @@ class FederationServer:
             # existed); with them, each try is one of k consecutive indices of the round.
             d = link.send(rs.round if k == 1 else rs.round * k + attempt, t, size)
             if d.dropped is None and not d.corrupt:  # a corrupted update fails to decode: lost
-                return _Arrival(m, t + d.delay_s, attempt + 1), attempt + 1
-        return None, k
+                return _Arrival(m, t + d.delay_s, attempt + 1)
+        return _Arrival(m, None, k)
+
+    def _arrivals(self, rs: RoundState, members: list[str], send_time: float) -> tuple[list[_Arrival], dict]:
+        """The updates of ``members`` that reached the coordinator (in member order), and the
+        counts ``dropped`` (every try lost), ``retried`` (retransmissions) and ``recovered``."""
+        got, counts = [], {"dropped": 0, "retried": 0, "recovered": 0}
+        for m in sorted(members):
+            a = self._uplink(m, rs, send_time)
+            counts["retried"] += a.tries - 1
+            if a.time_s is None:
+                counts["dropped"] += 1
+            else:
+                counts["recovered"] += a.tries > 1
+                got.append(a)
+        return got, counts
 
     def _capped_weights(self, rs: RoundState) -> tuple[dict[str, float], list[tuple[str, str, str]]]:
         """Each update's FedAvg weight: its claimed ``samples``, capped at what the member could
@@ -184,18 +214,9 @@ class FederationServer:
     # ------------------------------------------------------------------ sync
     def _close_sync(self, rs: RoundState, members: list[str]) -> Closed:
         send_time = rs.tick * self.dt
-        accepted, dropped, late, retried, recovered = [], 0, 0, 0, 0
-        for m in sorted(members):
-            arrival, tries = self._uplink(m, rs, send_time)
-            retried += tries - 1
-            if arrival is None:
-                dropped += 1
-                continue
-            recovered += arrival.tries > 1
-            if arrival.time_s - send_time > self.deadline_s + 1e-12:
-                late += 1
-                continue
-            accepted.append(m)
+        arrived, counts = self._arrivals(rs, members, send_time)
+        accepted = [a.member for a in arrived if a.time_s - send_time <= self.deadline_s + 1e-12]
+        late = len(arrived) - len(accepted)
         need = max(1, math.ceil(self.quorum * len(members) - 1e-9))
         partial = self.cfg.partial and 0 < len(accepted) < need
         params: dict = {}
@@ -228,15 +249,15 @@ class FederationServer:
             rs,
             members,
             accepted=len(accepted) - rejected,
-            dropped=dropped,
+            dropped=counts["dropped"],
             late=late,
             rejected=rejected,
             quorum_met=int(bool(params)),
             participants=accepted,
             stale=0,
             staleness=stale,
-            retried=retried,
-            recovered=recovered,
+            retried=counts["retried"],
+            recovered=counts["recovered"],
             partial=int(partial and bool(params)),
         )
         return Closed(row, screened, params, accepted, new_model=bool(params))
@@ -245,15 +266,7 @@ class FederationServer:
     def _fold(self, rs: RoundState, members: list[str]) -> Closed:
         g, cfg = rs.group, self.cfg
         send_time = rs.tick * self.dt
-        arrivals, dropped, retried, recovered = [], 0, 0, 0
-        for m in sorted(members):
-            arrival, tries = self._uplink(m, rs, send_time)
-            retried += tries - 1
-            if arrival is None:
-                dropped += 1
-            else:
-                recovered += arrival.tries > 1
-                arrivals.append(arrival)
+        arrivals, counts = self._arrivals(rs, members, send_time)
         arrivals.sort(key=lambda a: (a.time_s, a.member))  # the order they reach the coordinator
         names = [a.member for a in arrivals]
         screened: list = []
@@ -286,15 +299,15 @@ class FederationServer:
             rs,
             members,
             accepted=len(folded),
-            dropped=dropped,
+            dropped=counts["dropped"],
             late=0,
             rejected=rejected,
             quorum_met=int(new),
             participants=folded,
             stale=stale,
             staleness=staleness,
-            retried=retried,
-            recovered=recovered,
+            retried=counts["retried"],
+            recovered=counts["recovered"],
             partial=0,
         )
         params = self.globals[g][1] if new else {}

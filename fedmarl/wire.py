@@ -308,10 +308,9 @@ class Bye(ControlRecord):
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
-class Ready(ControlRecord):
-    """UAV → coordinator, answering a poll before its first epoch: where it stands."""
+class _Standing(ControlRecord):
+    """Where a member stands: the counters every member agrees on (``Ready``, ``Halted``)."""
 
-    KIND: ClassVar[str] = "ready"
     FROM_COORDINATOR: ClassVar[bool] = False
     uav: str = _req(TEXT)
     epoch: int = _req(NAT)
@@ -322,17 +321,17 @@ class Ready(ControlRecord):
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
-class Halted(ControlRecord):
+class Ready(_Standing):
+    """UAV → coordinator, answering a poll before its first epoch: where it stands."""
+
+    KIND: ClassVar[str] = "ready"
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Halted(_Standing):
     """UAV → coordinator: it stopped ticking (a member was lost, or a pause), and where it stands."""
 
     KIND: ClassVar[str] = "halted"
-    FROM_COORDINATOR: ClassVar[bool] = False
-    uav: str = _req(TEXT)
-    epoch: int = _req(NAT)
-    tick: int = _req(NAT)
-    e_done: int = _req(NAT)
-    next_round: int = _req(NAT)
-    next_episode: list[int] = _req(COUNTS)
     reason: str | None = _opt(TEXT)
 
 

@@ -274,17 +274,7 @@ def _federation_facts(spec, fault_model) -> list:
     from coordinator.federation import FederationServer, RoundState
     from fedmarl import wire
 
-    server = FederationServer(
-        spec.groups,
-        spec.worlds,
-        spec.dt,
-        spec.strategy,
-        spec.strategy_kwargs,
-        spec.quorum,
-        spec.deadline_s,
-        spec.fed,
-        fault_model,
-    )
+    server = FederationServer.for_spec(spec, fault_model)
     rng = np.random.default_rng(0)
     out = []
     for g, members in sorted(spec.groups.items()):
