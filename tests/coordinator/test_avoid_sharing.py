@@ -174,3 +174,6 @@ def test_the_table_configs_differ_only_in_the_listed_keys(name):
     shares = other.get("learner.shared", False)
     assert shares == (other["learner.algo"] in ("mad3qn", "madqn"))
     assert other.get("fed.enabled") == shares, "federation only stands in for a shared network"
+    # One network per UAV keeps the shared network's replay ratio: a sixth of the batches per tick,
+    # rounded to one gradient step (the config says why).
+    assert other.get("learner.gradient_steps", 4) == (4 if shares or other["learner.algo"] == "random" else 1)
