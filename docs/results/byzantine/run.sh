@@ -3,6 +3,7 @@
 # each its own D3QN learner and replay, FedAvg every 5 ticks, one gradient step per tick.
 #   bash docs/results/byzantine/run.sh SETTING SEED [EPISODES]
 #   SETTING  1of3: 3 UAVs, uav_2 attacking;  2of8: 8 UAVs, uav_6 and uav_7 attacking
+#   CELLS="honest scale_fedavg ..." (optional, in the environment) runs only the cells named
 # Cells: honest; and each attack (scale x100, sign_flip, random) under FedAvg without a screen,
 # FedAvg with the median-step screen (an update beyond 3x the round's median step clipped onto
 # it, or rejected; "directed": rejected, and also any update whose step points against the
@@ -27,6 +28,7 @@ base=(--set scenario.n_uavs=$n --set learner.shared=false --set learner.gradient
       --set run.episodes="$episodes" --set run.snapshot_every=0 --set run.seed="$seed")
 cell() {  # name, sets...
   local name=$1; shift
+  if [ -n "${CELLS:-}" ] && [[ " $CELLS " != *" $name "* ]]; then return; fi
   local run=$out/${setting}_${name}_s$seed
   [ -f "$run/summary.json" ] || fedmarl debug avoid_mad3qn_n3 "${base[@]}" "$@" --out "$run" > "$run.log" 2>&1
   [ -f "$run/eval_test/eval.json" ] || fedmarl eval "$run" --policy global --episodes 200 --seed 1000 \
