@@ -2,8 +2,10 @@
 models it adopts.
 
 Every decision is a function of simulated time, so ``run`` and ``debug`` agree byte for byte:
-a round is due at a tick (``fed.round_every_ticks``) or once the swarm's completed episodes pass
-a multiple of ``fed.round_every`` per world. In ``sync`` mode its result is waited for at the
+a round is due at a tick (``fed.round_every_ticks``), right after every N-th update of an
+on-policy learner (``fed.round_every_updates``: each rollout's policy is averaged before the
+next rollout is collected), or once the swarm's completed episodes pass a multiple of
+``fed.round_every`` per world. In ``sync`` mode its result is waited for at the
 round's tick plus ``fed.deadline_ms`` (the tick does not run before it is here), then adopted
 after the downlink's simulated delay, or never when the ``fed`` fault model drops it. In
 ``async`` and ``buffered`` modes the result (the group's newest version, and the simulated time
@@ -91,6 +93,11 @@ class FederationClient:
         spec = self.spec
         if spec.round_every_ticks > 0:  # on the tick clock: t + 1 ticks have run
             due = t + 1 >= prog.next_round * spec.round_every_ticks
+        elif spec.round_every_updates > 0:
+            # The update this tick's transition made due runs now rather than after the next
+            # publish: the same update, before the same next action, so the same bits.
+            self._settle()
+            due = self.learner.updates >= prog.next_round * spec.round_every_updates
         else:
             due = prog.e_done >= prog.next_round * spec.round_every * spec.worlds
         if not due:

@@ -73,6 +73,7 @@ class AgentSpec:
     updates: bool = True  # False: feed a learner another UAV trains (centralized parameter sharing)
     save_buffers: str = "interrupted"  # when the last save keeps the replay buffer (run.save_buffers)
     round_every_ticks: int = 0  # > 0: a round every this many ticks instead of by episodes (fed.round_every_ticks)
+    round_every_updates: int = 0  # > 0: a round after every this many learner updates (fed.round_every_updates)
     snapshot_every: int = 0  # world-episodes between snapshots of the learner (run.snapshot_every; 0 = none)
     byzantine: str | None = None  # a poisoned update in place of ours (fed.byzantine_attack; agents.attack)
     byzantine_scale: float = 100.0  # the factor of the "scale" attack (fed.byzantine_scale)

@@ -97,21 +97,15 @@ def _validate_shared(cfg: Config, mode: str) -> bool:
     shared = cfg.learner.params.get("shared", False)
     if not isinstance(shared, bool):
         raise ConfigError("learner.shared", f"expected true or false, got {shared!r}")
+    if cfg.learner.algo == NO_LEARNER:
+        # No learner to share; like the other learner keys of the config being overridden
+        # (`--set learner.algo=random` on a shared config: its no-learning level), it does not apply.
+        return False
     if shared and mode != "debug" and not cfg.fed.enabled:
         raise ConfigError(
             "learner.shared",
             "one learner for a whole team lives in one process: in `fedmarl run` "
             "federation stands in for it, so set fed.enabled=true (or use `fedmarl debug`)",
-        )
-    if shared and cfg.learner.algo == NO_LEARNER:
-        raise ConfigError("learner.shared", f"learner.algo = {NO_LEARNER!r} has no learner to share")
-    if shared and learner_config_cls(cfg.learner.algo).ON_POLICY:
-        # Its rollout takes one time step of every stream per observe; the members would feed it
-        # one after another as if they were consecutive ticks.
-        raise ConfigError(
-            "learner.shared",
-            f"{cfg.learner.algo} is on-policy: its rollout is one batch per tick; "
-            "share an off-policy learner (matd3, maddpg, the DQN family)",
         )
     return shared and mode == "debug"
 
@@ -185,6 +179,12 @@ def plan_from_config(
     learner_params, critic_input = _validate_learner(cfg, needed)
     shared = _validate_shared(cfg, mode)
     groups = {} if shared else _groups(cfg, scenario)  # a shared learner is the whole team's: nothing to average
+    if groups and cfg.fed.round_every_updates > 0 and not learner_config_cls(cfg.learner.algo).ON_POLICY:
+        raise ConfigError(
+            "fed.round_every_updates",
+            f"rounds after updates are for on-policy learners (ppo, ippo, mappo), not {cfg.learner.algo}: "
+            "an off-policy learner updates every tick, so use fed.round_every_ticks",
+        )
     from agents.uav import process_entities  # no torch: agents.uav imports numpy and fedmarl only
 
     entities = [scenario.entities[e] for e in process_entities(scenario)]
@@ -375,6 +375,7 @@ def build_agent(plan: Plan, uav: str, bus, policy=None, shared_learner=None):
         group=group,
         round_every=cfg.fed.round_every,
         round_every_ticks=cfg.fed.round_every_ticks,
+        round_every_updates=cfg.fed.round_every_updates,
         deadline_ticks=plan.deadline_ticks,
         fed_params=tuple(cfg.fed.params),
         critic_input=plan.critic_input,
@@ -461,8 +462,12 @@ def run_debug(plan: Plan, show_progress: bool = True) -> int:
     for u, b in zip(plan.entities, buses[1:]):
         team = plan.scenario.teams[plan.scenario.entity_index(u)]
         agent = build_agent(plan, u, b, shared_learner=team_learner.get(team) if plan.shared else None)
-        if plan.shared and agent.learner is not None:
-            team_learner.setdefault(team, agent.learner)  # the first member builds and trains it
+        if plan.shared and agent.learner is not None and team not in team_learner:
+            team_learner[team] = agent.learner  # the first member builds and trains it
+            feed = getattr(agent.learner, "feed_streams", None)
+            if feed is not None:  # on-policy: the members' batches of a tick make one rollout step
+                sc = plan.scenario
+                feed([j for j in sc.learning if sc.teams[j] == team and sc.entities[j] in plan.learning])
         agents.append(agent)
     plan.rundir.write_json(
         "processes.json",

@@ -566,10 +566,22 @@ class Coordinator:
             busy |= self._try_rounds()
         elif self.phase == self.FINISHING:
             busy |= self._try_rounds()
-            if all(m in self._done for m in self.members) or now > self._finish_deadline:
+            if (all(m in self._done for m in self.members) and self._rows_in()) or now > self._finish_deadline:
                 self._close()
                 busy = True
         return busy
+
+    def finished_status(self, member: str) -> str | None:
+        """How ``member`` ended the run by its own Done record ("completed", ...), "lost" when
+        it vanished during the finish, ``None`` when it was not there at the end."""
+        d = self._done.get(member)
+        return None if d is None else d.get("status")
+
+    def _rows_in(self) -> bool:
+        """Every episode the members counted as done has its row here: the reporter's last rows
+        travel on another key than its Done record, and under load they can come after it."""
+        counted = [int(d["e_done"]) for d in self._done.values() if "e_done" in d]
+        return not counted or self.e_done >= max(counted)
 
     def _close(self) -> None:
         if self.status == "running":

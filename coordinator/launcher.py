@@ -174,9 +174,15 @@ class Launcher:
                     file=sys.stderr,
                 )
                 return 1
-            if failed and status != "completed":
+            # A UAV whose process failed and that did not come back to finish with the others
+            # (a crash, a kill nobody restarted) fails the run, even when the rest completed it.
+            unfinished = {u: rc for u, rc in failed.items() if coord.finished_status(u) != "completed"}
+            if unfinished or (failed and status != "completed"):
                 print(
-                    "UAV processes failed: " + ", ".join(f"{u} (exit {rc})" for u, rc in failed.items()),
+                    "UAV processes failed: "
+                    + ", ".join(
+                        f"{u} (exit {rc}; see {logs / (u + '.log')})" for u, rc in (unfinished or failed).items()
+                    ),
                     file=sys.stderr,
                 )
                 return 1

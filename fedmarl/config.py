@@ -86,6 +86,9 @@ class LearnerConfig:
     """The learner's own keywords (``lr_actor = 1e-4``), written beside ``algo``."""
 
 
+PARAM_GROUPS = ("actor", "critic", "target")  # what ``fed.params`` may name, for every learner
+
+
 @dataclass(frozen=True, kw_only=True)
 class FedConfig:
     """``[fed]``: federated averaging within groups of homogeneous learners."""
@@ -102,6 +105,10 @@ class FedConfig:
     """When > 0, a round every this many ticks instead of by episodes: episodes end in bursts and
     last up to their time limit, so a federation standing in for one shared network
     (``learner.shared`` in ``run``) needs rounds on a clock of its own."""
+    round_every_updates: int = 0
+    """When > 0 (on-policy learners: PPO and its kin), a round right after every this many of
+    the learner's updates instead of by episodes or ticks: the members' policies are averaged
+    as each rollout is consumed, so the next rollout starts from the team's policy."""
     strategy: Literal["fedavg", "fedavgm", "median", "trimmed_mean"] = "fedavg"
     """Aggregation (``fedmarl.strategies``)."""
     server_lr: float = 1.0
@@ -181,6 +188,9 @@ class FedConfig:
     def __post_init__(self) -> None:
         _positive("round_every", self.round_every)
         _at_least("round_every_ticks", self.round_every_ticks, 0)
+        _at_least("round_every_updates", self.round_every_updates, 0)
+        if self.round_every_ticks > 0 and self.round_every_updates > 0:
+            raise ConfigError("round_every_updates", "set round_every_ticks or round_every_updates, not both")
         _positive("deadline_ms", self.deadline_ms)
         _positive("server_lr", self.server_lr)
         if not 0.0 <= self.momentum < 1.0:
@@ -215,6 +225,9 @@ class FedConfig:
             )
         if not self.params:
             raise ConfigError("params", 'expected at least one parameter group, e.g. ["actor"]')
+        unknown = [g for g in self.params if g not in PARAM_GROUPS]
+        if unknown:  # every learner names its networks' groups so (agents.learners.base.Learner.groups)
+            raise ConfigError("params", f"unknown parameter group(s) {unknown}; expected some of {list(PARAM_GROUPS)}")
         if not (abs(self.byzantine_scale) < float("inf")):
             raise ConfigError("byzantine_scale", f"expected a finite number, got {self.byzantine_scale!r}")
         if len(set(self.byzantine)) != len(self.byzantine):
@@ -446,7 +459,11 @@ def apply_override(raw: dict[str, Any], item: str) -> None:
         node[p] = nxt
         node = nxt
     value = value.strip()
-    node[parts[-1]] = Override(value, parse_literal(value))
+    try:
+        parsed = parse_literal(value)
+    except ConfigError as exc:
+        raise ConfigError(key, exc.message) from None
+    node[parts[-1]] = Override(value, parsed)
 
 
 def dump_toml(config: Config) -> str:

@@ -57,7 +57,9 @@ def parse_literal(text: str) -> Any:
     """``text`` read as a TOML value (``3``, ``1e-3``, ``true``, ``["a", "b"]``), else the text itself."""
     try:
         return tomllib.loads(f"v = {text}")["v"]
-    except tomllib.TOMLDecodeError:
+    except tomllib.TOMLDecodeError as exc:
+        if text.lstrip()[:1] in ("[", "{"):  # meant as an array or a table: taken as a string it would mislead
+            raise ConfigError("", f'{text!r} is not a TOML array or table ({exc}); e.g. ["actor", "critic"]') from None
         return text
 
 

@@ -19,6 +19,15 @@ MultiDiscrete → one categorical per branch (actions: one float32 column per br
 
 If ``set_params`` (FedAvg) changes the policy between ``act`` and the ``observe`` of the same
 transitions, ρ is measured against the new parameters: adopt global models after observe.
+
+Rows an agent did not decide (``Transition.valid`` False: a downed fighter while its team flies
+on) are kept in the rollout only as place-holders: no advantage, no chain through them, and no
+part in any loss.
+
+Parameter sharing in one process (``learner.shared``, :meth:`PPOLearner.feed_streams`): the
+team's members each hand their batch of a tick to ``observe`` (``Transition.stream`` = the
+member); once every member's is in, they are stacked in member order into one time step of
+``members × W`` streams, so the rollout stays one step per tick.
 """
 
 from __future__ import annotations
@@ -73,6 +82,26 @@ def clipped_surrogate(ratio: torch.Tensor, advantage: torch.Tensor, clip: float)
     return -torch.min(ratio * advantage, ratio.clamp(1.0 - clip, 1.0 + clip) * advantage).mean()
 
 
+def stack_transitions(batches: list[Transition]) -> Transition:
+    """One batch of the rows of ``batches``, in order (a shared learner's team step); ``valid``
+    is all-True for a batch that left it None."""
+
+    def cat(name):
+        vals = [getattr(b, name) for b in batches]
+        return None if any(v is None for v in vals) else np.concatenate([np.asarray(v) for v in vals])
+
+    fields = {
+        k: cat(k)
+        for k in ("obs", "action", "reward", "next_obs", "terminated", "truncated")
+        + ("state", "joint_action", "next_state", "next_joint_obs")
+    }
+    if any(b.valid is not None for b in batches):
+        fields["valid"] = np.concatenate(
+            [np.ones(len(b.obs), dtype=bool) if b.valid is None else np.asarray(b.valid, dtype=bool) for b in batches]
+        )
+    return Transition(**fields, stream=0)
+
+
 class PPOLearner(Learner):
     """PPO / IPPO / MAPPO learner (see the module docstring)."""
 
@@ -113,6 +142,8 @@ class PPOLearner(Learner):
         self.params = [*self.actor.parameters(), *self.critic.parameters()]
         self.optimizers = {"ppo": adam(self.params, c.lr, c.adam_impl)}
         self.rollout: RolloutBuffer | None = None
+        self._feeders: list[int] | None = None  # streams stacked into one time step (feed_streams)
+        self._held: dict[int, Transition] = {}
         self.ticks = 0
         self.transitions = 0
         self.updates = 0
@@ -162,13 +193,37 @@ class PPOLearner(Learner):
     def _new_rollout(self, streams: int) -> RolloutBuffer:
         """``ceil(buffer_size / streams)`` steps of ``streams`` transitions."""
         fields = {"obs": self.obs_dim, "action": self.act_dim, "reward": 1, "terminated": 1, "cut": 1}
-        fields.update(logp=1, value=1, next_value=1)
+        fields.update(logp=1, value=1, next_value=1, valid=1)
         if self.config.centralized_value:
             fields["state"] = self.state_dim
         return RolloutBuffer(-(-self.config.buffer_size // streams), streams, fields)
 
+    def feed_streams(self, streams: list[int]) -> None:
+        """This learner is shared by the agents of ``streams`` (their ``Transition.stream``):
+        each tick's batches are stacked in this order into one time step (module docstring)."""
+        if len(set(streams)) != len(streams) or not streams:
+            raise ValueError(f"{self.algo}: feed_streams needs distinct streams, got {streams}")
+        self._feeders, self._held = [int(s) for s in streams], {}
+
     def observe(self, batch: Transition) -> None:
-        """Append one time step of B streams (see the module docstring)."""
+        """Append one time step of B streams, or hold a member's batch until the team's step is
+        complete (see the module docstring)."""
+        if self._feeders is None:
+            return self._observe_step(batch)
+        s = int(batch.stream)
+        if s not in self._feeders:
+            raise ValueError(f"{self.algo}: stream {s} does not feed this learner (streams {self._feeders})")
+        if s in self._held:
+            raise RuntimeError(f"{self.algo}: stream {s} fed twice before streams {self._missing()} of the same tick")
+        self._held[s] = batch
+        if len(self._held) == len(self._feeders):
+            batches = [self._held.pop(k) for k in self._feeders]
+            self._observe_step(stack_transitions(batches))
+
+    def _missing(self) -> list[int]:
+        return [k for k in self._feeders or () if k not in self._held]
+
+    def _observe_step(self, batch: Transition) -> None:
         c = self.config
         need = ("state", "next_state") if c.centralized_value else ()
         n = check_transition(
@@ -197,15 +252,27 @@ class PPOLearner(Learner):
         if (self.ticks + 1) % c.time_horizon == 0 or self.rollout.t == self.rollout.steps - 1:
             cut = np.ones(n, dtype=bool)  # bootstrap from V(x') here
         extra = {"state": batch.state} if c.centralized_value else {}
+        reward, terminated = np.asarray(batch.reward, dtype=np.float32), np.asarray(batch.terminated, dtype=np.float32)
+        value, next_value = v[:n].numpy(), v[n:].numpy()
+        valid = np.ones(n, dtype=bool) if batch.valid is None else np.asarray(batch.valid, dtype=bool)
+        if valid.shape != (n,):
+            raise ValueError(f"Transition.valid: expected shape [{n}], got {list(valid.shape)}")
+        if not valid.all():  # place-holders: δ = 0 and a cut chain, so Â = 0 and nothing leaks past them
+            out = ~valid
+            reward, terminated, value, next_value = (
+                np.where(out, 0.0, x).astype(np.float32) for x in (reward, terminated, value, next_value)
+            )
+            terminated[out], cut = 1.0, cut | out
         self.rollout.add(
             obs=obs.numpy(),
             action=act.numpy(),
-            reward=batch.reward,
-            terminated=np.asarray(batch.terminated, dtype=np.float32),
+            reward=reward,
+            terminated=terminated,
             cut=cut.astype(np.float32),
             logp=logp.numpy(),
-            value=v[:n].numpy(),
-            next_value=v[n:].numpy(),
+            value=value,
+            next_value=next_value,
+            valid=valid.astype(np.float32),
             **extra,
         )
         self.ticks += 1
@@ -238,17 +305,26 @@ class PPOLearner(Learner):
         n = ro.steps * ro.streams
         flat = {k: torch.from_numpy(v.reshape(n, -1)) for k, v in col.items()}
         adv_t, ret_t = torch.from_numpy(adv.reshape(n)), torch.from_numpy(ret.reshape(n))
+        rows = torch.nonzero(flat["valid"][:, 0] > 0).squeeze(1)  # the decided rows only
+        if len(rows) == 0:
+            ro.clear()
+            self.updates += 1
+            return {"gradient_steps": 0.0, "lr": self.current_lr()}
+        whole = len(rows) == n
         x_all = flat["state"] if c.centralized_value else flat["obs"]
         lr = self.current_lr()
         opt = self.optimizers["ppo"]
         for group in opt.param_groups:
             group["lr"] = lr
-        mb = min(c.minibatch_size, n)
+        m = len(rows)
+        mb = min(c.minibatch_size, m)
         sums = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "approx_kl": 0.0, "clip_frac": 0.0}
         steps = 0
         for _ in range(c.epochs):
-            perm = torch.randperm(n, generator=self.torch_gen)
-            for start in range(0, n, mb):
+            perm = torch.randperm(m, generator=self.torch_gen)
+            if not whole:
+                perm = rows[perm]
+            for start in range(0, m, mb):
                 idx = perm[start : start + mb]
                 logp, ent = self.log_prob_entropy(flat["obs"][idx], flat["action"][idx])
                 old = flat["logp"][idx, 0]

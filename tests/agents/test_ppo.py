@@ -163,3 +163,60 @@ def test_paper_defaults():
     ) == (4096, 40_960, 2.5e-4, 3e-3, 0.18, 0.96, 4, (512, 512, 512), 0.995, 512)
     with pytest.raises(ValueError, match=r"\[-1, 1\]"):
         make_learner("ppo", obs_dim=3, action_space=gym.spaces.Box(-2, 2, (1,)), seed=0)
+
+
+def _with(tr: Transition, **fields) -> Transition:
+    return Transition(**{**tr.__dict__, **fields})
+
+
+def test_a_shared_learner_stacks_its_members_batches_into_one_step(rng):
+    """Fed by streams 4 and 1 (in any call order), the rollout step is stream 1's rows, then 4's:
+    the same learning as one learner given the stacked batch directly."""
+    shared, direct = small_learner("ppo", buffer_size=48), small_learner("ppo", buffer_size=48)
+    source = small_learner("ppo", seed=1)  # acts for the transitions (sampling draws from its generator)
+    shared.feed_streams([1, 4])
+    for _ in range(3):
+        a, b = random_transition(rng, source, b=8), random_transition(rng, source, b=8)
+        shared.observe(_with(b, stream=4))
+        assert shared.rollout is None or shared.rollout.t == len(direct.rollout.field("obs"))  # held, not stored
+        shared.observe(_with(a, stream=1))
+        from agents.learners.ppo import stack_transitions
+
+        direct.observe(stack_transitions([a, b]))
+    assert shared.rollout.streams == 16 and shared.rollout.t == 3
+    np.testing.assert_array_equal(shared.rollout.data, direct.rollout.data)
+    s1, s2 = shared.update(), direct.update()
+    assert s1 == s2 and s1["gradient_steps"] > 0
+    for k, v in shared.get_params().items():
+        np.testing.assert_array_equal(v, direct.get_params()[k], err_msg=k)
+    with pytest.raises(ValueError, match="stream 2 does not feed"):
+        shared.observe(_with(a, stream=2))
+    shared.observe(_with(a, stream=1))
+    with pytest.raises(RuntimeError, match=r"stream 1 fed twice before streams \[4\]"):
+        shared.observe(_with(a, stream=1))
+
+
+def test_rows_nobody_decided_take_no_part_in_the_update(rng):
+    """Rows with ``valid`` False (a downed fighter's) may hold anything: the update is the same."""
+    a, b = small_learner("ppo", buffer_size=32), small_learner("ppo", buffer_size=32)
+    source = small_learner("ppo", seed=1)
+    valid = np.array([True, False] * 4)
+    for _ in range(4):
+        tr = random_transition(rng, source)
+        junk = {
+            "obs": np.where(valid[:, None], tr.obs, 50.0).astype(np.float32),
+            "reward": np.where(valid, tr.reward, 1e4).astype(np.float32),
+        }
+        a.observe(_with(tr, valid=valid))
+        b.observe(_with(tr, valid=valid, **junk))
+    adv_rows = a.rollout.field("valid")[..., 0]
+    assert adv_rows[:, 1].sum() == 0 and adv_rows[:, 0].all()
+    assert (a.rollout.field("cut")[:, 1] == 1).all()  # no chain through a place-holder
+    sa, sb = a.update(), b.update()
+    assert sa == sb
+    assert sa["gradient_steps"] == 2 * 1  # 16 decided rows: one minibatch of 16 per epoch
+    for k, v in a.get_params().items():
+        np.testing.assert_array_equal(v, b.get_params()[k], err_msg=k)
+    nobody = small_learner("ppo", buffer_size=8)
+    nobody.observe(_with(random_transition(rng, nobody), valid=np.zeros(8, bool)))
+    assert nobody.update()["gradient_steps"] == 0 and nobody.rollout.t == 0

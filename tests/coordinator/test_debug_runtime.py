@@ -151,8 +151,10 @@ def test_shared_learner_object_and_its_errors(tmp_path):
     ppo = loads_config(
         '[scenario]\nname = "encircle_v0"\n[learner]\nalgo = "ppo"\nshared = true\n[fed]\nenabled = false\n'
     )
-    with pytest.raises(ConfigError, match="learner.shared.*on-policy"):
-        assemble.plan_from_config(ppo, tmp_path / "s5", "debug")
+    assert assemble.plan_from_config(ppo, tmp_path / "s5", "debug").shared  # on-policy too: stacked per tick
+    # `--set learner.algo=random` on a shared config (its no-learning level): nothing to share.
+    rnd = load_config(None, [*TINY, "learner.shared=true", "fed.enabled=false", "learner.algo=random"])
+    assert not assemble.plan_from_config(rnd, tmp_path / "s6", "run").shared
 
 
 def test_a_uav_without_a_coordinator_gives_up_instead_of_waiting_for_ever(tmp_path):
@@ -247,3 +249,37 @@ def test_buffers_are_kept_as_run_save_buffers_says(tmp_path):
     with pytest.raises(Exception) as e:
         load_config(None, ["run.save_buffers=sometimes"])
     assert "save_buffers" in str(e.value) and "interrupted, always, never" in str(e.value)
+
+
+def test_the_last_episode_rows_are_waited_for_when_they_come_after_the_done(tmp_path, monkeypatch):
+    """In `run` the reporter's rows and its Done record travel on different keys, so under load
+    the rows of the last ticks can arrive after it: the run must still write every one of them
+    (a flaky run == debug test lost the last row this way)."""
+    from coordinator.coordinator import Coordinator
+
+    plan, coord, agents = build(tmp_path, name="ref")
+    drive(coord, agents)
+    want = rows(plan.run_dir / "episodes.csv")
+
+    held, waited = [], []
+    on_episodes, step = Coordinator._on_episodes, Coordinator.step
+
+    def hold(self, batch):
+        held.append(batch)  # every row arrives late: after the last Done and one more step
+
+    def late_step(self):
+        if held and self._done and all(m in self._done for m in self.members):
+            if waited:
+                for batch in held:
+                    on_episodes(self, batch)
+                held.clear()
+            waited.append(1)
+        return step(self)
+
+    monkeypatch.setattr(Coordinator, "_on_episodes", hold)
+    monkeypatch.setattr(Coordinator, "step", late_step)
+    plan2, coord2, agents2 = build(tmp_path, name="late")
+    drive(coord2, agents2)
+    assert waited and not held and coord2.status == "completed"
+    got = rows(plan2.run_dir / "episodes.csv")
+    assert got == want and len(got) >= 8

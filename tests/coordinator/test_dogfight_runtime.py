@@ -106,3 +106,59 @@ def test_a_won_dogfight_counts_as_a_success(tmp_path):
     summary = json.loads((tmp_path / "d" / "summary.json").read_text())
     eps = [r for r in rows(tmp_path / "d" / "episodes.csv") if r["status"] == "done"]
     assert summary["success_rate"] == pytest.approx(sum(float(r["winner"]) > 0 for r in eps) / len(eps))
+
+
+# Blue learns with a small PPO: 2 fighters x 2 worlds, a rollout of 16 ticks.
+PPO_SMALL = [
+    *[s for s in SMALL if s != "learner.algo=random"],
+    "learner.algo=ppo",
+    "learner.hidden=[16, 16]",
+    "learner.buffer_size=64",
+    "learner.minibatch_size=32",
+    "run.episodes=6",
+]
+
+
+def _counters(run_dir):
+    metas = sorted((run_dir / "checkpoints" / "agents").glob("*/meta.json"))
+    return {m.parent.name: json.loads(m.read_text())["counters"] for m in metas}
+
+
+def test_one_ppo_policy_for_the_team_in_debug(tmp_path):
+    """learner.shared: one PPO learner whose rollout steps hold every blue fighter's rows."""
+    fedmarl("debug", "dogfight_5v5", "--quiet", "--out", str(tmp_path / "d"), *sets(PPO_SMALL, ["learner.shared=true"]))
+    counters = _counters(tmp_path / "d")
+    assert list(counters) == ["blue_0"], "one learner, kept by its first member"
+    c = counters["blue_0"]
+    assert c["streams"] == 2 * 2 and c["updates"] >= 2  # fighters x worlds; 64 / 4 = 16 ticks per rollout
+    assert c["transitions"] == c["ticks"] * 4
+
+
+def test_federated_ppo_averages_each_rollout_as_it_is_consumed(tmp_path):
+    """fed.round_every_updates = 1: a round at the very tick each rollout fills (a member's own
+    rollout is 64 / 2 worlds = 32 ticks and its first transition arrives at tick 2, so the k-th
+    fills at tick 1 + 32k), and run equals debug."""
+    extra = ["fed.enabled=true", "fed.round_every_updates=1", "fed.params=actor,critic", "fed.deadline_ms=100"]
+    args = ["dogfight_5v5", "--quiet", *sets(PPO_SMALL, extra)]
+    fedmarl("run", *args, "--out", str(tmp_path / "run"))
+    fedmarl("debug", *args, "--out", str(tmp_path / "debug"))
+    for name in ("episodes.csv", "rounds.csv"):
+        assert (tmp_path / "run" / name).read_bytes() == (tmp_path / "debug" / name).read_bytes(), name
+    rounds = rows(tmp_path / "run" / "rounds.csv")
+    updates = _counters(tmp_path / "run")["blue_0"]["updates"]
+    assert len(rounds) >= 2 and [int(r["round"]) for r in rounds] == list(range(1, len(rounds) + 1))
+    assert [int(r["tick"]) for r in rounds] == [1 + 32 * k for k in range(1, len(rounds) + 1)]
+    assert len(rounds) in (updates, updates - 1) and all(r["accepted"] == "2" for r in rounds)
+
+
+def test_rounds_after_updates_are_for_on_policy_learners(tmp_path):
+    bad = fedmarl("debug", "default", "--quiet", "--set", "fed.round_every_updates=1", check=False)
+    assert bad.returncode != 0 and "fed.round_every_updates" in bad.stderr and "on-policy" in bad.stderr
+    both = fedmarl(
+        "debug",
+        "dogfight_5v5",
+        "--quiet",
+        *sets(PPO_SMALL, ["fed.round_every_updates=1", "fed.round_every_ticks=5"]),
+        check=False,
+    )
+    assert both.returncode != 0 and "not both" in both.stderr

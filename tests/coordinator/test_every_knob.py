@@ -53,6 +53,8 @@ BASES: dict[str, list] = {
     "fed.async_alpha": [["fed.mode=async"]],
     "fed.buffer_size": [["fed.mode=buffered"]],
     "fed.partial": [["faults.fed.loss_p=0.5"]],
+    # rounds after updates: an on-policy learner's knob (an off-policy one is refused)
+    "fed.round_every_updates": [('[scenario]\nname = "encircle_v0"\n[learner]\nalgo = "ppo"\n', [])],
     "fed.retries": [["faults.fed.loss_p=0.5"]],
 }
 for _c in LINK_CLASSES:
@@ -300,7 +302,7 @@ def perturbed(key: str, t, monkeypatch, base_facts: dict) -> tuple[bool, str]:
     tried = []
     for entry in BASES.get(key, [[]]):
         src, extra = entry if isinstance(entry, tuple) else (None, entry)
-        sets = BASE + extra
+        sets = (BASE if src is None else BASE[:1]) + extra  # (a config of its own has its own learner keys)
 
         def load(items):
             return fconfig.loads_config(src, items) if src is not None else load_config(None, items)

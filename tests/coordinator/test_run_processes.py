@@ -175,6 +175,23 @@ def test_sigkill_of_a_uav_is_seen_and_the_run_completes_and_it_rejoins(tmp_path)
     assert "defender_1" in summary["members"]
 
 
+def test_a_uav_that_dies_and_never_comes_back_fails_the_run_the_others_completed(tmp_path):
+    """The swarm goes on without a killed UAV and completes its budget, but `fedmarl run` does
+    not call that a success: it exits 1 naming the UAV and its log (no silent success)."""
+    out = tmp_path / "dead"
+    proc = _launch(out, ["run.episodes=24", "scenario.max_steps=60"])
+    try:
+        _wait_for(lambda: len(_done_rows(out)) >= 2, 120, "the first episodes")
+        _signal_and_see_the_loss(out, "defender_1", signal.SIGKILL, 10)
+        output, _ = proc.communicate(timeout=180)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 1, output
+    assert "UAV processes failed: defender_1 (exit -9" in output and "defender_1.log" in output
+    assert len(_done_rows(out)) >= 24 and json.loads((out / "summary.json").read_text())["status"] == "completed"
+
+
 def _epochs(run_dir):
     return [e for e in _events(run_dir) if e["event"] == "epoch"]
 
