@@ -157,15 +157,24 @@ class TickShare:
             self._worlds.pop(next(iter(self._worlds)))
 
     # -- the referee and the resets -------------------------------------------------------
-    def judge(self, sc, prev, now, actions):
-        """``sc.judge(prev, now, actions)``, once for every agent holding the same inputs."""
+    def judge(self, sc, prev, now, actions, cut_off=None):
+        """``sc.judge(prev, now, actions[, cut_off=])``, once for every agent holding the same
+        inputs (the team-link mask is one of them: ``agents.team_link``)."""
         c = self._judged
-        if c is not None and c[0] is sc and _eq(c[3], actions) and same_world(c[2], now) and same_world(c[1], prev):
+        if (
+            c is not None
+            and c[0] is sc
+            and _eq(c[3], actions)
+            and _eq(c[4], cut_off)
+            and same_world(c[2], now)
+            and same_world(c[1], prev)
+        ):
             self.hits["judge"] += 1
-            return c[4]
+            return c[5]
         self.misses["judge"] += 1
-        j = sc.judge(prev, now, actions)
-        self._judged = (sc, prev, now, np.array(actions, copy=True), j)
+        j = sc.judge(prev, now, actions) if cut_off is None else sc.judge(prev, now, actions, cut_off=cut_off)
+        mask = None if cut_off is None else np.array(cut_off, copy=True)
+        self._judged = (sc, prev, now, np.array(actions, copy=True), mask, j)
         self._produced(j.world)
         return j
 

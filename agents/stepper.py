@@ -45,11 +45,14 @@ class ProcessStepper:
         self._no_end = np.zeros(worlds, dtype=bool)
         self._all_w.flags.writeable = self._no_end.flags.writeable = False  # shared constants
 
-    def judge(self, prev, now, actions):
-        """``judge(S(t-1), S(t), A(t-1))`` on the joint truth (a ``sim.core.Judgement``)."""
+    def judge(self, prev, now, actions, cut_off=None):
+        """``judge(S(t-1), S(t), A(t-1))`` on the joint truth (a ``sim.core.Judgement``);
+        ``cut_off``: who is cut off from their team (``agents.team_link``), None for no one."""
         if self.share is not None:
-            return self.share.judge(self.sc, prev, now, actions)
-        return self.sc.judge(prev, now, actions)
+            return self.share.judge(self.sc, prev, now, actions, cut_off)
+        if cut_off is None:  # the only call a scenario without team_link_rewards ever gets
+            return self.sc.judge(prev, now, actions)
+        return self.sc.judge(prev, now, actions, cut_off=cut_off)
 
     def ended(self, judgement) -> tuple[np.ndarray, bool]:
         """The worlds whose episode the judgement ended (read-only mask), and whether any did."""
@@ -97,11 +100,11 @@ class OneWorldStepper(ProcessStepper):
         super().__init__(scenario, e, rows, 1)
         self.fast = fast
 
-    def judge(self, prev, now, actions):
-        if now.all_active:
+    def judge(self, prev, now, actions, cut_off=None):
+        if now.all_active and cut_off is None:
             rew, term, trunc, out = self.fast.judge(now)
             return OneJudgement(now, rew, term, trunc, out, self.sc.outcome_keys)
-        return super().judge(prev, now, actions)
+        return super().judge(prev, now, actions, cut_off)
 
     def observe(self, view_world, age) -> np.ndarray:
         # The fast path knows every entity (all active, age >= 0: the tracker never gives less).

@@ -17,7 +17,8 @@ One tick ``t`` (DESIGN.md, "The world"):
    there, and the arrival observation ``ô_i(t-1)`` (what the critics' targets need of us);
 2. wait until every member's message of tick t is here (the physical barrier);
 3. referee: ``judge(S(t-1), S(t), A(t-1))`` on the joint truth — every process gets the same
-   rewards, ends and resets without asking anyone;
+   rewards, ends and resets without asking anyone (with the team-link mask of tick t where the
+   scenario has team terms that need it: ``agents.team_link``, a pure function of the faults);
 4. episode bookkeeping, resets of ended worlds (next episode number, same seed rule everywhere);
 5. view of the others through the fault models, observation, action, own dynamics;
 6. the learner gets the transition of tick t-2 (complete now that the peers' arrival
@@ -40,6 +41,7 @@ import numpy as np
 
 from agents.federation_client import FederationClient
 from agents.stepper import process_stepper
+from agents.team_link import TeamLinks
 from agents.transitions import TransitionAssembler
 from agents.view import ViewTracker
 from fedmarl import keys, streams, wire
@@ -195,6 +197,7 @@ class UavAgent:
             for j in range(len(self.ents))
         ]
         self.tracker = ViewTracker(self.ents, self.e, link_class, fault_model, scenario.dt, rows_of=self.rows_of)
+        self.team_links = TeamLinks(scenario, fault_model, scenario.dt)  # the referee's team-link mask
         # The parts: the scenario's side of a tick, the transitions, the rounds, the mailbox.
         self.stepper = process_stepper(scenario, self.e, self.rows, W, one_world=self.USE_ONE_WORLD)
         self.transitions = TransitionAssembler(scenario, self.e, self.peers, self.obs_dim, W)
@@ -523,7 +526,7 @@ class UavAgent:
         now, actions, peer_arrival = self._joint_truth(got, first)  # S(t) and A(t-1) that led to it
         judgement, ended, any_ended = None, self._no_end, False
         if not first:  # the referee, then the episodes it ended
-            judgement = self.stepper.judge(self.prev_world, now, actions)
+            judgement = self.stepper.judge(self.prev_world, now, actions, self.team_links.cut_off(t, now))
             now = judgement.world
             ended, any_ended = self.stepper.ended(judgement)
             self.tally.returns += judgement.rewards

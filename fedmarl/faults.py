@@ -522,6 +522,28 @@ class _LinkStatic:
         return data
 
 
+def _drop_cause(st: _LinkStatic, index: int, t: int) -> str | None:
+    """Why message ``index`` sent at ``t`` (ns) is dropped by the pure decision, or None: the
+    first of partition, blackout, loss that applies (the queue is :class:`Link`'s)."""
+    if any(a <= t < b for a, b in st.partitions):
+        return "partition"
+    for s in st.blackouts:
+        if s.covers(t):
+            return "blackout"
+    f = st.faults
+    if f.loss == "bernoulli":
+        lost = f.loss_p > 0.0 and _uniform(st.keys["loss"], index) < f.loss_p
+    else:
+        keep = f.ge_h if st.ge_bad(index) else f.ge_k
+        lost = keep < 1.0 and _uniform(st.keys["loss"], index) >= keep
+    return "loss" if lost else None
+
+
+def _corrupted(st: _LinkStatic, index: int) -> bool:
+    f = st.faults
+    return f.corrupt_p > 0.0 and _uniform(st.keys["corrupt"], index) < f.corrupt_p
+
+
 def _jitter(f: LinkFaults, u1: float, u2: float) -> float:
     """Propagation delay in seconds from two uniforms."""
     lat, jit = f.latency_ms, f.jitter_ms
@@ -587,29 +609,39 @@ class FaultModel:
             return _DELIVERED
         if index < 0:
             raise ValueError(f"message index must be >= 0, got {index}")
-        t = _ns(send_time_s)
-        if any(a <= t < b for a, b in st.partitions):
-            return Delivery(dropped="partition")
-        for s in st.blackouts:
-            if s.covers(t):
-                return Delivery(dropped="blackout")
+        cause = _drop_cause(st, index, _ns(send_time_s))
+        if cause is not None and cause != "loss":  # partition, blackout: nothing goes out
+            return Delivery(dropped=cause)
         f = st.faults
         keys = st.keys
-        if f.loss == "bernoulli":
-            lost = f.loss_p > 0.0 and _uniform(keys["loss"], index) < f.loss_p
-        else:
-            keep = f.ge_h if st.ge_bad(index) else f.ge_k
-            lost = keep < 1.0 and _uniform(keys["loss"], index) >= keep
         tx = size_bytes / f.bandwidth_bytes_s if f.bandwidth_bytes_s > 0.0 else 0.0
         delay = tx + _jitter(f, _uniform(keys["jitter"], index), _uniform(keys["jitter2"], index))
-        if lost:
+        if cause is not None:
             return Delivery(dropped="loss", delay_s=delay)
         dup = f.duplicate_p > 0.0 and _uniform(keys["dup"], index) < f.duplicate_p
         dup_delay = (
             tx + _jitter(f, _uniform(keys["dup_jitter"], index), _uniform(keys["dup_jitter2"], index)) if dup else 0.0
         )
-        corrupt = f.corrupt_p > 0.0 and _uniform(keys["corrupt"], index) < f.corrupt_p
+        corrupt = _corrupted(st, index)
         return Delivery(dropped=None, delay_s=delay, duplicate=dup, duplicate_delay_s=dup_delay, corrupt=corrupt)
+
+    def reaches(self, src: str, dst: str, link_class: str, index: int, send_time_s: float) -> bool:
+        """Whether message ``index`` of link ``src → dst`` gets through by :meth:`decide` alone: not
+        dropped (partition, blackout, loss) and not corrupted; a delay does not stop it. Pure, so
+        every process agrees on any link's answer (and cheaper than ``decide``: no delay drawn).
+        The bandwidth queue's tail drops are not seen here: they depend on the link's history,
+        which only its :class:`Link` holds."""
+        st = self._link_static(src, dst, link_class)
+        if st.perfect:
+            return True
+        if index < 0:
+            raise ValueError(f"message index must be >= 0, got {index}")
+        return _drop_cause(st, index, _ns(send_time_s)) is None and not _corrupted(st, index)
+
+    def never_drops(self, src: str, dst: str, link_class: str) -> bool:
+        """True when :meth:`decide` delivers every message of the link at once: no knob set on it,
+        and no blackout or partition reaches it (then :meth:`reaches` is always True)."""
+        return self._link_static(src, dst, link_class).perfect
 
     def position_noise(self, src: str, dst: str, link_class: str, index: int, shape) -> np.ndarray | None:
         """The position noise of message ``index`` on link ``src → dst``: ``shape`` normal draws

@@ -17,6 +17,11 @@ Conventions every scenario keeps:
 * `Scenario.alive(world) [W, E]` is the in-game life of an entity (a shot-down fighter);
   the ParallelEnv drops agents that are not alive from `agents`. Default: always alive.
 * Discrete scenarios use `act_dim == 1`, the column holding the action index.
+* A scenario whose reward has team-level terms that need the team's data link sets
+  `Scenario.team_link_rewards`; its `judge` then takes `cut_off [W, E]` bool (True: the
+  entity hears none of its team this tick) and withholds those terms there. The runtime
+  decides the mask with its fault model (`agents.team_link`); the wrappers pass none (every
+  link up), and no other scenario is ever given one.
 """
 
 from __future__ import annotations
@@ -317,7 +322,14 @@ class Scenario:
     def step_entities(self, ent: np.ndarray, idx, actions: np.ndarray, world: World) -> np.ndarray:
         raise NotImplementedError
 
-    def judge(self, prev: World, now: World, actions: np.ndarray) -> Judgement:
+    team_link_rewards: bool = False
+    """True when `judge` takes `cut_off=` (team-level reward terms that a fighter cut off from its
+    team's data link does not get: dogfight_v0's focus fire, target share and spread). The
+    runtime computes the mask, and passes it, only to such a scenario."""
+
+    def judge(self, prev: World, now: World, actions: np.ndarray, cut_off: np.ndarray | None = None) -> Judgement:
+        """The referee on the joint truth. `cut_off [W, E]` bool, only for a scenario with
+        `team_link_rewards` (None: every link up, what the ParallelEnv and `make_vec` use)."""
         raise NotImplementedError
 
     def observe(self, view: World, e: int, age: np.ndarray | None = None) -> np.ndarray:

@@ -410,8 +410,8 @@ class _Recording:
     def __getattr__(self, name):
         return getattr(self._sc, name)
 
-    def judge(self, prev, now, actions):
-        j = self._sc.judge(prev, now, actions)
+    def judge(self, prev, now, actions, **kw):  # kw: the team-link mask (agents.team_link)
+        j = self._sc.judge(prev, now, actions, **kw)
         self._rec.on_judge(prev, j)
         return j
 

@@ -85,6 +85,17 @@ now), each of them gets focus fire `rew_focus_fire·(N − 1)` (eq. 3) and targe
 scaling with extra agents"); spread `rew_spread · d_min · Σ_j (d_min − d_ij)` over teammates
 nearer than d_min (eq. 4). `rew_collision` per collision partner is ours and 0 by default.
 
+**Team terms need the team's data link** (`team_rewards_need_link`, on by default): the paper's
+GroupTactics computes the collective signals (focus fire bonus, dispersion penalty) centrally
+and "omits collective reward signals during link failures". So `judge(..., cut_off=)` takes a
+`[W, E]` mask of the fighters cut off from their team this tick and gives them focus fire,
+target share and spread as 0 (in the rewards and in their `r_` info columns). The distributed
+runtime decides the mask with its fault model, in simulated time (`agents.team_link`: cut off
+when none of the fighter's alive teammates' state messages of the tick reach it over the
+`team` link); the ParallelEnv and `make_vec` pass none: every link up. Evasion stays: it pays
+for a hostile missile locked on the fighter itself, the fighter's own outcome, which needs
+nothing from its team (as do hit, kill, alignment, standoff and the rest).
+
 **Info per entity** (keys fixed): `winner, died, shot, hit, kill, wasted, evaded, collided,
 out_of_bounds` and every reward term `r_<term>`. **Outcome per episode**: `winner, duration`
 (s), `timeout`, per team `shots, hits, accuracy` (hits/shots, NaN without shots), `kills,
@@ -148,6 +159,7 @@ REWARD_TERMS = (
     "evasion",
     "collision",
 )
+TEAM_TERMS = ("focus_fire", "target_share", "spread")  # the collective signals: withheld while cut off
 POLICIES = ("easy", "medium", "hard", "random")
 
 
@@ -266,6 +278,8 @@ class DogfightConfig:
     """Per hostile missile locked on the fighter that expired without hitting."""
     rew_collision: float = 0.0
     """Per collision partner (not in Table 2: 0 keeps the paper's table; the collision itself is lethal)."""
+    team_rewards_need_link: bool = True
+    """Withhold the team terms (focus fire, target share, spread) from a fighter cut off from its team's data link (the paper's GroupTactics; the runtime's `faults.team` decides); False: always given."""
 
     def __post_init__(self):
         check_fields(self)
@@ -375,6 +389,7 @@ class Dogfight(Scenario):
         self.blue_idx, self.red_idx = list(range(nb)), list(range(nb, F))
         self.learning = (self.blue_idx if c.blue_agents else []) + (self.red_idx if c.red_agents else [])
         self.process_entities = list(range(F))
+        self.team_link_rewards = c.team_rewards_need_link
         self.act_dim = 3
         self.dt = c.dt
         self.max_steps = c.max_steps
@@ -621,10 +636,18 @@ class Dogfight(Scenario):
         return out
 
     # -- referee ---------------------------------------------------------------------------------
-    def judge(self, prev: World, now: World, actions: np.ndarray) -> Judgement:
-        """Hits, damage, deaths, missile expiry, counters, rewards and ends on the joint truth `now`."""
+    def judge(self, prev: World, now: World, actions: np.ndarray, cut_off: np.ndarray | None = None) -> Judgement:
+        """Hits, damage, deaths, missile expiry, counters, rewards and ends on the joint truth `now`.
+
+        `cut_off [W, E]` bool marks the fighters cut off from their team's data link this tick:
+        they get no team terms (with `team_rewards_need_link`). None: every link up.
+        """
         c, F, M = self.config, self.n_fighters, self.n_slots
         W, E = now.ent.shape[:2]
+        if cut_off is not None:
+            cut_off = np.asarray(cut_off, dtype=bool)
+            if cut_off.shape != (W, E):
+                raise ValueError(f"cut_off must be [W, E] = {(W, E)}, got {cut_off.shape}")
         ent = now.ent.copy()
         fr, mr = ent[:, :F], ent[:, F:]
         f_alive = (fr[..., ALIVE] > 0.5) & now.active[:, :F]  # alive at the start of the tick
@@ -727,6 +750,10 @@ class Dogfight(Scenario):
             "evasion": c.rew_evasion * evaded,
             "collision": c.rew_collision * n_col,
         }
+        if cut_off is not None and self.team_link_rewards:
+            heard = ~cut_off[:, :F]  # GroupTactics omits the collective signals during link failures
+            for k in TEAM_TERMS:
+                terms[k] = np.where(heard, terms[k], 0.0)
         rew = np.zeros((W, F))
         for k in REWARD_TERMS:
             terms[k] = np.where(f_alive, terms[k], 0.0)

@@ -68,10 +68,10 @@ def test_sharing_writes_the_same_rows(tmp_path, extra, monkeypatch):
     calls = {"judge": 0, "hit": 0}
     judge = TickShare.judge
 
-    def checked(self, sc, prev, now, actions):
+    def checked(self, sc, prev, now, actions, cut_off=None):
         before = self.hits["judge"]
-        j = judge(self, sc, prev, now, actions)
-        own = sc.judge(prev, now, actions)
+        j = judge(self, sc, prev, now, actions, cut_off)
+        own = sc.judge(prev, now, actions) if cut_off is None else sc.judge(prev, now, actions, cut_off=cut_off)
         calls["judge"] += 1
         calls["hit"] += self.hits["judge"] - before
         for f in ("rewards", "terminated", "truncated"):
@@ -210,6 +210,26 @@ def test_own_views_are_not_shared():
     assert share.misses["observe"] == 0 and share.hits["observe"] == 0
     assert share_mod.same_world(world, world.replace(ent=world.ent.copy()))
     assert not share_mod.same_world(world, world.replace(ent=world.ent + 1.0))
+
+
+def test_a_shared_judgement_is_one_of_the_same_team_link_mask():
+    """The team-link mask (agents.team_link) is an input of the referee like the worlds: a
+    judgement is handed on only for the same mask bytes."""
+    sc = sim.make_core("dogfight_v0", n_blue=3, n_red=2)
+    W = 2
+    prev = sc.reset(0, np.arange(W), np.zeros(W, dtype=np.int64))
+    acts = np.zeros((W, sc.n_entities, 3), dtype=np.float32)
+    now = sc.tick(prev, acts).world
+    cut = np.zeros((W, sc.n_entities), dtype=bool)
+    cut[0, :3] = True
+    share = TickShare([])
+    linked = share.judge(sc, prev, now, acts)
+    gated = share.judge(sc, prev, now, acts, cut)
+    assert gated is not linked and share.misses["judge"] == 2
+    assert share.judge(sc, prev, now, acts, cut.copy()) is gated and share.hits["judge"] == 1
+    own = sc.judge(prev, now, acts, cut_off=cut)
+    assert gated.info_array.tobytes() == own.info_array.tobytes()
+    assert share.judge(sc, prev, now, acts) is not gated  # and no mask is not that mask
 
 
 def _layouts(x: np.ndarray):

@@ -13,6 +13,11 @@ import numpy as np
 import pytest
 
 import sim
+from coordinator import assemble
+from coordinator.debug import drive
+from fedmarl.bus import MemoryBus, MemoryHub
+from fedmarl.config import load_config
+from sim.scenarios.dogfight_v0 import TEAM_TERMS
 from tests.coordinator.conftest import FAULTY, fedmarl, rows, sets
 
 SMALL = [
@@ -87,6 +92,10 @@ def test_dogfight_run_equals_debug_with_faults(tmp_path):
     fedmarl("debug", *args, "--out", str(tmp_path / "debug"))
     a = (tmp_path / "run" / "episodes.csv").read_bytes()
     assert a == (tmp_path / "debug" / "episodes.csv").read_bytes()
+    # The team faults withheld team terms (every process decided the same fighters were cut
+    # off): without the gating the returns are others.
+    fedmarl("debug", *args, "--set", "scenario.team_rewards_need_link=false", "--out", str(tmp_path / "given"))
+    assert a != (tmp_path / "given" / "episodes.csv").read_bytes()
     listed = json.loads((tmp_path / "run" / "processes.json").read_text())["processes"]
     procs = {p["uav"] for p in listed if p["uav"] is not None}  # None: the coordinator
     assert procs == {"blue_0", "blue_1", "red_0", "red_1"}, "one process per fighter, none per missile"
@@ -106,3 +115,77 @@ def test_a_won_dogfight_counts_as_a_success(tmp_path):
     summary = json.loads((tmp_path / "d" / "summary.json").read_text())
     eps = [r for r in rows(tmp_path / "d" / "episodes.csv") if r["status"] == "done"]
     assert summary["success_rate"] == pytest.approx(sum(float(r["winner"]) > 0 for r in eps) / len(eps))
+
+
+# 3v3 gives all three team terms (focus fire, target share, spread) in a few hundred ticks.
+TEAM3 = [*SMALL, "scenario.n_blue=3", "scenario.n_red=3"]
+BLACKOUT = ["faults.team.blackout_every_s=2.0", "faults.team.blackout_duration_s=1.0"]  # ticks 20k .. 20k+9
+
+
+def _judged(tmp_path, name, extra):
+    """A debug run; what blue_0's referee was given and decided, tick by tick: ``(tick, alive
+    [W, E], cut_off or None, info)``."""
+    plan = assemble.plan_from_config(load_config("dogfight_5v5", [*TEAM3, *extra]), tmp_path / name, "debug")
+    hub = MemoryHub()
+    coord = assemble.build_coordinator(plan, MemoryBus(hub))
+    agents = [assemble.build_agent(plan, u, MemoryBus(hub)) for u in plan.entities]
+    a, seen = agents[0], []
+    cut_off, judge = a.team_links.cut_off, a.stepper.judge
+
+    def recorded_cut_off(t, now):
+        mask = cut_off(t, now)
+        seen.append([t, a.sc.alive(now) & now.active, mask, None])
+        return mask
+
+    def recorded_judge(prev, now, actions, mask=None):
+        j = judge(prev, now, actions, mask)
+        seen[-1][3] = {k: v.copy() for k, v in j.info.items()}
+        return j
+
+    a.team_links.cut_off, a.stepper.judge = recorded_cut_off, recorded_judge
+    drive(coord, agents, share=True)
+    return plan, seen
+
+
+def test_team_terms_are_withheld_exactly_while_the_team_link_is_down(tmp_path):
+    """A periodic team blackout, 1 s in every 2: inside it every alive fighter with an alive
+    teammate is cut off and its team terms are 0; outside they are what the geometry gives.
+    The random blue policy ignores rewards, so the run without the gating flies the same ticks."""
+    plan, on = _judged(tmp_path, "on", BLACKOUT)
+    _, off = _judged(tmp_path, "off", [*BLACKOUT, "scenario.team_rewards_need_link=false"])
+    assert [s[0] for s in on] == [s[0] for s in off] and len(on) > 150
+    sc, F = plan.scenario, plan.scenario.n_fighters
+    team = np.array(sc.teams[:F])
+    team_keys = [f"r_{k}" for k in TEAM_TERMS]
+    given_inside, given_outside = set(), set()
+    for (t, alive, cut, info), (_, _, cut_off_run, info_off) in zip(on, off):
+        assert cut_off_run is None  # the knob off: no mask is computed
+        dark = t % 20 < 10  # t * dt in [2k, 2k + 1) s
+        mates = np.stack([(alive[:, :F] & (team == team[i]) & (np.arange(F) != i)).any(axis=1) for i in range(F)], 1)
+        want = dark & alive[:, :F] & mates
+        got = np.zeros_like(want) if cut is None else cut[:, :F]
+        assert (got == want).all(), t
+        for k in sc.info_keys:
+            expect = np.where(got, 0.0, info_off[k][:, :F]) if k in team_keys else info_off[k][:, :F]
+            assert info[k][:, :F].tobytes() == expect.tobytes(), (t, k)
+            if k in team_keys and (info_off[k][:, :F] != 0).any():
+                (given_inside if dark else given_outside).add(k)
+                if not dark:
+                    assert (info[k][:, :F] != 0).any()
+    # Not a vacuous check: every team term was there to withhold inside and was given outside.
+    assert given_inside == given_outside == set(team_keys)
+    a = rows(tmp_path / "on" / "episodes.csv")
+    b = rows(tmp_path / "off" / "episodes.csv")
+    assert [r["winner"] for r in a] == [r["winner"] for r in b]  # the same games ...
+    assert [r["return_blue_0"] for r in a] != [r["return_blue_0"] for r in b]  # ... other returns
+
+
+@pytest.mark.parametrize("team", [[], ["faults.team.latency_ms=150", "faults.team.jitter_ms=50"]])
+def test_links_that_drop_nothing_change_no_row(tmp_path, team):
+    """Perfect team links, or latency alone, cut no one off: the rows are those of the run with
+    the gating switched off, byte for byte (the other classes' faults on)."""
+    extra = [*team, "faults.sense.loss_p=0.3"]
+    plan, on = _judged(tmp_path, "on", extra)
+    _judged(tmp_path, "off", [*extra, "scenario.team_rewards_need_link=false"])
+    assert all(s[2] is None for s in on) and len(on) > 150
+    assert (tmp_path / "on" / "episodes.csv").read_bytes() == (tmp_path / "off" / "episodes.csv").read_bytes()

@@ -339,6 +339,19 @@ def test_decide_is_pure(seed, index, t):
     assert fm1.decide("a", "b", "team", index, t, 10) == fm2.decide("a", "b", "team", index, t, 10)
 
 
+@pytest.mark.parametrize("preset", ["perfect", "good", "degraded", "contested"])
+def test_reaches_is_decide_says_neither_dropped_nor_corrupted(preset):
+    """What the referee's team-link mask reads (agents.team_link): the pure decision alone, so
+    any process can ask it of any link; a delay is no drop, and a queue drop is not seen."""
+    part = Partition(groups=(("a",), ("b",)), start_s=3.0, end_s=4.0)
+    team = dataclasses.replace(PRESETS[preset], corrupt_p=0.1)
+    fm = FaultModel(9, FaultsConfig(team=team, partitions=(part,)))
+    got = [fm.reaches("a", "b", "team", i, i * 0.05) for i in range(3000)]
+    want = [d.dropped is None and not d.corrupt for d in decisions(fm, 3000)]
+    assert got == want and 0 < sum(got) < len(got)
+    assert not fm.never_drops("a", "b", "team") and FaultModel(9).never_drops("a", "b", "team")
+
+
 def test_a_corrupted_message_is_a_loss_in_the_counters():
     fm = model(4, corrupt_p=0.3, loss_p=0.2, latency_ms=10.0)
     link = fm.link("a", "b", "team")

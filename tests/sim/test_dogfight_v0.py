@@ -571,6 +571,48 @@ def test_team_terms_by_hand():
     )
 
 
+def test_team_terms_are_withheld_from_a_fighter_cut_off_from_its_team():
+    """`judge(..., cut_off=)` zeroes focus fire, target share and spread of exactly the fighters
+    marked, in the rewards and in the info columns; every other term and fighter is untouched."""
+    fighters = {0: (0.0, 0.0, 0.0), 1: (0.0, 1.0, 0.0), 2: (0.0, -4.0, 0.0), 3: (8.0, 0.0, 0.0), 4: (-15.0, 15.0, 0.0)}
+    core = sim.make_core("dogfight_v0", n_blue=3, n_red=2)
+    now, prev = build(core, fighters, t=1, W=2), build(core, fighters, t=0, W=2)
+    linked = core.judge(prev, now, joint(core, W=2))
+    for e in (0, 1, 2):  # the scene gives every blue team terms (as in test_team_terms_by_hand)
+        assert linked.info["r_focus_fire"][0, e] > 0.0 and linked.info["r_target_share"][0, e] > 0.0
+    assert linked.info["r_spread"][0, 1] < 0.0
+    cut = np.zeros((2, core.n_entities), dtype=bool)
+    cut[0, 1] = cut[1, 0] = True  # blue_1 in world 0, blue_0 in world 1
+    j = core.judge(prev, now, joint(core, W=2), cut_off=cut)
+    team = [f"r_{k}" for k in df.TEAM_TERMS]
+    for k in core.info_keys:
+        want = np.where(cut, 0.0, linked.info[k]) if k in team else linked.info[k]
+        assert _equal(j.info[k], want), k
+    withheld = sum(linked.info[k] for k in team)
+    np.testing.assert_allclose(j.rewards, linked.rewards - np.where(cut, withheld, 0.0), atol=1e-15)
+    assert j.rewards[0, 1] != linked.rewards[0, 1] and j.rewards[1, 0] != linked.rewards[1, 0]
+    assert _equal(j.world.ent, linked.world.ent) and _equal(j.terminated, linked.terminated)
+    # No one cut off is every link up, bit for bit; and a mask of the wrong shape is refused.
+    none_cut = core.judge(prev, now, joint(core, W=2), cut_off=np.zeros_like(cut))
+    assert _equal(none_cut.rewards, linked.rewards) and _equal(none_cut.info_array, linked.info_array)
+    with pytest.raises(ValueError, match="cut_off"):
+        core.judge(prev, now, joint(core, W=2), cut_off=cut[:, :5])
+
+
+def test_team_rewards_need_link_false_gives_the_team_terms_anyway():
+    fighters = {0: (0.0, 0.0, 0.0), 1: (0.0, 1.0, 0.0), 2: (8.0, 0.0, 0.0)}
+    on = sim.make_core("dogfight_v0", n_blue=2, n_red=1)
+    off = sim.make_core("dogfight_v0", n_blue=2, n_red=1, team_rewards_need_link=False)
+    assert on.team_link_rewards and not off.team_link_rewards
+    assert not sim.make_core("avoid_v0").team_link_rewards  # nobody else reads a mask
+    cut = np.ones((1, on.n_entities), dtype=bool)
+    gated = on.judge(build(on, fighters, t=0), build(on, fighters), joint(on), cut)
+    given = off.judge(build(off, fighters, t=0), build(off, fighters), joint(off), cut)
+    assert _r(given, "focus_fire", 0) > 0.0 and _r(given, "spread", 0) < 0.0
+    assert _r(gated, "focus_fire", 0) == 0.0 and _r(gated, "spread", 0) == 0.0
+    assert _equal(given.rewards, _judge(off, fighters).rewards)
+
+
 def test_hit_kill_and_survival_by_hand():
     core = _duel()
     fighters = {0: (0.0, 0.0, 0.0), 1: (6.0, 0.0, 0.0, 1.0, 0.5)}
