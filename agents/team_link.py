@@ -91,7 +91,7 @@ class TeamLinks:
 def _world_bits(mask: np.ndarray) -> list[int]:
     """``mask [W, E]`` bool as one Python int per entity, bit ``w`` set where ``mask[w, e]``: the
     per-tick loop above works on these (a few numpy calls on tiny arrays cost more than it)."""
-    W, E = mask.shape
+    E = mask.shape[1]
     packed = np.packbits(mask, axis=0, bitorder="little").T.tobytes()  # E rows of ceil(W / 8) bytes
     n = len(packed) // E if E else 0
     return [int.from_bytes(packed[e * n : (e + 1) * n], "little") for e in range(E)]
