@@ -330,6 +330,13 @@ class PPOConfig(LearnerConfig):
     """Value function on the global state (MAPPO) instead of the local observation."""
     init_log_std: float = 0.0
     """Initial log σ of the Gaussian head (continuous actions)."""
+    curiosity_strength: float = 0.02
+    """Weight of the curiosity bonus added to every reward (Table 1: 0.02; 0 = off;
+    ``agents.learners.curiosity``)."""
+    curiosity_encoding: int = 256
+    """Feature width of the curiosity module's encoder (Table 1: 256)."""
+    curiosity_lr: float = 3e-4
+    """Adam learning rate of the curiosity module (choose: ML-Agents' default)."""
 
     def _check_ranges(self) -> None:
         self._need("hidden", len(self.hidden) > 0 and min(self.hidden) > 0, "non-empty positive widths")
@@ -341,8 +348,10 @@ class PPOConfig(LearnerConfig):
             self._need(k, getattr(self, k) >= 1, ">= 1")
         for k in ("lr_decay_steps",):
             self._need(k, getattr(self, k) >= 0, ">= 0")
-        for k in ("entropy_coef", "value_coef", "value_clip", "max_grad_norm"):
+        for k in ("entropy_coef", "value_coef", "value_clip", "max_grad_norm", "curiosity_strength"):
             self._need(k, getattr(self, k) >= 0, ">= 0")
+        self._need("curiosity_encoding", self.curiosity_encoding >= 1, ">= 1")
+        self._need("curiosity_lr", self.curiosity_lr > 0, "> 0")
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -42,6 +42,7 @@ import torch
 
 from agents.buffers import RolloutBuffer
 from agents.learners.base import Learner, PPOConfig, Transition, adam, check_transition
+from agents.learners.curiosity import Curiosity
 from agents.networks import mlp
 from agents.policy import Policy, build_actor, canonical
 
@@ -141,6 +142,13 @@ class PPOLearner(Learner):
         self.policy = Policy(spec, self.actor)
         self.params = [*self.actor.parameters(), *self.critic.parameters()]
         self.optimizers = {"ppo": adam(self.params, c.lr, c.adam_impl)}
+        # Built last, so actor and critic start from the same draws with or without it.
+        self.curiosity: Curiosity | None = None
+        if c.curiosity_strength > 0:
+            self.curiosity = Curiosity(self.obs_dim, self.act_dim, self.nvec, c.curiosity_encoding, g)
+            self.nets["curiosity"] = self.curiosity
+            self.groups["critic"] = ("critic", "curiosity")  # training-side models, federated together
+            self.optimizers["curiosity"] = adam(self.curiosity.parameters(), c.curiosity_lr, c.adam_impl)
         self.rollout: RolloutBuffer | None = None
         self._feeders: list[int] | None = None  # streams stacked into one time step (feed_streams)
         self._held: dict[int, Transition] = {}
@@ -196,6 +204,8 @@ class PPOLearner(Learner):
         fields.update(logp=1, value=1, next_value=1, valid=1)
         if self.config.centralized_value:
             fields["state"] = self.state_dim
+        if self.curiosity is not None:
+            fields["next_obs"] = self.obs_dim
         return RolloutBuffer(-(-self.config.buffer_size // streams), streams, fields)
 
     def feed_streams(self, streams: list[int]) -> None:
@@ -252,6 +262,8 @@ class PPOLearner(Learner):
         if (self.ticks + 1) % c.time_horizon == 0 or self.rollout.t == self.rollout.steps - 1:
             cut = np.ones(n, dtype=bool)  # bootstrap from V(x') here
         extra = {"state": batch.state} if c.centralized_value else {}
+        if self.curiosity is not None:
+            extra["next_obs"] = np.asarray(batch.next_obs, dtype=np.float32)
         reward, terminated = np.asarray(batch.reward, dtype=np.float32), np.asarray(batch.terminated, dtype=np.float32)
         value, next_value = v[:n].numpy(), v[n:].numpy()
         valid = np.ones(n, dtype=bool) if batch.valid is None else np.asarray(batch.valid, dtype=bool)
@@ -293,6 +305,16 @@ class PPOLearner(Learner):
             return {}
         c = self.config
         col = {k: ro.field(k) for k in ro.fields}
+        bonus = None
+        if self.curiosity is not None:  # what the module could not predict, before it learns from it
+            flat_obs = torch.from_numpy(col["obs"].reshape(-1, self.obs_dim))
+            bonus = self.curiosity.bonus(
+                flat_obs,
+                torch.from_numpy(col["action"].reshape(-1, self.act_dim)),
+                torch.from_numpy(col["next_obs"].reshape(-1, self.obs_dim)),
+            ).numpy().reshape(col["reward"].shape) * np.float32(c.curiosity_strength)
+            bonus *= col["valid"]  # place-holder rows get none
+            col["reward"] = col["reward"] + bonus
         adv, ret = gae(
             col["reward"][..., 0],
             col["value"][..., 0],
@@ -319,6 +341,8 @@ class PPOLearner(Learner):
         m = len(rows)
         mb = min(c.minibatch_size, m)
         sums = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "approx_kl": 0.0, "clip_frac": 0.0}
+        if self.curiosity is not None:
+            sums["curiosity_loss"] = 0.0
         steps = 0
         for _ in range(c.epochs):
             perm = torch.randperm(m, generator=self.torch_gen)
@@ -349,6 +373,13 @@ class PPOLearner(Learner):
                 if c.max_grad_norm > 0:
                     torch.nn.utils.clip_grad_norm_(self.params, c.max_grad_norm, foreach=True)
                 opt.step()
+                if self.curiosity is not None:
+                    icm = self.curiosity.loss(flat["obs"][idx], flat["action"][idx], flat["next_obs"][idx])
+                    copt = self.optimizers["curiosity"]
+                    copt.zero_grad(set_to_none=True)
+                    icm.backward()
+                    copt.step()
+                    sums["curiosity_loss"] += icm.item()
                 with torch.no_grad():
                     sums["policy_loss"] += pg.item()
                     sums["value_loss"] += v_loss.item()
@@ -360,6 +391,8 @@ class PPOLearner(Learner):
         self.updates += 1
         stats = {k: v / steps for k, v in sums.items()}
         stats.update(lr=lr, gradient_steps=float(steps))
+        if bonus is not None:
+            stats["curiosity_bonus"] = float(bonus.sum() / max(float(col["valid"].sum()), 1.0))
         return stats
 
     # -- checkpoint hooks ------------------------------------------------------------------

@@ -220,3 +220,55 @@ def test_rows_nobody_decided_take_no_part_in_the_update(rng):
     nobody = small_learner("ppo", buffer_size=8)
     nobody.observe(_with(random_transition(rng, nobody), valid=np.zeros(8, bool)))
     assert nobody.update()["gradient_steps"] == 0 and nobody.rollout.t == 0
+
+
+def test_curiosity_pays_for_what_its_forward_model_cannot_predict_yet(rng):
+    """Table 1's curiosity: the bonus of transitions whose outcome follows from (o, a) falls as
+    the module learns them, while transitions it never saw keep a larger bonus."""
+    from agents.learners.curiosity import Curiosity
+
+    g = torch.Generator().manual_seed(0)
+    icm = Curiosity(obs_dim=6, act_dim=2, nvec=[], encoding=32, gen=g)
+    opt = torch.optim.Adam(icm.parameters(), lr=3e-3)
+    obs = torch.from_numpy(rng.normal(size=(256, 6)).astype(np.float32))
+    act = torch.from_numpy(rng.uniform(-1, 1, size=(256, 2)).astype(np.float32))
+    nxt = obs.clone()
+    nxt[:, :2] += act  # a world where the action moves the first two coordinates
+    before = icm.bonus(obs, act, nxt).mean().item()
+    for _ in range(300):
+        opt.zero_grad()
+        icm.loss(obs, act, nxt).backward()
+        opt.step()
+    after = icm.bonus(obs, act, nxt).mean().item()
+    unseen = icm.bonus(obs, act, torch.from_numpy(rng.normal(size=(256, 6)).astype(np.float32))).mean().item()
+    assert after < 0.5 * before and unseen > 2 * after
+    # Categorical actions: one-hot inputs, cross-entropy for the inverse model.
+    cat = Curiosity(obs_dim=6, act_dim=2, nvec=[3, 2], encoding=16, gen=g)
+    a = torch.tensor([[0.0, 1.0], [2.0, 0.0]])
+    assert cat.bonus(obs[:2], a, nxt[:2]).shape == (2,) and torch.isfinite(cat.loss(obs[:2], a, nxt[:2]))
+
+
+def test_ppo_adds_the_curiosity_bonus_and_trains_the_module_with_the_critic(rng):
+    off = small_learner("ppo", buffer_size=16, curiosity_strength=0.0)
+    on = small_learner("ppo", buffer_size=16, curiosity_strength=0.5, curiosity_encoding=16)
+    assert "curiosity" not in off.nets and on.get_params("actor").keys() == off.get_params("actor").keys()
+    for k, v in off.get_params().items():  # built last: actor and critic start from the same draws
+        np.testing.assert_array_equal(v, on.get_params()[k], err_msg=k)
+    assert any(k.startswith("curiosity.") for k in on.get_params("critic"))  # federated with the critic
+    before = {k: v.copy() for k, v in on.get_params("critic").items() if k.startswith("curiosity.")}
+    source = small_learner("ppo", seed=1)
+    for _ in range(2):
+        on.observe(random_transition(rng, source))
+    stats = on.update()
+    assert stats["curiosity_bonus"] > 0 and stats["curiosity_loss"] > 0
+    assert any(not np.array_equal(v, on.get_params("critic")[k]) for k, v in before.items())
+    # The bonus joins the rewards the value learns: other targets than without it.
+    off2 = small_learner("ppo", buffer_size=16, curiosity_strength=0.0)
+    rng2 = np.random.default_rng(1234)
+    src2 = small_learner("ppo", seed=1)
+    on2 = small_learner("ppo", buffer_size=16, curiosity_strength=0.5, curiosity_encoding=16)
+    for _ in range(2):
+        tr = random_transition(rng2, src2)
+        off2.observe(tr)
+        on2.observe(tr)
+    assert off2.update()["value_loss"] != on2.update()["value_loss"]
