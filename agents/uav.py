@@ -81,6 +81,7 @@ class AgentSpec:
     byzantine_scale: float = 100.0  # the factor of the "scale" attack (fed.byzantine_scale)
     coordinator_grace_s: float = 3.0  # wait this long for a vanished coordinator (transport.coordinator_grace_ms)
     fed_mode: str = "sync"  # sync rounds, or async / buffered folding (fed.mode; agents.federation_client)
+    opponents: tuple[str, ...] = ()  # UAVs flown by a self-play copy: their returns stay out of mean_return
 
 
 @dataclass
@@ -641,7 +642,7 @@ class UavAgent:
         if self.spec.uav != self.reporter:
             return
         rows = []
-        learners = [j for j in self.sc.learning if self.active[j]]
+        learners = [j for j in self.sc.learning if self.active[j] and self.ents[j] not in self.spec.opponents]
         for w in np.nonzero(ended)[0]:
             row = {
                 "world": int(w),

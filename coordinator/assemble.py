@@ -56,6 +56,9 @@ class Plan:
     resume: dict | None = None
     mode: str = "run"
     episode_columns: list[str] = field(default_factory=list)
+    opponents: list[str] = field(default_factory=list)
+    """UAVs that fly a frozen copy of the first team's policy (``run.self_play_every``): in
+    ``learning`` (their returns are columns) but learning nothing."""
 
     @property
     def dt(self) -> float:
@@ -108,6 +111,40 @@ def _validate_shared(cfg: Config, mode: str) -> bool:
             "federation stands in for it, so set fed.enabled=true (or use `fedmarl debug`)",
         )
     return shared and mode == "debug"
+
+
+SELF_PLAY_NEEDS = (
+    "the opponent is a copy of the team's one learner, which lives in one process: "
+    "use `fedmarl debug` with learner.shared = true"
+)
+
+
+def _validate_self_play(cfg: Config, scenario, mode: str, learning: list[str]) -> list[str]:
+    """The UAVs a self-play copy flies (``run.self_play_every``): the learning UAVs of every team
+    but the first; [] when off. The copy is of a learner in this process: not for the modes of
+    one process per UAV (``run_debug`` checks that the team's learner is shared)."""
+    if not cfg.run.self_play_every:
+        return []
+    teams = list(dict.fromkeys(scenario.teams[e] for e in scenario.learning))
+    if len(teams) < 2:
+        raise ConfigError(
+            "run.self_play_every",
+            f"self-play needs a second team of agents to fly the copy; {cfg.scenario.name} has agents of "
+            f"{teams} only (dogfight: scenario.red_agents = true)",
+        )
+    if mode != "debug":
+        raise ConfigError("run.self_play_every", SELF_PLAY_NEEDS)
+    first = [e for e in scenario.learning if scenario.teams[e] == teams[0]]
+    for e in scenario.learning:
+        if scenario.teams[e] != teams[0] and (
+            scenario.observation_space(e) != scenario.observation_space(first[0])
+            or scenario.action_space(e) != scenario.action_space(first[0])
+        ):
+            raise ConfigError(
+                "run.self_play_every",
+                f"{scenario.entities[e]} observes or acts unlike {scenario.entities[first[0]]}: it cannot fly its policy",
+            )
+    return [u for u in learning if scenario.teams[scenario.entity_index(u)] != teams[0]]
 
 
 def _validate_learner(cfg: Config, needed: bool = True) -> tuple[dict, str]:
@@ -203,6 +240,7 @@ def plan_from_config(
         *scenario.outcome_keys,
         *[f"return_{u}" for u in learning],
     ]
+    opponents = _validate_self_play(cfg, scenario, mode, learning)
     plan = Plan(
         config=cfg,
         run_dir=run_dir,
@@ -216,6 +254,7 @@ def plan_from_config(
         mode=mode,
         shared=shared,
         episode_columns=cols,
+        opponents=opponents,
     )
     if run_dir is not None:
         plan.rundir = RunFiles(run_dir, episode_columns=cols)
@@ -387,6 +426,7 @@ def build_agent(plan: Plan, uav: str, bus, policy=None, shared_learner=None):
         byzantine_scale=cfg.fed.byzantine_scale,
         coordinator_grace_s=cfg.transport.coordinator_grace_ms / 1000,
         fed_mode=cfg.fed.mode,
+        opponents=tuple(plan.opponents),
     )
     keeps = plan.rundir is not None and learning and shared_learner is None  # a shared learner: its first member
     saver = plan.rundir.agent_saver(uav) if keeps else None
@@ -458,8 +498,12 @@ def run_debug(plan: Plan, show_progress: bool = True) -> int:
     progress = Progress(enabled=show_progress, every_episodes=plan.config.run.log_every)
     t0 = time.monotonic()
     coord = build_coordinator(plan, buses[0], on_progress=progress)
-    agents, team_learner = [], {}
+    if plan.opponents and not plan.shared:
+        raise ConfigError("run.self_play_every", SELF_PLAY_NEEDS)
+    built, team_learner, opponent = {}, {}, None
     for u, b in zip(plan.entities, buses[1:]):
+        if u in plan.opponents:
+            continue  # below, once the first team's learner exists
         team = plan.scenario.teams[plan.scenario.entity_index(u)]
         agent = build_agent(plan, u, b, shared_learner=team_learner.get(team) if plan.shared else None)
         if plan.shared and agent.learner is not None and team not in team_learner:
@@ -468,7 +512,16 @@ def run_debug(plan: Plan, show_progress: bool = True) -> int:
             if feed is not None:  # on-policy: the members' batches of a tick make one rollout step
                 sc = plan.scenario
                 feed([j for j in sc.learning if sc.teams[j] == team and sc.entities[j] in plan.learning])
-        agents.append(agent)
+        built[u] = agent
+    for u, b in zip(plan.entities, buses[1:]):
+        if u in plan.opponents:
+            from agents.self_play import SelfPlayOpponent
+
+            if opponent is None:
+                opponent = SelfPlayOpponent(next(iter(team_learner.values())), plan.config.run.self_play_every)
+            built[u] = build_agent(plan, u, b, policy=opponent)
+            opponent.follow(built[u])
+    agents = [built[u] for u in plan.entities]
     plan.rundir.write_json(
         "processes.json",
         {

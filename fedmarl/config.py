@@ -310,6 +310,11 @@ class RunConfig:
     """World-episodes between snapshots of every learner (``checkpoints/snapshots/e_NNNNNNN/<uav>``,
     without replay buffers), for ``fedmarl select`` to pick the best on validation episodes
     (0 = none)."""
+    self_play_every: int = 0
+    """Self-play (``fedmarl debug`` with ``learner.shared``): every learning team but the first
+    flies a frozen copy of the first team's policy, refreshed each time the swarm's completed
+    world-episodes pass a multiple of this (0 = off; dogfight: ``scenario.red_agents = true``).
+    At ``fedmarl eval`` (> 0) a team without a trained policy of its own flies the first team's."""
     threads: int = 1
     """Torch threads per learner process."""
     save_buffers: str = "interrupted"
@@ -333,6 +338,7 @@ class RunConfig:
         _at_least("checkpoint_every", self.checkpoint_every, 0)
         _at_least("log_every", self.log_every, 1)
         _at_least("snapshot_every", self.snapshot_every, 0)
+        _at_least("self_play_every", self.self_play_every, 0)
         _at_least("threads", self.threads, 1)
         if self.pin_cpus not in PIN_CPUS:
             raise ConfigError("pin_cpus", f"expected one of {', '.join(PIN_CPUS)}, got {self.pin_cpus!r}")

@@ -171,8 +171,9 @@ def trained_policies(src: Source, trained, policy: str = "uav") -> dict[str, Loa
             out.update({m: one for m in members})
         return out
     out = {}
+    own = [u for u in trained.learning if u not in trained.opponents]  # (a self-play copy kept nothing)
     if getattr(trained, "shared", False):  # one learner per team, kept by its first member
-        for u in trained.learning:
+        for u in own:
             team = trained.scenario.teams[trained.scenario.entity_index(u)]
             first = next(
                 v for v in trained.learning if trained.scenario.teams[trained.scenario.entity_index(v)] == team
@@ -184,7 +185,7 @@ def trained_policies(src: Source, trained, policy: str = "uav") -> dict[str, Loa
                 continue
             out[u] = _learner_policy(agents_dir / u)
         return out
-    for u in trained.learning:
+    for u in own:
         d = agents_dir / u
         if not (d / "meta.json").is_file():
             alt = d.with_name(f".{u}.old")  # a crash between the saver's two renames
@@ -205,6 +206,10 @@ def assign(eval_plan, trained, have: dict[str, Loaded]) -> dict[str, Loaded]:
             continue
         team = sc_e.teams[eval_plan.scenario.entity_index(u)]
         mates = [v for v in trained.learning if sc_t.teams[trained.scenario.entity_index(v)] == team and v in have]
+        if not mates and eval_plan.config.run.self_play_every and have:
+            # Self-play ("MADRL vs MADRL"): a team with no policy of its own flies the first team's.
+            first = sc_t.teams[trained.scenario.entity_index(next(iter(have)))]
+            mates = [v for v in have if sc_t.teams[trained.scenario.entity_index(v)] == first]
         if not mates:
             raise ConfigError(
                 "scenario",

@@ -246,3 +246,29 @@ def test_links_that_drop_nothing_change_no_row(tmp_path, team):
     _judged(tmp_path, "off", [*extra, "scenario.team_rewards_need_link=false"])
     assert all(s[2] is None for s in on) and len(on) > 150
     assert (tmp_path / "on" / "episodes.csv").read_bytes() == (tmp_path / "off" / "episodes.csv").read_bytes()
+
+
+SELF_PLAY = [*PPO_SMALL, "learner.shared=true", "scenario.red_agents=true", "run.self_play_every=2"]
+
+
+def test_self_play_red_flies_a_frozen_copy_of_blue_and_stays_out_of_blue_s_return(tmp_path):
+    fedmarl("debug", "dogfight_5v5", "--quiet", "--out", str(tmp_path / "sp"), *sets(SELF_PLAY))
+    eps = [r for r in rows(tmp_path / "sp" / "episodes.csv") if r["status"] == "done"]
+    assert eps and "return_red_0" in eps[0]
+    for r in eps:  # the mean is blue's, the learning team's
+        blue = [float(r[f"return_blue_{i}"]) for i in range(2)]
+        assert float(r["mean_return"]) == pytest.approx(np.mean(blue))
+    assert list(_counters(tmp_path / "sp")) == ["blue_0"], "red learns nothing and keeps nothing"
+    # MADRL vs MADRL at evaluation: red flies blue's trained policy.
+    out = fedmarl("eval", str(tmp_path / "sp"), "--episodes", "4", "--out", str(tmp_path / "ev"))
+    assert out.returncode == 0 and (tmp_path / "ev" / "eval.json").is_file()
+
+
+def test_self_play_needs_a_second_team_and_the_team_s_learner_in_one_process(tmp_path):
+    for mode, extra, words in (
+        ("run", [*SELF_PLAY, "fed.enabled=true"], "fedmarl debug"),
+        ("debug", [*SELF_PLAY, "learner.shared=false"], "learner.shared = true"),
+        ("debug", [*PPO_SMALL, "learner.shared=true", "run.self_play_every=2"], "red_agents"),
+    ):
+        p = fedmarl(mode, "dogfight_5v5", "--quiet", "--out", str(tmp_path / mode), *sets(extra), check=False)
+        assert p.returncode != 0 and "run.self_play_every" in p.stderr and words in p.stderr, p.stderr
