@@ -1,0 +1,167 @@
+"""Tables 4 and 5 of 002 from trained dogfight runs: win / loss / draw, duration, accuracy, kills.
+
+    bash docs/results/dogfight/train.sh SEED [EPISODES]      # one training seed, in runs/dogfight
+    python docs/results/dogfight/tables.py eval RUN ...      # the evaluation cells of each run
+    python docs/results/dogfight/tables.py                   # results.csv and tables.md here
+
+Each cell is `fedmarl eval RUN --episodes 100 --seed 1000` (greedy, no learning) of the run's
+last learner with one change: the opponent (Table 4: random, the rule-based levels, and the
+policy itself — red flying the same policy, "MADRL vs MADRL") or, for Table 5, the team size
+(1v1, 2v2, 7v7, 10v10 against the rule-based red, the 5v5 policy flown zero-shot by every blue
+fighter). A row is a cell; each figure is the mean over the training seeds with the 95 %
+Student-t half-width (n/a below two). Win / loss / draw are blue's, in % of episodes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import shutil
+import subprocess
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parents[2]
+sys.path.insert(0, str(ROOT))
+
+from coordinator.experiments.stats import mean_ci  # noqa: E402
+
+EPISODES, SEED = 100, 1000
+# cell -> the `--set`s of its evaluation
+CELLS = {
+    "vs_random": ["scenario.red_policy=random"],
+    "vs_easy": ["scenario.red_policy=easy"],
+    "vs_medium": ["scenario.red_policy=medium"],
+    "vs_hard": ["scenario.red_policy=hard"],
+    "vs_self": ["scenario.red_agents=true", "run.self_play_every=1"],
+    # Table 5 flies the 5v5 policy on both sides (its "5 vs. 5 (trained)" row is Table 4's MADRL vs MADRL)
+    **{
+        f"size_{k}v{k}": [
+            "scenario.red_agents=true",
+            "run.self_play_every=1",
+            f"scenario.n_blue={k}",
+            f"scenario.n_red={k}",
+        ]
+        for k in (1, 2, 7, 10)
+    },
+}
+TABLE4 = ["vs_self", "vs_hard", "vs_medium", "vs_easy", "vs_random"]
+TABLE5 = ["size_1v1", "size_2v2", "vs_self", "size_7v7", "size_10v10"]
+# The paper's team A win / loss / draw % (002 Tables 4 and 5; its "rule-based" opponent, one
+# level, set beside our medium, red's default).
+PAPER = {
+    "vs_self": (25, 60, 15),
+    "vs_medium": (36, 52, 12),
+    "vs_random": (89, 0, 11),
+    "size_1v1": (0, 4, 96),
+    "size_2v2": (69, 10, 21),
+    "size_7v7": (26, 66, 8),
+    "size_10v10": (14, 78, 8),
+}
+
+
+def evaluate(run: Path) -> None:
+    """Every cell of one trained run, into ``RUN/eval_<cell>/`` (kept if already there)."""
+    for cell, sets in CELLS.items():
+        out = run / f"eval_{cell}"
+        if (out / "eval.json").is_file():
+            continue
+        args = [sys.executable, "-m", "coordinator.cli", "eval", str(run), "--episodes", str(EPISODES)]
+        args += ["--seed", str(SEED), "--out", str(out)] + [x for s in sets for x in ("--set", s)]
+        subprocess.run(args, cwd=ROOT, check=True, stdout=subprocess.DEVNULL)
+        print(f"{run.name} {cell} done")
+
+
+def cell_figures(path: Path) -> dict[str, float]:
+    """Blue's win / loss / draw % and the per-episode means of one evaluation's episodes."""
+    rows = [r for r in csv.DictReader(open(path / "episodes.csv")) if r["status"] == "done"]
+    n = len(rows)
+    win = sum(float(r["winner"]) > 0 for r in rows)
+    loss = sum(float(r["winner"]) < 0 for r in rows)
+
+    def mean(key):
+        vals = [float(r[key]) for r in rows if r[key] not in ("", "nan")]
+        return sum(vals) / len(vals) if vals else float("nan")
+
+    shots = sum(float(r["blue_shots"]) for r in rows)
+    hits = sum(float(r["blue_hits"]) for r in rows)
+    return {
+        "win %": 100 * win / n,
+        "loss %": 100 * loss / n,
+        "draw %": 100 * (n - win - loss) / n,
+        "duration s": mean("duration"),
+        "accuracy %": 100 * hits / shots if shots else float("nan"),
+        "kills / episode": mean("blue_kills"),
+        "losses / episode": mean("red_kills"),
+        "episodes": n,
+    }
+
+
+def collect(run: Path) -> None:
+    """A run's small artifacts here: config, summary, last learner (no rollout), evaluations."""
+    dest = HERE / run.name
+    dest.mkdir(exist_ok=True)
+    for f in ("config.toml", "summary.json"):
+        shutil.copy2(run / f, dest / f)
+    src = run / "checkpoints" / "agents"
+    for agent in sorted(p for p in src.iterdir() if (p / "meta.json").is_file()):
+        from agents.learners import load_learner
+
+        load_learner(agent).save(dest / "checkpoints" / "agents" / agent.name, include_buffer=False)
+    for cell in CELLS:
+        e = run / f"eval_{cell}"
+        if (e / "eval.json").is_file():
+            (dest / f"eval_{cell}").mkdir(exist_ok=True)
+            for f in ("eval.json", "episodes.csv"):
+                shutil.copy2(e / f, dest / f"eval_{cell}" / f)
+
+
+def table() -> None:
+    runs = sorted(p for p in HERE.iterdir() if p.is_dir() and (p / "summary.json").is_file())
+    per_cell = defaultdict(list)
+    for run in runs:
+        for cell in CELLS:
+            if (run / f"eval_{cell}" / "episodes.csv").is_file():
+                per_cell[cell].append(cell_figures(run / f"eval_{cell}"))
+    keys = ["win %", "loss %", "draw %", "duration s", "accuracy %", "kills / episode", "losses / episode"]
+    lines, out = [], []
+    for title, cells in (("Table 4: against each opponent (5v5)", TABLE4), ("Table 5: zero-shot team sizes", TABLE5)):
+        lines += [f"### {title}", "", "| cell | seeds | paper W/L/D % | " + " | ".join(keys) + " |"]
+        lines.append("|" + "---|" * (len(keys) + 3))
+        for cell in cells:
+            figs = per_cell.get(cell, [])
+            cis = {k: mean_ci([f[k] for f in figs]) for k in keys}
+            fmt = [
+                f"{c.mean:.1f} ± {'n/a' if c.n < 2 else f'{c.half_width:.1f}'}" if c.n else "–" for c in cis.values()
+            ]
+            paper = "/".join(map(str, PAPER[cell])) if cell in PAPER else ""
+            lines.append(f"| {cell} | {len(figs)} | {paper} | " + " | ".join(fmt) + " |")
+            out.append({"cell": cell, "seeds": len(figs), **{k: cis[k].mean for k in keys}})
+        lines.append("")
+    (HERE / "tables.md").write_text("\n".join(lines))
+    with open(HERE / "results.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=["cell", "seeds", *keys])
+        w.writeheader()
+        w.writerows(out)
+    print("\n".join(lines))
+    summaries = {r.name: json.loads((r / "summary.json").read_text()) for r in runs}
+    for name, s in summaries.items():
+        print(f"{name}: {s.get('world_steps', 0):,} world-steps, {s.get('wall_s', 0) / 60:.0f} min")
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("what", nargs="?", default="table", choices=("table", "eval", "collect"))
+    ap.add_argument("runs", nargs="*", type=Path)
+    a = ap.parse_args(argv)
+    if a.what == "table":
+        table()
+    for run in a.runs:
+        (evaluate if a.what == "eval" else collect)(run)
+
+
+if __name__ == "__main__":
+    main()
