@@ -2,7 +2,8 @@
 
 Both processes keep one row of state per row of the action batch (one per world); the
 learner resets the rows whose episode ended (``reset(mask)``), so an OU process never carries
-momentum across episodes.
+momentum across episodes. With a decision interval (``agents.decisions``) a row advances at
+its world's decisions only, so θ and σ are per decision.
 """
 
 from __future__ import annotations
@@ -16,7 +17,8 @@ class GaussianNoise:
     def __init__(self, act_dim: int, sigma: float) -> None:
         self.act_dim, self.sigma = int(act_dim), float(sigma)
 
-    def sample(self, batch: int, rng: np.random.Generator) -> np.ndarray:
+    def sample(self, batch: int, rng: np.random.Generator, rows: np.ndarray | None = None) -> np.ndarray:
+        """``[batch, act_dim]`` draws (``rows`` changes nothing: no state to advance)."""
         return (self.sigma * rng.standard_normal((batch, self.act_dim))).astype(np.float32)
 
     def reset(self, mask: np.ndarray | None = None) -> None:
@@ -32,7 +34,8 @@ class GaussianNoise:
 class OUNoise:
     """Ornstein–Uhlenbeck process ``x ← x + θ(μ − x)·dt + σ·√dt·N(0, 1)`` per batch row.
 
-    With the paper's θ = 0.15, σ = 0.2 (000 Table 4) and dt = 1 (one step per tick), the
+    With the paper's θ = 0.15, σ = 0.2 (000 Table 4) and dt = 1 (one step per decision: per tick
+    at ``learner.decision_interval`` 1), the
     stationary standard deviation is σ/√(2θ) ≈ 0.37 in action units of [−1, 1].
     """
 
@@ -41,11 +44,16 @@ class OUNoise:
         self.theta, self.sigma, self.mu, self.dt = float(theta), float(sigma), float(mu), float(dt)
         self.x = np.zeros((0, self.act_dim), dtype=np.float64)
 
-    def sample(self, batch: int, rng: np.random.Generator) -> np.ndarray:
+    def sample(self, batch: int, rng: np.random.Generator, rows: np.ndarray | None = None) -> np.ndarray:
+        """One step of the process; ``rows`` (``[batch]`` bool): only those rows advance (the
+        worlds that decide at this tick, ``agents.decisions``), the others keep their state.
+        The draws are made for every row either way, so the generator's stream does not depend
+        on which rows decide."""
         if self.x.shape[0] != batch:  # first call, or the runtime changed W: start afresh
             self.x = np.full((batch, self.act_dim), self.mu, dtype=np.float64)
         eps = rng.standard_normal((batch, self.act_dim))
-        self.x = self.x + self.theta * (self.mu - self.x) * self.dt + self.sigma * np.sqrt(self.dt) * eps
+        x = self.x + self.theta * (self.mu - self.x) * self.dt + self.sigma * np.sqrt(self.dt) * eps
+        self.x = x if rows is None else np.where(np.asarray(rows, dtype=bool)[:, None], x, self.x)
         return self.x.astype(np.float32)
 
     def reset(self, mask: np.ndarray | None = None) -> None:

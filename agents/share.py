@@ -281,8 +281,9 @@ class TickShare:
         k = f[2].index(agent.e)
         return f[1][k * W : (k + 1) * W]
 
-    def act(self, agent, obs: np.ndarray, explore: bool) -> np.ndarray | None:
-        """``agent.learner.act(obs, explore, stream=agent.e)`` on the batched pass, or None."""
+    def act(self, agent, obs: np.ndarray, explore: bool, **kw) -> np.ndarray | None:
+        """``agent.learner.act(obs, explore, stream=agent.e, **kw)`` on the batched pass, or None
+        (``kw``: the decision clock's ``decide`` mask, ``agents.decisions``)."""
         out = self.forward(agent, obs)
         if out is None:
             return None
@@ -290,6 +291,6 @@ class TickShare:
         real = learner.policy
         learner.policy = _Precomputed(real, obs, out)
         try:
-            return learner.act(obs, explore=explore, stream=agent.e)
+            return learner.act(obs, explore=explore, stream=agent.e, **kw)
         finally:
             learner.policy = real

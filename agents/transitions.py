@@ -6,6 +6,10 @@ t + 1; the peers' arrival observations of t + 1 (what a centralized critic's tar
 them) come in their state messages of t + 2. So a transition is opened at t
 (:meth:`TransitionAssembler.open`), closed at t + 1 (:meth:`close`) and handed to the learner
 at t + 2 (:meth:`take`), which is why a learner sees the transition of t - 2 at tick t.
+
+That is one transition per tick, every world deciding every tick (``learner.decision_interval``
+= 1). With a decision interval of k > 1 ticks, ``agents.decisions.DecisionAssembler`` keeps this
+timing and makes one transition per decision instead.
 """
 
 from __future__ import annotations
@@ -65,7 +69,7 @@ class TransitionAssembler:
         nxt[:, 0] = q.next_obs
         from agents.learners import Transition  # torch-free module; imported lazily for scripted UAVs
 
-        self.samples += self.worlds
+        self.samples += self._count(q)
         return Transition(
             obs=q.obs,
             state=q.state,
@@ -81,9 +85,16 @@ class TransitionAssembler:
             stream=self.e,
         )
 
-    def close(self, judgement, actions: np.ndarray, arrival_obs: np.ndarray, next_state, prev_world) -> None:
+    def _count(self, q: Pending) -> int:
+        """The samples a handed transition counts for (a round's weight): every world's."""
+        return self.worlds
+
+    def close(
+        self, judgement, actions: np.ndarray, arrival_obs: np.ndarray, next_state, prev_world, decide=None
+    ) -> None:
         """The open transition gets what this tick's ``judgement`` decided: our reward, the team's
-        joint action, our arrival observation and the critic's next state, the ends."""
+        joint action, our arrival observation and the critic's next state, the ends. (``decide``:
+        the decision clock's mask, None here: every world decides every tick.)"""
         q, self._open = self._open, None
         self._closed = None
         if q is None:
@@ -100,7 +111,7 @@ class TransitionAssembler:
             q.valid = before
         self._closed = q
 
-    def open(self, obs: np.ndarray, state: np.ndarray, action: np.ndarray) -> None:
+    def open(self, obs: np.ndarray, state: np.ndarray, action: np.ndarray, decide=None) -> None:
         self._open = Pending(obs=obs, state=state, action=action)
 
     def take_samples(self) -> int:

@@ -20,7 +20,9 @@ One tick ``t`` (DESIGN.md, "The world"):
    rewards, ends and resets without asking anyone (with the team-link mask of tick t where the
    scenario has team terms that need it: ``agents.team_link``, a pure function of the faults);
 4. episode bookkeeping, resets of ended worlds (next episode number, same seed rule everywhere);
-5. view of the others through the fault models, observation, action, own dynamics;
+5. view of the others through the fault models, observation, action (a learning entity's
+   decided at its world's decision ticks and held in between, ``learner.decision_interval``:
+   ``agents.decisions``), own dynamics;
 6. the learner gets the transition of tick t-2 (complete now that the peers' arrival
    observations of t-1 are in); federation rounds at deterministic ticks;
 7. the state message of t+1 goes out, and only then does the learner take its gradient step
@@ -39,10 +41,10 @@ from typing import Any
 
 import numpy as np
 
+from agents.decisions import DecisionClock, make_assembler
 from agents.federation_client import FederationClient
 from agents.stepper import process_stepper
 from agents.team_link import TeamLinks
-from agents.transitions import TransitionAssembler
 from agents.view import ViewTracker
 from fedmarl import keys, streams, wire
 from fedmarl.mailbox import Mailbox
@@ -82,6 +84,7 @@ class AgentSpec:
     coordinator_grace_s: float = 3.0  # wait this long for a vanished coordinator (transport.coordinator_grace_ms)
     fed_mode: str = "sync"  # sync rounds, or async / buffered folding (fed.mode; agents.federation_client)
     opponents: tuple[str, ...] = ()  # UAVs flown by a self-play copy: their returns stay out of mean_return
+    decision_interval: int = 1  # physics ticks per decision of a learning entity (learner.decision_interval)
 
 
 @dataclass
@@ -202,7 +205,10 @@ class UavAgent:
         self.team_links = TeamLinks(scenario, fault_model, scenario.dt)  # the referee's team-link mask
         # The parts: the scenario's side of a tick, the transitions, the rounds, the mailbox.
         self.stepper = process_stepper(scenario, self.e, self.rows, W, one_world=self.USE_ONE_WORLD)
-        self.transitions = TransitionAssembler(scenario, self.e, self.peers, self.obs_dim, W)
+        # A learning entity (learner or policy) decides every k ticks and holds its action in
+        # between (agents.decisions); a scripted one acts every tick.
+        self.decisions = DecisionClock(1 if self.scripted else spec.decision_interval, W, scenario.act_dim)
+        self.transitions = make_assembler(scenario, self.e, self.peers, self.obs_dim, W, self.decisions.k)
         self.fed = FederationClient(
             spec,
             self.e,
@@ -411,6 +417,7 @@ class UavAgent:
         self.prev_actions = np.zeros((W, len(self.ents), self.sc.act_dim), dtype=np.float32)
         self.own_arrival_obs = np.zeros((W, self.obs_dim), dtype=np.float32)
         self.transitions.reset()
+        self.decisions.reset()
         self.tracker.reset_links()
         self._states = {k: v for k, v in self._states.items() if k >= self.prog.tick}
         self._sizes = {k: v for k, v in self._sizes.items() if k >= self.prog.tick}
@@ -550,13 +557,14 @@ class UavAgent:
         else:  # nothing reset: the view, and so the observation and the state, are the ones above
             view_world, obs, state_now = arrival_view, arrival_obs, next_state
         self.fed.adopt_due(t)
-        act = self._act(obs, view_world)
+        decide = self.decisions.due(now.t)  # the worlds that decide now (None: all, k = 1)
+        act = self.decisions.act(decide, lambda: self._act(obs, view_world, decide))
         if self.learning:
             if not first:
-                self.transitions.close(judgement, actions, arrival_obs, next_state, self.prev_world)
+                self.transitions.close(judgement, actions, arrival_obs, next_state, self.prev_world, decide)
             if state_now is None:
                 state_now = self._global_state(now, view_world)
-            self.transitions.open(obs, state_now, act)
+            self.transitions.open(obs, state_now, act, decide)
             self._update_due = self.spec.updates
             if not self.LEARN_AFTER_PUBLISH:
                 self._learn_now()
@@ -619,12 +627,15 @@ class UavAgent:
         """The critic's input: the joint truth (CTDE, default) or this UAV's view."""
         return self.stepper.global_state(view_world if self.spec.critic_input == "view" else truth)
 
-    def _act(self, obs: np.ndarray, view_world) -> np.ndarray:
+    def _act(self, obs: np.ndarray, view_world, decide=None) -> np.ndarray:
+        """Actions in every world; ``decide``: the worlds whose are used (None: all), where a
+        learner's exploration noise advances."""
         if self.learner is not None:
             explore = self.spec.explore and self.spec.learn
-            a = self.share.act(self, obs, explore) if self.share is not None else None
+            kw = {} if decide is None else {"decide": decide}
+            a = self.share.act(self, obs, explore, **kw) if self.share is not None else None
             if a is None:
-                a = self.learner.act(obs, explore=explore, stream=self.e)
+                a = self.learner.act(obs, explore=explore, stream=self.e, **kw)
             return np.asarray(a, dtype=np.float32)
         if self.policy is not None:
             return np.asarray(self.policy(obs), dtype=np.float32)

@@ -32,6 +32,8 @@ NO_LEARNER = "random"
 RUNTIME_LEARNER_KEYS = {
     "critic_input": ("truth", "view"),  # what the centralized critic sees (CTDE default: truth)
     "shared": (False, True),  # one learner per team fed by every member (debug); federation stands in (run)
+    "decision_interval": "an integer >= 1",  # physics ticks per decision, the action held between (agents.decisions)
+    "gamma_per_second": "0 < gamma_per_second <= 1",  # the discount as a horizon in seconds; sets learner.gamma
 }
 
 
@@ -50,6 +52,9 @@ class Plan:
     learner_params: dict
     critic_input: str
     rundir: RunFiles | None = None
+    decision_interval: int = 1
+    """Physics ticks per decision of a learning entity (``learner.decision_interval``): its action
+    is held in between; scripted entities and the referee stay at every tick."""
     shared: bool = False
     """Centralized parameter sharing: one learner per team, fed by all members, trained once per tick
     (``learner.shared`` in debug mode; in the other modes federation stands in and this is False)."""
@@ -147,9 +152,38 @@ def _validate_self_play(cfg: Config, scenario, mode: str, learning: list[str]) -
     return [u for u in learning if scenario.teams[scenario.entity_index(u)] != teams[0]]
 
 
-def _validate_learner(cfg: Config, needed: bool = True) -> tuple[dict, str]:
-    """The learner's own keys, validated against its config class; ``needed=False`` (a scripted
-    UAV's process, whose run was validated when it was created) skips the torch import."""
+def _decision_interval(params: dict) -> int:
+    """``learner.decision_interval`` (popped from ``params``): physics ticks per decision."""
+    k = params.pop("decision_interval", 1)
+    if isinstance(k, bool) or not isinstance(k, int) or k < 1:
+        raise ConfigError(
+            "learner.decision_interval",
+            f"expected an integer >= 1 (physics ticks per decision; 1 = every tick), got {k!r}",
+        )
+    return k
+
+
+def _gamma_per_second(params: dict, k: int, dt: float) -> None:
+    """``learner.gamma_per_second`` (popped from ``params``) becomes ``learner.gamma``, the
+    discount per decision: ``gamma_per_second ** (k · dt)``. Exclusive with ``learner.gamma``."""
+    if "gamma_per_second" not in params:
+        return
+    g = params.pop("gamma_per_second")
+    if isinstance(g, bool) or not isinstance(g, (int, float)) or not 0.0 < g <= 1.0:
+        raise ConfigError("learner.gamma_per_second", f"expected a number with 0 < gamma_per_second <= 1, got {g!r}")
+    if "gamma" in params:
+        raise ConfigError(
+            "learner.gamma_per_second",
+            f"learner.gamma (= {params['gamma']!r}, per decision) is set too: set one of learner.gamma "
+            "and learner.gamma_per_second, not both",
+        )
+    params["gamma"] = float(g) ** (k * dt)
+
+
+def _validate_learner(cfg: Config, needed: bool = True, dt: float = 1.0) -> tuple[dict, str, int]:
+    """The learner's own keys, validated against its config class, the critic's input and the
+    decision interval; ``needed=False`` (a scripted UAV's process, whose run was validated when
+    it was created) skips the torch import. ``dt``: the scenario's seconds per tick."""
     params = dict(cfg.learner.params)
     params.pop("shared", None)  # checked by _validate_shared
     critic_input = params.pop("critic_input", "truth")
@@ -157,18 +191,33 @@ def _validate_learner(cfg: Config, needed: bool = True) -> tuple[dict, str]:
         raise ConfigError(
             "learner.critic_input", f"expected one of {RUNTIME_LEARNER_KEYS['critic_input']}, got {critic_input!r}"
         )
+    k = _decision_interval(params)
+    _gamma_per_second(params, k, dt)
     if cfg.learner.algo == NO_LEARNER:
         # No learner, so no hyperparameters; those of the config being overridden
-        # (`--set learner.algo=random` on a MATD3 config) simply do not apply.
-        return {}, critic_input
+        # (`--set learner.algo=random` on a MATD3 config) simply do not apply. The decision
+        # interval does: the random policy acts at the rate a learner would.
+        return {}, critic_input, k
     if not needed:
-        return params, critic_input
+        return params, critic_input, k
     try:
         cls = learner_config_cls(cfg.learner.algo)
     except (KeyError, ValueError) as exc:
         raise ConfigError("learner.algo", str(exc).strip("'\"")) from None
     built = build_dataclass(cls, params, "learner")
-    return {k: getattr(built, k) for k in params}, critic_input
+    if k > 1 and cls.ON_POLICY:
+        raise ConfigError(
+            "learner.decision_interval",
+            f"{cfg.learner.algo} learns on-policy, and its GAE chain stops at the place-holder rows of "
+            "the worlds between two decisions; decision intervals > 1 are for the off-policy learners",
+        )
+    if k > 1 and getattr(built, "n_step", 1) > 1:
+        raise ConfigError(
+            "learner.decision_interval",
+            f"learner.decision_interval = {k} with learner.n_step = {built.n_step}: n-step targets over "
+            "decisions are not implemented (they need an n-step window per world); set one of them to 1",
+        )
+    return {k_: getattr(built, k_) for k_ in params}, critic_input, k
 
 
 def _groups(cfg: Config, scenario) -> dict[str, list[str]]:
@@ -213,7 +262,7 @@ def plan_from_config(
     """Validate ``cfg``; ``uav`` names the one UAV a process is for (a scripted one needs no torch)."""
     scenario = _validate_scenario(cfg)
     needed = uav is None or uav in [scenario.entities[e] for e in scenario.learning]
-    learner_params, critic_input = _validate_learner(cfg, needed)
+    learner_params, critic_input, interval = _validate_learner(cfg, needed, float(scenario.dt))
     shared = _validate_shared(cfg, mode)
     groups = {} if shared else _groups(cfg, scenario)  # a shared learner is the whole team's: nothing to average
     if groups and cfg.fed.round_every_updates > 0 and not learner_config_cls(cfg.learner.algo).ON_POLICY:
@@ -251,6 +300,7 @@ def plan_from_config(
         groups=groups,
         learner_params=learner_params,
         critic_input=critic_input,
+        decision_interval=interval,
         mode=mode,
         shared=shared,
         episode_columns=cols,
@@ -427,6 +477,7 @@ def build_agent(plan: Plan, uav: str, bus, policy=None, shared_learner=None):
         coordinator_grace_s=cfg.transport.coordinator_grace_ms / 1000,
         fed_mode=cfg.fed.mode,
         opponents=tuple(plan.opponents),
+        decision_interval=plan.decision_interval,
     )
     keeps = plan.rundir is not None and learning and shared_learner is None  # a shared learner: its first member
     saver = plan.rundir.agent_saver(uav) if keeps else None

@@ -191,12 +191,15 @@ class Learner(abc.ABC):
     # -- the interface -------------------------------------------------------------
 
     @abc.abstractmethod
-    def act(self, obs: np.ndarray, explore: bool, stream: int = 0) -> np.ndarray:
+    def act(self, obs: np.ndarray, explore: bool, stream: int = 0, decide: np.ndarray | None = None) -> np.ndarray:
         """Actions ``[B, act_dim]`` float32 for observations ``[B, obs_dim]``; ``explore`` adds exploration.
 
         ``stream`` says whose actions these are, as ``Transition.stream`` does for what is
         stored: a learner fed by several agents (``learner.shared``) keeps a stateful
         exploration process (OU noise) per stream, so each agent explores as it would alone.
+        ``decide`` (``[B]`` bool, None = all): the rows whose action will be used, the others
+        being held from an earlier decision (``learner.decision_interval``, ``agents.decisions``);
+        a stateful exploration process advances those rows only.
         """
 
     @abc.abstractmethod

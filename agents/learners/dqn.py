@@ -103,8 +103,9 @@ class DQNLearner(Learner):
         frac = min(1.0, self.episodes / c.lr_decay_episodes)
         return c.lr + frac * (c.lr_end - c.lr)
 
-    def act(self, obs: np.ndarray, explore: bool, stream: int = 0) -> np.ndarray:
-        """Greedy indices ``[B, 1]`` float32; with ``explore``, each row is random with probability ε."""
+    def act(self, obs: np.ndarray, explore: bool, stream: int = 0, decide: np.ndarray | None = None) -> np.ndarray:
+        """Greedy indices ``[B, 1]`` float32; with ``explore``, each row is random with probability ε
+        (ε-greedy has no state to advance: ``decide`` changes nothing)."""
         x = self._obs(obs)
         a = self.policy.act_tensor(torch.from_numpy(x)).numpy()
         if explore:

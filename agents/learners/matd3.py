@@ -122,12 +122,14 @@ class MATD3Learner(Learner):
 
     # -- acting --------------------------------------------------------------------------
 
-    def act(self, obs: np.ndarray, explore: bool, stream: int = 0) -> np.ndarray:
-        """Actor actions in [-1, 1]; with ``explore``, plus the stream's OU/Gaussian noise, clipped."""
+    def act(self, obs: np.ndarray, explore: bool, stream: int = 0, decide: np.ndarray | None = None) -> np.ndarray:
+        """Actor actions in [-1, 1]; with ``explore``, plus the stream's OU/Gaussian noise, clipped
+        (an OU row advances only where ``decide``, see ``Learner.act``)."""
         x = self._obs(obs)
         a = self.policy.act_tensor(torch.from_numpy(x)).numpy()
         if explore:
-            a = np.clip(a + self._noise(stream).sample(len(a), self.np_rng), -1.0, 1.0, dtype=np.float32)
+            noise = self._noise(stream).sample(len(a), self.np_rng, rows=decide)
+            a = np.clip(a + noise, -1.0, 1.0, dtype=np.float32)
         return a
 
     def _noise(self, stream: int):
@@ -146,7 +148,11 @@ class MATD3Learner(Learner):
         return self._noise(0)
 
     def observe(self, batch: Transition) -> None:
-        """Store B transitions; needs the centralized fields; resets noise rows whose episode ended."""
+        """Store B transitions; needs the centralized fields; resets noise rows whose episode ended.
+
+        Rows marked ``valid`` False (no decision of this agent: a world between two decisions of
+        ``learner.decision_interval``, an agent out of the game) are not stored and reset no
+        noise; the call still counts as a tick of the schedule (``train_every``)."""
         n = check_transition(
             batch,
             obs_dim=self.obs_dim,
@@ -155,23 +161,42 @@ class MATD3Learner(Learner):
             n_agents=self.n_agents,
             need=("state", "joint_action", "next_state", "next_joint_obs"),
         )
-        ja = np.asarray(batch.joint_action, dtype=np.float32)
-        if not np.array_equal(ja[:, 0], np.asarray(batch.action, dtype=np.float32)):
+        keep = None  # row indices to store; None: every row
+        if batch.valid is not None:
+            valid = np.asarray(batch.valid, dtype=bool)
+            if valid.shape != (n,):
+                raise ValueError(f"Transition.valid: expected shape [{n}], got {list(valid.shape)}")
+            if not valid.all():
+                if self.windows is not None:  # a window holds the same streams every tick
+                    raise ValueError(
+                        "n-step targets (learner.n_step > 1) need every row of every tick valid; "
+                        "rows with Transition.valid False are not supported with them"
+                    )
+                keep = np.nonzero(valid)[0]
+
+        def pick(x, dtype=None):
+            x = np.asarray(x, dtype=dtype)
+            return x if keep is None else x[keep]
+
+        ja, m = pick(batch.joint_action, np.float32), n if keep is None else len(keep)
+        if not np.array_equal(ja[:, 0], pick(batch.action, np.float32)):
             raise ValueError("Transition.joint_action[:, 0] must be this agent's action (ego first)")
         rows = dict(
-            obs=batch.obs,
-            state=batch.state,
-            joint_action=ja.reshape(n, -1),
-            next_state=batch.next_state,
-            next_joint_obs=np.asarray(batch.next_joint_obs, dtype=np.float32).reshape(n, -1),
+            obs=pick(batch.obs),
+            state=pick(batch.state),
+            joint_action=ja.reshape(m, self.n_agents * self.act_dim),
+            next_state=pick(batch.next_state),
+            next_joint_obs=pick(batch.next_joint_obs, np.float32).reshape(m, self.n_agents * self.obs_dim),
         )
+        ended = np.logical_or(batch.terminated, batch.truncated)
         if self.windows is None:
-            self.buffer.add(reward=batch.reward, terminated=np.asarray(batch.terminated, dtype=np.float32), **rows)
+            if m:
+                self.buffer.add(reward=pick(batch.reward), terminated=pick(batch.terminated, np.float32), **rows)
         elif (
             ready := self._window(int(batch.stream)).push(batch.reward, batch.terminated, batch.truncated, **rows)
         ) is not None:
             self.buffer.add(**ready)
-        self._noise(int(batch.stream)).reset(np.logical_or(batch.terminated, batch.truncated))
+        self._noise(int(batch.stream)).reset(ended if keep is None else ended & valid)
         self.ticks += 1
 
     def _window(self, stream: int) -> NStepWindow:

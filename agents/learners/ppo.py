@@ -176,8 +176,9 @@ class PPOLearner(Learner):
             ent = ent - (lp.exp() * lp).sum(-1)
         return logp, ent
 
-    def act(self, obs: np.ndarray, explore: bool, stream: int = 0) -> np.ndarray:
-        """Greedy (``tanh(μ)`` / argmax) or, with ``explore``, sampled actions from the learner's generator."""
+    def act(self, obs: np.ndarray, explore: bool, stream: int = 0, decide: np.ndarray | None = None) -> np.ndarray:
+        """Greedy (``tanh(μ)`` / argmax) or, with ``explore``, sampled actions from the learner's
+        generator (no exploration state: ``decide`` changes nothing)."""
         x = self._obs(obs)
         if not explore:
             return self.policy.act(x)

@@ -258,3 +258,72 @@ def test_a_checkpoint_from_before_streams_gives_its_noise_to_the_agent_that_acts
     fresh.act(obs, explore=True, stream=1)
     np.testing.assert_array_equal(old.noises[1].x, fresh.noises[1].x)
     assert not np.array_equal(old.noises[1].x, x1)  # it moved on from the saved state
+
+
+def _subset(tr: Transition, rows) -> Transition:
+    """The transitions ``rows`` of ``tr`` alone (every field cut, valid dropped)."""
+    cut = {k: (v[rows] if isinstance(v, np.ndarray) else v) for k, v in tr.__dict__.items()}
+    return Transition(**{**cut, "valid": None})
+
+
+def test_rows_marked_invalid_never_reach_the_replay_or_the_critic(rng):
+    """A batch whose invalid rows carry absurd rewards, observations and ends learns exactly what
+    the valid rows alone learn: same replay bytes, same parameters after the updates."""
+    a, b = small_learner("matd3"), small_learner("matd3")
+    for tick in range(20):
+        tr = random_transition(rng, a, b=6, explore=False)
+        valid = np.array([True, False, True, False, tick % 2 == 0, False])
+        absurd = ~valid
+        tr = Transition(
+            **{
+                **tr.__dict__,
+                "reward": np.where(absurd, 1e9, tr.reward).astype(np.float32),
+                "obs": np.where(absurd[:, None], 1e6, tr.obs).astype(np.float32),
+                "terminated": absurd,  # the invalid rows' ends reset no noise
+                "joint_action": np.where(absurd[:, None, None], 7.0, tr.joint_action).astype(np.float32),
+                "valid": valid,
+            }
+        )
+        a.act(tr.obs, explore=True, decide=valid)  # the noise moves alike in both
+        b.act(tr.obs, explore=True, decide=valid)
+        a.observe(tr)
+        b.observe(_subset(tr, np.nonzero(valid)[0]))
+        a.update(), b.update()
+    assert len(a.buffer) == len(b.buffer) == 20 * 2 + 10
+    assert a.buffer.data.tobytes() == b.buffer.data.tobytes() and a.buffer.data.max() < 1e5
+    assert a.critic_updates > 0 and a.ticks == b.ticks == 20
+    pa, pb = a.get_params(), b.get_params()
+    assert all(pa[k].tobytes() == pb[k].tobytes() for k in pa)
+    assert np.all(a.noise.x[4] != 0)  # row 4 decides at even ticks; its invalid "ends" did not reset it
+
+
+def test_rows_marked_invalid_are_refused_with_n_step_targets(rng):
+    learner = small_learner("matd3", n_step=3)
+    tr = random_transition(rng, learner, b=4)
+    learner.observe(Transition(**{**tr.__dict__, "valid": np.ones(4, bool)}))  # all valid: fine
+    with pytest.raises(ValueError, match="n_step.*valid"):
+        learner.observe(Transition(**{**tr.__dict__, "valid": np.array([True, False, True, True])}))
+
+
+def test_ou_noise_advances_only_the_rows_that_decide(rng):
+    """An OU row moves once per decision of its world (``act(..., decide=)``): a row that does not
+    decide keeps its state, and the one that does moves as it would at every tick."""
+    from agents.noise import OUNoise
+
+    ref, held = OUNoise(2, theta=0.15, sigma=0.2), OUNoise(2, theta=0.15, sigma=0.2)
+    g_ref, g_held = np.random.default_rng(3), np.random.default_rng(3)
+    for step in range(8):
+        decide = np.array([True, step % 4 == 0, False])
+        x0 = held.x.copy() if held.x.shape[0] else np.zeros((3, 2))
+        out = held.sample(3, g_held, rows=decide)
+        full = ref.sample(3, g_ref)
+        np.testing.assert_array_equal(out[0], full[0])  # the same draws as every-tick stepping
+        np.testing.assert_array_equal(held.x[~decide], x0[~decide])
+    assert np.all(held.x[2] == 0) and np.any(held.x[1] != 0) and not np.array_equal(held.x[1], ref.x[1])
+    learner = small_learner("matd3", noise_sigma=0.5)
+    obs = rng.normal(size=(3, 6)).astype(np.float32)
+    learner.act(obs, explore=True)
+    before = learner.noise.x.copy()
+    learner.act(obs, explore=True, decide=np.array([False, True, False]))
+    after = learner.noise.x
+    assert np.array_equal(after[[0, 2]], before[[0, 2]]) and not np.array_equal(after[1], before[1])

@@ -56,6 +56,9 @@ BASES: dict[str, list] = {
     # rounds after updates: an on-policy learner's knob (an off-policy one is refused)
     "fed.round_every_updates": [('[scenario]\nname = "encircle_v0"\n[learner]\nalgo = "ppo"\n', [])],
     "fed.retries": [["faults.fed.loss_p=0.5"]],
+    # a decision interval refuses the default's n-step targets; gamma_per_second its learner.gamma
+    "learner.decision_interval": [["learner.n_step=1"]],
+    "learner.gamma_per_second": [('[scenario]\nname = "encircle_v0"\n[learner]\nalgo = "matd3"\n', [])],
 }
 for _c in LINK_CLASSES:
     for _k in (f.name for f in dataclasses.fields(LinkFaults)):
@@ -67,6 +70,8 @@ SPECIAL = {  # TOML literals to try, where the generic rule below does not fit
     "learner.gamma": ["0.9"],
     "learner.critic_input": ['"view"'],
     "learner.shared": ["true"],
+    "learner.decision_interval": ["4"],
+    "learner.gamma_per_second": ["0.9"],
     "fed.groups": ['{a = ["defender_0", "defender_1"], b = ["defender_2"]}'],
     "fed.quorum": ["0.5"],
     "fed.mode": ['"async"', '"buffered"'],
@@ -351,6 +356,8 @@ def test_every_leaf_of_the_run_config_changes_what_the_runtime_builds(monkeypatc
         "fed.norm_action",
         "learner.shared",
         "learner.critic_input",
+        "learner.decision_interval",
+        "learner.gamma_per_second",
         "scenario.n_defenders",
         "faults.partitions",
     ):

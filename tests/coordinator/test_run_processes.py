@@ -126,6 +126,28 @@ def test_run_and_debug_write_the_same_rows_with_faults_on(tmp_path):
     assert ckpt["run"] == ckpt["debug"] and len(ckpt["run"]) >= 3
 
 
+def test_run_and_debug_write_the_same_bytes_with_a_decision_interval(tmp_path):
+    """k = 4 (agents.decisions): the held actions, the per-decision transitions and the invalid
+    rows of the worlds between two decisions are the same in N processes as in one."""
+    k4 = [*TINY, *FAULTY, "learner.n_step=1", "learner.decision_interval=4", "scenario.max_steps=41"]
+    fedmarl("run", "--quiet", "--out", str(tmp_path / "run"), *sets(k4))
+    fedmarl("debug", "--quiet", "--out", str(tmp_path / "debug"), *sets(k4))
+    for name in ("episodes.csv", "rounds.csv"):
+        a, b = (tmp_path / "run" / name).read_bytes(), (tmp_path / "debug" / name).read_bytes()
+        assert a == b, name
+    ckpt = {
+        m: {
+            str(p.relative_to(tmp_path / m)): p.read_bytes()
+            for p in sorted((tmp_path / m / "checkpoints").rglob("*.safetensors"))
+        }
+        for m in ("run", "debug")
+    }
+    assert ckpt["run"] == ckpt["debug"] and len(ckpt["run"]) >= 3
+    k1 = [*TINY, *FAULTY, "learner.n_step=1", "scenario.max_steps=41"]
+    fedmarl("debug", "--quiet", "--out", str(tmp_path / "k1"), *sets(k1))
+    assert (tmp_path / "k1" / "episodes.csv").read_bytes() != (tmp_path / "run" / "episodes.csv").read_bytes()
+
+
 def test_sigkill_of_a_uav_is_seen_and_the_run_completes_and_it_rejoins(tmp_path):
     out = tmp_path / "kill"
     # Long enough that the swarm, going on without the victim, is still running when it is back.

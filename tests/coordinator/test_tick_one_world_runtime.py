@@ -36,6 +36,7 @@ CASES = {
     + ["run.max_ticks=300", "scenario.intruders_as_agents=true", "scenario.n_intruders=2", "scenario.max_steps=50"],
     "avoid": RANDOM + ["scenario.n_uavs=2", "scenario.n_obstacles=2", "scenario.max_steps=60", "run.max_ticks=200"],
     "dogfight": RANDOM + ["scenario.n_blue=2", "scenario.n_red=2", "scenario.max_steps=100", "run.max_ticks=300"],
+    "decision_interval": RANDOM + ["run.max_ticks=300", "scenario.max_steps=41", "learner.decision_interval=4"],
 }
 CONFIG = {"avoid": "avoid_4uav", "dogfight": "dogfight_5v5"}
 
@@ -52,6 +53,16 @@ def test_fast_path_with_learning_and_federation(tmp_path, monkeypatch):
     sets = [s for s in TINY if not s.startswith("scenario.worlds")] + ["scenario.worlds=1", "run.episodes=6"]
     fast = _run(tmp_path, "learn", sets, True, monkeypatch)
     ref = _run(tmp_path, "learn", sets, False, monkeypatch)
+    assert fast == ref and fast["rounds.csv"].count(b"\n") > 1
+
+
+def test_fast_path_with_a_decision_interval(tmp_path, monkeypatch):
+    """Learning at k = 4 (agents.decisions) through the one-world path: the held actions go
+    through the scenario's scalar step as any other action."""
+    sets = [s for s in TINY if not s.startswith("scenario.worlds")] + ["scenario.worlds=1", "run.episodes=6"]
+    sets += ["learner.n_step=1", "learner.decision_interval=4", "scenario.max_steps=41"]
+    fast = _run(tmp_path, "k4", sets, True, monkeypatch)
+    ref = _run(tmp_path, "k4", sets, False, monkeypatch)
     assert fast == ref and fast["rounds.csv"].count(b"\n") > 1
 
 
