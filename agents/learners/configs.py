@@ -65,9 +65,11 @@ class Transition:
     next_joint_obs: np.ndarray | None = None
     """``[B, n_agents, obs_dim]`` every agent's next observation, ego first."""
     valid: np.ndarray | None = None
-    """``[B]`` bool, or None for all: the agent was in the game when it acted. An agent that
-    has left its episode (an arrived UAV, a downed fighter) still gets rows while the others
-    fly on; they carry no decision of its own, so replay learners do not store them."""
+    """``[B]`` bool, or None for all: the row is a decision of this agent. An agent that has
+    left its episode (an arrived UAV, a downed fighter) still gets rows while the others fly
+    on, and with a decision interval (``learner.decision_interval``) a world's row between two
+    of its decisions is a place-holder; they carry no decision of its own, so replay learners
+    do not store them."""
     stream: int = 0
     """Which sequence of ticks this batch continues. A learner fed by several agents
     (``learner.shared``) gets one batch per agent per tick; n-step returns follow each stream."""
@@ -135,7 +137,8 @@ class MATD3Config(LearnerConfig):
     critic_lr: float = 1e-3
     """Critic Adam learning rate (Table 4)."""
     gamma: float = 0.95
-    """Discount factor (Table 4)."""
+    """Discount factor (Table 4), per decision: per tick at ``learner.decision_interval`` 1,
+    else γ_tick^k (``learner.gamma_per_second`` sets it from seconds)."""
     tau: float = 0.01
     """Soft target update rate τ (Table 4)."""
     batch_size: int = 512
@@ -167,7 +170,7 @@ class MATD3Config(LearnerConfig):
     n_step: int = 1
     """TD target over this many ticks: ``Σ_{k<n} γ^k r_k + γ^n Q'`` (never across an episode's
     end). 1 is the paper's one-step target; more carries delayed outcomes back faster when one
-    tick changes little (encircle's Δt = 0.05 s)."""
+    tick changes little (encircle's Δt = 0.05 s). Not with ``learner.decision_interval`` > 1."""
 
     def _check_ranges(self) -> None:
         for k in ("actor_hidden", "critic_hidden"):
@@ -213,7 +216,7 @@ class DQNConfig(LearnerConfig):
     """When > 0, the learning rate falls linearly from ``lr`` to ``lr_end`` over this many
     episodes (counted as ``eps_decay_episodes`` counts them); 0 = constant ``lr``."""
     gamma: float = 0.995
-    """Discount factor (Table 1)."""
+    """Discount factor (Table 1), per decision (``learner.decision_interval``; per tick at 1)."""
     batch_size: int = 256
     """Minibatch size (Table 1)."""
     buffer_size: int = 100_000
