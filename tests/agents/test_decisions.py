@@ -186,3 +186,43 @@ def test_gamma_per_second_sets_the_discount_per_decision():
     for bad in ("0.0", "1.5", '"x"'):
         with pytest.raises(ConfigError, match="learner.gamma_per_second"):
             plan(f"learner.gamma_per_second={bad}")
+
+
+def test_an_agent_that_leaves_the_game_inside_an_interval_ends_its_decision_there():
+    """A mortal scenario (a downed fighter, an arrived UAV): the decision closes, terminated, at
+    the tick the agent left; its decisions while out of the game are not valid."""
+    from types import SimpleNamespace
+
+    class Mortal:
+        mortal = True
+
+        def alive(self, world):  # the World is its [W, E] alive mask here
+            return world
+
+    asm = DecisionAssembler(Mortal(), 0, [0], 1, 2)
+    alive = {t: np.array([[True], [t < 2]]) for t in range(10)}  # world 1: gone at tick 2
+    handed = {}
+    for t in range(10):
+        handed[t] = asm.take({}, np.array([True]))
+        decide = np.full(2, t % K == 0)
+        if t > 0:
+            j = SimpleNamespace(
+                rewards=np.array([[t], [10.0 * t]]),
+                terminated=np.zeros(2, bool),
+                truncated=np.zeros(2, bool),
+                world=alive[t],
+            )
+            asm.close(
+                j, np.full((2, 1, 1), float(t), np.float32), np.full((2, 1), t, np.float32), None, alive[t - 1], decide
+            )
+        if decide.any():
+            asm.open(
+                np.full((2, 1), t, np.float32), np.zeros((2, 1), np.float32), np.full((2, 1), t, np.float32), decide
+            )
+    left = handed[3]
+    assert left.valid.tolist() == [False, True] and left.terminated.tolist() == [False, True]
+    assert left.reward[1] == 10 + 20 and left.next_obs[1, 0] == 2
+    assert handed[5].valid.tolist() == [True, False] and handed[5].reward[0] == 1 + 2 + 3 + 4
+    assert not handed[5].terminated.any()
+    assert handed[9].valid.tolist() == [True, False]  # world 1's decision at tick 4 was made out of the game
+    assert asm.take_samples() == 3
