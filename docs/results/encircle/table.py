@@ -1,0 +1,106 @@
+"""The encircle ablations of issue 14 (docs/results.md, "Encircle: the decision interval").
+
+    bash docs/results/encircle/ablation.sh NAME CONFIG SEED EPISODES [KEY=VALUE ...]   # one cell
+    python docs/results/encircle/table.py collect runs/encircle_abl/NAME_sSEED         # its artifacts here
+    python docs/results/encircle/table.py                                               # table.md, results.csv
+
+A row is a cell (NAME), each figure the mean over its seeds with the 95 % Student-t half-width
+(n/a below two seeds): success over the last 500 training episodes, and success, collision,
+intrusion and return of the last learners on 200 greedy test episodes (seed 1000).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parents[2]
+sys.path.insert(0, str(ROOT))
+
+from coordinator.experiments.stats import mean_ci  # noqa: E402
+
+LAST = 500
+
+
+def collect(run_dir: Path) -> Path:
+    """Copy a trained and evaluated cell's small artifacts (config, summary, episodes, the last
+    learners without replay, the test evaluation) into ``HERE/<run name>``."""
+    dest = HERE / run_dir.name
+    shutil.rmtree(dest, ignore_errors=True)
+    dest.mkdir(parents=True)
+    for f in ("config.toml", "summary.json", "episodes.csv"):
+        shutil.copy2(run_dir / f, dest / f)
+    agents = run_dir / "checkpoints" / "agents"
+    for uav in sorted(p for p in agents.iterdir() if p.is_dir()):
+        (dest / "checkpoints" / "agents" / uav.name).mkdir(parents=True)
+        for f in uav.iterdir():
+            if f.is_file() and "buffer" not in f.name and "replay" not in f.name:
+                shutil.copy2(f, dest / "checkpoints" / "agents" / uav.name / f.name)
+    (dest / "eval_test").mkdir()
+    for f in ("eval.json", "eval.md"):
+        if (run_dir / "eval_test" / f).is_file():
+            shutil.copy2(run_dir / "eval_test" / f, dest / "eval_test" / f)
+    return dest
+
+
+def _train_success(d: Path) -> float:
+    with open(d / "episodes.csv") as fh:
+        rows = [r for r in csv.DictReader(fh) if r["status"] == "done"]
+    rows.sort(key=lambda r: int(r["end_tick"]))
+    last = rows[-LAST:]
+    return 100.0 * sum(float(r["success"]) for r in last) / max(len(last), 1)
+
+
+def _fmt(values: list[float], digits: int = 1) -> str:
+    ci = mean_ci(values)
+    hw = "n/a" if ci.n < 2 else f"{ci.half_width:.{digits}f}"
+    return f"{ci.mean:.{digits}f} ± {hw}"
+
+
+def main() -> int:
+    if len(sys.argv) == 3 and sys.argv[1] == "collect":
+        print(collect(Path(sys.argv[2])))
+        return 0
+    cells = defaultdict(list)
+    for d in sorted(HERE.glob("*_s[0-9]*")):
+        if (d / "eval_test" / "eval.json").is_file():
+            cells[d.name.rsplit("_s", 1)[0]].append(d)
+    head = [
+        "cell", "seeds", "train success % (last 500)", "test success %", "test collision %",
+        "test intrusion %", "test return", "episodes", "world-steps", "wall min",
+    ]  # fmt: skip
+    rows = []
+    for name, ds in cells.items():
+        ev = [json.loads((d / "eval_test" / "eval.json").read_text())["metrics"] for d in ds]
+        sm = [json.loads((d / "summary.json").read_text()) for d in ds]
+        rows.append(
+            [
+                name,
+                " ".join(d.name.rsplit("_s", 1)[1] for d in ds),
+                _fmt([_train_success(d) for d in ds]),
+                _fmt([100 * m["success_rate"] for m in ev]),
+                _fmt([100 * m.get("collision_rate", float("nan")) for m in ev]),
+                _fmt([100 * m.get("intrusion_rate", float("nan")) for m in ev]),
+                _fmt([m["mean_return"] for m in ev]),
+                " / ".join(str(s["episodes"]) for s in sm),
+                " / ".join(f"{s['world_steps'] / 1e6:.2f} M" for s in sm),
+                " / ".join(f"{s['wall_s'] / 60:.0f}" for s in sm),
+            ]
+        )
+    with open(HERE / "results.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(head)
+        w.writerows(rows)
+    md = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)] + ["| " + " | ".join(r) + " |" for r in rows]
+    (HERE / "table.md").write_text("\n".join(md) + "\n")
+    print("\n".join(md))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
