@@ -107,7 +107,7 @@ def step_unicycle(
     return step_rows(L, rows, actions, lim.rows() if isinstance(lim, UnicycleLimits) else lim, dt, half_extent, cs, sn)
 
 
-def _step_rows_scalar(rows, us, lims, dt: float, half_extent: float | None, cs, sn) -> list:
+def step_rows_scalar(rows, us, lims, dt: float, half_extent: float | None, cs, sn) -> list:
     """`unicycle_row` over every row of one world (Python floats), the lane operations inlined.
 
     The same operations in the same order as `unicycle_row` with `ScalarLanes` (so the same
@@ -156,7 +156,7 @@ def step_rows(L, rows, actions: np.ndarray, lims, dt: float, half_extent: float 
     """`step_unicycle` on rows already split into lanes, with their cos/sin of psi given."""
     us = L.split_f64(actions)
     if L is ScalarLanes:
-        new = _step_rows_scalar(rows, us, lims, dt, half_extent, cs, sn)
+        new = step_rows_scalar(rows, us, lims, dt, half_extent, cs, sn)
     else:
         new = [
             unicycle_row(L, rows[e], us[e][0], us[e][1], lims[e], dt, half_extent, cs[e], sn[e])

@@ -13,13 +13,23 @@ would dominate) and the vectorized core (W = 4096) agree exactly, by constructio
   world (a batched call on the gathered values), so both kinds use the same implementation.
 
 Division by zero raises in Python, so scenario code floors every divisor.
+
+For one world each lane operation is a Python call around a comparison, and a scenario's
+referee makes dozens per tick: `inline_selections(fn)` compiles a copy of a lane function
+for `ScalarLanes` with `where`, `minimum`, `maximum` and `not_` written out as the
+expressions they are (the same values; see its docstring).
 """
 
 from __future__ import annotations
 
+import ast
+import inspect
 import math
 import operator
+import textwrap
+import types
 from functools import reduce
+from itertools import chain
 
 import numpy as np
 
@@ -30,10 +40,16 @@ class ScalarLanes:
     kind = "scalar"
     sqrt = staticmethod(math.sqrt)
     absolute = staticmethod(abs)
-    # The builtins select exactly as ArrayLanes does: min(a, b) is a unless b < a,
-    # max(a, b) is a unless b > a.
-    minimum = staticmethod(min)
-    maximum = staticmethod(max)
+
+    # As ArrayLanes and the builtins select: a unless b < a (b > a). Written out, as the
+    # builtins' generic argument handling costs more than the comparison.
+    @staticmethod
+    def minimum(a, b):
+        return b if b < a else a
+
+    @staticmethod
+    def maximum(a, b):
+        return b if b > a else a
 
     @staticmethod
     def where(cond, a, b):
@@ -59,6 +75,8 @@ class ScalarLanes:
     # min(list) keeps the first of equal values and replaces it only by a smaller one:
     # exactly the left fold of `minimum`.
     min_of = staticmethod(min)
+
+    as_float = staticmethod(float)  # a bool as 1.0 / 0.0
 
     # The builtins themselves (no wrapper call): `not`, any() and all() give Python bools.
     not_ = staticmethod(operator.not_)
@@ -90,6 +108,13 @@ class ScalarLanes:
     def pack(values, dtype=np.float64) -> np.ndarray:
         """Nested lists of lane values (any depth) to an array with the lane axis first."""
         return np.array([values], dtype=dtype)
+
+    @staticmethod
+    def pack_rows(rows: list, dtype=np.float64) -> np.ndarray:
+        """`pack` of k rows of n lane values each: `[1, k, n]` (one pass over the floats,
+        rounded to `dtype` as `pack` rounds them)."""
+        k, n = len(rows), len(rows[0]) if rows else 0
+        return np.fromiter(chain.from_iterable(rows), dtype, k * n).reshape(1, k, n)
 
 
 class ArrayLanes:
@@ -127,6 +152,11 @@ class ArrayLanes:
         return reduce(ArrayLanes.minimum, values)
 
     @staticmethod
+    def as_float(b):
+        """A bool lane as 1.0 / 0.0."""
+        return np.asarray(b, dtype=np.float64)
+
+    @staticmethod
     def not_(b):
         return np.logical_not(b)
 
@@ -162,6 +192,11 @@ class ArrayLanes:
         a = _stack_lanes(values, dtype)
         return a.transpose((a.ndim - 1,) + tuple(range(a.ndim - 1)))
 
+    @staticmethod
+    def pack_rows(rows: list, dtype=np.float64) -> np.ndarray:
+        """`pack` of k rows of n lane values each: `[W, k, n]`."""
+        return ArrayLanes.pack(rows, dtype)
+
 
 def _stack_lanes(values, dtype):
     if isinstance(values, (list, tuple)):
@@ -174,3 +209,60 @@ def _stack_lanes(values, dtype):
 def lanes_for(num_worlds: int):
     """ScalarLanes for one world, ArrayLanes for more."""
     return ScalarLanes if num_worlds == 1 else ArrayLanes
+
+
+# -- one-world copies of lane functions ---------------------------------------------------------
+_PURE = (ast.Name, ast.Constant, ast.Attribute, ast.Subscript)  # loads that may be evaluated twice
+
+
+class _InlineSelections(ast.NodeTransformer):
+    """Calls `where(c, a, b)`, `minimum(a, b)`, `maximum(a, b)`, `not_(a)` as ScalarLanes'
+    own expressions (`a if c else b`, `b if b < a else a`, `b if b > a else a`, `not a`).
+    `minimum` / `maximum` of anything but names, constants, attributes and subscripts stay
+    calls (their arguments would be evaluated twice)."""
+
+    def visit_Call(self, node: ast.Call):
+        self.generic_visit(node)
+        name, args = getattr(node.func, "id", None), node.args
+        if node.keywords or any(isinstance(a, ast.Starred) for a in args):
+            return node
+        if name == "where" and len(args) == 3:
+            new = ast.IfExp(test=args[0], body=args[1], orelse=args[2])
+        elif name in ("minimum", "maximum") and len(args) == 2 and all(isinstance(a, _PURE) for a in args):
+            a, b = args
+            op = ast.Lt() if name == "minimum" else ast.Gt()
+            new = ast.IfExp(test=ast.Compare(left=b, ops=[op], comparators=[a]), body=b, orelse=a)
+        elif name == "not_" and len(args) == 1:
+            new = ast.UnaryOp(op=ast.Not(), operand=args[0])
+        else:
+            return node
+        return ast.copy_location(new, node)
+
+
+def inline_selections(fn):
+    """A copy of the lane function `fn` for `ScalarLanes` only, its selections written inline.
+
+    `fn` calls the lane operations through local names (`where = L.where`, ...); in the copy
+    every call `where(...)`, `minimum(...)`, `maximum(...)`, `not_(...)` is the expression
+    ScalarLanes' own definition evaluates, so it returns the same values without the call.
+    (`where`'s unselected argument is no longer evaluated: lane code has no side effects.)
+    With W worlds the copy fails loudly (an array has no truth value), so callers pick it
+    for one world only. The copy keeps `fn`'s file, line numbers and globals: tracebacks,
+    breakpoints and coverage point at `fn`'s source.
+    """
+    if fn.__code__.co_freevars:
+        raise ValueError(f"{fn.__qualname__}: a closure cannot be recompiled")
+    lines, first = inspect.getsourcelines(fn)
+    tree = ast.parse(textwrap.dedent("".join(lines)))
+    ast.increment_lineno(tree, first - 1)
+    fdef = tree.body[0]
+    fdef.decorator_list, fdef.returns = [], None
+    for arg in ast.walk(fdef.args):
+        if isinstance(arg, ast.arg):
+            arg.annotation = None  # annotations are not needed to run (and may be strings)
+    tree = ast.fix_missing_locations(_InlineSelections().visit(tree))
+    module = compile(tree, inspect.getsourcefile(fn), "exec", dont_inherit=True)
+    code = next(c for c in module.co_consts if isinstance(c, types.CodeType) and c.co_name == fn.__name__)
+    copy = types.FunctionType(code, fn.__globals__, fn.__name__, fn.__defaults__)
+    copy.__kwdefaults__, copy.__qualname__, copy.__doc__ = fn.__kwdefaults__, fn.__qualname__, fn.__doc__
+    return copy

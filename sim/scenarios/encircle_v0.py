@@ -67,7 +67,7 @@ from gymnasium import spaces
 from sim import rng as _rng
 from sim.core import Judgement, Scenario, World, check_fields, require
 from sim.kinematics import OMEGA, PSI, UNICYCLE_DIM, UnicycleLimits, V, X, Y, step_rows, step_unicycle
-from sim.lanes import ArrayLanes, lanes_for
+from sim.lanes import ArrayLanes, ScalarLanes, inline_selections, lanes_for
 from sim.policies import ApfParams, apf_action_scalar, apf_force, force_to_action, random_action
 from sim.scenarios.encircle_one import EncircleOneWorld
 
@@ -267,39 +267,43 @@ class EncircleConfig:
         return max(self.defender_spawn_r_min, float(sep))
 
 
-class _Geom:
-    """Quantities of one World that judge, observe and the APF all use, in lanes (computed once).
+class Geometry:
+    """What the referee, the observations and the APF read of one World, computed once
+    (`Encircle.geometry` caches it on the World).
 
-    Per entity e: `x, y, v, psi, om, c, s, vx, vy, r2, r, gap, act` (lists over e); per pair
-    the distance `d[i][j]` (lists of lists, symmetric: the same bits both ways).
+    Every quantity is a list over entities of lane values (`sim.lanes`: Python floats for one
+    world, `[W]` arrays for W worlds): position `x, y`, speed `v`, heading `psi` with its
+    cosine and sine `c, s`, turn rate `om`, velocity `vx, vy`, squared and plain distance to
+    the asset `r2, r`, distance to the nearest wall `gap`, and whether the entity is active,
+    `act`. `d[i][j]` is the distance of a pair (symmetric: the same bits both ways). `L` is the
+    lanes, `rows` the entity rows split by them, `all_act` whether every entity is active.
     """
 
     __slots__ = ("L", "rows", "x", "y", "v", "psi", "om", "c", "s", "vx", "vy", "d", "r2", "r", "gap", "act", "all_act")
 
-    def __init__(self, world: World, half: float):
-        self.L = L = lanes_for(world.ent.shape[0])
-        E = world.ent.shape[1]
+    def __init__(self, world: World, half: float, pairs: list, rows: list | None = None):
+        """`pairs`: every pair `(i, j)`, `i < j`, of entities; `rows`: world 0's entity rows as
+        lists of Python floats, when a one-world caller already holds them (`world.ent`'s values)."""
+        ent = world.ent
+        self.L = L = lanes_for(ent.shape[0])
         if L is ArrayLanes:
-            self.rows = rows = L.split(world.ent)
+            self.rows = rows = L.split(ent)
             cols = [list(col) for col in zip(*rows)]
         else:  # one world: rows and columns as Python floats straight from numpy
-            self.rows = world.ent.tolist()[0]
-            cols = list(zip(*self.rows))  # tuples: read-only, like every geometry list
-        self.x, self.y, self.v, self.psi, self.om = cols[X], cols[Y], cols[V], cols[PSI], cols[OMEGA]
-        x, y, v = self.x, self.y, self.v
-        self.c, self.s = c, s = L.cos_sin(self.psi)
+            self.rows = rows = ent.tolist()[0] if rows is None else rows
+            cols = tuple(zip(*rows))  # tuples: read-only, like every geometry list
+        self.x, self.y, self.v, self.psi, self.om = x, y, v, psi, _ = cols[X], cols[Y], cols[V], cols[PSI], cols[OMEGA]
+        E = len(x)
+        self.c, self.s = c, s = L.cos_sin(psi)
+        # Elementwise over entities with map (no per-entity bytecode): the same operations.
         self.vx = list(map(_mul, v, c))
         self.vy = list(map(_mul, v, s))
-        d = list(map(list.copy, [[0.0] * E] * E))
+        self.d = d = list(map(list.copy, [[0.0] * E] * E))
         sqrt = L.sqrt
-        for i in range(E):
-            xi, yi, di = x[i], y[i], d[i]
-            for j in range(i + 1, E):
-                dx = x[j] - xi
-                dy = y[j] - yi
-                di[j] = d[j][i] = sqrt(dx * dx + dy * dy)
-        self.d = d
-        # Elementwise over entities with map (no per-entity bytecode): the same operations.
+        for i, j in pairs:
+            dx = x[j] - x[i]
+            dy = y[j] - y[i]
+            d[i][j] = d[j][i] = sqrt(dx * dx + dy * dy)
         self.r2 = r2 = list(map(_add, map(_mul, x, x), map(_mul, y, y)))  # to the asset at the origin
         self.r = list(map(sqrt, r2))
         ab = L.absolute
@@ -379,7 +383,7 @@ class Encircle(Scenario):
         d_lim = (c.defender_v_max, c.defender_a_min, c.defender_a_max, c.defender_omega_max, c.defender_alpha_max)
         i_lim = (c.intruder_v_max, c.intruder_a_min, c.intruder_a_max, c.intruder_omega_max, c.intruder_alpha_max)
         self.lim = UnicycleLimits.of([d_lim] * n + [i_lim] * m)
-        self._lim_rows = self.lim.rows()
+        self.limit_rows = self.lim.rows()
         self._vmax = [float(v) for v in self.lim.v_max]
         self._omax = [float(v) for v in self.lim.omega_max]
         self.def_idx = list(range(n))
@@ -403,10 +407,10 @@ class Encircle(Scenario):
         self._obs_spaces = [obs_def] * n + [obs_int] * m
         self._act_spaces = [act_def] * n + [act_int] * m
         self.state_space = box(7 * E)
-        self._coll_pairs = [(i, j) for i in range(n) for j in range(i + 1, E)]
+        self._pairs = [(i, j) for i in range(E) for j in range(i + 1, E)]
         self._coll_of = [[j for j in range(E) if j != e and (e < n or j < n)] for e in range(E)]
         self._ego_order = [[e] + [j for j in range(E) if j != e] for e in range(E)]
-        self._apf = ApfParams(
+        self.apf = ApfParams(
             half_extent=self.half,
             k_attr=c.apf_k_attr,
             k_rep=c.apf_k_rep,
@@ -456,7 +460,7 @@ class Encircle(Scenario):
     # -- dynamics ------------------------------------------------------------------------------
     def step_entities(self, ent: np.ndarray, idx, actions: np.ndarray, world: World) -> np.ndarray:
         """Own dynamics of entities `idx`: `ent [W, k, 5]`, `actions [W, k, 2]` -> `[W, k, 5]`."""
-        lims = self._lim_rows if idx is self._all_idx else [self._lim_rows[int(i)] for i in idx]
+        lims = self.limit_rows if idx is self._all_idx else [self.limit_rows[int(i)] for i in idx]
         g = world.cache.get("encircle") if ent is world.ent and idx is self._all_idx else None
         if g is not None:  # the same rows as the world's: reuse its cos/sin (same values)
             return step_rows(g.L, g.rows, actions, lims, self.dt, self.half, g.c, g.s)
@@ -466,146 +470,150 @@ class Encircle(Scenario):
         """The one-world fast path (`sim.scenarios.encircle_one`); None with observation slots."""
         return None if any(self._slotted) else EncircleOneWorld(self, groups)
 
-    def _geom(self, world: World) -> _Geom:
+    def geometry(self, world: World, rows: list | None = None) -> Geometry:
+        """The `Geometry` of `world`, computed on first use and cached on it (`rows`: see
+        `Geometry`)."""
         g = world.cache.get("encircle")
         if g is None:
-            g = world.cache["encircle"] = _Geom(world, self.half)
+            g = world.cache["encircle"] = Geometry(world, self.half, self._pairs, rows)
         return g
 
     # -- referee -------------------------------------------------------------------------------
     def judge(self, prev: World, now: World, actions: np.ndarray) -> Judgement:
-        """Rewards, events and ends on the joint truth `now` (after the tick from `prev`).
-
-        Inactive entities are masked out; with everyone active the masks are skipped (a
-        mask of True selects the same value, so both give the same bits).
-        """
-        c, n, m = self.config, self.n_def, self.n_int
-        g = now.cache.get("encircle") or self._geom(now)
-        L, act, full, where, not_ = g.L, g.act, g.all_act, g.L.where, g.L.not_
-        E, I = n + m, self.int_idx
-        coll, in_ring, captured, success_cap, intrusion, r1s, spreads, var, r2, r3 = (
-            self._events_all_active(g) if full else self._events_masked(g)
+        """Rewards, events and ends on the joint truth `now` (after the tick from `prev`)."""
+        g = now.cache.get("encircle") or self.geometry(now)
+        t = now.t if g.L is ArrayLanes else int(now.t[0])
+        rew, terminated, truncated, outcome, rows = self.referee(g, t)
+        info = list(map(list, zip(*rows)))  # per info key
+        return Judgement.from_lanes(
+            now, g.L, rew, terminated, truncated, outcome, info, self.outcome_keys, self.info_keys
         )
+
+    def referee(self, g: Geometry, t):
+        """The referee's decision on the state `g` at tick `t` (`[W]` ints, an int for one world):
+        `(rewards [E], terminated, truncated, outcome [O], info_rows [E][K])` as lane values,
+        outcome in `outcome_keys` order, each entity's info row in `info_keys` order (events
+        as 1.0 / 0.0).
+
+        One body for both lane kinds; for one world it runs as `_referee_one_world`, the same
+        code with its selections inline (`sim.lanes.inline_selections`).
+        """
+        return (self._referee_one_world if g.L is ScalarLanes else self._referee)(g, t)
+
+    def _referee(self, g: Geometry, t):
+        """`referee`, in lanes. Inactive entities are masked out; with everyone active the
+        masks are skipped (a mask of True selects the same value, so both give the same bits:
+        the `if masked` lines). Sums start from 0.0: every term is >= +0, so `0.0 + q` is q."""
+        c, L, d, act = self.config, g.L, g.d, g.act
+        D, I, n, m = self.def_idx, self.int_idx, self.n_def, self.n_int
+        d_saf, d_cap, inf = c.d_saf, c.d_cap, np.inf
+        minimum, maximum, where, not_ = L.minimum, L.maximum, L.where, L.not_
+        masked = not g.all_act
+        dk = d  # distances, an inactive entity's at +inf: no one's nearest, in no collision
+        if masked:
+            dk = [[where(a, q, inf) for q, a in zip(row, act)] for row in d]
+            gone = list(map(not_, act))
+        # Collisions: defender pairs and defender-intruder pairs (intruders do not collide),
+        # by each entity's nearest partner (a fold from +inf skips NaN, as `q < d_saf` does).
+        coll = []
+        for e, partners in enumerate(self._coll_of):
+            de, near = dk[e], inf
+            for j in partners:
+                near = minimum(near, de[j])
+            coll.append((near < d_saf) & act[e] if masked else near < d_saf)
+        # Per defender: R1 (nearest intruder), the spacing part of R4 (nearest teammate) and the
+        # test d_saf <= d <= d_cap against each intruder, folded into "in the ring of every
+        # intruder" (ringcap) and, per intruder, "within reach of every defender" (captured);
+        # the distances to each intruder summed, for R4's variance. Folds run left to right.
+        r1s, spreads, ringcap = [], [], []
+        captured, dist_sum = [True] * m, [0.0] * m
+        lam1, lam5, cap = -c.lambda1, c.lambda5, c.r4_spread_cap
+        for i in D:
+            di, dki, nearest, spread, ring = d[i], dk[i], inf, inf, True
+            for k, a in enumerate(I):
+                q = di[a]
+                inside = (q >= d_saf) & (q <= d_cap)
+                if masked:  # an inactive defender or intruder spoils no capture
+                    inside = inside | gone[i] | gone[a]
+                ring = ring & inside
+                captured[k] = captured[k] & inside
+                nearest = minimum(nearest, dki[a])
+                dist_sum[k] = dist_sum[k] + (where(act[i], q, 0.0) if masked else q)
+            for j in self._mates[i]:
+                spread = minimum(spread, dki[j])
+            ringcap.append(ring)
+            r1s.append(where(nearest < inf, nearest, 0.0) * lam1)
+            spreads.append(where(spread < inf, minimum(spread, cap), 0.0) * lam5)
+        if masked:  # in the ring / captured: active, with someone on the other side
+            any_d, any_i = L.any_([act[i] for i in D]), L.any_([act[a] for a in I])
+            ringcap = [q & act[i] & any_i for q, i in zip(ringcap, D)]
+            captured = [q & act[a] & any_d for q, a in zip(captured, I)]
+            success_cap = L.all_([q | gone[a] for q, a in zip(captured, I)]) & any_i
+            cnt = maximum(_fold_add([where(act[i], 1.0, 0.0) for i in D]), 1.0)  # active defenders
+        else:
+            success_cap, cnt = L.all_(captured), float(n)
+        ringcap += captured
+        # Intrusion, and the team terms summed over intruders: R2, R3 and R4's variance part.
+        intrusion = False
+        r2 = r3 = var = 0.0
+        zone, r3_min = c.d_safe_zone, c.r3_d_min
+        for k, a in enumerate(I):
+            ra, mean, var_a = g.r[a], dist_sum[k] / cnt, 0.0
+            for i in D:
+                dev = d[i][a] - mean
+                var_a = var_a + (where(act[i], dev * dev, 0.0) if masked else dev * dev)
+            var_a = var_a / cnt
+            hit = ra <= c.r_asset
+            deep = maximum(zone - ra, 0.0)
+            gap = maximum(g.gap[a], r3_min)
+            drive = where(ra > zone, 1.0 / gap, 0.0)
+            if masked:
+                a_on = act[a]
+                hit, var_a, deep, drive = (
+                    hit & a_on,
+                    where(a_on, var_a, 0.0),
+                    where(a_on, deep, 0.0),
+                    where(a_on, drive, 0.0),
+                )
+            intrusion = intrusion | hit
+            var, r2, r3 = var + var_a, r2 + deep, r3 + drive
+
+        # Events, then per entity the reward terms r1 ... r5, their sum and the info row.
         collision = L.any_(coll[:n])
         success = success_cap & not_(collision | intrusion)
         terminated = success | collision | intrusion
-        t = now.t if L is ArrayLanes else int(now.t[0])
         truncated = (t >= self.max_steps) & not_(terminated)
         r2 = r2 * -c.lambda2
         r3 = r3 * c.lambda3
         r4_team = var * -c.lambda4
+        r_coll, as_agents, as_float = c.R_collision, c.intruders_as_agents, L.as_float
         team5 = where(success, c.R_capture, 0.0) - where(intrusion, c.R_intrusion, 0.0)
-        r4s = list(map(_add, [r4_team] * len(spreads), spreads)) + [0.0] * m
-        r5s = [team5 - where(coll[i], c.R_collision, 0.0) for i in self.def_idx]
-        r2s, r3s = [r2] * n + [0.0] * m, [r3] * n + [0.0] * m
-        if c.intruders_as_agents:
-            team5i = where(intrusion, c.R_intrusion, 0.0) - where(success, c.R_capture, 0.0)
-            r1s += [g.r[a] * -c.intruder_lambda for a in I]
-            r5s += [team5i - where(coll[a], c.R_collision, 0.0) for a in I]
-        else:
-            r1s += [0.0] * m
-            r5s += [0.0] * m
-        if not full:
-            r1s, r2s, r3s, r4s, r5s = ([where(a, r, 0.0) for a, r in zip(act, rs)] for rs in (r1s, r2s, r3s, r4s, r5s))
-        rew = list(map(_add, map(_add, map(_add, map(_add, r1s, r2s), r3s), r4s), r5s))  # r1 + r2 + ... + r5
-
-        info = [[success] * E, coll, [intrusion] * E, [truncated] * E, in_ring + captured, r1s, r2s, r3s, r4s, r5s]
+        team5i = where(intrusion, c.R_intrusion, 0.0) - where(success, c.R_capture, 0.0)  # an intruder agent's
+        lam_i = -c.intruder_lambda
+        fs, fi, ft = as_float(success), as_float(intrusion), as_float(truncated)
+        rew, rows = [], []
+        for e in range(n + m):
+            if e < n:
+                q1, q2, q3, q4, q5 = r1s[e], r2, r3, r4_team + spreads[e], team5 - where(coll[e], r_coll, 0.0)
+            elif as_agents:
+                q1, q2, q3, q4, q5 = g.r[e] * lam_i, 0.0, 0.0, 0.0, team5i - where(coll[e], r_coll, 0.0)
+            else:
+                q1 = q2 = q3 = q4 = q5 = 0.0
+            if masked:
+                a_on = act[e]
+                q1, q2, q3, q4, q5 = (
+                    where(a_on, q1, 0.0),
+                    where(a_on, q2, 0.0),
+                    where(a_on, q3, 0.0),
+                    where(a_on, q4, 0.0),
+                    where(a_on, q5, 0.0),
+                )
+            rew.append((((q1 + q2) + q3) + q4) + q5)
+            rows.append([fs, as_float(coll[e]), fi, ft, as_float(ringcap[e]), q1, q2, q3, q4, q5])
         outcome = [success, collision, intrusion, truncated, where(success, t * self.dt, np.nan)]
-        return Judgement.from_lanes(
-            now, L, rew, terminated, truncated, outcome, info, self.outcome_keys, self.info_keys
-        )
+        return rew, terminated, truncated, outcome, rows
 
-    def _events_all_active(self, g: _Geom):
-        """judge's events and reward terms with every entity active: `_events_masked` without
-        the masks (plain loops: at one world, Python's call overhead is the cost)."""
-        c, d, L = self.config, g.d, g.L
-        D, I = self.def_idx, self.int_idx
-        d_saf, d_cap, inf = c.d_saf, c.d_cap, np.inf
-        minimum, where, all_ = L.minimum, L.where, L.all_
-        # Collisions: defender pairs and defender-intruder pairs (intruders do not collide).
-        coll = []
-        for de, partners in zip(d, self._coll_of):
-            h = False
-            for j in partners:
-                h = h | (de[j] < d_saf)
-            coll.append(h)
-        # Per defender: its ring test against each intruder, R1 (nearest intruder) and the
-        # spacing part of R4 (nearest teammate), folded left to right.
-        ring, r1s, spreads = [], [], []
-        lam1, lam5, cap = -c.lambda1, c.lambda5, c.r4_spread_cap
-        for i in D:
-            di, ri, nearest, spread = d[i], [], inf, inf
-            for a in I:
-                q = di[a]
-                ri.append((q >= d_saf) & (q <= d_cap))
-                nearest = minimum(nearest, q)
-            for j in self._mates[i]:
-                spread = minimum(spread, di[j])
-            ring.append(ri)
-            r1s.append(where(nearest < inf, nearest, 0.0) * lam1)
-            spreads.append(where(spread < inf, minimum(spread, cap), 0.0) * lam5)
-        # Capture: every defender within [d_saf, d_cap] of every intruder.
-        captured = [all_([r[k] for r in ring]) for k in range(len(I))]
-        in_ring = [all_(r) for r in ring]
-        # Intrusion, and the team terms summed over intruders: R2, R3 and R4's variance part.
-        intrusion = False
-        r2 = r3 = var = 0.0
-        cnt = float(len(D))
-        for a in I:
-            ra = g.r[a]
-            intrusion = intrusion | (ra <= c.r_asset)
-            da = [d[i][a] for i in D]
-            mean = _fold_add(da) / cnt
-            var = var + _fold_add([(q - mean) * (q - mean) for q in da]) / cnt
-            r2 = r2 + L.maximum(c.d_safe_zone - ra, 0.0)
-            r3 = r3 + where(ra > c.d_safe_zone, 1.0 / L.maximum(g.gap[a], c.r3_d_min), 0.0)
-        return coll, in_ring, captured, all_(captured), intrusion, r1s, spreads, var, r2, r3
-
-    def _events_masked(self, g: _Geom):
-        """`_events_all_active` over the active entities only (inactive ones masked out)."""
-        c, n, m = self.config, self.n_def, self.n_int
-        L, d, act = g.L, g.d, g.act
-        where, not_, minimum, inf = L.where, L.not_, L.minimum, np.inf
-        d_saf, d_cap, E = c.d_saf, c.d_cap, n + m
-        D, I = self.def_idx, self.int_idx
-        coll = [False] * E
-        for i, j in self._coll_pairs:
-            h = (d[i][j] < d_saf) & act[i] & act[j]
-            coll[i] = coll[i] | h
-            coll[j] = coll[j] | h
-        ring, r1s, spreads = [], [], []
-        for i in D:
-            di = d[i]
-            ri, nearest, spread = [], inf, inf
-            for a in I:
-                ri.append((di[a] >= d_saf) & (di[a] <= d_cap))
-                nearest = minimum(nearest, where(act[a], di[a], inf))
-            for j in D:
-                if j != i:
-                    spread = minimum(spread, where(act[j], di[j], inf))
-            ring.append(ri)
-            r1s.append(where(nearest < inf, nearest, 0.0) * -c.lambda1)
-            spreads.append(where(spread < inf, minimum(spread, c.r4_spread_cap), 0.0) * c.lambda5)
-        # Capture: every active defender within [d_saf, d_cap] of every active intruder.
-        any_d, any_i = L.any_([act[i] for i in D]), L.any_([act[a] for a in I])
-        captured = [L.all_([ring[i][k] | not_(act[i]) for i in D]) & act[a] & any_d for k, a in enumerate(I)]
-        in_ring = [L.all_([ring[i][k] | not_(act[a]) for k, a in enumerate(I)]) & act[i] & any_i for i in D]
-        success_cap = L.all_([captured[k] | not_(act[a]) for k, a in enumerate(I)]) & any_i
-        intrusion = False
-        for a in I:
-            intrusion = intrusion | ((g.r[a] <= c.r_asset) & act[a])
-        cnt = L.maximum(_fold_add([where(act[i], 1.0, 0.0) for i in D]), 1.0)
-        r2 = r3 = var = 0.0
-        for a in I:
-            da = [d[i][a] for i in D]
-            mean = _fold_add([where(act[i], q, 0.0) for i, q in zip(D, da)]) / cnt
-            sq = [(q - mean) * (q - mean) for q in da]
-            var_a = _fold_add([where(act[i], q, 0.0) for i, q in zip(D, sq)]) / cnt
-            deep = L.maximum(c.d_safe_zone - g.r[a], 0.0)
-            drive = where(g.r[a] > c.d_safe_zone, 1.0 / L.maximum(g.gap[a], c.r3_d_min), 0.0)
-            var_a, deep, drive = where(act[a], var_a, 0.0), where(act[a], deep, 0.0), where(act[a], drive, 0.0)
-            var, r2, r3 = var + var_a, r2 + deep, r3 + drive
-        return coll, in_ring, captured, success_cap, intrusion, r1s, spreads, var, r2, r3
+    _referee_one_world = inline_selections(_referee)
 
     # -- observation ---------------------------------------------------------------------------
     def observe(self, view: World, e: int, age: np.ndarray | None = None) -> np.ndarray:
@@ -621,15 +629,20 @@ class Encircle(Scenario):
             if len({e < self.n_def for e in es}) != 1:
                 raise ValueError("observe_many needs entities of one team")
             self._obs_plans[key] = es
-        g = view.cache.get("encircle") or self._geom(view)
-        L = g.L
-        known = g.act
+        g = view.cache.get("encircle") or self.geometry(view)
+        L, known = g.L, None
         if age is not None:
             age = np.asarray(age)
             heard = [age[:, j] >= 0 for j in range(age.shape[1])] if L is ArrayLanes else (age[0] >= 0).tolist()
-            known = [k & h for k, h in zip(known, heard)]
-        x, y, c, s, v, vx, vy = g.x, g.y, g.c, g.s, g.v, g.vx, g.vy
-        # All bearings in one batched call: atan2(lateral, forward) in the observer's frame.
+            known = [k & h for k, h in zip(g.act, heard)]
+        ys, xs = self.bearing_args(g, es)
+        return self.observations(g, es, iter(L.arctan2(ys, xs)), known)
+
+    def bearing_args(self, g: Geometry, es) -> tuple[list, list]:
+        """The arguments `(ys, xs)` of the arctan2 of every bearing that `observations(g, es, ...)`
+        reads, in its order (per observer: teammates, then opponents): the other entity's
+        lateral and forward offset in the observer's frame. The caller batches the arctan2."""
+        x, y, c, s = g.x, g.y, g.c, g.s
         ys, xs = [], []
         y_add, x_add, seen = ys.append, xs.append, self._seen
         for i in es:
@@ -639,69 +652,65 @@ class Encircle(Scenario):
                 dy = y[j] - yi
                 y_add(ci * dy - si * dx)
                 x_add(ci * dx + si * dy)
-        bearing = iter(L.arctan2(ys, xs))
-        inv_h, inv_diag, inv_pi = 1.0 / self.half, 1.0 / self.diag, 1.0 / _PI
-        mask = not (g.all_act and age is None)  # with everyone known, masks select the same value
-        where = L.where
-        rows, psi, gap, vmaxs = [], g.psi, g.gap, self._vmax
-        plain_all = not mask and not any(self._slotted[i] for i in es)
-        if plain_all:
-            # Everyone known, no slot logic: the loop below without its branches (the one-world
-            # ParallelEnv's every tick; test_masked_path_... holds the two together).
-            for i in es:
-                ci, si, vmax, di, vi, vxi, vyi = c[i], s[i], vmaxs[i], g.d[i], v[i], vx[i], vy[i]
-                f = [x[i] * inv_h, y[i] * inv_h, vxi / vmax, vyi / vmax, psi[i] * inv_pi]
-                for j in self._mates[i]:
-                    f += (di[j] * inv_diag, next(bearing) * inv_pi, (v[j] - vi) / vmax)
-                for j, vn in zip(self._opps[i], self._vn[i]):
-                    dvx = vx[j] - vxi
-                    dvy = vy[j] - vyi
-                    f += (
-                        di[j] * inv_diag,
-                        next(bearing) * inv_pi,
-                        (ci * dvx + si * dvy) / vn,
-                        (ci * dvy - si * dvx) / vn,
-                    )
-                f.append(gap[i] * inv_h)
-                rows.append(f)
-        for i in () if plain_all else es:  # the general loop: masks and slots
-            ci, si, vmax, di, vi, vxi, vyi = c[i], s[i], vmaxs[i], g.d[i], v[i], vx[i], vy[i]
+        return ys, xs
+
+    def observations(self, g: Geometry, es, bearing, known: list | None = None) -> np.ndarray:
+        """`[W, k, obs_dim]` float32: the observations of entities `es` (one team) in the state `g`.
+
+        `bearing` iterates over the arctan2 of `bearing_args(g, es)` (it is consumed); `known[j]`
+        says whether the observers know of entity j (None: every active entity is known).
+        """
+        L, x, y, c, s, v, vx, vy, d, psi, gap = g.L, g.x, g.y, g.c, g.s, g.v, g.vx, g.vy, g.d, g.psi, g.gap
+        inv_h, inv_diag, inv_pi, vmaxs, mates, opps, vns = (
+            1.0 / self.half,
+            float(1.0 / self.diag),
+            1.0 / _PI,
+            self._vmax,
+            self._mates,
+            self._opps,
+            self._vn,
+        )
+        masked = known is not None or not g.all_act  # with everyone known, masks select the same value
+        if known is None:
+            known = g.act
+        rows = []
+        for i in es:
+            ci, si, vmax, di, vi, vxi, vyi = c[i], s[i], vmaxs[i], d[i], v[i], vx[i], vy[i]
             f = [x[i] * inv_h, y[i] * inv_h, vxi / vmax, vyi / vmax, psi[i] * inv_pi]
-            plain = not (mask or self._slotted[i])
-            mates, opps = [], []
-            # Teammates: distance, bearing, speed difference; opponents: distance, bearing
-            # and their velocity relative to i in i's body frame.
-            for j in self._mates[i]:
-                fs = (di[j] * inv_diag, next(bearing) * inv_pi, (v[j] - vi) / vmax)
-                if plain:
-                    f += fs
-                else:
-                    mates.append([where(known[j], q, 0.0) for q in fs] if mask else fs)
-            for j, vn in zip(self._opps[i], self._vn[i]):
+            # Teammates: distance, bearing, speed difference; opponents: distance, bearing and
+            # their velocity relative to i in i's body frame.
+            for j in mates[i]:
+                f += (di[j] * inv_diag, next(bearing) * inv_pi, (v[j] - vi) / vmax)
+            for j, vn in zip(opps[i], vns[i]):
                 dvx = vx[j] - vxi
                 dvy = vy[j] - vyi
-                fs = (di[j] * inv_diag, next(bearing) * inv_pi, (ci * dvx + si * dvy) / vn, (ci * dvy - si * dvx) / vn)
-                if plain:
-                    f += fs
-                else:
-                    opps.append([where(known[j], q, 0.0) for q in fs] if mask else fs)
-            if not plain:
-                if self._slotted[i]:
-                    k_mates, k_opps = self._slots[i]
-                    mates = _nearest_slots(
-                        L, [di[j] for j in self._mates[i]], [known[j] for j in self._mates[i]], k_mates, mates, 3
-                    )
-                    opps = _nearest_slots(
-                        L, [di[j] for j in self._opps[i]], [known[j] for j in self._opps[i]], k_opps, opps, 4
-                    )
-                for fs in mates + opps:
-                    f += fs
+                f += (di[j] * inv_diag, next(bearing) * inv_pi, (ci * dvx + si * dvy) / vn, (ci * dvy - si * dvx) / vn)
+            if masked or self._slotted[i]:
+                f = self._select_blocks(L, i, f, di, known, masked)
             f.append(gap[i] * inv_h)
             rows.append(f)
         # Rounding to float32 is monotonic and keeps ±1, so clipping after it is the same.
-        out = L.pack(rows, dtype=_F32)
+        out = L.pack_rows(rows, _F32)
         np.minimum(out, 1.0, out=out)
         return np.maximum(out, -1.0, out=out)
+
+    def _select_blocks(self, L, i: int, f: list, di: list, known: list, masked: bool) -> list:
+        """Observer `i`'s features `f` (own part, then a block per teammate and per opponent)
+        with the blocks of unknown entities zeroed (`masked`) and the blocks fitted to its
+        slots; `di` its distances. Pure selection, so one world and W worlds pick the same bits."""
+        mates, opps = self._mates[i], self._opps[i]
+        o = 5 + 3 * len(mates)
+        in_mates = [f[5 + 3 * k : 8 + 3 * k] for k in range(len(mates))]
+        in_opps = [f[o + 4 * k : o + 4 * k + 4] for k in range(len(opps))]
+        if masked:
+            where = L.where
+            in_mates = [[where(known[j], q, 0.0) for q in b] for j, b in zip(mates, in_mates)]
+            in_opps = [[where(known[j], q, 0.0) for q in b] for j, b in zip(opps, in_opps)]
+        if self._slotted[i]:
+            k_mates, k_opps = self._slots[i]
+            in_mates = _nearest_slots(L, [di[j] for j in mates], [known[j] for j in mates], k_mates, in_mates, 3)
+            in_opps = _nearest_slots(L, [di[j] for j in opps], [known[j] for j in opps], k_opps, in_opps, 4)
+        return f[:5] + [q for block in in_mates + in_opps for q in block]
 
     def global_state(self, world: World, ego: int | None = None) -> np.ndarray:
         """`[W, 7E]` float32, per entity `x/h, y/h, vx/v_max, vy/v_max, cos ψ, sin ψ, ω/ω_max`.
@@ -709,7 +718,7 @@ class Encircle(Scenario):
         Entity `ego` comes first, then the others in entity order (ego=None: entity order).
         Inactive entities are zeros.
         """
-        g = self._geom(world)
+        g = self.geometry(world)
         L, inv_h = g.L, 1.0 / self.half
         order = range(len(self.entities)) if ego is None else self._ego_order[ego]
         f = []
@@ -742,17 +751,21 @@ class Encircle(Scenario):
             if rng is not None:
                 return rng.uniform(-1.0, 1.0, (view.ent.shape[0], self.act_dim)).astype(_F32)
             return random_action(view.static["key"], view.t, e, self.act_dim)
-        g = self._geom(view)
-        L = g.L
-        x, y, d, act = g.x, g.y, g.d, g.act
-        threats = [(x[e] - x[i], y[e] - y[i], d[i][e], act[i]) for i in self.def_idx]
+        g = self.geometry(view)
+        L, p, threats = g.L, self.apf, self.apf_threats(g, e)
         if L is not ArrayLanes:
             return np.array(
-                [apf_action_scalar(x[e], y[e], g.r2[e], threats, g.c[e], g.s[e], g.om[e], self._apf)], dtype=_F32
+                [apf_action_scalar(g.x[e], g.y[e], g.r2[e], threats, g.c[e], g.s[e], g.om[e], p)], dtype=_F32
             )
-        fx, fy = apf_force(L, g.x[e], g.y[e], g.r2[e], threats, self._apf)
-        u0, u1 = force_to_action(L, fx, fy, g.c[e], g.s[e], g.om[e], self._apf)
+        fx, fy = apf_force(L, g.x[e], g.y[e], g.r2[e], threats, p)
+        u0, u1 = force_to_action(L, fx, fy, g.c[e], g.s[e], g.om[e], p)
         return L.pack([u0, u1], dtype=_F32)
+
+    def apf_threats(self, g: Geometry, e: int) -> list:
+        """What the APF of intruder `e` senses in the state `g`: per defender `(dx, dy, d,
+        known)` (`sim.policies.apf_force`), known meaning active in the view."""
+        x, y, d, act = g.x, g.y, g.d, g.act
+        return [(x[e] - x[i], y[e] - y[i], d[i][e], act[i]) for i in self.def_idx]
 
     # -- drawing -------------------------------------------------------------------------------
     def render_info(self, world: World, w: int) -> dict[str, np.ndarray]:

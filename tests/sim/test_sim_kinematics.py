@@ -114,13 +114,13 @@ _ODD = st.one_of(st.floats(-3, 3), st.sampled_from([np.nan, np.inf, -np.inf, -0.
     u1=_ODD,
 )
 def test_inlined_one_world_step_equals_the_lane_step(row, u0, u1):
-    """`_step_rows_scalar` (the ParallelEnv's path) against `unicycle_row` in both lanes."""
-    from sim.kinematics import _step_rows_scalar, unicycle_row
+    """`step_rows_scalar` (the ParallelEnv's path) against `unicycle_row` in both lanes."""
+    from sim.kinematics import step_rows_scalar, unicycle_row
     from sim.lanes import ArrayLanes, ScalarLanes
 
     lim = LIMS.rows()[0]
     c, s = np.cos(np.array([row[3]])).tolist()[0], np.sin(np.array([row[3]])).tolist()[0]
-    fast = _step_rows_scalar([list(row)], [[u0, u1]], [lim], DT, HALF, [c], [s])[0]
+    fast = step_rows_scalar([list(row)], [[u0, u1]], [lim], DT, HALF, [c], [s])[0]
     lane = unicycle_row(ScalarLanes, list(row), u0, u1, lim, DT, HALF, c, s)
     arr = unicycle_row(
         ArrayLanes,

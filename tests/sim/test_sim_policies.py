@@ -84,7 +84,7 @@ def test_inlined_one_world_apf_equals_the_lane_apf(pos, psi, om, threats):
     from sim.lanes import ArrayLanes, ScalarLanes
     from sim.policies import apf_action_scalar, apf_force, force_to_action
 
-    p = sim.make_core("encircle_v0")._apf
+    p = sim.make_core("encircle_v0").apf
     x, y = pos
     c, s = np.cos(np.array([psi])).tolist()[0], np.sin(np.array([psi])).tolist()[0]
     th = [(x - tx, y - ty, float(np.sqrt((x - tx) ** 2 + (y - ty) ** 2)), k) for tx, ty, k in threats]
