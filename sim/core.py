@@ -66,8 +66,13 @@ class World:
     active: np.ndarray | None = None
 
     def __post_init__(self):
+        # `cache` (and `all_active` when it is known) set here, not by the cached properties
+        # below on first use: those take a lock, which costs more than a World on the tick path.
+        d = self.__dict__
+        d["cache"] = {}
         if self.active is None:
             object.__setattr__(self, "active", np.ones(self.ent.shape[:2], dtype=bool))
+            d["all_active"] = True
 
     @functools.cached_property
     def all_active(self) -> bool:

@@ -85,7 +85,7 @@ class ScalarLanes:
 
     @staticmethod
     def cos_sin(angles: list) -> tuple[list, list]:
-        a = np.array(angles, dtype=np.float64)
+        a = np.array(angles)  # Python floats: float64 (a dtype argument costs more than the call)
         return np.cos(a).tolist(), np.sin(a).tolist()
 
     @staticmethod

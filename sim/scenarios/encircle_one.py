@@ -33,6 +33,7 @@ import numpy as np
 
 from sim.core import World
 from sim.kinematics import step_rows_scalar
+from sim.lanes import ScalarLanes
 from sim.policies import apf_finish_scalar, apf_heading_scalar
 
 _F32 = np.float32
@@ -95,10 +96,14 @@ class EncircleOneWorld:
                 ys.append(lat)
                 xs.append(fwd)
         bearing = iter(np.arctan2(ys, xs).tolist())
-        obs = [core.observations(g, group, bearing)[0] for group in self.groups]
+        obs = []
+        for group in self.groups:
+            obs.append(core.observations(g, group, bearing)[0])
         scripted = None
         if self.apf_scripted:
-            scripted = [apf_finish_scalar(a, err, g.om[e], p) for e, a, err in zip(self.scripted, along, bearing)]
+            scripted = []
+            for e, a, err in zip(self.scripted, along, bearing):
+                scripted.append(apf_finish_scalar(a, err, g.om[e], p))
         v = world.cache[self.key] = _View(g, obs, scripted)
         return v
 
@@ -115,7 +120,7 @@ class EncircleOneWorld:
                 full[:, e] = core.scripted_policy(world, e, None)
         g = view.geom
         new = step_rows_scalar(g.rows, full.tolist()[0], core.limit_rows, core.dt, core.half, g.c, g.s)
-        now = world.advanced(np.array([new], dtype=np.float64))
+        now = world.advanced(ScalarLanes.pack_rows(new))
         nv = self._view(now, new)
         rew, term, trunc, _, info_rows = core.referee(nv.geom, int(now.t[0]))
         return now, nv.obs, rew, term, trunc, info_rows

@@ -75,6 +75,11 @@ _PI = np.pi
 _TWO_PI = 2.0 * np.pi
 _add, _sub, _mul = operator.add, operator.sub, operator.mul
 _F32 = np.float32
+# The observation's clip bounds as float32 0-d arrays: the same values as 1.0 and -1.0, and
+# numpy's cheapest operands (no conversion of a Python float per call).
+_ONE_F32, _MINUS_ONE_F32 = np.ones((), _F32), -np.ones((), _F32)
+_INF = float("inf")
+assert (X, Y, V, PSI, OMEGA) == (0, 1, 2, 3, 4)  # the row layout `Geometry` unpacks
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -285,14 +290,14 @@ class Geometry:
         """`pairs`: every pair `(i, j)`, `i < j`, of entities; `rows`: world 0's entity rows as
         lists of Python floats, when a one-world caller already holds them (`world.ent`'s values)."""
         ent = world.ent
-        self.L = L = lanes_for(ent.shape[0])
+        self.L = L = ScalarLanes if rows is not None else lanes_for(ent.shape[0])
         if L is ArrayLanes:
             self.rows = rows = L.split(ent)
-            cols = [list(col) for col in zip(*rows)]
+            x, y, v, psi, om = [list(col) for col in zip(*rows)]
         else:  # one world: rows and columns as Python floats straight from numpy
             self.rows = rows = ent.tolist()[0] if rows is None else rows
-            cols = tuple(zip(*rows))  # tuples: read-only, like every geometry list
-        self.x, self.y, self.v, self.psi, self.om = x, y, v, psi, _ = cols[X], cols[Y], cols[V], cols[PSI], cols[OMEGA]
+            x, y, v, psi, om = zip(*rows)  # tuples: read-only, like every geometry list
+        self.x, self.y, self.v, self.psi, self.om = x, y, v, psi, om
         E = len(x)
         self.c, self.s = c, s = L.cos_sin(psi)
         # Elementwise over entities with map (no per-entity bytecode): the same operations.
@@ -308,8 +313,8 @@ class Geometry:
         self.r = list(map(sqrt, r2))
         ab = L.absolute
         self.gap = list(map(_sub, [half] * E, map(L.maximum, map(ab, x), map(ab, y))))  # to the nearest wall
-        self.all_act = world.all_active
-        if self.all_act:
+        self.all_act = all_act = world.all_active
+        if all_act:
             self.act = [True] * E
         elif L is ArrayLanes:
             self.act = [world.active[:, e] for e in range(E)]
@@ -380,6 +385,8 @@ class Encircle(Scenario):
 
         self.half = c.arena_size / 2
         self.diag = c.arena_size * np.sqrt(2.0)
+        # The observation's scales (diag is a numpy float: its inverse as a Python float).
+        self._inv_h, self._inv_diag, self._inv_pi = 1.0 / self.half, float(1.0 / self.diag), 1.0 / _PI
         d_lim = (c.defender_v_max, c.defender_a_min, c.defender_a_max, c.defender_omega_max, c.defender_alpha_max)
         i_lim = (c.intruder_v_max, c.intruder_a_min, c.intruder_a_max, c.intruder_omega_max, c.intruder_alpha_max)
         self.lim = UnicycleLimits.of([d_lim] * n + [i_lim] * m)
@@ -402,13 +409,13 @@ class Encircle(Scenario):
         self._slotted = [self._slots[e] != (len(self._mates[e]), len(self._opps[e])) for e in range(E)]
         self._vn = [[self._vmax[e] + self._vmax[j] for j in self._opps[e]] for e in range(E)]
         self._obs_plans: dict = {}
+        self._n_def_f = float(n)  # the referee's defender count with everyone active
         obs_def, obs_int = box(5 + 3 * k_mates + 4 * k_opps + 1), box(5 + 3 * (m - 1) + 4 * n + 1)
         act_def, act_int = box(2), box(2)
         self._obs_spaces = [obs_def] * n + [obs_int] * m
         self._act_spaces = [act_def] * n + [act_int] * m
         self.state_space = box(7 * E)
         self._pairs = [(i, j) for i in range(E) for j in range(i + 1, E)]
-        self._coll_of = [[j for j in range(E) if j != e and (e < n or j < n)] for e in range(E)]
         self._ego_order = [[e] + [j for j in range(E) if j != e] for e in range(E)]
         self.apf = ApfParams(
             half_extent=self.half,
@@ -506,28 +513,20 @@ class Encircle(Scenario):
         the `if masked` lines). Sums start from 0.0: every term is >= +0, so `0.0 + q` is q."""
         c, L, d, act = self.config, g.L, g.d, g.act
         D, I, n, m = self.def_idx, self.int_idx, self.n_def, self.n_int
-        d_saf, d_cap, inf = c.d_saf, c.d_cap, np.inf
+        d_saf, d_cap, inf = c.d_saf, c.d_cap, _INF
         minimum, maximum, where, not_ = L.minimum, L.maximum, L.where, L.not_
         masked = not g.all_act
         dk = d  # distances, an inactive entity's at +inf: no one's nearest, in no collision
         if masked:
             dk = [[where(a, q, inf) for q, a in zip(row, act)] for row in d]
             gone = list(map(not_, act))
-        # Collisions: defender pairs and defender-intruder pairs (intruders do not collide),
-        # by each entity's nearest partner (a fold from +inf skips NaN, as `q < d_saf` does).
-        coll = []
-        for e, partners in enumerate(self._coll_of):
-            de, near = dk[e], inf
-            for j in partners:
-                near = minimum(near, de[j])
-            coll.append((near < d_saf) & act[e] if masked else near < d_saf)
-        # Per defender: R1 (nearest intruder), the spacing part of R4 (nearest teammate) and the
-        # test d_saf <= d <= d_cap against each intruder, folded into "in the ring of every
-        # intruder" (ringcap) and, per intruder, "within reach of every defender" (captured);
-        # the distances to each intruder summed, for R4's variance. Folds run left to right.
-        r1s, spreads, ringcap = [], [], []
-        captured, dist_sum = [True] * m, [0.0] * m
-        lam1, lam5, cap = -c.lambda1, c.lambda5, c.r4_spread_cap
+        # Per defender: R1 (nearest intruder), the spacing part of R4 (nearest teammate), its
+        # collision (the nearer of the two closer than d_saf) and the test d_saf <= d <= d_cap
+        # against each intruder, folded into "in the ring of every intruder" (ringcap) and, per
+        # intruder, "within reach of every defender" (captured). Folds run left to right, the
+        # nearest ones from +inf (skipping NaN, as `q < d_saf` does).
+        coll, r1s, spreads, ringcap, captured = [], [], [], [], [True] * m
+        lam1, lam5, cap, mates = -c.lambda1, c.lambda5, c.r4_spread_cap, self._mates
         for i in D:
             di, dki, nearest, spread, ring = d[i], dk[i], inf, inf, True
             for k, a in enumerate(I):
@@ -538,34 +537,45 @@ class Encircle(Scenario):
                 ring = ring & inside
                 captured[k] = captured[k] & inside
                 nearest = minimum(nearest, dki[a])
-                dist_sum[k] = dist_sum[k] + (where(act[i], q, 0.0) if masked else q)
-            for j in self._mates[i]:
+            for j in mates[i]:
                 spread = minimum(spread, dki[j])
+            coll.append((nearest < d_saf) | (spread < d_saf))
             ringcap.append(ring)
             r1s.append(where(nearest < inf, nearest, 0.0) * lam1)
             spreads.append(where(spread < inf, minimum(spread, cap), 0.0) * lam5)
-        if masked:  # in the ring / captured: active, with someone on the other side
+        for a in I:  # an intruder's collision: with its nearest defender (intruders do not collide)
+            dka, near = dk[a], inf
+            for i in D:
+                near = minimum(near, dka[i])
+            coll.append(near < d_saf)
+        if masked:  # in collision / in the ring / captured: active, with someone on the other side
             any_d, any_i = L.any_([act[i] for i in D]), L.any_([act[a] for a in I])
+            coll = [q & a for q, a in zip(coll, act)]
             ringcap = [q & act[i] & any_i for q, i in zip(ringcap, D)]
             captured = [q & act[a] & any_d for q, a in zip(captured, I)]
             success_cap = L.all_([q | gone[a] for q, a in zip(captured, I)]) & any_i
             cnt = maximum(_fold_add([where(act[i], 1.0, 0.0) for i in D]), 1.0)  # active defenders
         else:
-            success_cap, cnt = L.all_(captured), float(n)
+            success_cap, cnt = L.all_(captured), self._n_def_f
         ringcap += captured
-        # Intrusion, and the team terms summed over intruders: R2, R3 and R4's variance part.
+        # Intrusion, and the team terms summed over intruders: R2, R3 and R4's variance part
+        # (the variance of the defenders' distances to each intruder).
         intrusion = False
         r2 = r3 = var = 0.0
-        zone, r3_min = c.d_safe_zone, c.r3_d_min
-        for k, a in enumerate(I):
-            ra, mean, var_a = g.r[a], dist_sum[k] / cnt, 0.0
+        zone, r3_min, r_asset, r, gaps = c.d_safe_zone, c.r3_d_min, c.r_asset, g.r, g.gap
+        for a in I:
+            da, ra, total, var_a = d[a], r[a], 0.0, 0.0  # d[a][i] is d[i][a]
             for i in D:
-                dev = d[i][a] - mean
+                total = total + (where(act[i], da[i], 0.0) if masked else da[i])
+            mean = total / cnt
+            for i in D:
+                dev = da[i] - mean
                 var_a = var_a + (where(act[i], dev * dev, 0.0) if masked else dev * dev)
             var_a = var_a / cnt
-            hit = ra <= c.r_asset
-            deep = maximum(zone - ra, 0.0)
-            gap = maximum(g.gap[a], r3_min)
+            hit = ra <= r_asset
+            deep = zone - ra
+            deep = maximum(deep, 0.0)
+            gap = maximum(gaps[a], r3_min)
             drive = where(ra > zone, 1.0 / gap, 0.0)
             if masked:
                 a_on = act[a]
@@ -588,29 +598,25 @@ class Encircle(Scenario):
         r4_team = var * -c.lambda4
         r_coll, as_agents, as_float = c.R_collision, c.intruders_as_agents, L.as_float
         team5 = where(success, c.R_capture, 0.0) - where(intrusion, c.R_intrusion, 0.0)
-        team5i = where(intrusion, c.R_intrusion, 0.0) - where(success, c.R_capture, 0.0)  # an intruder agent's
-        lam_i = -c.intruder_lambda
         fs, fi, ft = as_float(success), as_float(intrusion), as_float(truncated)
         rew, rows = [], []
-        for e in range(n + m):
-            if e < n:
-                q1, q2, q3, q4, q5 = r1s[e], r2, r3, r4_team + spreads[e], team5 - where(coll[e], r_coll, 0.0)
-            elif as_agents:
-                q1, q2, q3, q4, q5 = g.r[e] * lam_i, 0.0, 0.0, 0.0, team5i - where(coll[e], r_coll, 0.0)
-            else:
-                q1 = q2 = q3 = q4 = q5 = 0.0
-            if masked:
-                a_on = act[e]
-                q1, q2, q3, q4, q5 = (
-                    where(a_on, q1, 0.0),
-                    where(a_on, q2, 0.0),
-                    where(a_on, q3, 0.0),
-                    where(a_on, q4, 0.0),
-                    where(a_on, q5, 0.0),
-                )
-            rew.append((((q1 + q2) + q3) + q4) + q5)
-            rows.append([fs, as_float(coll[e]), fi, ft, as_float(ringcap[e]), q1, q2, q3, q4, q5])
-        outcome = [success, collision, intrusion, truncated, where(success, t * self.dt, np.nan)]
+        for i in D:
+            q1, q4, q5 = r1s[i], r4_team + spreads[i], team5 - where(coll[i], r_coll, 0.0)
+            rew.append((((q1 + r2) + r3) + q4) + q5)
+            rows.append([fs, as_float(coll[i]), fi, ft, as_float(ringcap[i]), q1, r2, r3, q4, q5])
+        q1 = q5 = 0.0  # a scripted intruder's terms
+        if as_agents:
+            team5i = where(intrusion, c.R_intrusion, 0.0) - where(success, c.R_capture, 0.0)
+            lam_i = -c.intruder_lambda
+        for a in I:
+            if as_agents:
+                q1, q5 = r[a] * lam_i, team5i - where(coll[a], r_coll, 0.0)
+            rew.append((((q1 + 0.0) + 0.0) + 0.0) + q5)
+            rows.append([fs, as_float(coll[a]), fi, ft, as_float(ringcap[a]), q1, 0.0, 0.0, 0.0, q5])
+        if masked:  # an inactive entity's terms are 0 (and so is their sum: 0 + 0 + ... is 0)
+            rew = [where(a, q, 0.0) for a, q in zip(act, rew)]
+            rows = [row[:5] + [where(a, q, 0.0) for q in row[5:]] for a, row in zip(act, rows)]
+        outcome = [fs, as_float(collision), fi, ft, where(success, t * self.dt, np.nan)]
         return rew, terminated, truncated, outcome, rows
 
     _referee_one_world = inline_selections(_referee)
@@ -661,15 +667,8 @@ class Encircle(Scenario):
         says whether the observers know of entity j (None: every active entity is known).
         """
         L, x, y, c, s, v, vx, vy, d, psi, gap = g.L, g.x, g.y, g.c, g.s, g.v, g.vx, g.vy, g.d, g.psi, g.gap
-        inv_h, inv_diag, inv_pi, vmaxs, mates, opps, vns = (
-            1.0 / self.half,
-            float(1.0 / self.diag),
-            1.0 / _PI,
-            self._vmax,
-            self._mates,
-            self._opps,
-            self._vn,
-        )
+        inv_h, inv_diag, inv_pi = self._inv_h, self._inv_diag, self._inv_pi
+        vmaxs, mates, opps, vns, slotted = self._vmax, self._mates, self._opps, self._vn, self._slotted
         masked = known is not None or not g.all_act  # with everyone known, masks select the same value
         if known is None:
             known = g.act
@@ -678,21 +677,22 @@ class Encircle(Scenario):
             ci, si, vmax, di, vi, vxi, vyi = c[i], s[i], vmaxs[i], d[i], v[i], vx[i], vy[i]
             f = [x[i] * inv_h, y[i] * inv_h, vxi / vmax, vyi / vmax, psi[i] * inv_pi]
             # Teammates: distance, bearing, speed difference; opponents: distance, bearing and
-            # their velocity relative to i in i's body frame.
-            for j in mates[i]:
-                f += (di[j] * inv_diag, next(bearing) * inv_pi, (v[j] - vi) / vmax)
-            for j, vn in zip(opps[i], vns[i]):
+            # their velocity relative to i in i's body frame. (zip stops at its first argument:
+            # it takes from `bearing` only what the block reads.)
+            for j, b in zip(mates[i], bearing):
+                f += (di[j] * inv_diag, b * inv_pi, (v[j] - vi) / vmax)
+            for j, vn, b in zip(opps[i], vns[i], bearing):
                 dvx = vx[j] - vxi
                 dvy = vy[j] - vyi
-                f += (di[j] * inv_diag, next(bearing) * inv_pi, (ci * dvx + si * dvy) / vn, (ci * dvy - si * dvx) / vn)
-            if masked or self._slotted[i]:
+                f += (di[j] * inv_diag, b * inv_pi, (ci * dvx + si * dvy) / vn, (ci * dvy - si * dvx) / vn)
+            if masked or slotted[i]:
                 f = self._select_blocks(L, i, f, di, known, masked)
             f.append(gap[i] * inv_h)
             rows.append(f)
         # Rounding to float32 is monotonic and keeps ±1, so clipping after it is the same.
         out = L.pack_rows(rows, _F32)
-        np.minimum(out, 1.0, out=out)
-        return np.maximum(out, -1.0, out=out)
+        np.minimum(out, _ONE_F32, out=out)
+        return np.maximum(out, _MINUS_ONE_F32, out=out)
 
     def _select_blocks(self, L, i: int, f: list, di: list, known: list, masked: bool) -> list:
         """Observer `i`'s features `f` (own part, then a block per teammate and per opponent)
