@@ -58,6 +58,7 @@ capture_time` (seconds; NaN unless success).
 
 from __future__ import annotations
 
+import math
 import operator
 from dataclasses import dataclass
 
@@ -79,6 +80,7 @@ _F32 = np.float32
 # numpy's cheapest operands (no conversion of a Python float per call).
 _ONE_F32, _MINUS_ONE_F32 = np.ones((), _F32), -np.ones((), _F32)
 _INF = float("inf")
+_sqrt = math.sqrt
 assert (X, Y, V, PSI, OMEGA) == (0, 1, 2, 3, 4)  # the row layout `Geometry` unpacks
 
 
@@ -294,9 +296,13 @@ class Geometry:
         if L is ArrayLanes:
             self.rows = rows = L.split(ent)
             x, y, v, psi, om = [list(col) for col in zip(*rows)]
+            sqrt, biggest, ab = np.sqrt, L.maximum, np.abs
         else:  # one world: rows and columns as Python floats straight from numpy
             self.rows = rows = ent.tolist()[0] if rows is None else rows
             x, y, v, psi, om = zip(*rows)  # tuples: read-only, like every geometry list
+            # The builtins inside map: C calls, selecting as ScalarLanes does (max(a, b) is a
+            # unless b > a); a lane function there would be a Python call per entity.
+            sqrt, biggest, ab = _sqrt, max, abs
         self.x, self.y, self.v, self.psi, self.om = x, y, v, psi, om
         E = len(x)
         self.c, self.s = c, s = L.cos_sin(psi)
@@ -304,15 +310,13 @@ class Geometry:
         self.vx = list(map(_mul, v, c))
         self.vy = list(map(_mul, v, s))
         self.d = d = list(map(list.copy, [[0.0] * E] * E))
-        sqrt = L.sqrt
         for i, j in pairs:
             dx = x[j] - x[i]
             dy = y[j] - y[i]
             d[i][j] = d[j][i] = sqrt(dx * dx + dy * dy)
         self.r2 = r2 = list(map(_add, map(_mul, x, x), map(_mul, y, y)))  # to the asset at the origin
         self.r = list(map(sqrt, r2))
-        ab = L.absolute
-        self.gap = list(map(_sub, [half] * E, map(L.maximum, map(ab, x), map(ab, y))))  # to the nearest wall
+        self.gap = list(map(_sub, [half] * E, map(biggest, map(ab, x), map(ab, y))))  # to the nearest wall
         self.all_act = all_act = world.all_active
         if all_act:
             self.act = [True] * E
