@@ -97,9 +97,9 @@ for a hostile missile locked on the fighter itself, the fighter's own outcome, w
 nothing from its team (as do hit, kill, alignment, standoff and the rest).
 
 **Info per entity** (keys fixed): `winner, died, shot, hit, kill, wasted, evaded, collided,
-out_of_bounds` and every reward term `r_<term>`. **Outcome per episode**: `winner, duration`
-(s), `timeout`, per team `shots, hits, accuracy` (hits/shots, NaN without shots), `kills,
-survivors`, and `collisions` (pairs).
+out_of_bounds` and every reward term `r_<term>`. **Outcome per episode**: `winner`,
+`success` (1 where blue won, as `episode_success`), `duration` (s), `timeout`, per team `shots,
+hits, accuracy` (hits/shots, NaN without shots), `kills, survivors`, and `collisions` (pairs).
 
 **Spawn**: the teams face each other across the centre along a random axis, each on a line
 across it (4 u apart, narrower for big teams) with jitter, heading at the enemy ± 0.3 rad at
@@ -395,7 +395,7 @@ class Dogfight(Scenario):
         self.max_steps = c.max_steps
         self.entity_dim = HIST + 4 * c.sensor_delay
         self.outcome_keys = (
-            ["winner", "duration", "timeout"]
+            ["winner", "success", "duration", "timeout"]
             + [f"{t}_{k}" for t in ("blue", "red") for k in ("shots", "hits", "accuracy", "kills", "survivors")]
             + ["collisions"]
         )
@@ -783,6 +783,7 @@ class Dogfight(Scenario):
 
         out: dict[str, np.ndarray] = {
             "winner": winner,
+            "success": (winner > 0).astype(np.float64),  # blue won: the rate every table reports
             "duration": now.t * self.dt,
             "timeout": truncated.astype(np.float64),
         }

@@ -1,4 +1,4 @@
-"""Tables 4 and 5 of 002 from trained dogfight runs: win / loss / draw, duration, accuracy, kills.
+"""Tables 4, 5 and 6 of 002 from trained dogfight runs: win / loss / draw, duration, accuracy, kills.
 
     bash docs/results/dogfight/train.sh SEED [EPISODES]      # one training seed, in runs/dogfight
     python docs/results/dogfight/tables.py eval RUN ...      # the evaluation cells of each run
@@ -8,8 +8,9 @@ Each cell is `fedmarl eval RUN --episodes 100 --seed 1000` (greedy, no learning)
 last learner with one change: the opponent (Table 4: random, the rule-based levels, and the
 policy itself — red flying the same policy, "MADRL vs MADRL") or, for Table 5, the team size
 (1v1, 2v2, 7v7, 10v10 against the rule-based red, the 5v5 policy flown zero-shot by every blue
-fighter). A row is a cell; each figure is the mean over the training seeds with the 95 %
-Student-t half-width (n/a below two). Win / loss / draw are blue's, in % of episodes.
+fighter) or, for Table 6, what both teams sense (observation delay, sensor range). A row is a
+cell; each figure is the mean over the training seeds with the 95 % Student-t half-width (n/a
+below two). Win / loss / draw are blue's, in % of episodes.
 """
 
 from __future__ import annotations
@@ -48,7 +49,13 @@ CELLS = {
         for k in (1, 2, 7, 10)
     },
 }
+# Table 6's two rows that change what a frozen policy sees (both teams alike, red at its default
+# medium): the paper gives neither value, these are ours. A delay of 5 ticks is 0.5 s of
+# observation latency on hostiles; a detection range of 12 u is just beyond the weapon's 10 u
+# and below the 22 u between the teams at the start, so both sides must search before they shoot.
+CELLS |= {"t6_delay": ["scenario.sensor_delay=5"], "t6_partial": ["scenario.detection_range=12"]}
 TABLE4 = ["vs_self", "vs_hard", "vs_medium", "vs_easy", "vs_random"]
+TABLE6 = ["vs_medium", "t6_delay", "t6_partial"]
 TABLE5 = ["size_1v1", "size_2v2", "vs_self", "size_7v7", "size_10v10"]
 # The paper's team A win / loss / draw % (002 Tables 4 and 5; its "rule-based" opponent, one
 # level, set beside our medium, red's default).
@@ -60,6 +67,8 @@ PAPER = {
     "size_2v2": (69, 10, 21),
     "size_7v7": (26, 66, 8),
     "size_10v10": (14, 78, 8),
+    "t6_delay": (22, 62, 16),
+    "t6_partial": (60, 14, 26),
 }
 
 
@@ -128,7 +137,12 @@ def table() -> None:
                 per_cell[cell].append(cell_figures(run / f"eval_{cell}"))
     keys = ["win %", "loss %", "draw %", "duration s", "accuracy %", "kills / episode", "losses / episode"]
     lines, out = [], []
-    for title, cells in (("Table 4: against each opponent (5v5)", TABLE4), ("Table 5: zero-shot team sizes", TABLE5)):
+    tables = (
+        ("Table 4: against each opponent (5v5)", TABLE4),
+        ("Table 5: zero-shot team sizes", TABLE5),
+        ("Table 6: what the policy sees, against medium (the paper's reference row is 16/70/14)", TABLE6),
+    )
+    for title, cells in tables:
         lines += [f"### {title}", "", "| cell | seeds | paper W/L/D % | " + " | ".join(keys) + " |"]
         lines.append("|" + "---|" * (len(keys) + 3))
         for cell in cells:
