@@ -1,0 +1,180 @@
+"""Team-link faults on the trained dogfight policies (002 Table 6's communication rows, extended):
+the sweeps of links.sh, collected per training seed and tabled over the seeds.
+
+    bash docs/results/dogfight/links.sh RUN                  # RUN/links/<grid>/ (fedmarl sweep --eval)
+    python docs/results/dogfight/links.py collect RUN ...    # their small artifacts here, links/<run>/
+    python docs/results/dogfight/links.py                    # links.md, links.csv and links.png
+
+Each cell is 100 greedy episodes (test seed 1000) of one run's last learner against medium red
+with one property of blue's team link changed. A figure is the mean over the training seeds with
+the 95 % Student-t half-width (n/a below two). "vs perfect" is the change of blue's win rate
+from the grid's no-fault level, pooled over every seed's episodes, with its 95 % normal interval:
+the question is whether a fault moves the policy at all.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import shutil
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parents[2]
+sys.path.insert(0, str(ROOT))
+
+from coordinator.experiments.stats import mean_ci  # noqa: E402
+
+OUT = HERE / "links"
+# grid -> (the swept key, its label, the unit of a level)
+GRIDS = {
+    "latency": ("faults.team.latency_ms", "team-link latency", "ms"),
+    "loss": ("faults.team.loss_p", "team-link loss", "p"),
+    "blackout": ("faults.team.blackout_every_s", "2 s blackout every", "s (0 = never)"),
+}
+
+
+def collect(run: Path) -> None:
+    """``RUN/links/<grid>/``: the sweep's tables and every cell's evaluated episodes, here."""
+    for grid in GRIDS:
+        src = run / "links" / grid
+        if not (src / "cells.csv").is_file():
+            print(f"{run.name}: no finished {grid} sweep in {src}")
+            continue
+        dest = OUT / run.name / grid
+        dest.mkdir(parents=True, exist_ok=True)
+        for f in ("cells.csv", "results.md"):
+            shutil.copy2(src / f, dest / f)
+        for cell in sorted(p for p in src.iterdir() if (p / "eval" / "episodes.csv").is_file()):
+            (dest / cell.name).mkdir(exist_ok=True)
+            for f in ("episodes.csv", "eval.json"):
+                shutil.copy2(cell / "eval" / f, dest / cell.name / f)
+
+
+def _episodes(cell_dir: Path) -> tuple[int, int, int]:
+    """(wins, losses, episodes) of blue in one cell's evaluated episodes."""
+    rows = [r for r in csv.DictReader(open(cell_dir / "episodes.csv")) if r["status"] == "done"]
+    return sum(float(r["winner"]) > 0 for r in rows), sum(float(r["winner"]) < 0 for r in rows), len(rows)
+
+
+def gather() -> dict[str, dict[float, list[tuple[int, int, int]]]]:
+    """grid -> level -> one (wins, losses, episodes) per training seed."""
+    out: dict[str, dict[float, list]] = {g: defaultdict(list) for g in GRIDS}
+    for run in sorted(p for p in OUT.iterdir() if p.is_dir()) if OUT.is_dir() else []:
+        for grid, (key, _, _) in GRIDS.items():
+            d = run / grid
+            if not (d / "cells.csv").is_file():
+                continue
+            for row in csv.DictReader(open(d / "cells.csv")):
+                out[grid][float(row[key])].append(_episodes(d / row["cell"]))
+    return out
+
+
+def _diff_ci(a: list[tuple[int, int, int]], b: list[tuple[int, int, int]]) -> tuple[float, float]:
+    """Pooled win-rate difference b - a in points, and its 95 % normal half-width."""
+    wa, na = sum(x[0] for x in a), sum(x[2] for x in a)
+    wb, nb = sum(x[0] for x in b), sum(x[2] for x in b)
+    pa, pb = wa / na, wb / nb
+    se = math.sqrt(pa * (1 - pa) / na + pb * (1 - pb) / nb)
+    return 100 * (pb - pa), 100 * 1.96 * se
+
+
+def table() -> None:
+    data = gather()
+    lines, rows = [], []
+    for grid, (key, label, unit) in GRIDS.items():
+        levels = sorted(data[grid])
+        if not levels:
+            continue
+        base = data[grid][levels[0]] if grid != "blackout" else data[grid].get(0.0, data[grid][levels[0]])
+        lines += [
+            f"### {label} ({unit})",
+            "",
+            "| level | seeds | win % | loss % | draw % | win vs perfect, pooled (points) |",
+        ]
+        lines.append("|---|---|---|---|---|---|")
+        # blackout: 0 (never) first, then ever more often (20, 10, 5 s)
+        order = [0.0] + sorted((v for v in levels if v != 0.0), reverse=True) if grid == "blackout" else levels
+        for lv in order:
+            per_seed = data[grid][lv]
+            win = mean_ci([100 * w / n for w, _, n in per_seed])
+            loss = mean_ci([100 * lo / n for _, lo, n in per_seed])
+            draw = mean_ci([100 * (n - w - lo) / n for w, lo, n in per_seed])
+            d, h = _diff_ci(base, per_seed)
+            f = lambda c: f"{c.mean:.1f} ± {'n/a' if c.n < 2 else f'{c.half_width:.1f}'}"  # noqa: E731
+            vs = "—" if per_seed is base else f"{d:+.1f} ± {h:.1f}"
+            lines.append(f"| {lv:g} | {len(per_seed)} | {f(win)} | {f(loss)} | {f(draw)} | {vs} |")
+            rows.append(
+                {
+                    "grid": grid,
+                    "key": key,
+                    "level": lv,
+                    "seeds": len(per_seed),
+                    "win_pct": win.mean,
+                    "win_ci95": win.half_width,
+                    "loss_pct": loss.mean,
+                    "draw_pct": draw.mean,
+                    "win_vs_perfect": None if per_seed is base else d,
+                    "win_vs_perfect_ci95": None if per_seed is base else h,
+                }
+            )
+        lines.append("")
+    (HERE / "links.md").write_text("\n".join(lines))
+    with open(HERE / "links.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]) if rows else ["grid"])
+        w.writeheader()
+        w.writerows(rows)
+    print("\n".join(lines))
+    plot(data)
+
+
+def plot(data) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    grids = [g for g in GRIDS if data[g]]
+    fig, axes = plt.subplots(1, len(grids), figsize=(4.2 * len(grids), 3.4), sharey=True, squeeze=False)
+    for ax, grid in zip(axes[0], grids):
+        key, label, unit = GRIDS[grid]
+        levels = sorted(data[grid])
+        x = list(range(len(levels)))
+        if grid == "blackout":
+            levels = [0.0] + sorted((v for v in levels if v != 0.0), reverse=True)
+        seeds = max(len(data[grid][lv]) for lv in levels)
+        for s in range(seeds):
+            ys = [
+                100 * data[grid][lv][s][0] / data[grid][lv][s][2] if s < len(data[grid][lv]) else math.nan
+                for lv in levels
+            ]
+            ax.plot(x, ys, color="0.7", lw=1, marker=".")
+        cis = [mean_ci([100 * w / n for w, _, n in data[grid][lv]]) for lv in levels]
+        m = [c.mean for c in cis]
+        h = [c.half_width if c.n > 1 else 0.0 for c in cis]
+        ax.errorbar(x, m, yerr=h, color="C0", lw=2, marker="o", capsize=3, label="mean, 95 % CI")
+        ax.set_xticks(x, [f"{v:g}" for v in levels])
+        ax.set_xlabel(f"{label} ({unit})")
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("blue win % vs medium (100 episodes / seed)")
+    axes[0][0].legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(HERE / "links.png", dpi=110)
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("what", nargs="?", default="table", choices=("table", "collect"))
+    ap.add_argument("runs", nargs="*", type=Path)
+    a = ap.parse_args(argv)
+    for run in a.runs:
+        collect(run)
+    if a.what == "table":
+        table()
+
+
+if __name__ == "__main__":
+    main()
