@@ -25,6 +25,9 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[2]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(HERE))
+
+from tables import evaluated_rows  # noqa: E402  (this folder's tables.py)
 
 from coordinator.experiments.stats import mean_ci  # noqa: E402
 
@@ -56,7 +59,7 @@ def collect(run: Path) -> None:
 
 def _episodes(cell_dir: Path) -> tuple[int, int, int]:
     """(wins, losses, episodes) of blue in one cell's evaluated episodes."""
-    rows = [r for r in csv.DictReader(open(cell_dir / "episodes.csv")) if r["status"] == "done"]
+    rows = evaluated_rows(cell_dir)
     return sum(float(r["winner"]) > 0 for r in rows), sum(float(r["winner"]) < 0 for r in rows), len(rows)
 
 
