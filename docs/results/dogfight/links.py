@@ -9,7 +9,8 @@ Each cell is 100 greedy episodes (test seed 1000) of one run's last learner agai
 with one property of blue's team link changed. A figure is the mean over the training seeds with
 the 95 % Student-t half-width (n/a below two). "vs perfect" is the change of blue's win rate
 from the grid's no-fault level, pooled over every seed's episodes, with its 95 % normal interval:
-the question is whether a fault moves the policy at all.
+the question is whether a fault moves the policy at all ("loss vs perfect" likewise for its
+losses, which have more room to move than a low win rate).
 """
 
 from __future__ import annotations
@@ -76,10 +77,11 @@ def gather() -> dict[str, dict[float, list[tuple[int, int, int]]]]:
     return out
 
 
-def _diff_ci(a: list[tuple[int, int, int]], b: list[tuple[int, int, int]]) -> tuple[float, float]:
-    """Pooled win-rate difference b - a in points, and its 95 % normal half-width."""
-    wa, na = sum(x[0] for x in a), sum(x[2] for x in a)
-    wb, nb = sum(x[0] for x in b), sum(x[2] for x in b)
+def _diff_ci(a: list[tuple[int, int, int]], b: list[tuple[int, int, int]], i: int = 0) -> tuple[float, float]:
+    """Pooled difference b - a of the rate of outcome ``i`` (0 wins, 1 losses) in points, and
+    its 95 % normal half-width."""
+    wa, na = sum(x[i] for x in a), sum(x[2] for x in a)
+    wb, nb = sum(x[i] for x in b), sum(x[2] for x in b)
     pa, pb = wa / na, wb / nb
     se = math.sqrt(pa * (1 - pa) / na + pb * (1 - pb) / nb)
     return 100 * (pb - pa), 100 * 1.96 * se
@@ -96,9 +98,9 @@ def table() -> None:
         lines += [
             f"### {label} ({unit})",
             "",
-            "| level | seeds | win % | loss % | draw % | win vs perfect, pooled (points) |",
+            "| level | seeds | win % | loss % | draw % | win vs perfect, pooled (points) | loss vs perfect |",
         ]
-        lines.append("|---|---|---|---|---|---|")
+        lines.append("|---|---|---|---|---|---|---|")
         # blackout: 0 (never) first, then ever more often (20, 10, 5 s)
         order = [0.0] + sorted((v for v in levels if v != 0.0), reverse=True) if grid == "blackout" else levels
         for lv in order:
@@ -107,8 +109,9 @@ def table() -> None:
             loss = mean_ci([100 * lo / n for _, lo, n in per_seed])
             draw = mean_ci([100 * (n - w - lo) / n for w, lo, n in per_seed])
             d, h = _diff_ci(base, per_seed)
+            dl, hl = _diff_ci(base, per_seed, 1)
             f = lambda c: f"{c.mean:.1f} ± {'n/a' if c.n < 2 else f'{c.half_width:.1f}'}"  # noqa: E731
-            vs = "—" if per_seed is base else f"{d:+.1f} ± {h:.1f}"
+            vs = "— | —" if per_seed is base else f"{d:+.1f} ± {h:.1f} | {dl:+.1f} ± {hl:.1f}"
             lines.append(f"| {lv:g} | {len(per_seed)} | {f(win)} | {f(loss)} | {f(draw)} | {vs} |")
             rows.append(
                 {
@@ -122,6 +125,8 @@ def table() -> None:
                     "draw_pct": draw.mean,
                     "win_vs_perfect": None if per_seed is base else d,
                     "win_vs_perfect_ci95": None if per_seed is base else h,
+                    "loss_vs_perfect": None if per_seed is base else dl,
+                    "loss_vs_perfect_ci95": None if per_seed is base else hl,
                 }
             )
         lines.append("")
