@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from agents.checkpoint import CheckpointError, read_arrays, read_meta
+from agents.checkpoint import CheckpointError, read_arrays, read_meta, write_checkpoint
 from agents.networks import QNetwork, mlp
 
 KINDS = ("deterministic", "q_argmax", "gaussian_tanh", "categorical")
@@ -136,3 +136,17 @@ class Policy:
             raise ValueError(f"obs: expected shape [B, {self.obs_dim}], got {np.shape(obs)}")
         a = self.act_tensor(torch.from_numpy(x)).numpy()
         return a[0] if single else a
+
+
+def export_policy(source: str | os.PathLike, dest: str | os.PathLike) -> None:
+    """A learner checkpoint's actor alone, in ``dest``: what ``fedmarl eval`` flies, a fraction of
+    the size (no critic, no optimizer moments, no buffer). Marked ``policy_only``, so a learner
+    refuses to resume from it (``agents.learners.load_learner``)."""
+    meta = read_meta(source)
+    spec = meta.get("policy")
+    if not isinstance(spec, dict):
+        raise CheckpointError(f"{source}: checkpoint has no policy spec")
+    arrays = read_arrays(source, prefixes=[spec["prefix"]])
+    keep = {k: v for k, v in meta.items() if k not in ("format", "version", "state_sha256", "meta_sha256")}
+    keep.pop("optimizers", None)
+    write_checkpoint(dest, arrays, {**keep, "policy_only": True, "has_buffer": False})

@@ -122,6 +122,11 @@ RETIRED_KEYS = frozenset({"share_parameters"})
 def load_learner(directory: str | os.PathLike) -> Learner:
     """Rebuild a learner from ``Learner.save(directory)``, in exactly the saved state."""
     meta = read_meta(directory)
+    if meta.get("policy_only"):
+        raise CheckpointError(
+            f"{directory}: holds a policy alone (agents.policy.export_policy), which fedmarl eval flies; "
+            "no learner can resume from it"
+        )
     try:
         learner = make_learner(
             meta["algo"],

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from agents.checkpoint import META, CheckpointError
 from agents.learners import ALGOS, LearnerConfigError, learner_config_cls, load_learner, make_learner
 from agents.learners.base import Learner
-from agents.policy import Policy
+from agents.policy import Policy, export_policy
 from tests.agents.conftest import SPACES, random_transition, small_learner
 
 ALL = sorted(ALGOS)
@@ -174,6 +174,20 @@ def test_checkpoint_restores_actions_and_policy_loads_alone(algo, tmp_path):
     assert np.array_equal(policy.act(obs), learner.act(obs, explore=False))
     assert np.array_equal(policy.act(obs[0]), learner.act(obs[:1], explore=False)[0])
     assert np.array_equal(again.act(obs, explore=False), learner.act(obs, explore=False))
+
+
+@pytest.mark.parametrize("algo", ALL)
+def test_an_exported_policy_flies_the_same_actions_and_no_learner_resumes_from_it(algo, tmp_path):
+    learner = small_learner(algo, seed=3)
+    run(learner, 9, seed=0)
+    learner.save(tmp_path / "full")
+    export_policy(tmp_path / "full", tmp_path / "policy")
+    obs = np.random.default_rng(1).normal(size=(16, 6)).astype(np.float32)
+    assert np.array_equal(Policy.load(tmp_path / "policy").act(obs), learner.act(obs, explore=False))
+    full, alone = (tmp_path / d / "state.safetensors" for d in ("full", "policy"))
+    assert alone.stat().st_size < full.stat().st_size
+    with pytest.raises(CheckpointError, match="policy alone"):
+        load_learner(tmp_path / "policy")
 
 
 @pytest.mark.parametrize("algo", ["matd3", "maddpg", "mad3qn", "madqn", "ppo", "mappo"])

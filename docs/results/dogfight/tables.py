@@ -121,16 +121,17 @@ def cell_figures(path: Path) -> dict[str, float]:
 
 
 def collect(run: Path) -> None:
-    """A run's small artifacts here: config, summary, last learner (no rollout), evaluations."""
+    """A run's small artifacts here: config, summary, the last learner's policy (what `fedmarl
+    eval` flies: no critic, optimizer or rollout), evaluations."""
     dest = HERE / run.name
     dest.mkdir(exist_ok=True)
     for f in ("config.toml", "summary.json"):
         shutil.copy2(run / f, dest / f)
     src = run / "checkpoints" / "agents"
     for agent in sorted(p for p in src.iterdir() if (p / "meta.json").is_file()):
-        from agents.learners import load_learner
+        from agents.policy import export_policy  # the actor alone: 2 of the checkpoint's 17 MB
 
-        load_learner(agent).save(dest / "checkpoints" / "agents" / agent.name, include_buffer=False)
+        export_policy(agent, dest / "checkpoints" / "agents" / agent.name)
     for cell in CELLS:
         e = run / f"eval_{cell}"
         if (e / "eval.json").is_file():
