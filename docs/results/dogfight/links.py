@@ -140,35 +140,48 @@ def table() -> None:
 
 
 def plot(data) -> None:
+    """Win % (top) and loss % (bottom) against each grid's level: every seed (grey) and the mean."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     grids = [g for g in GRIDS if data[g]]
-    fig, axes = plt.subplots(1, len(grids), figsize=(4.2 * len(grids), 3.4), sharey=True, squeeze=False)
-    for ax, grid in zip(axes[0], grids):
-        key, label, unit = GRIDS[grid]
+    fig, axes = plt.subplots(2, len(grids), figsize=(4.2 * len(grids), 6.2), sharey="row", squeeze=False)
+    for col, grid in enumerate(grids):
+        _, label, unit = GRIDS[grid]
         levels = sorted(data[grid])
-        x = list(range(len(levels)))
         if grid == "blackout":
             levels = [0.0] + sorted((v for v in levels if v != 0.0), reverse=True)
-        seeds = max(len(data[grid][lv]) for lv in levels)
-        for s in range(seeds):
-            ys = [
-                100 * data[grid][lv][s][0] / data[grid][lv][s][2] if s < len(data[grid][lv]) else math.nan
-                for lv in levels
-            ]
-            ax.plot(x, ys, color="0.7", lw=1, marker=".")
-        cis = [mean_ci([100 * w / n for w, _, n in data[grid][lv]]) for lv in levels]
-        m = [c.mean for c in cis]
-        h = [c.half_width if c.n > 1 else 0.0 for c in cis]
-        ax.errorbar(x, m, yerr=h, color="C0", lw=2, marker="o", capsize=3, label="mean, 95 % CI")
-        ax.set_xticks(x, [f"{v:g}" for v in levels])
-        ax.set_xlabel(f"{label} ({unit})")
-        ax.grid(alpha=0.3)
-    axes[0][0].set_ylabel("blue win % vs medium (100 episodes / seed)")
+        x = list(range(len(levels)))
+        for row, (i, what) in enumerate(((0, "win"), (1, "loss"))):
+            ax = axes[row][col]
+            rates = [[100 * r[i] / r[2] for r in data[grid][lv]] for lv in levels]
+            for s in range(max(len(r) for r in rates)):
+                ax.plot(x, [r[s] if s < len(r) else math.nan for r in rates], color="0.7", lw=1, marker=".")
+            cis = [mean_ci(r) for r in rates]
+            h = [c.half_width if c.n > 1 else 0.0 for c in cis]
+            ax.errorbar(
+                x,
+                [c.mean for c in cis],
+                yerr=h,
+                color=f"C{row}",
+                lw=2,
+                marker="o",
+                capsize=3,
+                label="mean over seeds, 95 % CI",
+            )
+            ax.set_xticks(x, [f"{v:g}" for v in levels])
+            ax.grid(alpha=0.3)
+            if col == 0:
+                ax.set_ylabel(f"blue {what} % vs medium")
+            if row == 1:
+                ax.set_xlabel(f"{label} ({unit})")
     axes[0][0].legend(loc="best", fontsize=8)
+    fig.suptitle(
+        "Team-link faults on the trained dogfight policies (100 episodes per seed and level; grey: each seed)",
+        fontsize=10,
+    )
     fig.tight_layout()
     fig.savefig(HERE / "links.png", dpi=110)
 
