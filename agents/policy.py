@@ -147,6 +147,6 @@ def export_policy(source: str | os.PathLike, dest: str | os.PathLike) -> None:
     if not isinstance(spec, dict):
         raise CheckpointError(f"{source}: checkpoint has no policy spec")
     arrays = read_arrays(source, prefixes=[spec["prefix"]])
-    keep = {k: v for k, v in meta.items() if k not in ("format", "version", "state_sha256", "meta_sha256")}
-    keep.pop("optimizers", None)
+    drop = ("format", "version", "state_sha256", "meta_sha256", "optimizers")  # rewritten, or not kept
+    keep = {k: v for k, v in meta.items() if k not in drop}
     write_checkpoint(dest, arrays, {**keep, "policy_only": True, "has_buffer": False})

@@ -37,6 +37,7 @@ Same inputs give the same numbers.
 
 from __future__ import annotations
 
+import csv
 import dataclasses
 import hashlib
 import json
@@ -500,6 +501,17 @@ def selected_rows(rows: list[dict], per_world: int, n: int) -> list[dict]:
     done = [r for r in rows if r.get("status") == "done" and int(r["episode"]) < per_world]
     done.sort(key=lambda r: (int(r["episode"]), int(r["world"])))
     return done[:n]
+
+
+def evaluated_rows(out: str | Path) -> tuple[dict, list[dict]]:
+    """An evaluation's ``eval.json`` and the episodes it counted, from its directory: the first
+    ``episodes`` in (episode, world) order, not the extra ones other worlds finished meanwhile."""
+    out = Path(out)
+    doc = json.loads((out / "eval.json").read_text())
+    n, w = int(doc["episodes"]), max(1, int(doc.get("worlds") or 1))
+    path = out / "episodes.csv"
+    rows = list(csv.DictReader(path.open(newline="", encoding="utf-8"))) if path.is_file() else []
+    return doc, selected_rows(rows, math.ceil(n / w), n)
 
 
 def _fmt(v) -> str:

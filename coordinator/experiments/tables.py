@@ -12,7 +12,7 @@ from pathlib import Path
 
 from coordinator.experiments import stats
 from coordinator.experiments.grid import point_name, safe_name
-from coordinator.experiments.sweep import EVAL_DIR, Cell, Sweep, cell_status, read_json
+from coordinator.experiments.sweep import EVAL_DIR, Cell, Sweep, cell_status
 
 RESULT_METRICS_FIRST = ("mean_return", "std_return")
 
@@ -52,9 +52,7 @@ def _load_done(sw: Sweep, c: Cell) -> _Done:
     from coordinator.experiments import evaluate, report
 
     if sw.eval is not None:
-        doc = read_json(c.dir / EVAL_DIR / "eval.json")
-        n, w = int(doc["episodes"]), max(1, int(doc.get("worlds") or 1))
-        rows = evaluate.selected_rows(_read_rows(c.dir / EVAL_DIR / "episodes.csv"), math.ceil(n / w), n)
+        doc, rows = evaluate.evaluated_rows(c.dir / EVAL_DIR)
         return _Done(rows, eval=doc)
     run = report.load_run(c.dir)
     cfg = run.config  # federating: fed on and something that learns (a random team sends no updates)

@@ -26,10 +26,8 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[2]
 sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(HERE))
 
-from tables import evaluated_rows  # noqa: E402  (this folder's tables.py)
-
+from coordinator.experiments.evaluate import evaluated_rows  # noqa: E402
 from coordinator.experiments.stats import mean_ci  # noqa: E402
 
 OUT = HERE / "links"
@@ -60,7 +58,7 @@ def collect(run: Path) -> None:
 
 def _episodes(cell_dir: Path) -> tuple[int, int, int]:
     """(wins, losses, episodes) of blue in one cell's evaluated episodes."""
-    rows = evaluated_rows(cell_dir)
+    rows = evaluated_rows(cell_dir)[1]
     return sum(float(r["winner"]) > 0 for r in rows), sum(float(r["winner"]) < 0 for r in rows), len(rows)
 
 
@@ -87,22 +85,29 @@ def _diff_ci(a: list[tuple[int, int, int]], b: list[tuple[int, int, int]], i: in
     return 100 * (pb - pa), 100 * 1.96 * se
 
 
+def _levels(grid: str, data) -> list[float]:
+    """A grid's levels from the perfect link on: ascending, but blackouts from never (0) to ever
+    more often (20, 10, 5 s between them)."""
+    levels = sorted(data[grid])
+    if grid == "blackout" and 0.0 in levels:
+        levels = [0.0] + sorted((v for v in levels if v != 0.0), reverse=True)
+    return levels
+
+
 def table() -> None:
     data = gather()
     lines, rows = [], []
     for grid, (key, label, unit) in GRIDS.items():
-        levels = sorted(data[grid])
-        if not levels:
+        order = _levels(grid, data)
+        if not order:
             continue
-        base = data[grid][levels[0]] if grid != "blackout" else data[grid].get(0.0, data[grid][levels[0]])
+        base = data[grid][order[0]]
         lines += [
             f"### {label} ({unit})",
             "",
             "| level | seeds | win % | loss % | draw % | win vs perfect, pooled (points) | loss vs perfect |",
         ]
         lines.append("|---|---|---|---|---|---|---|")
-        # blackout: 0 (never) first, then ever more often (20, 10, 5 s)
-        order = [0.0] + sorted((v for v in levels if v != 0.0), reverse=True) if grid == "blackout" else levels
         for lv in order:
             per_seed = data[grid][lv]
             win = mean_ci([100 * w / n for w, _, n in per_seed])
@@ -150,9 +155,7 @@ def plot(data) -> None:
     fig, axes = plt.subplots(2, len(grids), figsize=(4.2 * len(grids), 6.2), sharey="row", squeeze=False)
     for col, grid in enumerate(grids):
         _, label, unit = GRIDS[grid]
-        levels = sorted(data[grid])
-        if grid == "blackout":
-            levels = [0.0] + sorted((v for v in levels if v != 0.0), reverse=True)
+        levels = _levels(grid, data)
         x = list(range(len(levels)))
         for row, (i, what) in enumerate(((0, "win"), (1, "loss"))):
             ax = axes[row][col]

@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import math
 import shutil
 import subprocess
 import sys
@@ -29,7 +28,7 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[2]
 sys.path.insert(0, str(ROOT))
 
-from coordinator.experiments.evaluate import selected_rows  # noqa: E402
+from coordinator.experiments.evaluate import evaluated_rows  # noqa: E402
 from coordinator.experiments.stats import mean_ci  # noqa: E402
 
 EPISODES, SEED = 100, 1000
@@ -86,18 +85,9 @@ def evaluate(run: Path) -> None:
         print(f"{run.name} {cell} done")
 
 
-def evaluated_rows(path: Path) -> list[dict]:
-    """The episodes an evaluation counted (its ``eval.json``'s ``episodes``): the first of every
-    world in (episode, world) order, not the extra ones other worlds finished meanwhile."""
-    doc = json.loads((path / "eval.json").read_text())
-    n, w = int(doc["episodes"]), max(1, int(doc.get("worlds") or 1))
-    rows = list(csv.DictReader(open(path / "episodes.csv")))
-    return selected_rows(rows, math.ceil(n / w), n)
-
-
 def cell_figures(path: Path) -> dict[str, float]:
     """Blue's win / loss / draw % and the per-episode means of one evaluation's episodes."""
-    rows = evaluated_rows(path)
+    rows = evaluated_rows(path)[1]  # exactly the evaluated episodes
     n = len(rows)
     win = sum(float(r["winner"]) > 0 for r in rows)
     loss = sum(float(r["winner"]) < 0 for r in rows)
