@@ -211,12 +211,6 @@ def _validate_learner(cfg: Config, needed: bool = True, dt: float = 1.0) -> tupl
             f"{cfg.learner.algo} learns on-policy, and its GAE chain stops at the place-holder rows of "
             "the worlds between two decisions; decision intervals > 1 are for the off-policy learners",
         )
-    if k > 1 and getattr(built, "n_step", 1) > 1:
-        raise ConfigError(
-            "learner.decision_interval",
-            f"learner.decision_interval = {k} with learner.n_step = {built.n_step}: n-step targets over "
-            "decisions are not implemented (they need an n-step window per world); set one of them to 1",
-        )
     return {k_: getattr(built, k_) for k_ in params}, critic_input, k
 
 

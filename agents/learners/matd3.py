@@ -104,8 +104,10 @@ class MATD3Learner(Learner):
             "next_joint_obs": n * o,
         }
         # n-step: each stored row carries its own discount γ^m (m < n where the episode ended);
-        # one window per stream of ticks (Transition.stream), made at its first batch.
-        self.windows: dict[int, NStepWindow] | None = None
+        # one window per stream of ticks (Transition.stream), made at its first batch, or, for
+        # batches that mark rows valid (the decisions of learner.decision_interval: each world
+        # decides at its own ticks), one per (stream, row), fed that row's decisions only.
+        self.windows: dict[int | tuple[int, int], NStepWindow] | None = None
         if c.n_step > 1:
             fields["discount"] = 1
             self.windows = {}
@@ -167,11 +169,6 @@ class MATD3Learner(Learner):
             if valid.shape != (n,):
                 raise ValueError(f"Transition.valid: expected shape [{n}], got {list(valid.shape)}")
             if not valid.all():
-                if self.windows is not None:  # a window holds the same streams every tick
-                    raise ValueError(
-                        "n-step targets (learner.n_step > 1) need every row of every tick valid; "
-                        "rows with Transition.valid False are not supported with them"
-                    )
                 keep = np.nonzero(valid)[0]
 
         def pick(x, dtype=None):
@@ -192,14 +189,34 @@ class MATD3Learner(Learner):
         if self.windows is None:
             if m:
                 self.buffer.add(reward=pick(batch.reward), terminated=pick(batch.terminated, np.float32), **rows)
-        elif (
-            ready := self._window(int(batch.stream)).push(batch.reward, batch.terminated, batch.truncated, **rows)
-        ) is not None:
-            self.buffer.add(**ready)
+        elif batch.valid is None:
+            ready = self._window(int(batch.stream)).push(batch.reward, batch.terminated, batch.truncated, **rows)
+            if ready is not None:
+                self.buffer.add(**ready)
+        else:
+            self._push_rows(int(batch.stream), np.arange(n) if keep is None else keep, batch, rows)
         self._noise(int(batch.stream)).reset(ended if keep is None else ended & valid)
         self.ticks += 1
 
-    def _window(self, stream: int) -> NStepWindow:
+    def _push_rows(self, stream: int, keep: np.ndarray, batch: Transition, rows: dict[str, np.ndarray]) -> None:
+        """n-step over decisions: each valid row goes to its own window, and the rows whose
+        window is full are stored together, in row order (with every row valid at every tick
+        that is what the stream's window stores)."""
+        reward, terminated, truncated = (
+            np.asarray(x).reshape(-1) for x in (batch.reward, batch.terminated, batch.truncated)
+        )
+        ready = []
+        for i, row in enumerate(keep.tolist()):
+            one = {k: v[i : i + 1] for k, v in rows.items()}
+            out = self._window((stream, row)).push(
+                reward[row : row + 1], terminated[row : row + 1], truncated[row : row + 1], **one
+            )
+            if out is not None:
+                ready.append(out)
+        if ready:
+            self.buffer.add(**{k: np.concatenate([r[k] for r in ready]) for k in ready[0]})
+
+    def _window(self, stream: int | tuple[int, int]) -> NStepWindow:
         if stream not in self.windows:
             self.windows[stream] = NStepWindow(
                 self.config.n_step,
@@ -299,8 +316,9 @@ class MATD3Learner(Learner):
         out = {f"noise.{s}.{k}": v for s, n in sorted(self.noises.items()) for k, v in n.state_arrays().items()}
         if include_buffer:
             out.update({f"buffer.{k}": v for k, v in self.buffer.state_arrays().items()})
-            for stream, win in (self.windows or {}).items():
-                out.update({f"window.{stream}.{k}": v for k, v in win.state_arrays().items()})
+            for key, win in (self.windows or {}).items():
+                name = key if isinstance(key, int) else f"{key[0]}:{key[1]}"  # a (stream, row) window
+                out.update({f"window.{name}.{k}": v for k, v in win.state_arrays().items()})
         return out
 
     def _load_extra_arrays(self, arrays: Mapping[str, np.ndarray], has_buffer: bool) -> None:
@@ -319,10 +337,11 @@ class MATD3Learner(Learner):
         if has_buffer:
             self.buffer.load_state_arrays({k[7:]: v for k, v in arrays.items() if k.startswith("buffer.")})
             if self.windows is not None:
-                held: dict[int, dict[str, np.ndarray]] = {}
+                held: dict[int | tuple[int, int], dict[str, np.ndarray]] = {}
                 for k, v in arrays.items():
                     if k.startswith("window."):
-                        stream, field = k[7:].split(".", 1)
-                        held.setdefault(int(stream), {})[field] = v
-                for stream, fields in held.items():
-                    self._window(stream).load_state_arrays(fields)
+                        name, field = k[7:].split(".", 1)
+                        stream, _, row = name.partition(":")
+                        held.setdefault((int(stream), int(row)) if row else int(stream), {})[field] = v
+                for key, fields in held.items():
+                    self._window(key).load_state_arrays(fields)

@@ -165,9 +165,8 @@ def test_a_bad_decision_interval_is_refused_naming_it(bad):
         _plan(f"learner.decision_interval={bad}")
 
 
-def test_n_step_targets_and_on_policy_learners_are_refused_with_an_interval():
-    with pytest.raises(ConfigError, match="learner.decision_interval = 4 with learner.n_step = 5"):
-        _plan("learner.decision_interval=4")  # the default config has n_step 5
+def test_n_step_targets_go_with_an_interval_and_on_policy_learners_are_refused():
+    assert _plan("learner.decision_interval=4").decision_interval == 4  # the default config has n_step 5
     assert _plan("learner.decision_interval=4", "learner.n_step=1").decision_interval == 4
     assert _plan("learner.n_step=5").decision_interval == 1
     with pytest.raises(ConfigError, match="learner.decision_interval.*on-policy"):

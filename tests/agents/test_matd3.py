@@ -297,14 +297,6 @@ def test_rows_marked_invalid_never_reach_the_replay_or_the_critic(rng):
     assert np.all(a.noise.x[4] != 0)  # row 4 decides at even ticks; its invalid "ends" did not reset it
 
 
-def test_rows_marked_invalid_are_refused_with_n_step_targets(rng):
-    learner = small_learner("matd3", n_step=3)
-    tr = random_transition(rng, learner, b=4)
-    learner.observe(Transition(**{**tr.__dict__, "valid": np.ones(4, bool)}))  # all valid: fine
-    with pytest.raises(ValueError, match="n_step.*valid"):
-        learner.observe(Transition(**{**tr.__dict__, "valid": np.array([True, False, True, True])}))
-
-
 def test_ou_noise_advances_only_the_rows_that_decide(rng):
     """An OU row moves once per decision of its world (``act(..., decide=)``): a row that does not
     decide keeps its state, and the one that does moves as it would at every tick."""

@@ -171,3 +171,57 @@ def test_each_stream_has_its_own_window(rng):
         ticks[1][1].reward + 0.5 * ticks[2][1].reward,
     ]
     assert np.allclose(r, np.concatenate(want), atol=1e-6)
+
+
+def _decide(tr: Transition, valid) -> Transition:
+    import dataclasses
+
+    return dataclasses.replace(tr, valid=np.asarray(valid, dtype=bool))
+
+
+def test_rows_all_valid_store_what_the_stream_window_stores(rng):
+    """A batch that marks every row valid takes the per-row windows; with every row valid at
+    every tick they store the stream window's rows, in its order."""
+    a, b = small_learner("matd3", n_step=3, gamma=0.7), small_learner("matd3", n_step=3, gamma=0.7)
+    for _ in range(12):
+        tr = random_transition(rng, a, explore=False)
+        a.observe(tr), b.observe(_decide(tr, np.ones(8)))
+    assert set(a.windows) == {0} and set(b.windows) == {(0, r) for r in range(8)}
+    assert len(a.buffer) == len(b.buffer) == 8 * 10
+    assert np.array_equal(a.buffer.data[: len(a.buffer)], b.buffer.data[: len(b.buffer)])
+
+
+def test_n_step_over_decisions_sums_each_worlds_own_decisions(rng):
+    """learner.decision_interval with learner.n_step: each world decides at its own ticks, and a
+    stored row sums the rewards of that world's next n decisions, bootstrapping from the n-th."""
+    learner = small_learner("matd3", n_step=2, gamma=0.5)
+    valid = [[1, 0], [0, 1], [1, 0], [0, 0], [1, 1], [0, 1]]  # world 0 decides at ticks 0, 2, 4; world 1 at 1, 4, 5
+    trs = []
+    for v in valid:
+        tr = random_transition(rng, learner, b=2)
+        tr.terminated[:], tr.truncated[:] = False, False
+        trs.append(tr)
+        learner.observe(_decide(tr, v))
+    rows, cols = learner.buffer.data[: len(learner.buffer)], learner.buffer.cols
+    # stored in the order the windows fill: world 0's tick 0 (at tick 2), world 0's tick 2 and
+    # world 1's tick 1 (both at tick 4), world 1's tick 4 (at tick 5)
+    order = [(0, 0, 2), (0, 2, 4), (1, 1, 4), (1, 4, 5)]
+    assert len(rows) == len(order)
+    for row, (w, t0, t1) in zip(rows, order):
+        assert np.isclose(row[cols["reward"]][0], trs[t0].reward[w] + 0.5 * trs[t1].reward[w], atol=1e-6)
+        assert np.array_equal(row[cols["obs"]], trs[t0].obs[w])
+        assert np.array_equal(row[cols["next_state"]], trs[t1].next_state[w])
+        assert row[cols["discount"]][0] == np.float32(0.25)
+
+
+def test_decision_windows_survive_a_checkpoint_with_the_buffer(rng, tmp_path):
+    learner = small_learner("matd3", n_step=3)
+    for v in ([1, 0, 1], [0, 1, 1], [1, 1, 0]):
+        learner.observe(_decide(random_transition(rng, learner, b=3), v))
+    learner.save(tmp_path / "ck", include_buffer=True)
+    back = load_learner(tmp_path / "ck")
+    assert {k: len(w.ticks) for k, w in back.windows.items()} == {(0, 0): 2, (0, 1): 2, (0, 2): 2}
+    tr = _decide(random_transition(rng, learner, b=3), [1, 1, 1])
+    learner.observe(tr), back.observe(tr)
+    assert len(back.buffer) == len(learner.buffer) == 3
+    assert np.array_equal(back.buffer.data[:3], learner.buffer.data[:3])

@@ -56,8 +56,7 @@ BASES: dict[str, list] = {
     # rounds after updates: an on-policy learner's knob (an off-policy one is refused)
     "fed.round_every_updates": [('[scenario]\nname = "encircle_v0"\n[learner]\nalgo = "ppo"\n', [])],
     "fed.retries": [["faults.fed.loss_p=0.5"]],
-    # a decision interval refuses the default's n-step targets; gamma_per_second its learner.gamma
-    "learner.decision_interval": [["learner.n_step=1"]],
+    # gamma_per_second replaces its learner.gamma
     "learner.gamma_per_second": [('[scenario]\nname = "encircle_v0"\n[learner]\nalgo = "matd3"\n', [])],
 }
 for _c in LINK_CLASSES:

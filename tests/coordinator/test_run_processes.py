@@ -129,7 +129,7 @@ def test_run_and_debug_write_the_same_rows_with_faults_on(tmp_path):
 def test_run_and_debug_write_the_same_bytes_with_a_decision_interval(tmp_path):
     """k = 4 (agents.decisions): the held actions, the per-decision transitions and the invalid
     rows of the worlds between two decisions are the same in N processes as in one."""
-    k4 = [*TINY, *FAULTY, "learner.n_step=1", "learner.decision_interval=4", "scenario.max_steps=41"]
+    k4 = [*TINY, *FAULTY, "learner.n_step=3", "learner.decision_interval=4", "scenario.max_steps=41"]
     fedmarl("run", "--quiet", "--out", str(tmp_path / "run"), *sets(k4))
     fedmarl("debug", "--quiet", "--out", str(tmp_path / "debug"), *sets(k4))
     for name in ("episodes.csv", "rounds.csv"):

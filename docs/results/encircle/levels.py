@@ -3,6 +3,10 @@ action: they stay at rest where they spawn) or act uniformly at random, against 
 APF intruder. 200 episodes per team size (episode 0 of 200 worlds, seed 1000), the scenario's
 defaults otherwise (what encircle_matd3_{2v1,3v1} train on).
 
+Beside them a scripted level that shows how much of the task needs a team: `park` drives each
+defender straight toward the asset and stops it PARK_RADIUS m from it, on its own bearing. It
+reads nothing but its own state (no teammate, no intruder), so no team-link fault can touch it.
+
     python docs/results/encircle/levels.py      # writes levels.csv here
 """
 
@@ -21,6 +25,23 @@ import sim  # noqa: E402
 
 EPISODES, SEED = 200, 1000
 KEYS = ("success", "collision", "intrusion", "timeout")
+PARK_RADIUS = 2.5
+POLICIES = ("idle", "random", "park")
+
+
+def park_actions(ent: np.ndarray, n_def: int, limits) -> np.ndarray:
+    """``[W, n_def, 2]`` normalized actions: steer at the point PARK_RADIUS m from the asset on
+    the defender's own bearing, at the speed from which full braking stops it there."""
+    x, y, v, psi, om = (ent[:, :n_def, c] for c in range(5))
+    r = np.maximum(np.hypot(x, y), 1e-9)
+    tx, ty = x / r * PARK_RADIUS, y / r * PARK_RADIUS
+    err = np.mod(np.arctan2(ty - y, tx - x) - psi + np.pi, 2 * np.pi) - np.pi
+    om_ref = np.clip(4.0 * err, -limits.defender_omega_max, limits.defender_omega_max)
+    turn = np.clip(10.0 * (om_ref - om) / limits.defender_alpha_max, -1, 1)
+    v_ref = np.minimum(np.sqrt(2 * limits.defender_a_max * np.hypot(tx - x, ty - y)), limits.defender_v_max)
+    v_ref = v_ref * np.clip(np.cos(err), 0, 1)  # turn on the spot before driving off
+    accel = np.clip(4.0 * (v_ref - v) / limits.defender_a_max, -1, 1)
+    return np.stack([accel, turn], -1).astype(np.float32)
 
 
 def level(n_def: int, policy: str) -> dict:
@@ -31,7 +52,12 @@ def level(n_def: int, policy: str) -> dict:
     done = np.zeros(EPISODES, dtype=bool)
     out = {k: np.zeros(EPISODES) for k in KEYS}
     while not done.all():
-        act = np.zeros(shape, np.float32) if policy == "idle" else rng.uniform(-1, 1, shape).astype(np.float32)
+        if policy == "idle":
+            act = np.zeros(shape, np.float32)
+        elif policy == "random":
+            act = rng.uniform(-1, 1, shape).astype(np.float32)
+        else:
+            act = park_actions(venv.world.ent, n_def, venv.core.config)
         _, _, _, _, info = venv.step(act)
         first = info["done"] & ~done & (info["episode"] == 0)
         for k in out:
@@ -41,7 +67,7 @@ def level(n_def: int, policy: str) -> dict:
 
 
 def main() -> int:
-    rows = [level(n, p) for n in (2, 3) for p in ("idle", "random")]
+    rows = [level(n, p) for n in (2, 3) for p in POLICIES]
     with open(HERE / "levels.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
