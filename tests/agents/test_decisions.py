@@ -144,7 +144,7 @@ def test_the_clock_and_the_assembler_at_one_tick_are_todays():
     clock = DecisionClock(1, 3, 2)
     assert clock.due(np.array([0, 5, 7])) is None
     assert clock.act(None, lambda: np.ones((3, 2), np.float32)).sum() == 6
-    plan = assemble.plan_from_config(load_config(None, TINY), None, "debug")
+    plan = assemble.plan_from_config(load_config(None, [*TINY, "learner.decision_interval=1"]), None, "debug")
     agent = assemble.build_agent(plan, "defender_0", MemoryBus(MemoryHub()))
     assert agent.decisions.k == 1 and type(agent.transitions) is not DecisionAssembler
     with pytest.raises(ValueError, match="integer >= 1"):
@@ -166,9 +166,9 @@ def test_a_bad_decision_interval_is_refused_naming_it(bad):
 
 
 def test_n_step_targets_go_with_an_interval_and_on_policy_learners_are_refused():
-    assert _plan("learner.decision_interval=4").decision_interval == 4  # the default config has n_step 5
+    assert _plan("learner.decision_interval=4", "learner.n_step=5").decision_interval == 4
     assert _plan("learner.decision_interval=4", "learner.n_step=1").decision_interval == 4
-    assert _plan("learner.n_step=5").decision_interval == 1
+    assert _plan("learner.decision_interval=1", "learner.n_step=5").decision_interval == 1
     with pytest.raises(ConfigError, match="learner.decision_interval.*on-policy"):
         _plan("learner.decision_interval=2", algo="ppo")
 
@@ -181,7 +181,7 @@ def test_gamma_per_second_sets_the_discount_per_decision():
     assert p.learner_params["gamma"] == pytest.approx(0.9 ** (4 * 0.05)) and "gamma_per_second" not in p.learner_params
     assert plan("learner.gamma_per_second=0.9").learner_params["gamma"] == pytest.approx(0.9**0.05)
     with pytest.raises(ConfigError, match="learner.gamma_per_second.*not both"):
-        _plan("learner.gamma_per_second=0.9")  # the default config sets learner.gamma
+        _plan("learner.gamma=0.95")  # the default config sets learner.gamma_per_second
     for bad in ("0.0", "1.5", '"x"'):
         with pytest.raises(ConfigError, match="learner.gamma_per_second"):
             plan(f"learner.gamma_per_second={bad}")

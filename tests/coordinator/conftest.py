@@ -8,8 +8,11 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 
-# A run small enough for a test: 2 worlds, short episodes, learning from the first batch.
+# A run small enough for a test: 2 worlds, short episodes, learning from the first batch; three
+# defenders (the default run flies two), so a run has a member whose link, fault or attack can be
+# singled out while the others go on.
 TINY = [
+    "scenario.n_defenders=3",
     "scenario.worlds=2",
     "scenario.max_steps=40",
     "run.episodes=8",

@@ -26,7 +26,7 @@ from fedmarl.config import ConfigError, load_config
 from fedmarl.faults import LINK_CLASSES, LinkFaults
 
 # The default config with a replay small enough to build a learner per perturbation.
-BASE = ["learner.buffer_size=4096", "learner.learning_starts=1000"]
+BASE = ["learner.buffer_size=4096", "learner.learning_starts=1000", "scenario.n_defenders=3"]
 
 OUTPUT_ONLY = {
     "run.out": "the directory that holds run directories (where the files go, not what runs)",
@@ -69,7 +69,7 @@ SPECIAL = {  # TOML literals to try, where the generic rule below does not fit
     "learner.gamma": ["0.9"],
     "learner.critic_input": ['"view"'],
     "learner.shared": ["true"],
-    "learner.decision_interval": ["4"],
+    "learner.decision_interval": ["1", "2"],
     "learner.gamma_per_second": ["0.9"],
     "fed.groups": ['{a = ["defender_0", "defender_1"], b = ["defender_2"]}'],
     "fed.quorum": ["0.5"],

@@ -18,7 +18,7 @@ from fedmarl.config import ConfigError
 from tests.coordinator.conftest import TINY, fedmarl, rows
 
 # A sweep cell: random defenders (no torch), 2 worlds, 4 short episodes — about a second each.
-CELL = ["learner.algo=random", "scenario.worlds=2", "run.episodes=4"]
+CELL = ["learner.algo=random", "scenario.n_defenders=3", "scenario.worlds=2", "run.episodes=4"]
 GRID = ["--grid", "scenario.max_steps=20,30", "--grid", "faults.team.latency_ms=0,100"]
 
 
@@ -325,6 +325,20 @@ def test_eval_on_the_command_line(trained, tmp_path):
     assert json.loads((tmp_path / "e" / "eval.json").read_text())["metrics"]["episodes"] == 2
 
 
+def _replay(env, obs, ep) -> list:
+    """The episode flown in the ParallelEnv by the run's policies, each action chosen at the
+    decision ticks of ``learner.decision_interval`` and held in between, as the runtime does."""
+    k, t, held = ep.plan.decision_interval, 0, {}
+    pos = [env.snapshot()["pos"]]
+    while env.agents:
+        if t % k == 0:
+            held = {u: ep.policies[u].policy.act(obs[u][None])[0] for u in env.agents}
+        obs, *_ = env.step({u: held[u] for u in env.agents})
+        pos.append(env.snapshot()["pos"])
+        t += 1
+    return pos
+
+
 def test_recorded_trajectories_replay_in_the_parallel_env(trained, tmp_path):
     """With perfect links the runtime's episodes are the ParallelEnv's, bit for bit (docs/internals.md)."""
     from sim.parallel import ScenarioParallelEnv
@@ -339,10 +353,7 @@ def test_recorded_trajectories_replay_in_the_parallel_env(trained, tmp_path):
         obs, _ = env.reset(seed=ep.seed)
         for _ in range(k):
             obs, _ = env.reset()
-        pos = [env.snapshot()["pos"]]
-        while env.agents:
-            obs, *_ = env.step({u: ep.policies[u].policy.act(obs[u][None])[0] for u in env.agents})
-            pos.append(env.snapshot()["pos"])
+        pos = _replay(env, obs, ep)
         recorded = np.stack([s["pos"] for s in rec.snapshots(w, k)])
         assert recorded.shape == (int(row["length"]) + 1, len(ep.plan.entities), 2)
         assert np.array_equal(recorded, np.stack(pos)), (w, k)
@@ -361,10 +372,7 @@ def test_recorded_first_episodes_match_the_parallel_env(trained, tmp_path):
         w = int(row["world"])
         env = ScenarioParallelEnv(ep.plan.scenario, world_index=w)
         obs, _ = env.reset(seed=ep.seed)
-        pos = [env.snapshot()["pos"]]
-        while env.agents:
-            obs, *_ = env.step({u: ep.policies[u].policy.act(obs[u][None])[0] for u in env.agents})
-            pos.append(env.snapshot()["pos"])
+        pos = _replay(env, obs, ep)
         assert np.array_equal(np.stack([s["pos"] for s in rec.snapshots(w, 0)]), np.stack(pos))
 
 

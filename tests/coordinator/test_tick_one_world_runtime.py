@@ -68,7 +68,7 @@ def test_fast_path_with_a_decision_interval(tmp_path, monkeypatch):
 
 def _member_dies(tmp_path, fast: bool, monkeypatch) -> dict[str, bytes]:
     monkeypatch.setattr(UavAgent, "USE_ONE_WORLD", fast)
-    cfg = load_config(None, RANDOM + ["run.max_ticks=400", "scenario.max_steps=60"])
+    cfg = load_config(None, RANDOM + ["scenario.n_defenders=3", "run.max_ticks=400", "scenario.max_steps=60"])
     plan = assemble.plan_from_config(cfg, tmp_path / f"dies_{int(fast)}", "debug")
     hub = MemoryHub()
     coord = assemble.build_coordinator(plan, MemoryBus(hub))

@@ -20,19 +20,44 @@ def test_default_config():
     c = load_config()
     assert c == load_config(None) == load_config("default")
     assert c.scenario.name == "encircle_v0" and c.scenario.worlds == 16
-    assert c.scenario.params == {
-        "n_defenders": 3,
-        "n_intruders": 1,
-        "defender_a_max": 6.0,
-        "defender_a_min": -6.0,
-        "defender_alpha_max": 30.0,
-    }
+    assert c.scenario.params == {"n_defenders": 2, "n_intruders": 1}  # Table 3's limits: the scenario's own
     assert c.learner.algo == "matd3" and c.fed.enabled and c.fed.grouping == "team"
-    assert c.learner.params == {"gamma": 0.99, "n_step": 5, "buffer_size": 200000, "learning_starts": 4000}
-    assert c.run.episodes == 1500
+    assert c.learner.params == {
+        "buffer_size": 500000,
+        "learning_starts": 4000,
+        "decision_interval": 4,
+        "gamma_per_second": 0.9,
+        "noise_sigma": 0.5,
+    }
+    assert c.run.episodes == 2000
     assert c.fed.params == ("actor",)
     assert c.transport.bus == "zenoh" and c.faults.team == PRESETS["perfect"]
     assert c.run.dir.as_posix() == "runs/default"
+
+
+def _flat(config: Config) -> dict:
+    import tomllib
+
+    def walk(d, prefix=""):
+        for k, v in d.items():
+            yield from walk(v, f"{prefix}{k}.") if isinstance(v, dict) else [(prefix + k, v)]
+
+    return dict(walk(tomllib.loads(dump_toml(config))))
+
+
+def _differ(a: str, b: str) -> set[str]:
+    fa, fb = _flat(load_config(a)), _flat(load_config(b))
+    return {k for k in fa.keys() | fb.keys() if fa.get(k) != fb.get(k)}
+
+
+def test_the_default_run_is_a_shorter_table5_run_of_the_same_recipe():
+    """docs/results.md ("The configs"): the default run is encircle_matd3_2v1 with its own name and
+    budget; the four Table 5 configs differ in the algorithm and the team size only."""
+    assert _differ("default", "encircle_matd3_2v1") == {"run.name", "run.episodes"}
+    for size in ("3v1", "2v1"):
+        assert _differ(f"encircle_matd3_{size}", f"encircle_maddpg_{size}") == {"run.name", "learner.algo"}
+    for algo in ("matd3", "maddpg"):
+        assert _differ(f"encircle_{algo}_3v1", f"encircle_{algo}_2v1") == {"run.name", "scenario.n_defenders"}
 
 
 def test_packaged_configs_all_load_and_round_trip():

@@ -2,8 +2,9 @@
 # One cell of the encircle ablations (issue 14): train CONFIG in debug with SEED and the given
 # `--set`s for EPISODES, then evaluate its last learners on 200 test episodes (seed 1000, greedy).
 #   bash docs/results/encircle/ablation.sh NAME CONFIG SEED EPISODES [KEY=VALUE ...]
-#   e.g. bash docs/results/encircle/ablation.sh k4 encircle_matd3_2v1 0 3000 \
-#            learner.decision_interval=4 learner.gamma_per_second=0.9
+#   e.g. bash docs/results/encircle/ablation.sh k1_sig05 encircle_matd3_2v1 0 3000 learner.decision_interval=1
+# The configs carry the recipe (k = 4, γ 0.9 per second, OU σ 0.5) since 2026-12-22; a cell
+# committed here keeps the config.toml it ran with, so a cell from before says what it was.
 # Cells land in runs/encircle_abl/NAME_sSEED; `python docs/results/encircle/table.py collect RUN`
 # copies the small artifacts here, `python docs/results/encircle/table.py` makes table.md.
 set -euo pipefail
