@@ -1,0 +1,43 @@
+"""Slow: the encircle recipe learns to capture on 2v1 (issue 14; docs/results.md, "The configs").
+
+Run with ``pytest tests/coordinator/test_encircle_learning.py -m slow`` (~8-12 min on one core).
+``encircle_matd3_2v1`` (k = 4, γ 0.9 per second, OU σ 0.5, Table 4 otherwise) trained in debug
+for 3,000 episodes at seed 0 (the docs' cell ``k4_sig05_s0``: 55.5 % on the test episodes, 40.4 %
+over its last 500 training episodes), then its last learners flown greedily on 200 test
+episodes (seed 1000). The bar is 35 % success, twice the no-learning level of 2v1 (idle
+defenders 18.0 %, random actions 18.5 %: docs/results/encircle/levels.csv), which the untrained
+learners are checked to sit at, so a pass means something was learned. Of the recipe's three
+seeds at this budget two clear it (55.5, 44.0 %) and one does not (19.5 %): seed 0 is the one
+this test holds, not a claim that every seed learns by then.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from coordinator import assemble
+from coordinator.experiments import evaluate
+
+pytestmark = pytest.mark.slow
+
+THRESHOLD = 0.35
+NO_LEARNING = 0.25  # above idle (18.0 %) and random (18.5 %) by more than 200 episodes' noise
+EPISODES = 3000
+
+
+@pytest.mark.timeout(3600)
+def test_matd3_recipe_captures_on_2v1_within_3000_episodes(tmp_path):
+    untrained = assemble.plan_new(
+        "encircle_matd3_2v1", ["run.episodes=1", "learner.learning_starts=1000000"], tmp_path / "untrained", "debug"
+    )  # no gradient step: the initial actors
+    assert assemble.run_debug(untrained, show_progress=False) == 0
+    before = evaluate.evaluate(untrained.run_dir, episodes=200, out=tmp_path / "e0")["metrics"]["success_rate"]
+    assert before < NO_LEARNING
+    plan = assemble.plan_new("encircle_matd3_2v1", [f"run.episodes={EPISODES}"], tmp_path / "run", "debug")
+    assert plan.decision_interval == 4
+    assert assemble.run_debug(plan, show_progress=False) == 0
+    metrics = evaluate.evaluate(plan.run_dir, episodes=200, out=tmp_path / "e1")["metrics"]
+    assert metrics["success_rate"] >= THRESHOLD, (
+        f"greedy test success {metrics['success_rate']:.0%} (collision {metrics['collision_rate']:.0%}, "
+        f"intrusion {metrics['intrusion_rate']:.0%}) after {EPISODES} episodes (untrained {before:.0%})"
+    )
