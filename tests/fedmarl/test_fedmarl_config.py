@@ -29,7 +29,7 @@ def test_default_config():
         "gamma_per_second": 0.9,
         "noise_sigma": 0.5,
     }
-    assert c.run.episodes == 2000
+    assert c.run.episodes == 1500
     assert c.fed.params == ("actor",)
     assert c.transport.bus == "zenoh" and c.faults.team == PRESETS["perfect"]
     assert c.run.dir.as_posix() == "runs/default"

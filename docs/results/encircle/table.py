@@ -22,6 +22,7 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[2]
 sys.path.insert(0, str(ROOT))
 
+from agents.policy import export_policy  # noqa: E402
 from coordinator.experiments.stats import mean_ci  # noqa: E402
 
 LAST = 500
@@ -29,7 +30,7 @@ LAST = 500
 
 def collect(run_dir: Path) -> Path:
     """Copy a trained and evaluated cell's small artifacts (config, summary, episodes, the last
-    learners without replay, the test evaluation) into ``HERE/<run name>``."""
+    learners' actors, the test evaluation) into ``HERE/<run name>``."""
     dest = HERE / run_dir.name
     shutil.rmtree(dest, ignore_errors=True)
     dest.mkdir(parents=True)
@@ -37,10 +38,8 @@ def collect(run_dir: Path) -> Path:
         shutil.copy2(run_dir / f, dest / f)
     agents = run_dir / "checkpoints" / "agents"
     for uav in sorted(p for p in agents.iterdir() if p.is_dir()):
-        (dest / "checkpoints" / "agents" / uav.name).mkdir(parents=True)
-        for f in uav.iterdir():
-            if f.is_file() and "buffer" not in f.name and "replay" not in f.name:
-                shutil.copy2(f, dest / "checkpoints" / "agents" / uav.name / f.name)
+        # the actor alone (agents.policy.export_policy): what `fedmarl eval` flies, ~1/30 of the size
+        export_policy(uav, dest / "checkpoints" / "agents" / uav.name)
     (dest / "eval_test").mkdir()
     for f in ("eval.json", "eval.md"):
         if (run_dir / "eval_test" / f).is_file():
