@@ -7,12 +7,14 @@ Beside them a scripted level that shows how much of the task needs a team: `park
 defender straight toward the asset and stops it PARK_RADIUS m from it, on its own bearing. It
 reads nothing but its own state (no teammate, no intruder), so no team-link fault can touch it.
 
-    python docs/results/encircle/levels.py      # writes levels.csv here
+    python docs/results/encircle/levels.py                      # writes levels.csv here
+    python docs/results/encircle/levels.py --radius 1.5,4,6     # park at other radii (prints)
 """
 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -22,6 +24,8 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parents[2]))
 
 import sim  # noqa: E402
+from sim.lanes import ArrayLanes  # noqa: E402
+from sim.policies import force_to_action  # noqa: E402
 
 EPISODES, SEED = 200, 1000
 KEYS = ("success", "collision", "intrusion", "timeout")
@@ -29,19 +33,28 @@ PARK_RADIUS = 2.5
 POLICIES = ("idle", "random", "park")
 
 
-def park_actions(ent: np.ndarray, n_def: int, limits) -> np.ndarray:
+def park_actions(ent: np.ndarray, n_def: int, core) -> np.ndarray:
     """``[W, n_def, 2]`` normalized actions: steer at the point PARK_RADIUS m from the asset on
-    the defender's own bearing, at the speed from which full braking stops it there."""
-    x, y, v, psi, om = (ent[:, :n_def, c] for c in range(5))
+    the defender's own bearing, at the speed from which full braking stops it there. The
+    velocity error is a desired acceleration, turned into an action by the scenario's own
+    cascade (`sim.policies.force_to_action`, the APF intruder's) with the defenders' limits."""
+    c = core.config
+    loop = dataclasses.replace(
+        core.apf,
+        a_min=c.defender_a_min,
+        a_max=c.defender_a_max,
+        omega_max=c.defender_omega_max,
+        alpha_max=c.defender_alpha_max,
+    )
+    x, y, v, psi, om = (ent[:, :n_def, k] for k in range(5))
     r = np.maximum(np.hypot(x, y), 1e-9)
-    tx, ty = x / r * PARK_RADIUS, y / r * PARK_RADIUS
-    err = np.mod(np.arctan2(ty - y, tx - x) - psi + np.pi, 2 * np.pi) - np.pi
-    om_ref = np.clip(4.0 * err, -limits.defender_omega_max, limits.defender_omega_max)
-    turn = np.clip(10.0 * (om_ref - om) / limits.defender_alpha_max, -1, 1)
-    v_ref = np.minimum(np.sqrt(2 * limits.defender_a_max * np.hypot(tx - x, ty - y)), limits.defender_v_max)
-    v_ref = v_ref * np.clip(np.cos(err), 0, 1)  # turn on the spot before driving off
-    accel = np.clip(4.0 * (v_ref - v) / limits.defender_a_max, -1, 1)
-    return np.stack([accel, turn], -1).astype(np.float32)
+    dx, dy = x / r * PARK_RADIUS - x, y / r * PARK_RADIUS - y
+    dist = np.maximum(np.hypot(dx, dy), 1e-9)
+    v_ref = np.minimum(np.sqrt(2 * c.defender_a_max * dist), c.defender_v_max)
+    fx = 4.0 * (v_ref * dx / dist - v * np.cos(psi))  # 4/s: the speed error closed in ~0.25 s
+    fy = 4.0 * (v_ref * dy / dist - v * np.sin(psi))
+    u0, u1 = force_to_action(ArrayLanes, fx, fy, np.cos(psi), np.sin(psi), om, loop)
+    return np.stack([u0, u1], -1).astype(np.float32)
 
 
 def level(n_def: int, policy: str) -> dict:
@@ -57,7 +70,7 @@ def level(n_def: int, policy: str) -> dict:
         elif policy == "random":
             act = rng.uniform(-1, 1, shape).astype(np.float32)
         else:
-            act = park_actions(venv.world.ent, n_def, venv.core.config)
+            act = park_actions(venv.world.ent, n_def, venv.core)
         _, _, _, _, info = venv.step(act)
         first = info["done"] & ~done & (info["episode"] == 0)
         for k in out:
@@ -67,6 +80,11 @@ def level(n_def: int, policy: str) -> dict:
 
 
 def main() -> int:
+    global PARK_RADIUS
+    if len(sys.argv) > 2 and sys.argv[1] == "--radius":  # park at other radii; levels.csv stays
+        for PARK_RADIUS in (float(r) for r in sys.argv[2].split(",")):
+            print(PARK_RADIUS, [level(n, "park") for n in (2, 3)])
+        return 0
     rows = [level(n, p) for n in (2, 3) for p in POLICIES]
     with open(HERE / "levels.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
