@@ -84,3 +84,14 @@ def rows(path):
 @pytest.fixture
 def tiny():
     return list(TINY)
+
+
+def untrained_success(config: str, out: Path, episodes: int) -> float:
+    """Greedy test success of ``config``'s initial networks (one episode, no gradient step):
+    the no-learning level a slow learning test checks before it trains."""
+    from coordinator import assemble
+    from coordinator.experiments import evaluate
+
+    plan = assemble.plan_new(config, ["run.episodes=1", "learner.learning_starts=1000000"], out / "untrained", "debug")
+    assert assemble.run_debug(plan, show_progress=False) == 0
+    return evaluate.evaluate(plan.run_dir, episodes=episodes, out=out / "e0")["metrics"]["success_rate"]

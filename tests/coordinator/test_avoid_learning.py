@@ -17,6 +17,7 @@ import pytest
 
 from coordinator import assemble
 from coordinator.experiments import evaluate, selection
+from tests.coordinator.conftest import untrained_success
 
 pytestmark = pytest.mark.slow
 
@@ -26,11 +27,7 @@ EPISODES = 5000
 
 @pytest.mark.timeout(3600)
 def test_shared_mad3qn_flies_two_uavs_home_within_the_papers_budget(tmp_path):
-    untrained = assemble.plan_new(
-        "avoid_mad3qn_n2", ["run.episodes=1", "learner.learning_starts=1000000"], tmp_path / "untrained", "debug"
-    )  # no gradient step: the initial network
-    assert assemble.run_debug(untrained, show_progress=False) == 0
-    before = evaluate.evaluate(untrained.run_dir, episodes=64, out=tmp_path / "e0")["metrics"]["success_rate"]
+    before = untrained_success("avoid_mad3qn_n2", tmp_path, episodes=64)
     assert before < 0.2
     plan = assemble.plan_new("avoid_mad3qn_n2", [f"run.episodes={EPISODES}"], tmp_path / "run", "debug")
     assert plan.shared and plan.config.run.snapshot_every == 250

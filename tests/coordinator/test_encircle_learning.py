@@ -17,6 +17,7 @@ import pytest
 
 from coordinator import assemble
 from coordinator.experiments import evaluate
+from tests.coordinator.conftest import untrained_success
 
 pytestmark = pytest.mark.slow
 
@@ -27,11 +28,7 @@ EPISODES = 3000
 
 @pytest.mark.timeout(3600)
 def test_matd3_recipe_captures_on_2v1_within_3000_episodes(tmp_path):
-    untrained = assemble.plan_new(
-        "encircle_matd3_2v1", ["run.episodes=1", "learner.learning_starts=1000000"], tmp_path / "untrained", "debug"
-    )  # no gradient step: the initial actors
-    assert assemble.run_debug(untrained, show_progress=False) == 0
-    before = evaluate.evaluate(untrained.run_dir, episodes=200, out=tmp_path / "e0")["metrics"]["success_rate"]
+    before = untrained_success("encircle_matd3_2v1", tmp_path, episodes=200)
     assert before < NO_LEARNING
     plan = assemble.plan_new("encircle_matd3_2v1", [f"run.episodes={EPISODES}"], tmp_path / "run", "debug")
     assert plan.decision_interval == 4
