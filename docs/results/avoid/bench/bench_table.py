@@ -1,6 +1,6 @@
 """Issue 12 item 5: MAD3QN's learning speed at 4 UAVs, `debug` beside `run`, from the files here.
 
-    python benchmarks/bench_avoid_learning.py --config avoid_mad3qn_n4 --episodes 2500 \
+    python benchmarks/bench_learning.py --config avoid_mad3qn_n4 --episodes 2500 \
         --out runs/bench_avoid/n4 --json runs/bench_avoid/bench.json      # bench.json, bench.log
     python docs/results/avoid/table.py collect runs/bench_avoid/mad3qn_n4_{run,debug}_s0 bench
     python docs/results/avoid/bench/bench_table.py                        # writes bench.md here

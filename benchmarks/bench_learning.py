@@ -1,20 +1,27 @@
-"""Learning speed of MAD3QN on avoid_v0 (issue 12, item 5): `run` beside `debug`, one benchmark run.
+"""Learning speed of a config: `run` beside `debug`, one benchmark run (issue 12 item 5 for
+avoid_v0, issue 14 item 5 for encircle_v0).
 
-    python benchmarks/bench_avoid_learning.py [--config avoid_mad3qn_n4] [--target 0.95]
-                                              [--window 100] [--limit-s 1800] [--modes debug,run]
+    python benchmarks/bench_learning.py [--config avoid_mad3qn_n4] [--target 0.95]
+                                        [--window 100] [--limit-s 1800] [--modes debug,run]
+    python benchmarks/bench_learning.py --config encircle_matd3_2v1 --target 0.5,0.9 --episodes 8000 \
+        --set run.snapshot_every=500
+
+``--target`` takes one success level or several (comma-separated): each gets its own wall time,
+episodes and world-steps to reach it, from the same training.
 
 Each mode trains the same config from scratch (`debug`: one shared network, the papers' way;
 `run`: one OS process per UAV over Zenoh, federation every `fed.round_every_ticks` standing in
 for the shared network) and is stopped (Ctrl-C: an orderly, resumable stop) as soon as the
 success rate over its last `--window` completed episodes reaches `--target`, or at `--limit-s`.
 The script polls the growing `episodes.csv` every second, so "wall time to target" is measured
-here, from the launch of the command (start-up included), to the poll that saw the target.
+here, from the launch of the command (start-up included), to the poll that saw the target
+(the highest one, when there are several).
 
 With ``--greedy`` (the default), the target is read on greedy evaluations instead, since the
 training curve explores (ε = 0.05) and rarely holds 95 %: each mode trains its full
 ``--episodes`` budget, keeping snapshots every ``run.snapshot_every`` episodes; then the
 snapshots are evaluated in order (``fedmarl eval``, 100 episodes, the validation seed + 2000)
-and the first that reaches ``--target`` gives the wall time (when it was written, from the
+and the first that reaches a target gives that target's wall time (when it was written, from the
 launch) and the episodes and world-steps trained to it. ``--no-greedy`` stops on the rolling
 training success instead.
 
@@ -46,14 +53,18 @@ def _done_rows(path: Path) -> list[dict]:
         return [r for r in csv.DictReader(f) if r.get("status") == "done" and r.get("success") not in (None, "")]
 
 
-def first_greedy_hit(out: Path, t0_wall: float, target: float, episodes: int) -> dict | None:
-    """The first snapshot of the run in ``out`` whose greedy validation success reaches ``target``."""
+def greedy_hits(out: Path, t0_wall: float, targets: list[float], episodes: int) -> dict[float, dict]:
+    """For each of ``targets``, the first snapshot of the run in ``out`` whose greedy validation
+    success reaches it (targets no snapshot reaches are left out)."""
     snaps = sorted((out / "checkpoints" / "snapshots").glob("e_*"))
     rows = _done_rows(out / "episodes.csv")
     import tomllib
 
     seed = tomllib.loads((out / "config.toml").read_text())["run"]["seed"] + 2000 if snaps else 0
+    hits: dict[float, dict] = {}
     for d in snaps:
+        if len(hits) == len(targets):
+            break
         ev = out / "bench_eval" / d.name
         subprocess.run(
             [
@@ -76,22 +87,30 @@ def first_greedy_hit(out: Path, t0_wall: float, target: float, episodes: int) ->
         rate = json.loads((ev / "eval.json").read_text())["metrics"]["success_rate"]
         e_done = int(d.name[2:])
         print(f"  {d.name}: greedy success {rate:.0%}", flush=True)
-        if rate >= target:
-            written = max(f.stat().st_mtime for f in d.rglob("*") if f.is_file())
-            return {
-                "episodes": e_done,
-                "wall_s": round(written - t0_wall, 1),
-                "greedy_success": rate,
-                "world_steps": sum(int(r["length"]) for r in rows[:e_done]),
-            }
-    return None
+        written = max(f.stat().st_mtime for f in d.rglob("*") if f.is_file())
+        for target in targets:
+            if target not in hits and rate >= target:
+                hits[target] = {
+                    "episodes": e_done,
+                    "wall_s": round(written - t0_wall, 1),
+                    "greedy_success": rate,
+                    "world_steps": sum(int(r["length"]) for r in rows[:e_done]),
+                }
+    return hits
 
 
 def train_until(
-    mode: str, config: str, out: Path, target: float, window: int, limit_s: float, sets: list[str], greedy: bool = False
+    mode: str,
+    config: str,
+    out: Path,
+    targets: list[float],
+    window: int,
+    limit_s: float,
+    sets: list[str],
+    greedy: bool = False,
 ) -> dict:
-    """Train ``config`` in ``mode`` until the rolling success reaches ``target`` (or, ``greedy``,
-    for the whole budget, then read the target on the snapshots); the figures."""
+    """Train ``config`` in ``mode`` until the rolling success reaches every one of ``targets``
+    (or, ``greedy``, for the whole budget, then read the targets on the snapshots); the figures."""
     cmd = [sys.executable, "-m", "coordinator.cli", mode, config, "--quiet", "--out", str(out)]
     for s in sets:
         cmd += ["--set", s]
@@ -102,7 +121,7 @@ def train_until(
     proc = subprocess.Popen(
         cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"}
     )
-    reached = None
+    reached: dict[float, dict] = {}
     last_print = 0.0
     try:
         while proc.poll() is None:
@@ -117,12 +136,14 @@ def train_until(
                         flush=True,
                     )
                     last_print = now
-                if rate >= target and reached is None and not greedy:
-                    reached = {
-                        "episodes": len(rows),
-                        "wall_s": round(now, 1),
-                        "world_steps": sum(int(r["length"]) for r in rows),
-                    }
+                for target in targets:
+                    if rate >= target and target not in reached and not greedy:
+                        reached[target] = {
+                            "episodes": len(rows),
+                            "wall_s": round(now, 1),
+                            "world_steps": sum(int(r["length"]) for r in rows),
+                        }
+                if len(reached) == len(targets):
                     break
             if now > limit_s:
                 break
@@ -142,12 +163,13 @@ def train_until(
     summary = json.loads((out / "summary.json").read_text()) if (out / "summary.json").is_file() else {}
     rows = _done_rows(out / "episodes.csv")
     if greedy:
-        reached = first_greedy_hit(out, t0_wall, target, 100)
+        reached = greedy_hits(out, t0_wall, targets, 100)
     # "wall_s" is the training's alone: the greedy evaluations of the snapshots come after it and
     # are not part of the learning speed (they were counted in it before).
     return {
         "mode": mode,
-        "reached": reached,
+        "reached": reached.get(targets[0]),  # the first target's (what older readers of the JSON take)
+        "reached_at": {f"{t:g}": reached.get(t) for t in targets},
         "episodes": len(rows),
         "world_steps_per_s": summary.get("world_steps_per_s"),
         "wall_s": train_s,
@@ -158,10 +180,14 @@ def train_until(
     }
 
 
+def _hit_text(hit: dict | None) -> str:
+    return "not reached" if hit is None else f"{hit['wall_s']} / {hit['episodes']} / {hit['world_steps']}"
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--config", default="avoid_mad3qn_n4")
-    ap.add_argument("--target", type=float, default=0.95)
+    ap.add_argument("--target", default="0.95", help="success level(s) to time, comma-separated (e.g. 0.5,0.9)")
     ap.add_argument("--window", type=int, default=100)
     ap.add_argument("--limit-s", type=float, default=1800.0)
     ap.add_argument("--modes", default="debug,run")
@@ -176,44 +202,53 @@ def main(argv=None) -> int:
     )
     ap.add_argument("--episodes", type=int, default=2500, help="with --greedy: the training budget of each mode")
     args = ap.parse_args(argv)
+    try:
+        targets = [float(t) for t in args.target.split(",") if t.strip()]
+    except ValueError:
+        ap.error(f"--target: expected success levels in (0, 1], comma-separated, got {args.target!r}")
+    if not targets or any(not 0 < t <= 1 for t in targets):
+        ap.error(f"--target: expected success levels in (0, 1], comma-separated, got {args.target!r}")
+    targets = sorted(set(targets))
     modes = [m for m in args.modes.split(",") if m]
     bad = [m for m in modes if m not in ("debug", "run")]
     if bad:
         ap.error(f"--modes: expected debug and/or run, got {bad}")
-    base = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="bench_avoid_"))
+    base = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="bench_learning_"))
+    levels = ", ".join(f"{t:.0%}" for t in targets)
     results = []
     for m in modes:
         print(
-            f"{m}: training {args.config} until {args.target:.0%} success over {args.window} episodes "
+            f"{m}: training {args.config} until {levels} success over {args.window} episodes "
             f"(at most {args.limit_s:.0f} s)",
             flush=True,
         )
         sets = [*args.sets, f"run.episodes={args.episodes}"] if args.greedy else args.sets
         results.append(
-            train_until(m, args.config, base / m, args.target, args.window, args.limit_s, sets, greedy=args.greedy)
+            train_until(m, args.config, base / m, targets, args.window, args.limit_s, sets, greedy=args.greedy)
         )
     how = (
         "greedy success of a snapshot (100 validation episodes)"
         if args.greedy
         else f"success over the last {args.window} training episodes"
     )
-    print(f"\n{args.config}, target {args.target:.0%} {how}")
-    print(
-        f"{'mode':6} {'world-steps/s':>14} {'wall s to target':>17} {'episodes':>9} {'world-steps':>12} "
-        f"{'training wall s':>16}"
-    )
+    print(f"\n{args.config}, target {levels}: {how}")
+    head = "".join(f" {f'to {t:.0%}: wall s / episodes / world-steps':>44}" for t in targets)
+    print(f"{'mode':6} {'world-steps/s':>14} {'training wall s':>16}{head}")
     for r in results:
-        hit = r["reached"]
         cut = " (stopped at --limit-s)" if r["stopped_at_limit"] else ""
-        print(
-            f"{r['mode']:6} {r['world_steps_per_s'] or float('nan'):14.1f} "
-            f"{hit['wall_s'] if hit else 'not reached':>17} {hit['episodes'] if hit else r['episodes']:>9} "
-            f"{hit['world_steps'] if hit else '':>12} {r['wall_s']:>16}{cut}"
-        )
+        cells = "".join(f" {_hit_text(r['reached_at'][f'{t:g}']):>44}" for t in targets)
+        print(f"{r['mode']:6} {r['world_steps_per_s'] or float('nan'):14.1f} {r['wall_s']:>16}{cells}{cut}")
     if args.json:
         Path(args.json).write_text(
             json.dumps(
-                {"config": args.config, "target": args.target, "window": args.window, "results": results}, indent=2
+                {
+                    "config": args.config,
+                    "target": targets[0],
+                    "targets": targets,
+                    "window": args.window,
+                    "results": results,
+                },
+                indent=2,
             )
         )
     return 0
