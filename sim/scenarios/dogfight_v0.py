@@ -176,9 +176,13 @@ class DogfightConfig:
     red_agents: bool = False
     """Red fighters are agents; False (default): scripted by `red_policy`."""
     blue_policy: str = "medium"
-    """Scripted controller of blue when not agents: "easy", "medium", "hard" (rule-based) or "random"."""
+    """Scripted controller of blue when not agents: "easy", "medium", "hard" (rule-based) or "random";
+    several joined by "+" (e.g. "random+medium+easy+medium") take turns over the worlds: world w
+    flies the (w mod n)-th, so one training sees every level at once (a level named twice gets
+    twice the worlds)."""
     red_policy: str = "medium"
-    """Scripted controller of red when not agents: "easy", "medium", "hard" or "random"."""
+    """Scripted controller of red when not agents: "easy", "medium", "hard" or "random", or several
+    joined by "+" (a mix over the worlds, as `blue_policy`)."""
     missiles_per_fighter: int = 2
     """Missile slots per fighter: at most this many of its missiles fly at once (life 2 s / cooldown 2 s needs 2)."""
 
@@ -285,8 +289,14 @@ class DogfightConfig:
         check_fields(self)
         require(self.n_blue >= 1, self, "n_blue", "need at least one blue fighter")
         require(self.n_red >= 1, self, "n_red", "need at least one red fighter")
-        require(self.blue_policy in POLICIES, self, "blue_policy", f"expected one of {POLICIES}")
-        require(self.red_policy in POLICIES, self, "red_policy", f"expected one of {POLICIES}")
+        for name in ("blue_policy", "red_policy"):
+            levels = getattr(self, name).split("+")
+            require(
+                all(lv in POLICIES for lv in levels),
+                self,
+                name,
+                f'expected one of {POLICIES}, or several of them joined by "+"',
+            )
         require(1 <= self.missiles_per_fighter <= 16, self, "missiles_per_fighter", "expected 1 to 16")
         for name in (
             "arena_size",
@@ -433,7 +443,7 @@ class Dogfight(Scenario):
             max_range=self._lock_range,
             d_opt=c.standoff_d_opt,
         )
-        self._policy = {0: c.blue_policy, 1: c.red_policy}
+        self._policy = {0: tuple(c.blue_policy.split("+")), 1: tuple(c.red_policy.split("+"))}
         self._zero_act = np.zeros(3, dtype=_F32)
 
         box = lambda k: spaces.Box(-1.0, 1.0, (k,), np.float32)  # noqa: E731
@@ -1027,7 +1037,20 @@ class Dogfight(Scenario):
         if e >= self.n_fighters:
             return np.zeros((W, 3), dtype=_F32)
         team = int(self._team[e])
-        level = self._policy[team]
+        levels = self._policy[team]
+        if len(levels) == 1:
+            return self._scripted_level(levels[0], view, e, team, rng)
+        # A mix: world w flies levels[w % n]; each level is worked out over every world (its rows
+        # depend on their own world only) and each world keeps its own level's row.
+        which = np.asarray(levels)[np.arange(W) % len(levels)]
+        out = np.empty((W, 3), dtype=_F32)
+        for level in dict.fromkeys(levels):  # each level once, in the order named
+            rows = which == level
+            out[rows] = self._scripted_level(level, view, e, team, rng)[rows]
+        return out
+
+    def _scripted_level(self, level: str, view: World, e: int, team: int, rng) -> np.ndarray:
+        W = view.ent.shape[0]
         alive = (view.ent[:, e, ALIVE] > 0.5)[:, None]
         if level == "random":
             if rng is not None:
@@ -1036,7 +1059,7 @@ class Dogfight(Scenario):
                 a = random_action(view.static["key"], view.t, e, 3)
             return np.where(alive, a, 0.0).astype(_F32)
         members = self.blue_idx if team == 0 else self.red_idx
-        key = ("scripted", team)
+        key = ("scripted", team, level)
         acts = view.cache.get(key)
         if acts is None:
             pic = self._opponent_picture(self._picture(view, members))

@@ -144,6 +144,8 @@ def test_every_config_field_is_documented():
     [
         ({"n_blue": 0}, "n_blue"),
         ({"red_policy": "ace"}, "red_policy"),
+        ({"red_policy": "random+ace"}, "red_policy"),
+        ({"blue_agents": False, "blue_policy": "easy+"}, "blue_policy"),
         ({"cooldown_s": 0.1}, "cooldown_s"),
         ({"weapon_min_range": 11.0}, "weapon_min_range"),
         ({"missiles_per_fighter": 0}, "missiles_per_fighter"),
@@ -157,6 +159,27 @@ def test_every_config_field_is_documented():
 def test_bad_config_names_the_field(kw, field):
     with pytest.raises(ValueError, match=field):
         sim.make_core("dogfight_v0", **kw)
+
+
+def test_a_mix_of_levels_flies_each_level_in_its_own_worlds():
+    """red_policy "random+easy+medium+easy": world w flies the (w mod 4)-th level, bit for bit
+    what that level alone flies there, on worlds where the levels act differently."""
+    W, levels = 8, ("random", "easy", "medium", "easy")
+    mix = sim.make_core("dogfight_v0", red_policy="+".join(levels))
+    alone = {lv: sim.make_core("dogfight_v0", red_policy=lv) for lv in set(levels)}
+    world = mix.reset(SEED, np.arange(W), np.zeros(W, dtype=np.int64))
+    blue = np.zeros((W, mix.n_blue, 3), dtype=np.float32)
+    blue[..., 0] = 1.0
+    differ = 0
+    for _ in range(60):
+        acts = {lv: alone[lv].joint_actions(world, mix.blue_idx, blue) for lv in levels}
+        got = mix.joint_actions(world, mix.blue_idx, blue)
+        for w in range(W):
+            want = acts[levels[w % 4]][w]
+            assert got[w].tobytes() == want.tobytes()
+        differ += int(any(not np.array_equal(acts[a], acts[b]) for a in levels for b in levels if a < b))
+        world = mix.tick(world, got).world
+    assert differ > 0  # the levels did act differently, so the test could tell them apart
 
 
 # -- bit identity ------------------------------------------------------------------------------

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Team-link faults on a trained dogfight policy (issue 13, item 5): `fedmarl sweep --eval`, 100
-# episodes per cell on the test seed 1000, red at its default (medium). Each grid varies one
+# episodes per cell on the test seed 1000, red medium (named, for policies trained against a mix). Each grid varies one
 # property of the blue team's data link (what the fighters hear of each other: the teammate block
 # of the observation), from perfect:
 #   latency  0, 100, 300, 1000 ms (1, 3, 10 ticks late)
@@ -10,7 +10,7 @@
 # Results: OUT/<grid>/results.csv and summary.md (fedmarl sweep's own).
 set -euo pipefail
 run=${1:?usage: links.sh RUN [OUT]}; out=${2:-$run/links}
-sweep=(fedmarl sweep --eval "$run" --episodes 100 --seeds 1000)
+sweep=(fedmarl sweep --eval "$run" --episodes 100 --seeds 1000 --set scenario.red_policy=medium)
 "${sweep[@]}" --out "$out/latency" --grid faults.team.latency_ms=0,100,300,1000
 "${sweep[@]}" --out "$out/loss" --grid faults.team.loss_p=0,0.3,0.6,0.9
 "${sweep[@]}" --out "$out/blackout" --set faults.team.blackout_duration_s=2.0 --grid faults.team.blackout_every_s=0,20,10,5

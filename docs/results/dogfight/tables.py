@@ -51,10 +51,14 @@ CELLS = {
     },
 }
 # Table 6's two rows that change what a frozen policy sees (both teams alike, red at its default
-# medium): the paper gives neither value, these are ours. A delay of 5 ticks is 0.5 s of
+# medium, named so that a policy trained against a mix of levels is evaluated against medium
+# too): the paper gives neither value, these are ours. A delay of 5 ticks is 0.5 s of
 # observation latency on hostiles; a detection range of 12 u is just beyond the weapon's 10 u
 # and below the 22 u between the teams at the start, so both sides must search before they shoot.
-CELLS |= {"t6_delay": ["scenario.sensor_delay=5"], "t6_partial": ["scenario.detection_range=12"]}
+CELLS |= {
+    "t6_delay": ["scenario.red_policy=medium", "scenario.sensor_delay=5"],
+    "t6_partial": ["scenario.red_policy=medium", "scenario.detection_range=12"],
+}
 TABLE4 = ["vs_self", "vs_hard", "vs_medium", "vs_easy", "vs_random"]
 TABLE6 = ["vs_medium", "t6_delay", "t6_partial"]
 TABLE5 = ["size_1v1", "size_2v2", "vs_self", "size_7v7", "size_10v10"]
