@@ -5,7 +5,9 @@
 200 test episodes (episode 0 of 200 worlds, seed 1000; the actions held for K ticks, the
 run's learner.decision_interval). Prints the outcome rates and, at a few ticks, the defenders'
 mean distance to the asset, the intruder's, the defenders' mean speed and how many worlds are
-still flying; then the mean and spread of the first action (acceleration, turn). A team that
+still flying; then who the collisions were between (two defenders, or a defender and the
+intruder), where the captures happened (the defenders' and the intruder's mean distance to the
+asset at the capturing tick) and the mean and spread of the first action (acceleration, turn). A team that
 parks at the asset shows its distance falling to ~2.5 m (`levels.py`, policy "park").
 """
 
@@ -42,6 +44,8 @@ def main() -> int:
     first = np.stack([policies[i].act(core.observe(world, i)) for i in range(n)], 1)
     alive = np.ones(EPISODES, bool)
     outcome = {key: np.zeros(EPISODES) for key in ("success", "collision", "intrusion")}
+    crash = {"two defenders": 0, "defender and intruder": 0}
+    at_capture = []  # (defenders' mean, intruder's) distance to the asset, per capture
     print("tick  defender-asset m  intruder-asset m  defender speed m/s  flying")
     act = first
     for t in range(core.config.max_steps):
@@ -56,9 +60,26 @@ def main() -> int:
         end = (j.terminated | j.truncated) & alive
         for key in outcome:
             outcome[key][end] = j.outcome[key][end]
+        pos = j.world.ent[..., :2]
+        for w in np.nonzero(end & (j.outcome["collision"] > 0))[0]:
+            gap = np.hypot(*(pos[w, :, None] - pos[w, None, :]).transpose(2, 0, 1))
+            near = gap < core.config.d_saf
+            crash["two defenders"] += int(near[:n, :n][np.triu_indices(n, 1)].any())
+            crash["defender and intruder"] += int(near[:n, n].any())
+        for w in np.nonzero(end & (j.outcome["success"] > 0))[0]:
+            r = np.hypot(pos[w, :, 0], pos[w, :, 1])
+            at_capture.append((r[:n].mean(), r[n]))
         alive &= ~end
         world = j.world
     print({key: round(float(v.mean()), 3) for key, v in outcome.items()})
+    print("collisions between (an episode may count in both):", crash)
+    if at_capture:
+        cap = np.array(at_capture)
+        print(
+            f"at capture ({len(cap)}): defenders {cap[:, 0].mean():.1f} m from the asset "
+            f"(5-95 %: {np.percentile(cap[:, 0], 5):.1f}-{np.percentile(cap[:, 0], 95):.1f}), "
+            f"intruder {cap[:, 1].mean():.1f} m"
+        )
     print(
         "first action (accel, turn): mean",
         first.reshape(-1, 2).mean(0).round(2),
