@@ -162,7 +162,13 @@ class MATD3Config(LearnerConfig):
     exploration: Literal["ou", "gaussian"] = "ou"
     """Exploration noise added to the actor's action when ``explore=True`` (Table 4: OU)."""
     noise_sigma: float = 0.2
-    """σ of the exploration noise (Table 4)."""
+    """σ of the exploration noise (Table 4); the start of the schedule when ``noise_decay_episodes`` > 0."""
+    noise_sigma_end: float = 0.1
+    """σ at the end of the schedule (choose; used only when ``noise_decay_episodes`` > 0)."""
+    noise_decay_episodes: int = 0
+    """When > 0, σ falls linearly from ``noise_sigma`` to ``noise_sigma_end`` over this many
+    episodes, counted as ``eps_decay_episodes`` counts them (per agent feeding the learner, so a
+    shared learner and a federated member decay alike); 0 = σ constant (Table 4)."""
     noise_theta: float = 0.15
     """θ of the OU process (Table 4); unused for Gaussian."""
     max_grad_norm: float = 0.0
@@ -182,7 +188,15 @@ class MATD3Config(LearnerConfig):
         for k in ("batch_size", "buffer_size", "train_every", "gradient_steps", "policy_delay", "n_step"):
             self._need(k, getattr(self, k) >= 1, ">= 1")
         self._need("learning_starts", self.learning_starts >= 0, ">= 0")
-        for k in ("target_noise", "target_noise_clip", "noise_sigma", "noise_theta", "max_grad_norm"):
+        self._need("noise_decay_episodes", self.noise_decay_episodes >= 0, ">= 0")
+        for k in (
+            "target_noise",
+            "target_noise_clip",
+            "noise_sigma",
+            "noise_sigma_end",
+            "noise_theta",
+            "max_grad_norm",
+        ):
             self._need(k, getattr(self, k) >= 0, ">= 0")
 
 

@@ -121,6 +121,8 @@ class MATD3Learner(Learner):
         self.last_train_tick = 0
         self.critic_updates = 0
         self.actor_updates = 0
+        self.episode_ends = 0  # decided rows that ended an agent's episode, over every stream
+        self.streams: set[int] = set()  # the agents (Transition.stream) that fed this learner
 
     # -- acting --------------------------------------------------------------------------
 
@@ -130,7 +132,9 @@ class MATD3Learner(Learner):
         x = self._obs(obs)
         a = self.policy.act_tensor(torch.from_numpy(x)).numpy()
         if explore:
-            noise = self._noise(stream).sample(len(a), self.np_rng, rows=decide)
+            process = self._noise(stream)
+            process.sigma = self.noise_sigma
+            noise = process.sample(len(a), self.np_rng, rows=decide)
             a = np.clip(a + noise, -1.0, 1.0, dtype=np.float32)
         return a
 
@@ -143,6 +147,21 @@ class MATD3Learner(Learner):
                 n.load_state_arrays(self._unclaimed_noise)
                 self._unclaimed_noise = None
         return n
+
+    @property
+    def episodes(self) -> float:
+        """Episodes finished per agent feeding this learner (the unit of ``noise_decay_episodes``)."""
+        return self.episode_ends / max(1, len(self.streams))
+
+    @property
+    def noise_sigma(self) -> float:
+        """σ of the exploration noise now: ``noise_sigma``, or on its linear way to
+        ``noise_sigma_end`` over ``noise_decay_episodes`` episodes."""
+        c = self.config
+        if c.noise_decay_episodes <= 0:
+            return c.noise_sigma
+        frac = self.episodes / c.noise_decay_episodes
+        return c.noise_sigma_end if frac >= 1.0 else c.noise_sigma + frac * (c.noise_sigma_end - c.noise_sigma)
 
     @property
     def noise(self):
@@ -195,7 +214,10 @@ class MATD3Learner(Learner):
                 self.buffer.add(**ready)
         else:
             self._push_rows(int(batch.stream), np.arange(n) if keep is None else keep, batch, rows)
-        self._noise(int(batch.stream)).reset(ended if keep is None else ended & valid)
+        ends = ended if keep is None else ended & valid
+        self._noise(int(batch.stream)).reset(ends)
+        self.episode_ends += int(np.count_nonzero(ends))
+        self.streams.add(int(batch.stream))
         self.ticks += 1
 
     def _push_rows(self, stream: int, keep: np.ndarray, batch: Transition, rows: dict[str, np.ndarray]) -> None:
@@ -306,11 +328,16 @@ class MATD3Learner(Learner):
             "last_train_tick": self.last_train_tick,
             "critic_updates": self.critic_updates,
             "actor_updates": self.actor_updates,
+            "episode_ends": self.episode_ends,
+            "streams": sorted(self.streams),
         }
 
     def _load_counters(self, counters: Mapping[str, Any]) -> None:
         for k in ("ticks", "last_train_tick", "critic_updates", "actor_updates"):
             setattr(self, k, int(counters[k]))
+        # Checkpoints from before the noise schedule have neither (their σ was constant).
+        self.episode_ends = int(counters.get("episode_ends", 0))
+        self.streams = {int(s) for s in counters.get("streams", [])}
 
     def _extra_arrays(self, include_buffer: bool) -> dict[str, np.ndarray]:
         out = {f"noise.{s}.{k}": v for s, n in sorted(self.noises.items()) for k, v in n.state_arrays().items()}

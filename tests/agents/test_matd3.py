@@ -319,3 +319,45 @@ def test_ou_noise_advances_only_the_rows_that_decide(rng):
     learner.act(obs, explore=True, decide=np.array([False, True, False]))
     after = learner.noise.x
     assert np.array_equal(after[[0, 2]], before[[0, 2]]) and not np.array_equal(after[1], before[1])
+
+
+def test_exploration_sigma_decays_over_episodes_per_agent_and_survives_a_checkpoint(rng, tmp_path):
+    """noise_decay_episodes: σ from noise_sigma to noise_sigma_end, linear in the episodes each
+    feeding agent has finished (two streams ending 2 episodes each = 2 episodes), and the noise
+    drawn is that σ's; a checkpoint keeps where the schedule is."""
+    from agents.learners import load_learner
+
+    learner = small_learner("matd3", noise_sigma=0.5, noise_sigma_end=0.1, noise_decay_episodes=4)
+    assert learner.noise_sigma == 0.5
+    tr = random_transition(rng, learner, b=4, explore=False)
+    two_end = np.array([True, True, False, False])
+    for stream in (0, 1):
+        learner.observe(Transition(**{**tr.__dict__, "terminated": two_end, "stream": stream}))
+    assert learner.episodes == 2.0 and math.isclose(learner.noise_sigma, 0.3)
+    # Rows that decided nothing end nothing: their ends do not count.
+    valid = np.array([False, False, True, True])
+    learner.observe(Transition(**{**tr.__dict__, "terminated": two_end, "stream": 0, "valid": valid}))
+    assert learner.episodes == 2.0
+    # The OU process from μ after one step is σ·ε: the draw scales with the scheduled σ.
+    obs = rng.normal(size=(4096, 6)).astype(np.float32)
+    noisy, greedy = learner.act(obs, explore=True, stream=5), learner.act(obs, explore=False)
+    inside = np.abs(greedy) < 0.1  # far from the clip at ±1
+    assert math.isclose(float((noisy - greedy)[inside].std()), 0.3, rel_tol=0.05)
+    learner.save(tmp_path / "s")
+    assert math.isclose(load_learner(tmp_path / "s").noise_sigma, 0.3)
+    for stream in (0, 1):
+        for _ in range(3):
+            learner.observe(Transition(**{**tr.__dict__, "terminated": two_end, "stream": stream}))
+    assert learner.noise_sigma == 0.1  # past the schedule: its end
+
+
+def test_a_constant_sigma_is_the_default_and_a_bad_schedule_is_refused():
+    from agents.learners.configs import LearnerConfigError
+
+    assert small_learner("matd3", noise_sigma=0.5).noise_sigma == 0.5
+    for kw, name in (
+        ({"noise_decay_episodes": -1}, "noise_decay_episodes"),
+        ({"noise_sigma_end": -0.1}, "noise_sigma_end"),
+    ):
+        with pytest.raises(LearnerConfigError, match=name):
+            small_learner("matd3", **kw)
