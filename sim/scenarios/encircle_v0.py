@@ -102,6 +102,13 @@ class EncircleConfig:
     evaluated on 2v1 or 4v1 with the same observation size)."""
     obs_intruders: int = -1
     """Intruder slots in a defender's observation; -1 = M. Padded and trimmed as obs_teammates."""
+    own_frame: str = "world"
+    """The frame of the observation's own block (5 values either way, §2.3 gives no frame):
+    "world" = `x/h, y/h, vx/v_max, vy/v_max, ψ/π`, the arena's frame; "asset" = the asset's
+    distance/h and bearing/π from the own heading, speed/v_max, turn rate/ω_max, ψ/π, so that
+    "turn toward the asset, stop near it" is a near-linear map of the observation instead of an
+    arctangent of coordinates minus a heading that wraps at ±π (the other blocks are relative
+    to the observer already)."""
 
     arena_size: float = 100.0
     """Side of the square arena in m (Table 3)."""
@@ -198,6 +205,7 @@ class EncircleConfig:
         require(self.n_intruders >= 1, self, "n_intruders", "need at least one intruder")
         require(self.intruder_policy in ("apf", "random"), self, "intruder_policy", 'expected "apf" or "random"')
         require(self.obs_teammates >= -1, self, "obs_teammates", "expected -1 (= n_defenders - 1) or a slot count >= 0")
+        require(self.own_frame in ("world", "asset"), self, "own_frame", 'expected "world" or "asset"')
         require(
             self.obs_intruders == -1 or self.obs_intruders >= 1,
             self,
@@ -397,6 +405,7 @@ class Encircle(Scenario):
         self.limit_rows = self.lim.rows()
         self._vmax = [float(v) for v in self.lim.v_max]
         self._omax = [float(v) for v in self.lim.omega_max]
+        self._asset_frame = c.own_frame == "asset"
         self.def_idx = list(range(n))
         self.int_idx = list(range(n, E))
         # Who each entity observes: teammates (entity order, self skipped), then opponents.
@@ -651,12 +660,16 @@ class Encircle(Scenario):
     def bearing_args(self, g: Geometry, es) -> tuple[list, list]:
         """The arguments `(ys, xs)` of the arctan2 of every bearing that `observations(g, es, ...)`
         reads, in its order (per observer: teammates, then opponents): the other entity's
-        lateral and forward offset in the observer's frame. The caller batches the arctan2."""
+        lateral and forward offset in the observer's frame (with `own_frame = "asset"`, the
+        asset's first). The caller batches the arctan2."""
         x, y, c, s = g.x, g.y, g.c, g.s
         ys, xs = [], []
-        y_add, x_add, seen = ys.append, xs.append, self._seen
+        y_add, x_add, seen, asset = ys.append, xs.append, self._seen, self._asset_frame
         for i in es:
             ci, si, xi, yi = c[i], s[i], x[i], y[i]
+            if asset:  # the asset at the origin, first: (0 - x_i, 0 - y_i) in i's frame
+                y_add(si * xi - ci * yi)
+                x_add(-(ci * xi) - si * yi)
             for j in seen[i]:
                 dx = x[j] - xi
                 dy = y[j] - yi
@@ -676,10 +689,13 @@ class Encircle(Scenario):
         masked = known is not None or not g.all_act  # with everyone known, masks select the same value
         if known is None:
             known = g.act
-        rows = []
+        rows, asset, r, om, omaxs = [], self._asset_frame, g.r, g.om, self._omax
         for i in es:
             ci, si, vmax, di, vi, vxi, vyi = c[i], s[i], vmaxs[i], d[i], v[i], vx[i], vy[i]
-            f = [x[i] * inv_h, y[i] * inv_h, vxi / vmax, vyi / vmax, psi[i] * inv_pi]
+            if asset:
+                f = [r[i] * inv_h, next(bearing) * inv_pi, vi / vmax, om[i] / omaxs[i], psi[i] * inv_pi]
+            else:
+                f = [x[i] * inv_h, y[i] * inv_h, vxi / vmax, vyi / vmax, psi[i] * inv_pi]
             # Teammates: distance, bearing, speed difference; opponents: distance, bearing and
             # their velocity relative to i in i's body frame. (zip stops at its first argument:
             # it takes from `bearing` only what the block reads.)

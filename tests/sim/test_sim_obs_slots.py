@@ -140,3 +140,24 @@ def test_owned_rows_default_is_the_own_row():
     core = sim.make_core("encircle_v0")
     for e in range(core.n_entities):
         np.testing.assert_array_equal(core.owned_rows(e), [e])
+
+
+def test_the_asset_frame_own_block_by_hand():
+    """own_frame "asset": the asset's distance/h and bearing/π from the heading, speed, turn
+    rate and heading; the other blocks and the wall gap as in the world frame."""
+    world_core = sim.make_core("encircle_v0", n_defenders=2)
+    core = sim.make_core("encircle_v0", n_defenders=2, own_frame="asset")
+    h = core.config.arena_size / 2
+    # defender_0 at (3, 4) heading along +y: the asset, at the origin, lies behind on its left
+    # (bearing +π - atan2(4, 3) from the nose); defender_1 at (-10, 0) heading +x, at the asset.
+    rows = [(3.0, 4.0, 2.0, np.pi / 2, 0.75), (-10.0, 0.0, 6.0, 0.0, -1.5), (30.0, 10.0, 5.0, 2.0)]
+    world = world_of(core, rows)
+    obs, ref = core.observe(world, 0)[0], world_core.observe(world, 0)[0]
+    w_max = core.config.defender_omega_max
+    want = [5.0 / h, (np.pi / 2 + np.arctan2(4.0, 3.0)) / np.pi, 2.0 / 6.0, 0.75 / w_max, 0.5]
+    np.testing.assert_allclose(obs[:OWN], want, rtol=1e-6)
+    np.testing.assert_array_equal(obs[OWN:], ref[OWN:])
+    one = core.observe(world, 1)[0]
+    np.testing.assert_allclose(one[:OWN], [10.0 / h, 0.0, 1.0, -1.5 / w_max, 0.0], atol=1e-7)
+    with pytest.raises(ValueError, match="own_frame"):
+        sim.make_core("encircle_v0", own_frame="body")
