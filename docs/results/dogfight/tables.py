@@ -114,11 +114,11 @@ def cell_figures(path: Path) -> dict[str, float]:
     }
 
 
-def collect(run: Path) -> None:
-    """A run's small artifacts here: config, summary, the last learner's policy (what `fedmarl
-    eval` flies: no critic, optimizer or rollout), evaluations."""
-    dest = HERE / run.name
-    dest.mkdir(exist_ok=True)
+def collect(run: Path, root: Path = HERE) -> None:
+    """A run's small artifacts in ``root`` (here: the tables' seeds): config, summary, the last
+    learner's policy (what `fedmarl eval` flies: no critic, optimizer or rollout), evaluations."""
+    dest = root / run.name
+    dest.mkdir(parents=True, exist_ok=True)
     for f in ("config.toml", "summary.json"):
         shutil.copy2(run / f, dest / f)
     src = run / "checkpoints" / "agents"
