@@ -23,7 +23,8 @@ each (so they never start closer than 2·d_saf), at rest, random heading. Intrud
 from (seed, world, episode) through `sim.rng`.
 
 **Observation of defender i** (all normalized to [-1, 1]; h = 50 m half-size, diag = 100√2 m):
-own `x/h, y/h, vx/v_max, vy/v_max, ψ/π`; for each teammate j in entity order
+own `x/h, y/h, vx/v_max, vy/v_max, ψ/π` (with `own_frame = "asset"`: the asset's distance/h
+and bearing/π from the heading, `v/v_max, ω/ω_max, ψ/π`); for each teammate j in entity order
 `d_ij/diag, β_ij/π, (v_j - v_i)/v_max` (β the bearing of j relative to i's heading); for each
 intruder a `d_ia/diag, β_ia/π` and the intruder's velocity relative to i, in i's body frame,
 over (v_max,i + v_max,a); finally the distance to the nearest wall over h. A teammate or
