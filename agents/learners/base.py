@@ -170,6 +170,10 @@ def adam(params: Iterable[torch.Tensor], lr: float, impl: str) -> torch.optim.Ad
 class Learner(abc.ABC):
     """The learner of one agent. Subclasses fill ``nets``, ``groups``, ``optimizers`` and the four hooks."""
 
+    # Whether ``observe`` counts episode ends (``_count_episode_ends``) for schedules in episodes
+    # (the off-policy learners' ε, lr and σ); the count is then checkpointed with the counters.
+    counts_episodes = False
+
     def __init__(
         self,
         config: LearnerConfig,
@@ -192,6 +196,8 @@ class Learner(abc.ABC):
         self.groups: dict[str, tuple[str, ...]] = {}
         self.optimizers: dict[str, torch.optim.Optimizer] = {}
         self.policy: Policy  # set by subclasses: the greedy policy around the live actor
+        self.episode_ends = 0  # rows that ended an agent's episode, over every stream
+        self.streams: set[int] = set()  # the agents (Transition.stream) that fed this learner
 
     # -- the interface -------------------------------------------------------------
 
@@ -226,6 +232,19 @@ class Learner(abc.ABC):
         for _ in range(c.gradient_steps):
             stats = self._step()
         return stats
+
+    # -- episodes, the unit of the episode schedules -----------------------------------
+
+    def _count_episode_ends(self, stream: int, ends: int) -> None:
+        """``ends`` rows of agent ``stream`` ended an episode this tick (0 counts the stream)."""
+        self.episode_ends += int(ends)
+        self.streams.add(int(stream))
+
+    @property
+    def episodes(self) -> float:
+        """Episodes finished per agent feeding this learner: a shared learner fed by n agents
+        has seen n times the episode ends of one, and its schedule must move as one agent's."""
+        return self.episode_ends / max(1, len(self.streams))
 
     # -- parameters ------------------------------------------------------------------
 
@@ -301,7 +320,7 @@ class Learner(abc.ABC):
             "policy": self.policy.spec,
             "optimizers": optim_meta,
             "rng_numpy": self.np_rng.bit_generator.state,
-            "counters": self._counters(),
+            "counters": self._counters() | self._episode_counters(),
             "has_buffer": bool(include_buffer),
         }
         write_checkpoint(directory, arrays, meta)
@@ -327,9 +346,16 @@ class Learner(abc.ABC):
         self.torch_gen.set_state(torch.from_numpy(np.array(arrays["rng.torch"])))
         self.np_rng.bit_generator.state = meta["rng_numpy"]
         self._load_counters(meta["counters"])
+        if self.counts_episodes:
+            # Checkpoints from before the episode schedules have neither (their schedules counted ticks).
+            self.episode_ends = int(meta["counters"].get("episode_ends", 0))
+            self.streams = {int(s) for s in meta["counters"].get("streams", [])}
         self._load_extra_arrays(
             {k[6:]: v for k, v in arrays.items() if k.startswith("extra.")}, bool(meta["has_buffer"])
         )
+
+    def _episode_counters(self) -> dict[str, Any]:
+        return {"episode_ends": self.episode_ends, "streams": sorted(self.streams)} if self.counts_episodes else {}
 
     @abc.abstractmethod
     def _counters(self) -> dict[str, Any]:

@@ -42,6 +42,7 @@ class DQNLearner(Learner):
     """Dueling / double / plain DQN of one agent or of a parameter-shared team."""
 
     config: DQNConfig
+    counts_episodes = True
 
     def __init__(self, config: DQNConfig, **kw: Any) -> None:
         super().__init__(config, **kw)
@@ -73,13 +74,6 @@ class DQNLearner(Learner):
         self.ticks = 0
         self.last_train_tick = 0
         self.grad_steps = 0
-        self.episode_ends = 0  # rows that ended an agent's episode, over every stream
-        self.streams: set[int] = set()  # the agents (Transition.stream) that fed this learner
-
-    @property
-    def episodes(self) -> float:
-        """Episodes finished per agent feeding this learner (the unit of ``eps_decay_episodes``)."""
-        return self.episode_ends / max(1, len(self.streams))
 
     @property
     def epsilon(self) -> float:
@@ -150,8 +144,7 @@ class DQNLearner(Learner):
                 terminated=term[rows].astype(np.float32),
                 next_obs=np.asarray(batch.next_obs)[rows],
             )
-        self.episode_ends += int(ended.sum() if rows is None else ended[rows].sum())
-        self.streams.add(int(batch.stream))
+        self._count_episode_ends(batch.stream, ended.sum() if rows is None else ended[rows].sum())
         self.ticks += 1
 
     def update(self) -> dict[str, float]:
@@ -199,16 +192,11 @@ class DQNLearner(Learner):
             "ticks": self.ticks,
             "last_train_tick": self.last_train_tick,
             "grad_steps": self.grad_steps,
-            "episode_ends": self.episode_ends,
-            "streams": sorted(self.streams),
         }
 
     def _load_counters(self, counters: Mapping[str, Any]) -> None:
         for k in ("ticks", "last_train_tick", "grad_steps"):
             setattr(self, k, int(counters[k]))
-        # Checkpoints from before the episode schedule have neither (their ε counted ticks).
-        self.episode_ends = int(counters.get("episode_ends", 0))
-        self.streams = {int(s) for s in counters.get("streams", [])}
 
     def _extra_arrays(self, include_buffer: bool) -> dict[str, np.ndarray]:
         return {f"buffer.{k}": v for k, v in self.buffer.state_arrays().items()} if include_buffer else {}

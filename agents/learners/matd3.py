@@ -44,6 +44,7 @@ class MATD3Learner(Learner):
     """MATD3 / MADDPG learner of one agent (see the module docstring)."""
 
     config: MATD3Config
+    counts_episodes = True
 
     def __init__(self, config: MATD3Config, **kw: Any) -> None:
         super().__init__(config, **kw)
@@ -121,8 +122,6 @@ class MATD3Learner(Learner):
         self.last_train_tick = 0
         self.critic_updates = 0
         self.actor_updates = 0
-        self.episode_ends = 0  # decided rows that ended an agent's episode, over every stream
-        self.streams: set[int] = set()  # the agents (Transition.stream) that fed this learner
 
     # -- acting --------------------------------------------------------------------------
 
@@ -147,11 +146,6 @@ class MATD3Learner(Learner):
                 n.load_state_arrays(self._unclaimed_noise)
                 self._unclaimed_noise = None
         return n
-
-    @property
-    def episodes(self) -> float:
-        """Episodes finished per agent feeding this learner (the unit of ``noise_decay_episodes``)."""
-        return self.episode_ends / max(1, len(self.streams))
 
     @property
     def noise_sigma(self) -> float:
@@ -216,8 +210,7 @@ class MATD3Learner(Learner):
             self._push_rows(int(batch.stream), np.arange(n) if keep is None else keep, batch, rows)
         ends = ended if keep is None else ended & valid
         self._noise(int(batch.stream)).reset(ends)
-        self.episode_ends += int(np.count_nonzero(ends))
-        self.streams.add(int(batch.stream))
+        self._count_episode_ends(batch.stream, np.count_nonzero(ends))
         self.ticks += 1
 
     def _push_rows(self, stream: int, keep: np.ndarray, batch: Transition, rows: dict[str, np.ndarray]) -> None:
@@ -328,16 +321,11 @@ class MATD3Learner(Learner):
             "last_train_tick": self.last_train_tick,
             "critic_updates": self.critic_updates,
             "actor_updates": self.actor_updates,
-            "episode_ends": self.episode_ends,
-            "streams": sorted(self.streams),
         }
 
     def _load_counters(self, counters: Mapping[str, Any]) -> None:
         for k in ("ticks", "last_train_tick", "critic_updates", "actor_updates"):
             setattr(self, k, int(counters[k]))
-        # Checkpoints from before the noise schedule have neither (their σ was constant).
-        self.episode_ends = int(counters.get("episode_ends", 0))
-        self.streams = {int(s) for s in counters.get("streams", [])}
 
     def _extra_arrays(self, include_buffer: bool) -> dict[str, np.ndarray]:
         out = {f"noise.{s}.{k}": v for s, n in sorted(self.noises.items()) for k, v in n.state_arrays().items()}
