@@ -155,6 +155,11 @@ class UavAgent:
     USE_ONE_WORLD = True  # the scenario's one-world fast path at W = 1 (tests switch it off to compare)
     LEARN_AFTER_PUBLISH = True  # step 7 of the module docstring (tests switch it off to compare)
     hold = False  # set by the debug scheduler: publish, but run no tick yet (coordinator.debug)
+    # Set by the debug scheduler for an agent whose learner no other agent uses: an executor
+    # that takes step 7's gradient step in a worker thread, so the learners of a swarm in one
+    # process train side by side (torch releases the GIL in its kernels). The step is awaited
+    # before anything reads the learner (`_learn_now`), so the bits are those of taking it inline.
+    learn_pool = None
 
     def __init__(
         self,
@@ -258,6 +263,7 @@ class UavAgent:
         self._published_tick = -1
         self._last_progress = clock()
         self._update_due = False  # this tick's gradient step, taken after the next state message is out
+        self._pending_update = None  # that step when `learn_pool` is taking it: a Future of its stats
         # How it ended, and what it reports.
         self._alive: set[str] = set()
         self.status: str | None = None
@@ -464,10 +470,22 @@ class UavAgent:
         )
 
     def _learn_now(self) -> None:
-        """Take the gradient step still pending (see step 7 of the module docstring)."""
+        """Take the gradient step still pending (see step 7 of the module docstring), or wait
+        for `learn_pool` to finish it."""
+        if self._pending_update is not None:
+            pending, self._pending_update = self._pending_update, None
+            self.stats = pending.result() or self.stats
         if self._update_due:
             self._update_due = False
             self.stats = self.learner.update() or self.stats
+
+    def _learn_soon(self) -> None:
+        """Step 7: the pending gradient step now, or handed to `learn_pool`."""
+        if self._update_due and self.learn_pool is not None:
+            self._update_due = False
+            self._pending_update = self.learn_pool.submit(self.learner.update)
+        else:
+            self._learn_now()
 
     def _save(self, with_buffer: bool = False) -> None:
         self._learn_now()
@@ -484,7 +502,7 @@ class UavAgent:
         if self._published_tick < t:
             t0 = time.perf_counter()
             self._publish_state(t)
-            self._learn_now()
+            self._learn_soon()
             self.compute_s += time.perf_counter() - t0
             return True
         got = self._states.get(t, {})
@@ -497,6 +515,7 @@ class UavAgent:
         if self.fed.waiting(t) or self.hold:  # a round's result must be here before this tick runs
             return False
         t0 = time.perf_counter()
+        self._learn_now()  # (a step `learn_pool` took: the learner is read from here on)
         self._tick(t, got)
         self.compute_s += time.perf_counter() - t0
         self._last_progress = self.clock()

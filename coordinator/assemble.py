@@ -577,7 +577,7 @@ def run_debug(plan: Plan, show_progress: bool = True) -> int:
     interrupted = []
     old = signal.signal(signal.SIGINT, lambda *a: interrupted.append(1))
     try:
-        drive(coord, agents, stop_check=lambda: bool(interrupted))
+        drive(coord, agents, stop_check=lambda: bool(interrupted), learn_workers=learn_workers(plan.config))
     finally:
         signal.signal(signal.SIGINT, old)
         for b in buses:
@@ -585,6 +585,15 @@ def run_debug(plan: Plan, show_progress: bool = True) -> int:
     progress.close(coord.progress())
     write_summary(plan, coord, wall_s=time.monotonic() - t0)
     return exit_status(plan, coord)
+
+
+def learn_workers(cfg: Config) -> int:
+    """The threads `fedmarl debug` takes gradient steps in (``run.learn_workers``; 0: one per CPU)."""
+    if cfg.run.learn_workers > 0:
+        return cfg.run.learn_workers
+    import os
+
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 
 
 def exit_status(plan: Plan, coord) -> int:

@@ -14,11 +14,19 @@ anyone starts t + 1, and a learner the team shares (`learner.shared`) steps once
 members have acted on tick t with the same parameters, in one batched forward pass: its
 trainer (the member that updates it) runs its tick last, so it makes no difference whether
 the step comes before or after its state message (`UavAgent.LEARN_AFTER_PUBLISH`).
+
+With ``learn_workers`` > 1 the gradient steps of the learners that one agent alone uses (its
+own, neither shared nor copied by a self-play opponent) are taken in a thread pool: handed
+over when the agent publishes, awaited before it next reads its learner (`UavAgent.learn_pool`).
+While the scheduler's thread runs the other agents' ticks, the learners train on the other
+CPUs (torch releases the GIL in its kernels); each learner's steps are its own, in its own
+order, on its own generators, so the rows are the same bytes as with one thread.
 """
 
 from __future__ import annotations
 
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 from coordinator.coordinator import Coordinator
 
@@ -32,14 +40,51 @@ def _trains_a_shared_learner(agent, agents) -> bool:
     return sum(getattr(b, "learner", None) is learner for b in agents) > 1
 
 
+def _learns_alone(agent, agents) -> bool:
+    """Whether ``agent`` trains a learner that nobody else reads (no teammate acts with it, no
+    self-play opponent copies its policy): its steps may run beside the others' ticks."""
+    spec, learner = getattr(agent, "spec", None), getattr(agent, "learner", None)
+    if learner is None or spec is None or not spec.updates:
+        return False
+    others = [b for b in agents if b is not agent]
+    return not any(getattr(b, "learner", None) is learner for b in others) and not any(
+        getattr(getattr(b, "policy", None), "source", None) is learner.policy for b in others
+    )
+
+
+def _learn_pool(agents: list, workers: int) -> ThreadPoolExecutor | None:
+    """A pool for the steps of the agents that learn alone (``_learns_alone``), or None when
+    fewer than two do or ``workers`` < 2."""
+    alone = [a for a in agents if _learns_alone(a, agents)]
+    if workers < 2 or len(alone) < 2:
+        return None
+    import torch
+
+    pool = ThreadPoolExecutor(
+        max_workers=min(workers, len(alone)),
+        thread_name_prefix="learn",
+        initializer=torch.set_num_threads,  # as many torch threads as the scheduler's (run.threads)
+        initargs=(torch.get_num_threads(),),
+    )
+    for a in alone:
+        a.learn_pool = pool
+    return pool
+
+
 def drive(
-    coordinator: Coordinator, agents: list, stop_check=None, idle_sleep_s: float = 0.001, share: bool | None = None
+    coordinator: Coordinator,
+    agents: list,
+    stop_check=None,
+    idle_sleep_s: float = 0.001,
+    share: bool | None = None,
+    learn_workers: int = 1,
 ) -> None:
     """Step everyone until the coordinator is done.
 
     ``stop_check()`` returning True asks for an orderly stop (Ctrl-C in the CLI). A pass in
     which nobody progresses only waits for the coordinator's handshake timers. ``share``
-    (default: ``SHARE``) hands the agents one ``TickShare``.
+    (default: ``SHARE``) hands the agents one ``TickShare``; ``learn_workers`` threads take the
+    gradient steps of the agents that learn alone (``run.learn_workers``, see above).
     """
     for a in agents:  # their I/O starts here (subscriptions before the coordinator's first poll)
         opener = getattr(a, "open", None)
@@ -66,8 +111,14 @@ def drive(
                     break
         return busy
 
+    pool = _learn_pool(agents, learn_workers)
     try:
         coordinator.serve(stop_check, each_pass=tick_everyone, idle=lambda: time.sleep(idle_sleep_s))
     finally:
         for a in agents:
             a.hold = False
+        if pool is not None:
+            pool.shutdown(wait=True)  # (a step it finished is still awaited at its agent's next read)
+            for a in agents:
+                if getattr(a, "learn_pool", None) is pool:
+                    a.learn_pool = None

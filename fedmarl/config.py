@@ -317,6 +317,11 @@ class RunConfig:
     At ``fedmarl eval`` (> 0) a team without a trained policy of its own flies the first team's."""
     threads: int = 1
     """Torch threads per learner process."""
+    learn_workers: int = 0
+    """`fedmarl debug`: worker threads that take the gradient steps of the learners no two
+    agents share, side by side while the scheduler runs the others' ticks (0 = one per CPU the
+    process may use; 1 = each in the scheduler's thread, one after another). Only the speed
+    changes: every step is awaited before its learner is read, so the rows are the same bytes."""
     save_buffers: str = "interrupted"
     """When a learner's last checkpoint also keeps its replay buffer (and n-step windows), so a
     resumed run learns on where it was instead of warming up again: ``interrupted`` (the run
@@ -340,6 +345,7 @@ class RunConfig:
         _at_least("snapshot_every", self.snapshot_every, 0)
         _at_least("self_play_every", self.self_play_every, 0)
         _at_least("threads", self.threads, 1)
+        _at_least("learn_workers", self.learn_workers, 0)
         if self.pin_cpus not in PIN_CPUS:
             raise ConfigError("pin_cpus", f"expected one of {', '.join(PIN_CPUS)}, got {self.pin_cpus!r}")
         if self.save_buffers not in SAVE_BUFFERS:

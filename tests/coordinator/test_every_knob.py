@@ -258,6 +258,7 @@ def facts(cfg, mode: str, monkeypatch) -> dict:
     if not plan.config.transport.base_port and not isinstance(eps, str):  # free ports: any
         eps = re.sub(r":\d+", ":*", repr(eps))
     out["launcher"] = (eps, launcher.placement(), agent_command(plan, plan.entities[0], "EP", ["C"]))
+    out["debug learn workers"] = assemble.learn_workers(plan.config)
     fm = assemble.fault_model(plan)
     a, b = plan.entities[0], plan.entities[1]
     for cls in LINK_CLASSES:
