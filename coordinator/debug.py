@@ -94,8 +94,13 @@ def drive(
         from agents.share import TickShare
 
         TickShare(agents).attach()
-    # Ticks in list order, except that a shared learner's trainer comes after its members.
-    order = sorted(agents, key=lambda a: _trains_a_shared_learner(a, agents))
+    pool = _learn_pool(agents, learn_workers)
+    # Ticks in list order, except that the agents whose steps are in the pool come after those
+    # that have none to wait for (the pool runs meanwhile), and a shared learner's trainer
+    # comes after its members.
+    order = sorted(
+        agents, key=lambda a: (getattr(a, "learn_pool", None) is not None, _trains_a_shared_learner(a, agents))
+    )
 
     def tick_everyone(busy: bool) -> bool:
         for a in agents:  # publish what is due, run no tick
@@ -111,7 +116,6 @@ def drive(
                     break
         return busy
 
-    pool = _learn_pool(agents, learn_workers)
     try:
         coordinator.serve(stop_check, each_pass=tick_everyone, idle=lambda: time.sleep(idle_sleep_s))
     finally:
