@@ -54,6 +54,8 @@ def case_config(case: str) -> tuple[str, list[str], tuple[str, ...]]:
     """(config name, overrides, modes it runs in)."""
     if case in EXTRA:
         return EXTRA[case]
+    if case.endswith(".toml"):  # a config file (e.g. benchmarks/configs/default_at_issue19.toml)
+        return str(Path(case).resolve()), [], ("debug", "run")
     return case, [], ("debug", "run")
 
 
@@ -263,7 +265,7 @@ def main(argv=None) -> int:
     ap.add_argument(
         "--cases",
         default=",".join(shipped() + [SHARED]),
-        help=f"comma-separated shipped config names and/or {SHARED} (default: all)",
+        help=f"comma-separated shipped config names, {SHARED} and/or config file paths (*.toml; default: all shipped)",
     )
     ap.add_argument("--modes", default="debug,run")
     ap.add_argument("--ticks", type=int, default=300, help="ticks per runtime measurement")
