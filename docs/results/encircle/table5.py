@@ -1,0 +1,262 @@
+"""Table 5 of 000 (issue 14, item 2): MATD3 vs MADDPG on 3v1 and 2v1, 25,000 episodes, 3 seeds.
+
+    bash docs/results/encircle/table5.sh CONFIG SEED                          # one run (resumable)
+    python docs/results/encircle/table5.py collect runs/table5/CONFIG_sSEED   # its artifacts here
+    python docs/results/encircle/table5.py                                    # table5.md, results.csv, curves
+
+Per run (a config at a seed), from its ``episodes.csv`` (done episodes in the order they ended):
+success, return, its std, collision and intrusion over the last 1,000 training episodes;
+**episodes to convergence**: the first episode after which the success rate over the 1,000
+episodes before it stays within 5 points of its final value (that of the last 1,000) to the
+end, "not converged" when that is within the last 2,000 episodes (no flat stretch to speak of);
+from ``eval_test/eval.json``, success, collision, intrusion and return of the last learners on
+200 greedy test episodes (seed 1000); world-steps, and the wall time summed over the run's
+sessions (``events.jsonl``: each start to its done). Each figure is the mean over the seeds
+collected with the 95 % Student-t half-width (n/a below two seeds).
+"""
+
+from __future__ import annotations
+
+import csv
+import gzip
+import io
+import json
+import shutil
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent / "table5"
+ROOT = HERE.parents[3]
+sys.path.insert(0, str(ROOT))
+
+from coordinator.experiments.stats import mean_ci  # noqa: E402
+
+LAST = 1000
+BAND = 5.0  # points: "stays within" for episodes to convergence
+EPISODE_COLUMNS = (
+    "world",
+    "episode",
+    "status",
+    "end_tick",
+    "length",
+    "success",
+    "collision",
+    "intrusion",
+    "timeout",
+    "mean_return",
+)
+CONFIGS = ("encircle_matd3_3v1", "encircle_maddpg_3v1", "encircle_matd3_2v1", "encircle_maddpg_2v1")
+PAPER = {  # 000 Table 5 (3v1 taken: see docs/results.md); it prints no 2v1 figures
+    "encircle_matd3_3v1": {"success": 92.4, "return": 145.6, "std": 18.2, "converge": "~18,500"},
+    "encircle_maddpg_3v1": {"success": 84.7, "return": 128.3, "std": 31.7, "converge": "~21,500"},
+}
+
+
+def collect(run_dir: Path) -> Path:
+    """Copy a finished, evaluated run's small artifacts (config, summary, events, the episodes
+    gzipped, the last learners' actors, the test evaluation) into ``HERE/<run name>``."""
+    from agents.policy import export_policy
+
+    if not (run_dir / "eval_test" / "eval.json").is_file():
+        raise SystemExit(f"{run_dir}: no eval_test/eval.json (has table5.sh finished it?)")
+    dest = HERE / run_dir.name
+    shutil.rmtree(dest, ignore_errors=True)
+    dest.mkdir(parents=True)
+    for f in ("config.toml", "summary.json"):
+        shutil.copy2(run_dir / f, dest / f)
+    lifecycle = [  # the sessions (for the wall time), not the rounds
+        line
+        for line in (run_dir / "events.jsonl").read_text().splitlines()
+        if json.loads(line).get("event") in ("start", "resume", "stop", "done")
+    ]
+    (dest / "events.jsonl").write_text("\n".join(lifecycle) + "\n")
+    with open(run_dir / "episodes.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    text = io.StringIO()
+    w = csv.writer(text, lineterminator="\n")
+    w.writerow(EPISODE_COLUMNS)
+    for r in rows:  # the columns the table reads, returns to 3 decimals: a quarter of the bytes
+        w.writerow([f"{float(r[k]):.3f}" if k == "mean_return" else r[k] for k in EPISODE_COLUMNS])
+    with open(dest / "episodes.csv.gz", "wb") as raw, gzip.GzipFile(fileobj=raw, mode="wb", mtime=0) as out:
+        out.write(text.getvalue().encode())  # (mtime 0: the same bytes every time)
+    agents = run_dir / "checkpoints" / "agents"
+    for uav in sorted(p for p in agents.iterdir() if p.is_dir()):
+        # the actor alone (agents.policy.export_policy): what `fedmarl eval` flies
+        export_policy(uav, dest / "checkpoints" / "agents" / uav.name)
+    (dest / "eval_test").mkdir()
+    for f in ("eval.json", "eval.md"):
+        if (run_dir / "eval_test" / f).is_file():
+            shutil.copy2(run_dir / "eval_test" / f, dest / "eval_test" / f)
+    return dest
+
+
+def episodes(d: Path) -> dict[str, np.ndarray]:
+    """The done episodes of a collected run, in the order they ended."""
+    with gzip.open(d / "episodes.csv.gz", "rt") as fh:
+        rows = [r for r in csv.DictReader(io.StringIO(fh.read())) if r["status"] == "done"]
+    rows.sort(key=lambda r: (int(r["end_tick"]), int(r["world"])))
+    return {k: np.array([float(r[k]) for r in rows]) for k in ("success", "mean_return", "collision", "intrusion")}
+
+
+def moving_success(success: np.ndarray, window: int = LAST) -> np.ndarray:
+    """Success % over the ``window`` episodes ending at each episode (from the window-th on)."""
+    c = np.concatenate(([0.0], np.cumsum(success)))
+    return 100.0 * (c[window:] - c[:-window]) / window
+
+
+def converged_at(success: np.ndarray) -> int | None:
+    """Episodes to convergence (see the module docstring), or None when not converged."""
+    if len(success) < 2 * LAST:
+        return None
+    ma = moving_success(success)
+    out = np.nonzero(np.abs(ma - ma[-1]) > BAND)[0]
+    first = int(out[-1]) + 1 if len(out) else 0  # first window index that stays in the band
+    at = first + LAST  # the episode that window ends at
+    return None if at > len(success) - 2 * LAST else at
+
+
+def wall_seconds(d: Path) -> float:
+    """Seconds the run ran, summed over its sessions (each ``start`` event to its ``done``)."""
+    total, start = 0.0, None
+    for line in (d / "events.jsonl").read_text().splitlines():
+        e = json.loads(line)
+        if e.get("event") == "start":
+            start = e["time"]
+        elif e.get("event") == "done" and start is not None:
+            total, start = total + e["time"] - start, None
+    return total
+
+
+def run_figures(d: Path) -> dict[str, float]:
+    ep = episodes(d)
+    last = {k: v[-LAST:] for k, v in ep.items()}
+    ev = json.loads((d / "eval_test" / "eval.json").read_text())["metrics"]
+    sm = json.loads((d / "summary.json").read_text())
+    conv = converged_at(ep["success"])
+    return {
+        "episodes": float(len(ep["success"])),
+        "success": 100.0 * last["success"].mean(),
+        "return": float(last["mean_return"].mean()),
+        "std": float(last["mean_return"].std(ddof=1)),
+        "converge": float("nan") if conv is None else float(conv),
+        "collision": 100.0 * last["collision"].mean(),
+        "intrusion": 100.0 * last["intrusion"].mean(),
+        "eval_success": 100.0 * ev["success_rate"],
+        "eval_collision": 100.0 * ev.get("collision_rate", float("nan")),
+        "eval_intrusion": 100.0 * ev.get("intrusion_rate", float("nan")),
+        "eval_return": float(ev["mean_return"]),
+        "world_steps": float(sm["world_steps"]) / 1e6,
+        "wall_h": wall_seconds(d) / 3600.0,
+    }
+
+
+def _fmt(values: list[float], digits: int = 1) -> str:
+    values = [v for v in values if v == v]
+    if not values:
+        return "not converged"
+    ci = mean_ci(values)
+    hw = "n/a" if ci.n < 2 else f"{ci.half_width:,.{digits}f}"
+    return f"{ci.mean:,.{digits}f} ± {hw}"
+
+
+ROWS = [  # (label, figure key, digits, paper key)
+    ("seeds", None, 0, None),
+    ("episodes run", "episodes", 0, None),
+    ("success %, last 1,000", "success", 1, "success"),
+    ("mean return, last 1,000", "return", 1, "return"),
+    ("std of the last 1,000 returns", "std", 1, "std"),
+    ("episodes to convergence", "converge", 0, "converge"),
+    ("collision % / intrusion %, last 1,000", ("collision", "intrusion"), 1, None),
+    ("test success % (200 episodes)", "eval_success", 1, None),
+    ("test collision % / intrusion %", ("eval_collision", "eval_intrusion"), 1, None),
+    ("test return", "eval_return", 1, None),
+    ("world-steps (M)", "world_steps", 2, None),
+    ("wall time (h, 2 runs side by side on 2 cores)", "wall_h", 1, None),
+]
+
+
+def levels() -> dict[str, dict[str, float]]:
+    """No-learning success % per team size (levels.csv: idle and random defenders)."""
+    out: dict[str, dict[str, float]] = defaultdict(dict)
+    with open(HERE.parent / "levels.csv") as fh:
+        for r in csv.DictReader(fh):
+            out[r["team"]][r["policy"]] = 100.0 * float(r["success"])
+    return out
+
+
+def table() -> str:
+    runs = defaultdict(list)
+    for d in sorted(HERE.glob("*_s[0-9]*")):
+        runs[d.name.rsplit("_s", 1)[0]].append(d)
+    cfgs = [c for c in CONFIGS if c in runs]
+    if not cfgs:
+        raise SystemExit(f"no collected runs in {HERE} (python {Path(__file__).name} collect RUN)")
+    figs = {c: [run_figures(d) for d in runs[c]] for c in cfgs}
+    seeds = {c: " ".join(d.name.rsplit("_s", 1)[1] for d in runs[c]) for c in cfgs}
+    head = (
+        ["metric"]
+        + [f"paper {c.split('_', 1)[1].replace('_', ' ')}" for c in PAPER]
+        + [f"ours {c.split('_', 1)[1].replace('_', ' ')}" for c in cfgs]
+    )
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    csv_rows = []
+    for label, key, digits, pkey in ROWS:
+        cells = [str(PAPER[c].get(pkey, "–")) if pkey else "–" for c in PAPER]
+        for c in cfgs:
+            if key is None:
+                cells.append(seeds[c])
+            elif isinstance(key, tuple):
+                cells.append(" / ".join(_fmt([f[k] for f in figs[c]], digits) for k in key))
+            else:
+                cells.append(_fmt([f[key] for f in figs[c]], digits))
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+        csv_rows.append([label, *cells])
+    lv = levels()
+    idle = " / ".join(
+        f"{t}: idle {lv[t].get('idle', float('nan')):.1f} %, random {lv[t].get('random', float('nan')):.1f} %"
+        for t in ("3v1", "2v1")
+    )
+    note = f"\nNo-learning test success (200 episodes, docs/results/encircle/levels.csv): {idle}.\n"
+    with open(HERE / "results.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(head)
+        w.writerows(csv_rows)
+    md = "\n".join(lines) + "\n" + note
+    (HERE / "table5.md").write_text(md)
+    _curves(runs, cfgs)
+    return md
+
+
+def _curves(runs, cfgs) -> None:
+    """table5_curves.png: success over 1,000-episode windows, each seed a thin line."""
+    from coordinator.experiments.plots import _figure, _save, color
+
+    fig = _figure((900, 500))
+    ax = fig.add_subplot(1, 1, 1)
+    for i, c in enumerate(cfgs):
+        for k, d in enumerate(runs[c]):
+            ma = moving_success(episodes(d)["success"])
+            x = np.arange(LAST, LAST + len(ma))
+            step = max(1, len(ma) // 500)
+            ax.plot(x[::step], ma[::step], color=color(i), lw=1.0, label=c.split("_", 1)[1] if k == 0 else None)
+    ax.set_xlabel("episode")
+    ax.set_ylabel("success % (last 1,000 episodes)")
+    ax.set_ylim(0, 100)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper left")
+    _save(fig, HERE / "table5_curves.png")
+
+
+def main() -> int:
+    if len(sys.argv) == 3 and sys.argv[1] == "collect":
+        print(collect(Path(sys.argv[2])))
+        return 0
+    print(table())
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
