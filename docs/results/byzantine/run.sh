@@ -18,18 +18,26 @@
 # 400 and 1,000 at seed 0 (runs/byzcal), so an attack has a learning policy to spoil.
 set -euo pipefail
 setting=$1; seed=$2; episodes=${3:-1000}; out=runs/byzantine
+# 2of8 adds a learning rate falling linearly from 1e-3 to 1e-4 over the budget
+# (learner.lr_decay_episodes): at the constant rate the honest 8-UAV run peaked at 57 % of its
+# training episodes around episode 650 and collapsed to 0 % on test (the UAVs hover till the
+# time limit); with the decay it ends at 81 % (training, last 100) and 79 % on test (seed 0,
+# runs/byzcal8), as the decay kept the last avoid network the best in docs/results.md.
 case $setting in
-  1of3) n=3; byz='["uav_2"]'; trim=0.34 ;;
-  2of8) n=8; byz='["uav_6", "uav_7"]'; trim=0.25 ;;
+  1of3) n=3; byz='["uav_2"]'; trim=0.34; recipe=() ;;
+  2of8) n=8; byz='["uav_6", "uav_7"]'; trim=0.25; recipe=(--set learner.lr_decay_episodes="$episodes") ;;
   *) echo "SETTING must be 1of3 or 2of8, got $setting" >&2; exit 2 ;;
 esac
 mkdir -p "$out"
 base=(--set scenario.n_uavs=$n --set learner.shared=false --set learner.gradient_steps=1
-      --set run.episodes="$episodes" --set run.snapshot_every=0 --set run.seed="$seed")
+      --set run.episodes="$episodes" --set run.snapshot_every=0 --set run.seed="$seed" "${recipe[@]}")
 cell() {  # name, sets...
   local name=$1; shift
   if [ -n "${CELLS:-}" ] && [[ " $CELLS " != *" $name "* ]]; then return; fi
   local run=$out/${setting}_${name}_s$seed
+  if [ -d "$run" ] && ! grep -q '"status": "completed"' "$run/summary.json" 2>/dev/null; then
+    rm -rf "$run"  # stopped or killed part-way: a cell is short, train it again from the start
+  fi
   [ -f "$run/summary.json" ] || fedmarl debug avoid_mad3qn_n3 "${base[@]}" "$@" --out "$run" > "$run.log" 2>&1
   [ -f "$run/eval_test/eval.json" ] || fedmarl eval "$run" --policy global --episodes 200 --seed 1000 \
       --out "$run/eval_test" > /dev/null
