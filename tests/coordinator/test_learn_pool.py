@@ -86,3 +86,19 @@ def test_learn_workers_resolves_to_the_cpus_and_refuses_a_negative():
     assert assemble.learn_workers(load_config(None, [])) == len(os.sched_getaffinity(0))
     with pytest.raises(ConfigError, match="learn_workers"):
         load_config(None, ["run.learn_workers=-1"])
+
+
+def test_fedmarl_debug_hands_its_learn_workers_to_the_scheduler(tmp_path, monkeypatch):
+    import coordinator.debug as debug
+
+    got = []
+    real = debug.drive
+
+    def spy(*a, **kw):
+        got.append(kw.get("learn_workers"))
+        return real(*a, **kw)
+
+    monkeypatch.setattr(debug, "drive", spy)
+    plan = assemble.plan_from_config(load_config(None, [*TINY, "run.learn_workers=3"]), tmp_path / "r", "debug")
+    assert assemble.run_debug(plan, show_progress=False) == 0
+    assert got == [3]
