@@ -325,7 +325,19 @@ def plan_new(
             k += 1
     if (run_dir / "episodes.csv").exists():
         raise ConfigError("--out", f"{run_dir} already holds a run; use --resume {run_dir} to continue it")
+    existed = run_dir.exists()
     plan = plan_from_config(cfg, run_dir, mode)
+    if cfg.run.init_from and cfg.learner.algo != NO_LEARNER:  # refused here, not in every UAV process
+        from coordinator.warm_start import initial_policies
+
+        try:
+            initial_policies(plan)
+        except ConfigError:
+            if not existed:
+                import shutil
+
+                shutil.rmtree(run_dir, ignore_errors=True)  # (nothing was written in it yet)
+            raise
     plan.rundir.write_text("config.toml", fconfig.dump_toml(cfg))
     return plan
 
@@ -441,12 +453,13 @@ def build_agent(plan: Plan, uav: str, bus, policy=None, shared_learner=None):
         learner = shared_learner
     elif learning:
         learner = build_learner(plan, uav)
-        if plan.rundir is not None:
-            saved = plan.rundir.latest_agent_checkpoint(uav)
-            if saved is not None:
-                from agents.learners import load_learner
+        saved = plan.rundir.latest_agent_checkpoint(uav) if plan.rundir is not None else None
+        if saved is not None:
+            from agents.learners import load_learner
 
-                learner = load_learner(saved)
+            learner = load_learner(saved)
+        elif cfg.run.init_from:
+            _start_from(learner, plan, uav)
     group = plan.group_of(uav) if learning else None
     spec = AgentSpec(
         run_id=plan.run_id,
@@ -585,6 +598,17 @@ def run_debug(plan: Plan, show_progress: bool = True) -> int:
     progress.close(coord.progress())
     write_summary(plan, coord, wall_s=time.monotonic() - t0)
     return exit_status(plan, coord)
+
+
+def _start_from(learner, plan: Plan, uav: str) -> None:
+    """``run.init_from``: the learner's acting network from the trained policy given to ``uav``."""
+    from coordinator.warm_start import KEY, initial_policies
+
+    policy = initial_policies(plan)[uav]
+    try:
+        learner.start_from(policy)
+    except ValueError as exc:
+        raise ConfigError(KEY, f"{plan.config.run.init_from} for {uav}: {exc}") from exc
 
 
 def learn_workers(cfg: Config) -> int:

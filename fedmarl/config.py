@@ -317,6 +317,11 @@ class RunConfig:
     At ``fedmarl eval`` (> 0) a team without a trained policy of its own flies the first team's."""
     threads: int = 1
     """Torch threads per learner process."""
+    init_from: str = ""
+    """A trained policy the learners' acting networks start from (a curriculum: 2v1, then 3v1):
+    anything `fedmarl eval` takes (a run directory, a directory of learner checkpoints, one);
+    each learning UAV takes its own policy there, or its team's k-th mod n. Critics, optimizers
+    and replay start fresh; a resumed run loads its own checkpoints instead. Empty: from scratch."""
     learn_workers: int = 0
     """`fedmarl debug`: worker threads that take the gradient steps of the learners no two
     agents share, side by side while the scheduler runs the others' ticks (0 = one per CPU the

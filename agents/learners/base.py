@@ -246,6 +246,30 @@ class Learner(abc.ABC):
         has seen n times the episode ends of one, and its schedule must move as one agent's."""
         return self.episode_ends / max(1, len(self.streams))
 
+    # -- a start from a trained policy -------------------------------------------------
+
+    def start_from(self, policy: Policy) -> None:
+        """Take a trained policy's acting network (``run.init_from``), into the live network and
+        its target copy; the rest (critics, optimizers, replay, counters) stays as built.
+        ValueError naming what differs when the policy is not shaped as this learner's."""
+        mine, theirs = self.policy.spec, policy.spec
+        if mine != theirs:
+            diff = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
+            raise ValueError(
+                "the trained policy is not this learner's shape: "
+                + ", ".join(f"{k} {theirs.get(k)!r} there, {mine.get(k)!r} here" for k in diff)
+            )
+        state = policy.net.state_dict()
+        with torch.no_grad():
+            self.policy.net.load_state_dict(state, strict=True)
+            target = self._acting_target()
+            if target is not None:
+                target.load_state_dict(state, strict=True)
+
+    def _acting_target(self) -> nn.Module | None:
+        """The target copy of the acting network, if the algorithm keeps one."""
+        return None
+
     # -- parameters ------------------------------------------------------------------
 
     def _named_params(self) -> dict[str, torch.Tensor]:

@@ -185,6 +185,9 @@ class DQNLearner(Learner):
             soft_update(*self._target_pairs, c.tau)
         return {"loss": loss.item(), "q": q.detach().mean().item()}
 
+    def _acting_target(self):
+        return self.target_q
+
     # -- checkpoint hooks ------------------------------------------------------------------
 
     def _counters(self) -> dict[str, Any]:

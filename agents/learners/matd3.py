@@ -313,6 +313,9 @@ class MATD3Learner(Learner):
             stats["actor_loss"] = actor_loss.item()
         return stats
 
+    def _acting_target(self):
+        return self.target_actor
+
     # -- checkpoint hooks ------------------------------------------------------------------
 
     def _counters(self) -> dict[str, Any]:
