@@ -36,6 +36,12 @@ def collect(run_dir: Path) -> Path:
     dest.mkdir(parents=True)
     for f in ("config.toml", "summary.json", "episodes.csv"):
         shutil.copy2(run_dir / f, dest / f)
+    copy_policies_and_eval(run_dir, dest)
+    return dest
+
+
+def copy_policies_and_eval(run_dir: Path, dest: Path) -> None:
+    """The last learners' actors and the test evaluation of ``run_dir``, into ``dest``."""
     agents = run_dir / "checkpoints" / "agents"
     for uav in sorted(p for p in agents.iterdir() if p.is_dir()):
         # the actor alone (agents.policy.export_policy): what `fedmarl eval` flies, ~1/30 of the size
@@ -44,7 +50,6 @@ def collect(run_dir: Path) -> Path:
     for f in ("eval.json", "eval.md"):
         if (run_dir / "eval_test" / f).is_file():
             shutil.copy2(run_dir / "eval_test" / f, dest / "eval_test" / f)
-    return dest
 
 
 def _train_success(d: Path) -> float:

@@ -32,6 +32,10 @@ HERE = Path(__file__).resolve().parent / "table5"
 ROOT = HERE.parents[3]
 sys.path.insert(0, str(ROOT))
 
+sys.path.insert(0, str(HERE.parent))
+
+from table import copy_policies_and_eval  # noqa: E402  (the ablation cells' table, beside this)
+
 from coordinator.experiments.stats import mean_ci  # noqa: E402
 
 LAST = 1000
@@ -58,8 +62,6 @@ PAPER = {  # 000 Table 5 (3v1 taken: see docs/results.md); it prints no 2v1 figu
 def collect(run_dir: Path) -> Path:
     """Copy a finished, evaluated run's small artifacts (config, summary, events, the episodes
     gzipped, the last learners' actors, the test evaluation) into ``HERE/<run name>``."""
-    from agents.policy import export_policy
-
     if not (run_dir / "eval_test" / "eval.json").is_file():
         raise SystemExit(f"{run_dir}: no eval_test/eval.json (has table5.sh finished it?)")
     dest = HERE / run_dir.name
@@ -82,14 +84,7 @@ def collect(run_dir: Path) -> Path:
         w.writerow([f"{float(r[k]):.3f}" if k == "mean_return" else r[k] for k in EPISODE_COLUMNS])
     with open(dest / "episodes.csv.gz", "wb") as raw, gzip.GzipFile(fileobj=raw, mode="wb", mtime=0) as out:
         out.write(text.getvalue().encode())  # (mtime 0: the same bytes every time)
-    agents = run_dir / "checkpoints" / "agents"
-    for uav in sorted(p for p in agents.iterdir() if p.is_dir()):
-        # the actor alone (agents.policy.export_policy): what `fedmarl eval` flies
-        export_policy(uav, dest / "checkpoints" / "agents" / uav.name)
-    (dest / "eval_test").mkdir()
-    for f in ("eval.json", "eval.md"):
-        if (run_dir / "eval_test" / f).is_file():
-            shutil.copy2(run_dir / "eval_test" / f, dest / "eval_test" / f)
+    copy_policies_and_eval(run_dir, dest)
     return dest
 
 
