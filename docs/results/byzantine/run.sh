@@ -21,8 +21,8 @@ setting=$1; seed=$2; episodes=${3:-1000}; out=runs/byzantine
 # 2of8 adds a learning rate falling linearly from 1e-3 to 1e-4 over the budget
 # (learner.lr_decay_episodes): at the constant rate the honest 8-UAV run peaked at 57 % of its
 # training episodes around episode 650 and collapsed to 0 % on test (the UAVs hover till the
-# time limit); with the decay it ends at 81 % (training, last 100) and 79 % on test (seed 0,
-# runs/byzcal8), as the decay kept the last avoid network the best in docs/results.md.
+# time limit); with the decay it ends at 81 % (training, last 100) and 79 % on test (the honest
+# cell at seed 0), as the decay kept the last avoid network the best in docs/results.md.
 case $setting in
   1of3) n=3; byz='["uav_2"]'; trim=0.34; recipe=() ;;
   2of8) n=8; byz='["uav_6", "uav_7"]'; trim=0.25; recipe=(--set learner.lr_decay_episodes="$episodes") ;;
