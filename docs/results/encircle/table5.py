@@ -81,7 +81,7 @@ def collect(run_dir: Path) -> Path:
     w = csv.writer(text, lineterminator="\n")
     w.writerow(EPISODE_COLUMNS)
     for r in rows:  # the columns the table reads, returns to 3 decimals: a quarter of the bytes
-        w.writerow([f"{float(r[k]):.3f}" if k == "mean_return" else r[k] for k in EPISODE_COLUMNS])
+        w.writerow([f"{float(r[k]):.3f}" if k == "mean_return" and r[k] else r[k] for k in EPISODE_COLUMNS])
     with open(dest / "episodes.csv.gz", "wb") as raw, gzip.GzipFile(fileobj=raw, mode="wb", mtime=0) as out:
         out.write(text.getvalue().encode())  # (mtime 0: the same bytes every time)
     copy_policies_and_eval(run_dir, dest)
