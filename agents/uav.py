@@ -156,10 +156,9 @@ class UavAgent:
     LEARN_AFTER_PUBLISH = True  # step 7 of the module docstring (tests switch it off to compare)
     hold = False  # set by the debug scheduler: publish, but run no tick yet (coordinator.debug)
     # Set by the debug scheduler for an agent whose learner no other agent uses: an executor
-    # that takes step 7's gradient step in a worker thread, handed over as soon as the tick has
-    # made it due, so the learners of a swarm in one process train side by side and beside the
-    # ticks (torch releases the GIL in its kernels). The step is awaited before anything reads
-    # the learner (`_learn_now`), so the bits are those of taking it inline.
+    # that takes step 7's gradient step in a worker thread, so the learners of a swarm in one
+    # process train side by side (torch releases the GIL in its kernels). The step is awaited
+    # before anything reads the learner (`_learn_now`), so the bits are those of taking it inline.
     learn_pool = None
 
     def __init__(
@@ -588,8 +587,6 @@ class UavAgent:
             self._update_due = self.spec.updates
             if not self.LEARN_AFTER_PUBLISH:
                 self._learn_now()
-            elif self.learn_pool is not None:  # (debug) into the pool now: nothing below reads the learner
-                self._learn_soon()
         self.own_arrival_obs = arrival_obs
         ent = self.stepper.step_own(now, act, judged=not first and not any_ended)  # our rows only
         self.prev_world = now

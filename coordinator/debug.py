@@ -17,8 +17,7 @@ the step comes before or after its state message (`UavAgent.LEARN_AFTER_PUBLISH`
 
 With ``learn_workers`` > 1 the gradient steps of the learners that one agent alone uses (its
 own, neither shared nor copied by a self-play opponent) are taken in a thread pool: handed
-over as soon as the agent's tick has made one due, awaited before it next reads its learner
-(`UavAgent.learn_pool`).
+over when the agent publishes, awaited before it next reads its learner (`UavAgent.learn_pool`).
 While the scheduler's thread runs the other agents' ticks, the learners train on the other
 CPUs (torch releases the GIL in its kernels); each learner's steps are its own, in its own
 order, on its own generators, so the rows are the same bytes as with one thread.
