@@ -615,9 +615,9 @@ def learn_workers(cfg: Config) -> int:
     """The threads `fedmarl debug` takes gradient steps in (``run.learn_workers``; 0: one per CPU)."""
     if cfg.run.learn_workers > 0:
         return cfg.run.learn_workers
-    import os
+    from coordinator.experiments.sweep import cores
 
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    return cores()
 
 
 def exit_status(plan: Plan, coord) -> int:
