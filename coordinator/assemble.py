@@ -64,6 +64,8 @@ class Plan:
     opponents: list[str] = field(default_factory=list)
     """UAVs that fly a frozen copy of the first team's policy (``run.self_play_every``): in
     ``learning`` (their returns are columns) but learning nothing."""
+    initial_policies: dict | None = field(default=None, repr=False, compare=False)
+    """``run.init_from``'s policies per learning UAV, once loaded (``coordinator.warm_start``)."""
 
     @property
     def dt(self) -> float:

@@ -18,7 +18,14 @@ KEY = "run.init_from"
 
 def initial_policies(plan) -> dict:
     """``{learning UAV: agents.policy.Policy}`` of ``plan.config.run.init_from``; ConfigError
-    naming the key when the source is missing, or one of its policies does not fit this run."""
+    naming the key when the source is missing, or one of its policies does not fit this run.
+    Loaded once per plan (~0.8 s for an encircle run), then kept on it for every UAV it builds."""
+    if plan.initial_policies is None:
+        plan.initial_policies = _load(plan)
+    return plan.initial_policies
+
+
+def _load(plan) -> dict:
     from coordinator import assemble
     from coordinator.experiments import evaluate
     from fedmarl import config as fconfig
