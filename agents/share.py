@@ -20,7 +20,11 @@ Shared, per tick:
 * the forward pass of a learner several agents feed (``learner.shared``): one batched pass for
   all of them (``forward``), when this machine's kernels give every row the same bits as the
   per-agent passes (checked once per shape, :func:`rows_exact`). Each agent's exploration is
-  still drawn by the learner itself, in the agents' usual order.
+  still drawn by the learner itself, in the agents' usual order;
+* the agents' own dynamics (``step_own``): each agent's request is held until the first of
+  them is read (the next tick's state messages), then every in-process agent's rows on the
+  same judged World are stepped by one ``step_entities`` call, where that gives each agent the
+  bits of its own call (checked on the first batches of each layout, :class:`_OwnSteps`).
 
 Same bytes is not same layout: a shared observation is a row of one row-major stack, where the
 scenario's own ``observe`` may return another layout (encircle_v0's is column-major). Whatever
@@ -112,6 +116,61 @@ class _ObsEntry:
         self.forward: dict[int, tuple] = {}  # id(learner) -> (param version, output, members)
 
 
+class _OwnSteps:
+    """The own-dynamics requests of the in-process agents on one World, stepped in one call.
+
+    ``step_entities`` works row by row, so stepping the rows of several processes at once gives
+    each the values of its own call; whether it gives the same *bits* depends on the loops numpy
+    picks for the shapes (a one-row view can count as contiguous where a wider one does not).
+    So the first ``CHECKS`` batches of each layout are also stepped request by request and
+    compared; one difference and that layout is stepped request by request from then on.
+    """
+
+    CHECKS = 16
+
+    def __init__(self, share, sc, world):
+        self.share, self.sc, self.world = share, sc, world
+        self.requests: list[tuple[np.ndarray, np.ndarray]] = []  # (rows, action [W, A]) per request
+        self.out: list[np.ndarray] = []  # the stepped entity table of each request computed so far
+
+    def add(self, rows: np.ndarray, act: np.ndarray):
+        k = len(self.requests)
+        self.requests.append((rows, np.array(act, copy=True)))  # the caller's array may change
+        return lambda: self.result(k)
+
+    def _alone(self, rows, act) -> np.ndarray:
+        w = self.world
+        return self.sc.step_entities(w.ent[:, rows], rows, np.repeat(act[:, None, :], len(rows), axis=1), w)
+
+    def result(self, k: int) -> np.ndarray:
+        if k >= len(self.out):
+            self._step(self.requests[len(self.out) :])
+        return self.out[k]
+
+    def _step(self, todo) -> None:
+        w = self.world
+        layout = (id(self.sc), w.ent.shape, tuple(tuple(r.tolist()) for r, _ in todo))
+        left = self.share._step_checks.get(layout, self.CHECKS)
+        if len(todo) == 1 or left is False:
+            stepped = [self._alone(r, a) for r, a in todo]
+        else:
+            idx = np.concatenate([r for r, _ in todo])
+            acts = np.concatenate([np.repeat(a[:, None, :], len(r), axis=1) for r, a in todo], axis=1)
+            joint = self.sc.step_entities(w.ent[:, idx], idx, acts, w)
+            cuts = np.cumsum([len(r) for r, _ in todo])[:-1]
+            stepped = np.split(joint, cuts, axis=1)
+            if left:  # still checking this layout against each request's own call
+                alone = [self._alone(r, a) for r, a in todo]
+                same = all(x.tobytes() == y.tobytes() for x, y in zip(stepped, alone))
+                self.share._step_checks[layout] = left - 1 if same else False
+                stepped = alone
+            self.share.hits["own"] += len(todo) - 1
+        for (rows, _), part in zip(todo, stepped):
+            ent = w.ent.copy()
+            ent[:, rows] = part
+            self.out.append(ent)
+
+
 class TickShare:
     """Memo of one debug swarm's per-tick pure functions (see the module docstring).
 
@@ -143,7 +202,9 @@ class TickShare:
         self._obs: dict[int, _ObsEntry] = {}
         self._exact: dict[tuple, bool] = {}
         self._params: dict[int, list] = {}  # id(net) -> its parameters (walking the modules is slow)
-        self.hits = {"judge": 0, "reset": 0, "observe": 0, "state": 0, "forward": 0}
+        self._steps: dict[int, _OwnSteps] = {}  # id(World) -> the own-dynamics requests on it
+        self._step_checks: dict[tuple, int | bool] = {}  # layout -> batches left to check, False: inexact
+        self.hits = {"judge": 0, "reset": 0, "observe": 0, "state": 0, "forward": 0, "own": 0}
         self.misses = dict(self.hits)
 
     def attach(self) -> TickShare:
@@ -232,6 +293,18 @@ class TickShare:
         rows = np.ascontiguousarray(many(world, self._egos).transpose(1, 0, 2))
         self._gs = (world, sc, {j: k for k, j in enumerate(self._egos)}, list(rows))
         return self._gs[3][self._gs[2][e]]
+
+    # -- own dynamics ------------------------------------------------------------------------
+    def step_own(self, sc, now, rows: np.ndarray, act: np.ndarray):
+        """A function returning ``now.ent`` with ``rows`` stepped by ``act`` (``sc.step_entities``,
+        the agent's own rows), computed when first called, together with every other request
+        on the same World that is in by then (see :class:`_OwnSteps`)."""
+        batch = self._steps.get(id(now))
+        if batch is None or batch.world is not now or batch.sc is not sc:
+            batch = self._steps[id(now)] = _OwnSteps(self, sc, now)
+            while len(self._steps) > self.KEEP:
+                self._steps.pop(next(iter(self._steps)))
+        return batch.add(rows, act)
 
     # -- acting -------------------------------------------------------------------------------
     def forward(self, agent, obs: np.ndarray):

@@ -80,10 +80,15 @@ class ProcessStepper:
             return self.share.reset_put(self.sc, seed, now, idx, episodes, active, members_only)
         return now.put(idx, members_only(self.sc.reset(seed, idx, episodes)))
 
-    def step_own(self, now, act: np.ndarray, judged: bool) -> np.ndarray:
+    def step_own(self, now, act: np.ndarray, judged: bool):
         """The entity rows after one step of our own rows only (the others step themselves in
         their processes); owned rows (a fighter's missiles) get the owner's action. ``judged``:
-        ``now`` is the referee's World of this tick, nothing reset since."""
+        ``now`` is the referee's World of this tick, nothing reset since.
+
+        In debug (a tick share), a function that returns them when called: the share steps the
+        rows of every in-process agent on the same World in one call (``agents.share``)."""
+        if self.share is not None:
+            return self.share.step_own(self.sc, now, self.rows, act)
         ent = now.ent.copy()
         k = len(self.rows)
         ent[:, self.rows] = self.sc.step_entities(

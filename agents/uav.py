@@ -249,7 +249,7 @@ class UavAgent:
         self._epoch_start_tick = 0
         self.active = np.ones(len(self.ents), dtype=bool)
         # The worlds: the truth of the last tick, its actions, the episodes in flight.
-        self.world: World | None = None
+        self.world = None  # World | None (a property: see there)
         self.prev_world: World | None = None
         self.prev_actions = np.zeros((W, len(self.ents), scenario.act_dim), dtype=np.float32)
         self.own_arrival_obs = np.zeros((W, self.obs_dim), dtype=np.float32)
@@ -277,6 +277,19 @@ class UavAgent:
         self.compute_s = 0.0  # wall time inside our own tick work (publish + advance), for the sync-cost figure
         self.bad_messages = 0
         self.stats: dict[str, float] = {}
+
+    @property
+    def world(self) -> World | None:
+        """The truth of our last tick, our own rows stepped (computed here on first read when
+        the debug share defers our own dynamics to step every in-process agent's at once)."""
+        if self._world_later is not None:
+            now, later = self._world_later
+            self._world, self._world_later = _with(now, ent=later()), None
+        return self._world
+
+    @world.setter
+    def world(self, world: World | None) -> None:
+        self._world, self._world_later = world, None
 
     def open(self) -> UavAgent:
         """Start the I/O: subscribe, watch the run's tokens, declare ours (once)."""
@@ -592,7 +605,10 @@ class UavAgent:
         self.prev_world = now
         self.prev_actions = np.zeros_like(actions)
         self.prev_actions[:, self.e] = act
-        self.world = _with(now, ent=ent)
+        if callable(ent):  # debug: stepped with the other agents' rows when first read (`world`)
+            self._world, self._world_later = None, (now, ent)
+        else:
+            self.world = _with(now, ent=ent)
         self.fed.round(t, self.prog)
         self._end_tick(t)
 

@@ -14,10 +14,14 @@ issue's bar) it prints
 * ``sim``: the vectorized simulator alone (``sim.make_vec`` at the same W, random actions);
 * ``learn``: the learners alone, per tick as the runtime feeds them (each learner gets one
   W-row batch per agent that feeds it, then one ``update()``), over every learner of the swarm;
+  an on-policy learner is timed over at least one whole rollout and its update, so that the
+  update's cost is spread over the ticks that fill it;
 * ``bound``: world-steps/s if a tick cost nothing but the simulator's step and those updates
   (``1 / (1/sim + 1/learn)``, one CPU); ``ratio`` is the runtime's figure over it;
 * ``ws/CPU-s`` (debug): world-steps per CPU second of the swarm's process, which a machine
-  busy with other jobs disturbs much less than the wall-clock figure.
+  busy with other jobs disturbs much less than the wall-clock figure; ``ratio (CPU)`` is it
+  over the bound. The bounds are timed in CPU seconds of this process (one thread: the same
+  as wall seconds on a quiet machine), so they hold on a busy one too.
 
 With ``--base DIR`` every runtime figure is measured for that tree too (``PYTHONPATH=DIR``),
 the two interleaved repeat by repeat so that a busy machine slows both alike; ``x base`` is
@@ -79,6 +83,31 @@ def warm_sets(plan) -> list[str]:
         batch = plan.learner_params.get("batch_size", fields["batch_size"].default)
         return [f"learner.learning_starts={int(batch)}"]
     return []
+
+
+def ticks_for(plan, ticks: int) -> int:
+    """``ticks``, or for an on-policy learner (a rollout, ``time_horizon``) enough ticks to fill
+    one rollout and take its update, as the learner bound does."""
+    from agents.learners import learner_config_cls
+
+    try:
+        cls = learner_config_cls(plan.config.learner.algo)
+    except (KeyError, ValueError):
+        return ticks
+    if not getattr(cls, "ON_POLICY", False) or not _has(plan, "buffer_size"):
+        return ticks
+    fields = cls.__dataclass_fields__
+    size = int(plan.learner_params.get("buffer_size", fields["buffer_size"].default))
+    sc, W = plan.scenario, plan.config.scenario.worlds
+    per_learner = max(
+        (
+            sum(1 for v in plan.learning if sc.teams[sc.entity_index(v)] == sc.teams[sc.entity_index(u)])
+            for u in plan.learning
+        ),
+        default=1,
+    )
+    streams = W * (per_learner if plan.shared else 1)
+    return max(ticks, -(-size // streams) + 20)
 
 
 # --------------------------------------------------------------------------- the runtime
@@ -166,12 +195,12 @@ def sim_ws(plan, seconds: float) -> float:
 
     for _ in range(20):
         venv.step(actions())
-    steps, t0 = 0, time.perf_counter()
-    while time.perf_counter() - t0 < seconds:
+    steps, t0 = 0, time.process_time()
+    while time.process_time() - t0 < seconds:
         for _ in range(20):
             venv.step(actions())
         steps += 20
-    return steps * W / (time.perf_counter() - t0)
+    return steps * W / (time.process_time() - t0)
 
 
 def _transition(rng, learner, W: int, act_space):
@@ -235,18 +264,23 @@ def learn_ws(plan, seconds: float) -> float | None:
         space = sc.action_space(sc.entity_index(uav))
         batches = [[_transition(rng, learner, W, space) for _ in range(feeds)] for _ in range(8)]
 
-        def tick(i):
+        if feeds > 1 and hasattr(learner, "feed_streams"):
+            learner.feed_streams(list(range(feeds)))  # a team's step is all its members' batches
+
+        def tick(i) -> bool:
             for s, b in enumerate(batches[i % 8]):
                 learner.observe(dataclasses.replace(b, stream=s))
-            learner.update()
+            return bool(learner.update())
 
         for i in range(10):
             tick(i)
-        n, t0 = 0, time.perf_counter()
-        while time.perf_counter() - t0 < seconds:
-            tick(n)
+        # Until `seconds` have passed and an update was taken in the window: an on-policy
+        # learner updates once per rollout, so its window spans a whole one.
+        n, learned, t0 = 0, False, time.process_time()
+        while time.process_time() - t0 < seconds or not learned:
+            learned = tick(n) or learned
             n += 1
-        built[key] = (time.perf_counter() - t0) / n
+        built[key] = (time.process_time() - t0) / n
         total += built[key]
     return W / total
 
@@ -293,6 +327,8 @@ def main(argv=None) -> int:
             s_ws = sim_ws(plan, args.bound_seconds)
             l_ws = learn_ws(plan, args.bound_seconds)
             bound = 1.0 / (1.0 / s_ws + (1.0 / l_ws if l_ws else 0.0))
+            print(f"{case:<22} bounds (CPU) sim {_num(s_ws)}  learn {_num(l_ws)}  bound {_num(bound)}", flush=True)
+        ticks = ticks_for(plan, args.ticks)
         for mode in modes:
             if mode not in case_modes:
                 continue
@@ -300,7 +336,7 @@ def main(argv=None) -> int:
             cpu: dict[str, list[float]] = {name: [] for name, _ in trees}
             for _ in range(args.repeats):
                 for name, tree in trees:
-                    v = runtime_ws(tree, mode, cfg_name, sets, args.ticks, args.timeout)
+                    v = runtime_ws(tree, mode, cfg_name, sets, ticks, args.timeout)
                     if v is not None:
                         got[name].append(v[0])
                         if v[1] is not None:
@@ -345,7 +381,7 @@ def _table(rows, names) -> str:
     head += [f"{n} ws/CPU-s" for n in names]
     if "base" in names:
         head.append("x base (CPU)")
-    head += ["sim alone", "learn alone", "bound", "ratio (now)"]
+    head += ["sim alone", "learn alone", "bound", "ratio (now)", "ratio (CPU)"]
     out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         cells = [r["case"], r["mode"], str(r["W"])] + [_num(r.get("ws_" + n)) for n in names]
@@ -357,7 +393,9 @@ def _table(rows, names) -> str:
             a, b = r.get("cpu_now"), r.get("cpu_base")
             cells.append(f"{a / b:.2f}x" if a and b else "—")
         ratio = r["ws_now"] / r["bound"] if r.get("ws_now") and r.get("bound") else None
-        cells += [_num(r["sim"]), _num(r["learn"]), _num(r["bound"]), "—" if ratio is None else f"{ratio:.0%}"]
+        ratio_cpu = r["cpu_now"] / r["bound"] if r.get("cpu_now") and r.get("bound") else None
+        cells += [_num(r["sim"]), _num(r["learn"]), _num(r["bound"])]
+        cells += ["—" if x is None else f"{x:.0%}" for x in (ratio, ratio_cpu)]
         out.append("| " + " | ".join(cells) + " |")
     return "\n".join(out)
 

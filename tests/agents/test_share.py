@@ -114,6 +114,7 @@ def test_sharing_writes_the_same_rows_on_encircle_with_faults(tmp_path):
     on, agents = _run(tmp_path, "on", [], share=True, config=None, base=ENCIRCLE)
     share = agents[0].share
     assert share.hits["observe"] > 0 and share.hits["judge"] > 0  # the shared path really ran
+    assert share.hits["own"] > 0  # and the agents' own dynamics were stepped together
     off, _ = _run(tmp_path, "off", [], share=False, config=None, base=ENCIRCLE)
     assert _rows(on) == _rows(off)
     assert len(_rows(on)[0].splitlines()) > 4 and len(_rows(on)[1].splitlines()) > 1
@@ -230,6 +231,80 @@ def test_a_shared_judgement_is_one_of_the_same_team_link_mask():
     own = sc.judge(prev, now, acts, cut_off=cut)
     assert gated.info_array.tobytes() == own.info_array.tobytes()
     assert share.judge(sc, prev, now, acts) is not gated  # and no mask is not that mask
+
+
+def _own_requests(sc, W, seed=3):
+    """A judged dogfight World and a random action for every process, as the agents hold them."""
+    prev = sc.reset(seed, np.arange(W), np.zeros(W, dtype=np.int64))
+    rng = np.random.default_rng(seed)
+    acts = rng.uniform(-1, 1, (W, sc.n_entities, 3)).astype(np.float32)
+    now = sc.tick(prev, acts).world
+    procs = list(sc.process_entities)
+    return now, [(np.asarray(sc.owned_rows(j), dtype=np.intp), acts[:, j]) for j in procs]
+
+
+def _alone(sc, now, rows, act):
+    ent = now.ent.copy()
+    ent[:, rows] = sc.step_entities(now.ent[:, rows], rows, np.repeat(act[:, None, :], len(rows), axis=1), now)
+    return ent
+
+
+@pytest.mark.parametrize("W", [1, 2, 8])
+def test_own_dynamics_stepped_together_give_each_agent_its_own_bits(W):
+    """Every process's rows (a fighter and its missile slots) stepped in one call: each agent
+    gets the bytes of its own step, after the checked batches too, and the joint call ran."""
+    sc = sim.make_core("dogfight_v0", n_blue=3, n_red=2)
+    share = TickShare([])
+    for tick in range(share_mod._OwnSteps.CHECKS + 4):
+        now, reqs = _own_requests(sc, W, seed=tick)
+        later = [share.step_own(sc, now, rows, act) for rows, act in reqs]
+        for (rows, act), get in zip(reqs, later):
+            assert get().tobytes() == _alone(sc, now, rows, act).tobytes()
+    assert share.hits["own"] == (len(reqs) - 1) * (share_mod._OwnSteps.CHECKS + 4)
+    layouts = list(share._step_checks.values())
+    assert layouts and all(v is False or v == 0 for v in layouts)  # checked, then exact or off
+
+
+def test_a_layout_that_steps_other_bits_together_is_stepped_alone():
+    """A scenario whose joint step differs in the last bit from the separate ones: the check
+    sees it, hands out the separate results, and steps that layout alone from then on."""
+    sc = sim.make_core("dogfight_v0", n_blue=3, n_red=2)
+    real = sc.step_entities
+
+    class Skewed:
+        def __getattr__(self, name):
+            return getattr(sc, name)
+
+        def step_entities(self, ent, idx, actions, world):
+            out = real(ent, idx, actions, world)
+            return out if len(idx) <= 3 else np.nextafter(out, np.inf)  # wider calls: other bits
+
+    odd = Skewed()
+    share = TickShare([])
+    for tick in range(3):
+        now, reqs = _own_requests(sc, 2, seed=tick)
+        later = [share.step_own(odd, now, rows, act) for rows, act in reqs]
+        for (rows, act), get in zip(reqs, later):
+            assert get().tobytes() == _alone(sc, now, rows, act).tobytes()
+    assert list(share._step_checks.values()) == [False]
+
+
+def test_an_agent_reading_its_step_before_the_others_ask_gets_its_own():
+    """A request read before the next one is in is stepped on its own; the later ones still
+    get theirs."""
+    sc = sim.make_core("avoid_v0", n_uavs=4)
+    W = 3
+    prev = sc.reset(0, np.arange(W), np.zeros(W, dtype=np.int64))
+    acts = np.random.default_rng(0).integers(0, 9, (W, 4, 1)).astype(np.float32)
+    now = sc.tick(prev, acts).world
+    share = TickShare([])
+    first = share.step_own(sc, now, np.array([0]), acts[:, 0])
+    got0 = first()
+    rest = [share.step_own(sc, now, np.array([j]), acts[:, j]) for j in (1, 2, 3)]
+    assert got0.tobytes() == _alone(sc, now, np.array([0]), acts[:, 0]).tobytes()
+    for j, get in zip((1, 2, 3), rest):
+        assert get().tobytes() == _alone(sc, now, np.array([j]), acts[:, j]).tobytes()
+    assert share.hits["own"] == 2  # the three later requests in one call
 
 
 def _layouts(x: np.ndarray):
