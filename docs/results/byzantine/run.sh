@@ -44,6 +44,10 @@ cell() {  # name, sets...
   echo "$setting $name seed $seed done"
 }
 cell honest --set fed.max_update_norm=0
+# The robust aggregators with nobody attacking: what each costs by itself (2of8 only).
+[ "$setting" = 1of3 ] || cell honest_median --set fed.strategy=median --set fed.max_update_norm=0
+[ "$setting" = 1of3 ] || cell honest_trimmed --set fed.strategy=trimmed_mean --set fed.trim_ratio=$trim \
+    --set fed.max_update_norm=0
 for attack in scale sign_flip random; do
   att=(--set "fed.byzantine=$byz" --set fed.byzantine_attack=$attack)
   cell ${attack}_fedavg "${att[@]}" --set fed.max_update_norm=0

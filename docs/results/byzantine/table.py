@@ -106,6 +106,7 @@ def _fmt(values, digits=1) -> str:
 
 def order(setting: str) -> list[tuple[str, str]]:
     rows = [("honest", "honest (no attacker), FedAvg")]
+    rows += [(f"honest_{d}", f"honest (no attacker), {label}") for d, label in DEFENCES if d in ("median", "trimmed")]
     for a in ATTACKS:
         rows += [(f"{a}_{d}", f"{a}: {label}") for d, label in DEFENCES]
     return rows
