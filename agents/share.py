@@ -38,6 +38,8 @@ from typing import Any
 
 import numpy as np
 
+from agents.stepper import step_rows
+
 
 def _eq(a, b) -> bool:
     """Same array bytes (and shape and dtype); identity first."""
@@ -139,8 +141,7 @@ class _OwnSteps:
         return lambda: self.result(k)
 
     def _alone(self, rows, act) -> np.ndarray:
-        w = self.world
-        return self.sc.step_entities(w.ent[:, rows], rows, np.repeat(act[:, None, :], len(rows), axis=1), w)
+        return step_rows(self.sc, self.world, rows, act)
 
     def result(self, k: int) -> np.ndarray:
         if k >= len(self.out):
@@ -164,7 +165,8 @@ class _OwnSteps:
                 same = all(x.tobytes() == y.tobytes() for x, y in zip(stepped, alone))
                 self.share._step_checks[layout] = left - 1 if same else False
                 stepped = alone
-            self.share.hits["own"] += len(todo) - 1
+            else:
+                self.share.hits["own"] += len(todo) - 1  # calls saved
         for (rows, _), part in zip(todo, stepped):
             ent = w.ent.copy()
             ent[:, rows] = part

@@ -19,6 +19,12 @@ import numpy as np
 from sim.core import Scenario
 
 
+def step_rows(sc, now, rows: np.ndarray, act: np.ndarray) -> np.ndarray:
+    """``[W, k, D]``: entity ``rows`` of ``now`` one step on, every row under the process's
+    action ``act [W, A]`` (owned rows, a fighter's missiles, get their owner's)."""
+    return sc.step_entities(now.ent[:, rows], rows, np.repeat(act[:, None, :], len(rows), axis=1), now)
+
+
 class OneJudgement:
     """The referee's decision on one world from a scenario's scalar path (Python values); the
     arrays of ``sim.core.Judgement`` (same values) are built only when read."""
@@ -90,10 +96,7 @@ class ProcessStepper:
         if self.share is not None:
             return self.share.step_own(self.sc, now, self.rows, act)
         ent = now.ent.copy()
-        k = len(self.rows)
-        ent[:, self.rows] = self.sc.step_entities(
-            now.ent[:, self.rows], self.rows, np.repeat(act[:, None, :], k, axis=1), now
-        )
+        ent[:, self.rows] = step_rows(self.sc, now, self.rows, act)
         return ent
 
 

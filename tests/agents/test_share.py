@@ -260,9 +260,11 @@ def test_own_dynamics_stepped_together_give_each_agent_its_own_bits(W):
         later = [share.step_own(sc, now, rows, act) for rows, act in reqs]
         for (rows, act), get in zip(reqs, later):
             assert get().tobytes() == _alone(sc, now, rows, act).tobytes()
-    assert share.hits["own"] == (len(reqs) - 1) * (share_mod._OwnSteps.CHECKS + 4)
-    layouts = list(share._step_checks.values())
-    assert layouts and all(v is False or v == 0 for v in layouts)  # checked, then exact or off
+    (left,) = share._step_checks.values()  # one layout, checked: exact (0 left) or off (False)
+    assert left is False or left == 0
+    # The joint call served the 4 ticks after the checks, where the layout was exact (here it
+    # is, at every W tried); where it was not, nothing was saved.
+    assert share.hits["own"] == (0 if left is False else (len(reqs) - 1) * 4)
 
 
 def test_a_layout_that_steps_other_bits_together_is_stepped_alone():
@@ -304,7 +306,7 @@ def test_an_agent_reading_its_step_before_the_others_ask_gets_its_own():
     assert got0.tobytes() == _alone(sc, now, np.array([0]), acts[:, 0]).tobytes()
     for j, get in zip((1, 2, 3), rest):
         assert get().tobytes() == _alone(sc, now, np.array([j]), acts[:, j]).tobytes()
-    assert share.hits["own"] == 2  # the three later requests in one call
+    assert len(share._step_checks) == 1  # the three later requests in one (checked) call
 
 
 def _layouts(x: np.ndarray):
