@@ -201,7 +201,10 @@ class TickShare:
         self._judged: tuple | None = None
         self._put: tuple | None = None
         self._worlds: dict[int, Any] = {}  # id -> World this share produced (kept alive: ids stay unique)
-        self._obs: dict[int, _ObsEntry] = {}
+        # (id(World), the group's first entity) -> its observations: one entry per observation
+        # space, so a team's entry outlives the other team's observing the same World.
+        self._obs: dict[tuple[int, int], _ObsEntry] = {}
+        self._keep_obs = self.KEEP * max(1, len({g[0] for g in self._group.values()}))
         self._exact: dict[tuple, bool] = {}
         self._params: dict[int, list] = {}  # id(net) -> its parameters (walking the modules is slow)
         self._steps: dict[int, _OwnSteps] = {}  # id(World) -> the own-dynamics requests on it
@@ -265,19 +268,20 @@ class TickShare:
     def observe(self, sc, world, e: int, age):
         """``sc.observe(world, e, age)``; for a World this share produced, one ``observe_many``
         for every in-process entity of e's observation space, each then taking its row."""
-        ent = self._obs.get(id(world))
+        es = self._group.get(e, [e])
+        key = (id(world), es[0])
+        ent = self._obs.get(key)
         if ent is not None and ent.world is world and ent.sc is sc and _eq(ent.age, age) and e in ent.pos:
             self.hits["observe"] += 1
             return ent.rows[ent.pos[e]]
         if self._worlds.get(id(world)) is not world:
             return sc.observe(world, e, age)  # this agent's own view: nobody else sees it
         self.misses["observe"] += 1
-        es = self._group.get(e, [e])
         # [W, k, d] -> [k, W, d]: each entity's rows contiguous, as observe gives them.
         stack = np.ascontiguousarray(sc.observe_many(world, es, age).transpose(1, 0, 2))
         ent = _ObsEntry(world, None if age is None else np.array(age, copy=True), sc, stack, es)
-        self._obs[id(world)] = ent
-        while len(self._obs) > self.KEEP:
+        self._obs[key] = ent
+        while len(self._obs) > self._keep_obs:
             self._obs.pop(next(iter(self._obs)))
         return ent.rows[ent.pos[e]]
 

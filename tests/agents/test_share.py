@@ -213,6 +213,22 @@ def test_own_views_are_not_shared():
     assert not share_mod.same_world(world, world.replace(ent=world.ent + 1.0))
 
 
+def test_each_team_observes_a_world_once_whoever_observes_between():
+    """Two observation spaces (dogfight's teams): a red fighter observing the shared World does
+    not evict blue's observations of it, so the last blue fighter gets its row from the first
+    blue call (one observe_many per team per World)."""
+    sc = sim.make_core("dogfight_v0", n_blue=3, n_red=2)
+    W = 2
+    prev = sc.reset(0, np.arange(W), np.zeros(W, dtype=np.int64))
+    acts = np.zeros((W, sc.n_entities, 3), dtype=np.float32)
+    agents = [SimpleNamespace(share=None, e=e, sc=sc, learner=None) for e in range(sc.n_entities)]
+    share = TickShare(agents).attach()
+    now = share.judge(sc, prev, sc.tick(prev, acts).world, acts).world  # a World the share made
+    for e in (1, 3, 4, 2, 0):  # blue, red, red, blue, blue: the scheduler's order puts trainers last
+        assert share.observe(sc, now, e, None).tobytes() == sc.observe(now, e, None).tobytes()
+    assert share.misses["observe"] == 2 and share.hits["observe"] == 3
+
+
 def test_a_shared_judgement_is_one_of_the_same_team_link_mask():
     """The team-link mask (agents.team_link) is an input of the referee like the worlds: a
     judgement is handed on only for the same mask bytes."""
