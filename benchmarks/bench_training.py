@@ -86,8 +86,10 @@ def warm_sets(plan) -> list[str]:
 
 
 def ticks_for(plan, ticks: int) -> int:
-    """``ticks``, or for an on-policy learner (a rollout, ``time_horizon``) enough ticks to fill
-    one rollout and take its update, as the learner bound does."""
+    """``ticks``, or for an on-policy learner (``ON_POLICY``: it learns once per rollout) enough
+    ticks to fill one rollout and take its update, as the learner bound does."""
+    from collections import Counter
+
     from agents.learners import learner_config_cls
 
     try:
@@ -96,17 +98,10 @@ def ticks_for(plan, ticks: int) -> int:
         return ticks
     if not getattr(cls, "ON_POLICY", False) or not _has(plan, "buffer_size"):
         return ticks
-    fields = cls.__dataclass_fields__
-    size = int(plan.learner_params.get("buffer_size", fields["buffer_size"].default))
+    size = int(plan.learner_params.get("buffer_size", cls.__dataclass_fields__["buffer_size"].default))
     sc, W = plan.scenario, plan.config.scenario.worlds
-    per_learner = max(
-        (
-            sum(1 for v in plan.learning if sc.teams[sc.entity_index(v)] == sc.teams[sc.entity_index(u)])
-            for u in plan.learning
-        ),
-        default=1,
-    )
-    streams = W * (per_learner if plan.shared else 1)
+    team_sizes = Counter(sc.teams[sc.entity_index(u)] for u in plan.learning)  # a shared learner's feeders
+    streams = W * (max(team_sizes.values(), default=1) if plan.shared else 1)
     return max(ticks, -(-size // streams) + 20)
 
 
