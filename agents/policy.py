@@ -138,6 +138,43 @@ class Policy:
         return a[0] if single else a
 
 
+class SampledPolicy:
+    """A stochastic policy's actions drawn from its distribution, not its mode: what ML-Agents'
+    inference does by default, and how PPO acts while it trains (``PPOLearner.act``).
+
+    ``gaussian_tanh``: ``tanh(μ + σ·ε)``; ``categorical``: each branch by Gumbel-max. The draws
+    come from a generator of its own (``seed``), so an evaluation stays reproducible. A
+    deterministic kind has nothing to draw: ValueError naming it.
+    """
+
+    STOCHASTIC = ("gaussian_tanh", "categorical")
+
+    def __init__(self, policy: Policy, seed: int) -> None:
+        kind = policy.spec["kind"]
+        if kind not in self.STOCHASTIC:
+            raise ValueError(
+                f"a {kind!r} policy is deterministic, there is nothing to sample (stochastic kinds: {self.STOCHASTIC})"
+            )
+        self.policy, self.kind = policy, kind
+        self.gen = torch.Generator().manual_seed(int(seed))
+
+    @torch.no_grad()
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        x = np.asarray(obs, dtype=np.float32)
+        if x.ndim != 2 or x.shape[1] != self.policy.obs_dim:
+            raise ValueError(f"obs: expected shape [B, {self.policy.obs_dim}], got {np.shape(obs)}")
+        net = self.policy.net
+        out = net(canonical(torch.from_numpy(x)))
+        if self.kind == "gaussian_tanh":
+            noise = torch.randn(out.shape, generator=self.gen)
+            return torch.tanh(out + noise * torch.exp(net.log_std)).numpy()
+        cols = []
+        for logits in out.split(self.policy._nvec, dim=-1):
+            u = torch.rand(logits.shape, generator=self.gen).clamp_(1e-12, 1.0)
+            cols.append((logits - torch.log(-torch.log(u))).argmax(dim=-1))
+        return torch.stack(cols, dim=-1).to(torch.float32).numpy()
+
+
 def export_policy(source: str | os.PathLike, dest: str | os.PathLike) -> None:
     """A learner checkpoint's actor alone, in ``dest``: what ``fedmarl eval`` flies, a fraction of
     the size (no critic, no optimizer moments, no buffer). Marked ``policy_only``, so a learner

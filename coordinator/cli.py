@@ -180,6 +180,12 @@ def parser() -> argparse.ArgumentParser:
         default="uav",
         help="each UAV's own learner (default) or its federation group's latest global model",
     )
+    p.add_argument(
+        "--sample",
+        action="store_true",
+        help="draw each action from a stochastic policy's distribution (PPO), as in training; "
+        "default: its most likely action",
+    )
     p.add_argument("--out", metavar="DIR", help="output directory (default RUN_DIR/eval/<digest>)")
 
     p = sub.add_parser(
@@ -366,7 +372,13 @@ def cmd_eval(args) -> int:
 
     try:
         res = evaluate.evaluate(
-            args.source, args.sets, episodes=args.episodes, seed=args.seed, out=args.out, policy=args.policy
+            args.source,
+            args.sets,
+            episodes=args.episodes,
+            seed=args.seed,
+            out=args.out,
+            policy=args.policy,
+            sample=args.sample,
         )
     except CheckpointError as exc:
         return _fail(f"bad checkpoint: {exc}")

@@ -20,6 +20,8 @@ RANDOM_POLICY = 13
 """The uniform actions of ``learner.algo = "random"``, counters: the entity index."""
 BYZANTINE = 0xB12
 """A Byzantine member's poisoned update (``agents.attack``), counters: entity index, round."""
+EVAL_SAMPLING = 17
+"""``fedmarl eval --sample``: the draws of each UAV's stochastic policy, counters: the entity index."""
 
 EVAL_SEED_OFFSET = 1000
 """``fedmarl eval`` (and ``sweep --eval``) flies the episodes of seed ``run.seed + 1000``: never

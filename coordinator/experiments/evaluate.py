@@ -267,6 +267,7 @@ class EvalPlan:
     episodes: int
     per_world: int
     source: Source
+    sample: bool = False  # actions drawn from the policies' distributions (--sample), not their modes
 
 
 def prepare(
@@ -276,6 +277,7 @@ def prepare(
     seed: int | None = None,
     out: str | Path | None = None,
     policy: str = "uav",
+    sample: bool = False,
 ) -> EvalPlan:
     """Validate everything and create the output directory; nothing runs yet."""
     from coordinator import assemble
@@ -328,16 +330,43 @@ def prepare(
     # Episode k of a world ends by tick (k + 1) * max_steps: this budget lets all m of every world end.
     all_sets = all_sets + ["run.episodes=0", f"run.max_ticks={m * int(plan.scenario.max_steps) + 1}"]
     cfg = fconfig.load_config(base_path, all_sets)
-    out_dir = Path(out) if out else src.run_dir / "eval" / _digest(src, all_sets, episodes, policy)
+    if sample:
+        kinds = sorted({lp.policy.spec["kind"] for lp in pol.values()} - set(_sampled_kinds()))
+        if kinds or not pol:
+            raise ConfigError(
+                "--sample",
+                f"needs stochastic policies ({', '.join(_sampled_kinds())}); this run's are {kinds or 'none'}",
+            )
+    out_dir = Path(out) if out else src.run_dir / "eval" / _digest(src, all_sets, episodes, policy, sample)
     _clear_eval_dir(out_dir)
     plan = assemble.plan_from_config(cfg, out_dir, "debug")
     plan.rundir.write_text("config.toml", fconfig.dump_toml(cfg))
-    return EvalPlan(plan, trained, pol, all_sets, s, episodes, m, src)
+    return EvalPlan(plan, trained, pol, all_sets, s, episodes, m, src, sample)
 
 
-def _digest(src: Source, sets, episodes, policy) -> str:
-    text = json.dumps([str(src.path), list(sets), episodes, policy])
-    return hashlib.sha256(text.encode()).hexdigest()[:10]
+def _sampled_kinds() -> tuple[str, ...]:
+    from agents.policy import SampledPolicy
+
+    return SampledPolicy.STOCHASTIC
+
+
+def _digest(src: Source, sets, episodes, policy, sample=False) -> str:
+    parts = [str(src.path), list(sets), episodes, policy] + (["sample"] if sample else [])  # old digests stay
+    return hashlib.sha256(json.dumps(parts).encode()).hexdigest()[:10]
+
+
+def _acting(ep: EvalPlan, u: str, lp: Loaded | None):
+    """What UAV ``u`` flies: its policy's mode, or with ``--sample`` a draw from it, from a
+    generator of its own (the evaluation's seed and the UAV's index)."""
+    if lp is None:
+        return None
+    if not ep.sample:
+        return lp.policy.act
+    from agents.policy import SampledPolicy
+    from fedmarl import streams
+
+    e = ep.plan.scenario.entity_index(u)
+    return SampledPolicy(lp.policy, int(streams.sequence(ep.seed, streams.EVAL_SAMPLING, e).generate_state(1)[0]))
 
 
 def _clear_eval_dir(d: Path) -> None:
@@ -448,8 +477,7 @@ def run(ep: EvalPlan, recorder: TrajectoryRecorder | None = None) -> dict:
         p = plan
         if recorder is not None and i == 0:
             p = dataclasses.replace(plan, scenario=recorder.wrap(plan.scenario))
-        lp = ep.policies.get(u)
-        agents.append(assemble.build_agent(p, u, b, policy=lp.policy.act if lp is not None else None))
+        agents.append(assemble.build_agent(p, u, b, policy=_acting(ep, u, ep.policies.get(u))))
     if recorder is not None:
         recorder.bind(agents[0])
     lead = agents[0]
@@ -487,6 +515,7 @@ def run(ep: EvalPlan, recorder: TrajectoryRecorder | None = None) -> dict:
         "worlds": plan.config.scenario.worlds,
         "overrides": ep.sets,
         "policies": {u: lp.origin for u, lp in sorted(ep.policies.items())},
+        "actions": "sampled" if ep.sample else "greedy",
         "outcome_keys": keys,
         "metrics": stats.episode_metrics(rows, keys),
         "timing": {"wall_s": round(wall, 3), "world_steps": summary["world_steps"]},
@@ -528,7 +557,8 @@ def markdown(result: dict) -> str:
         f"# Evaluation of {result['source']}",
         "",
         f"{result['episodes']} episodes of {result['scenario']}, seed {result['seed']}, "
-        f"{result['worlds']} worlds; overrides: `{' '.join(result['overrides'])}`",
+        f"{result['worlds']} worlds, {result.get('actions', 'greedy')} actions; "
+        f"overrides: `{' '.join(result['overrides'])}`",
         "",
     ]
     if result["policies"]:
@@ -546,6 +576,7 @@ def evaluate(
     out=None,
     policy: str = "uav",
     recorder: TrajectoryRecorder | None = None,
+    sample: bool = False,
 ) -> dict:
     """:func:`prepare` then :func:`run`."""
-    return run(prepare(arg, sets, episodes, seed, out, policy), recorder)
+    return run(prepare(arg, sets, episodes, seed, out, policy, sample), recorder)

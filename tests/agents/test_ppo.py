@@ -272,3 +272,36 @@ def test_ppo_adds_the_curiosity_bonus_and_trains_the_module_with_the_critic(rng)
         off2.observe(tr)
         on2.observe(tr)
     assert off2.update()["value_loss"] != on2.update()["value_loss"]
+
+
+@pytest.mark.parametrize(
+    "space",
+    [gym.spaces.Box(-1, 1, (2,)), gym.spaces.MultiDiscrete([3, 4])],
+    ids=["gaussian", "categorical"],
+)
+def test_a_sampled_policy_draws_as_ppo_acts_in_training(space):
+    """`fedmarl eval --sample` (agents.policy.SampledPolicy) flies the learner's own exploring
+    draw: the same generator seed gives the bits of `PPOLearner.act(explore=True)`, and the
+    draws differ from the greedy mode."""
+    from agents.policy import SampledPolicy
+
+    learner = make_learner("ppo", obs_dim=5, action_space=space, seed=3, hidden=[16, 16])
+    with torch.no_grad():  # away from the initial near-zero outputs, so draws and modes differ
+        for p in learner.actor.parameters():
+            p.add_(torch.randn(p.shape, generator=torch.Generator().manual_seed(1)) * 0.5)
+    obs = np.random.default_rng(0).uniform(-1, 1, (64, 5)).astype(np.float32)
+    sampled = SampledPolicy(learner.policy, seed=11)
+    learner.torch_gen = torch.Generator().manual_seed(11)
+    for _ in range(3):
+        assert sampled(obs).tobytes() == learner.act(obs, explore=True).tobytes()
+    assert not np.array_equal(sampled(obs), learner.policy.act(obs))
+    again = SampledPolicy(learner.policy, seed=11)
+    assert again(obs).tobytes() == SampledPolicy(learner.policy, seed=11)(obs).tobytes()
+
+
+def test_a_deterministic_policy_has_nothing_to_sample():
+    from agents.policy import SampledPolicy
+
+    q = make_learner("mad3qn", obs_dim=4, action_space=gym.spaces.Discrete(3), seed=0)
+    with pytest.raises(ValueError, match="'q_argmax' policy is deterministic"):
+        SampledPolicy(q.policy, seed=0)

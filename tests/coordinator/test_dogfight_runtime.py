@@ -272,3 +272,24 @@ def test_self_play_needs_a_second_team_and_the_team_s_learner_in_one_process(tmp
     ):
         p = fedmarl(mode, "dogfight_5v5", "--quiet", "--out", str(tmp_path / mode), *sets(extra), check=False)
         assert p.returncode != 0 and "run.self_play_every" in p.stderr and words in p.stderr, p.stderr
+
+
+def test_eval_sample_flies_the_team_policy_s_draws_reproducibly(tmp_path):
+    """`fedmarl eval --sample`: actions drawn from the trained PPO policy (the same rows twice
+    for one seed, other rows than its greedy mode), marked in eval.json; a run without a
+    stochastic policy is refused naming --sample."""
+    from coordinator.experiments import evaluate
+
+    run = tmp_path / "d"
+    fedmarl("debug", "dogfight_5v5", "--quiet", "--out", str(run), *sets(PPO_SMALL, ["learner.shared=true"]))
+    a = evaluate.evaluate(run, episodes=6, seed=5, out=tmp_path / "a", sample=True)
+    b = evaluate.evaluate(run, episodes=6, seed=5, out=tmp_path / "b", sample=True)
+    greedy = evaluate.evaluate(run, episodes=6, seed=5, out=tmp_path / "g")
+    assert (tmp_path / "a" / "episodes.csv").read_bytes() == (tmp_path / "b" / "episodes.csv").read_bytes()
+    assert (tmp_path / "a" / "episodes.csv").read_bytes() != (tmp_path / "g" / "episodes.csv").read_bytes()
+    assert a["actions"] == "sampled" and greedy["actions"] == "greedy" and len(b["rows"]) == 6
+    assert json.loads((tmp_path / "a" / "eval.json").read_text())["actions"] == "sampled"
+    scripted = tmp_path / "r"
+    fedmarl("debug", "dogfight_5v5", "--quiet", "--out", str(scripted), *sets(SMALL))
+    bad = fedmarl("eval", str(scripted), "--sample", "--episodes", "2", check=False)
+    assert bad.returncode != 0 and "--sample" in bad.stderr and "stochastic" in bad.stderr
