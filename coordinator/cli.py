@@ -157,6 +157,11 @@ def parser() -> argparse.ArgumentParser:
         help="with --eval: each UAV's own learner (default) or its group's latest global model",
     )
     p.add_argument(
+        "--sample",
+        action="store_true",
+        help="with --eval: actions drawn from a stochastic policy (fedmarl eval --sample)",
+    )
+    p.add_argument(
         "--out",
         metavar="DIR",
         help="sweep directory (default <run.out>/sweep-<name>-<digest>); "
@@ -358,6 +363,7 @@ def cmd_sweep(args) -> int:
         eval_source=args.eval_source,
         episodes=args.episodes,
         policy=args.policy,
+        sample=args.sample,
     )
     if args.results_only:
         res = tables.write_results(sw)

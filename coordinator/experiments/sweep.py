@@ -78,9 +78,11 @@ class EvalSpec:
     source: str  # RUN_DIR|CHECKPOINT, resolved
     episodes: int
     policy: str = "uav"
+    sample: bool = False  # `fedmarl eval --sample`: actions drawn from a stochastic policy
 
     def doc(self) -> dict:
-        return {"source": self.source, "episodes": self.episodes, "policy": self.policy}
+        doc = {"source": self.source, "episodes": self.episodes, "policy": self.policy}
+        return doc | ({"sample": True} if self.sample else {})  # (a greedy sweep keeps its old digest)
 
 
 @dataclass
@@ -125,10 +127,10 @@ def cores() -> int:
         return os.cpu_count() or 1
 
 
-def _check_modes(config, mode, last, eval_source, episodes, policy) -> str:
+def _check_modes(config, mode, last, eval_source, episodes, policy, sample=False) -> str:
     """The sweep's mode (``debug``, ``run`` or ``eval``), refusing flags of the other kind."""
     if eval_source is None:
-        for flag, v in (("--episodes", episodes), ("--policy", policy)):
+        for flag, v in (("--episodes", episodes), ("--policy", policy), ("--sample", sample or None)):
             if v is not None:
                 raise ConfigError(flag, "only with --eval RUN_DIR|CHECKPOINT (it sets what each cell evaluates)")
         mode = mode or "debug"
@@ -208,13 +210,14 @@ def plan_sweep(
     eval_source=None,
     episodes: int | None = None,
     policy: str | None = None,
+    sample: bool = False,
 ) -> Sweep:
     """Parse and validate everything (every cell's config); create nothing yet. ``eval_source``
-    (RUN_DIR|CHECKPOINT) makes it an eval sweep of that policy."""
+    (RUN_DIR|CHECKPOINT) makes it an eval sweep of that policy (``sample``: its actions drawn)."""
     from coordinator import assemble
     from coordinator.experiments import evaluate
 
-    mode = _check_modes(config, mode, last, eval_source, episodes, policy)
+    mode = _check_modes(config, mode, last, eval_source, episodes, policy, sample)
     if jobs < 1:
         raise ConfigError("--jobs", f"expected at least 1, got {jobs}")
     try:
@@ -228,7 +231,9 @@ def plan_sweep(
     ev, fixed, plan_mode = None, [], mode
     if mode == "eval":
         src = evaluate.resolve_source(eval_source)
-        ev = EvalSpec(str(src.path), evaluate.DEFAULT_EPISODES if episodes is None else int(episodes), policy or "uav")
+        ev = EvalSpec(
+            str(src.path), evaluate.DEFAULT_EPISODES if episodes is None else int(episodes), policy or "uav", sample
+        )
         cfg_arg = str(src.run_dir / "config.toml")  # the trained run's config, as `fedmarl eval` reads it
         fixed, plan_mode = ["fed.enabled=false"], "debug"  # what evaluate.eval_sets adds
     else:
@@ -339,16 +344,20 @@ def command(sw: Sweep, cell: Cell, resume: bool) -> list[str]:
     cli = [sys.executable, "-m", "coordinator.cli"]
     sets = cell_overrides(sw.sets, cell.params)
     if sw.eval is not None:
-        cmd = cli + [
-            "eval",
-            sw.eval.source,
-            "--episodes",
-            str(sw.eval.episodes),
-            "--seed",
-            str(cell.seed),
-            "--policy",
-            sw.eval.policy,
-        ]
+        cmd = (
+            cli
+            + [
+                "eval",
+                sw.eval.source,
+                "--episodes",
+                str(sw.eval.episodes),
+                "--seed",
+                str(cell.seed),
+                "--policy",
+                sw.eval.policy,
+            ]
+            + (["--sample"] if sw.eval.sample else [])
+        )
         for s in sets:
             cmd += ["--set", s]
         return cmd + ["--out", str(cell.dir / EVAL_DIR)]

@@ -580,6 +580,11 @@ def test_eval_sweep_defaults_and_commands(trained, tmp_path):
         "--out",
         str(cell.dir / "eval"),
     ]
+    sampled = sweep.plan_sweep(
+        None, ["faults.team.loss_p=0,0.1,0.3,0.5"], eval_source=str(trained), sample=True, say=lambda *_: None
+    )
+    assert sweep.command(sampled, sampled.cells[4], False)[3:12] == sweep.command(sw, cell, False)[3:11] + ["--sample"]
+    assert sampled.root != sw.root  # another experiment, another directory
     ck = trained / "checkpoints" / "agents" / "defender_0"
     sw = sweep.plan_sweep(
         None,
@@ -651,6 +656,7 @@ def test_eval_sweep_refuses_training_flags(trained, tmp_path):
         ({"episodes": 0, "eval_source": str(trained)}, "--episodes"),
         ({"episodes": 5}, "--episodes"),
         ({"policy": "global"}, "--policy"),
+        ({"sample": True}, "--sample"),
     ):
         with pytest.raises(ConfigError) as e:
             plan(**kw)

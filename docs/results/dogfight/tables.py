@@ -2,6 +2,7 @@
 
     bash docs/results/dogfight/train.sh SEED [EPISODES]      # one training seed, in runs/dogfight
     python docs/results/dogfight/tables.py eval RUN ...      # the evaluation cells of each run
+    python docs/results/dogfight/tables.py eval --sample --cells vs_random,vs_medium RUN ...
     python docs/results/dogfight/tables.py                   # results.csv and tables.md here
 
 Each cell is `fedmarl eval RUN --episodes 100 --seed 1000` (greedy, no learning) of the run's
@@ -11,6 +12,11 @@ policy itself — red flying the same policy, "MADRL vs MADRL") or, for Table 5,
 fighter) or, for Table 6, what both teams sense (observation delay, sensor range). A row is a
 cell; each figure is the mean over the training seeds with the 95 % Student-t half-width (n/a
 below two). Win / loss / draw are blue's, in % of episodes.
+
+With ``--sample`` a cell is `fedmarl eval --sample` instead, in ``RUN/eval_sampled_<cell>/``:
+every fighter's actions drawn from the PPO policy's distribution, as in training and as
+ML-Agents' inference does by default (the paper trained with ML-Agents), not its mode. The
+tables then show both, the sampled rows marked.
 """
 
 from __future__ import annotations
@@ -77,16 +83,29 @@ PAPER = {
 }
 
 
-def evaluate(run: Path) -> None:
-    """Every cell of one trained run, into ``RUN/eval_<cell>/`` (kept if already there)."""
-    for cell, sets in CELLS.items():
-        out = run / f"eval_{cell}"
+def eval_dir(run: Path, cell: str, sample: bool = False) -> Path:
+    return run / (f"eval_sampled_{cell}" if sample else f"eval_{cell}")
+
+
+def evaluate(run: Path, sample: bool = False, cells: list[str] | None = None) -> None:
+    """Every cell (or ``cells``) of one trained run, into ``RUN/eval_<cell>/`` (kept if already
+    there); with ``sample``, actions drawn from the policy, into ``RUN/eval_sampled_<cell>/``."""
+    for cell in cells or list(CELLS):
+        out = eval_dir(run, cell, sample)
         if (out / "eval.json").is_file():
             continue
         args = [sys.executable, "-m", "coordinator.cli", "eval", str(run), "--episodes", str(EPISODES)]
-        args += ["--seed", str(SEED), "--out", str(out)] + [x for s in sets for x in ("--set", s)]
-        subprocess.run(args, cwd=ROOT, check=True, stdout=subprocess.DEVNULL)
-        print(f"{run.name} {cell} done")
+        args += ["--seed", str(SEED), "--out", str(out)] + [x for s in CELLS[cell] for x in ("--set", s)]
+        subprocess.run(args + (["--sample"] if sample else []), cwd=ROOT, check=True, stdout=subprocess.DEVNULL)
+        keep_small(out)
+        print(f"{run.name} {cell}{' sampled' if sample else ''} done")
+
+
+def keep_small(out: Path) -> None:
+    """Of an evaluation's directory, what the tables read (eval.json, episodes.csv)."""
+    for f in out.iterdir():
+        if f.name not in ("eval.json", "episodes.csv"):
+            shutil.rmtree(f) if f.is_dir() else f.unlink()
 
 
 def cell_figures(path: Path) -> dict[str, float]:
@@ -127,20 +146,22 @@ def collect(run: Path, root: Path = HERE) -> None:
 
         export_policy(agent, dest / "checkpoints" / "agents" / agent.name)
     for cell in CELLS:
-        e = run / f"eval_{cell}"
-        if (e / "eval.json").is_file():
-            (dest / f"eval_{cell}").mkdir(exist_ok=True)
-            for f in ("eval.json", "episodes.csv"):
-                shutil.copy2(e / f, dest / f"eval_{cell}" / f)
+        for sample in (False, True):
+            e = eval_dir(run, cell, sample)
+            if (e / "eval.json").is_file():
+                eval_dir(dest, cell, sample).mkdir(exist_ok=True)
+                for f in ("eval.json", "episodes.csv"):
+                    shutil.copy2(e / f, eval_dir(dest, cell, sample) / f)
 
 
 def table() -> None:
     runs = sorted(p for p in HERE.iterdir() if p.is_dir() and (p / "summary.json").is_file())
-    per_cell = defaultdict(list)
+    per_cell = defaultdict(list)  # (cell, sampled) -> one figure dict per seed
     for run in runs:
         for cell in CELLS:
-            if (run / f"eval_{cell}" / "episodes.csv").is_file():
-                per_cell[cell].append(cell_figures(run / f"eval_{cell}"))
+            for sample in (False, True):
+                if (eval_dir(run, cell, sample) / "episodes.csv").is_file():
+                    per_cell[cell, sample].append(cell_figures(eval_dir(run, cell, sample)))
     keys = ["win %", "loss %", "draw %", "duration s", "accuracy %", "kills / episode", "losses / episode"]
     lines, out = [], []
     tables = (
@@ -152,18 +173,26 @@ def table() -> None:
         lines += [f"### {title}", "", "| cell | seeds | paper W/L/D % | " + " | ".join(keys) + " |"]
         lines.append("|" + "---|" * (len(keys) + 3))
         for cell in cells:
-            figs = per_cell.get(cell, [])
-            cis = {k: mean_ci([f[k] for f in figs]) for k in keys}
-            fmt = [
-                f"{c.mean:.1f} ± {'n/a' if c.n < 2 else f'{c.half_width:.1f}'}" if c.n else "–" for c in cis.values()
-            ]
-            paper = "/".join(map(str, PAPER[cell])) if cell in PAPER else ""
-            lines.append(f"| {cell} | {len(figs)} | {paper} | " + " | ".join(fmt) + " |")
-            out.append({"cell": cell, "seeds": len(figs), **{k: cis[k].mean for k in keys}})
+            for sample in (False, True):
+                figs = per_cell.get((cell, sample), [])
+                if sample and not figs:
+                    continue
+                cis = {k: mean_ci([f[k] for f in figs]) for k in keys}
+                fmt = [
+                    f"{c.mean:.1f} ± {'n/a' if c.n < 2 else f'{c.half_width:.1f}'}" if c.n else "–"
+                    for c in cis.values()
+                ]
+                paper = "/".join(map(str, PAPER[cell])) if cell in PAPER else ""
+                name = f"{cell}, sampled" if sample else cell
+                lines.append(f"| {name} | {len(figs)} | {paper} | " + " | ".join(fmt) + " |")
+                out.append(
+                    {"cell": cell, "actions": "sampled" if sample else "greedy", "seeds": len(figs)}
+                    | {k: cis[k].mean for k in keys}
+                )
         lines.append("")
     (HERE / "tables.md").write_text("\n".join(lines))
     with open(HERE / "results.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=["cell", "seeds", *keys])
+        w = csv.DictWriter(f, fieldnames=["cell", "actions", "seeds", *keys])
         w.writeheader()
         w.writerows(out)
     print("\n".join(lines))
@@ -176,11 +205,20 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("what", nargs="?", default="table", choices=("table", "eval", "collect"))
     ap.add_argument("runs", nargs="*", type=Path)
+    ap.add_argument("--sample", action="store_true", help="eval: actions drawn from the policy (fedmarl eval --sample)")
+    ap.add_argument("--cells", help="eval: comma-separated cells (default: all)")
     a = ap.parse_args(argv)
+    cells = a.cells.split(",") if a.cells else None
+    unknown = sorted(set(cells or ()) - set(CELLS))
+    if unknown:
+        ap.error(f"unknown cells {unknown}; expected some of {sorted(CELLS)}")
     if a.what == "table":
         table()
     for run in a.runs:
-        (evaluate if a.what == "eval" else collect)(run)
+        if a.what == "eval":
+            evaluate(run, a.sample, cells)
+        else:
+            collect(run)
 
 
 if __name__ == "__main__":
