@@ -207,7 +207,7 @@ def main(argv=None) -> None:
     ap.add_argument("runs", nargs="*", type=Path)
     ap.add_argument("--sample", action="store_true", help="eval: actions drawn from the policy (fedmarl eval --sample)")
     ap.add_argument("--cells", help="eval: comma-separated cells (default: all)")
-    a = ap.parse_args(argv)
+    a = ap.parse_intermixed_args(argv)  # (flags between the verb and the runs)
     cells = a.cells.split(",") if a.cells else None
     unknown = sorted(set(cells or ()) - set(CELLS))
     if unknown:
