@@ -113,18 +113,51 @@ class Policy:
         net.eval()
         return cls(spec, net)
 
+    STOCHASTIC = ("gaussian_tanh", "categorical")  # the kinds with a distribution to draw from
+
     @torch.no_grad()
-    def act_tensor(self, obs: torch.Tensor) -> torch.Tensor:
-        obs = canonical(obs)
+    def output_tensor(self, obs: torch.Tensor) -> torch.Tensor:
+        """The network's raw output (what :meth:`mode` and :meth:`draw` turn into actions)."""
+        return self.net(canonical(obs))
+
+    def mode(self, out: torch.Tensor) -> torch.Tensor:
+        """The greedy action of a raw output."""
         kind = self.spec["kind"]
         if kind == "deterministic":
-            return self.net(obs)
+            return out
         if kind == "gaussian_tanh":
-            return torch.tanh(self.net(obs))
-        out = self.net(obs)
+            return torch.tanh(out)
         if kind == "q_argmax":
             return out.argmax(dim=-1, keepdim=True).to(torch.float32)
         return torch.stack([b.argmax(dim=-1) for b in out.split(self._nvec, dim=-1)], dim=-1).to(torch.float32)
+
+    @torch.no_grad()
+    def draw(self, out: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
+        """An action drawn from a stochastic policy's raw output with ``gen``: ``tanh(μ + σ·ε)``,
+        or each branch by Gumbel-max. ValueError for a deterministic kind."""
+        if self.require_stochastic() == "gaussian_tanh":
+            noise = torch.randn(out.shape, generator=gen)
+            return torch.tanh(out + noise * torch.exp(self.net.log_std))
+        cols = []
+        for logits in out.split(self._nvec, dim=-1):
+            u = torch.rand(logits.shape, generator=gen).clamp_(1e-12, 1.0)
+            cols.append((logits - torch.log(-torch.log(u))).argmax(dim=-1))
+        return torch.stack(cols, dim=-1).to(torch.float32)
+
+    def require_stochastic(self) -> str:
+        """This policy's kind; ValueError naming it when it is deterministic."""
+        kind = self.spec["kind"]
+        if kind not in self.STOCHASTIC:
+            raise ValueError(
+                f"a {kind!r} policy is deterministic, there is nothing to sample (stochastic kinds: {self.STOCHASTIC})"
+            )
+        return kind
+
+    def act_tensor(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.mode(self.output_tensor(obs))
+
+    def sample_tensor(self, obs: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
+        return self.draw(self.output_tensor(obs), gen)
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """Greedy actions for a batch of observations ``[B, obs_dim]`` (a single ``[obs_dim]`` too)."""
@@ -139,40 +172,24 @@ class Policy:
 
 
 class SampledPolicy:
-    """A stochastic policy's actions drawn from its distribution, not its mode: what ML-Agents'
-    inference does by default, and how PPO acts while it trains (``PPOLearner.act``).
-
-    ``gaussian_tanh``: ``tanh(μ + σ·ε)``; ``categorical``: each branch by Gumbel-max. The draws
-    come from a generator of its own (``seed``), so an evaluation stays reproducible. A
-    deterministic kind has nothing to draw: ValueError naming it.
+    """``policy(obs) -> actions`` drawn from a stochastic policy's distribution, not its mode:
+    what ML-Agents' inference does by default, and how PPO acts while it trains (both through
+    :meth:`Policy.sample_tensor`). The draws come from a generator of its own (``seed``), so an
+    evaluation stays reproducible. A deterministic kind has nothing to draw: ValueError naming it.
     """
 
-    STOCHASTIC = ("gaussian_tanh", "categorical")
+    STOCHASTIC = Policy.STOCHASTIC
 
     def __init__(self, policy: Policy, seed: int) -> None:
-        kind = policy.spec["kind"]
-        if kind not in self.STOCHASTIC:
-            raise ValueError(
-                f"a {kind!r} policy is deterministic, there is nothing to sample (stochastic kinds: {self.STOCHASTIC})"
-            )
-        self.policy, self.kind = policy, kind
+        policy.require_stochastic()  # before anything flies
+        self.policy = policy
         self.gen = torch.Generator().manual_seed(int(seed))
 
-    @torch.no_grad()
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         x = np.asarray(obs, dtype=np.float32)
         if x.ndim != 2 or x.shape[1] != self.policy.obs_dim:
             raise ValueError(f"obs: expected shape [B, {self.policy.obs_dim}], got {np.shape(obs)}")
-        net = self.policy.net
-        out = net(canonical(torch.from_numpy(x)))
-        if self.kind == "gaussian_tanh":
-            noise = torch.randn(out.shape, generator=self.gen)
-            return torch.tanh(out + noise * torch.exp(net.log_std)).numpy()
-        cols = []
-        for logits in out.split(self.policy._nvec, dim=-1):
-            u = torch.rand(logits.shape, generator=self.gen).clamp_(1e-12, 1.0)
-            cols.append((logits - torch.log(-torch.log(u))).argmax(dim=-1))
-        return torch.stack(cols, dim=-1).to(torch.float32).numpy()
+        return self.policy.sample_tensor(torch.from_numpy(x), self.gen).numpy()
 
 
 def export_policy(source: str | os.PathLike, dest: str | os.PathLike) -> None:

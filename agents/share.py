@@ -101,10 +101,16 @@ class _Precomputed:
     def __getattr__(self, name):
         return getattr(self._real, name)
 
-    def act_tensor(self, x):
+    def output_tensor(self, x):
         if tuple(x.shape) == self._x.shape and x.numpy().tobytes() == self._x.tobytes():
             return self._out
-        return self._real.act_tensor(x)
+        return self._real.output_tensor(x)
+
+    def act_tensor(self, x):
+        return self._real.mode(self.output_tensor(x))
+
+    def sample_tensor(self, x, gen):
+        return self._real.draw(self.output_tensor(x), gen)
 
 
 class _ObsEntry:
@@ -332,7 +338,7 @@ class TickShare:
             return None
         policy = getattr(learner, "policy", None)
         net = getattr(policy, "net", None)
-        if net is None or not hasattr(policy, "act_tensor"):
+        if net is None or not hasattr(policy, "output_tensor"):
             return None
         W, d = obs.shape
         shape = (id(learner), W, len(members), d)
@@ -352,7 +358,7 @@ class TickShare:
         if f is None or f[0] != version:
             pos = [ent.pos[m] for m in members]
             x = ent.stack[pos[0] : pos[-1] + 1] if pos == list(range(pos[0], pos[-1] + 1)) else ent.stack[pos]
-            out = policy.act_tensor(torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32).reshape(-1, d)))
+            out = policy.output_tensor(torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32).reshape(-1, d)))
             f = ent.forward[id(learner)] = (version, out, members)
             self.misses["forward"] += 1
         else:

@@ -182,16 +182,8 @@ class PPOLearner(Learner):
         x = self._obs(obs)
         if not explore:
             return self.policy.act(x)
-        with torch.no_grad():
-            out = self.actor(canonical(torch.from_numpy(x)))
-            if self.continuous:
-                noise = torch.randn(out.shape, generator=self.torch_gen)
-                return torch.tanh(out + noise * torch.exp(self.actor.log_std)).numpy()
-            cols = []
-            for logits in out.split(self.nvec, dim=-1):  # Gumbel-max sampling
-                u = torch.rand(logits.shape, generator=self.torch_gen).clamp_(1e-12, 1.0)
-                cols.append((logits - torch.log(-torch.log(u))).argmax(dim=-1))
-            return torch.stack(cols, dim=-1).to(torch.float32).numpy()
+        # Through the policy (its network is our actor), so that debug's batched pass serves it too.
+        return self.policy.sample_tensor(torch.from_numpy(x), self.torch_gen).numpy()
 
     def value(self, x: torch.Tensor) -> torch.Tensor:
         """``[B]`` V(x), x the observation (or the global state for MAPPO)."""

@@ -120,6 +120,43 @@ def test_sharing_writes_the_same_rows_on_encircle_with_faults(tmp_path):
     assert len(_rows(on)[0].splitlines()) > 4 and len(_rows(on)[1].splitlines()) > 1
 
 
+def test_sharing_writes_the_same_rows_with_one_ppo_policy_for_the_team(tmp_path, monkeypatch):
+    """dogfight with one PPO policy for blue: its exploring draws take their rows from the
+    batched pass (one actor pass per tick for the team, not one per fighter), and the rows are
+    those of each fighter's own pass."""
+    from agents.policy import Policy
+
+    passes = {"n": 0}
+    real = Policy.output_tensor
+
+    def counted(self, obs):
+        passes["n"] += 1
+        return real(self, obs)
+
+    monkeypatch.setattr(Policy, "output_tensor", counted)
+    base = [
+        "scenario.n_blue=3",
+        "scenario.n_red=2",
+        "scenario.worlds=8",
+        "scenario.max_steps=60",
+        "run.episodes=12",
+        "learner.algo=ppo",
+        "learner.hidden=[16, 16]",
+        "learner.buffer_size=96",
+        "learner.minibatch_size=48",
+        "learner.shared=true",
+        "fed.enabled=false",
+    ]
+    on, agents = _run(tmp_path, "on", [], share=True, config="dogfight_5v5", base=base)
+    share, on_passes = agents[0].share, passes["n"]
+    assert share.hits["forward"] > 0 and share.misses["forward"] > 0
+    passes["n"] = 0
+    off, _ = _run(tmp_path, "off", [], share=False, config="dogfight_5v5", base=base)
+    assert _rows(on) == _rows(off)
+    assert 0 < on_passes < passes["n"] / 2  # 3 fighters: a third of the passes, give or take
+    assert len(_rows(on)[0].splitlines()) > 8
+
+
 def _learner(seed=5):
     from agents.learners import make_learner
 
