@@ -178,8 +178,6 @@ class SampledPolicy:
     evaluation stays reproducible. A deterministic kind has nothing to draw: ValueError naming it.
     """
 
-    STOCHASTIC = Policy.STOCHASTIC
-
     def __init__(self, policy: Policy, seed: int) -> None:
         policy.require_stochastic()  # before anything flies
         self.policy = policy

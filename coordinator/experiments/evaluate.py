@@ -331,23 +331,19 @@ def prepare(
     all_sets = all_sets + ["run.episodes=0", f"run.max_ticks={m * int(plan.scenario.max_steps) + 1}"]
     cfg = fconfig.load_config(base_path, all_sets)
     if sample:
-        kinds = sorted({lp.policy.spec["kind"] for lp in pol.values()} - set(_sampled_kinds()))
+        from agents.policy import Policy
+
+        kinds = sorted({lp.policy.spec["kind"] for lp in pol.values()} - set(Policy.STOCHASTIC))
         if kinds or not pol:
             raise ConfigError(
                 "--sample",
-                f"needs stochastic policies ({', '.join(_sampled_kinds())}); this run's are {kinds or 'none'}",
+                f"needs stochastic policies ({', '.join(Policy.STOCHASTIC)}); this run's are {kinds or 'none'}",
             )
     out_dir = Path(out) if out else src.run_dir / "eval" / _digest(src, all_sets, episodes, policy, sample)
     _clear_eval_dir(out_dir)
     plan = assemble.plan_from_config(cfg, out_dir, "debug")
     plan.rundir.write_text("config.toml", fconfig.dump_toml(cfg))
     return EvalPlan(plan, trained, pol, all_sets, s, episodes, m, src, sample)
-
-
-def _sampled_kinds() -> tuple[str, ...]:
-    from agents.policy import SampledPolicy
-
-    return SampledPolicy.STOCHASTIC
 
 
 def _digest(src: Source, sets, episodes, policy, sample=False) -> str:
