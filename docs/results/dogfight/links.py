@@ -5,6 +5,9 @@ the sweeps of links.sh, collected per training seed and tabled over the seeds.
     python docs/results/dogfight/links.py collect RUN ...    # their small artifacts here, links/<run>/
     python docs/results/dogfight/links.py                    # links.md, links.csv and links.png
 
+With ``--sample`` the same for the sampled sweeps (``links.sh RUN "" --sample``, actions drawn
+from the policy): RUN/links_sampled/ in, links_sampled/<run>/ and links_sampled.{md,csv,png} out.
+
 Each cell is 100 greedy episodes (test seed 1000) of one run's last learner against medium red
 with one property of blue's team link changed. A figure is the mean over the training seeds with
 the 95 % Student-t half-width (n/a below two). "vs perfect" is the change of blue's win rate
@@ -30,7 +33,6 @@ sys.path.insert(0, str(ROOT))
 from coordinator.experiments.evaluate import evaluated_rows  # noqa: E402
 from coordinator.experiments.stats import mean_ci  # noqa: E402
 
-OUT = HERE / "links"
 # grid -> (the swept key, its label, the unit of a level)
 GRIDS = {
     "latency": ("faults.team.latency_ms", "team-link latency", "ms"),
@@ -39,14 +41,19 @@ GRIDS = {
 }
 
 
-def collect(run: Path) -> None:
-    """``RUN/links/<grid>/``: the sweep's tables and every cell's evaluated episodes, here."""
+def variant(sample: bool) -> str:
+    """The name of a sweep's folders and files: greedy ``links``, sampled ``links_sampled``."""
+    return "links_sampled" if sample else "links"
+
+
+def collect(run: Path, sample: bool = False) -> None:
+    """``RUN/<variant>/<grid>/``: the sweep's tables and every cell's evaluated episodes, here."""
     for grid in GRIDS:
-        src = run / "links" / grid
+        src = run / variant(sample) / grid
         if not (src / "cells.csv").is_file():
             print(f"{run.name}: no finished {grid} sweep in {src}")
             continue
-        dest = OUT / run.name / grid
+        dest = HERE / variant(sample) / run.name / grid
         dest.mkdir(parents=True, exist_ok=True)
         for f in ("cells.csv", "results.md"):
             shutil.copy2(src / f, dest / f)
@@ -62,10 +69,11 @@ def _episodes(cell_dir: Path) -> tuple[int, int, int]:
     return sum(float(r["winner"]) > 0 for r in rows), sum(float(r["winner"]) < 0 for r in rows), len(rows)
 
 
-def gather() -> dict[str, dict[float, list[tuple[int, int, int]]]]:
+def gather(sample: bool = False) -> dict[str, dict[float, list[tuple[int, int, int]]]]:
     """grid -> level -> one (wins, losses, episodes) per training seed."""
     out: dict[str, dict[float, list]] = {g: defaultdict(list) for g in GRIDS}
-    for run in sorted(p for p in OUT.iterdir() if p.is_dir()) if OUT.is_dir() else []:
+    src = HERE / variant(sample)
+    for run in sorted(p for p in src.iterdir() if p.is_dir()) if src.is_dir() else []:
         for grid, (key, _, _) in GRIDS.items():
             d = run / grid
             if not (d / "cells.csv").is_file():
@@ -94,8 +102,8 @@ def _levels(grid: str, data) -> list[float]:
     return levels
 
 
-def table() -> None:
-    data = gather()
+def table(sample: bool = False) -> None:
+    data = gather(sample)
     lines, rows = [], []
     for grid, (key, label, unit) in GRIDS.items():
         order = _levels(grid, data)
@@ -135,16 +143,17 @@ def table() -> None:
                 }
             )
         lines.append("")
-    (HERE / "links.md").write_text("\n".join(lines))
-    with open(HERE / "links.csv", "w", newline="") as fh:
+    name = variant(sample)
+    (HERE / f"{name}.md").write_text("\n".join(lines))
+    with open(HERE / f"{name}.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(rows[0]) if rows else ["grid"])
         w.writeheader()
         w.writerows(rows)
     print("\n".join(lines))
-    plot(data)
+    plot(data, sample)
 
 
-def plot(data) -> None:
+def plot(data, sample: bool = False) -> None:
     """Win % (top) and loss % (bottom) against each grid's level: every seed (grey) and the mean."""
     import matplotlib
 
@@ -182,22 +191,24 @@ def plot(data) -> None:
                 ax.set_xlabel(f"{label} ({unit})")
     axes[0][0].legend(loc="best", fontsize=8)
     fig.suptitle(
-        "Team-link faults on the trained dogfight policies (100 episodes per seed and level; grey: each seed)",
+        f"Team-link faults on the trained dogfight policies, {'sampled' if sample else 'greedy'} actions"
+        " (100 episodes per seed and level; grey: each seed)",
         fontsize=10,
     )
     fig.tight_layout()
-    fig.savefig(HERE / "links.png", dpi=110)
+    fig.savefig(HERE / f"{variant(sample)}.png", dpi=110)
 
 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("what", nargs="?", default="table", choices=("table", "collect"))
     ap.add_argument("runs", nargs="*", type=Path)
+    ap.add_argument("--sample", action="store_true", help="the sampled sweeps (links.sh RUN '' --sample)")
     a = ap.parse_args(argv)
     for run in a.runs:
-        collect(run)
+        collect(run, a.sample)
     if a.what == "table":
-        table()
+        table(a.sample)
 
 
 if __name__ == "__main__":

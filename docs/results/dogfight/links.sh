@@ -6,11 +6,15 @@
 #   latency  0, 100, 300, 1000 ms (1, 3, 10 ticks late)
 #   loss     independent loss of 0, 30, 60, 90 % of the teammates' state messages
 #   blackout 2 s without any team link every 20, 10, 5 s (0 = never)
-#   bash docs/results/dogfight/links.sh RUN [OUT]     e.g. links.sh runs/dogfight/ppo_s0
+#   bash docs/results/dogfight/links.sh RUN [OUT] [--sample]     e.g. links.sh runs/dogfight/ppo_s0
+# --sample draws the actions from the policy (fedmarl eval --sample) instead of flying its mode;
+# OUT then defaults to RUN/links_sampled.
 # Results: OUT/<grid>/results.csv and summary.md (fedmarl sweep's own).
 set -euo pipefail
-run=${1:?usage: links.sh RUN [OUT]}; out=${2:-$run/links}
-sweep=(fedmarl sweep --eval "$run" --episodes 100 --seeds 1000 --set scenario.red_policy=medium)
+run=${1:?usage: links.sh RUN [OUT] [--sample]}; out=${2:-$run/links}; sample=()
+if [ "${3:-}" = --sample ]; then sample=(--sample); out=${2:-$run/links_sampled}
+elif [ -n "${3:-}" ]; then echo "links.sh: third argument must be --sample, not ${3}" >&2; exit 2; fi
+sweep=(fedmarl sweep --eval "$run" "${sample[@]}" --episodes 100 --seeds 1000 --set scenario.red_policy=medium)
 "${sweep[@]}" --out "$out/latency" --grid faults.team.latency_ms=0,100,300,1000
 "${sweep[@]}" --out "$out/loss" --grid faults.team.loss_p=0,0.3,0.6,0.9
 "${sweep[@]}" --out "$out/blackout" --set faults.team.blackout_duration_s=2.0 --grid faults.team.blackout_every_s=0,20,10,5
