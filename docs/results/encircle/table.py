@@ -6,7 +6,8 @@
 
 A row is a cell (NAME), each figure the mean over its seeds with the 95 % Student-t half-width
 (n/a below two seeds): success over the last 500 training episodes, and success, collision,
-intrusion and return of the last learners on 200 greedy test episodes (seed 1000).
+intrusion and return of the last learners on 200 greedy test episodes (seed 1000), and success
+and collision of the federation's last global model on the same episodes (cells since 2026-12-22).
 """
 
 from __future__ import annotations
@@ -41,15 +42,24 @@ def collect(run_dir: Path) -> Path:
 
 
 def copy_policies_and_eval(run_dir: Path, dest: Path) -> None:
-    """The last learners' actors and the test evaluation of ``run_dir``, into ``dest``."""
+    """The last learners' actors, the last global model (``checkpoints/latest.json`` and the
+    file it names, so ``fedmarl eval DEST --policy global`` flies it) and the test evaluations
+    of both (``eval_test``, ``eval_global``) of ``run_dir``, into ``dest``."""
     agents = run_dir / "checkpoints" / "agents"
     for uav in sorted(p for p in agents.iterdir() if p.is_dir()):
         # the actor alone (agents.policy.export_policy): what `fedmarl eval` flies, ~1/30 of the size
         export_policy(uav, dest / "checkpoints" / "agents" / uav.name)
-    (dest / "eval_test").mkdir()
-    for f in ("eval.json", "eval.md"):
-        if (run_dir / "eval_test" / f).is_file():
-            shutil.copy2(run_dir / "eval_test" / f, dest / "eval_test" / f)
+    latest = run_dir / "checkpoints" / "latest.json"
+    if latest.is_file():
+        shutil.copy2(latest, dest / "checkpoints" / "latest.json")
+        for entry in json.loads(latest.read_text()).values():
+            (dest / entry["file"]).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(run_dir / entry["file"], dest / entry["file"])
+    for ev in ("eval_test", "eval_global"):
+        (dest / ev).mkdir(exist_ok=True)
+        for f in ("eval.json", "eval.md"):
+            if (run_dir / ev / f).is_file():
+                shutil.copy2(run_dir / ev / f, dest / ev / f)
 
 
 def _train_success(d: Path) -> float:
@@ -66,6 +76,10 @@ def _fmt(values: list[float], digits: int = 1) -> str:
     return f"{ci.mean:.{digits}f} ± {hw}"
 
 
+def _has_global(d: Path) -> bool:
+    return (d / "eval_global" / "eval.json").is_file()
+
+
 def main() -> int:
     if len(sys.argv) == 3 and sys.argv[1] == "collect":
         print(collect(Path(sys.argv[2])))
@@ -76,12 +90,14 @@ def main() -> int:
             cells[d.name.rsplit("_s", 1)[0]].append(d)
     head = [
         "cell", "seeds", "train success % (last 500)", "test success %", "test collision %",
-        "test intrusion %", "test return", "episodes", "world-steps", "wall min",
+        "test intrusion %", "test return", "global model: test success % / collision %", "episodes",
+        "world-steps", "wall min",
     ]  # fmt: skip
     rows = []
     for name, ds in cells.items():
         ev = [json.loads((d / "eval_test" / "eval.json").read_text())["metrics"] for d in ds]
         sm = [json.loads((d / "summary.json").read_text()) for d in ds]
+        gl = [json.loads((d / "eval_global" / "eval.json").read_text())["metrics"] for d in ds if _has_global(d)]
         rows.append(
             [
                 name,
@@ -91,6 +107,12 @@ def main() -> int:
                 _fmt([100 * m.get("collision_rate", float("nan")) for m in ev]),
                 _fmt([100 * m.get("intrusion_rate", float("nan")) for m in ev]),
                 _fmt([m["mean_return"] for m in ev]),
+                # cells collected before 2026-12-22 kept no global model's evaluation
+                (
+                    f"{_fmt([100 * m['success_rate'] for m in gl])} / {_fmt([100 * m['collision_rate'] for m in gl])}"
+                    if gl and len(gl) == len(ds)
+                    else "–"
+                ),
                 " / ".join(str(s["episodes"]) for s in sm),
                 " / ".join(f"{s['world_steps'] / 1e6:.2f} M" for s in sm),
                 " / ".join(f"{s['wall_s'] / 60:.0f}" for s in sm),

@@ -10,7 +10,8 @@ success, return, its std, collision and intrusion over the last 1,000 training e
 episodes before it stays within 5 points of its final value (that of the last 1,000) to the
 end, "not converged" when that is within the last 2,000 episodes (no flat stretch to speak of);
 from ``eval_test/eval.json``, success, collision, intrusion and return of the last learners on
-200 greedy test episodes (seed 1000); world-steps, and the wall time summed over the run's
+200 greedy test episodes (seed 1000), and from ``eval_global/eval.json`` the same of the
+federation's last global model (every defender flies the averaged actor); world-steps, and the wall time summed over the run's
 sessions (``events.jsonl``: each start to its done). Each figure is the mean over the seeds
 collected with the 95 % Student-t half-width (n/a below two seeds).
 """
@@ -129,6 +130,8 @@ def run_figures(d: Path) -> dict[str, float]:
     ep = episodes(d)
     last = {k: v[-LAST:] for k, v in ep.items()}
     ev = json.loads((d / "eval_test" / "eval.json").read_text())["metrics"]
+    glob = d / "eval_global" / "eval.json"  # the last global model (collected since 2026-12-22)
+    gl = json.loads(glob.read_text())["metrics"] if glob.is_file() else {}
     sm = json.loads((d / "summary.json").read_text())
     conv = converged_at(ep["success"])
     return {
@@ -143,15 +146,18 @@ def run_figures(d: Path) -> dict[str, float]:
         "eval_collision": 100.0 * ev.get("collision_rate", float("nan")),
         "eval_intrusion": 100.0 * ev.get("intrusion_rate", float("nan")),
         "eval_return": float(ev["mean_return"]),
+        "global_success": 100.0 * gl.get("success_rate", float("nan")),
+        "global_collision": 100.0 * gl.get("collision_rate", float("nan")),
+        "global_intrusion": 100.0 * gl.get("intrusion_rate", float("nan")),
         "world_steps": float(sm["world_steps"]) / 1e6,
         "wall_h": wall_seconds(d) / 3600.0,
     }
 
 
-def _fmt(values: list[float], digits: int = 1) -> str:
+def _fmt(values: list[float], digits: int = 1, missing: str = "not converged") -> str:
     values = [v for v in values if v == v]
     if not values:
-        return "not converged"
+        return missing
     ci = mean_ci(values)
     hw = "n/a" if ci.n < 2 else f"{ci.half_width:,.{digits}f}"
     return f"{ci.mean:,.{digits}f} ± {hw}"
@@ -168,6 +174,8 @@ ROWS = [  # (label, figure key, digits, paper key)
     ("test success % (200 episodes)", "eval_success", 1, None),
     ("test collision % / intrusion %", ("eval_collision", "eval_intrusion"), 1, None),
     ("test return", "eval_return", 1, None),
+    ("test success %, global model (200 episodes)", "global_success", 1, None),
+    ("test collision % / intrusion %, global model", ("global_collision", "global_intrusion"), 1, None),
     ("world-steps (M)", "world_steps", 2, None),
     ("wall time (h, 2 runs side by side on 2 cores)", "wall_h", 1, None),
 ]
@@ -204,9 +212,9 @@ def table() -> str:
             if key is None:
                 cells.append(seeds[c])
             elif isinstance(key, tuple):
-                cells.append(" / ".join(_fmt([f[k] for f in figs[c]], digits) for k in key))
+                cells.append(" / ".join(_fmt([f[k] for f in figs[c]], digits, "–") for k in key))
             else:
-                cells.append(_fmt([f[key] for f in figs[c]], digits))
+                cells.append(_fmt([f[key] for f in figs[c]], digits, "not converged" if key == "converge" else "–"))
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
         csv_rows.append([label, *cells])
     lv = levels()

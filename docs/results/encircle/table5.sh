@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # One run of Table 5 (issue 14, item 2): CONFIG at SEED for the paper's 25,000 episodes in debug,
-# resumable across sessions, then 200 greedy test episodes (seed 1000).
+# resumable across sessions, then 200 greedy test episodes (seed 1000): of the last learners
+# (each defender its own, eval_test/) and of the federation's last global model (eval_global/).
 #   bash docs/results/encircle/table5.sh CONFIG SEED [KEY=VALUE ...]
 #   e.g. bash docs/results/encircle/table5.sh encircle_matd3_3v1 0
 # The run lives in runs/table5/CONFIG_sSEED with run.save_buffers=always, so a stop with Ctrl-C
@@ -22,6 +23,8 @@ elif [ "$(status)" != completed ]; then
 fi
 if [ "$(status)" = completed ]; then
   [ -f "$run/eval_test/eval.json" ] || fedmarl eval "$run" --episodes 200 --seed 1000 --out "$run/eval_test" > /dev/null
+  [ -f "$run/eval_global/eval.json" ] || fedmarl eval "$run" --policy global --episodes 200 --seed 1000 \
+      --out "$run/eval_global" > /dev/null
   echo "$cfg seed $seed done"
 else
   echo "$cfg seed $seed stopped at status '$(status)' (run this again to resume)"
