@@ -204,7 +204,7 @@ def main(argv=None) -> None:
     ap.add_argument("what", nargs="?", default="table", choices=("table", "collect"))
     ap.add_argument("runs", nargs="*", type=Path)
     ap.add_argument("--sample", action="store_true", help="the sampled sweeps (links.sh RUN '' --sample)")
-    a = ap.parse_args(argv)
+    a = ap.parse_intermixed_args(argv)  # `collect --sample RUN ...` as well as `collect RUN ... --sample`
     for run in a.runs:
         collect(run, a.sample)
     if a.what == "table":
