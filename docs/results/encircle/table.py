@@ -76,10 +76,6 @@ def _fmt(values: list[float], digits: int = 1) -> str:
     return f"{ci.mean:.{digits}f} ± {hw}"
 
 
-def _has_global(d: Path) -> bool:
-    return (d / "eval_global" / "eval.json").is_file()
-
-
 def main() -> int:
     if len(sys.argv) == 3 and sys.argv[1] == "collect":
         print(collect(Path(sys.argv[2])))
@@ -97,7 +93,9 @@ def main() -> int:
     for name, ds in cells.items():
         ev = [json.loads((d / "eval_test" / "eval.json").read_text())["metrics"] for d in ds]
         sm = [json.loads((d / "summary.json").read_text()) for d in ds]
-        gl = [json.loads((d / "eval_global" / "eval.json").read_text())["metrics"] for d in ds if _has_global(d)]
+        # cells collected before 2026-12-22 kept no global model's evaluation: "–" unless every seed has one
+        has_global = all((d / "eval_global" / "eval.json").is_file() for d in ds)
+        gl = [json.loads((d / "eval_global" / "eval.json").read_text())["metrics"] for d in ds] if has_global else []
         rows.append(
             [
                 name,
@@ -107,10 +105,9 @@ def main() -> int:
                 _fmt([100 * m.get("collision_rate", float("nan")) for m in ev]),
                 _fmt([100 * m.get("intrusion_rate", float("nan")) for m in ev]),
                 _fmt([m["mean_return"] for m in ev]),
-                # cells collected before 2026-12-22 kept no global model's evaluation
                 (
                     f"{_fmt([100 * m['success_rate'] for m in gl])} / {_fmt([100 * m['collision_rate'] for m in gl])}"
-                    if gl and len(gl) == len(ds)
+                    if gl
                     else "–"
                 ),
                 " / ".join(str(s["episodes"]) for s in sm),

@@ -11,8 +11,8 @@ episodes before it stays within 5 points of its final value (that of the last 1,
 end, "not converged" when that is within the last 2,000 episodes (no flat stretch to speak of);
 from ``eval_test/eval.json``, success, collision, intrusion and return of the last learners on
 200 greedy test episodes (seed 1000), and from ``eval_global/eval.json`` the same of the
-federation's last global model (every defender flies the averaged actor); world-steps, and the wall time summed over the run's
-sessions (``events.jsonl``: each start to its done). Each figure is the mean over the seeds
+federation's last global model (every defender flies the averaged actor); world-steps, and the
+wall time summed over the run's sessions (``events.jsonl``: each start to its done). Each figure is the mean over the seeds
 collected with the 95 % Student-t half-width (n/a below two seeds).
 """
 
