@@ -89,18 +89,36 @@ class AgentSpec:
 
 @dataclass
 class EpisodeTally:
-    """Per-world running returns and lengths of the episodes in flight."""
+    """Per-world running returns and lengths of the episodes in flight, and the largest value
+    so far of each outcome the scenario reports over the whole episode (`episode_peak_keys`)."""
 
     returns: np.ndarray  # [W, E]
     lengths: np.ndarray  # [W]
+    peaks: dict[str, np.ndarray] = field(default_factory=dict)  # key -> [W]
 
     @classmethod
-    def zeros(cls, w: int, e: int) -> EpisodeTally:
-        return cls(np.zeros((w, e)), np.zeros(w, dtype=np.int64))
+    def zeros(cls, w: int, e: int, peak_keys=()) -> EpisodeTally:
+        return cls(np.zeros((w, e)), np.zeros(w, dtype=np.int64), {k: np.full(w, -np.inf) for k in peak_keys})
+
+    def add(self, judgement) -> None:
+        """One tick's rewards, and its outcomes into the peaks."""
+        self.returns += judgement.rewards
+        self.lengths += 1
+        if self.peaks:
+            outcome = judgement.outcome
+            for k, peak in self.peaks.items():
+                np.fmax(peak, outcome[k], out=peak)
+
+    def outcome(self, judgement, key: str, w: int) -> float:
+        """The episode's value of outcome ``key`` in world ``w``, as it ends this tick."""
+        peak = self.peaks.get(key)
+        return float(judgement.outcome[key][w] if peak is None else peak[w])
 
     def clear(self, mask: np.ndarray) -> None:
         self.returns[mask] = 0.0
         self.lengths[mask] = 0
+        for peak in self.peaks.values():
+            peak[mask] = -np.inf
 
 
 @dataclass
@@ -255,7 +273,7 @@ class UavAgent:
         self.own_arrival_obs = np.zeros((W, self.obs_dim), dtype=np.float32)
         self.episode_start = np.zeros(W, dtype=np.int64)
         self.episode_index = np.zeros(W, dtype=np.int64)
-        self.tally = EpisodeTally.zeros(W, len(self.ents))
+        self.tally = EpisodeTally.zeros(W, len(self.ents), scenario.episode_peak_keys)
         # The barrier: the peers' state messages by tick, ours as sent.
         self._states: dict[int, dict[int, Any]] = {}  # tick -> sender index -> StateMsg
         self._sizes: dict[int, dict[int, int]] = {}
@@ -431,7 +449,7 @@ class UavAgent:
         self.prog.next_episode += 1
         self.episode_start = np.full(W, self.prog.tick, dtype=np.int64)
         self.episode_index = self.prog.next_episode - 1
-        self.tally = EpisodeTally.zeros(W, len(self.ents))
+        self.tally = EpisodeTally.zeros(W, len(self.ents), self.sc.episode_peak_keys)
         self.prev_world = None
         self.prev_actions = np.zeros((W, len(self.ents), self.sc.act_dim), dtype=np.float32)
         self.own_arrival_obs = np.zeros((W, self.obs_dim), dtype=np.float32)
@@ -570,8 +588,7 @@ class UavAgent:
             judgement = self.stepper.judge(self.prev_world, now, actions, self.team_links.cut_off(t, now))
             now = judgement.world
             ended, any_ended = self.stepper.ended(judgement)
-            self.tally.returns += judgement.rewards
-            self.tally.lengths += 1
+            self.tally.add(judgement)
             if any_ended:
                 self._close_episodes(t, judgement, ended)
         self._learn_from(self.transitions.take(peer_arrival, self.active))  # tick t-2's, complete now
@@ -701,7 +718,7 @@ class UavAgent:
                 "mean_return": float(np.mean(self.tally.returns[w, learners])) if learners else 0.0,
             }
             for k in self.sc.outcome_keys:
-                row[k] = float(j_.outcome[k][w])
+                row[k] = self.tally.outcome(j_, k, w)
             for j in self.sc.learning:
                 row[f"return_{self.ents[j]}"] = float(self.tally.returns[w, j])
             rows.append(row)

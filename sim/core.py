@@ -247,6 +247,10 @@ class Scenario:
     max_steps: int
     outcome_keys: list[str]
     info_keys: list[str]
+    episode_peak_keys: tuple[str, ...] = ()
+    """Outcome keys an episode reports as their largest value over its ticks instead of the
+    last tick's: an event that does not end the episode (e.g. encircle's non-terminal
+    collision) is then "it happened at some tick"."""
 
     def __init__(self, config):
         if not isinstance(config, self.config_cls):

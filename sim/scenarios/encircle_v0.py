@@ -9,7 +9,7 @@
 | Observation (defender) | `Box(-1, 1, (5 + 3(N-1) + 4M + 1,), float32)`, 16 for 3v1, 13 for 2v1 (§2.3, below); N-1 and M are `obs_teammates` / `obs_intruders` when set |
 | Observation (intruder) | `Box(-1, 1, (5 + 3(M-1) + 4N + 1,), float32)` (the same layout from its side) |
 | State | `Box(-1, 1, (7E,), float32)`: per entity `x/h, y/h, vx/v_max, vy/v_max, cos ψ, sin ψ, ω/ω_max`, ego first |
-| Episode | ends on capture (success), collision or intrusion (terminated), or after 300 ticks (truncated) |
+| Episode | ends on capture (success), collision or intrusion (terminated), or after 300 ticks (truncated); with `collision_ends=False` a collision is a penalty per tick of contact and does not end it |
 
 **Kinematics** (§1.2, `sim.kinematics`): explicit Euler at Δt = 0.05 s; defender v_max 6 m/s,
 a ∈ [-1.5, 1.5] m/s², |ω| ≤ 1.5 rad/s, |α| ≤ 3 rad/s²; intruder v_max 8 m/s, a ∈ [-3, 3] m/s²,
@@ -40,7 +40,8 @@ zone (the paper prints the factor with the opposite sign, which would reward int
 keep its stated purpose, a penalty); R3 = +λ3 / max(d(a, wall), 1 m) while it is outside;
 R4 = -λ4·Var_g d(g,a) + λ5·min(min_j d(i,j), 2·d_cap) (the spread term saturates where
 spacing no longer helps encircle); R5 = +R_capture on success, -R_collision to each defender
-in a collision, -R_intrusion to all on intrusion. With several intruders R2–R4 are summed
+in a collision (with `collision_ends=False`: -R_collision·Δt per tick of contact, so -R_collision per
+second), -R_intrusion to all on intrusion. With several intruders R2–R4 are summed
 over them. An intruder agent gets -λ_int·d(a,0) + R_intrusion on intrusion - R_capture on
 capture - R_collision if it collides. Inactive entities get 0.
 
@@ -48,7 +49,10 @@ capture - R_collision if it collides. Inactive entities get 0.
 when every active defender has d_saf ≤ d(g,a) ≤ d_cap (8 m, 2 m); success when every active
 intruder is captured at once and nothing failed; collision when a defender pair or a
 defender–intruder pair is closer than d_saf; intrusion when an intruder is within r_asset
-(2 m) of the asset.
+(2 m) of the asset. Success, intrusion and (by default) collision end the episode; with
+`collision_ends=False` the UAVs fly on through a contact (the kinematics has no contact
+forces) and the episode's `collision` outcome says whether one happened at any tick
+(`Scenario.episode_peak_keys`).
 
 **Info per agent** (keys fixed from reset): `success, collision, intrusion, timeout` (the
 world's outcome this tick, except `collision` which is this agent's own), `captured`
@@ -190,7 +194,14 @@ class EncircleConfig:
     R_capture: float = 100.0
     """R5 reward to every defender on a successful encirclement."""
     R_collision: float = 50.0
-    """R5 penalty to each defender involved in a collision."""
+    """R5 penalty to each defender involved in a collision; with `collision_ends=False`, per
+    second of contact (R_collision·dt per tick)."""
+    collision_ends: bool = True
+    """Whether a collision ends the episode. The paper defines a collision (§1.1: closer than
+    d_saf) and penalizes it (Table 2) but never says it ends the episode. Ending it gives a
+    team that expects a low return an exit cheaper than an intrusion (-R_collision to the two
+    involved against -R_intrusion to all): False removes that exit, charging the contact per
+    tick instead."""
     R_intrusion: float = 100.0
     """R5 penalty to every defender when the intruder reaches the asset."""
     r3_d_min: float = 1.0
@@ -394,6 +405,8 @@ class Encircle(Scenario):
         self.dt = c.dt
         self.max_steps = c.max_steps
         self.outcome_keys = ["success", "collision", "intrusion", "timeout", "capture_time"]
+        # A collision that does not end the episode is reported as "one at any tick".
+        self.episode_peak_keys = () if c.collision_ends else ("collision",)
         self.info_keys = ["success", "collision", "intrusion", "timeout", "captured", "r1", "r2", "r3", "r4", "r5"]
 
         self.half = c.arena_size / 2
@@ -605,12 +618,17 @@ class Encircle(Scenario):
         # Events, then per entity the reward terms r1 ... r5, their sum and the info row.
         collision = L.any_(coll[:n])
         success = success_cap & not_(collision | intrusion)
-        terminated = success | collision | intrusion
+        if c.collision_ends:
+            terminated = success | collision | intrusion
+        else:  # a contact is charged per tick (r_coll below) and the episode goes on
+            terminated = success | intrusion
         truncated = (t >= self.max_steps) & not_(terminated)
         r2 = r2 * -c.lambda2
         r3 = r3 * c.lambda3
         r4_team = var * -c.lambda4
         r_coll, as_agents, as_float = c.R_collision, c.intruders_as_agents, L.as_float
+        if not c.collision_ends:
+            r_coll = r_coll * self.dt
         team5 = where(success, c.R_capture, 0.0) - where(intrusion, c.R_intrusion, 0.0)
         fs, fi, ft = as_float(success), as_float(intrusion), as_float(truncated)
         rew, rows = [], []

@@ -110,9 +110,18 @@ def _run(fast, ref, seed, steps, rng, toggles=(), special=True, array_check=Fals
     return used
 
 
-@pytest.mark.parametrize("n,m,frame", [(2, 1, "world"), (3, 1, "world"), (4, 2, "world"), (3, 1, "asset")])
-def test_long_rollout_equals_general_and_array_paths(n, m, frame):
-    fast, ref = _pair(n_defenders=n, n_intruders=m, own_frame=frame)
+@pytest.mark.parametrize(
+    "n,m,frame,ends",
+    [
+        (2, 1, "world", True),
+        (3, 1, "world", True),
+        (4, 2, "world", True),
+        (3, 1, "asset", True),
+        (3, 1, "world", False),
+    ],
+)
+def test_long_rollout_equals_general_and_array_paths(n, m, frame, ends):
+    fast, ref = _pair(n_defenders=n, n_intruders=m, own_frame=frame, collision_ends=ends)
     rng = np.random.default_rng(n * 10 + m)
     # A defender leaves mid-episode and rejoins; later the intruder leaves for a while.
     toggles = {

@@ -98,6 +98,32 @@ def test_collision_with_the_intruder(core3):
     np.testing.assert_array_equal(_info(j, "collision"), [1, 0, 0, 1])
 
 
+def test_a_collision_that_does_not_end_the_episode_is_charged_per_tick():
+    core = sim.make_core("encircle_v0", collision_ends=False)
+    assert core.episode_peak_keys == ("collision",) and sim.make_core("encircle_v0").episode_peak_keys == ()
+    defs = [(0.0, -20.0), (1.0, -20.0), (25.0, 0.0)]
+    j = judge_rows(core, defs + [(0.0, 30.0)])
+    assert not j.terminated[0] and not j.truncated[0] and j.outcome["collision"][0] == 1.0
+    np.testing.assert_array_equal(_info(j, "collision"), [1, 1, 0, 0])
+    np.testing.assert_allclose(_info(j, "r5")[:3], [-C.R_collision * C.dt, -C.R_collision * C.dt, 0.0])
+    # Rammed intruder: no end either; the time limit and an intrusion still end it.
+    j = judge_rows(core, [(0.0, 31.5)] + FAR[1:] + [(0.0, 30.0)], t=C.max_steps)
+    assert not j.terminated[0] and j.truncated[0] and j.outcome["collision"][0] == 1.0
+    j = judge_rows(core, defs + [(1.0, 0.5)])
+    assert j.terminated[0] and j.outcome["intrusion"][0] == 1.0
+    np.testing.assert_allclose(_info(j, "r5")[:3], [-C.R_intrusion - C.R_collision * C.dt] * 2 + [-C.R_intrusion])
+
+
+def test_a_ring_with_a_contact_in_it_is_no_success_with_or_without_the_end():
+    intr = (30.0, 0.0)
+    defs = _ring(intr, 5.0)
+    defs[1] = (defs[0][0] + 1.0, defs[0][1])  # in the ring, but on top of defender_0
+    for ends in (True, False):
+        j = judge_rows(sim.make_core("encircle_v0", collision_ends=ends), defs + [intr])
+        assert j.outcome["success"][0] == 0.0 and j.outcome["collision"][0] == 1.0
+        assert bool(j.terminated[0]) == ends
+
+
 def test_intruders_do_not_collide_with_each_other():
     core = sim.make_core("encircle_v0", n_intruders=2)
     j = judge_rows(core, FAR + [(0.0, 30.0), (1.0, 30.0)])
