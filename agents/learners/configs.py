@@ -153,6 +153,10 @@ class MATD3Config(LearnerConfig):
     """Gradient steps per training call."""
     twin_critics: bool = True
     """Two critics and the clipped double-Q target ``min(Q1', Q2')``; False = one critic."""
+    twin_min_weight: float = 1.0
+    """β of the weighted clipped double-Q target ``β·min(Q1', Q2') + (1 − β)·max(Q1', Q2')``
+    (WD3, He & Hou 2020): 1 is TD3's min (the paper's MATD3), lower trades its pessimism back
+    toward a single critic's optimism. Needs ``twin_critics``."""
     policy_delay: int = 2
     """Actor and target updates every this many critic updates (d, Table 4)."""
     target_noise: float = 0.2
@@ -189,6 +193,8 @@ class MATD3Config(LearnerConfig):
             self._need(k, getattr(self, k) >= 1, ">= 1")
         self._need("learning_starts", self.learning_starts >= 0, ">= 0")
         self._need("noise_decay_episodes", self.noise_decay_episodes >= 0, ">= 0")
+        self._need("twin_min_weight", 0.0 <= self.twin_min_weight <= 1.0, "0 <= twin_min_weight <= 1")
+        self._need("twin_min_weight", self.twin_critics or self.twin_min_weight == 1.0, "1.0 with twin_critics = false")
         for k in (
             "target_noise",
             "target_noise_clip",

@@ -267,14 +267,17 @@ class MATD3Learner(Learner):
         next_joint_obs: torch.Tensor,
         discount: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """``y = r + γ(1 − term)·min_k Q_k'(s', ã')`` for ``[B, 1]`` reward/terminated (no grad);
-        with n-step rows, ``discount`` ``[B, 1]`` (γ^m per row) replaces γ."""
+        """``y = r + γ(1 − term)·min_k Q_k'(s', ã')`` for ``[B, 1]`` reward/terminated (no grad),
+        ``β·min + (1 − β)·max`` of the twins with ``twin_min_weight`` β < 1; with n-step rows,
+        ``discount`` ``[B, 1]`` (γ^m per row) replaces γ."""
         c = self.config
         with torch.no_grad():
             x = torch.cat((next_state, self.target_actions(next_joint_obs)), dim=1)
             q = self.target_critics[0](x)
-            for tq in self.target_critics[1:]:
-                q = torch.minimum(q, tq(x))
+            if len(self.target_critics) > 1:
+                q2 = self.target_critics[1](x)
+                lo = torch.minimum(q, q2)
+                q = lo if c.twin_min_weight == 1.0 else torch.lerp(torch.maximum(q, q2), lo, c.twin_min_weight)
             if discount is None:
                 return reward + c.gamma * (1.0 - terminated) * q
             return reward + discount * (1.0 - terminated) * q

@@ -66,6 +66,23 @@ def test_clipped_double_q_target_by_hand():
     assert y[:, 0].tolist() == pytest.approx([1.76, 0.19, 1.0], abs=1e-6)
 
 
+def test_weighted_double_q_target_mixes_the_min_and_the_max_by_hand():
+    q1, q2 = 2.0 * (0.3 + math.tanh(0.5)), 0.8  # row 0 of the test above: max and min
+    for beta in (0.0, 0.25, 1.0):
+        learner = tiny("matd3", target_noise=0.0, twin_min_weight=beta)
+        set_tiny_targets(learner)
+        y = learner.td_target(
+            torch.tensor([[1.0]]), torch.tensor([[0.0]]), torch.tensor([[0.3]]), torch.tensor([[[0.5], [-1.0]]])
+        )
+        assert y.item() == pytest.approx(1.0 + 0.95 * (beta * q2 + (1 - beta) * q1), abs=1e-6)
+
+
+@pytest.mark.parametrize("kw", [{"twin_min_weight": 1.5}, {"twin_min_weight": 0.5, "twin_critics": False}])
+def test_a_twin_min_weight_without_twins_or_out_of_range_is_refused(kw):
+    with pytest.raises(ValueError, match="twin_min_weight"):
+        tiny("matd3", **kw)
+
+
 def test_maddpg_target_uses_the_single_critic_by_hand():
     learner = tiny("maddpg")
     set_tiny_targets(learner)

@@ -9,6 +9,8 @@ reads nothing but its own state (no teammate, no intruder), so no team-link faul
 
     python docs/results/encircle/levels.py                      # writes levels.csv here
     python docs/results/encircle/levels.py --radius 1.5,4,6     # park at other radii (prints)
+    python docs/results/encircle/levels.py --collision-goes-on  # scenario.collision_ends=false:
+                                                                # levels_collision_goes_on.csv
 """
 
 from __future__ import annotations
@@ -57,13 +59,17 @@ def park_actions(ent: np.ndarray, n_def: int, core) -> np.ndarray:
     return np.stack([u0, u1], -1).astype(np.float32)
 
 
-def level(n_def: int, policy: str) -> dict:
-    venv = sim.make_vec("encircle_v0", num_worlds=EPISODES, n_defenders=n_def, n_intruders=1)
+def level(n_def: int, policy: str, collision_ends: bool = True) -> dict:
+    venv = sim.make_vec(
+        "encircle_v0", num_worlds=EPISODES, n_defenders=n_def, n_intruders=1, collision_ends=collision_ends
+    )
+    peak_keys = venv.core.episode_peak_keys  # reported as "at any tick" (the runtime's rule)
     venv.reset(SEED)
     rng = np.random.default_rng(SEED)
     shape = (EPISODES, venv.n_agents, venv.single_action_space.shape[0])
     done = np.zeros(EPISODES, dtype=bool)
     out = {k: np.zeros(EPISODES) for k in KEYS}
+    peak = {k: np.zeros(EPISODES) for k in peak_keys}
     while not done.all():
         if policy == "idle":
             act = np.zeros(shape, np.float32)
@@ -73,8 +79,10 @@ def level(n_def: int, policy: str) -> dict:
             act = park_actions(venv.world.ent, n_def, venv.core)
         _, _, _, _, info = venv.step(act)
         first = info["done"] & ~done & (info["episode"] == 0)
+        for k in peak:
+            peak[k] = np.where(done, peak[k], np.maximum(peak[k], info["outcome"][k]))
         for k in out:
-            out[k][first] = info["outcome"][k][first]
+            out[k][first] = (peak[k] if k in peak else info["outcome"][k])[first]
         done |= first
     return {"team": f"{n_def}v1", "policy": policy, **{k: round(float(v.mean()), 4) for k, v in out.items()}}
 
@@ -85,8 +93,9 @@ def main() -> int:
         for PARK_RADIUS in (float(r) for r in sys.argv[2].split(",")):
             print(PARK_RADIUS, [level(n, "park") for n in (2, 3)])
         return 0
-    rows = [level(n, p) for n in (2, 3) for p in POLICIES]
-    with open(HERE / "levels.csv", "w", newline="") as f:
+    goes_on = sys.argv[1:] == ["--collision-goes-on"]
+    rows = [level(n, p, collision_ends=not goes_on) for n in (2, 3) for p in POLICIES]
+    with open(HERE / ("levels_collision_goes_on.csv" if goes_on else "levels.csv"), "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
