@@ -20,7 +20,8 @@ def test_default_config():
     c = load_config()
     assert c == load_config(None) == load_config("default")
     assert c.scenario.name == "encircle_v0" and c.scenario.worlds == 16
-    assert c.scenario.params == {"n_defenders": 2, "n_intruders": 1}  # Table 3's limits: the scenario's own
+    # Table 3's limits are the scenario's own; a collision does not end the episode (docs/results.md)
+    assert c.scenario.params == {"n_defenders": 2, "n_intruders": 1, "collision_ends": False}
     assert c.learner.algo == "matd3" and c.fed.enabled and c.fed.grouping == "team"
     assert c.learner.params == {
         "buffer_size": 500000,
@@ -28,6 +29,7 @@ def test_default_config():
         "decision_interval": 4,
         "gamma_per_second": 0.9,
         "noise_sigma": 0.5,
+        "twin_min_weight": 0.5,
     }
     assert c.run.episodes == 1500
     assert c.fed.params == ("actor",)
@@ -52,10 +54,15 @@ def _differ(a: str, b: str) -> set[str]:
 
 def test_the_default_run_is_a_shorter_table5_run_of_the_same_recipe():
     """docs/results.md ("The configs"): the default run is encircle_matd3_2v1 with its own name and
-    budget; the four Table 5 configs differ in the algorithm and the team size only."""
+    budget; the four Table 5 configs differ in the algorithm and the team size only (MATD3's
+    twin-critic target weight is part of its algorithm: MADDPG has no twins to weigh)."""
     assert _differ("default", "encircle_matd3_2v1") == {"run.name", "run.episodes"}
     for size in ("3v1", "2v1"):
-        assert _differ(f"encircle_matd3_{size}", f"encircle_maddpg_{size}") == {"run.name", "learner.algo"}
+        assert _differ(f"encircle_matd3_{size}", f"encircle_maddpg_{size}") == {
+            "run.name",
+            "learner.algo",
+            "learner.twin_min_weight",
+        }
     for algo in ("matd3", "maddpg"):
         assert _differ(f"encircle_{algo}_3v1", f"encircle_{algo}_2v1") == {"run.name", "scenario.n_defenders"}
 

@@ -1,7 +1,7 @@
 """The encircle ablations of issue 14 (docs/results.md, "Encircle: the decision interval").
 
     bash docs/results/encircle/ablation.sh NAME CONFIG SEED EPISODES [KEY=VALUE ...]   # one cell
-    python docs/results/encircle/table.py collect runs/encircle_abl/NAME_sSEED         # its artifacts here
+    python docs/results/encircle/table.py collect runs/encircle_abl/NAME_sSEED ...     # their artifacts here
     python docs/results/encircle/table.py                                               # table.md, results.csv
 
 A row is a cell (NAME), each figure the mean over its seeds with the 95 % Student-t half-width
@@ -77,8 +77,11 @@ def _fmt(values: list[float], digits: int = 1) -> str:
 
 
 def main() -> int:
-    if len(sys.argv) == 3 and sys.argv[1] == "collect":
-        print(collect(Path(sys.argv[2])))
+    if sys.argv[1:2] == ["collect"]:
+        if len(sys.argv) < 3:
+            raise SystemExit("collect: name the run directories to collect (runs/encircle_abl/NAME_sSEED ...)")
+        for run in sys.argv[2:]:
+            print(collect(Path(run)))
         return 0
     cells = defaultdict(list)
     for d in sorted(HERE.glob("*_s[0-9]*")):
