@@ -3,6 +3,9 @@
     bash docs/results/encircle/table5.sh CONFIG SEED                          # one run (resumable)
     python docs/results/encircle/table5.py collect runs/table5/CONFIG_sSEED   # its artifacts here
     python docs/results/encircle/table5.py                                    # table5.md, results.csv, curves
+    python docs/results/encircle/table5.py --dir table5_terminal              # the same of the runs from
+                                                                              # before 2026-12-24 (a collision
+                                                                              # ended the episode, TD3's min)
 
 Per run (a config at a seed), from its ``episodes.csv`` (done episodes in the order they ended):
 success, return, its std, collision and intrusion over the last 1,000 training episodes;
@@ -24,6 +27,7 @@ import io
 import json
 import shutil
 import sys
+import tomllib
 from collections import defaultdict
 from pathlib import Path
 
@@ -181,10 +185,19 @@ ROWS = [  # (label, figure key, digits, paper key)
 ]
 
 
-def levels() -> dict[str, dict[str, float]]:
-    """No-learning success % per team size (levels.csv: idle and random defenders)."""
+def levels_file(run_dirs) -> Path:
+    """The no-learning levels of the rules the runs trained under: levels.csv where a collision
+    ends the episode, levels_collision_goes_on.csv where it does not (`scenario.collision_ends`)."""
+    ends = {tomllib.loads((d / "config.toml").read_text())["scenario"].get("collision_ends", True) for d in run_dirs}
+    if len(ends) > 1:
+        raise SystemExit(f"{HERE}: runs under both collision rules; keep one rule per table")
+    return HERE.parent / ("levels.csv" if ends.pop() else "levels_collision_goes_on.csv")
+
+
+def levels(path: Path) -> dict[str, dict[str, float]]:
+    """No-learning success % per team size (idle and random defenders) from a levels file."""
     out: dict[str, dict[str, float]] = defaultdict(dict)
-    with open(HERE.parent / "levels.csv") as fh:
+    with open(path) as fh:
         for r in csv.DictReader(fh):
             out[r["team"]][r["policy"]] = 100.0 * float(r["success"])
     return out
@@ -217,12 +230,13 @@ def table() -> str:
                 cells.append(_fmt([f[key] for f in figs[c]], digits, "not converged" if key == "converge" else "–"))
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
         csv_rows.append([label, *cells])
-    lv = levels()
+    lv_path = levels_file([d for c in cfgs for d in runs[c]])
+    lv = levels(lv_path)
     idle = " / ".join(
         f"{t}: idle {lv[t].get('idle', float('nan')):.1f} %, random {lv[t].get('random', float('nan')):.1f} %"
         for t in ("3v1", "2v1")
     )
-    note = f"\nNo-learning test success (200 episodes, docs/results/encircle/levels.csv): {idle}.\n"
+    note = f"\nNo-learning test success (200 episodes, docs/results/encircle/{lv_path.name}): {idle}.\n"
     with open(HERE / "results.csv", "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(head)
@@ -254,8 +268,17 @@ def _curves(runs, cfgs) -> None:
 
 
 def main() -> int:
-    if len(sys.argv) == 3 and sys.argv[1] == "collect":
-        print(collect(Path(sys.argv[2])))
+    global HERE
+    if sys.argv[1:2] == ["--dir"]:  # another table's folder beside this one (table5_terminal: the rules before)
+        if len(sys.argv) < 3:
+            raise SystemExit("--dir: name a folder beside table5/ (e.g. table5_terminal)")
+        HERE = HERE.parent / sys.argv[2]
+        del sys.argv[1:3]
+    if sys.argv[1:2] == ["collect"]:
+        if len(sys.argv) < 3:
+            raise SystemExit("collect: name the run directories to collect (runs/table5/CONFIG_sSEED ...)")
+        for run in sys.argv[2:]:
+            print(collect(Path(run)))
         return 0
     print(table())
     return 0
