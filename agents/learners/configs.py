@@ -194,7 +194,11 @@ class MATD3Config(LearnerConfig):
         self._need("learning_starts", self.learning_starts >= 0, ">= 0")
         self._need("noise_decay_episodes", self.noise_decay_episodes >= 0, ">= 0")
         self._need("twin_min_weight", 0.0 <= self.twin_min_weight <= 1.0, "0 <= twin_min_weight <= 1")
-        self._need("twin_min_weight", self.twin_critics or self.twin_min_weight == 1.0, "1.0 with twin_critics = false")
+        self._need(
+            "twin_min_weight",
+            self.twin_critics or self.twin_min_weight == 1.0,
+            "1.0 with one critic (twin_critics = false, as MADDPG: no twins to weigh; drop the key or set 1)",
+        )
         for k in (
             "target_noise",
             "target_noise_clip",

@@ -56,6 +56,8 @@ BASES: dict[str, list] = {
     # rounds after updates: an on-policy learner's knob (an off-policy one is refused)
     "fed.round_every_updates": [('[scenario]\nname = "encircle_v0"\n[learner]\nalgo = "ppo"\n', [])],
     "fed.retries": [["faults.fed.loss_p=0.5"]],
+    # the default's MATD3 weighs its twin critics; MADDPG has one critic, so it takes β = 1 only
+    "learner.algo": [["learner.twin_min_weight=1"]],
     # gamma_per_second replaces its learner.gamma
     "learner.gamma_per_second": [('[scenario]\nname = "encircle_v0"\n[learner]\nalgo = "matd3"\n', [])],
 }

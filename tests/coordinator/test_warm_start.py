@@ -62,7 +62,12 @@ def test_a_source_that_does_not_fit_is_refused_naming_the_key(trained, tmp_path)
     with pytest.raises(ConfigError, match=r"run\.init_from.*no such run"):
         assemble.plan_new(None, [*TINY, f'run.init_from="{tmp_path / "nothing"}"'], tmp_path / "d", "debug")
     with pytest.raises(ConfigError, match=r"run\.init_from.*learner\.algo"):
-        assemble.plan_new(None, [*TINY, f'run.init_from="{trained}"', 'learner.algo="maddpg"'], tmp_path / "e", "debug")
+        assemble.plan_new(
+            None,
+            [*TINY, f'run.init_from="{trained}"', 'learner.algo="maddpg"', "learner.twin_min_weight=1"],
+            tmp_path / "e",
+            "debug",
+        )
 
 
 def test_start_from_refuses_a_policy_of_another_shape():
