@@ -80,7 +80,7 @@ def level(n_def: int, policy: str, collision_ends: bool = True) -> dict:
         _, _, _, _, info = venv.step(act)
         first = info["done"] & ~done & (info["episode"] == 0)
         for k in peak:
-            peak[k] = np.where(done, peak[k], np.maximum(peak[k], info["outcome"][k]))
+            np.maximum(peak[k], info["outcome"][k], out=peak[k])  # read once, at the episode's end
         for k in out:
             out[k][first] = (peak[k] if k in peak else info["outcome"][k])[first]
         done |= first
