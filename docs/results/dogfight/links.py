@@ -4,6 +4,7 @@ the sweeps of links.sh, collected per training seed and tabled over the seeds.
     bash docs/results/dogfight/links.sh RUN                  # RUN/links/<grid>/ (fedmarl sweep --eval)
     python docs/results/dogfight/links.py collect RUN ...    # their small artifacts here, links/<run>/
     python docs/results/dogfight/links.py                    # links.md, links.csv and links.png
+    python docs/results/dogfight/links.py --dir long ...     # another set of seeds, in long/
 
 With ``--sample`` the same for the sampled sweeps (``links.sh RUN "" --sample``, actions drawn
 from the policy): RUN/links_sampled/ in, links_sampled/<run>/ and links_sampled.{md,csv,png} out.
@@ -46,14 +47,14 @@ def variant(sample: bool) -> str:
     return "links_sampled" if sample else "links"
 
 
-def collect(run: Path, sample: bool = False) -> None:
-    """``RUN/<variant>/<grid>/``: the sweep's tables and every cell's evaluated episodes, here."""
+def collect(run: Path, sample: bool = False, root: Path = HERE) -> None:
+    """``RUN/<variant>/<grid>/``: the sweep's tables and every cell's evaluated episodes, in ``root``."""
     for grid in GRIDS:
         src = run / variant(sample) / grid
         if not (src / "cells.csv").is_file():
             print(f"{run.name}: no finished {grid} sweep in {src}")
             continue
-        dest = HERE / variant(sample) / run.name / grid
+        dest = root / variant(sample) / run.name / grid
         dest.mkdir(parents=True, exist_ok=True)
         for f in ("cells.csv", "results.md"):
             shutil.copy2(src / f, dest / f)
@@ -69,10 +70,10 @@ def _episodes(cell_dir: Path) -> tuple[int, int, int]:
     return sum(float(r["winner"]) > 0 for r in rows), sum(float(r["winner"]) < 0 for r in rows), len(rows)
 
 
-def gather(sample: bool = False) -> dict[str, dict[float, list[tuple[int, int, int]]]]:
-    """grid -> level -> one (wins, losses, episodes) per training seed."""
+def gather(sample: bool = False, root: Path = HERE) -> dict[str, dict[float, list[tuple[int, int, int]]]]:
+    """grid -> level -> one (wins, losses, episodes) per training seed collected in ``root``."""
     out: dict[str, dict[float, list]] = {g: defaultdict(list) for g in GRIDS}
-    src = HERE / variant(sample)
+    src = root / variant(sample)
     for run in sorted(p for p in src.iterdir() if p.is_dir()) if src.is_dir() else []:
         for grid, (key, _, _) in GRIDS.items():
             d = run / grid
@@ -102,8 +103,8 @@ def _levels(grid: str, data) -> list[float]:
     return levels
 
 
-def table(sample: bool = False) -> None:
-    data = gather(sample)
+def table(sample: bool = False, root: Path = HERE) -> None:
+    data = gather(sample, root)
     lines, rows = [], []
     for grid, (key, label, unit) in GRIDS.items():
         order = _levels(grid, data)
@@ -144,16 +145,16 @@ def table(sample: bool = False) -> None:
             )
         lines.append("")
     name = variant(sample)
-    (HERE / f"{name}.md").write_text("\n".join(lines))
-    with open(HERE / f"{name}.csv", "w", newline="") as fh:
+    (root / f"{name}.md").write_text("\n".join(lines))
+    with open(root / f"{name}.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(rows[0]) if rows else ["grid"])
         w.writeheader()
         w.writerows(rows)
     print("\n".join(lines))
-    plot(data, sample)
+    plot(data, sample, root)
 
 
-def plot(data, sample: bool = False) -> None:
+def plot(data, sample: bool = False, root: Path = HERE) -> None:
     """Win % (top) and loss % (bottom) against each grid's level: every seed (grey) and the mean."""
     import matplotlib
 
@@ -196,7 +197,7 @@ def plot(data, sample: bool = False) -> None:
         fontsize=10,
     )
     fig.tight_layout()
-    fig.savefig(HERE / f"{variant(sample)}.png", dpi=110)
+    fig.savefig(root / f"{variant(sample)}.png", dpi=110)
 
 
 def main(argv=None) -> None:
@@ -204,11 +205,17 @@ def main(argv=None) -> None:
     ap.add_argument("what", nargs="?", default="table", choices=("table", "collect"))
     ap.add_argument("runs", nargs="*", type=Path)
     ap.add_argument("--sample", action="store_true", help="the sampled sweeps (links.sh RUN '' --sample)")
+    ap.add_argument("--dir", default="", help="collect into / table from this folder here (e.g. long), not here")
     a = ap.parse_intermixed_args(argv)  # `collect --sample RUN ...` as well as `collect RUN ... --sample`
+    root = HERE / a.dir if a.dir else HERE
+    if a.what == "collect":
+        root.mkdir(exist_ok=True)
+    elif not root.is_dir():
+        ap.error(f"--dir {a.dir}: no folder {root}")
     for run in a.runs:
-        collect(run, a.sample)
+        collect(run, a.sample, root)
     if a.what == "table":
-        table(a.sample)
+        table(a.sample, root)
 
 
 if __name__ == "__main__":

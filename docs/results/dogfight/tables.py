@@ -4,6 +4,7 @@
     python docs/results/dogfight/tables.py eval RUN ...      # the evaluation cells of each run
     python docs/results/dogfight/tables.py eval --sample --cells vs_random,vs_medium RUN ...
     python docs/results/dogfight/tables.py                   # results.csv and tables.md here
+    python docs/results/dogfight/tables.py --dir long collect RUN ...   # another set of seeds, in long/
 
 Each cell is `fedmarl eval RUN --episodes 100 --seed 1000` (greedy, no learning) of the run's
 last learner with one change: the opponent (Table 4: random, the rule-based levels, and the
@@ -154,8 +155,9 @@ def collect(run: Path, root: Path = HERE) -> None:
                     shutil.copy2(e / f, eval_dir(dest, cell, sample) / f)
 
 
-def table() -> None:
-    runs = sorted(p for p in HERE.iterdir() if p.is_dir() and (p / "summary.json").is_file())
+def table(root: Path = HERE) -> None:
+    """Tables 4, 5 and 6 over the runs collected in ``root`` (tables.md and results.csv there)."""
+    runs = sorted(p for p in root.iterdir() if p.is_dir() and (p / "summary.json").is_file())
     per_cell = defaultdict(list)  # (cell, sampled) -> one figure dict per seed
     for run in runs:
         for cell in CELLS:
@@ -190,8 +192,8 @@ def table() -> None:
                     | {k: cis[k].mean for k in keys}
                 )
         lines.append("")
-    (HERE / "tables.md").write_text("\n".join(lines))
-    with open(HERE / "results.csv", "w", newline="") as f:
+    (root / "tables.md").write_text("\n".join(lines))
+    with open(root / "results.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=["cell", "actions", "seeds", *keys])
         w.writeheader()
         w.writerows(out)
@@ -207,18 +209,24 @@ def main(argv=None) -> None:
     ap.add_argument("runs", nargs="*", type=Path)
     ap.add_argument("--sample", action="store_true", help="eval: actions drawn from the policy (fedmarl eval --sample)")
     ap.add_argument("--cells", help="eval: comma-separated cells (default: all)")
+    ap.add_argument("--dir", default="", help="collect into / table from this folder here (e.g. long), not here")
     a = ap.parse_intermixed_args(argv)  # (flags between the verb and the runs)
     cells = a.cells.split(",") if a.cells else None
     unknown = sorted(set(cells or ()) - set(CELLS))
     if unknown:
         ap.error(f"unknown cells {unknown}; expected some of {sorted(CELLS)}")
+    root = HERE / a.dir if a.dir else HERE
+    if a.what == "collect":
+        root.mkdir(exist_ok=True)
+    elif a.what == "table" and not root.is_dir():
+        ap.error(f"--dir {a.dir}: no folder {root}")
     if a.what == "table":
-        table()
+        table(root)
     for run in a.runs:
         if a.what == "eval":
             evaluate(run, a.sample, cells)
         else:
-            collect(run)
+            collect(run, root)
 
 
 if __name__ == "__main__":
