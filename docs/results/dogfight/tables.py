@@ -215,6 +215,8 @@ def main(argv=None) -> None:
     unknown = sorted(set(cells or ()) - set(CELLS))
     if unknown:
         ap.error(f"unknown cells {unknown}; expected some of {sorted(CELLS)}")
+    if a.dir and a.what == "eval":
+        ap.error("--dir is for collect and table; eval writes into each RUN")
     root = HERE / a.dir if a.dir else HERE
     if a.what == "collect":
         root.mkdir(exist_ok=True)
