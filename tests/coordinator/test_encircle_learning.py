@@ -4,10 +4,11 @@ Run with ``pytest tests/coordinator/test_encircle_learning.py -m slow`` (~6-12 m
 ``encircle_matd3_2v1`` (k = 4, γ 0.9 per second, OU σ 0.5, a collision that does not end the
 episode and costs 200 per second of contact, the twin target ½min + ½max; Table 4 otherwise)
 trained in debug for 3,000 episodes at seed 0 (the docs' cell ``rec200_2v1_s0``, 2026-12-24:
-66.5 % on the test episodes, 39.4 % over its last 500 training episodes), then its last learners flown greedily on 200 test episodes (seed
-1000). The bar is 35 % success, about twice the no-learning level of 2v1 (idle defenders 18.5 %,
-random actions 19.0 %: docs/results/encircle/levels_collision_goes_on.csv), which the untrained
-learners are checked to sit at, so a pass means something was learned. Seed 0 is the one this
+66.5 % on the test episodes, 39.4 % over its last 500 training episodes), then its last
+learners flown greedily on 200 test episodes (seed 1000). The bar is 35 % success, about twice
+the no-learning level of 2v1 (idle defenders 18.5 %, random actions 19.0 %:
+docs/results/encircle/levels_collision_goes_on.csv), which the untrained learners are checked to
+sit at, so a pass means something was learned. Seed 0 is the one this
 test holds, not a claim that every seed learns by then (on the rules before 2026-12-24, one
 seed of three stayed at 19.5 %).
 """
