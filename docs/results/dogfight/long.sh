@@ -6,8 +6,8 @@
 #   bash docs/results/dogfight/long.sh SEED            # SEED 0, 1, 2
 # `run.init_from` takes the actor of ppo_sSEED; the critic, the optimizer, the curiosity module
 # and the rollout start fresh, and the learning rate's linear decay starts again from 2.5e-4.
-# A run stopped with Ctrl-C (SIGINT: `pkill -INT -f "fedmarl debug dogfight"`) resumes where it
-# was on the next call (`fedmarl debug --resume`). Then, as for the tables' seeds but in long/:
+# A run stopped with Ctrl-C (SIGINT: `pkill -INT -f "fedmarl debug.*dogfight"`, which matches a
+# resumed run too) resumes where it was on the next call (`fedmarl debug --resume`). Then, as for the tables' seeds but in long/:
 #   bash docs/results/dogfight/links.sh runs/dogfight/long_w32_sSEED '' --sample
 #   python docs/results/dogfight/tables.py --dir long collect runs/dogfight/long_w32_s{0,1,2}
 #   python docs/results/dogfight/tables.py --dir long              # long/tables.md, long/results.csv

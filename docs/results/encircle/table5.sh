@@ -5,8 +5,9 @@
 #   bash docs/results/encircle/table5.sh CONFIG SEED [KEY=VALUE ...]
 #   e.g. bash docs/results/encircle/table5.sh encircle_matd3_3v1 0
 # The run lives in runs/table5/CONFIG_sSEED with run.save_buffers=always, so a stop with Ctrl-C
-# (SIGINT: `pkill -INT -f "fedmarl debug encircle"` before a session ends) keeps every replay
-# buffer, and the next call of this script resumes it where it was (`fedmarl debug --resume`).
+# (SIGINT: `pkill -INT -f "fedmarl debug.*encircle"` before a session ends, which matches a
+# resumed run too) keeps every replay buffer, and the next call of this script resumes it where
+# it was (`fedmarl debug --resume`).
 # A run directory without a summary (the process was killed) resumes from its last round's
 # checkpoint, without its replay. KEY=VALUE sets apply to a fresh start only.
 set -euo pipefail
