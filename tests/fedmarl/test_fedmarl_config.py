@@ -20,8 +20,9 @@ def test_default_config():
     c = load_config()
     assert c == load_config(None) == load_config("default")
     assert c.scenario.name == "encircle_v0" and c.scenario.worlds == 16
-    # Table 3's limits are the scenario's own; a collision does not end the episode (docs/results.md)
-    assert c.scenario.params == {"n_defenders": 2, "n_intruders": 1, "collision_ends": False}
+    # Table 3's limits are the scenario's own; a collision does not end the episode and costs 200
+    # per second of contact (docs/results.md, "The configs")
+    assert c.scenario.params == {"n_defenders": 2, "n_intruders": 1, "collision_ends": False, "R_collision": 200.0}
     assert c.learner.algo == "matd3" and c.fed.enabled and c.fed.grouping == "team"
     assert c.learner.params == {
         "buffer_size": 500000,
