@@ -348,7 +348,10 @@ print(n, flush=True)
 
 def test_a_real_run_attacked_from_a_plain_zenoh_session_writes_the_rows_of_the_quiet_run(tmp_path):
     out = tmp_path / "run"
-    extra = ["run.episodes=16"]
+    # Episodes of up to 200 ticks, so the run outlives the outsider's start (~1.5 s: its imports and
+    # its 0.5 s wait) and its 3 s of attack: with TINY's 40 ticks a fast machine finished the run
+    # before the first forged message arrived, and nothing was refused.
+    extra = ["run.episodes=16", "scenario.max_steps=200"]
     proc = subprocess.Popen(
         [sys.executable, "-m", "coordinator.cli", "run", "--quiet", "--out", str(out), *sets(TINY, extra)],
         cwd=ROOT,
