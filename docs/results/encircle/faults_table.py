@@ -3,6 +3,8 @@
     bash docs/results/encircle/faults.sh runs/table5/encircle_maddpg_3v1_s0 runs/study/t5_maddpg_3v1 96
     python docs/results/encircle/faults_table.py collect runs/study/t5_maddpg_3v1   # results here
     python docs/results/encircle/faults_table.py                                    # faults.md
+    python docs/results/encircle/faults_table.py --dir NAME collect STUDY           # another study,
+    python docs/results/encircle/faults_table.py --dir NAME                         # in HERE/../NAME
 
 Each family's ``results.csv`` (made by ``fedmarl sweep --eval``: mean and 95 % Student-t
 half-width over the evaluation seeds 1000-1002) is kept in ``HERE/<family>/``; the table has a
@@ -16,7 +18,8 @@ import shutil
 import sys
 from pathlib import Path
 
-HERE = Path(__file__).resolve().parent / "faults_maddpg_3v1"
+RESULTS = Path(__file__).resolve().parent
+HERE = RESULTS / "faults_maddpg_3v1"  # the study of 2026-12-22; --dir NAME picks another
 FAMILIES = {  # family: (swept key, label)
     "latency": ("faults.team.latency_ms", "team latency (ms)"),
     "loss": ("faults.team.loss_p", "team loss p"),
@@ -58,9 +61,22 @@ def table() -> str:
 
 
 def main() -> int:
-    if len(sys.argv) == 3 and sys.argv[1] == "collect":
-        collect(Path(sys.argv[2]))
+    global HERE
+    args = sys.argv[1:]
+    if args[:1] == ["--dir"]:
+        if len(args) < 2 or not args[1] or "/" in args[1]:
+            print("faults_table.py: --dir takes a folder name under docs/results/encircle/", file=sys.stderr)
+            return 2
+        HERE, args = RESULTS / args[1], args[2:]
+    if len(args) == 2 and args[0] == "collect":
+        collect(Path(args[1]))
         return 0
+    if args:
+        print(f"faults_table.py: unknown arguments {args}; see the docstring", file=sys.stderr)
+        return 2
+    if not HERE.is_dir():
+        print(f"faults_table.py: {HERE} does not exist (collect a study into it first)", file=sys.stderr)
+        return 2
     print(table())
     return 0
 
