@@ -8,8 +8,10 @@ the tables' seed that shares its seed.
 Each ablation lives in ``ablations/<run>/`` (the layout of the tables' seeds, kept apart so that
 the tables pool only the recipe's seeds). The table gives, per ablation and evaluation cell,
 blue's win / loss / draw % over its 100 episodes, greedy and sampled (``tables.py eval
---sample``), beside the recipe's seed of the same number (``ppo_s<seed>``). A run that started
-from another (``run.init_from``: training continued) counts that run's world-steps too.
+--sample``), beside the run it is measured against: the recipe's seed of the same number
+(``ppo_s<seed>``), or, for a continuation of one of the longer runs (``run.init_from`` naming a
+run under ``long/``), that run. A run that started from another counts that run's world-steps
+too. Cells an ablation was not evaluated on show "–".
 """
 
 from __future__ import annotations
@@ -59,22 +61,43 @@ def changes(cfg: dict, base_cfg: dict) -> list[str]:
     return changed + ([f"started from {Path(src).name}"] if src else [])
 
 
+def continued(cfg: dict, base_cfg: dict) -> list[str]:
+    """A continuation of ``base``: its ticks, and the scenario and learner keys it changes."""
+    changed = [c for c in changes(cfg, base_cfg) if not c.startswith("started from")]
+    return [f"{cfg['run'].get('max_ticks', 0):,} more ticks"] + changed
+
+
+def baseline(cfg: dict) -> Path:
+    """What an ablation is measured against: the longer run it continues (``run.init_from``
+    under ``long/``), else the recipe's seed of its number."""
+    src = cfg.get("run", {}).get("init_from", "")
+    if src and (ROOT / src).resolve().parent == (HERE / "long").resolve():
+        return ROOT / src
+    return HERE / f"ppo_s{cfg['run']['seed']}"
+
+
 def table() -> None:
     lines = [
         "| run | what it changes | world-steps | actions | " + " | ".join(SHOWN) + " |",
         "|" + "---|" * (len(SHOWN) + 4),
     ]
+
+    def rows(name: str, run: Path, cfg: dict, what: str) -> None:
+        for sample in (False, True):
+            cells = " | ".join(_wld(run, cell, sample) for cell in SHOWN)
+            mode = "sampled" if sample else "greedy"
+            lines.append(f"| {name} | {what} | {world_steps(run, cfg):,} | {mode} | {cells} |")
+
+    by_base: dict[Path, list[tuple[Path, dict]]] = {}
     for run in sorted(p for p in ABLATIONS.iterdir() if (p / "summary.json").is_file()):
         cfg = tomllib.loads((run / "config.toml").read_text())
-        seed = cfg["run"]["seed"]
-        base = HERE / f"ppo_s{seed}"
+        by_base.setdefault(baseline(cfg), []).append((run, cfg))
+    for base, runs in by_base.items():  # each baseline once, its ablations after it
         base_cfg = tomllib.loads((base / "config.toml").read_text())
-        what = ", ".join(changes(cfg, base_cfg)) or "nothing"
-        for name, r, c, w in ((run.name, run, cfg, what), (base.name, base, base_cfg, "the recipe")):
-            for sample in (False, True):
-                cells = " | ".join(_wld(r, cell, sample) for cell in SHOWN)
-                mode = "sampled" if sample else "greedy"
-                lines.append(f"| {name} | {w} | {world_steps(r, c):,} | {mode} | {cells} |")
+        rows(base.name, base, base_cfg, "the recipe" if base.parent == HERE else "the run it continues")
+        for run, cfg in runs:
+            changed = changes(cfg, base_cfg) if base.parent == HERE else continued(cfg, base_cfg)
+            rows(run.name, run, cfg, ", ".join(changed) or "nothing")
     (ABLATIONS / "table.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
