@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Issue 14, item 4: a trained encircle policy under degraded team links (docs/experiments.md §3),
-# the five fault families of §3 made by `fedmarl sweep --eval` (3 evaluation seeds, 1000-1002).
+# the five fault families of §3 made by `fedmarl sweep --eval` (3 evaluation seeds: the run's
+# seed + 1000, 1001, 1002).
 #   bash docs/results/encircle/faults.sh SRC OUT [EPISODES] [POLICY]
 #   e.g. bash docs/results/encircle/faults.sh runs/table5/encircle_maddpg_3v1_s0 runs/study/t5_maddpg_3v1 100
 # POLICY: uav (each defender its own last actor, the default) or global (the federation's last

@@ -3,11 +3,12 @@
     bash docs/results/encircle/faults.sh runs/table5/encircle_maddpg_3v1_s0 runs/study/t5_maddpg_3v1 96
     python docs/results/encircle/faults_table.py collect runs/study/t5_maddpg_3v1   # results here
     python docs/results/encircle/faults_table.py                                    # faults.md
-    python docs/results/encircle/faults_table.py --dir NAME collect STUDY           # another study,
-    python docs/results/encircle/faults_table.py --dir NAME                         # in HERE/../NAME
+    python docs/results/encircle/faults_table.py --dir NAME collect STUDY           # another study, in
+    python docs/results/encircle/faults_table.py --dir NAME                         # docs/results/encircle/NAME
 
 Each family's ``results.csv`` (made by ``fedmarl sweep --eval``: mean and 95 % Student-t
-half-width over the evaluation seeds 1000-1002) is kept in ``HERE/<family>/``; the table has a
+half-width over the three evaluation seeds, the run's seed + 1000, 1001, 1002) is kept in
+``<dir>/<family>/``; the table has a
 row per level: success, return, collision and intrusion rates.
 """
 
@@ -29,22 +30,22 @@ FAMILIES = {  # family: (swept key, label)
 }
 
 
-def collect(study: Path) -> None:
+def collect(study: Path, here: Path = HERE) -> None:
     for fam in FAMILIES:
         src = study / fam / "results.csv"
         if src.is_file():
-            (HERE / fam).mkdir(parents=True, exist_ok=True)
-            shutil.copy2(src, HERE / fam / "results.csv")
+            (here / fam).mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src, here / fam / "results.csv")
             print(f"collected {fam}")
 
 
-def table() -> str:
+def table(here: Path = HERE) -> str:
     lines = [
         "| fault | level | seeds | success % | return | collision % | intrusion % |",
         "|---|---|---|---|---|---|---|",
     ]
     for fam, (key, label) in FAMILIES.items():
-        f = HERE / fam / "results.csv"
+        f = here / fam / "results.csv"
         if not f.is_file():
             continue
         with open(f) as fh:
@@ -56,28 +57,27 @@ def table() -> str:
                 ret = f"{float(r['mean_return_mean']):.1f} ± {float(r['mean_return_ci95']):.1f}"
                 lines.append(f"| {label} | {r[key]} | {r['seeds']} | {pct[0]} | {ret} | {pct[1]} | {pct[2]} |")
     md = "\n".join(lines) + "\n"
-    (HERE / "faults.md").write_text(md)
+    (here / "faults.md").write_text(md)
     return md
 
 
 def main() -> int:
-    global HERE
-    args = sys.argv[1:]
+    args, here = sys.argv[1:], HERE
     if args[:1] == ["--dir"]:
         if len(args) < 2 or not args[1] or "/" in args[1]:
             print("faults_table.py: --dir takes a folder name under docs/results/encircle/", file=sys.stderr)
             return 2
-        HERE, args = RESULTS / args[1], args[2:]
+        here, args = RESULTS / args[1], args[2:]
     if len(args) == 2 and args[0] == "collect":
-        collect(Path(args[1]))
+        collect(Path(args[1]), here)
         return 0
     if args:
         print(f"faults_table.py: unknown arguments {args}; see the docstring", file=sys.stderr)
         return 2
-    if not HERE.is_dir():
-        print(f"faults_table.py: {HERE} does not exist (collect a study into it first)", file=sys.stderr)
+    if not here.is_dir():
+        print(f"faults_table.py: {here} does not exist (collect a study into it first)", file=sys.stderr)
         return 2
-    print(table())
+    print(table(here))
     return 0
 
 
