@@ -49,22 +49,25 @@ def world_steps(run: Path, cfg: dict) -> int:
     return steps
 
 
-def changes(cfg: dict, base_cfg: dict) -> list[str]:
-    """The scenario and learner keys where ``cfg`` differs from its recipe seed, and a warm start."""
-    changed = [
+def changed_keys(cfg: dict, base_cfg: dict) -> list[str]:
+    """The scenario and learner keys where ``cfg`` differs from ``base_cfg``."""
+    return [
         f"{sec}.{k} = {v!r}"
         for sec in ("scenario", "learner")
         for k, v in cfg.get(sec, {}).items()
         if base_cfg.get(sec, {}).get(k) != v
     ]
+
+
+def changes(cfg: dict, base_cfg: dict) -> list[str]:
+    """Against its recipe seed: the keys it changes, and a warm start."""
     src = cfg.get("run", {}).get("init_from", "")
-    return changed + ([f"started from {Path(src).name}"] if src else [])
+    return changed_keys(cfg, base_cfg) + ([f"started from {Path(src).name}"] if src else [])
 
 
 def continued(cfg: dict, base_cfg: dict) -> list[str]:
-    """A continuation of ``base``: its ticks, and the scenario and learner keys it changes."""
-    changed = [c for c in changes(cfg, base_cfg) if not c.startswith("started from")]
-    return [f"{cfg['run'].get('max_ticks', 0):,} more ticks"] + changed
+    """Against the run it continues: its ticks, and the keys it changes."""
+    return [f"{cfg['run'].get('max_ticks', 0):,} more ticks"] + changed_keys(cfg, base_cfg)
 
 
 def baseline(cfg: dict) -> Path:

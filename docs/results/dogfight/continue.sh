@@ -5,16 +5,11 @@
 #   bash docs/results/dogfight/continue.sh NAME SEED [KEY=VALUE ...]
 #   e.g. bash docs/results/dogfight/continue.sh cont_mix_s1 1 scenario.red_policy=random+medium
 #        bash docs/results/dogfight/continue.sh cont_s1 1          # the control: nothing changed
-# Then `python docs/results/dogfight/ablation.py collect runs/dogfight/NAME` and
+# train.sh does the work (a stopped run resumes on the next call). Then
+# `python docs/results/dogfight/ablation.py collect runs/dogfight/NAME` and
 # `python docs/results/dogfight/ablation.py` (ablations/table.md, beside long_w32_sSEED).
 set -euo pipefail
 name=$1; seed=$2; shift 2
-sets=(); for s in "$@"; do sets+=(--set "$s"); done
-run=runs/dogfight/$name
-mkdir -p runs/dogfight
-[ -f "$run/summary.json" ] || fedmarl debug dogfight_5v5 --set run.seed="$seed" --set run.episodes=0 \
-    --set run.max_ticks=15000 --set scenario.worlds=32 --set run.init_from="docs/results/dogfight/long/long_w32_s$seed" \
-    --set run.name="$name" "${sets[@]}" --out "$run" > "$run.log" 2>&1
-python docs/results/dogfight/tables.py eval --cells vs_random,vs_medium "$run"
-python docs/results/dogfight/tables.py eval --sample --cells vs_random,vs_medium "$run"
-echo "$name done"
+RUN=runs/dogfight/$name CELLS=vs_random,vs_medium exec bash docs/results/dogfight/train.sh "$seed" 0 \
+    run.max_ticks=15000 scenario.worlds=32 run.init_from="docs/results/dogfight/long/long_w32_s$seed" \
+    run.name="$name" "$@"

@@ -5,6 +5,7 @@
 #   bash docs/results/dogfight/train.sh SEED [EPISODES] [SETS...]     e.g. train.sh 0 2000
 # EPISODES 0 = no episode limit (then give run.max_ticks=N). RUN=dir names another run directory
 # (an ablation: RUN=runs/dogfight/nocuriosity_s0 train.sh 0 0 learner.curiosity_strength=0 ...).
+# CELLS=vs_random,vs_medium evaluates only those cells (tables.py eval --cells).
 set -euo pipefail
 seed=$1; episodes=${2:-2000}; shift 2 || shift $#
 sets=(); for s in "$@"; do sets+=(--set "$s"); done
@@ -20,8 +21,9 @@ elif [ "$(status)" != completed ]; then
   fedmarl debug --resume "$run" >> "$run.log" 2>&1 || true
 fi
 if [ "$(status)" = completed ]; then
-  python docs/results/dogfight/tables.py eval "$run"
-  python docs/results/dogfight/tables.py eval --sample "$run"
+  cells=(); [ -n "${CELLS:-}" ] && cells=(--cells "$CELLS")
+  python docs/results/dogfight/tables.py eval "${cells[@]}" "$run"
+  python docs/results/dogfight/tables.py eval --sample "${cells[@]}" "$run"
   echo "$run done"
 else
   echo "$run stopped at status '$(status)' (run this again to resume)"

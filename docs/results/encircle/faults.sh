@@ -5,11 +5,11 @@
 #   bash docs/results/encircle/faults.sh SRC OUT [EPISODES] [POLICY]
 #   e.g. bash docs/results/encircle/faults.sh runs/table5/encircle_maddpg_3v1_s0 runs/study/t5_maddpg_3v1 100
 # POLICY: uav (each defender its own last actor, the default) or global (the federation's last
-# global model on every defender, the figure held to the bar: fedmarl sweep --policy).
+# global model on every defender, the figure held to the bar): fedmarl sweep --policy, which
+# refuses anything else.
 # Each family lands in OUT/<family> (results.csv, cells.csv, plots); a rerun skips finished cells.
 set -euo pipefail
 src=$1; out=$2; episodes=${3:-100}; policy=${4:-uav}
-case $policy in uav|global) ;; *) echo "faults.sh: POLICY must be uav or global, not $policy" >&2; exit 2;; esac
 F=(fedmarl sweep --eval "$src" --policy "$policy" --episodes "$episodes" --jobs 1)
 "${F[@]}" --out "$out/latency" --grid faults.team.latency_ms=0,100,200,500,1000
 "${F[@]}" --out "$out/loss" --grid faults.team.loss_p=0,0.3,0.6,0.9
