@@ -33,6 +33,9 @@ With `obs_teammates` / `obs_intruders` the blocks have a fixed number of slots i
 slots are zeros (as an inactive one), and with more entities than slots the nearest known
 ones are kept (ties to the lower index), still in entity order. Intruders' observations
 always hold every defender and every other intruder.
+With `obs_range = R` > 0 every distance above is `d/(d + R)` instead of `d/diag` and the own
+position `p/(|p| + R)` instead of `p/h` (so is every position of the state): the near range,
+where the task is decided, gets more of the input.
 
 **Rewards** (Table 2), per defender i, summed:
 R1 = -λ1·min_a d(i,a); R2 = -λ2·(d_safe_zone - d(a,0)) while the intruder is inside the
@@ -114,6 +117,14 @@ class EncircleConfig:
     "turn toward the asset, stop near it" is a near-linear map of the observation instead of an
     arctangent of coordinates minus a heading that wraps at ±π (the other blocks are relative
     to the observer already)."""
+    obs_range: float = 0.0
+    """How distances and positions are scaled in the observations and the critic's state (§2.3
+    says only "normalized"). 0: linearly over the arena, `d/diag` and `x/h`, so the whole of
+    the task near the asset (d_saf 2 m, d_cap 8 m, the spawn ring within 12 m) lies within
+    ±0.25 of the input and a teammate 2 m away is 0.014. > 0 (m): squashed, a distance `d`
+    as `d/(d + obs_range)` and a position `p` as `p/(|p| + obs_range)` (its direction kept),
+    so a metre near the asset or a teammate is a larger step of the input than a metre far
+    away (with 10 m: 2 m → 0.17, 8 m → 0.44, 40 m → 0.8)."""
 
     arena_size: float = 100.0
     """Side of the square arena in m (Table 3)."""
@@ -218,6 +229,7 @@ class EncircleConfig:
         require(self.intruder_policy in ("apf", "random"), self, "intruder_policy", 'expected "apf" or "random"')
         require(self.obs_teammates >= -1, self, "obs_teammates", "expected -1 (= n_defenders - 1) or a slot count >= 0")
         require(self.own_frame in ("world", "asset"), self, "own_frame", 'expected "world" or "asset"')
+        require(self.obs_range >= 0, self, "obs_range", "expected 0 (linear scales) or a range in m > 0")
         require(
             self.obs_intruders == -1 or self.obs_intruders >= 1,
             self,
@@ -420,6 +432,7 @@ class Encircle(Scenario):
         self._vmax = [float(v) for v in self.lim.v_max]
         self._omax = [float(v) for v in self.lim.omega_max]
         self._asset_frame = c.own_frame == "asset"
+        self._range = float(c.obs_range)
         self.def_idx = list(range(n))
         self.int_idx = list(range(n, E))
         # Who each entity observes: teammates (entity order, self skipped), then opponents.
@@ -708,22 +721,31 @@ class Encircle(Scenario):
         masked = known is not None or not g.all_act  # with everyone known, masks select the same value
         if known is None:
             known = g.act
-        rows, asset, r, om, omaxs = [], self._asset_frame, g.r, g.om, self._omax
+        rows, asset, r, om, omaxs, rng = [], self._asset_frame, g.r, g.om, self._omax, self._range
         for i in es:
             ci, si, vmax, di, vi, vxi, vyi = c[i], s[i], vmaxs[i], d[i], v[i], vx[i], vy[i]
-            if asset:
-                f = [r[i] * inv_h, next(bearing) * inv_pi, vi / vmax, om[i] / omaxs[i], psi[i] * inv_pi]
+            if rng:  # squashed (obs_range): d/(d + R), and a position p as p/(|p| + R)
+                own = 1.0 / (r[i] + rng)
+                far = [dj / (dj + rng) for dj in di]
+                if asset:
+                    f = [r[i] * own, next(bearing) * inv_pi, vi / vmax, om[i] / omaxs[i], psi[i] * inv_pi]
+                else:
+                    f = [x[i] * own, y[i] * own, vxi / vmax, vyi / vmax, psi[i] * inv_pi]
             else:
-                f = [x[i] * inv_h, y[i] * inv_h, vxi / vmax, vyi / vmax, psi[i] * inv_pi]
+                far = [dj * inv_diag for dj in di]
+                if asset:
+                    f = [r[i] * inv_h, next(bearing) * inv_pi, vi / vmax, om[i] / omaxs[i], psi[i] * inv_pi]
+                else:
+                    f = [x[i] * inv_h, y[i] * inv_h, vxi / vmax, vyi / vmax, psi[i] * inv_pi]
             # Teammates: distance, bearing, speed difference; opponents: distance, bearing and
             # their velocity relative to i in i's body frame. (zip stops at its first argument:
             # it takes from `bearing` only what the block reads.)
             for j, b in zip(mates[i], bearing):
-                f += (di[j] * inv_diag, b * inv_pi, (v[j] - vi) / vmax)
+                f += (far[j], b * inv_pi, (v[j] - vi) / vmax)
             for j, vn, b in zip(opps[i], vns[i], bearing):
                 dvx = vx[j] - vxi
                 dvy = vy[j] - vyi
-                f += (di[j] * inv_diag, b * inv_pi, (ci * dvx + si * dvy) / vn, (ci * dvy - si * dvx) / vn)
+                f += (far[j], b * inv_pi, (ci * dvx + si * dvy) / vn, (ci * dvy - si * dvx) / vn)
             if masked or slotted[i]:
                 f = self._select_blocks(L, i, f, di, known, masked)
             f.append(gap[i] * inv_h)
@@ -758,16 +780,17 @@ class Encircle(Scenario):
         Inactive entities are zeros.
         """
         g = self.geometry(world)
-        L, inv_h = g.L, 1.0 / self.half
+        L, inv_h, rng = g.L, 1.0 / self.half, self._range
         order = range(len(self.entities)) if ego is None else self._ego_order[ego]
         f = []
         for e in order:
             a = g.act[e]
+            scale = 1.0 / (g.r[e] + rng) if rng else inv_h  # as the observations scale positions
             f += [
                 L.where(a, q, 0.0)
                 for q in (
-                    g.x[e] * inv_h,
-                    g.y[e] * inv_h,
+                    g.x[e] * scale,
+                    g.y[e] * scale,
                     g.vx[e] / self._vmax[e],
                     g.vy[e] / self._vmax[e],
                     g.c[e],

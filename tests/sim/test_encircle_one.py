@@ -111,17 +111,19 @@ def _run(fast, ref, seed, steps, rng, toggles=(), special=True, array_check=Fals
 
 
 @pytest.mark.parametrize(
-    "n,m,frame,ends",
+    "n,m,frame,more",
     [
-        (2, 1, "world", True),
-        (3, 1, "world", True),
-        (4, 2, "world", True),
-        (3, 1, "asset", True),
-        (3, 1, "world", False),
+        (2, 1, "world", {}),
+        (3, 1, "world", {}),
+        (4, 2, "world", {}),
+        (3, 1, "asset", {}),
+        (3, 1, "world", {"collision_ends": False}),
+        (3, 1, "world", {"obs_range": 10.0}),
+        (2, 1, "asset", {"obs_range": 10.0}),
     ],
 )
-def test_long_rollout_equals_general_and_array_paths(n, m, frame, ends):
-    fast, ref = _pair(n_defenders=n, n_intruders=m, own_frame=frame, collision_ends=ends)
+def test_long_rollout_equals_general_and_array_paths(n, m, frame, more):
+    fast, ref = _pair(n_defenders=n, n_intruders=m, own_frame=frame, **more)
     rng = np.random.default_rng(n * 10 + m)
     # A defender leaves mid-episode and rejoins; later the intruder leaves for a while.
     toggles = {

@@ -161,3 +161,31 @@ def test_the_asset_frame_own_block_by_hand():
     np.testing.assert_allclose(one[:OWN], [10.0 / h, 0.0, 1.0, -1.5 / w_max, 0.0], atol=1e-7)
     with pytest.raises(ValueError, match="own_frame"):
         sim.make_core("encircle_v0", own_frame="body")
+
+
+def test_obs_range_squashes_distances_and_positions_by_hand():
+    """obs_range R: a distance d is d/(d + R), a position p is p/(|p| + R), in the observation
+    and in the critic's state; angles, speeds and the wall gap stay as they were."""
+    R = 10.0
+    linear = sim.make_core("encircle_v0", n_defenders=2)
+    core = sim.make_core("encircle_v0", n_defenders=2, obs_range=R)
+    rows = [(3.0, 4.0, 2.0, np.pi / 2, 0.75), (-10.0, 0.0, 6.0, 0.0, -1.5), (30.0, 10.0, 5.0, 2.0)]
+    world = world_of(core, rows)
+    obs, ref = core.observe(world, 0)[0], linear.observe(world, 0)[0]
+    own, (mate,), (opp,), gap = _blocks(obs, 1, 1)
+    r_own = _blocks(ref, 1, 1)
+    np.testing.assert_allclose(own[:2], [3.0 / 15.0, 4.0 / 15.0], rtol=1e-6)
+    np.testing.assert_array_equal(own[2:], r_own[0][2:])
+    d_mate, d_opp = np.hypot(13.0, 4.0), np.hypot(27.0, 6.0)
+    np.testing.assert_allclose([mate[0], opp[0]], [d_mate / (d_mate + R), d_opp / (d_opp + R)], rtol=1e-6)
+    np.testing.assert_array_equal(mate[1:], r_own[1][0][1:])
+    np.testing.assert_array_equal(opp[1:], r_own[2][0][1:])
+    np.testing.assert_array_equal(gap, r_own[3])
+    state, state_ref = core.global_state(world, 0)[0], linear.global_state(world, 0)[0]
+    r_int = np.hypot(30.0, 10.0)
+    np.testing.assert_allclose(state[0::7], [3.0 / 15.0, -10.0 / 20.0, 30.0 / (r_int + R)], rtol=1e-6)
+    np.testing.assert_allclose(state[1::7], [4.0 / 15.0, 0.0, 10.0 / (r_int + R)], rtol=1e-6, atol=1e-7)
+    for k in range(2, 7):
+        np.testing.assert_array_equal(state[k::7], state_ref[k::7])
+    with pytest.raises(ValueError, match="obs_range"):
+        sim.make_core("encircle_v0", obs_range=-1.0)
