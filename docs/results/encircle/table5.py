@@ -247,23 +247,46 @@ def table() -> str:
     return md
 
 
+def test_curve(d: Path) -> np.ndarray | None:
+    """``[n, 2]`` (episode, test success %) of run folder `d` from ``test_curve.py``'s CSV
+    (``test_curves/<run>.csv``; the runs of ``table5_terminal`` are ``terminal_<run>.csv``), or None."""
+    prefix = "terminal_" if HERE.name == "table5_terminal" else ""
+    path = HERE.parent / "test_curves" / f"{prefix}{d.name}.csv"
+    if not path.exists():
+        return None
+    with open(path, newline="") as fh:
+        rows = [(float(r["episode"]), float(r["success"])) for r in csv.DictReader(fh)]
+    return np.array(rows) if rows else None
+
+
 def _curves(runs, cfgs) -> None:
-    """table5_curves.png: success over 1,000-episode windows, each seed a thin line."""
+    """table5_curves.png: training success over 1,000-episode windows (exploration noise on)
+    and, where ``test_curve.py`` has traced the run, the global model's greedy success on the
+    200 test episodes every 1,000 episodes; each seed a thin line."""
     from coordinator.experiments.plots import _figure, _save, color
 
-    fig = _figure((900, 500))
-    ax = fig.add_subplot(1, 1, 1)
+    traced = {d.name: test_curve(d) for c in cfgs for d in runs[c]}
+    panels = 2 if any(t is not None for t in traced.values()) else 1
+    fig = _figure((900 if panels == 1 else 1400, 500))
+    axes = [fig.add_subplot(1, panels, k + 1) for k in range(panels)]
     for i, c in enumerate(cfgs):
         for k, d in enumerate(runs[c]):
+            label = c.split("_", 1)[1] if k == 0 else None
             ma = moving_success(episodes(d)["success"])
             x = np.arange(LAST, LAST + len(ma))
             step = max(1, len(ma) // 500)
-            ax.plot(x[::step], ma[::step], color=color(i), lw=1.0, label=c.split("_", 1)[1] if k == 0 else None)
-    ax.set_xlabel("episode")
-    ax.set_ylabel("success % (last 1,000 episodes)")
-    ax.set_ylim(0, 100)
-    ax.grid(alpha=0.3)
-    ax.legend(loc="upper left")
+            axes[0].plot(x[::step], ma[::step], color=color(i), lw=1.0, label=label)
+            if panels == 2 and traced[d.name] is not None:
+                t = traced[d.name]
+                axes[1].plot(t[:, 0], t[:, 1], color=color(i), lw=1.0, marker=".", label=label)
+    axes[0].set_ylabel("training success % (last 1,000 episodes, noise on)")
+    if panels == 2:
+        axes[1].set_ylabel("test success %, global model (200 greedy episodes)")
+    for ax in axes:
+        ax.set_xlabel("episode")
+        ax.set_ylim(0, 100)
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper left")
     _save(fig, HERE / "table5_curves.png")
 
 
