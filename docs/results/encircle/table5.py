@@ -14,7 +14,8 @@ episodes before it stays within 5 points of its final value (that of the last 1,
 end, "not converged" when that is within the last 2,000 episodes (no flat stretch to speak of);
 from ``eval_test/eval.json``, success, collision, intrusion and return of the last learners on
 200 greedy test episodes (seed 1000), and from ``eval_global/eval.json`` the same of the
-federation's last global model (every defender flies the averaged actor); world-steps, and the
+federation's last global model (every defender flies the averaged actor), and of the round's
+global model that ``select_global.py`` chose on validation episodes where it has run; world-steps, and the
 wall time summed over the run's sessions (``events.jsonl``: each start to its done). Each figure is the mean over the seeds
 collected with the 95 % Student-t half-width (n/a below two seeds).
 """
@@ -90,6 +91,15 @@ def collect(run_dir: Path) -> Path:
     with open(dest / "episodes.csv.gz", "wb") as raw, gzip.GzipFile(fileobj=raw, mode="wb", mtime=0) as out:
         out.write(text.getvalue().encode())  # (mtime 0: the same bytes every time)
     copy_policies_and_eval(run_dir, dest)
+    chosen = run_dir / "select_global"  # select_global.py's choice, where it has run
+    if (chosen / "selection.json").is_file():
+        (dest / "select_global").mkdir()
+        for f in ("selection.json", "selection.csv"):
+            shutil.copy2(chosen / f, dest / "select_global" / f)
+        shutil.copytree(chosen / "best", dest / "select_global" / "best")
+        (dest / "select_global" / "test").mkdir()
+        for f in ("eval.json", "eval.md"):
+            shutil.copy2(chosen / "test" / f, dest / "select_global" / "test" / f)
     return dest
 
 
@@ -137,6 +147,8 @@ def run_figures(d: Path) -> dict[str, float]:
     glob = d / "eval_global" / "eval.json"  # the last global model (collected since 2026-12-22)
     gl = json.loads(glob.read_text())["metrics"] if glob.is_file() else {}
     sm = json.loads((d / "summary.json").read_text())
+    sel = d / "select_global" / "selection.json"  # the global model chosen on validation episodes
+    chosen = json.loads(sel.read_text()) if sel.is_file() else {}
     conv = converged_at(ep["success"])
     return {
         "episodes": float(len(ep["success"])),
@@ -153,6 +165,7 @@ def run_figures(d: Path) -> dict[str, float]:
         "global_success": 100.0 * gl.get("success_rate", float("nan")),
         "global_collision": 100.0 * gl.get("collision_rate", float("nan")),
         "global_intrusion": 100.0 * gl.get("intrusion_rate", float("nan")),
+        "chosen_success": chosen.get("test_success", float("nan")),
         "world_steps": float(sm["world_steps"]) / 1e6,
         "wall_h": wall_seconds(d) / 3600.0,
     }
@@ -180,6 +193,7 @@ ROWS = [  # (label, figure key, digits, paper key)
     ("test return", "eval_return", 1, None),
     ("test success %, global model (200 episodes)", "global_success", 1, None),
     ("test collision % / intrusion %, global model", ("global_collision", "global_intrusion"), 1, None),
+    ("test success %, global model chosen on validation (select_global.py)", "chosen_success", 1, None),
     ("world-steps (M)", "world_steps", 2, None),
     ("wall time (h, 2 runs side by side on 2 cores)", "wall_h", 1, None),
 ]
@@ -243,8 +257,22 @@ def table() -> str:
         w.writerows(csv_rows)
     md = "\n".join(lines) + "\n" + note
     (HERE / "table5.md").write_text(md)
+    _into_results(md)
     _curves(runs, cfgs)
     return md
+
+
+def _into_results(md: str) -> None:
+    """Put the table into docs/results.md between ``<!-- NAME -->`` and ``<!-- /NAME -->`` (NAME:
+    this folder's name with dashes, ``table5`` or ``table5-terminal``), where the markers are."""
+    path, name = ROOT / "docs" / "results.md", HERE.name.replace("_", "-")
+    text = path.read_text()
+    start, end = f"<!-- {name} -->", f"<!-- /{name} -->"
+    i, j = text.find(start), text.find(end)
+    if i < 0 or j < i:
+        print(f"docs/results.md has no {start} … {end}: table5.md only", file=sys.stderr)
+        return
+    path.write_text(text[: i + len(start)] + "\n" + md.strip() + "\n" + text[j:])
 
 
 def test_curve(d: Path) -> np.ndarray | None:
