@@ -9,8 +9,8 @@ Each ablation lives in ``ablations/<run>/`` (the layout of the tables' seeds, ke
 the tables pool only the recipe's seeds). The table gives, per ablation and evaluation cell,
 blue's win / loss / draw % over its 100 episodes, greedy and sampled (``tables.py eval
 --sample``), beside the run it is measured against: the recipe's seed of the same number
-(``ppo_s<seed>``), or, for a continuation of one of the longer runs (``run.init_from`` naming a
-run under ``long/``), that run. A run that started from another counts that run's world-steps
+(``ppo_s<seed>``), or, for a continuation of one of the longer runs or of another ablation
+(``run.init_from`` naming a run under ``long/`` or ``ablations/``), that run. A run that started from another counts that run's world-steps
 too. Cells an ablation was not evaluated on show "–".
 """
 
@@ -71,10 +71,10 @@ def continued(cfg: dict, base_cfg: dict) -> list[str]:
 
 
 def baseline(cfg: dict) -> Path:
-    """What an ablation is measured against: the longer run it continues (``run.init_from``
-    under ``long/``), else the recipe's seed of its number."""
+    """What an ablation is measured against: the run it continues (``run.init_from`` under
+    ``long/``, or another ablation's under ``ablations/``), else the recipe's seed of its number."""
     src = cfg.get("run", {}).get("init_from", "")
-    if src and (ROOT / src).resolve().parent == (HERE / "long").resolve():
+    if src and (ROOT / src).resolve().parent in ((HERE / "long").resolve(), ABLATIONS.resolve()):
         return ROOT / src
     return HERE / f"ppo_s{cfg['run']['seed']}"
 
