@@ -721,12 +721,12 @@ class Encircle(Scenario):
         masked = known is not None or not g.all_act  # with everyone known, masks select the same value
         if known is None:
             known = g.act
-        rows, asset, r, om, omaxs, rng = [], self._asset_frame, g.r, g.om, self._omax, self._range
+        rows, asset, r, om, omaxs, near = [], self._asset_frame, g.r, g.om, self._omax, self._range
         for i in es:
             ci, si, vmax, di, vi, vxi, vyi = c[i], s[i], vmaxs[i], d[i], v[i], vx[i], vy[i]
-            if rng:  # squashed (obs_range): d/(d + R), and a position p as p/(|p| + R)
-                own = 1.0 / (r[i] + rng)
-                far = [dj / (dj + rng) for dj in di]
+            if near:  # squashed (obs_range): d/(d + R), and a position p as p/(|p| + R)
+                own = 1.0 / (r[i] + near)
+                far = [dj / (dj + near) for dj in di]
                 if asset:
                     f = [r[i] * own, next(bearing) * inv_pi, vi / vmax, om[i] / omaxs[i], psi[i] * inv_pi]
                 else:
@@ -780,12 +780,12 @@ class Encircle(Scenario):
         Inactive entities are zeros.
         """
         g = self.geometry(world)
-        L, inv_h, rng = g.L, 1.0 / self.half, self._range
+        L, inv_h, near = g.L, 1.0 / self.half, self._range
         order = range(len(self.entities)) if ego is None else self._ego_order[ego]
         f = []
         for e in order:
             a = g.act[e]
-            scale = 1.0 / (g.r[e] + rng) if rng else inv_h  # as the observations scale positions
+            scale = 1.0 / (g.r[e] + near) if near else inv_h  # as the observations scale positions
             f += [
                 L.where(a, q, 0.0)
                 for q in (
