@@ -11,7 +11,8 @@ blue's win / loss / draw % over its 100 episodes, greedy and sampled (``tables.p
 --sample``), beside the run it is measured against: the recipe's seed of the same number
 (``ppo_s<seed>``), or, for a continuation of one of the longer runs or of another ablation
 (``run.init_from`` naming a run under ``long/`` or ``ablations/``), that run. A run that started from another counts that run's world-steps
-too. Cells an ablation was not evaluated on show "–".
+too. Cells an ablation was not evaluated on show "–". An ablation that became a set of seeds
+with tables of its own (``mix2/``, ``SEED_SETS``) is read from there.
 """
 
 from __future__ import annotations
@@ -27,6 +28,9 @@ sys.path.insert(0, str(HERE))
 from tables import CELLS, ROOT, cell_figures, collect, eval_dir  # noqa: E402
 
 ABLATIONS = HERE / "ablations"
+# Runs that are also a set of seeds of their own, with the full tables (`tables.py --dir mix2`):
+# they show here as the ablation they are, from their folder, so their policies are kept once.
+SEED_SETS = [HERE / "mix2"]
 SHOWN = ["vs_random", "vs_easy", "vs_medium", "vs_hard", "vs_self"]
 
 
@@ -72,9 +76,10 @@ def continued(cfg: dict, base_cfg: dict) -> list[str]:
 
 def baseline(cfg: dict) -> Path:
     """What an ablation is measured against: the run it continues (``run.init_from`` under
-    ``long/``, or another ablation's under ``ablations/``), else the recipe's seed of its number."""
+    ``long/``, or another ablation's under ``ablations/`` or a seed set), else the recipe's seed of its number."""
     src = cfg.get("run", {}).get("init_from", "")
-    if src and (ROOT / src).resolve().parent in ((HERE / "long").resolve(), ABLATIONS.resolve()):
+    bases = [(HERE / "long").resolve(), ABLATIONS.resolve()] + [d.resolve() for d in SEED_SETS]
+    if src and (ROOT / src).resolve().parent in bases:
         return ROOT / src
     return HERE / f"ppo_s{cfg['run']['seed']}"
 
@@ -92,7 +97,10 @@ def table() -> None:
             lines.append(f"| {name} | {what} | {world_steps(run, cfg):,} | {mode} | {cells} |")
 
     by_base: dict[Path, list[tuple[Path, dict]]] = {}
-    for run in sorted(p for p in ABLATIONS.iterdir() if (p / "summary.json").is_file()):
+    folders = [ABLATIONS] + [d for d in SEED_SETS if d.is_dir()]
+    for run in sorted(
+        (p for d in folders for p in d.iterdir() if (p / "summary.json").is_file()), key=lambda p: p.name
+    ):
         cfg = tomllib.loads((run / "config.toml").read_text())
         by_base.setdefault(baseline(cfg), []).append((run, cfg))
     for base, runs in by_base.items():  # each baseline once, its ablations after it
