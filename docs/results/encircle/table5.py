@@ -172,12 +172,14 @@ def run_figures(d: Path) -> dict[str, float]:
 
 
 def _fmt(values: list[float], digits: int = 1, missing: str = "not converged") -> str:
-    values = [v for v in values if v == v]
-    if not values:
+    kept = [v for v in values if v == v]
+    if not kept:
         return missing
-    ci = mean_ci(values)
+    ci = mean_ci(kept)
     hw = "n/a" if ci.n < 2 else f"{ci.half_width:,.{digits}f}"
-    return f"{ci.mean:,.{digits}f} ± {hw}"
+    # A seed without a figure (not converged) is said, not silently left out of the mean.
+    left_out = "" if len(kept) == len(values) else f" ({len(values) - len(kept)} of {len(values)} {missing})"
+    return f"{ci.mean:,.{digits}f} ± {hw}{left_out}"
 
 
 ROWS = [  # (label, figure key, digits, paper key)
@@ -297,16 +299,18 @@ def _curves(runs, cfgs) -> None:
     panels = 2 if any(t is not None for t in traced.values()) else 1
     fig = _figure((900 if panels == 1 else 1400, 500))
     axes = [fig.add_subplot(1, panels, k + 1) for k in range(panels)]
-    for i, c in enumerate(cfgs):
+    for c in cfgs:
+        i = 0 if "_matd3_" in c else 1
         for k, d in enumerate(runs[c]):
             label = c.split("_", 1)[1] if k == 0 else None
+            ls = "--" if c.endswith("2v1") else "-"  # the team size by line style, the learner by colour
             ma = moving_success(episodes(d)["success"])
             x = np.arange(LAST, LAST + len(ma))
             step = max(1, len(ma) // 500)
-            axes[0].plot(x[::step], ma[::step], color=color(i), lw=1.0, label=label)
+            axes[0].plot(x[::step], ma[::step], color=color(i), ls=ls, lw=1.0, label=label)
             if panels == 2 and traced[d.name] is not None:
                 t = traced[d.name]
-                axes[1].plot(t[:, 0], t[:, 1], color=color(i), lw=1.0, marker=".", label=label)
+                axes[1].plot(t[:, 0], t[:, 1], color=color(i), ls=ls, lw=1.0, marker=".", label=label)
     axes[0].set_ylabel("training success % (last 1,000 episodes, noise on)")
     if panels == 2:
         axes[1].set_ylabel("test success %, global model (200 greedy episodes)")
