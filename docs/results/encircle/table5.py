@@ -171,14 +171,15 @@ def run_figures(d: Path) -> dict[str, float]:
     }
 
 
-def _fmt(values: list[float], digits: int = 1, missing: str = "not converged") -> str:
+def _fmt(values: list[float], digits: int = 1, why: str = "not measured") -> str:
+    """Mean ± 95 % half-width of the seeds' figures; a seed without one (NaN: ``why``) is said,
+    not silently left out of the mean; "–" when no seed has one."""
     kept = [v for v in values if v == v]
     if not kept:
-        return missing
+        return why if why == "not converged" else "–"
     ci = mean_ci(kept)
     hw = "n/a" if ci.n < 2 else f"{ci.half_width:,.{digits}f}"
-    # A seed without a figure (not converged) is said, not silently left out of the mean.
-    left_out = "" if len(kept) == len(values) else f" ({len(values) - len(kept)} of {len(values)} {missing})"
+    left_out = "" if len(kept) == len(values) else f" ({len(values) - len(kept)} of {len(values)} {why})"
     return f"{ci.mean:,.{digits}f} ± {hw}{left_out}"
 
 
@@ -241,9 +242,10 @@ def table() -> str:
             if key is None:
                 cells.append(seeds[c])
             elif isinstance(key, tuple):
-                cells.append(" / ".join(_fmt([f[k] for f in figs[c]], digits, "–") for k in key))
+                cells.append(" / ".join(_fmt([f[k] for f in figs[c]], digits) for k in key))
             else:
-                cells.append(_fmt([f[key] for f in figs[c]], digits, "not converged" if key == "converge" else "–"))
+                why = "not converged" if key == "converge" else "not measured"
+                cells.append(_fmt([f[key] for f in figs[c]], digits, why))
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
         csv_rows.append([label, *cells])
     lv_path = levels_file([d for c in cfgs for d in runs[c]])
