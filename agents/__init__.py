@@ -1,2 +1,2 @@
-"""agents: torch networks, buffers, noise, learners (``agents.learners``), the inference-only
-policy (``agents.policy``), checkpoints (``agents.checkpoint``) and the UAV process loop."""
+"""agents: torch networks, buffers, noise, learners (``fedmarl.agents.learners``), the inference-only
+policy (``fedmarl.agents.policy``), checkpoints (``fedmarl.agents.checkpoint``) and the UAV process loop."""

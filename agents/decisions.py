@@ -14,7 +14,7 @@ again) in between. Everything k > 1 changes in a UAV process is here:
   the action was held, the next observation and state at the next decision tick or where the
   episode ended inside the interval (terminated / truncated as the referee said; a reset is an
   end, so the next decision starts the new episode). It keeps the transition assembler's
-  timing (``agents.transitions``: closed at the tick that ends it, handed to the learner one
+  timing (``fedmarl.agents.transitions``: closed at the tick that ends it, handed to the learner one
   tick later with the peers' arrival observations), and hands a batch of all W worlds every
   tick, in which only the worlds whose decision closed are ``Transition.valid``: the learners
   store those rows only, and their schedules (``train_every``, ε's ``eps_decay_steps``) still
@@ -28,7 +28,7 @@ by at most a factor γ_tick^(k-1) on a reward (0.98 at k = 4 and γ 0.9 per seco
 
 Exploration noise is drawn at decisions only: the clock tells the learner which rows decide
 (``act(..., decide=mask)``) and an OU process advances those rows alone, once per decision, so
-its correlation time is θ per decision as it is per tick at k = 1 (``agents.noise``).
+its correlation time is θ per decision as it is per tick at k = 1 (``fedmarl.agents.noise``).
 
 ``k = 1`` takes none of this: ``DecisionClock.due`` is None (every world, every tick) and the
 plain :class:`~agents.transitions.TransitionAssembler` is used, bit for bit as before.
@@ -39,8 +39,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import numpy as np
-
-from agents.transitions import Pending, TransitionAssembler
+from fedmarl.agents.transitions import Pending, TransitionAssembler
 
 
 class DecisionClock:

@@ -107,7 +107,7 @@ class FederationClient:
         self._settle()
         params = self.learner.get_params(spec.fed_params)
         if spec.byzantine is not None:
-            from agents.attack import poison
+            from fedmarl.agents.attack import poison
 
             params = poison(spec.byzantine, params, self.last_global, spec.byzantine_scale, spec.seed, self.e, rnd)
         self._publish(

@@ -2,7 +2,7 @@
 
 Both processes keep one row of state per row of the action batch (one per world); the
 learner resets the rows whose episode ended (``reset(mask)``), so an OU process never carries
-momentum across episodes. With a decision interval (``agents.decisions``) a row advances at
+momentum across episodes. With a decision interval (``fedmarl.agents.decisions``) a row advances at
 its world's decisions only, so θ and σ are per decision.
 """
 
@@ -46,7 +46,7 @@ class OUNoise:
 
     def sample(self, batch: int, rng: np.random.Generator, rows: np.ndarray | None = None) -> np.ndarray:
         """One step of the process; ``rows`` (``[batch]`` bool): only those rows advance (the
-        worlds that decide at this tick, ``agents.decisions``), the others keep their state.
+        worlds that decide at this tick, ``fedmarl.agents.decisions``), the others keep their state.
         The draws are made for every row either way, so the generator's stream does not depend
         on which rows decide."""
         if self.x.shape[0] != batch:  # first call, or the runtime changed W: start afresh

@@ -20,10 +20,9 @@ from typing import Any
 
 import numpy as np
 import torch
+from fedmarl.agents.checkpoint import CheckpointError, read_arrays, read_meta, write_checkpoint
+from fedmarl.agents.networks import QNetwork, mlp
 from torch import nn
-
-from agents.checkpoint import CheckpointError, read_arrays, read_meta, write_checkpoint
-from agents.networks import QNetwork, mlp
 
 KINDS = ("deterministic", "q_argmax", "gaussian_tanh", "categorical")
 
@@ -193,7 +192,7 @@ class SampledPolicy:
 def export_policy(source: str | os.PathLike, dest: str | os.PathLike) -> None:
     """A learner checkpoint's actor alone, in ``dest``: what ``fedmarl eval`` flies, a fraction of
     the size (no critic, no optimizer moments, no buffer). Marked ``policy_only``, so a learner
-    refuses to resume from it (``agents.learners.load_learner``)."""
+    refuses to resume from it (``fedmarl.agents.learners.load_learner``)."""
     meta = read_meta(source)
     spec = meta.get("policy")
     if not isinstance(spec, dict):

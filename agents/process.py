@@ -12,7 +12,7 @@ import signal
 import time
 from collections.abc import Iterable, Sequence
 
-from agents.uav import UavAgent
+from fedmarl.agents.uav import UavAgent
 
 
 def serve(

@@ -9,7 +9,7 @@ world-episodes at a time (the usual guard against chasing a moving target).
 
 Deterministic: the refresh is read from the episode counter at the opponent's own tick, and
 in debug a pending gradient step is taken when its learner publishes, before any agent runs
-the tick (``coordinator.debug.drive``), so the copy is the same bits on every run.
+the tick (``fedmarl.coordinator.debug.drive``), so the copy is the same bits on every run.
 """
 
 from __future__ import annotations
@@ -17,8 +17,7 @@ from __future__ import annotations
 import copy
 
 import numpy as np
-
-from agents.policy import Policy
+from fedmarl.agents.policy import Policy
 
 
 class SelfPlayOpponent:

@@ -3,14 +3,14 @@
 In ``fedmarl run`` every UAV process referees the joint truth, resets the worlds that ended
 and observes on its own: identical inputs, identical code, identical results (DESIGN.md, "The
 world"). In ``debug`` the same agents sit side by side in one interpreter and would repeat that
-work once per UAV. A :class:`TickShare`, handed to them by ``coordinator.debug.drive``,
+work once per UAV. A :class:`TickShare`, handed to them by ``fedmarl.coordinator.debug.drive``,
 memoizes those pure functions. A result is reused only for inputs that are the same bytes as
 the ones it was computed from, so every agent gets exactly what it would have computed itself
 (and ``run`` and ``debug`` keep writing the same rows); anything else is computed as before.
 
 Shared, per tick:
 
-* the referee's :class:`sim.core.Judgement` (``judge``) and the resets of ended worlds
+* the referee's :class:`fedmarl.sim.core.Judgement` (``judge``) and the resets of ended worlds
   (``reset_put``): every agent then holds the same ``World`` objects, so the geometry a scenario
   caches on a World (``World.cache``) serves them all;
 * the observations (``observe``): when an agent observes a World the share itself produced
@@ -28,7 +28,7 @@ Shared, per tick:
 
 Same bytes is not same layout: a shared observation is a row of one row-major stack, where the
 scenario's own ``observe`` may return another layout (encircle_v0's is column-major). Whatever
-consumes it must depend on the values only; the actors do (``agents.policy.canonical``: at 2-3
+consumes it must depend on the values only; the actors do (``fedmarl.agents.policy.canonical``: at 2-3
 rows a transposed input took another matmul kernel, other bits, and debug left run's rows).
 """
 
@@ -37,8 +37,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-
-from agents.stepper import step_rows
+from fedmarl.agents.stepper import step_rows
 
 
 def _eq(a, b) -> bool:
@@ -231,7 +230,7 @@ class TickShare:
     # -- the referee and the resets -------------------------------------------------------
     def judge(self, sc, prev, now, actions, cut_off=None):
         """``sc.judge(prev, now, actions[, cut_off=])``, once for every agent holding the same
-        inputs (the team-link mask is one of them: ``agents.team_link``)."""
+        inputs (the team-link mask is one of them: ``fedmarl.agents.team_link``)."""
         c = self._judged
         if (
             c is not None
@@ -368,7 +367,7 @@ class TickShare:
 
     def act(self, agent, obs: np.ndarray, explore: bool, **kw) -> np.ndarray | None:
         """``agent.learner.act(obs, explore, stream=agent.e, **kw)`` on the batched pass, or None
-        (``kw``: the decision clock's ``decide`` mask, ``agents.decisions``)."""
+        (``kw``: the decision clock's ``decide`` mask, ``fedmarl.agents.decisions``)."""
         out = self.forward(agent, obs)
         if out is None:
             return None

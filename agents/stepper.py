@@ -3,7 +3,7 @@ action and own dynamics, for the rows this process steps.
 
 :class:`ProcessStepper` is the general path: the scenario's pure functions over the W worlds
 (``judge``, ``observe``, ``global_state``, ``scripted_policy``, ``step_entities``), through the
-debug mode's tick share (``agents.share.TickShare``) when the in-process swarm has one. A
+debug mode's tick share (``fedmarl.agents.share.TickShare``) when the in-process swarm has one. A
 scenario may offer its own per-process path for one world (``Scenario.one_world_stepper(...)
 .for_process(e)``: encircle's ``EncircleOneProcess``, plain Python on scalars), which
 :func:`process_stepper` wraps as a :class:`OneWorldStepper`; it gives the general path's bits
@@ -15,8 +15,7 @@ stepper, so neither path is a special case of the tick.
 from __future__ import annotations
 
 import numpy as np
-
-from sim.core import Scenario
+from fedmarl.sim.core import Scenario
 
 
 def step_rows(sc, now, rows: np.ndarray, act: np.ndarray) -> np.ndarray:
@@ -27,7 +26,7 @@ def step_rows(sc, now, rows: np.ndarray, act: np.ndarray) -> np.ndarray:
 
 class OneJudgement:
     """The referee's decision on one world from a scenario's scalar path (Python values); the
-    arrays of ``sim.core.Judgement`` (same values) are built only when read."""
+    arrays of ``fedmarl.sim.core.Judgement`` (same values) are built only when read."""
 
     __slots__ = ("world", "rew", "term", "trunc", "out", "keys", "ended")
 
@@ -52,8 +51,8 @@ class ProcessStepper:
         self._all_w.flags.writeable = self._no_end.flags.writeable = False  # shared constants
 
     def judge(self, prev, now, actions, cut_off=None):
-        """``judge(S(t-1), S(t), A(t-1))`` on the joint truth (a ``sim.core.Judgement``);
-        ``cut_off``: who is cut off from their team (``agents.team_link``), None for no one."""
+        """``judge(S(t-1), S(t), A(t-1))`` on the joint truth (a ``fedmarl.sim.core.Judgement``);
+        ``cut_off``: who is cut off from their team (``fedmarl.agents.team_link``), None for no one."""
         if self.share is not None:
             return self.share.judge(self.sc, prev, now, actions, cut_off)
         if cut_off is None:  # the only call a scenario without team_link_rewards ever gets
@@ -92,7 +91,7 @@ class ProcessStepper:
         ``now`` is the referee's World of this tick, nothing reset since.
 
         In debug (a tick share), a function that returns them when called: the share steps the
-        rows of every in-process agent on the same World in one call (``agents.share``)."""
+        rows of every in-process agent on the same World in one call (``fedmarl.agents.share``)."""
         if self.share is not None:
             return self.share.step_own(self.sc, now, self.rows, act)
         ent = now.ent.copy()

@@ -12,7 +12,7 @@ Definition: at tick ``t`` in world ``w``, an alive entity ``i`` is cut off when 
 teammate there and none of its alive teammates' state messages of tick ``t`` reaches it on the
 ``team`` link. A message reaches unless :meth:`fedmarl.faults.FaultModel.reaches` says it does not
 (dropped by a partition, a blackout or a loss, or corrupted: what the view never shows either).
-The message index and send time are the view's (``agents.view``): the tick ``t`` and ``t·dt``.
+The message index and send time are the view's (``fedmarl.agents.view``): the tick ``t`` and ``t·dt``.
 
 - Latency alone does not cut a link: a late message still arrives (the referee runs on the
   joint truth, which the barrier delivers; only the view waits).

@@ -8,7 +8,7 @@ them) come in their state messages of t + 2. So a transition is opened at t
 at t + 2 (:meth:`take`), which is why a learner sees the transition of t - 2 at tick t.
 
 That is one transition per tick, every world deciding every tick (``learner.decision_interval``
-= 1). With a decision interval of k > 1 ticks, ``agents.decisions.DecisionAssembler`` keeps this
+= 1). With a decision interval of k > 1 ticks, ``fedmarl.agents.decisions.DecisionAssembler`` keeps this
 timing and makes one transition per decision instead.
 """
 
@@ -67,7 +67,7 @@ class TransitionAssembler:
             if j in peer_arrival and active[j]:
                 nxt[:, k] = peer_arrival[j]
         nxt[:, 0] = q.next_obs
-        from agents.learners import Transition  # torch-free module; imported lazily for scripted UAVs
+        from fedmarl.agents.learners import Transition  # torch-free module; imported lazily for scripted UAVs
 
         self.samples += self._count(q)
         return Transition(

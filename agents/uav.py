@@ -1,15 +1,15 @@
 """The UAV agent: one entity of the swarm in W worlds, as a non-blocking state machine.
 
-The same object runs in its own OS process (``agents.process``, over Zenoh) and, beside its
-peers, in the single-process debug mode (``coordinator.debug``, on the in-memory bus): the
+The same object runs in its own OS process (``fedmarl.agents.process``, over Zenoh) and, beside its
+peers, in the single-process debug mode (``fedmarl.coordinator.debug``, on the in-memory bus): the
 caller calls :meth:`UavAgent.step` until it returns ``False`` (nothing more to do without new
 messages), then waits on the inbox. Nothing here blocks, so a scheduler can drive a whole swarm
 in one thread and get exactly what separate processes get.
 
 Its parts, one idea each: the tick engine is this class (:meth:`UavAgent._tick` decides a
-tick's order), the scenario's side of a tick is its stepper (``agents.stepper``), the learner's
-transitions come from ``agents.transitions``, the federation's rounds and globals from
-``agents.federation_client``, and what it receives from its mailbox (``fedmarl.mailbox``).
+tick's order), the scenario's side of a tick is its stepper (``fedmarl.agents.stepper``), the learner's
+transitions come from ``fedmarl.agents.transitions``, the federation's rounds and globals from
+``fedmarl.agents.federation_client``, and what it receives from its mailbox (``fedmarl.mailbox``).
 Building an agent touches no network; :meth:`UavAgent.open` subscribes and declares its token.
 
 One tick ``t`` (DESIGN.md, "The world"):
@@ -18,11 +18,11 @@ One tick ``t`` (DESIGN.md, "The world"):
 2. wait until every member's message of tick t is here (the physical barrier);
 3. referee: ``judge(S(t-1), S(t), A(t-1))`` on the joint truth — every process gets the same
    rewards, ends and resets without asking anyone (with the team-link mask of tick t where the
-   scenario has team terms that need it: ``agents.team_link``, a pure function of the faults);
+   scenario has team terms that need it: ``fedmarl.agents.team_link``, a pure function of the faults);
 4. episode bookkeeping, resets of ended worlds (next episode number, same seed rule everywhere);
 5. view of the others through the fault models, observation, action (a learning entity's
    decided at its world's decision ticks and held in between, ``learner.decision_interval``:
-   ``agents.decisions``), own dynamics;
+   ``fedmarl.agents.decisions``), own dynamics;
 6. the learner gets the transition of tick t-2 (complete now that the peers' arrival
    observations of t-1 are in); federation rounds at deterministic ticks;
 7. the state message of t+1 goes out, and only then does the learner take its gradient step
@@ -40,16 +40,16 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from fedmarl.agents.decisions import DecisionClock, make_assembler
+from fedmarl.agents.federation_client import FederationClient
+from fedmarl.agents.stepper import process_stepper
+from fedmarl.agents.team_link import TeamLinks
+from fedmarl.agents.view import ViewTracker
+from fedmarl.sim.core import World
 
-from agents.decisions import DecisionClock, make_assembler
-from agents.federation_client import FederationClient
-from agents.stepper import process_stepper
-from agents.team_link import TeamLinks
-from agents.view import ViewTracker
 from fedmarl import keys, streams, wire
 from fedmarl.mailbox import Mailbox
 from fedmarl.screen import Screen
-from sim.core import World
 
 # How long a stalled barrier waits before re-sending our last two state messages (wall
 # seconds). Messages published before a peer's subscription was known are lost by Zenoh;
@@ -157,7 +157,7 @@ class UavAgent:
         spec: the agent's settings.
         scenario: a ``sim`` Scenario object.
         bus: an open bus (Zenoh or in-memory); nothing is sent or subscribed before :meth:`open`.
-        learner: a learner (``agents.learners``) or ``None`` for a scripted UAV.
+        learner: a learner (``fedmarl.agents.learners``) or ``None`` for a scripted UAV.
         policy: ``policy(obs) -> actions`` used when there is no learner and the entity is not
             scripted (evaluation of a checkpoint), else ``None``.
         fault_model: ``fedmarl.faults.FaultModel`` or ``None`` for perfect links.

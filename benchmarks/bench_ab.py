@@ -7,10 +7,10 @@ them. Here each measurement is a short run in a fresh subprocess of one tree, th
 alternate (ABBA order), and the figure is the median over pairs of after / before, so a slow
 second hits both sides of a pair alike. Paths, each in units per CPU-second:
 
-* `parallel`: `sim.make("encircle_v0")` ParallelEnv steps (3v1, one world, APF intruder);
+* `parallel`: `fedmarl.sim.make("encircle_v0")` ParallelEnv steps (3v1, one world, APF intruder);
 * `process`: the one-world pieces a UAV process of the runtime runs per tick, for every entity
   (`EncircleOneProcess`: judge, observe, scripted action, own step);
-* `vector`: `sim.make_vec` world-steps at W = 4096.
+* `vector`: `fedmarl.sim.make_vec` world-steps at W = 4096.
 """
 
 from __future__ import annotations
@@ -27,8 +27,9 @@ import sys, time
 root, path = sys.argv[1], sys.argv[2]
 sys.path.insert(0, root)
 import numpy as np
-import sim
-from sim.core import World
+from fedmarl import sim
+
+from fedmarl.sim.core import World
 assert sim.__file__.startswith(root), sim.__file__
 rng = np.random.default_rng(0)
 clock = time.process_time

@@ -24,9 +24,8 @@ import time
 import gymnasium as gym
 import numpy as np
 import torch
-
-from agents.learners import Transition, make_learner
-from agents.policy import Policy
+from fedmarl.agents.learners import Transition, make_learner
+from fedmarl.agents.policy import Policy
 
 torch.set_num_threads(1)
 

@@ -70,7 +70,7 @@ def greedy_hits(out: Path, t0_wall: float, targets: list[float], episodes: int) 
             [
                 sys.executable,
                 "-m",
-                "coordinator.cli",
+                "fedmarl",
                 "eval",
                 str(d),
                 "--episodes",
@@ -111,7 +111,7 @@ def train_until(
 ) -> dict:
     """Train ``config`` in ``mode`` until the rolling success reaches every one of ``targets``
     (or, ``greedy``, for the whole budget, then read the targets on the snapshots); the figures."""
-    cmd = [sys.executable, "-m", "coordinator.cli", mode, config, "--quiet", "--out", str(out)]
+    cmd = [sys.executable, "-m", "fedmarl", mode, config, "--quiet", "--out", str(out)]
     for s in sets:
         cmd += ["--set", s]
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -96,7 +96,7 @@ def _lose(run_dir: Path, pids: dict[str, int], uav: str, sig: int) -> tuple[floa
 
 def trial(tmp: Path, k: int) -> dict[str, float]:
     run_dir = tmp / f"trial{k}"
-    cmd = [sys.executable, "-m", "coordinator.cli", "run", "--quiet", "--out", str(run_dir)]
+    cmd = [sys.executable, "-m", "fedmarl", "run", "--quiet", "--out", str(run_dir)]
     for s in SETS:
         cmd += ["--set", s]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)

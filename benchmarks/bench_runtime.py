@@ -210,7 +210,7 @@ def zenoh_rtt(n: int = 2000, size: int = 200) -> float:
 
 
 def fedmarl(verb: str, out: Path, sets: list[str], config: str | None = None) -> dict:
-    cmd = [sys.executable, "-m", "coordinator.cli", verb, "--quiet", "--out", str(out)]
+    cmd = [sys.executable, "-m", "fedmarl", verb, "--quiet", "--out", str(out)]
     if config:
         cmd.insert(4, config)
     for s in sets:

@@ -4,10 +4,10 @@
     .venv/bin/python benchmarks/bench_sim.py --check    # exit 1 if a bar is missed
     .venv/bin/python benchmarks/bench_sim.py --no-extra # (a) and (b) only
 
-(a) `sim.make` ParallelEnv, one world, vs mpe2 `simple_tag_v4` (`simple_tag_v3` before mpe2
+(a) `fedmarl.sim.make` ParallelEnv, one world, vs mpe2 `simple_tag_v4` (`simple_tag_v3` before mpe2
     1.2; 3 adversaries, 1 good agent, 2 obstacles, continuous actions) as a ParallelEnv: steps
     per second. Bar: >= 5x mpe2.
-(b) `sim.make_vec` with W = 4096 on one thread vs VMAS `simple_tag` (same teams) with W = 4096
+(b) `fedmarl.sim.make_vec` with W = 4096 on one thread vs VMAS `simple_tag` (same teams) with W = 4096
     on one torch thread: world-steps per second. Bar: >= 2x VMAS.
 
 (c) Informational, no peer and no bar: avoid_v0 (6 UAVs) and dogfight_v0 (5v5, red scripted)
@@ -35,7 +35,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
 
-import sim  # noqa: E402
+from fedmarl import sim  # noqa: E402
 
 POOL = 256
 

@@ -11,7 +11,7 @@ issue's bar) it prints
   steady figure: ticks from the first to the last, per UAV, median over UAVs, times W), for
   ``--ticks`` ticks with ``learner.learning_starts`` lowered to one batch, so that nearly every
   tick learns (the learning itself is as shipped);
-* ``sim``: the vectorized simulator alone (``sim.make_vec`` at the same W, random actions);
+* ``sim``: the vectorized simulator alone (``fedmarl.sim.make_vec`` at the same W, random actions);
 * ``learn``: the learners alone, per tick as the runtime feeds them (each learner gets one
   W-row batch per agent that feeds it, then one ``update()``), over every learner of the swarm;
   an on-policy learner is timed over at least one whole rollout and its update, so that the
@@ -64,7 +64,8 @@ def case_config(case: str) -> tuple[str, list[str], tuple[str, ...]]:
 
 
 def plan_of(cfg_name: str, sets: list[str]):
-    from coordinator.assemble import plan_from_config
+    from fedmarl.coordinator.assemble import plan_from_config
+
     from fedmarl.config import load_config
 
     return plan_from_config(load_config(cfg_name, sets), None, "debug")
@@ -73,7 +74,7 @@ def plan_of(cfg_name: str, sets: list[str]):
 def warm_sets(plan) -> list[str]:
     """Lower ``learning_starts`` to one batch (where the learner has both) so the ticks learn."""
     try:
-        from agents.learners import learner_config_cls
+        from fedmarl.agents.learners import learner_config_cls
 
         cls = learner_config_cls(plan.config.learner.algo)
     except (KeyError, ValueError):
@@ -90,7 +91,7 @@ def ticks_for(plan, ticks: int) -> int:
     ticks to fill one rollout and take its update, as the learner bound does."""
     from collections import Counter
 
-    from agents.learners import learner_config_cls
+    from fedmarl.agents.learners import learner_config_cls
 
     try:
         cls = learner_config_cls(plan.config.learner.algo)
@@ -107,12 +108,12 @@ def ticks_for(plan, ticks: int) -> int:
 
 # --------------------------------------------------------------------------- the runtime
 
-# `fedmarl` itself, with the CPU time of the debug scheduler (`coordinator.debug.drive`: every
+# `fedmarl` itself, with the CPU time of the debug scheduler (`fedmarl.coordinator.debug.drive`: every
 # tick, after the agents and learners are built) written beside the summary: on a machine
 # shared with other jobs, CPU seconds per world-step move much less than wall seconds do.
 DRIVER = r"""
 import json, sys, time
-import coordinator.debug as D
+import fedmarl.coordinator.debug as D
 _drive = D.drive
 def drive(coord, agents, *a, **k):
     t0 = time.process_time()
@@ -122,7 +123,7 @@ def drive(coord, agents, *a, **k):
         out = sys.argv[sys.argv.index("--out") + 1]
         open(out + "/bench_cpu.json", "w").write(json.dumps({"cpu_s": time.process_time() - t0}))
 D.drive = drive
-from coordinator.cli import main
+from fedmarl.cli import main
 sys.exit(main(sys.argv[1:]))
 """
 
@@ -171,8 +172,8 @@ def runtime_ws(tree: Path, mode: str, cfg_name: str, sets: list[str], ticks: int
 
 
 def sim_ws(plan, seconds: float) -> float:
-    """World-steps/s of ``sim.make_vec`` at the run's W under uniform random actions."""
-    import sim
+    """World-steps/s of ``fedmarl.sim.make_vec`` at the run's W under uniform random actions."""
+    from fedmarl import sim
 
     cfg = plan.config
     venv = sim.make_vec(cfg.scenario.name, num_worlds=cfg.scenario.worlds, **dict(cfg.scenario.params))
@@ -199,7 +200,7 @@ def sim_ws(plan, seconds: float) -> float:
 
 
 def _transition(rng, learner, W: int, act_space):
-    from agents.learners import Transition
+    from fedmarl.agents.learners import Transition
 
     n, od, sd = learner.n_agents, learner.obs_dim, max(learner.state_dim, 1)
     if hasattr(act_space, "n"):
@@ -231,7 +232,7 @@ def learn_ws(plan, seconds: float) -> float | None:
         return None
     import dataclasses
 
-    from coordinator.assemble import build_learner
+    from fedmarl.coordinator.assemble import build_learner
 
     W = plan.config.scenario.worlds
     sc = plan.scenario
@@ -281,7 +282,7 @@ def learn_ws(plan, seconds: float) -> float | None:
 
 
 def _has(plan, name: str) -> bool:
-    from agents.learners import learner_config_cls
+    from fedmarl.agents.learners import learner_config_cls
 
     return name in getattr(learner_config_cls(plan.config.learner.algo), "__dataclass_fields__", {})
 

@@ -15,12 +15,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from fedmarl.agents.learners import learner_config_cls  # torch-free: the configs and the registry
+from fedmarl.coordinator.runfiles import RunFiles
 
-import sim
-from agents.learners import learner_config_cls  # torch-free: the configs and the registry
-from coordinator.runfiles import RunFiles
 from fedmarl import config as fconfig
-from fedmarl import strategies, streams
+from fedmarl import sim, strategies, streams
 from fedmarl.config import Config, ConfigError
 from fedmarl.faults import FaultModel
 from fedmarl.schema import build_dataclass
@@ -65,7 +64,7 @@ class Plan:
     """UAVs that fly a frozen copy of the first team's policy (``run.self_play_every``): in
     ``learning`` (their returns are columns) but learning nothing."""
     initial_policies: dict | None = field(default=None, repr=False, compare=False)
-    """``run.init_from``'s policies per learning UAV, once loaded (``coordinator.warm_start``)."""
+    """``run.init_from``'s policies per learning UAV, once loaded (``fedmarl.coordinator.warm_start``)."""
 
     @property
     def dt(self) -> float:
@@ -267,7 +266,7 @@ def plan_from_config(
             f"rounds after updates are for on-policy learners (ppo, ippo, mappo), not {cfg.learner.algo}: "
             "an off-policy learner updates every tick, so use fed.round_every_ticks",
         )
-    from agents.uav import process_entities  # no torch: agents.uav imports numpy and fedmarl only
+    from fedmarl.agents.uav import process_entities  # no torch: agents.uav imports numpy and fedmarl only
 
     entities = [scenario.entities[e] for e in process_entities(scenario)]
     learning = [scenario.entities[e] for e in scenario.learning if scenario.entities[e] in entities]
@@ -330,7 +329,7 @@ def plan_new(
     existed = run_dir.exists()
     plan = plan_from_config(cfg, run_dir, mode)
     if cfg.run.init_from and cfg.learner.algo != NO_LEARNER:  # refused here, not in every UAV process
-        from coordinator.warm_start import initial_policies
+        from fedmarl.coordinator.warm_start import initial_policies
 
         try:
             initial_policies(plan)
@@ -416,8 +415,7 @@ def learner_seed(plan: Plan, uav: str) -> int:
 
 def build_learner(plan: Plan, uav: str):
     import torch
-
-    from agents.learners import make_learner
+    from fedmarl.agents.learners import make_learner
 
     torch.set_num_threads(plan.config.run.threads)
     sc = plan.scenario
@@ -442,7 +440,7 @@ def build_agent(plan: Plan, uav: str, bus, policy=None, shared_learner=None):
     is learned, nothing federated). ``shared_learner`` (debug mode, ``learner.shared``): the
     team's one learner, built by its first member; this UAV feeds it but does not train it.
     """
-    from agents.uav import AgentSpec, UavAgent
+    from fedmarl.agents.uav import AgentSpec, UavAgent
 
     cfg = plan.config
     if uav not in plan.entities:
@@ -457,7 +455,7 @@ def build_agent(plan: Plan, uav: str, bus, policy=None, shared_learner=None):
         learner = build_learner(plan, uav)
         saved = plan.rundir.latest_agent_checkpoint(uav) if plan.rundir is not None else None
         if saved is not None:
-            from agents.learners import load_learner
+            from fedmarl.agents.learners import load_learner
 
             learner = load_learner(saved)
         elif cfg.run.init_from:
@@ -517,7 +515,7 @@ def random_policy(plan: Plan, uav: str):
 
 
 def build_coordinator(plan: Plan, bus, on_progress=None):
-    from coordinator.coordinator import Coordinator, CoordinatorSpec
+    from fedmarl.coordinator.coordinator import Coordinator, CoordinatorSpec
 
     cfg = plan.config
     kwargs = strategies.strategy_knobs(cfg.fed.strategy, cfg.fed)
@@ -548,9 +546,10 @@ def run_debug(plan: Plan, show_progress: bool = True) -> int:
     """Everything in this process on the in-memory bus (`fedmarl debug`)."""
     import signal
 
-    from coordinator.debug import drive
-    from coordinator.progress import Progress
-    from coordinator.summary import write_summary
+    from fedmarl.coordinator.debug import drive
+    from fedmarl.coordinator.progress import Progress
+    from fedmarl.coordinator.summary import write_summary
+
     from fedmarl.bus import MemoryBus, MemoryHub
 
     hub = MemoryHub()  # one medium; one bus handle per simulated process, as with Zenoh sessions
@@ -575,7 +574,7 @@ def run_debug(plan: Plan, show_progress: bool = True) -> int:
         built[u] = agent
     for u, b in zip(plan.entities, buses[1:]):
         if u in plan.opponents:
-            from agents.self_play import SelfPlayOpponent
+            from fedmarl.agents.self_play import SelfPlayOpponent
 
             if opponent is None:
                 opponent = SelfPlayOpponent(next(iter(team_learner.values())), plan.config.run.self_play_every)
@@ -604,7 +603,7 @@ def run_debug(plan: Plan, show_progress: bool = True) -> int:
 
 def _start_from(learner, plan: Plan, uav: str) -> None:
     """``run.init_from``: the learner's acting network from the trained policy given to ``uav``."""
-    from coordinator.warm_start import KEY, initial_policies
+    from fedmarl.coordinator.warm_start import KEY, initial_policies
 
     policy = initial_policies(plan)[uav]
     try:
@@ -617,7 +616,7 @@ def learn_workers(cfg: Config) -> int:
     """The threads `fedmarl debug` takes gradient steps in (``run.learn_workers``; 0: one per CPU)."""
     if cfg.run.learn_workers > 0:
         return cfg.run.learn_workers
-    from coordinator.experiments.sweep import cores
+    from fedmarl.coordinator.experiments.sweep import cores
 
     return cores()
 
@@ -640,7 +639,8 @@ def exit_status(plan: Plan, coord) -> int:
 
 def run_agent(plan: Plan, uav: str, listen, connect, zenoh_config=None) -> int:
     """One UAV process (`fedmarl agent`)."""
-    from agents.process import serve
+    from fedmarl.agents.process import serve
+
     from fedmarl.security import identity_of
 
     bus = open_bus(plan.config, listen, connect, zenoh_config, identity=identity_of(plan, uav))
@@ -662,8 +662,9 @@ def run_coordinator_only(plan: Plan, listen, connect, show_progress: bool = True
     """The coordinator without launching agents (`fedmarl coordinator`; agents are started by hand)."""
     import signal
 
-    from coordinator.progress import Progress
-    from coordinator.summary import write_summary
+    from fedmarl.coordinator.progress import Progress
+    from fedmarl.coordinator.summary import write_summary
+
     from fedmarl.security import identity_of
 
     bus = open_bus(plan.config, listen, connect, identity=identity_of(plan, "coordinator"))

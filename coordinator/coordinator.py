@@ -20,13 +20,13 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from fedmarl.coordinator.federation import FederationServer, RoundState
+from fedmarl.coordinator.runfiles import EPISODE_KEY
+from fedmarl.sim.core import success_outcome
 
-from coordinator.federation import FederationServer, RoundState
-from coordinator.runfiles import EPISODE_KEY
 from fedmarl import keys, wire
 from fedmarl.mailbox import Mailbox
 from fedmarl.screen import Screen, episode_row_problem
-from sim.core import success_outcome
 
 POLL_S = 0.2  # how often start / resume handshakes are repeated (wall seconds)
 JOIN_WAIT_S = 5.0  # how long a restart waits for a UAV that is back (token seen) but not ready yet
@@ -53,7 +53,7 @@ class CoordinatorSpec:
     start_timeout_s: float = 120.0  # generous: on a loaded machine a UAV process can take a minute to import torch
     success: Callable[[dict], float] | None = None
     """Whether an episode row is a success: the scenario's ``episode_success`` (``None``: its
-    ``success`` column, the ``sim.core.Scenario`` default)."""
+    ``success`` column, the ``fedmarl.sim.core.Scenario`` default)."""
     fed: object | None = None
     """The ``[fed]`` config (``fedmarl.config.FedConfig``): its update screen (``max_update_norm``,
     ``update_norm``, ``norm_action``); ``None``: no norm bound."""

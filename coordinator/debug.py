@@ -7,7 +7,7 @@ same bytes `run` writes. A breakpoint anywhere stops the whole swarm.
 
 What every process would compute from the same inputs (the referee, the resets, the
 observations of the truth, the forward pass of a shared learner) is computed once per tick
-and shared (`agents.share.TickShare`). For that the scheduler runs the swarm in lockstep:
+and shared (`fedmarl.agents.share.TickShare`). For that the scheduler runs the swarm in lockstep:
 in each pass every agent first publishes what is due (and takes the gradient step that
 follows it), then every agent runs at most one tick. So all agents act on tick t before
 anyone starts t + 1, and a learner the team shares (`learner.shared`) steps once all its
@@ -28,7 +28,7 @@ from __future__ import annotations
 import time
 from concurrent.futures import ThreadPoolExecutor
 
-from coordinator.coordinator import Coordinator
+from fedmarl.coordinator.coordinator import Coordinator
 
 SHARE = True  # share the per-tick work of the in-process agents (tests switch it off to compare)
 
@@ -91,7 +91,7 @@ def drive(
         if opener is not None:
             opener()
     if SHARE if share is None else share:
-        from agents.share import TickShare
+        from fedmarl.agents.share import TickShare
 
         TickShare(agents).attach()
     pool = _learn_pool(agents, learn_workers)

@@ -6,7 +6,7 @@ uplink's fault decisions, so ``run`` and ``debug`` write the same rows:
 
 - ``sync``: the updates that arrive within ``fed.deadline_ms`` are aggregated by
   ``fed.strategy`` if they reach the quorum (or, with ``fed.partial``, whatever arrived); the
-  members adopt the result at the round's tick + the deadline (``agents.federation_client``).
+  members adopt the result at the round's tick + the deadline (``fedmarl.agents.federation_client``).
 - ``async`` (FedAsync): the arrivals are folded one by one, in order of their simulated arrival
   time, each mixed in by ``fed.async_alpha`` × s(staleness); each fold is a new version. The
   round's result carries the last version and when it was made (its last arrival); a member
@@ -119,7 +119,7 @@ class FederationServer:
 
     @classmethod
     def for_spec(cls, spec, faults=None) -> FederationServer:
-        """The server of a ``coordinator.coordinator.CoordinatorSpec``."""
+        """The server of a ``fedmarl.coordinator.coordinator.CoordinatorSpec``."""
         return cls(
             spec.groups,
             spec.worlds,

@@ -16,10 +16,11 @@ import subprocess
 import sys
 import time
 
-from agents.process import can_pin, cpu_sets
-from coordinator.assemble import Plan, build_coordinator, open_bus
-from coordinator.progress import Progress
-from coordinator.summary import write_summary
+from fedmarl.agents.process import can_pin, cpu_sets
+from fedmarl.coordinator.assemble import Plan, build_coordinator, open_bus
+from fedmarl.coordinator.progress import Progress
+from fedmarl.coordinator.summary import write_summary
+
 from fedmarl.config import ConfigError
 from fedmarl.keys import COORDINATOR
 from fedmarl.security import identity_of
@@ -30,7 +31,7 @@ def agent_command(plan: Plan, uav: str, listen: str, connect: list[str], cpus=No
     cmd = [
         sys.executable,
         "-m",
-        "coordinator.cli",
+        "fedmarl",
         "agent",
         "--uav",
         uav,

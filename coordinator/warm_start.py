@@ -4,7 +4,7 @@ A curriculum in one key: train encircle at 2v1, then start 3v1 from its actors (
 ``scenario.obs_teammates`` pinned so both observe the same number of teammates). The source is
 anything ``fedmarl eval`` flies (a run directory, a directory of learner checkpoints, one
 checkpoint), and its policies are handed out as eval hands them out: a UAV of the source flies
-its own, any other the k-th mod n of its team's (``coordinator.experiments.evaluate.assign``).
+its own, any other the k-th mod n of its team's (``fedmarl.coordinator.experiments.evaluate.assign``).
 Only the acting network (and its target copy) is taken: critics, optimizers and replay start
 fresh, since the critics' inputs (the joint state and actions) change with the team size.
 """
@@ -26,8 +26,9 @@ def initial_policies(plan) -> dict:
 
 
 def _load(plan) -> dict:
-    from coordinator import assemble
-    from coordinator.experiments import evaluate
+    from fedmarl.coordinator import assemble
+    from fedmarl.coordinator.experiments import evaluate
+
     from fedmarl import config as fconfig
 
     path = plan.config.run.init_from

@@ -66,7 +66,7 @@ class ScenarioConfig:
     """``[scenario]``: which world to simulate."""
 
     name: str = "encircle_v0"
-    """Registered scenario (``sim.registry()``)."""
+    """Registered scenario (``fedmarl.sim.registry()``)."""
     worlds: int = 8
     """W: independent worlds every process steps at once (one message per tick carries all W)."""
     params: dict[str, Any] = field(default_factory=dict, metadata={"free": True})
@@ -81,7 +81,7 @@ class LearnerConfig:
     """``[learner]``: the learning algorithm of the learning UAVs."""
 
     algo: str = "matd3"
-    """Learner name (``agents.learners``): matd3, maddpg, d3qn, ppo, ..."""
+    """Learner name (``fedmarl.agents.learners``): matd3, maddpg, d3qn, ppo, ..."""
     params: dict[str, Any] = field(default_factory=dict, metadata={"free": True})
     """The learner's own keywords (``lr_actor = 1e-4``), written beside ``algo``."""
 
@@ -178,7 +178,7 @@ class FedConfig:
     global model and 3 or more updates in the round."""
     byzantine: tuple[str, ...] = ()
     """Members that publish poisoned updates instead of their own (robustness studies,
-    ``agents.attack``); each must be a learning UAV in a federation group."""
+    ``fedmarl.agents.attack``); each must be a learning UAV in a federation group."""
     byzantine_attack: Literal["scale", "sign_flip", "random"] = "scale"
     """What a Byzantine member sends: its step scaled by ``byzantine_scale``, its step reversed,
     or Gaussian noise shaped like the model."""

@@ -303,5 +303,5 @@ def identity(
 
 
 def identity_of(plan: Any, name: str) -> Identity | None:
-    """:func:`identity` of process ``name`` of a ``coordinator.assemble.Plan`` (duck-typed)."""
+    """:func:`identity` of process ``name`` of a ``fedmarl.coordinator.assemble.Plan`` (duck-typed)."""
     return identity(plan.config.transport, plan.run_id, plan.entities, plan.groups, name, plan.run_dir)

@@ -3,7 +3,7 @@
 A stream is ``(run seed, stream number, counters...)`` through numpy's ``SeedSequence``, so two
 streams never share numbers and each is a pure function of the run's seed: what a UAV draws
 does not depend on what another process drew, nor on the order processes start in. (``sim``
-draws from its own counter-based hash, ``sim.rng``; the fault model from ``fedmarl.faults``'
+draws from its own counter-based hash, ``fedmarl.sim.rng``; the fault model from ``fedmarl.faults``'
 keyed streams.) The numbers are part of what a seed reproduces: changing one changes every
 run's bytes, so a new stream takes a new number.
 """
@@ -13,13 +13,13 @@ from __future__ import annotations
 import numpy as np
 
 SCRIPTED = 7
-"""A scripted UAV's own random choices (``agents.uav``), counters: the entity index."""
+"""A scripted UAV's own random choices (``fedmarl.agents.uav``), counters: the entity index."""
 LEARNER = 11
-"""Each learner's seed (``coordinator.assemble.learner_seed``), counters: the entity index."""
+"""Each learner's seed (``fedmarl.coordinator.assemble.learner_seed``), counters: the entity index."""
 RANDOM_POLICY = 13
 """The uniform actions of ``learner.algo = "random"``, counters: the entity index."""
 BYZANTINE = 0xB12
-"""A Byzantine member's poisoned update (``agents.attack``), counters: entity index, round."""
+"""A Byzantine member's poisoned update (``fedmarl.agents.attack``), counters: entity index, round."""
 EVAL_SAMPLING = 17
 """``fedmarl eval --sample``: the draws of each UAV's stochastic policy, counters: the entity index."""
 

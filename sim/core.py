@@ -2,7 +2,7 @@
 
 A scenario is a set of pure functions over arrays, all vectorized over W worlds:
 `reset`, `step_entities`, `judge`, `observe`, `global_state`, `scripted_policy`. The wrappers
-(`sim.parallel.ScenarioParallelEnv`, `sim.vector.VecEnv`) and the distributed runtime are
+(`fedmarl.sim.parallel.ScenarioParallelEnv`, `fedmarl.sim.vector.VecEnv`) and the distributed runtime are
 all built from these, which is why they agree bit for bit.
 
 Conventions every scenario keeps:
@@ -20,7 +20,7 @@ Conventions every scenario keeps:
 * A scenario whose reward has team-level terms that need the team's data link sets
   `Scenario.team_link_rewards`; its `judge` then takes `cut_off [W, E]` bool (True: the
   entity hears none of its team this tick) and withholds those terms there. The runtime
-  decides the mask with its fault model (`agents.team_link`); the wrappers pass none (every
+  decides the mask with its fault model (`fedmarl.agents.team_link`); the wrappers pass none (every
   link up), and no other scenario is ever given one.
 """
 
@@ -36,8 +36,7 @@ from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import numpy as np
-
-from sim.kinematics import (  # noqa: F401  (re-exported: the contract names sim.core)
+from fedmarl.sim.kinematics import (  # noqa: F401  (re-exported: the contract names sim.core)
     OMEGA,
     PSI,
     UNICYCLE_DIM,
@@ -148,7 +147,7 @@ class Judgement:
             values of `info` may be views into it), or None when built from dicts alone.
 
     `Judgement(world, rewards, terminated, truncated, outcome, info, info_array=None)` takes
-    arrays. `Judgement.from_lanes(...)` takes the lane values a scenario computed (`sim.lanes`)
+    arrays. `Judgement.from_lanes(...)` takes the lane values a scenario computed (`fedmarl.sim.lanes`)
     and builds the arrays only when one is read: the one-world ParallelEnv reads
     `one_world()` instead, which for one world needs no numpy at all.
     """

@@ -12,7 +12,7 @@ This is explicit (forward) Euler: position uses the speed and heading at the sta
 tick, as the paper's "Euler integration" says. Each entity is stepped on its own, in float64,
 with no reduction across entities, so stepping entities one at a time or all together gives
 the same bits; that is what lets one process step only its own UAV. The math is written once
-in "lanes" (`sim.lanes`), so one world (Python floats) and W worlds (arrays) agree too.
+in "lanes" (`fedmarl.sim.lanes`), so one world (Python floats) and W worlds (arrays) agree too.
 """
 
 from __future__ import annotations
@@ -20,8 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-
-from sim.lanes import ScalarLanes, lanes_for
+from fedmarl.sim.lanes import ScalarLanes, lanes_for
 
 X, Y, V, PSI, OMEGA = 0, 1, 2, 3, 4
 UNICYCLE_DIM = 5
@@ -61,7 +60,7 @@ _RINT_LIMIT = 2251799813685248.0  # 2**51
 
 
 def unicycle_row(L, row, u0, u1, lim: tuple, dt: float, half_extent: float | None, c, s) -> list:
-    """One entity's Euler step in lanes `L` (see `sim.lanes`): returns the new row.
+    """One entity's Euler step in lanes `L` (see `fedmarl.sim.lanes`): returns the new row.
 
     Args:
         L: `ScalarLanes` or `ArrayLanes`.

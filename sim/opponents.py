@@ -1,7 +1,7 @@
 """Rule-based dogfight opponents (paper 002, §2.2): easy, medium, hard.
 
 A finite-state pursue-and-engage controller that acts only on what the fighter senses (its
-`Picture`, built by the scenario through `sim.sensors`, so it is subject to the same
+`Picture`, built by the scenario through `fedmarl.sim.sensors`, so it is subject to the same
 detection range, field of view, noise and delay as a learning agent). Pure numpy over any
 leading axes (`[W, k]` fighters); the state is re-derived every tick from the picture, so
 the controller needs no memory and any process computes the same action.

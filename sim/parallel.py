@@ -9,17 +9,16 @@ Scripted entities (the APF intruder) act from the truth before each tick; agents
 not alive or not active are dropped from `agents`.
 
 A scenario may offer a one-world fast path (`Scenario.one_world_stepper`, e.g.
-`sim.scenarios.encircle_one`): the same tick in plain Python, bit for bit. It is used while
+`fedmarl.sim.scenarios.encircle_one`): the same tick in plain Python, bit for bit. It is used while
 every entity is active and every agent live; otherwise the pure functions run as they are.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from fedmarl.sim.core import Scenario, World
 from gymnasium import logger
 from pettingzoo import ParallelEnv
-
-from sim.core import Scenario, World
 
 
 class ScenarioParallelEnv(ParallelEnv):
@@ -182,7 +181,7 @@ class ScenarioParallelEnv(ParallelEnv):
         if self.render_mode is None:
             logger.warn("render() without render_mode: make the env with render_mode='rgb_array'")
             return None
-        from sim.render import render_frame
+        from fedmarl.sim.render import render_frame
 
         return render_frame(self._history)
 

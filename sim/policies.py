@@ -1,7 +1,7 @@
 """Scripted controllers: the artificial-potential-field intruder (paper 000, §1.3) and random.
 
 Both are pure functions of what the controlled entity senses (its own state and the
-positions of the others it knows of), written in lanes (`sim.lanes`) so one world and W
+positions of the others it knows of), written in lanes (`fedmarl.sim.lanes`) so one world and W
 worlds agree bit for bit, and the process that owns a scripted UAV computes exactly what
 the one-process simulator computes.
 """
@@ -11,8 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-
-from sim import rng as _rng
+from fedmarl.sim import rng as _rng
 
 
 @dataclass(frozen=True)
@@ -42,7 +41,7 @@ def apf_force(L, x, y, r2, threats, p: ApfParams):
     """The APF resultant force `(fx, fy)` on an intruder at `(x, y)`.
 
     Args:
-        L: the lanes (`sim.lanes.ScalarLanes` or `ArrayLanes`).
+        L: the lanes (`fedmarl.sim.lanes.ScalarLanes` or `ArrayLanes`).
         x, y: the intruder's position; `r2` its squared distance to the asset.
         threats: per sensed defender `(dx, dy, d, known)`: the offset from the defender to
             the intruder, its length, and whether the defender is sensed at all.
@@ -96,7 +95,7 @@ def apf_action_scalar(x, y, r2, threats, c, s, omega, p: ApfParams):
     same bits; the W-world tests hold them together); the one-world ParallelEnv calls this
     every tick, where the lane calls would cost more than the arithmetic. It is
     `apf_heading_scalar`, the arctan2, then `apf_finish_scalar`: split so that a caller can
-    batch the arctan2 with others (`sim.scenarios.encircle_one`).
+    batch the arctan2 with others (`fedmarl.sim.scenarios.encircle_one`).
     """
     along, across = apf_heading_scalar(x, y, r2, threats, c, s, p)
     return apf_finish_scalar(along, float(np.arctan2(across, along)), omega, p)

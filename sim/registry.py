@@ -1,11 +1,11 @@
-"""Scenario names to their config class and factories (`sim.registry()`, `sim.make`, ...)."""
+"""Scenario names to their config class and factories (`fedmarl.sim.registry()`, `fedmarl.sim.make`, ...)."""
 
 from __future__ import annotations
 
 import importlib
 from dataclasses import dataclass
 
-from sim.core import Scenario, make_config
+from fedmarl.sim.core import Scenario, make_config
 
 
 @dataclass(frozen=True)
@@ -17,26 +17,26 @@ class ScenarioSpec:
     scenario_cls: type
 
     def make_core(self, **kwargs) -> Scenario:
-        """The scenario's pure functions (`sim.core.Scenario`) for this config."""
+        """The scenario's pure functions (`fedmarl.sim.core.Scenario`) for this config."""
         return self.scenario_cls(make_config(self.config_cls, kwargs))
 
     def make(self, *, render_mode: str | None = None, world_index: int = 0, **kwargs):
         """A PettingZoo ParallelEnv; `world_index` picks which world of a run seed it plays."""
-        from sim.parallel import ScenarioParallelEnv  # pettingzoo only when asked for
+        from fedmarl.sim.parallel import ScenarioParallelEnv  # pettingzoo only when asked for
 
         return ScenarioParallelEnv(self.make_core(**kwargs), render_mode=render_mode, world_index=world_index)
 
     def make_vec(self, *, num_worlds: int, **kwargs):
-        """The vectorized core over `num_worlds` worlds (`sim.vector.VecEnv`)."""
-        from sim.vector import VecEnv
+        """The vectorized core over `num_worlds` worlds (`fedmarl.sim.vector.VecEnv`)."""
+        from fedmarl.sim.vector import VecEnv
 
         return VecEnv(self.make_core(**kwargs), num_worlds)
 
 
 _REGISTRY: dict[str, ScenarioSpec] = {}
-_BUILTIN = {"encircle_v0": ("sim.scenarios.encircle_v0", "Encircle", "EncircleConfig")}
-_BUILTIN["avoid_v0"] = ("sim.scenarios.avoid_v0", "Avoid", "AvoidConfig")
-_BUILTIN["dogfight_v0"] = ("sim.scenarios.dogfight_v0", "Dogfight", "DogfightConfig")
+_BUILTIN = {"encircle_v0": ("fedmarl.sim.scenarios.encircle_v0", "Encircle", "EncircleConfig")}
+_BUILTIN["avoid_v0"] = ("fedmarl.sim.scenarios.avoid_v0", "Avoid", "AvoidConfig")
+_BUILTIN["dogfight_v0"] = ("fedmarl.sim.scenarios.dogfight_v0", "Dogfight", "DogfightConfig")
 
 
 def register(spec: ScenarioSpec) -> None:
@@ -69,15 +69,15 @@ def spec(name: str) -> ScenarioSpec:
 
 
 def make_core(name: str, **kwargs) -> Scenario:
-    """`sim.make_core("encircle_v0", n_defenders=3)`: the scenario's pure functions."""
+    """`fedmarl.sim.make_core("encircle_v0", n_defenders=3)`: the scenario's pure functions."""
     return spec(name).make_core(**kwargs)
 
 
 def make(name: str, **kwargs):
-    """`sim.make("encircle_v0", n_defenders=3, render_mode="rgb_array")`: a PettingZoo ParallelEnv."""
+    """`fedmarl.sim.make("encircle_v0", n_defenders=3, render_mode="rgb_array")`: a PettingZoo ParallelEnv."""
     return spec(name).make(**kwargs)
 
 
 def make_vec(name: str, num_worlds: int, **kwargs):
-    """`sim.make_vec("encircle_v0", num_worlds=4096)`: the vectorized core."""
+    """`fedmarl.sim.make_vec("encircle_v0", num_worlds=4096)`: the vectorized core."""
     return spec(name).make_vec(num_worlds=num_worlds, **kwargs)

@@ -9,7 +9,7 @@ What one observer measures of a set of targets, vectorized over any leading axes
 * **Noise**: the measured range is `max(r + σ_r z_r, 0)` and the measured bearing
   `wrap(β + σ_β z_β)`; the relative position the observer reports is rebuilt from them,
   `r̃ (cos(ψ + β̃), sin(ψ + β̃))`. With both σ zero the true offsets are returned as they are.
-* **Randomness** is counter-based (`sim.rng`): the normals of observer `o` at tick `t` come
+* **Randomness** is counter-based (`fedmarl.sim.rng`): the normals of observer `o` at tick `t` come
   from `substream(world_key, SENSOR_STREAM, t, o)`, the pair of target `j` being always draws
   `2j, 2j+1`. The same reading is therefore drawn in any process and in any batch, and does
   not depend on which other targets are present.
@@ -24,8 +24,7 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
-
-from sim import rng as _rng
+from fedmarl.sim import rng as _rng
 
 SENSOR_STREAM = 0x53454E53  # "SENS": keeps sensor draws apart from the random policy's (key, t, e)
 _TWO_PI = 2.0 * np.pi
@@ -70,7 +69,7 @@ class Reading(NamedTuple):
 
 
 def wrap(a: np.ndarray) -> np.ndarray:
-    """Angles wrapped to [-π, π] (the same rule as `sim.kinematics`)."""
+    """Angles wrapped to [-π, π] (the same rule as `fedmarl.sim.kinematics`)."""
     return a - _TWO_PI * np.rint(a * (1.0 / _TWO_PI))
 
 

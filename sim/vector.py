@@ -2,7 +2,7 @@
 
 `reset(seed)` starts world w at episode 0; a world whose episode ends is reset on its own,
 in the same `step`, with the next episode number, so world w's k-th episode depends only
-on (seed, w, k) and equals `sim.make(name, world_index=w)` after k resets without a seed.
+on (seed, w, k) and equals `fedmarl.sim.make(name, world_index=w)` after k resets without a seed.
 
 `step(actions [W, n_agents, act_dim])` returns `(obs [W, n_agents, obs_dim] float32,
 rewards [W, n_agents] float64, terminated [W], truncated [W], infos)` where `infos` holds
@@ -24,9 +24,8 @@ terminations, truncations and the outcome are as usual.
 from __future__ import annotations
 
 import numpy as np
+from fedmarl.sim.core import Scenario, World
 from gymnasium import spaces
-
-from sim.core import Scenario, World
 
 
 class VecEnv:

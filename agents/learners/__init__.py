@@ -1,10 +1,10 @@
-"""Learners behind one interface (see ``agents.learners.base``).
+"""Learners behind one interface (see ``fedmarl.agents.learners.base``).
 
-The configs, the registry and ``Transition`` (``agents.learners.configs``) import without
+The configs, the registry and ``Transition`` (``fedmarl.agents.learners.configs``) import without
 torch; ``Learner``, ``make_learner`` and ``load_learner`` load torch when first asked for.
 """
 
-from agents.learners.configs import (
+from fedmarl.agents.learners.configs import (
     ALGOS,
     LearnerConfig,
     LearnerConfigError,
@@ -30,7 +30,7 @@ __all__ = [
 
 def __getattr__(name: str):
     if name in _WITH_TORCH:
-        from agents.learners import base
+        from fedmarl.agents.learners import base
 
         return getattr(base, name)
     raise AttributeError(f"module 'agents.learners' has no attribute {name!r}")

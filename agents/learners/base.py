@@ -40,10 +40,15 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch
-from torch import nn
-
-from agents.checkpoint import CheckpointError, read_arrays, read_meta, space_from_json, space_to_json, write_checkpoint
-from agents.learners.configs import (  # noqa: F401  (re-exported: the learners' configs live there, torch-free)
+from fedmarl.agents.checkpoint import (
+    CheckpointError,
+    read_arrays,
+    read_meta,
+    space_from_json,
+    space_to_json,
+    write_checkpoint,
+)
+from fedmarl.agents.learners.configs import (  # noqa: F401  (re-exported: the learners' configs live there, torch-free)
     ALGOS,
     D3QNConfig,
     DQNConfig,
@@ -61,7 +66,8 @@ from agents.learners.configs import (  # noqa: F401  (re-exported: the learners'
     build_config,
     learner_config_cls,
 )
-from agents.policy import Policy
+from fedmarl.agents.policy import Policy
+from torch import nn
 
 __all__ = [
     "ALGOS",
@@ -209,7 +215,7 @@ class Learner(abc.ABC):
         stored: a learner fed by several agents (``learner.shared``) keeps a stateful
         exploration process (OU noise) per stream, so each agent explores as it would alone.
         ``decide`` (``[B]`` bool, None = all): the rows whose action will be used, the others
-        being held from an earlier decision (``learner.decision_interval``, ``agents.decisions``);
+        being held from an earlier decision (``learner.decision_interval``, ``fedmarl.agents.decisions``);
         a stateful exploration process advances those rows only.
         """
 
@@ -321,7 +327,7 @@ class Learner(abc.ABC):
     # -- checkpoints -------------------------------------------------------------------
 
     def save(self, directory: str | os.PathLike, *, include_buffer: bool = False) -> None:
-        """Write the full state (see ``agents.checkpoint``); ``include_buffer`` adds the experience buffer."""
+        """Write the full state (see ``fedmarl.agents.checkpoint``); ``include_buffer`` adds the experience buffer."""
         arrays: dict[str, np.ndarray] = {k: v.detach().numpy() for k, v in self._named_params().items()}
         optim_meta: dict[str, Any] = {}
         for name, opt in self.optimizers.items():

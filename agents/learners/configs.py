@@ -2,7 +2,7 @@
 that the runtime needs before (or without) torch.
 
 ``ALGOS`` maps each ``learner.algo`` to its config class and the ``module:Class`` that
-implements it (imported only by ``agents.learners.base.make_learner``); a config class carries
+implements it (imported only by ``fedmarl.agents.learners.base.make_learner``); a config class carries
 the traits the runtime asks of an algorithm (``ON_POLICY``). Values are checked by the one
 coercion of every config, ``fedmarl.schema.coerce``.
 """
@@ -359,7 +359,7 @@ class PPOConfig(LearnerConfig):
     """Initial log σ of the Gaussian head (continuous actions)."""
     curiosity_strength: float = 0.02
     """Weight of the curiosity bonus added to every reward (Table 1: 0.02; 0 = off;
-    ``agents.learners.curiosity``)."""
+    ``fedmarl.agents.learners.curiosity``)."""
     curiosity_encoding: int = 256
     """Feature width of the curiosity module's encoder (Table 1: 256)."""
     curiosity_lr: float = 3e-4
@@ -396,15 +396,15 @@ class MAPPOConfig(IPPOConfig):
 
 # algo name -> (config class, "module:LearnerClass")
 ALGOS: dict[str, tuple[type[LearnerConfig], str]] = {
-    "matd3": (MATD3Config, "agents.learners.matd3:MATD3Learner"),
-    "maddpg": (MADDPGConfig, "agents.learners.matd3:MATD3Learner"),
-    "mad3qn": (MAD3QNConfig, "agents.learners.dqn:DQNLearner"),
-    "d3qn": (D3QNConfig, "agents.learners.dqn:DQNLearner"),
-    "madqn": (MADQNConfig, "agents.learners.dqn:DQNLearner"),
-    "idqn": (IDQNConfig, "agents.learners.dqn:DQNLearner"),
-    "ppo": (PPOConfig, "agents.learners.ppo:PPOLearner"),
-    "ippo": (IPPOConfig, "agents.learners.ppo:PPOLearner"),
-    "mappo": (MAPPOConfig, "agents.learners.ppo:PPOLearner"),
+    "matd3": (MATD3Config, "fedmarl.agents.learners.matd3:MATD3Learner"),
+    "maddpg": (MADDPGConfig, "fedmarl.agents.learners.matd3:MATD3Learner"),
+    "mad3qn": (MAD3QNConfig, "fedmarl.agents.learners.dqn:DQNLearner"),
+    "d3qn": (D3QNConfig, "fedmarl.agents.learners.dqn:DQNLearner"),
+    "madqn": (MADQNConfig, "fedmarl.agents.learners.dqn:DQNLearner"),
+    "idqn": (IDQNConfig, "fedmarl.agents.learners.dqn:DQNLearner"),
+    "ppo": (PPOConfig, "fedmarl.agents.learners.ppo:PPOLearner"),
+    "ippo": (IPPOConfig, "fedmarl.agents.learners.ppo:PPOLearner"),
+    "mappo": (MAPPOConfig, "fedmarl.agents.learners.ppo:PPOLearner"),
 }
 
 

@@ -20,9 +20,8 @@ from collections.abc import Sequence
 
 import torch
 import torch.nn.functional as F
+from fedmarl.agents.networks import mlp
 from torch import nn
-
-from agents.networks import mlp
 
 FORWARD_WEIGHT = 0.2  # β of the ICM loss (Pathak et al. 2017; ML-Agents uses the same)
 

@@ -31,11 +31,10 @@ import gymnasium as gym
 import numpy as np
 import torch
 import torch.nn.functional as F
-
-from agents.buffers import ReplayBuffer
-from agents.learners.base import DQNConfig, Learner, Transition, adam, check_transition
-from agents.networks import soft_update
-from agents.policy import Policy, build_actor
+from fedmarl.agents.buffers import ReplayBuffer
+from fedmarl.agents.learners.base import DQNConfig, Learner, Transition, adam, check_transition
+from fedmarl.agents.networks import soft_update
+from fedmarl.agents.policy import Policy, build_actor
 
 
 class DQNLearner(Learner):

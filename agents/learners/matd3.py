@@ -8,7 +8,7 @@ Per gradient step, on a uniform minibatch of the replay buffer:
 1. target joint action ``ã'_j = μ'(o'_j) [+ clip(N(0, σ̃²), −c, c)]`` clamped to [−1, 1];
 2. ``y = r + γ (1 − terminated) · min(Q1'(s', ã'), Q2'(s', ã'))`` (one critic: ``Q1'`` only);
    with ``n_step`` > 1 the stored ``r`` is the discounted sum of up to n rewards and each row
-   carries its own ``γ^m`` (``agents.buffers.NStepWindow``);
+   carries its own ``γ^m`` (``fedmarl.agents.buffers.NStepWindow``);
 3. critics minimise ``(Q_k(s, a) − y)²``;
 4. every ``policy_delay`` critic updates: the actor ascends ``Q1(s, [μ(o_i), a_−i])`` (the others'
    actions from the buffer), then every target network is Polyak-averaged with ``τ``.
@@ -32,12 +32,11 @@ import gymnasium as gym
 import numpy as np
 import torch
 import torch.nn.functional as F
-
-from agents.buffers import NStepWindow, ReplayBuffer
-from agents.learners.base import Learner, MATD3Config, Transition, adam, check_transition
-from agents.networks import mlp, soft_update
-from agents.noise import make_noise
-from agents.policy import Policy, build_actor
+from fedmarl.agents.buffers import NStepWindow, ReplayBuffer
+from fedmarl.agents.learners.base import Learner, MATD3Config, Transition, adam, check_transition
+from fedmarl.agents.networks import mlp, soft_update
+from fedmarl.agents.noise import make_noise
+from fedmarl.agents.policy import Policy, build_actor
 
 
 class MATD3Learner(Learner):

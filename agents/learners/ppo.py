@@ -39,12 +39,11 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch
-
-from agents.buffers import RolloutBuffer
-from agents.learners.base import Learner, PPOConfig, Transition, adam, check_transition
-from agents.learners.curiosity import Curiosity
-from agents.networks import mlp
-from agents.policy import Policy, build_actor, canonical
+from fedmarl.agents.buffers import RolloutBuffer
+from fedmarl.agents.learners.base import Learner, PPOConfig, Transition, adam, check_transition
+from fedmarl.agents.learners.curiosity import Curiosity
+from fedmarl.agents.networks import mlp
+from fedmarl.agents.policy import Policy, build_actor, canonical
 
 _LOG_2PI_E = math.log(2.0 * math.pi * math.e)
 _SQUASH_EPS = 1e-6

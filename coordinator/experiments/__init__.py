@@ -4,5 +4,5 @@ policies, choosing a snapshot, reports, plots and the statistics behind every ta
 Each module does one job: ``grid`` (a sweep's cells), ``sweep`` (running them), ``tables`` (a
 sweep's results), ``evaluate`` (``fedmarl eval``), ``selection`` (``fedmarl select``), ``report``
 (``fedmarl report``), ``plots``, ``stats``. None is needed to train: they drive the runtime
-(``coordinator.assemble``) from outside, as a user would.
+(``fedmarl.coordinator.assemble``) from outside, as a user would.
 """

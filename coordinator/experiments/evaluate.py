@@ -13,7 +13,7 @@ What is evaluated (``resolve_source``):
   learning UAV flies its own, as from a run directory;
 - a global model (``.../round_000012/defender.safetensors`` or the ``round_000012`` folder).
 The run's ``config.toml`` (found in the nearest parent) is the base config; ``--set`` changes
-it (faults, team size, worlds, ...). The policies are inference-only (``agents.policy``):
+it (faults, team size, worlds, ...). The policies are inference-only (``fedmarl.agents.policy``):
 no learner, critic, buffer or exploration noise is built.
 
 How: the debug runtime (the whole swarm in this process on the in-memory bus), so every fault
@@ -48,8 +48,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from fedmarl.coordinator.experiments import stats
 
-from coordinator.experiments import stats
 from fedmarl import config as fconfig
 from fedmarl import streams
 from fedmarl.config import ConfigError
@@ -112,7 +112,7 @@ class Loaded:
 
 
 def _learner_policy(directory: Path) -> Loaded:
-    from agents.policy import Policy
+    from fedmarl.agents.policy import Policy
 
     return Loaded(Policy.load(directory), str(directory))
 
@@ -120,9 +120,9 @@ def _learner_policy(directory: Path) -> Loaded:
 def _global_policy(file: Path, spec_dir: Path) -> Loaded:
     """A group's global model: the actor spec of a member's checkpoint, the averaged tensors."""
     import torch
+    from fedmarl.agents.checkpoint import read_meta
+    from fedmarl.agents.policy import Policy, build_actor
 
-    from agents.checkpoint import read_meta
-    from agents.policy import Policy, build_actor
     from fedmarl.rundir import RunDir
 
     spec = read_meta(spec_dir).get("policy")
@@ -280,7 +280,7 @@ def prepare(
     sample: bool = False,
 ) -> EvalPlan:
     """Validate everything and create the output directory; nothing runs yet."""
-    from coordinator import assemble
+    from fedmarl.coordinator import assemble
 
     if episodes < 1:
         raise ConfigError("--episodes", f"expected at least 1, got {episodes}")
@@ -331,7 +331,7 @@ def prepare(
     all_sets = all_sets + ["run.episodes=0", f"run.max_ticks={m * int(plan.scenario.max_steps) + 1}"]
     cfg = fconfig.load_config(base_path, all_sets)
     if sample:
-        from agents.policy import Policy
+        from fedmarl.agents.policy import Policy
 
         kinds = sorted({lp.policy.spec["kind"] for lp in pol.values()} - set(Policy.STOCHASTIC))
         if kinds or not pol:
@@ -358,7 +358,8 @@ def _acting(ep: EvalPlan, u: str, lp: Loaded | None):
         return None
     if not ep.sample:
         return lp.policy.act
-    from agents.policy import SampledPolicy
+    from fedmarl.agents.policy import SampledPolicy
+
     from fedmarl import streams
 
     e = ep.plan.scenario.entity_index(u)
@@ -420,8 +421,8 @@ class TrajectoryRecorder:
             fr.append(self._take(j.world, w))
 
     def snapshots(self, world: int, episode: int) -> list[dict]:
-        """The episode as ``sim`` snapshots (one per tick), for ``sim.render.save_episode_png``."""
-        from sim.core import World
+        """The episode as ``sim`` snapshots (one per tick), for ``fedmarl.sim.render.save_episode_png``."""
+        from fedmarl.sim.core import World
 
         key = (world, episode)
         if key not in self.frames:
@@ -456,10 +457,10 @@ def run(ep: EvalPlan, recorder: TrajectoryRecorder | None = None) -> dict:
     """Run the evaluation, write ``eval.json`` / ``eval.md``; returns what eval.json holds plus
     ``rows``, the evaluated episodes' ``episodes.csv`` rows."""
     import torch
+    from fedmarl.coordinator import assemble
+    from fedmarl.coordinator.debug import drive
+    from fedmarl.coordinator.summary import write_summary
 
-    from coordinator import assemble
-    from coordinator.debug import drive
-    from coordinator.summary import write_summary
     from fedmarl.bus import MemoryBus, MemoryHub
 
     plan = ep.plan

@@ -12,8 +12,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
-
-from coordinator.experiments.stats import moving_average
+from fedmarl.coordinator.experiments.stats import moving_average
 
 CURVE_SIZE = (960, 480)
 METRIC_SIZE = (720, 480)

@@ -10,10 +10,10 @@ Writes to ``--out`` (default ``RUN_DIR/report`` for one run, else ``<parent>/rep
     learning_curves.png          every run's mean return (and success) per episode, overlaid
     curves/<run>.png             the same per run
     trajectories/<run>_best.png  the evaluation episode with the highest mean return,
-    trajectories/<run>_worst.png and the one with the lowest, drawn by ``sim.render``
+    trajectories/<run>_worst.png and the one with the lowest, drawn by ``fedmarl.sim.render``
     eval/<run>/                  that evaluation (``fedmarl eval`` output)
 
-Trajectories: each run's trained policy is evaluated (``coordinator.experiments.evaluate``, the debug
+Trajectories: each run's trained policy is evaluated (``fedmarl.coordinator.experiments.evaluate``, the debug
 runtime: faults given with ``--set`` apply) with a :class:`~coordinator.experiments.evaluate.TrajectoryRecorder`
 on the referee, which keeps the joint true state of every tick of every evaluated episode.
 The evaluation is deterministic in (checkpoint, config, seed), so these are exactly the
@@ -31,7 +31,7 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from coordinator.experiments import stats
+from fedmarl.coordinator.experiments import stats
 
 CURVES = "curves"
 TRAJ = "trajectories"
@@ -154,7 +154,8 @@ def make_report(
     run_dirs, out=None, last="0.2", eval_episodes: int = 10, seed: int | None = None, sets=(), say=print
 ) -> dict:
     """Write the report; returns the paths made and the comparison rows."""
-    from coordinator.experiments import evaluate, plots
+    from fedmarl.coordinator.experiments import evaluate, plots
+
     from fedmarl.rundir import RunDir
 
     if not run_dirs:
@@ -224,7 +225,7 @@ def make_report(
             continue
         best = max(chosen, key=lambda x: float(x["mean_return"]))
         worst = min(chosen, key=lambda x: float(x["mean_return"]))
-        from sim.render import save_episode_png
+        from fedmarl.sim.render import save_episode_png
 
         traj[r.name] = {}
         for tag, row in (("best", best), ("worst", worst)):

@@ -26,7 +26,8 @@ import json
 import shutil
 from pathlib import Path
 
-from coordinator.runfiles import replace_dir
+from fedmarl.coordinator.runfiles import replace_dir
+
 from fedmarl import streams
 from fedmarl.config import ConfigError
 
@@ -56,8 +57,9 @@ def candidates(run_dir: Path) -> list[tuple[str, Path, int | None]]:
 def select(run_dir, episodes: int = 100, seed: int | None = None, metric: str | None = None, say=print) -> dict:
     """Evaluate every candidate of ``run_dir``, copy the best to ``checkpoints/best``; returns
     what selection.json holds."""
-    from coordinator.experiments import evaluate
-    from coordinator.experiments.plots import metric_vs_param
+    from fedmarl.coordinator.experiments import evaluate
+    from fedmarl.coordinator.experiments.plots import metric_vs_param
+
     from fedmarl import config as fconfig
 
     run_dir = Path(run_dir).resolve()

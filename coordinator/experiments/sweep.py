@@ -25,7 +25,7 @@ Every value is passed to the cell as ``--set KEY=VALUE``, so it parses exactly a
 does; values split at commas outside brackets and quotes (``--grid 'fed.params=["actor"],
 ["actor","critic"]'``). Every cell's config is validated before anything runs.
 
-Each cell runs as a subprocess (``python -m coordinator.cli run|debug ...``), so one crashing
+Each cell runs as a subprocess (``python -m fedmarl run|debug ...``), so one crashing
 cell does not stop the sweep. On a rerun a cell whose ``summary.json`` says ``completed`` is
 skipped; a half-finished run-mode cell with a checkpoint is resumed (``fedmarl run --resume``,
 no row written twice), any other half-finished cell is restarted from scratch (its log kept).
@@ -57,8 +57,17 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from coordinator.experiments import stats
-from coordinator.experiments.grid import Cell, cell_overrides, key_of, make_cells, parse_grid, parse_seeds, point_name
+from fedmarl.coordinator.experiments import stats
+from fedmarl.coordinator.experiments.grid import (
+    Cell,
+    cell_overrides,
+    key_of,
+    make_cells,
+    parse_grid,
+    parse_seeds,
+    point_name,
+)
+
 from fedmarl import config as fconfig
 from fedmarl.config import ConfigError
 
@@ -214,8 +223,8 @@ def plan_sweep(
 ) -> Sweep:
     """Parse and validate everything (every cell's config); create nothing yet. ``eval_source``
     (RUN_DIR|CHECKPOINT) makes it an eval sweep of that policy (``sample``: its actions drawn)."""
-    from coordinator import assemble
-    from coordinator.experiments import evaluate
+    from fedmarl.coordinator import assemble
+    from fedmarl.coordinator.experiments import evaluate
 
     mode = _check_modes(config, mode, last, eval_source, episodes, policy, sample)
     if jobs < 1:
@@ -341,7 +350,7 @@ def _restart_clean(cell: Cell) -> None:
 
 
 def command(sw: Sweep, cell: Cell, resume: bool) -> list[str]:
-    cli = [sys.executable, "-m", "coordinator.cli"]
+    cli = [sys.executable, "-m", "fedmarl"]
     sets = cell_overrides(sw.sets, cell.params)
     if sw.eval is not None:
         cmd = (
@@ -427,7 +436,7 @@ class _Running:
 def cpu_slots(sw: Sweep) -> list[tuple[int, ...]] | None:
     """Disjoint CPUs for each of ``sw.jobs`` run-mode cells at once (``None``: leave placement
     to the cells). The cap on ``--jobs`` makes ``jobs`` × processes fit in the cores."""
-    from agents.process import can_pin, cpu_sets
+    from fedmarl.agents.process import can_pin, cpu_sets
 
     if sw.mode != "run" or sw.jobs < 2 or not can_pin():
         return None
@@ -546,7 +555,7 @@ def run_sweep(sw: Sweep, say=print) -> int:
     if interrupted:
         say(f"sweep: interrupted; rerun the same command (or --out {sw.root}) to continue")
         return 130
-    from coordinator.experiments.tables import write_results  # (it reads this module's cells)
+    from fedmarl.coordinator.experiments.tables import write_results  # (it reads this module's cells)
 
     res = write_results(sw)
     say(f"sweep: results in {res['csv']} and {res['md']}; {len(res['plots'])} plots in {sw.root / 'plots'}")

@@ -10,9 +10,9 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from coordinator.experiments import stats
-from coordinator.experiments.grid import point_name, safe_name
-from coordinator.experiments.sweep import EVAL_DIR, Cell, Sweep, cell_status
+from fedmarl.coordinator.experiments import stats
+from fedmarl.coordinator.experiments.grid import point_name, safe_name
+from fedmarl.coordinator.experiments.sweep import EVAL_DIR, Cell, Sweep, cell_status
 
 RESULT_METRICS_FIRST = ("mean_return", "std_return")
 
@@ -48,8 +48,8 @@ def _read_rows(path: Path) -> list[dict]:
 
 
 def _load_done(sw: Sweep, c: Cell) -> _Done:
-    from coordinator import assemble
-    from coordinator.experiments import evaluate, report
+    from fedmarl.coordinator import assemble
+    from fedmarl.coordinator.experiments import evaluate, report
 
     if sw.eval is not None:
         doc, rows = evaluate.evaluated_rows(c.dir / EVAL_DIR)
@@ -61,7 +61,7 @@ def _load_done(sw: Sweep, c: Cell) -> _Done:
 
 
 def _cell_metrics(sw: Sweep, d: _Done, kinds: dict[str, str], fed: bool) -> dict:
-    from coordinator.experiments import report
+    from fedmarl.coordinator.experiments import report
 
     if d.eval is not None:  # every evaluated episode, with the kinds of the whole sweep
         timing = d.eval.get("timing") or {}
@@ -93,7 +93,8 @@ def _pm(iv: stats.Interval) -> str:
 
 def write_results(sw: Sweep) -> dict:
     """``cells.csv``, ``results.csv``, ``results.md`` and the plots, from the finished cells."""
-    from coordinator.experiments import plots
+    from fedmarl.coordinator.experiments import plots
+
     from fedmarl.rundir import RunDir
 
     rd = RunDir(sw.root)
@@ -187,7 +188,7 @@ def write_results(sw: Sweep) -> dict:
 
 def _curves(sw: Sweep, points: dict, runs: dict) -> list[Path]:
     """Training only: learning curves per grid point, one line per seed."""
-    from coordinator.experiments import plots, report
+    from fedmarl.coordinator.experiments import plots, report
 
     made = []
     success = next((k for k in sw.outcome_keys if k == "success"), None)

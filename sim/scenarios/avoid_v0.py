@@ -67,11 +67,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from fedmarl.sim import rng as _rng
+from fedmarl.sim.core import Judgement, Scenario, World, check_fields, require
+from fedmarl.sim.policies import random_action
 from gymnasium import spaces
-
-from sim import rng as _rng
-from sim.core import Judgement, Scenario, World, check_fields, require
-from sim.policies import random_action
 
 X, Y, V, PSI, OMEGA, DPSI, DV, ARRIVED, PATH, TIME, HITS_UAV, HITS_OBS = range(12)
 AVOID_DIM = 12
@@ -82,7 +81,7 @@ _F32 = np.float32
 
 @dataclass(frozen=True, kw_only=True)
 class AvoidConfig:
-    """Every keyword `sim.make("avoid_v0", ...)` accepts. Paper numbers from 001 / 003."""
+    """Every keyword `fedmarl.sim.make("avoid_v0", ...)` accepts. Paper numbers from 001 / 003."""
 
     n_uavs: int = 6
     """UAVs, each with its own goal; the papers fly 2–6 (6 in their comparison table), more are allowed."""

@@ -14,7 +14,7 @@ Distances are in the paper's "units" (u); its d_opt = 6 u and d_min = 1.6 u fix 
 rest is ours (the paper gives no arena, speeds or weapon numbers): a 40 u square arena,
 Δt = 0.1 s.
 
-**Kinematics** (planar, speed and turn-rate limits, explicit Euler like `sim.kinematics`):
+**Kinematics** (planar, speed and turn-rate limits, explicit Euler like `fedmarl.sim.kinematics`):
 `x += v cos ψ Δt`, `y += v sin ψ Δt` (clamped to the walls), `ψ += ω Δt` with the commanded
 `ω = u1·ω_max`, `v = clip(v + u0·a_max Δt, v_min, v_max)`. A dead fighter stays where it fell
 with v = ω = 0.
@@ -52,7 +52,7 @@ missile expiry, the per-fighter episode counters in the fighter rows (shots, hit
 collision partners), rewards and ends. Winner: +1 when red is eliminated and blue is not, -1
 the other way, 0 for both at once or the time limit.
 
-**Sensing** (`sim.sensors`): a fighter senses hostile fighters within `detection_range` and
+**Sensing** (`fedmarl.sim.sensors`): a fighter senses hostile fighters within `detection_range` and
 `fov_deg`, with Gaussian range and bearing noise drawn from (seed, world, episode, tick,
 observer), as they were `sensor_delay` ticks ago (their delay line). Defaults see everything
 without noise or delay, as the paper's main runs; the ablations change them. Incoming
@@ -90,7 +90,7 @@ GroupTactics computes the collective signals (focus fire bonus, dispersion penal
 and "omits collective reward signals during link failures". So `judge(..., cut_off=)` takes a
 `[W, E]` mask of the fighters cut off from their team this tick and gives them focus fire,
 target share and spread as 0 (in the rewards and in their `r_` info columns). The distributed
-runtime decides the mask with its fault model, in simulated time (`agents.team_link`: cut off
+runtime decides the mask with its fault model, in simulated time (`fedmarl.agents.team_link`: cut off
 when none of the fighter's alive teammates' state messages of the tick reach it over the
 `team` link); the ParallelEnv and `make_vec` pass none: every link up. Evasion stays: it pays
 for a hostile missile locked on the fighter itself, the fighter's own outcome, which needs
@@ -104,7 +104,7 @@ hits, accuracy` (hits/shots, NaN without shots), `kills, survivors`, and `collis
 **Spawn**: the teams face each other across the centre along a random axis, each on a line
 across it (4 u apart, narrower for big teams) with jitter, heading at the enemy ± 0.3 rad at
 cruise speed; all inside the arena's inscribed circle. Deterministic from (seed, world,
-episode) through `sim.rng`.
+episode) through `fedmarl.sim.rng`.
 
 **Runtime**: a fighter's process owns its row and its missile slots (`owned_rows`);
 `process_entities` lists the fighters, the only entities that are processes.
@@ -115,14 +115,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from fedmarl.sim import opponents as _opp
+from fedmarl.sim import rng as _rng
+from fedmarl.sim import sensors as _sensors
+from fedmarl.sim.core import Judgement, Scenario, World, check_fields, require
+from fedmarl.sim.kinematics import OMEGA, PSI, V, X, Y
+from fedmarl.sim.policies import random_action
 from gymnasium import spaces
-
-from sim import opponents as _opp
-from sim import rng as _rng
-from sim import sensors as _sensors
-from sim.core import Judgement, Scenario, World, check_fields, require
-from sim.kinematics import OMEGA, PSI, V, X, Y
-from sim.policies import random_action
 
 _PI = np.pi
 _TWO_PI = 2.0 * np.pi
@@ -165,7 +164,7 @@ POLICIES = ("easy", "medium", "hard", "random")
 
 @dataclass(frozen=True, kw_only=True)
 class DogfightConfig:
-    """Every keyword `sim.make("dogfight_v0", ...)` accepts. Reward numbers are Table 2's."""
+    """Every keyword `fedmarl.sim.make("dogfight_v0", ...)` accepts. Reward numbers are Table 2's."""
 
     n_blue: int = 5
     """Blue fighters (the paper trains 5v5 and tests 1v1, 2v2, 7v7, 10v10)."""
@@ -1027,7 +1026,7 @@ class Dogfight(Scenario):
         """The action `[W, 3]` of entity `e` from its view: rule-based or random (`*_policy`).
 
         A missile slot and a dead fighter get zeros. The rule-based
-        controller senses like an agent (`sim.opponents`); it is computed for the whole team
+        controller senses like an agent (`fedmarl.sim.opponents`); it is computed for the whole team
         in one batch per view (each row depends only on that fighter's own row and the others
         as heard, so the bits are those of computing it alone). The random policy draws from
         `rng` when given, else from the world's key, the tick and `e` (counter-based).

@@ -1,7 +1,7 @@
 """encircle_v0's one-world fast path: a whole ParallelEnv tick with as few numpy calls as the bits allow.
 
 The ParallelEnv (W = 1) spends its time in calls, not arithmetic. The scenario's math is
-written once, in `sim.scenarios.encircle_v0` over lanes (`sim.lanes`: Python floats for one
+written once, in `fedmarl.sim.scenarios.encircle_v0` over lanes (`fedmarl.sim.lanes`: Python floats for one
 world, `[W]` arrays for W): `Encircle.geometry`, `referee`, `bearing_args` / `observations`
 and `apf_threats`. What this module adds is the order of one tick at W = 1 around them:
 
@@ -9,7 +9,7 @@ and `apf_threats`. What this module adds is the order of one tick at W = 1 aroun
   intruders' heading errors) in one batched numpy call, where the general path makes one per
   observed group and one per scripted intruder (numpy's result does not depend on how the
   values are batched, so the bits are the same);
-* the step of every row in plain floats (`sim.kinematics.step_rows_scalar`) straight from the
+* the step of every row in plain floats (`fedmarl.sim.kinematics.step_rows_scalar`) straight from the
   action array's Python values, and the new World's geometry from those rows (no round trip
   through numpy);
 * the referee's lane values handed over as Python floats, without `Judgement`'s arrays.
@@ -30,11 +30,10 @@ row. `tests/agents/test_tick_one_world.py` holds those against the general funct
 from __future__ import annotations
 
 import numpy as np
-
-from sim.core import World
-from sim.kinematics import step_rows_scalar
-from sim.lanes import ScalarLanes
-from sim.policies import apf_finish_scalar, apf_heading_scalar
+from fedmarl.sim.core import World
+from fedmarl.sim.kinematics import step_rows_scalar
+from fedmarl.sim.lanes import ScalarLanes
+from fedmarl.sim.policies import apf_finish_scalar, apf_heading_scalar
 
 _F32 = np.float32
 _KEY = "encircle_one"  # World.cache entry: this module's view of a World

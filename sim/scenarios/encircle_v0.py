@@ -11,7 +11,7 @@
 | State | `Box(-1, 1, (7E,), float32)`: per entity `x/h, y/h, vx/v_max, vy/v_max, cos ψ, sin ψ, ω/ω_max`, ego first |
 | Episode | ends on capture (success), collision or intrusion (terminated), or after 300 ticks (truncated); with `collision_ends=False` a collision is a penalty per tick of contact and does not end it |
 
-**Kinematics** (§1.2, `sim.kinematics`): explicit Euler at Δt = 0.05 s; defender v_max 6 m/s,
+**Kinematics** (§1.2, `fedmarl.sim.kinematics`): explicit Euler at Δt = 0.05 s; defender v_max 6 m/s,
 a ∈ [-1.5, 1.5] m/s², |ω| ≤ 1.5 rad/s, |α| ≤ 3 rad/s²; intruder v_max 8 m/s, a ∈ [-3, 3] m/s²,
 |ω| ≤ 2.5 rad/s, |α| ≤ 6 rad/s² (the angular limits and a_min are ours; see the config).
 The 100 m × 100 m arena is walled: positions are clamped to it (the paper does not say what
@@ -20,7 +20,7 @@ happens at the edge; a wall keeps the observations bounded and the task on the m
 **Spawn**: defenders on a ring of radius [5, 12] m around the asset, one angular sector
 each (so they never start closer than 2·d_saf), at rest, random heading. Intruders at
 [38, 45] m, one sector each, heading to the asset ± 0.5 rad, speed U(0, 4) m/s. Deterministic
-from (seed, world, episode) through `sim.rng`.
+from (seed, world, episode) through `fedmarl.sim.rng`.
 
 **Observation of defender i** (all normalized to [-1, 1]; h = 50 m half-size, diag = 100√2 m):
 own `x/h, y/h, vx/v_max, vy/v_max, ψ/π` (with `own_frame = "asset"`: the asset's distance/h
@@ -71,14 +71,13 @@ import operator
 from dataclasses import dataclass
 
 import numpy as np
+from fedmarl.sim import rng as _rng
+from fedmarl.sim.core import Judgement, Scenario, World, check_fields, require
+from fedmarl.sim.kinematics import OMEGA, PSI, UNICYCLE_DIM, UnicycleLimits, V, X, Y, step_rows, step_unicycle
+from fedmarl.sim.lanes import ArrayLanes, ScalarLanes, inline_selections, lanes_for
+from fedmarl.sim.policies import ApfParams, apf_action_scalar, apf_force, force_to_action, random_action
+from fedmarl.sim.scenarios.encircle_one import EncircleOneWorld
 from gymnasium import spaces
-
-from sim import rng as _rng
-from sim.core import Judgement, Scenario, World, check_fields, require
-from sim.kinematics import OMEGA, PSI, UNICYCLE_DIM, UnicycleLimits, V, X, Y, step_rows, step_unicycle
-from sim.lanes import ArrayLanes, ScalarLanes, inline_selections, lanes_for
-from sim.policies import ApfParams, apf_action_scalar, apf_force, force_to_action, random_action
-from sim.scenarios.encircle_one import EncircleOneWorld
 
 _PI = np.pi
 _TWO_PI = 2.0 * np.pi
@@ -94,7 +93,7 @@ assert (X, Y, V, PSI, OMEGA) == (0, 1, 2, 3, 4)  # the row layout `Geometry` unp
 
 @dataclass(frozen=True, kw_only=True)
 class EncircleConfig:
-    """Every keyword `sim.make("encircle_v0", ...)` accepts. Paper numbers are Table 3's."""
+    """Every keyword `fedmarl.sim.make("encircle_v0", ...)` accepts. Paper numbers are Table 3's."""
 
     n_defenders: int = 3
     """Defenders (the learning team); the paper's 3v1 case, 2v1 is the other it reports."""
@@ -310,7 +309,7 @@ class Geometry:
     """What the referee, the observations and the APF read of one World, computed once
     (`Encircle.geometry` caches it on the World).
 
-    Every quantity is a list over entities of lane values (`sim.lanes`: Python floats for one
+    Every quantity is a list over entities of lane values (`fedmarl.sim.lanes`: Python floats for one
     world, `[W]` arrays for W worlds): position `x, y`, speed `v`, heading `psi` with its
     cosine and sine `c, s`, turn rate `om`, velocity `vx, vy`, squared and plain distance to
     the asset `r2, r`, distance to the nearest wall `gap`, and whether the entity is active,
@@ -514,7 +513,7 @@ class Encircle(Scenario):
         return step_unicycle(ent, actions, lims, self.dt, self.half)
 
     def one_world_stepper(self, groups):
-        """The one-world fast path (`sim.scenarios.encircle_one`); None with observation slots."""
+        """The one-world fast path (`fedmarl.sim.scenarios.encircle_one`); None with observation slots."""
         return None if any(self._slotted) else EncircleOneWorld(self, groups)
 
     def geometry(self, world: World, rows: list | None = None) -> Geometry:
@@ -543,7 +542,7 @@ class Encircle(Scenario):
         as 1.0 / 0.0).
 
         One body for both lane kinds; for one world it runs as `_referee_one_world`, the same
-        code with its selections inline (`sim.lanes.inline_selections`).
+        code with its selections inline (`fedmarl.sim.lanes.inline_selections`).
         """
         return (self._referee_one_world if g.L is ScalarLanes else self._referee)(g, t)
 
@@ -825,7 +824,7 @@ class Encircle(Scenario):
 
     def apf_threats(self, g: Geometry, e: int) -> list:
         """What the APF of intruder `e` senses in the state `g`: per defender `(dx, dy, d,
-        known)` (`sim.policies.apf_force`), known meaning active in the view."""
+        known)` (`fedmarl.sim.policies.apf_force`), known meaning active in the view."""
         x, y, d, act = g.x, g.y, g.d, g.act
         return [(x[e] - x[i], y[e] - y[i], d[i][e], act[i]) for i in self.def_idx]
 

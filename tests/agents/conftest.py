@@ -4,8 +4,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-
-from agents.learners import Transition
+from fedmarl.agents.learners import Transition
 
 torch.set_num_threads(1)
 
@@ -62,7 +61,7 @@ SPACES = {
 
 
 def small_learner(algo: str, seed: int = 0, **overrides):
-    from agents.learners import make_learner
+    from fedmarl.agents.learners import make_learner
 
     return make_learner(
         algo, obs_dim=6, action_space=SPACES[algo], state_dim=9, n_agents=3, seed=seed, **{**SMALL[algo], **overrides}

@@ -6,11 +6,11 @@ import subprocess
 import sys
 
 import pytest
+from fedmarl.agents.process import cpu_sets
 from hypothesis import given
 from hypothesis import strategies as st
 
-from agents.process import cpu_sets
-from coordinator.cli import main
+from fedmarl.cli import main
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 linux_only = pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="no CPU affinity on this OS")
@@ -47,7 +47,7 @@ def test_bad_arguments_are_refused():
 
 PROBE = r"""
 import json, os, sys, threading
-from agents.process import pin_to_cpus
+from fedmarl.agents.process import pin_to_cpus
 pin_to_cpus([int(sys.argv[1])])
 seen = {}
 t = threading.Thread(target=lambda: seen.update(thread=sorted(os.sched_getaffinity(0))))
@@ -79,7 +79,7 @@ def test_agent_refuses_cpus_it_may_not_use(capsys):
 def test_run_mode_sweep_cells_side_by_side_get_cpus_of_their_own(monkeypatch):
     from types import SimpleNamespace
 
-    from coordinator.experiments.sweep import cpu_slots
+    from fedmarl.coordinator.experiments.sweep import cpu_slots
 
     monkeypatch.setattr(os, "sched_getaffinity", lambda pid: set(range(16)))
     slots = cpu_slots(SimpleNamespace(mode="run", jobs=3, procs_per_cell=4))
@@ -103,7 +103,7 @@ def test_run_mode_sweep_cells_side_by_side_get_cpus_of_their_own(monkeypatch):
 def test_the_launcher_pins_once_the_processes_fill_the_cpus(monkeypatch, cpus, mode, threads, want):
     from types import SimpleNamespace
 
-    from coordinator.launcher import Launcher
+    from fedmarl.coordinator.launcher import Launcher
 
     monkeypatch.setattr(os, "sched_getaffinity", lambda pid: set(range(cpus)))
     plan = SimpleNamespace(

@@ -1,4 +1,4 @@
-"""The decision interval (``learner.decision_interval``, ``agents.decisions``) in a running swarm.
+"""The decision interval (``learner.decision_interval``, ``fedmarl.agents.decisions``) in a running swarm.
 
 A debug swarm of encircle at k = 4 with W = 3 worlds whose episodes end at different ticks (the
 intruder spawns close and fast, so intrusions and collisions end most of them early, and the
@@ -10,10 +10,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from fedmarl.agents.decisions import DecisionAssembler, DecisionClock
+from fedmarl.coordinator import assemble
+from fedmarl.coordinator.debug import drive
 
-from agents.decisions import DecisionAssembler, DecisionClock
-from coordinator import assemble
-from coordinator.debug import drive
 from fedmarl.bus import MemoryBus, MemoryHub
 from fedmarl.config import ConfigError, load_config, loads_config
 from tests.coordinator.conftest import TINY

@@ -4,8 +4,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from fedmarl.agents.learners import Transition, learner_config_cls, make_learner
 
-from agents.learners import Transition, learner_config_cls, make_learner
 from tests.agents.conftest import random_transition, small_learner
 
 

@@ -4,10 +4,10 @@ the largest over the episode (encircle's collision when it does not end the epis
 from __future__ import annotations
 
 import numpy as np
+from fedmarl.agents.uav import EpisodeTally
+from fedmarl.coordinator import assemble
 
-import sim
-from agents.uav import EpisodeTally
-from coordinator import assemble
+from fedmarl import sim
 from fedmarl.config import load_config
 from tests.coordinator.conftest import TINY
 from tests.sim.sim_helpers import judge_rows

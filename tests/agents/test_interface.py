@@ -6,13 +6,13 @@ import json
 import numpy as np
 import pytest
 import torch
+from fedmarl.agents.checkpoint import META, CheckpointError
+from fedmarl.agents.learners import ALGOS, LearnerConfigError, learner_config_cls, load_learner, make_learner
+from fedmarl.agents.learners.base import Learner
+from fedmarl.agents.policy import Policy, export_policy
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agents.checkpoint import META, CheckpointError
-from agents.learners import ALGOS, LearnerConfigError, learner_config_cls, load_learner, make_learner
-from agents.learners.base import Learner
-from agents.policy import Policy, export_policy
 from tests.agents.conftest import SPACES, random_transition, small_learner
 
 ALL = sorted(ALGOS)
@@ -274,7 +274,7 @@ def test_a_damaged_or_cut_checkpoint_fails_to_load_and_never_loads_other_numbers
     JSON's text, load the very same learner), never another exception."""
     import random
 
-    from agents.checkpoint import TENSORS
+    from fedmarl.agents.checkpoint import TENSORS
 
     src = tmp_path / "src"
     small_learner("matd3").save(src)
@@ -319,7 +319,7 @@ def test_a_save_killed_at_any_step_leaves_a_checkpoint_that_loads(tmp_path, monk
     loads as the checkpoint before or the new one, never as a mix and never not at all."""
     import os
 
-    from agents import checkpoint as ck
+    from fedmarl.agents import checkpoint as ck
 
     old, new = small_learner("matd3", seed=1), small_learner("matd3", seed=2)
     first = {k: v.copy() for k, v in old.get_params().items()}

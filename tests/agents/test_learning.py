@@ -23,8 +23,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-
-from agents.learners import Transition, make_learner
+from fedmarl.agents.learners import Transition, make_learner
 
 pytestmark = pytest.mark.slow
 torch.set_num_threads(1)

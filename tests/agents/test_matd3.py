@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 import torch
+from fedmarl.agents.learners import Transition, make_learner
 
-from agents.learners import Transition, make_learner
 from tests.agents.conftest import BOX1, random_transition, small_learner
 
 
@@ -231,7 +231,7 @@ def test_bad_action_space_is_refused():
 def test_each_stream_explores_with_its_own_noise_process(rng, tmp_path):
     """One learner fed by three agents (learner.shared): agent k's OU state moves only when
     agent k acts and resets only when agent k's episode ends, as if it had the learner alone."""
-    from agents.learners import load_learner
+    from fedmarl.agents.learners import load_learner
 
     learner = small_learner("matd3", noise_sigma=0.5)
     obs = rng.normal(size=(2, 6)).astype(np.float32)
@@ -255,8 +255,8 @@ def test_each_stream_explores_with_its_own_noise_process(rng, tmp_path):
 
 
 def test_a_checkpoint_from_before_streams_gives_its_noise_to_the_agent_that_acts(rng, tmp_path):
-    from agents.checkpoint import read_arrays, read_meta, write_checkpoint
-    from agents.learners import load_learner
+    from fedmarl.agents.checkpoint import read_arrays, read_meta, write_checkpoint
+    from fedmarl.agents.learners import load_learner
 
     learner = small_learner("matd3", noise_sigma=0.5)
     obs = rng.normal(size=(2, 6)).astype(np.float32)
@@ -317,7 +317,7 @@ def test_rows_marked_invalid_never_reach_the_replay_or_the_critic(rng):
 def test_ou_noise_advances_only_the_rows_that_decide(rng):
     """An OU row moves once per decision of its world (``act(..., decide=)``): a row that does not
     decide keeps its state, and the one that does moves as it would at every tick."""
-    from agents.noise import OUNoise
+    from fedmarl.agents.noise import OUNoise
 
     ref, held = OUNoise(2, theta=0.15, sigma=0.2), OUNoise(2, theta=0.15, sigma=0.2)
     g_ref, g_held = np.random.default_rng(3), np.random.default_rng(3)
@@ -342,7 +342,7 @@ def test_exploration_sigma_decays_over_episodes_per_agent_and_survives_a_checkpo
     """noise_decay_episodes: σ from noise_sigma to noise_sigma_end, linear in the episodes each
     feeding agent has finished (two streams ending 2 episodes each = 2 episodes), and the noise
     drawn is that σ's; a checkpoint keeps where the schedule is."""
-    from agents.learners import load_learner
+    from fedmarl.agents.learners import load_learner
 
     learner = small_learner("matd3", noise_sigma=0.5, noise_sigma_end=0.1, noise_decay_episodes=4)
     assert learner.noise_sigma == 0.5
@@ -369,7 +369,7 @@ def test_exploration_sigma_decays_over_episodes_per_agent_and_survives_a_checkpo
 
 
 def test_a_constant_sigma_is_the_default_and_a_bad_schedule_is_refused():
-    from agents.learners.configs import LearnerConfigError
+    from fedmarl.agents.learners.configs import LearnerConfigError
 
     assert small_learner("matd3", noise_sigma=0.5).noise_sigma == 0.5
     for kw, name in (

@@ -3,12 +3,11 @@
 import numpy as np
 import pytest
 import torch
+from fedmarl.agents.buffers import ReplayBuffer, RolloutBuffer
+from fedmarl.agents.networks import QNetwork, dueling_combine, mlp, soft_update
+from fedmarl.agents.noise import GaussianNoise, OUNoise, make_noise
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-from agents.buffers import ReplayBuffer, RolloutBuffer
-from agents.networks import QNetwork, dueling_combine, mlp, soft_update
-from agents.noise import GaussianNoise, OUNoise, make_noise
 
 
 def test_dueling_aggregation_hand_example():

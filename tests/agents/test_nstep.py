@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 import torch
+from fedmarl.agents.buffers import NStepWindow
+from fedmarl.agents.learners import Transition, load_learner
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agents.buffers import NStepWindow
-from agents.learners import Transition, load_learner
 from tests.agents.conftest import random_transition, small_learner
 
 

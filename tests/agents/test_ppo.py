@@ -6,11 +6,11 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from fedmarl.agents.learners import Transition, learner_config_cls, make_learner
+from fedmarl.agents.learners.ppo import clipped_surrogate, gae
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agents.learners import Transition, learner_config_cls, make_learner
-from agents.learners.ppo import clipped_surrogate, gae
 from tests.agents.conftest import random_transition, small_learner
 
 
@@ -180,7 +180,7 @@ def test_a_shared_learner_stacks_its_members_batches_into_one_step(rng):
         shared.observe(_with(b, stream=4))
         assert shared.rollout is None or shared.rollout.t == len(direct.rollout.field("obs"))  # held, not stored
         shared.observe(_with(a, stream=1))
-        from agents.learners.ppo import stack_transitions
+        from fedmarl.agents.learners.ppo import stack_transitions
 
         direct.observe(stack_transitions([a, b]))
     assert shared.rollout.streams == 16 and shared.rollout.t == 3
@@ -225,7 +225,7 @@ def test_rows_nobody_decided_take_no_part_in_the_update(rng):
 def test_curiosity_pays_for_what_its_forward_model_cannot_predict_yet(rng):
     """Table 1's curiosity: the bonus of transitions whose outcome follows from (o, a) falls as
     the module learns them, while transitions it never saw keep a larger bonus."""
-    from agents.learners.curiosity import Curiosity
+    from fedmarl.agents.learners.curiosity import Curiosity
 
     g = torch.Generator().manual_seed(0)
     icm = Curiosity(obs_dim=6, act_dim=2, nvec=[], encoding=32, gen=g)
@@ -283,7 +283,7 @@ def test_a_sampled_policy_draws_as_ppo_acts_in_training(space):
     """`fedmarl eval --sample` (agents.policy.SampledPolicy) flies the learner's own exploring
     draw: the same generator seed gives the bits of `PPOLearner.act(explore=True)`, and the
     draws differ from the greedy mode."""
-    from agents.policy import SampledPolicy
+    from fedmarl.agents.policy import SampledPolicy
 
     learner = make_learner("ppo", obs_dim=5, action_space=space, seed=3, hidden=[16, 16])
     with torch.no_grad():  # away from the initial near-zero outputs, so draws and modes differ
@@ -300,7 +300,7 @@ def test_a_sampled_policy_draws_as_ppo_acts_in_training(space):
 
 
 def test_a_deterministic_policy_has_nothing_to_sample():
-    from agents.policy import SampledPolicy
+    from fedmarl.agents.policy import SampledPolicy
 
     q = make_learner("mad3qn", obs_dim=4, action_space=gym.spaces.Discrete(3), seed=0)
     with pytest.raises(ValueError, match="'q_argmax' policy is deterministic"):

@@ -6,8 +6,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 import torch
+from fedmarl.agents.self_play import SelfPlayOpponent
 
-from agents.self_play import SelfPlayOpponent
 from tests.agents.conftest import small_learner
 
 

@@ -11,12 +11,12 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from fedmarl.agents import share as share_mod
+from fedmarl.agents.share import TickShare, rows_exact, same_world
+from fedmarl.coordinator import assemble
+from fedmarl.coordinator.debug import drive
 
-import sim
-from agents import share as share_mod
-from agents.share import TickShare, rows_exact, same_world
-from coordinator import assemble
-from coordinator.debug import drive
+from fedmarl import sim
 from fedmarl.bus import MemoryBus, MemoryHub
 from fedmarl.config import load_config
 
@@ -124,7 +124,7 @@ def test_sharing_writes_the_same_rows_with_one_ppo_policy_for_the_team(tmp_path,
     """dogfight with one PPO policy for blue: its exploring draws take their rows from the
     batched pass (one actor pass per tick for the team, not one per fighter), and the rows are
     those of each fighter's own pass."""
-    from agents.policy import Policy
+    from fedmarl.agents.policy import Policy
 
     passes = {"n": 0}
     real = Policy.output_tensor
@@ -158,7 +158,7 @@ def test_sharing_writes_the_same_rows_with_one_ppo_policy_for_the_team(tmp_path,
 
 
 def _learner(seed=5):
-    from agents.learners import make_learner
+    from fedmarl.agents.learners import make_learner
 
     sc = sim.make_core("avoid_v0", n_uavs=4)
     return sc, make_learner(
@@ -380,8 +380,7 @@ def test_acting_gives_the_same_bits_however_the_observation_sits_in_memory(algo,
     the two gave different bits for the same values, and debug with the share wrote other rows
     than run (tests/coordinator/test_run_processes.py)."""
     import torch
-
-    from agents.learners import make_learner
+    from fedmarl.agents.learners import make_learner
 
     torch.set_num_threads(1)
     sc = sim.make_core("encircle_v0")

@@ -1,13 +1,13 @@
 """Who is cut off from their team's data link (agents.team_link.TeamLinks): the referee's mask."""
 
 import numpy as np
+from fedmarl.agents.team_link import TeamLinks
+from fedmarl.sim.scenarios.dogfight_v0 import ALIVE
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-import sim
-from agents.team_link import TeamLinks
+from fedmarl import sim
 from fedmarl.faults import Blackout, FaultModel, FaultsConfig, LinkFaults, Partition
-from sim.scenarios.dogfight_v0 import ALIVE
 
 # 3 blue, 2 red: blue_0..2 are entities 0..2, red_0..1 are 3..4 (then the missile slots).
 CORE = sim.make_core("dogfight_v0", n_blue=3, n_red=2)

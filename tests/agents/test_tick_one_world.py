@@ -1,9 +1,9 @@
 """The W = 1 fast paths of one runtime tick equal the general code bit for bit.
 
-* `sim.scenarios.encircle_one.EncircleOneProcess` (what a UAV process runs at W = 1) against
+* `fedmarl.sim.scenarios.encircle_one.EncircleOneProcess` (what a UAV process runs at W = 1) against
   encircle_v0's pure functions: referee, observation from a lagged view, the APF intruder's
   action and the step of the own row, over random rollouts of several team sizes;
-* `agents.view.ViewTracker`'s all-fresh shortcut against its general selections;
+* `fedmarl.agents.view.ViewTracker`'s all-fresh shortcut against its general selections;
 * `fedmarl.faults.Link`'s perfect-link shortcut against the general bookkeeping.
 
 `tests/coordinator/test_tick_one_world_runtime.py` holds whole runs with and without them together.
@@ -12,14 +12,14 @@
 from __future__ import annotations
 
 import numpy as np
+from fedmarl.agents.view import ViewTracker
+from fedmarl.sim.core import World
+from fedmarl.sim.scenarios.encircle_one import EncircleOneProcess
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-import sim
-from agents.view import ViewTracker
+from fedmarl import sim
 from fedmarl.faults import FaultModel, FaultsConfig, LinkFaults
-from sim.core import World
-from sim.scenarios.encircle_one import EncircleOneProcess
 
 CONFIGS = [
     {},

@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import pytest
+from fedmarl.coordinator import assemble
 
-from coordinator import assemble
 from fedmarl.bus import MemoryHub
 from fedmarl.config import load_config
 from tests.coordinator.conftest import TINY

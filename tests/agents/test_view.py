@@ -1,10 +1,10 @@
 """The view a UAV builds of the others through the fault models (agents.view.ViewTracker)."""
 
 import numpy as np
+from fedmarl.agents.view import ViewTracker
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agents.view import ViewTracker
 from fedmarl.faults import FaultModel, FaultsConfig, LinkFaults
 
 DT = 0.05

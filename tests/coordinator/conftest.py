@@ -47,7 +47,7 @@ def fedmarl(*args, timeout=240, check=True, **kw):
     """Run the CLI as a subprocess (the way a user does), from the repo root."""
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     p = subprocess.run(
-        [sys.executable, "-m", "coordinator.cli", *args],
+        [sys.executable, "-m", "fedmarl", *args],
         cwd=ROOT,
         env=env,
         capture_output=True,
@@ -89,8 +89,8 @@ def tiny():
 def untrained_success(config: str, out: Path, episodes: int) -> float:
     """Greedy test success of ``config``'s initial networks (one episode, no gradient step):
     the no-learning level a slow learning test checks before it trains."""
-    from coordinator import assemble
-    from coordinator.experiments import evaluate
+    from fedmarl.coordinator import assemble
+    from fedmarl.coordinator.experiments import evaluate
 
     plan = assemble.plan_new(config, ["run.episodes=1", "learner.learning_starts=1000000"], out / "untrained", "debug")
     assert assemble.run_debug(plan, show_progress=False) == 0

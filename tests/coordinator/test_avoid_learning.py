@@ -14,9 +14,9 @@ the untrained network (checked below, so a pass means something was learned).
 from __future__ import annotations
 
 import pytest
+from fedmarl.coordinator import assemble
+from fedmarl.coordinator.experiments import evaluate, selection
 
-from coordinator import assemble
-from coordinator.experiments import evaluate, selection
 from tests.coordinator.conftest import untrained_success
 
 pytestmark = pytest.mark.slow

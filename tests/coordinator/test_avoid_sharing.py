@@ -8,10 +8,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from fedmarl.agents.learners.dqn import DQNLearner
+from fedmarl.coordinator import assemble
+from fedmarl.coordinator.experiments import evaluate
 
-from agents.learners.dqn import DQNLearner
-from coordinator import assemble
-from coordinator.experiments import evaluate
 from fedmarl.config import load_config
 from tests.coordinator.conftest import rows
 

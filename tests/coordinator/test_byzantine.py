@@ -7,10 +7,10 @@ import math
 
 import numpy as np
 import pytest
+from fedmarl.agents.attack import poison
+from fedmarl.coordinator import assemble
+from fedmarl.coordinator.experiments import evaluate
 
-from agents.attack import poison
-from coordinator import assemble
-from coordinator.experiments import evaluate
 from fedmarl.config import ConfigError, load_config
 from fedmarl.rundir import RunDir
 from tests.coordinator.conftest import rows

@@ -77,7 +77,7 @@ def test_coordinator_and_hand_started_agents_on_loopback_write_debugs_rows(tmp_p
     port = _free_port()
     coord_ep = f"tcp/127.0.0.1:{port}"
     out = tmp_path / "field"
-    base = [sys.executable, "-m", "coordinator.cli"]
+    base = [sys.executable, "-m", "fedmarl"]
     procs = []
     try:
         procs.append(

@@ -6,9 +6,9 @@ they can kill a member mid-run and look inside the learners.
 
 import numpy as np
 import pytest
+from fedmarl.coordinator import assemble
+from fedmarl.coordinator.debug import drive
 
-from coordinator import assemble
-from coordinator.debug import drive
 from fedmarl.bus import MemoryBus, MemoryHub
 from fedmarl.config import load_config
 from tests.coordinator.conftest import FAULTY, TINY, drive_with_a_death, rows
@@ -160,7 +160,7 @@ def test_shared_learner_object_and_its_errors(tmp_path):
 def test_a_uav_without_a_coordinator_gives_up_instead_of_waiting_for_ever(tmp_path):
     import time
 
-    from agents.process import serve
+    from fedmarl.agents.process import serve
 
     cfg = load_config(None, [*TINY, "learner.algo=random"])
     plan = assemble.plan_from_config(cfg, tmp_path / "alone", "debug")
@@ -174,7 +174,7 @@ def test_a_uav_without_a_coordinator_gives_up_instead_of_waiting_for_ever(tmp_pa
 def test_resume_may_extend_the_budget_and_nothing_else(tmp_path):
     """`--resume DIR --set run.episodes=N` trains a finished run for longer: rows are appended,
     none repeated, and config.toml holds the new budget; any other key is refused by name."""
-    from coordinator import cli
+    from fedmarl import cli
     from fedmarl.config import ConfigError
 
     out = tmp_path / "ext"
@@ -224,7 +224,7 @@ def _stopped_after(tmp_path, passes: int, extra=(), name="d"):
 
 
 def _saved(plan, uav="defender_0"):
-    from agents.checkpoint import read_meta
+    from fedmarl.agents.checkpoint import read_meta
 
     return read_meta(plan.rundir.latest_agent_checkpoint(uav))
 
@@ -255,7 +255,7 @@ def test_the_last_episode_rows_are_waited_for_when_they_come_after_the_done(tmp_
     """In `run` the reporter's rows and its Done record travel on different keys, so under load
     the rows of the last ticks can arrive after it: the run must still write every one of them
     (a flaky run == debug test lost the last row this way)."""
-    from coordinator.coordinator import Coordinator
+    from fedmarl.coordinator.coordinator import Coordinator
 
     plan, coord, agents = build(tmp_path, name="ref")
     drive(coord, agents)

@@ -11,13 +11,13 @@ import json
 
 import numpy as np
 import pytest
+from fedmarl.coordinator import assemble
+from fedmarl.coordinator.debug import drive
+from fedmarl.sim.scenarios.dogfight_v0 import TEAM_TERMS
 
-import sim
-from coordinator import assemble
-from coordinator.debug import drive
+from fedmarl import sim
 from fedmarl.bus import MemoryBus, MemoryHub
 from fedmarl.config import load_config
-from sim.scenarios.dogfight_v0 import TEAM_TERMS
 from tests.coordinator.conftest import FAULTY, fedmarl, rows, sets
 
 SMALL = [
@@ -102,8 +102,8 @@ def test_dogfight_run_equals_debug_with_faults(tmp_path):
 
 
 def test_a_won_dogfight_counts_as_a_success(tmp_path):
-    from sim import make_core
-    from sim.core import success_outcome
+    from fedmarl.sim import make_core
+    from fedmarl.sim.core import success_outcome
 
     # Each scenario says what a success is: the `success` outcome by default, a blue win in dogfight.
     assert success_outcome({"success": "1.0"}) == 1.0 and success_outcome({"winner": "1"}) == 0.0
@@ -278,7 +278,7 @@ def test_eval_sample_flies_the_team_policy_s_draws_reproducibly(tmp_path):
     """`fedmarl eval --sample`: actions drawn from the trained PPO policy (the same rows twice
     for one seed, other rows than its greedy mode), marked in eval.json; a run without a
     stochastic policy is refused naming --sample."""
-    from coordinator.experiments import evaluate
+    from fedmarl.coordinator.experiments import evaluate
 
     run = tmp_path / "d"
     fedmarl("debug", "dogfight_5v5", "--quiet", "--out", str(run), *sets(PPO_SMALL, ["learner.shared=true"]))

@@ -16,9 +16,9 @@ seed of three stayed at 19.5 %).
 from __future__ import annotations
 
 import pytest
+from fedmarl.coordinator import assemble
+from fedmarl.coordinator.experiments import evaluate
 
-from coordinator import assemble
-from coordinator.experiments import evaluate
 from tests.coordinator.conftest import untrained_success
 
 pytestmark = pytest.mark.slow

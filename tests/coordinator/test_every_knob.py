@@ -18,8 +18,8 @@ import typing
 from typing import Any
 
 import pytest
+from fedmarl.coordinator import assemble
 
-from coordinator import assemble
 from fedmarl import config as fconfig
 from fedmarl.bus import MemoryBus, MemoryHub
 from fedmarl.config import ConfigError, load_config
@@ -180,9 +180,9 @@ class _Recorded(Exception):
 def facts(cfg, mode: str, monkeypatch) -> dict:
     """What the processes of a run of ``cfg`` are given, as plain values."""
     import torch
+    from fedmarl.coordinator import coordinator as coord_mod
+    from fedmarl.coordinator.launcher import Launcher, agent_command
 
-    from coordinator import coordinator as coord_mod
-    from coordinator.launcher import Launcher, agent_command
     from fedmarl import zenoh_bus
     from fedmarl.security import identity_of
 
@@ -208,13 +208,13 @@ def facts(cfg, mode: str, monkeypatch) -> dict:
         ),
         "scenario": (type(plan.scenario).__name__, repr(plan.scenario.config)),
     }
-    import agents.learners
+    from fedmarl.agents import learners as agent_learners
 
     class Learner:  # what the learner would be built with (building torch nets here is slow)
         def __init__(self, algo, **kw):
             self.made = (algo, sorted((k, repr(v)) for k, v in kw.items()), torch.get_num_threads())
 
-    monkeypatch.setattr(agents.learners, "make_learner", Learner)
+    monkeypatch.setattr(agent_learners, "make_learner", Learner)
     threads = torch.get_num_threads()
     hub = MemoryHub()
     try:
@@ -280,8 +280,8 @@ def _federation_facts(spec, fault_model) -> list:
     """What the coordinator's federation server makes of four rounds of fixed updates (every
     member based on no global, so the staleness grows), through the run's fault model."""
     import numpy as np
+    from fedmarl.coordinator.federation import FederationServer, RoundState
 
-    from coordinator.federation import FederationServer, RoundState
     from fedmarl import wire
 
     server = FederationServer.for_spec(spec, fault_model)
@@ -386,8 +386,8 @@ def test_retired_knobs_fail_naming_them():
 
 
 def test_log_every_spaces_the_plain_progress_lines(tmp_path):
-    from coordinator.launcher import Launcher
-    from coordinator.progress import Progress
+    from fedmarl.coordinator.launcher import Launcher
+    from fedmarl.coordinator.progress import Progress
 
     buf = io.StringIO()
     p = Progress(stream=buf, every_episodes=5)
@@ -414,7 +414,7 @@ def test_listen_and_connect_are_the_defaults_of_the_flags(monkeypatch):
 
 
 def test_base_port_places_the_coordinator_and_the_uavs_on_consecutive_ports():
-    from coordinator.launcher import Launcher
+    from fedmarl.coordinator.launcher import Launcher
 
     plan = assemble.plan_from_config(load_config(None, ["transport.base_port=17400"]), None, "run")
     coord, uavs = Launcher(plan).endpoints()

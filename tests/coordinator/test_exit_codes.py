@@ -10,8 +10,9 @@ import json
 import time
 
 import pytest
+from fedmarl.coordinator import assemble
 
-from coordinator import assemble, cli
+from fedmarl import cli
 from fedmarl.bus import MemoryBus, MemoryHub
 from fedmarl.config import load_config
 from tests.coordinator.conftest import TINY
@@ -77,7 +78,7 @@ class _Agent:
     ],
 )
 def test_an_agent_exits_by_how_its_uav_ended(monkeypatch, capsys, status, reason, code):
-    import agents.process
+    from fedmarl.agents import process as agents_process
 
     class Bus:
         def close(self):
@@ -85,7 +86,7 @@ def test_an_agent_exits_by_how_its_uav_ended(monkeypatch, capsys, status, reason
 
     monkeypatch.setattr(assemble, "open_bus", lambda *a, **k: Bus())
     monkeypatch.setattr(assemble, "build_agent", lambda plan, uav, bus: _Agent(reason))
-    monkeypatch.setattr(agents.process, "serve", lambda agent: status)
+    monkeypatch.setattr(agents_process, "serve", lambda agent: status)
     plan = assemble.plan_from_config(load_config(None, TINY), None, "agent", uav="intruder_0")
     assert assemble.run_agent(plan, "intruder_0", [], []) == code
     err = capsys.readouterr().err.strip().splitlines()

@@ -7,13 +7,13 @@ import sys
 
 import numpy as np
 import pytest
+from fedmarl.coordinator import assemble
+from fedmarl.coordinator.experiments import evaluate, grid, plots, report, stats, sweep, tables
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-import sim
-from coordinator import assemble
-from coordinator.experiments import evaluate, grid, plots, report, stats, sweep, tables
 from fedmarl import config as fconfig
+from fedmarl import sim
 from fedmarl.config import ConfigError
 from tests.coordinator.conftest import TINY, fedmarl, rows
 
@@ -341,7 +341,7 @@ def _replay(env, obs, ep) -> list:
 
 def test_recorded_trajectories_replay_in_the_parallel_env(trained, tmp_path):
     """With perfect links the runtime's episodes are the ParallelEnv's, bit for bit (docs/internals.md)."""
-    from sim.parallel import ScenarioParallelEnv
+    from fedmarl.sim.parallel import ScenarioParallelEnv
 
     ep = evaluate.prepare(trained, episodes=4, out=tmp_path / "r")
     _moving(ep)
@@ -361,7 +361,7 @@ def test_recorded_trajectories_replay_in_the_parallel_env(trained, tmp_path):
 
 def test_recorded_first_episodes_match_the_parallel_env(trained, tmp_path):
     """Episode 0 of every world (before any in-run reset) already agrees bit for bit."""
-    from sim.parallel import ScenarioParallelEnv
+    from fedmarl.sim.parallel import ScenarioParallelEnv
 
     ep = evaluate.prepare(trained, episodes=2, out=tmp_path / "r")
     _moving(ep)

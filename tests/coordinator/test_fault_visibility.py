@@ -5,8 +5,8 @@ from __future__ import annotations
 import json
 
 import pytest
+from fedmarl.coordinator import assemble
 
-from coordinator import assemble
 from fedmarl.bus import MemoryBus, MemoryHub
 from fedmarl.config import load_config
 from tests.coordinator.conftest import TINY, drive_with_a_death, rows

@@ -7,9 +7,9 @@ import math
 
 import numpy as np
 import pytest
+from fedmarl.coordinator import assemble
+from fedmarl.coordinator.federation import FederationServer, RoundState
 
-from coordinator import assemble
-from coordinator.federation import FederationServer, RoundState
 from fedmarl import wire
 from fedmarl.asynchronous import mix, staleness_factor
 from fedmarl.config import FaultsConfig, FedConfig, load_config
@@ -202,7 +202,7 @@ def test_a_config_from_before_the_modes_still_loads_and_the_old_values_are_refus
     "cell", ["docs/results/fedmodes/async-loss/faults.fed.loss_p=0.3__seed=0", "docs/results/byzantine/1of3_honest_s0"]
 )
 def test_the_committed_studies_cells_evaluate_with_their_global_model(tmp_path, cell):
-    from coordinator.experiments import evaluate
+    from fedmarl.coordinator.experiments import evaluate
 
     res = evaluate.evaluate(ROOT / cell, ["scenario.worlds=2"], episodes=2, out=tmp_path / "e", policy="global")
     assert res["episodes"] == 2

@@ -87,7 +87,7 @@ def test_a_flood_from_outside_neither_stalls_the_swarm_nor_grows_its_memory_and_
     out = tmp_path / "run"
     extra = ["run.episodes=80"]
     proc = subprocess.Popen(
-        [sys.executable, "-m", "coordinator.cli", "run", "--quiet", "--out", str(out), *sets(TINY, extra)],
+        [sys.executable, "-m", "fedmarl", "run", "--quiet", "--out", str(out), *sets(TINY, extra)],
         cwd=ROOT,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,

@@ -16,8 +16,8 @@ import time
 import msgpack
 import numpy as np
 import pytest
+from fedmarl.coordinator import assemble
 
-from coordinator import assemble
 from fedmarl import keys, wire
 from fedmarl.bus import MemoryBus, MemoryHub
 from fedmarl.config import load_config
@@ -353,7 +353,7 @@ def test_a_real_run_attacked_from_a_plain_zenoh_session_writes_the_rows_of_the_q
     # before the first forged message arrived, and nothing was refused.
     extra = ["run.episodes=16", "scenario.max_steps=200"]
     proc = subprocess.Popen(
-        [sys.executable, "-m", "coordinator.cli", "run", "--quiet", "--out", str(out), *sets(TINY, extra)],
+        [sys.executable, "-m", "fedmarl", "run", "--quiet", "--out", str(out), *sets(TINY, extra)],
         cwd=ROOT,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
@@ -392,7 +392,7 @@ def test_a_real_run_attacked_from_a_plain_zenoh_session_writes_the_rows_of_the_q
 
 @pytest.mark.parametrize("scenario,W", [("encircle_v0", 1), ("encircle_v0", 16), ("dogfight_v0", 2)])
 def test_state_messages_are_checked_against_shapes_bounds_the_tick_window_and_repeats(scenario, W):
-    import sim
+    from fedmarl import sim
 
     core = sim.make_core(scenario)
     me, j = core.entities[core.process_entities[0]], core.process_entities[1]

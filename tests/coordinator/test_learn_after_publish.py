@@ -10,9 +10,9 @@ publishing, and the step must really come after the message.
 from __future__ import annotations
 
 import pytest
+from fedmarl.agents.uav import UavAgent
+from fedmarl.coordinator import assemble
 
-from agents.uav import UavAgent
-from coordinator import assemble
 from fedmarl.bus import MemoryBus, MemoryHub
 from fedmarl.config import load_config
 from tests.coordinator.conftest import TINY

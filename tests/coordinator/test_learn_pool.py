@@ -5,9 +5,9 @@ import threading
 from types import SimpleNamespace
 
 import numpy as np
+from fedmarl.coordinator import assemble
+from fedmarl.coordinator.debug import _learn_pool, _learns_alone, drive
 
-from coordinator import assemble
-from coordinator.debug import _learn_pool, _learns_alone, drive
 from fedmarl.bus import MemoryBus, MemoryHub
 from fedmarl.config import load_config
 from tests.coordinator.conftest import FAULTY, TINY
@@ -89,7 +89,7 @@ def test_learn_workers_resolves_to_the_cpus_and_refuses_a_negative():
 
 
 def test_fedmarl_debug_hands_its_learn_workers_to_the_scheduler(tmp_path, monkeypatch):
-    import coordinator.debug as debug
+    import fedmarl.coordinator.debug as debug
 
     got = []
     real = debug.drive

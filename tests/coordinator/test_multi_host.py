@@ -144,7 +144,7 @@ def test_separate_hosts_in_network_namespaces_write_debugs_rows(tmp_path):
         argvs[h] = []
         for cmd in cmds:
             assert cmd[0] == "fedmarl", cmd
-            argv = [sys.executable, "-m", "coordinator.cli", *cmd[1:]]
+            argv = [sys.executable, "-m", "fedmarl", *cmd[1:]]
             argv = [str(config) if a == "my.toml" else a for a in argv]
             argv = [str(out / a.split("/", 1)[1]) if a.startswith("runs/") else a for a in argv]
             argvs[h].append(argv)

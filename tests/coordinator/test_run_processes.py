@@ -41,7 +41,7 @@ def _wait_for(cond, timeout, what):
 
 def _launch(run_dir, extra):
     return subprocess.Popen(
-        [sys.executable, "-m", "coordinator.cli", "run", "--quiet", "--out", str(run_dir), *sets(TINY, extra)],
+        [sys.executable, "-m", "fedmarl", "run", "--quiet", "--out", str(run_dir), *sets(TINY, extra)],
         cwd=ROOT,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
@@ -165,7 +165,7 @@ def test_sigkill_of_a_uav_is_seen_and_the_run_completes_and_it_rejoins(tmp_path)
             [
                 sys.executable,
                 "-m",
-                "coordinator.cli",
+                "fedmarl",
                 "agent",
                 "--uav",
                 "defender_1",

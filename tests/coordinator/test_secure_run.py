@@ -87,7 +87,7 @@ def test_a_secure_run_refuses_outsiders_and_a_member_forging_others_keys(tmp_pat
     extra = ["run.episodes=120", "transport.secure=true"]
     other = make_certs(tmp_path / "other", ["defender_1"])  # a CA the run does not know
     proc = subprocess.Popen(
-        [sys.executable, "-m", "coordinator.cli", "run", "--quiet", "--out", str(out), *sets(TINY, extra)],
+        [sys.executable, "-m", "fedmarl", "run", "--quiet", "--out", str(out), *sets(TINY, extra)],
         cwd=ROOT,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,

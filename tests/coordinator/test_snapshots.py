@@ -7,11 +7,11 @@ import json
 from pathlib import Path
 
 import pytest
+from fedmarl.agents.checkpoint import read_meta
+from fedmarl.coordinator import assemble
+from fedmarl.coordinator.experiments import evaluate, selection
 
-from agents.checkpoint import read_meta
-from coordinator import assemble
-from coordinator.cli import main
-from coordinator.experiments import evaluate, selection
+from fedmarl.cli import main
 from fedmarl.config import ConfigError, load_config
 
 # Two UAVs in two worlds, short episodes: a few snapshots in a few seconds.

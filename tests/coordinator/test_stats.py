@@ -4,10 +4,9 @@ import math
 
 import numpy as np
 import pytest
+from fedmarl.coordinator.experiments import stats
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-from coordinator.experiments import stats
 
 # Two-sided 95 % (p = 0.975) and a few other quantiles from a printed t table.
 T_TABLE = [
@@ -159,8 +158,7 @@ def test_json_safe_replaces_nan():
 
 def test_learning_curve_band_is_the_trailing_quartiles_and_absent_for_rates():
     import numpy as np
-
-    from coordinator.experiments.plots import _quartile_band
+    from fedmarl.coordinator.experiments.plots import _quartile_band
 
     y = np.arange(10, dtype=float)
     lo, hi = _quartile_band(y, 4)

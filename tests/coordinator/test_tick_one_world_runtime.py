@@ -10,10 +10,10 @@ scenarios without a fast path (avoid, dogfight) must all give identical run dire
 from __future__ import annotations
 
 import pytest
+from fedmarl.agents.stepper import OneWorldStepper
+from fedmarl.agents.uav import UavAgent
+from fedmarl.coordinator import assemble
 
-from agents.stepper import OneWorldStepper
-from agents.uav import UavAgent
-from coordinator import assemble
 from fedmarl.bus import MemoryBus, MemoryHub
 from fedmarl.config import load_config
 from tests.coordinator.conftest import FAULTY, TINY, drive_with_a_death

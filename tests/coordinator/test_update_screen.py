@@ -12,9 +12,9 @@ import math
 
 import numpy as np
 import pytest
+from fedmarl.coordinator.coordinator import Coordinator, CoordinatorSpec
+from fedmarl.coordinator.runfiles import RunFiles
 
-from coordinator.coordinator import Coordinator, CoordinatorSpec
-from coordinator.runfiles import RunFiles
 from fedmarl import keys, strategies, wire
 from fedmarl.bus import MemoryBus, MemoryHub
 from fedmarl.config import ConfigError, FedConfig, load_config

@@ -2,9 +2,9 @@
 
 import numpy as np
 import pytest
+from fedmarl.agents.learners import make_learner
+from fedmarl.coordinator import assemble
 
-from agents.learners import make_learner
-from coordinator import assemble
 from fedmarl.bus import MemoryBus, MemoryHub
 from fedmarl.config import ConfigError
 from tests.coordinator.conftest import TINY
@@ -29,7 +29,7 @@ def _actor(learner):
 
 
 def test_each_uav_starts_from_its_own_actor_and_the_critics_start_fresh(trained, tmp_path):
-    from agents.learners import load_learner
+    from fedmarl.agents.learners import load_learner
 
     source = load_learner(trained / "checkpoints" / "agents" / "defender_1")
     fresh = _agent(tmp_path / "fresh", [], "defender_1").learner
@@ -44,7 +44,7 @@ def test_each_uav_starts_from_its_own_actor_and_the_critics_start_fresh(trained,
 
 
 def test_a_larger_team_hands_the_extra_uav_a_teammates_policy(trained, tmp_path):
-    from agents.learners import load_learner
+    from fedmarl.agents.learners import load_learner
 
     # 4 defenders observing 2 teammates each, as the 3-defender source did
     sets = [f'run.init_from="{trained}"', "scenario.n_defenders=4", "scenario.obs_teammates=2"]

@@ -1,4 +1,5 @@
-"""fedmarl stays at the bottom of the import graph: no torch, sim, agents or coordinator."""
+"""fedmarl's core modules stay at the bottom of the import graph: no torch, fedmarl.sim,
+fedmarl.agents or fedmarl.coordinator."""
 
 from __future__ import annotations
 
@@ -24,8 +25,8 @@ def test_fedmarl_imports_nothing_above_it(python, env):
     code = (
         "import importlib, json, sys\n"
         f"for m in {MODULES!r}: importlib.import_module(m)\n"
-        "print(json.dumps(sorted(m for m in sys.modules if m.split('.')[0] in "
-        "('torch', 'sim', 'agents', 'coordinator'))))\n"
+        "print(json.dumps(sorted(m for m in sys.modules if m.split('.')[0] == 'torch' or "
+        "m.split('.')[:2] in (['fedmarl', 'sim'], ['fedmarl', 'agents'], ['fedmarl', 'coordinator']))))\n"
     )
     out = subprocess.run([python, "-c", code], capture_output=True, text=True, env=env, timeout=60)
     assert out.returncode == 0, out.stderr

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-import sim
+from fedmarl import sim
 
 
 @pytest.fixture

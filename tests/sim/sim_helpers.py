@@ -3,8 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-
-from sim.core import World
+from fedmarl.sim.core import World
 
 
 def world_of(core, rows, *, t=0, active=None, key=0) -> World:

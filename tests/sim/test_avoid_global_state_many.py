@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-import sim
+from fedmarl import sim
 
 
 @pytest.mark.parametrize("n,m", [(4, 4), (6, 4), (2, 0), (5, 3)])

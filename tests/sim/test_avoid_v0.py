@@ -6,13 +6,13 @@ import warnings
 
 import numpy as np
 import pytest
+from fedmarl.sim.core import World
+from fedmarl.sim.scenarios.avoid_v0 import ARRIVED, AVOID_DIM, DPSI, DV, HITS_OBS, HITS_UAV, PATH, PSI, TIME, V, X, Y
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from pettingzoo.test import parallel_api_test, parallel_seed_test
 
-import sim
-from sim.core import World
-from sim.scenarios.avoid_v0 import ARRIVED, AVOID_DIM, DPSI, DV, HITS_OBS, HITS_UAV, PATH, PSI, TIME, V, X, Y
+from fedmarl import sim
 
 KEEP = 4  # action index: keep heading and speed
 
@@ -537,7 +537,7 @@ def test_sharded_loop_equals_one_process_tick():
 def test_config_fields_documented_and_unknown_keywords_named():
     import dataclasses
 
-    from sim.core import field_docs
+    from fedmarl.sim.core import field_docs
 
     cls = sim.registry()["avoid_v0"].config_cls
     docs = field_docs(cls)

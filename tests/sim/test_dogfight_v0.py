@@ -7,15 +7,29 @@ import warnings
 
 import numpy as np
 import pytest
+from fedmarl.sim import sensors
+from fedmarl.sim.core import World, field_docs
+from fedmarl.sim.scenarios import dogfight_v0 as df
+from fedmarl.sim.scenarios.dogfight_v0 import (
+    ALIVE,
+    COOL,
+    FIRED,
+    HEALTH,
+    HITS,
+    KILLS,
+    PSI,
+    REWARD_TERMS,
+    SHOTS,
+    TARGET,
+    V,
+    X,
+    Y,
+)
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from pettingzoo.test import parallel_api_test, parallel_seed_test
 
-import sim
-from sim import sensors
-from sim.core import World, field_docs
-from sim.scenarios import dogfight_v0 as df
-from sim.scenarios.dogfight_v0 import ALIVE, COOL, FIRED, HEALTH, HITS, KILLS, PSI, REWARD_TERMS, SHOTS, TARGET, V, X, Y
+from fedmarl import sim
 
 SEED = 7
 _PI_2 = 0.5 * np.pi

@@ -1,4 +1,4 @@
-"""encircle_v0's one-world fast path (`sim.scenarios.encircle_one`) equals the general path bit for bit.
+"""encircle_v0's one-world fast path (`fedmarl.sim.scenarios.encircle_one`) equals the general path bit for bit.
 
 Three references: the same ParallelEnv with the fast path switched off (the lane-generic pure
 functions on Python scalars), and the W-world array path (`core.tick` on two copies of the
@@ -10,11 +10,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from fedmarl.sim.scenarios.encircle_one import EncircleOneWorld
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-import sim
-from sim.scenarios.encircle_one import EncircleOneWorld
+from fedmarl import sim
 
 # inf + -inf in the env's one-reduction NaN check warns; the check then looks closer (no NaN).
 pytestmark = pytest.mark.filterwarnings("ignore:invalid value encountered in reduce:RuntimeWarning")

@@ -9,10 +9,10 @@ import warnings
 
 import numpy as np
 import pytest
+from fedmarl.sim.core import field_docs
 from pettingzoo.test import parallel_api_test, parallel_seed_test
 
-import sim
-from sim.core import field_docs
+from fedmarl import sim
 
 VARIANTS = [{}, {"n_defenders": 2}, {"n_intruders": 2, "intruders_as_agents": True}, {"intruder_policy": "random"}]
 
@@ -159,6 +159,11 @@ def test_reset_without_seed_continues_the_episode_numbers():
 
 
 def test_import_sim_stays_light():
-    code = "import sys, sim; sim.make_core('encircle_v0'); print(sorted(m for m in ('torch', 'zenoh', 'matplotlib', 'pettingzoo', 'fedmarl', 'agents', 'coordinator') if m in sys.modules))"
+    # fedmarl.sim loads its parent package (light by design) and nothing else of fedmarl.
+    code = (
+        "import sys; from fedmarl import sim; sim.make_core('encircle_v0'); "
+        "print(sorted(m for m in sys.modules if m.split('.')[0] in ('torch', 'zenoh', 'matplotlib', 'pettingzoo') "
+        "or (m.startswith('fedmarl.') and not m.startswith('fedmarl.sim'))))"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from fedmarl.sim.core import World
 
-import sim
-from sim.core import World
+from fedmarl import sim
 
 SEED = 11
 

@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import numpy as np
+from fedmarl.sim.kinematics import UnicycleLimits, step_unicycle
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-from sim.kinematics import UnicycleLimits, step_unicycle
 
 DT, HALF = 0.05, 50.0
 LIMS = UnicycleLimits.of([(6.0, -1.5, 1.5, 1.5, 3.0), (8.0, -3.0, 3.0, 2.5, 6.0)])  # defender, intruder
@@ -115,8 +114,8 @@ _ODD = st.one_of(st.floats(-3, 3), st.sampled_from([np.nan, np.inf, -np.inf, -0.
 )
 def test_inlined_one_world_step_equals_the_lane_step(row, u0, u1):
     """`step_rows_scalar` (the ParallelEnv's path) against `unicycle_row` in both lanes."""
-    from sim.kinematics import step_rows_scalar, unicycle_row
-    from sim.lanes import ArrayLanes, ScalarLanes
+    from fedmarl.sim.kinematics import step_rows_scalar, unicycle_row
+    from fedmarl.sim.lanes import ArrayLanes, ScalarLanes
 
     lim = LIMS.rows()[0]
     c, s = np.cos(np.array([row[3]])).tolist()[0], np.sin(np.array([row[3]])).tolist()[0]

@@ -1,4 +1,4 @@
-"""`sim.lanes.inline_selections`: the one-world copy of a lane function returns the original's
+"""`fedmarl.sim.lanes.inline_selections`: the one-world copy of a lane function returns the original's
 values with its selections written inline (no calls), and refuses what it cannot copy."""
 
 from __future__ import annotations
@@ -8,8 +8,7 @@ import math
 
 import numpy as np
 import pytest
-
-from sim.lanes import ArrayLanes, ScalarLanes, inline_selections
+from fedmarl.sim.lanes import ArrayLanes, ScalarLanes, inline_selections
 
 
 class CountingLanes(ScalarLanes):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import sim
+from fedmarl import sim
 from tests.sim.sim_helpers import world_of
 
 MATE, OPP = 3, 4  # features per teammate / intruder slot

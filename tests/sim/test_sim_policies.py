@@ -6,7 +6,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-import sim
+from fedmarl import sim
 from tests.sim.sim_helpers import world_of
 
 FAR = [(-40.0, 40.0), (-40.0, -40.0), (-45.0, 0.0)]  # defenders well off the intruder's way
@@ -81,8 +81,8 @@ def test_random_policy_is_uniform_bounded_and_counter_based():
 )
 def test_inlined_one_world_apf_equals_the_lane_apf(pos, psi, om, threats):
     """`apf_action_scalar` (the ParallelEnv's path) against apf_force + force_to_action in both lanes."""
-    from sim.lanes import ArrayLanes, ScalarLanes
-    from sim.policies import apf_action_scalar, apf_force, force_to_action
+    from fedmarl.sim.lanes import ArrayLanes, ScalarLanes
+    from fedmarl.sim.policies import apf_action_scalar, apf_force, force_to_action
 
     p = sim.make_core("encircle_v0").apf
     x, y = pos

@@ -7,11 +7,11 @@ import struct
 
 import numpy as np
 import pytest
+from fedmarl.sim import render
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-import sim
-from sim import render
+from fedmarl import sim
 
 SCENARIOS = {
     "encircle_v0": dict(max_steps=12),

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from fedmarl.sim import rng
+from fedmarl.sim.render import save_episode_png
 
-import sim
-from sim import rng
-from sim.render import save_episode_png
+from fedmarl import sim
 
 
 def test_rgb_array_frames_and_episode_png(tmp_path):

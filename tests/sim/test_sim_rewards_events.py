@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import sim
+from fedmarl import sim
 from tests.sim.sim_helpers import judge_rows, world_of
 
 C = sim.registry()["encircle_v0"].config_cls()

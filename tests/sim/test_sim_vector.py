@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import sim
+from fedmarl import sim
 
 
 def test_shapes_and_dtypes():

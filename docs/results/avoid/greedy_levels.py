@@ -16,7 +16,7 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parents[2]))
 
-import sim  # noqa: E402
+from fedmarl import sim  # noqa: E402
 
 EPISODES, SEED = 200, 1000
 

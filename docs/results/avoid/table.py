@@ -28,7 +28,7 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parents[2]))
 
-from coordinator.experiments.stats import mean_ci  # noqa: E402
+from fedmarl.coordinator.experiments.stats import mean_ci  # noqa: E402
 
 # The papers' success rates (001 Table 2: MAD3QN at 2-6 UAVs; Table 3: 6 UAVs, 4 obstacles).
 PAPER = {
@@ -75,7 +75,7 @@ def _copy_learners(src: Path, dest: Path) -> None:
             continue
         target = dest / agent.name
         if json.loads((agent / "meta.json").read_text()).get("has_buffer"):
-            from agents.learners import load_learner
+            from fedmarl.agents.learners import load_learner
 
             load_learner(agent).save(target, include_buffer=False)
         else:

@@ -26,7 +26,7 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[2]
 sys.path.insert(0, str(ROOT))
 
-from coordinator.experiments.stats import mean_ci  # noqa: E402
+from fedmarl.coordinator.experiments.stats import mean_ci  # noqa: E402
 
 RUNS = ROOT / "runs" / "byzantine"
 NAME = re.compile(r"^(?P<setting>\d+of\d+)_(?P<cell>.+)_s(?P<seed>\d+)$")

@@ -31,8 +31,8 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[2]
 sys.path.insert(0, str(ROOT))
 
-from coordinator.experiments.evaluate import evaluated_rows  # noqa: E402
-from coordinator.experiments.stats import mean_ci  # noqa: E402
+from fedmarl.coordinator.experiments.evaluate import evaluated_rows  # noqa: E402
+from fedmarl.coordinator.experiments.stats import mean_ci  # noqa: E402
 
 # grid -> (the swept key, its label, the unit of a level)
 GRIDS = {

@@ -21,11 +21,12 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parents[2]))
 
-import sim  # noqa: E402
-from sim.scenarios.dogfight_v0 import ALIVE, COOL, TARGET, X, Y  # noqa: E402
+from fedmarl.sim.scenarios.dogfight_v0 import ALIVE, COOL, TARGET, X, Y  # noqa: E402
+
+from fedmarl import sim  # noqa: E402
 
 try:
-    from sim.scenarios.dogfight_v0 import DUD  # noqa: E402
+    from fedmarl.sim.scenarios.dogfight_v0 import DUD  # noqa: E402
 except ImportError:  # the model before the seeker: every missile guided
     DUD = None
 

@@ -23,8 +23,9 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parents[2]))
 
-import sim  # noqa: E402
-from sim.scenarios.dogfight_v0 import ALIVE, COOL, DUD, FIRED  # noqa: E402
+from fedmarl.sim.scenarios.dogfight_v0 import ALIVE, COOL, DUD, FIRED  # noqa: E402
+
+from fedmarl import sim  # noqa: E402
 
 LEVELS = ("random", "easy", "medium", "hard")
 

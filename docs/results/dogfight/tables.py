@@ -35,8 +35,8 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[2]
 sys.path.insert(0, str(ROOT))
 
-from coordinator.experiments.evaluate import evaluated_rows  # noqa: E402
-from coordinator.experiments.stats import mean_ci  # noqa: E402
+from fedmarl.coordinator.experiments.evaluate import evaluated_rows  # noqa: E402
+from fedmarl.coordinator.experiments.stats import mean_ci  # noqa: E402
 
 EPISODES, SEED = 100, 1000
 # cell -> the `--set`s of its evaluation
@@ -95,7 +95,7 @@ def evaluate(run: Path, sample: bool = False, cells: list[str] | None = None) ->
         out = eval_dir(run, cell, sample)
         if (out / "eval.json").is_file():
             continue
-        args = [sys.executable, "-m", "coordinator.cli", "eval", str(run), "--episodes", str(EPISODES)]
+        args = [sys.executable, "-m", "fedmarl", "eval", str(run), "--episodes", str(EPISODES)]
         args += ["--seed", str(SEED), "--out", str(out)] + [x for s in CELLS[cell] for x in ("--set", s)]
         subprocess.run(args + (["--sample"] if sample else []), cwd=ROOT, check=True, stdout=subprocess.DEVNULL)
         keep_small(out)
@@ -143,7 +143,7 @@ def collect(run: Path, root: Path = HERE) -> None:
         shutil.copy2(run / f, dest / f)
     src = run / "checkpoints" / "agents"
     for agent in sorted(p for p in src.iterdir() if (p / "meta.json").is_file()):
-        from agents.policy import export_policy  # the actor alone: 2 of the checkpoint's 17 MB
+        from fedmarl.agents.policy import export_policy  # the actor alone: 2 of the checkpoint's 17 MB
 
         export_policy(agent, dest / "checkpoints" / "agents" / agent.name)
     for cell in CELLS:

@@ -25,9 +25,10 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parents[2]))
 
-import sim  # noqa: E402
-from sim.lanes import ArrayLanes  # noqa: E402
-from sim.policies import force_to_action  # noqa: E402
+from fedmarl.sim.lanes import ArrayLanes  # noqa: E402
+from fedmarl.sim.policies import force_to_action  # noqa: E402
+
+from fedmarl import sim  # noqa: E402
 
 EPISODES, SEED = 200, 1000
 KEYS = ("success", "collision", "intrusion", "timeout")
@@ -39,7 +40,7 @@ def park_actions(ent: np.ndarray, n_def: int, core) -> np.ndarray:
     """``[W, n_def, 2]`` normalized actions: steer at the point PARK_RADIUS m from the asset on
     the defender's own bearing, at the speed from which full braking stops it there. The
     velocity error is a desired acceleration, turned into an action by the scenario's own
-    cascade (`sim.policies.force_to_action`, the APF intruder's) with the defenders' limits."""
+    cascade (`fedmarl.sim.policies.force_to_action`, the APF intruder's) with the defenders' limits."""
     c = core.config
     loop = dataclasses.replace(
         core.apf,

@@ -22,8 +22,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[3]))
 
-import sim  # noqa: E402
-from agents.policy import Policy  # noqa: E402
+from fedmarl.agents.policy import Policy  # noqa: E402
+
+from fedmarl import sim  # noqa: E402
 
 EPISODES, SEED = 200, 1000
 AT_TICKS = (0, 20, 40, 60, 100, 140)

@@ -31,9 +31,9 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parents[2]))
 sys.path.insert(0, str(HERE))
 
+from fedmarl.coordinator.experiments import evaluate  # noqa: E402
 from test_curve import TEST_SEED, done_episode_ticks, global_model, round_ticks  # noqa: E402
 
-from coordinator.experiments import evaluate  # noqa: E402
 from fedmarl import streams  # noqa: E402
 
 TEST_EPISODES = 200

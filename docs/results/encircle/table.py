@@ -23,8 +23,8 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[2]
 sys.path.insert(0, str(ROOT))
 
-from agents.policy import export_policy  # noqa: E402
-from coordinator.experiments.stats import mean_ci  # noqa: E402
+from fedmarl.agents.policy import export_policy  # noqa: E402
+from fedmarl.coordinator.experiments.stats import mean_ci  # noqa: E402
 
 LAST = 500
 

@@ -40,9 +40,8 @@ sys.path.insert(0, str(ROOT))
 
 sys.path.insert(0, str(HERE.parent))
 
+from fedmarl.coordinator.experiments.stats import mean_ci  # noqa: E402
 from table import copy_policies_and_eval  # noqa: E402  (the ablation cells' table, beside this)
-
-from coordinator.experiments.stats import mean_ci  # noqa: E402
 
 LAST = 1000
 BAND = 5.0  # points: "stays within" for episodes to convergence
@@ -295,7 +294,7 @@ def _curves(runs, cfgs) -> None:
     """table5_curves.png: training success over 1,000-episode windows (exploration noise on)
     and, where ``test_curve.py`` has traced the run, the global model's greedy success on the
     200 test episodes every 1,000 episodes; each seed a thin line."""
-    from coordinator.experiments.plots import _figure, _save, color
+    from fedmarl.coordinator.experiments.plots import _figure, _save, color
 
     traced = {d.name: test_curve(d) for c in cfgs for d in runs[c]}
     panels = 2 if any(t is not None for t in traced.values()) else 1

@@ -25,7 +25,7 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[2]
 sys.path.insert(0, str(ROOT))
 
-from coordinator.experiments import evaluate  # noqa: E402
+from fedmarl.coordinator.experiments import evaluate  # noqa: E402
 
 OUT = HERE / "test_curves"
 TEST_SEED = 1000
@@ -107,7 +107,7 @@ def read_all() -> dict[str, list[dict]]:
 def plot() -> None:
     """test_curves.png (success and collision % against episodes, one line per run) and
     test_curves.md (the same numbers)."""
-    from coordinator.experiments.plots import _figure, _save, color
+    from fedmarl.coordinator.experiments.plots import _figure, _save, color
 
     curves = read_all()
     if not curves:

@@ -25,7 +25,7 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[2]
 sys.path.insert(0, str(ROOT))
 
-from coordinator.experiments.stats import mean_ci, staleness_values  # noqa: E402
+from fedmarl.coordinator.experiments.stats import mean_ci, staleness_values  # noqa: E402
 
 RUNS = ROOT / "runs" / "fedmodes"
 VARIANTS = [

@@ -87,7 +87,7 @@ def measure(episodes: list[np.ndarray]) -> dict:
 
 
 def fly_policy(policy: Path, sets: list[str], tag: str) -> tuple[list[np.ndarray], float]:
-    from coordinator.experiments import evaluate
+    from fedmarl.coordinator.experiments import evaluate
 
     rec = evaluate.TrajectoryRecorder()
     out = ROOT / "runs" / "geometry" / tag
@@ -101,7 +101,7 @@ def fly_policy(policy: Path, sets: list[str], tag: str) -> tuple[list[np.ndarray
 
 
 def fly_straight() -> tuple[list[np.ndarray], float]:
-    import sim
+    from fedmarl import sim
 
     venv = sim.make_vec("avoid_v0", num_worlds=EPISODES, n_uavs=6, n_obstacles=4, n_scripted=5, scripted="greedy")
     venv.reset(SEED)

@@ -253,8 +253,8 @@ def cmd_configs(args) -> int:
 def cmd_certs(args) -> int:
     import json
 
-    from coordinator import assemble
     from fedmarl import config as fconfig
+    from fedmarl.coordinator import assemble
     from fedmarl.keys import COORDINATOR
     from fedmarl.security import CertError, access_control, make_certs
 
@@ -277,8 +277,8 @@ def cmd_certs(args) -> int:
 
 
 def cmd_run(args) -> int:
-    from coordinator import assemble
-    from coordinator.launcher import Launcher
+    from fedmarl.coordinator import assemble
+    from fedmarl.coordinator.launcher import Launcher
 
     if args.resume:
         if args.config or args.out:
@@ -291,7 +291,7 @@ def cmd_run(args) -> int:
 
 
 def cmd_debug(args) -> int:
-    from coordinator import assemble
+    from fedmarl.coordinator import assemble
 
     if args.resume:
         if args.config or args.out:
@@ -304,7 +304,7 @@ def cmd_debug(args) -> int:
 
 
 def cmd_coordinator(args) -> int:
-    from coordinator import assemble
+    from fedmarl.coordinator import assemble
 
     plan = assemble.plan_new(args.config, args.sets, args.out, mode="run", zenoh_config=args.zenoh_config)
     listen = args.listen or list(plan.config.transport.listen)
@@ -313,12 +313,12 @@ def cmd_coordinator(args) -> int:
 
 
 def cmd_agent(args) -> int:
-    from agents.process import ignore_sigint_when_supervised
-    from coordinator import assemble
+    from fedmarl.agents.process import ignore_sigint_when_supervised
+    from fedmarl.coordinator import assemble
 
     ignore_sigint_when_supervised(args.supervised)
     if args.cpus is not None:  # first: the threads Zenoh and torch start inherit it
-        from agents.process import pin_to_cpus
+        from fedmarl.agents.process import pin_to_cpus
 
         try:
             cpus = [int(c) for c in args.cpus.split(",")]
@@ -348,7 +348,7 @@ def _say(text: str) -> None:
 
 
 def cmd_sweep(args) -> int:
-    from coordinator.experiments import sweep, tables
+    from fedmarl.coordinator.experiments import sweep, tables
 
     sw = sweep.plan_sweep(
         args.config,
@@ -373,8 +373,8 @@ def cmd_sweep(args) -> int:
 
 
 def cmd_eval(args) -> int:
-    from agents.checkpoint import CheckpointError
-    from coordinator.experiments import evaluate
+    from fedmarl.agents.checkpoint import CheckpointError
+    from fedmarl.coordinator.experiments import evaluate
 
     try:
         res = evaluate.evaluate(
@@ -394,8 +394,8 @@ def cmd_eval(args) -> int:
 
 
 def cmd_select(args) -> int:
-    from agents.checkpoint import CheckpointError
-    from coordinator.experiments import selection
+    from fedmarl.agents.checkpoint import CheckpointError
+    from fedmarl.coordinator.experiments import selection
 
     try:
         res = selection.select(args.run_dir, episodes=args.episodes, seed=args.seed, metric=args.metric, say=_say)
@@ -409,8 +409,8 @@ def cmd_select(args) -> int:
 
 
 def cmd_report(args) -> int:
-    from agents.checkpoint import CheckpointError
-    from coordinator.experiments import report
+    from fedmarl.agents.checkpoint import CheckpointError
+    from fedmarl.coordinator.experiments import report
 
     try:
         res = report.make_report(
