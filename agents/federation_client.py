@@ -19,6 +19,8 @@ import math
 from collections.abc import Callable
 from typing import Any
 
+from fedmarl.agents.attack import poison
+
 from fedmarl import keys, wire
 
 
@@ -107,8 +109,6 @@ class FederationClient:
         self._settle()
         params = self.learner.get_params(spec.fed_params)
         if spec.byzantine is not None:
-            from fedmarl.agents.attack import poison
-
             params = poison(spec.byzantine, params, self.last_global, spec.byzantine_scale, spec.seed, self.e, rnd)
         self._publish(
             keys.fed_up(spec.run_id, spec.group, spec.uav),

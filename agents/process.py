@@ -63,6 +63,14 @@ def cpu_sets(n: int, per: int, available: Sequence[int]) -> list[tuple[int, ...]
     return [blocks[k % len(blocks)] for k in range(n)]
 
 
+def cores() -> int:
+    """The CPUs this process may run on (its affinity; where the OS has none, every CPU)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
 def can_pin() -> bool:
     """Whether this OS lets a process choose its CPUs (Linux does; macOS and Windows do not here)."""
     return hasattr(os, "sched_setaffinity")

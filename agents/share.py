@@ -71,7 +71,7 @@ def rows_exact(net, rows: int, blocks: int, obs_dim: int, trials: int = 32) -> b
     here (MKL, AVX2) batches of a multiple of 8 rows agree, others do not. A mismatch shows in
     most random trials, so ``trials`` of them all agreeing means the kernels agree.
     """
-    import torch
+    import torch  # lazy: torch, which a swarm without learners never loads
 
     g = torch.Generator().manual_seed(0)
     with torch.no_grad():
@@ -347,7 +347,7 @@ class TickShare:
         if not exact:
             self.misses["forward"] += 1
             return None
-        import torch
+        import torch  # lazy: torch (as in rows_exact)
 
         params = self._params.get(id(net))
         if params is None:

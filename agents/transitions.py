@@ -17,6 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from fedmarl.agents.learners import Transition
 
 
 @dataclass
@@ -67,8 +68,6 @@ class TransitionAssembler:
             if j in peer_arrival and active[j]:
                 nxt[:, k] = peer_arrival[j]
         nxt[:, 0] = q.next_obs
-        from fedmarl.agents.learners import Transition  # torch-free module; imported lazily for scripted UAVs
-
         self.samples += self._count(q)
         return Transition(
             obs=q.obs,

@@ -29,7 +29,7 @@ from bench_training import _transition, plan_of  # noqa: E402
 
 
 def learners_of(config: str):
-    from fedmarl.coordinator.assemble import build_learner
+    from fedmarl.coordinator.build import build_learner
 
     plan = plan_of(config, [])
     p = dataclasses.replace(plan, learner_params={**plan.learner_params, "learning_starts": 1})

@@ -64,7 +64,7 @@ def case_config(case: str) -> tuple[str, list[str], tuple[str, ...]]:
 
 
 def plan_of(cfg_name: str, sets: list[str]):
-    from fedmarl.coordinator.assemble import plan_from_config
+    from fedmarl.coordinator.plan import plan_from_config
 
     from fedmarl.config import load_config
 
@@ -232,7 +232,7 @@ def learn_ws(plan, seconds: float) -> float | None:
         return None
     import dataclasses
 
-    from fedmarl.coordinator.assemble import build_learner
+    from fedmarl.coordinator.build import build_learner
 
     W = plan.config.scenario.worlds
     sc = plan.scenario

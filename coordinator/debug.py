@@ -28,6 +28,7 @@ from __future__ import annotations
 import time
 from concurrent.futures import ThreadPoolExecutor
 
+from fedmarl.agents.share import TickShare
 from fedmarl.coordinator.coordinator import Coordinator
 
 SHARE = True  # share the per-tick work of the in-process agents (tests switch it off to compare)
@@ -58,7 +59,7 @@ def _learn_pool(agents: list, workers: int) -> ThreadPoolExecutor | None:
     alone = [a for a in agents if _learns_alone(a, agents)]
     if workers < 2 or len(alone) < 2:
         return None
-    import torch
+    import torch  # lazy: torch, which a swarm of scripted or evaluated UAVs never loads
 
     pool = ThreadPoolExecutor(
         max_workers=min(workers, len(alone)),
@@ -91,8 +92,6 @@ def drive(
         if opener is not None:
             opener()
     if SHARE if share is None else share:
-        from fedmarl.agents.share import TickShare
-
         TickShare(agents).attach()
     pool = _learn_pool(agents, learn_workers)
     # Ticks in list order, except that the agents whose steps are in the pool come after those

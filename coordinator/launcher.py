@@ -17,13 +17,14 @@ import sys
 import time
 
 from fedmarl.agents.process import can_pin, cpu_sets
-from fedmarl.coordinator.assemble import Plan, build_coordinator, open_bus
+from fedmarl.coordinator.build import build_coordinator, open_bus
+from fedmarl.coordinator.plan import Plan
 from fedmarl.coordinator.progress import Progress
 from fedmarl.coordinator.summary import write_summary
 
 from fedmarl.config import ConfigError
 from fedmarl.keys import COORDINATOR
-from fedmarl.security import identity_of
+from fedmarl.security import identity_of, make_certs
 from fedmarl.zenoh_bus import free_tcp_ports, tcp_endpoint
 
 
@@ -105,8 +106,6 @@ class Launcher:
         secure = plan.config.transport.secure
         coord_ep, eps = self.endpoints()
         if secure:  # a run CA and a certificate per process, unless the config names its own
-            from fedmarl.security import make_certs
-
             make_certs(
                 plan.config.transport.certs or plan.run_dir / "certs",
                 [COORDINATOR, *uavs],

@@ -20,9 +20,20 @@ Every Zenoh flag (`--listen`, `--connect`, `--zenoh-config`) is defined once, be
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 from pathlib import Path
+
+from fedmarl import config as fconfig
+from fedmarl.agents.checkpoint import CheckpointError
+from fedmarl.agents.process import ignore_sigint_when_supervised, pin_to_cpus
+from fedmarl.config import ConfigError, shipped_configs
+from fedmarl.coordinator import plan as planner
+from fedmarl.coordinator import runners
+from fedmarl.coordinator.launcher import Launcher
+from fedmarl.keys import COORDINATOR
+from fedmarl.security import CertError, access_control, make_certs
 
 
 def _zenoh_flags(p: argparse.ArgumentParser) -> None:
@@ -227,8 +238,6 @@ def main(argv: list[str] | None = None) -> int:
     """Exit codes: 0 the job finished; 1 it failed (one line on stderr says why); 2 bad usage,
     config or input files; 130 stopped before its end (Ctrl-C; a run can then be resumed)."""
     args = parser().parse_args(argv)
-    from fedmarl.config import ConfigError
-
     try:
         return VERBS[args.verb](args)
     except ConfigError as exc:
@@ -243,22 +252,13 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def cmd_configs(args) -> int:
-    from fedmarl.config import shipped_configs
-
     for name, desc in shipped_configs().items():
         print(f"{name:24s} {desc}")
     return 0
 
 
 def cmd_certs(args) -> int:
-    import json
-
-    from fedmarl import config as fconfig
-    from fedmarl.coordinator import assemble
-    from fedmarl.keys import COORDINATOR
-    from fedmarl.security import CertError, access_control, make_certs
-
-    plan = assemble.plan_from_config(fconfig.load_config(args.run_config, args.sets), None, "run")
+    plan = planner.plan_from_config(fconfig.load_config(args.run_config, args.sets), None, "run")
     names = [COORDINATOR, *plan.entities]
     try:
         d = make_certs(Path(args.dir), names, hosts=args.host or ("127.0.0.1", "localhost"))
@@ -277,49 +277,37 @@ def cmd_certs(args) -> int:
 
 
 def cmd_run(args) -> int:
-    from fedmarl.coordinator import assemble
-    from fedmarl.coordinator.launcher import Launcher
-
     if args.resume:
         if args.config or args.out:
             return _fail("--resume DIR continues that run: give no CONFIG or --out with it")
-        plan = assemble.plan_resume(Path(args.resume), args.sets)
+        plan = planner.plan_resume(Path(args.resume), args.sets)
     else:
-        plan = assemble.plan_new(args.config, args.sets, args.out, mode="run")
+        plan = planner.plan_new(args.config, args.sets, args.out, mode="run")
     print(f"run directory: {plan.run_dir}", file=sys.stderr)
     return Launcher(plan, show_progress=not args.quiet).run()
 
 
 def cmd_debug(args) -> int:
-    from fedmarl.coordinator import assemble
-
     if args.resume:
         if args.config or args.out:
             return _fail("--resume DIR continues that run: give no CONFIG or --out with it")
-        plan = assemble.plan_resume(Path(args.resume), args.sets, mode="debug")
+        plan = planner.plan_resume(Path(args.resume), args.sets, mode="debug")
     else:
-        plan = assemble.plan_new(args.config, args.sets, args.out, mode="debug")
+        plan = planner.plan_new(args.config, args.sets, args.out, mode="debug")
     print(f"run directory: {plan.run_dir}", file=sys.stderr)
-    return assemble.run_debug(plan, show_progress=not args.quiet)
+    return runners.run_debug(plan, show_progress=not args.quiet)
 
 
 def cmd_coordinator(args) -> int:
-    from fedmarl.coordinator import assemble
-
-    plan = assemble.plan_new(args.config, args.sets, args.out, mode="run", zenoh_config=args.zenoh_config)
+    plan = planner.plan_new(args.config, args.sets, args.out, mode="run", zenoh_config=args.zenoh_config)
     listen = args.listen or list(plan.config.transport.listen)
     print(f"run directory: {plan.run_dir}; run id {plan.run_id}; listening on {listen}", file=sys.stderr)
-    return assemble.run_coordinator_only(plan, listen=args.listen, connect=args.connect, show_progress=not args.quiet)
+    return runners.run_coordinator_only(plan, listen=args.listen, connect=args.connect, show_progress=not args.quiet)
 
 
 def cmd_agent(args) -> int:
-    from fedmarl.agents.process import ignore_sigint_when_supervised
-    from fedmarl.coordinator import assemble
-
     ignore_sigint_when_supervised(args.supervised)
     if args.cpus is not None:  # first: the threads Zenoh and torch start inherit it
-        from fedmarl.agents.process import pin_to_cpus
-
         try:
             cpus = [int(c) for c in args.cpus.split(",")]
         except ValueError:
@@ -329,12 +317,12 @@ def cmd_agent(args) -> int:
         except ValueError as exc:
             return _fail(str(exc))
     if args.run_dir:
-        plan = assemble.plan_existing(Path(args.run_dir), uav=args.uav)
+        plan = planner.plan_existing(Path(args.run_dir), uav=args.uav)
     else:
-        plan = assemble.plan_new(
+        plan = planner.plan_new(
             args.config, args.sets, None, mode="agent", run_id=args.run_id, zenoh_config=args.zenoh_config, uav=args.uav
         )
-    rc = assemble.run_agent(plan, args.uav, listen=args.listen, connect=args.connect, zenoh_config=args.zenoh_config)
+    rc = runners.run_agent(plan, args.uav, listen=args.listen, connect=args.connect, zenoh_config=args.zenoh_config)
     # An agent process ends here: its files are closed and its session too. Skip the
     # interpreter's final garbage collection over torch's objects, which took 4-5 s of a busy
     # machine's CPU after a lost coordinator (benchmarks/bench_reaction.py); the OS frees it all.
@@ -348,7 +336,7 @@ def _say(text: str) -> None:
 
 
 def cmd_sweep(args) -> int:
-    from fedmarl.coordinator.experiments import sweep, tables
+    from fedmarl.coordinator.experiments import sweep, tables  # lazy: the experiment tooling, not in a UAV process
 
     sw = sweep.plan_sweep(
         args.config,
@@ -373,8 +361,7 @@ def cmd_sweep(args) -> int:
 
 
 def cmd_eval(args) -> int:
-    from fedmarl.agents.checkpoint import CheckpointError
-    from fedmarl.coordinator.experiments import evaluate
+    from fedmarl.coordinator.experiments import evaluate  # lazy: the experiment tooling, not in a UAV process
 
     try:
         res = evaluate.evaluate(
@@ -394,8 +381,7 @@ def cmd_eval(args) -> int:
 
 
 def cmd_select(args) -> int:
-    from fedmarl.agents.checkpoint import CheckpointError
-    from fedmarl.coordinator.experiments import selection
+    from fedmarl.coordinator.experiments import selection  # lazy: the experiment tooling, not in a UAV process
 
     try:
         res = selection.select(args.run_dir, episodes=args.episodes, seed=args.seed, metric=args.metric, say=_say)
@@ -409,8 +395,7 @@ def cmd_select(args) -> int:
 
 
 def cmd_report(args) -> int:
-    from fedmarl.agents.checkpoint import CheckpointError
-    from fedmarl.coordinator.experiments import report
+    from fedmarl.coordinator.experiments import report  # lazy: the experiment tooling, not in a UAV process
 
     try:
         res = report.make_report(

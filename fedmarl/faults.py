@@ -25,6 +25,7 @@ import dataclasses
 import hashlib
 import math
 import threading
+import typing
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -276,8 +277,6 @@ class LinkOverride:
 
 
 def _link_fault_types() -> dict[str, Any]:
-    import typing
-
     return typing.get_type_hints(LinkFaults)
 
 

@@ -20,6 +20,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from safetensors import safe_open
+from safetensors.numpy import load, save
 
 __all__ = ["RunDir"]
 
@@ -205,21 +207,15 @@ class RunDir:
         self, name: str, tensors: Mapping[str, np.ndarray], metadata: Mapping[str, str] | None = None
     ) -> Path:
         """Save named arrays as safetensors, atomically."""
-        from safetensors.numpy import save
-
         arrays = {k: np.ascontiguousarray(v) for k, v in tensors.items()}
         meta = {str(k): str(v) for k, v in (metadata or {}).items()} or None
         return self.write_bytes_atomic(name, _sorted_header(save(arrays, metadata=meta)))
 
     def load_tensors(self, name: str) -> dict[str, np.ndarray]:
         """The arrays of a safetensors file written by :meth:`save_tensors_atomic`."""
-        from safetensors.numpy import load
-
         return load((self.path / name).read_bytes())
 
     def load_tensor_metadata(self, name: str) -> dict[str, str]:
-        from safetensors import safe_open
-
         with safe_open(str(self.path / name), framework="numpy") as f:
             return dict(f.metadata() or {})
 

@@ -19,6 +19,7 @@ Zenoh does the enforcement; nothing here inspects traffic.
 
 from __future__ import annotations
 
+import ipaddress
 import json
 import os
 import shutil
@@ -143,8 +144,6 @@ def make_certs(
 
 
 def _is_ip(h: str) -> bool:
-    import ipaddress
-
     try:
         ipaddress.ip_address(h)
         return True
@@ -303,5 +302,5 @@ def identity(
 
 
 def identity_of(plan: Any, name: str) -> Identity | None:
-    """:func:`identity` of process ``name`` of a ``fedmarl.coordinator.assemble.Plan`` (duck-typed)."""
+    """:func:`identity` of process ``name`` of a ``fedmarl.coordinator.plan.Plan`` (duck-typed)."""
     return identity(plan.config.transport, plan.run_id, plan.entities, plan.groups, name, plan.run_dir)

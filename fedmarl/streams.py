@@ -15,7 +15,7 @@ import numpy as np
 SCRIPTED = 7
 """A scripted UAV's own random choices (``fedmarl.agents.uav``), counters: the entity index."""
 LEARNER = 11
-"""Each learner's seed (``fedmarl.coordinator.assemble.learner_seed``), counters: the entity index."""
+"""Each learner's seed (``fedmarl.coordinator.build.learner_seed``), counters: the entity index."""
 RANDOM_POLICY = 13
 """The uniform actions of ``learner.algo = "random"``, counters: the entity index."""
 BYZANTINE = 0xB12

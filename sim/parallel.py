@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 from fedmarl.sim.core import Scenario, World
+from fedmarl.sim.render import render_frame
 from gymnasium import logger
 from pettingzoo import ParallelEnv
 
@@ -181,8 +182,6 @@ class ScenarioParallelEnv(ParallelEnv):
         if self.render_mode is None:
             logger.warn("render() without render_mode: make the env with render_mode='rgb_array'")
             return None
-        from fedmarl.sim.render import render_frame
-
         return render_frame(self._history)
 
     def close(self):

@@ -6,6 +6,7 @@ import importlib
 from dataclasses import dataclass
 
 from fedmarl.sim.core import Scenario, make_config
+from fedmarl.sim.vector import VecEnv
 
 
 @dataclass(frozen=True)
@@ -22,14 +23,12 @@ class ScenarioSpec:
 
     def make(self, *, render_mode: str | None = None, world_index: int = 0, **kwargs):
         """A PettingZoo ParallelEnv; `world_index` picks which world of a run seed it plays."""
-        from fedmarl.sim.parallel import ScenarioParallelEnv  # pettingzoo only when asked for
+        from fedmarl.sim.parallel import ScenarioParallelEnv  # lazy: pettingzoo, only when a ParallelEnv is made
 
         return ScenarioParallelEnv(self.make_core(**kwargs), render_mode=render_mode, world_index=world_index)
 
     def make_vec(self, *, num_worlds: int, **kwargs):
         """The vectorized core over `num_worlds` worlds (`fedmarl.sim.vector.VecEnv`)."""
-        from fedmarl.sim.vector import VecEnv
-
         return VecEnv(self.make_core(**kwargs), num_worlds)
 
 

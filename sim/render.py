@@ -46,8 +46,8 @@ MISSILE_TAIL = 8
 
 
 def _figure(size_px: tuple[int, int], dpi: int = 100):
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
+    from matplotlib.backends.backend_agg import FigureCanvasAgg  # lazy: matplotlib, only when something is drawn
+    from matplotlib.figure import Figure  # lazy: matplotlib, only when something is drawn
 
     fig = Figure(figsize=(size_px[0] / dpi, size_px[1] / dpi), dpi=dpi)
     FigureCanvasAgg(fig)
@@ -86,7 +86,7 @@ def draw(ax, snapshots, missile_tail: int | None = MISSILE_TAIL) -> None:
     `missile_tail`: ticks of trail behind each missile now in flight; None draws every
     flight of the episode instead (and nothing else marks a missile that is gone).
     """
-    from matplotlib.patches import Circle, Rectangle
+    from matplotlib.patches import Circle, Rectangle  # lazy: matplotlib, only when something is drawn
 
     snaps = [snapshots] if isinstance(snapshots, dict) else list(snapshots)
     last = snaps[-1]
@@ -202,7 +202,7 @@ def save_episode_png(frames_or_snapshots, path, size_px: tuple[int, int] = (720,
     frame = np.asarray(items[-1])
     if frame.ndim != 3 or frame.shape[2] not in (3, 4):
         raise ValueError(f"expected RGB frames [H, W, 3], got shape {frame.shape}")
-    from matplotlib.image import imsave
+    from matplotlib.image import imsave  # lazy: matplotlib, only when something is drawn
 
     imsave(path, frame.astype(np.uint8), format="png")
     return path

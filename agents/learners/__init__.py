@@ -30,7 +30,7 @@ __all__ = [
 
 def __getattr__(name: str):
     if name in _WITH_TORCH:
-        from fedmarl.agents.learners import base
+        from fedmarl.agents.learners import base  # lazy: torch, loaded by the first learner asked for
 
         return getattr(base, name)
     raise AttributeError(f"module 'agents.learners' has no attribute {name!r}")

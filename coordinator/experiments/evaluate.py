@@ -2,7 +2,7 @@
 
     fedmarl eval RUN_DIR|CHECKPOINT [--episodes N] [--seed S] [--set k=v ...] [--out DIR]
 
-What is evaluated (``resolve_source``):
+What is evaluated (``fedmarl.coordinator.policy_sources.resolve_source``):
 - a run directory: each learning UAV flies its own learner's actor (``checkpoints/agents/<uav>``),
   or with ``--policy global`` every member of a federation group flies the group's latest
   global model (``checkpoints/latest.json``);
@@ -44,181 +44,27 @@ import json
 import math
 import shutil
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from fedmarl.coordinator.build import build_agent, build_coordinator
+from fedmarl.coordinator.debug import drive
 from fedmarl.coordinator.experiments import stats
+from fedmarl.coordinator.plan import NO_LEARNER, plan_from_config, source_plan
+from fedmarl.coordinator.policy_sources import Loaded, Source, assign, trained_policies
+from fedmarl.coordinator.summary import write_summary
+from fedmarl.sim.core import World
 
 from fedmarl import config as fconfig
-from fedmarl import streams
+from fedmarl import sim, streams
+from fedmarl.bus import MemoryBus, MemoryHub
 from fedmarl.config import ConfigError
 
 EVAL_SEED_OFFSET = streams.EVAL_SEED_OFFSET  # (fedmarl.streams)
 DEFAULT_EPISODES = 100
 OBS_KEYS = ("obs_teammates", "obs_intruders")
 MARKER = ".eval"
-
-
-@dataclass
-class Source:
-    """What ``fedmarl eval`` was pointed at."""
-
-    kind: str  # "run", "agents" (a dir of learner checkpoints), "learner" (one) or "global" (a global model)
-    path: Path  # the argument, resolved
-    run_dir: Path  # the directory holding config.toml
-    files: dict[str, Path] = field(default_factory=dict)  # "global": group -> safetensors file
-
-
-def _find_run_dir(p: Path) -> Path:
-    for d in [p, *p.parents]:
-        if (d / "config.toml").is_file():
-            return d
-    raise FileNotFoundError(
-        f"{p}: no config.toml here or in a parent directory; give a run directory or a checkpoint inside one"
-    )
-
-
-def resolve_source(arg: str | Path) -> Source:
-    """Classify RUN_DIR|CHECKPOINT; FileNotFoundError naming the path when it is neither."""
-    p = Path(arg).resolve()
-    if not p.exists():
-        raise FileNotFoundError(f"{arg}: no such run directory or checkpoint")
-    if p.is_dir() and (p / "config.toml").is_file():
-        return Source("run", p, p)
-    if p.is_dir() and (p / "meta.json").is_file():
-        return Source("learner", p, _find_run_dir(p))
-    if p.is_dir() and any((d / "meta.json").is_file() for d in p.iterdir() if d.is_dir()):
-        return Source("agents", p, _find_run_dir(p))
-    if p.is_file() and p.suffix == ".safetensors":
-        return Source("global", p, _find_run_dir(p), {p.stem: p})
-    if p.is_dir() and sorted(p.glob("*.safetensors")):
-        return Source("global", p, _find_run_dir(p), {f.stem: f for f in sorted(p.glob("*.safetensors"))})
-    raise FileNotFoundError(
-        f"{arg}: not a run directory (config.toml), a learner checkpoint (meta.json), "
-        "a directory of them or a global model (*.safetensors)"
-    )
-
-
-# --------------------------------------------------------------------------- policies
-
-
-@dataclass
-class Loaded:
-    """One inference-only policy and where it came from."""
-
-    policy: object  # agents.policy.Policy
-    origin: str
-
-
-def _learner_policy(directory: Path) -> Loaded:
-    from fedmarl.agents.policy import Policy
-
-    return Loaded(Policy.load(directory), str(directory))
-
-
-def _global_policy(file: Path, spec_dir: Path) -> Loaded:
-    """A group's global model: the actor spec of a member's checkpoint, the averaged tensors."""
-    import torch
-    from fedmarl.agents.checkpoint import read_meta
-    from fedmarl.agents.policy import Policy, build_actor
-
-    from fedmarl.rundir import RunDir
-
-    spec = read_meta(spec_dir).get("policy")
-    if not isinstance(spec, dict):
-        raise FileNotFoundError(f"{spec_dir}: checkpoint has no policy spec")
-    prefix = spec["prefix"]
-    params = RunDir(file.parent).load_tensors(file.name)
-    state = {k[len(prefix) :]: torch.from_numpy(np.array(v)) for k, v in params.items() if k.startswith(prefix)}
-    if not state:
-        raise ConfigError(
-            "fed.params",
-            f"{file} holds no {prefix}* tensors (the run did not federate the actor), "
-            "so it cannot act; evaluate the run's learner checkpoints instead",
-        )
-    net = build_actor(spec, torch.Generator().manual_seed(0))
-    net.load_state_dict(state, strict=True)
-    net.eval()
-    return Loaded(Policy(spec, net), str(file))
-
-
-def trained_policies(src: Source, trained, policy: str = "uav") -> dict[str, Loaded]:
-    """``{trained UAV: policy}`` for the learning UAVs of the trained run (``trained``: its Plan)."""
-    agents_dir = src.path if src.kind == "agents" else src.run_dir / "checkpoints" / "agents"
-    if src.kind == "learner":
-        one = _learner_policy(src.path)
-        return {u: one for u in trained.learning}
-    if src.kind == "global" or policy == "global":
-        files = src.files
-        if src.kind in ("run", "agents"):
-            latest = src.run_dir / "checkpoints" / "latest.json"
-            if not latest.is_file():
-                raise FileNotFoundError(
-                    f"{src.run_dir}: no global model (checkpoints/latest.json); the run kept none — use --policy uav"
-                )
-            files = {g: src.run_dir / v["file"] for g, v in json.loads(latest.read_text()).items()}
-        out = {}
-        for g, f in files.items():
-            members = trained.groups.get(g)
-            if not members:
-                raise ConfigError("fed.groups", f"{f}: the trained run has no federation group {g!r}")
-            spec_dir = next((agents_dir / m for m in members if (agents_dir / m / "meta.json").is_file()), None)
-            if spec_dir is None:
-                raise FileNotFoundError(
-                    f"{agents_dir}: no learner checkpoint of group {g!r} to read the actor's shape from"
-                )
-            one = _global_policy(f, spec_dir)
-            out.update({m: one for m in members})
-        return out
-    out = {}
-    own = [u for u in trained.learning if u not in trained.opponents]  # (a self-play copy kept nothing)
-    if getattr(trained, "shared", False):  # one learner per team, kept by its first member
-        for u in own:
-            team = trained.scenario.teams[trained.scenario.entity_index(u)]
-            first = next(
-                v for v in trained.learning if trained.scenario.teams[trained.scenario.entity_index(v)] == team
-            )
-            # A config with learner.shared flown by `fedmarl run` federated instead: each
-            # member kept its own learner, and flies it.
-            if first != u and not (agents_dir / u / "meta.json").is_file():
-                out[u] = out[first]
-                continue
-            out[u] = _learner_policy(agents_dir / u)
-        return out
-    for u in own:
-        d = agents_dir / u
-        if not (d / "meta.json").is_file():
-            alt = d.with_name(f".{u}.old")  # a crash between the saver's two renames
-            if not (alt / "meta.json").is_file():
-                raise FileNotFoundError(f"{d}: no learner checkpoint of {u}")
-            d = alt
-        out[u] = _learner_policy(d)
-    return out
-
-
-def assign(eval_plan, trained, have: dict[str, Loaded]) -> dict[str, Loaded]:
-    """``{eval UAV: policy}``: the same UAV if trained, else the trained teammate ``k mod n``."""
-    sc_e, sc_t = eval_plan.scenario, trained.scenario
-    out = {}
-    for u in eval_plan.learning:
-        if u in have:
-            out[u] = have[u]
-            continue
-        team = sc_e.teams[eval_plan.scenario.entity_index(u)]
-        mates = [v for v in trained.learning if sc_t.teams[trained.scenario.entity_index(v)] == team and v in have]
-        if not mates and eval_plan.config.run.self_play_every and have:
-            # Self-play ("MADRL vs MADRL"): a team with no policy of its own flies the first team's.
-            first = sc_t.teams[trained.scenario.entity_index(next(iter(have)))]
-            mates = [v for v in have if sc_t.teams[trained.scenario.entity_index(v)] == first]
-        if not mates:
-            raise ConfigError(
-                "scenario",
-                f"{u} (team {team!r}) has no trained policy: the trained run's learning UAVs were {trained.learning}",
-            )
-        k = [v for v in eval_plan.learning if sc_e.teams[eval_plan.scenario.entity_index(v)] == team].index(u)
-        out[u] = have[mates[k % len(mates)]]
-    return out
 
 
 # --------------------------------------------------------------------------- config
@@ -280,29 +126,25 @@ def prepare(
     sample: bool = False,
 ) -> EvalPlan:
     """Validate everything and create the output directory; nothing runs yet."""
-    from fedmarl.coordinator import assemble
-
     if episodes < 1:
         raise ConfigError("--episodes", f"expected at least 1, got {episodes}")
     if policy not in ("uav", "global"):
         raise ConfigError("--policy", f"expected 'uav' or 'global', got {policy!r}")
-    src = resolve_source(arg)
-    base_path = src.run_dir / "config.toml"
-    base = fconfig.load_config(base_path)
-    trained = assemble.plan_from_config(base, None, "debug")
+    src, trained = source_plan(arg)
+    base_path, base = src.run_dir / "config.toml", trained.config
     user_sets = list(sets)
     if "scenario.worlds" not in _set_keys(user_sets):
         user_sets.append(f"scenario.worlds={min(base.scenario.worlds, episodes)}")  # no world runs for nothing
     all_sets, s = eval_sets(base, user_sets, seed, episodes)
     cfg = fconfig.load_config(base_path, all_sets)
-    plan = assemble.plan_from_config(cfg, None, "debug")
-    learned = cfg.learner.algo != assemble.NO_LEARNER
+    plan = plan_from_config(cfg, None, "debug")
+    learned = cfg.learner.algo != NO_LEARNER
     pol: dict[str, Loaded] = {}
     if learned:
         pol = assign(plan, trained, trained_policies(src, trained, policy))
         bad = _mismatch(plan, pol)
         if bad:
-            spec = __import__("sim").registry()[cfg.scenario.name]
+            spec = sim.registry()[cfg.scenario.name]
             fields = {f.name for f in dataclasses.fields(spec.config_cls)}
             given = _set_keys(user_sets)
             fixable = [k for k in OBS_KEYS if k in fields and f"scenario.{k}" not in given]
@@ -311,7 +153,7 @@ def prepare(
                 fix = _obs_fix(trained, team)
                 all_sets = all_sets + [f"scenario.{k}={fix[k]}" for k in fixable]
                 cfg = fconfig.load_config(base_path, all_sets)
-                plan = assemble.plan_from_config(cfg, None, "debug")
+                plan = plan_from_config(cfg, None, "debug")
                 pol = assign(plan, trained, trained_policies(src, trained, policy))
                 bad = _mismatch(plan, pol)
             if bad:
@@ -331,7 +173,7 @@ def prepare(
     all_sets = all_sets + ["run.episodes=0", f"run.max_ticks={m * int(plan.scenario.max_steps) + 1}"]
     cfg = fconfig.load_config(base_path, all_sets)
     if sample:
-        from fedmarl.agents.policy import Policy
+        from fedmarl.agents.policy import Policy  # lazy: torch (as in run)
 
         kinds = sorted({lp.policy.spec["kind"] for lp in pol.values()} - set(Policy.STOCHASTIC))
         if kinds or not pol:
@@ -341,7 +183,7 @@ def prepare(
             )
     out_dir = Path(out) if out else src.run_dir / "eval" / _digest(src, all_sets, episodes, policy, sample)
     _clear_eval_dir(out_dir)
-    plan = assemble.plan_from_config(cfg, out_dir, "debug")
+    plan = plan_from_config(cfg, out_dir, "debug")
     plan.rundir.write_text("config.toml", fconfig.dump_toml(cfg))
     return EvalPlan(plan, trained, pol, all_sets, s, episodes, m, src, sample)
 
@@ -358,9 +200,7 @@ def _acting(ep: EvalPlan, u: str, lp: Loaded | None):
         return None
     if not ep.sample:
         return lp.policy.act
-    from fedmarl.agents.policy import SampledPolicy
-
-    from fedmarl import streams
+    from fedmarl.agents.policy import SampledPolicy  # lazy: torch (as in run)
 
     e = ep.plan.scenario.entity_index(u)
     return SampledPolicy(lp.policy, int(streams.sequence(ep.seed, streams.EVAL_SAMPLING, e).generate_state(1)[0]))
@@ -422,8 +262,6 @@ class TrajectoryRecorder:
 
     def snapshots(self, world: int, episode: int) -> list[dict]:
         """The episode as ``sim`` snapshots (one per tick), for ``fedmarl.sim.render.save_episode_png``."""
-        from fedmarl.sim.core import World
-
         key = (world, episode)
         if key not in self.frames:
             raise KeyError(f"episode {episode} of world {world} was not recorded")
@@ -456,25 +294,20 @@ STOP_WHEN_PLAYED = True
 def run(ep: EvalPlan, recorder: TrajectoryRecorder | None = None) -> dict:
     """Run the evaluation, write ``eval.json`` / ``eval.md``; returns what eval.json holds plus
     ``rows``, the evaluated episodes' ``episodes.csv`` rows."""
-    import torch
-    from fedmarl.coordinator import assemble
-    from fedmarl.coordinator.debug import drive
-    from fedmarl.coordinator.summary import write_summary
-
-    from fedmarl.bus import MemoryBus, MemoryHub
+    import torch  # lazy: torch, which the tooling that only plans or reads evaluations never loads
 
     plan = ep.plan
     torch.set_num_threads(plan.config.run.threads)
     hub = MemoryHub()
     buses = [MemoryBus(hub) for _ in range(len(plan.entities) + 1)]
     t0 = time.monotonic()
-    coord = assemble.build_coordinator(plan, buses[0])
+    coord = build_coordinator(plan, buses[0])
     agents = []
     for i, (u, b) in enumerate(zip(plan.entities, buses[1:])):
         p = plan
         if recorder is not None and i == 0:
             p = dataclasses.replace(plan, scenario=recorder.wrap(plan.scenario))
-        agents.append(assemble.build_agent(p, u, b, policy=_acting(ep, u, ep.policies.get(u))))
+        agents.append(build_agent(p, u, b, policy=_acting(ep, u, ep.policies.get(u))))
     if recorder is not None:
         recorder.bind(agents[0])
     lead = agents[0]

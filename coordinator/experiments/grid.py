@@ -1,18 +1,21 @@
 """A sweep's cells: the ``--grid`` and ``--seeds`` parsed, one named cell per grid point and
-seed, and the ``--set`` list each cell runs with (the order rules are in ``sweep``'s docstring).
-Pure functions of the command line: nothing here runs or reads a run."""
+seed, the ``--set`` list each cell runs with (the order rules are in ``sweep``'s docstring),
+the validated :class:`Sweep` and what a cell's directory says of it (:func:`cell_status`).
+Nothing here runs a cell (``sweep``) or tabulates one (``tables``)."""
 
 from __future__ import annotations
 
 import hashlib
 import itertools
+import json
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from fedmarl.config import ConfigError
 
 MAX_NAME = 150
+EVAL_DIR = "eval"  # an eval cell's `fedmarl eval --out`, beside cell.log and cell.json
 
 
 # --------------------------------------------------------------------------- parsing
@@ -127,3 +130,60 @@ def make_cells(grid: dict[str, list[str]], seeds: list[int], root: Path) -> list
             name = f"{point}__seed={s}"
             cells.append(Cell(params, s, name, root / name, point))
     return cells
+
+
+# --------------------------------------------------------------------------- the sweep
+
+
+@dataclass
+class EvalSpec:
+    """Eval mode: what every cell evaluates, and how."""
+
+    source: str  # RUN_DIR|CHECKPOINT, resolved
+    episodes: int
+    policy: str = "uav"
+    sample: bool = False  # `fedmarl eval --sample`: actions drawn from a stochastic policy
+
+    def doc(self) -> dict:
+        doc = {"source": self.source, "episodes": self.episodes, "policy": self.policy}
+        return doc | ({"sample": True} if self.sample else {})  # (a greedy sweep keeps its old digest)
+
+
+@dataclass
+class Sweep:
+    """A validated sweep: what to run and where (``eval`` set: every cell evaluates, trains nothing)."""
+
+    config: str | None  # CONFIG as given to the cells (a file made absolute)
+    sets: list[str]
+    grid: dict[str, list[str]]
+    seeds: list[int]
+    mode: str
+    root: Path
+    cells: list[Cell]
+    jobs: int
+    procs_per_cell: int
+    last: float | int = 0.2
+    outcome_keys: list[str] = field(default_factory=list)
+    eval: EvalSpec | None = None
+
+
+def read_json(p: Path):
+    try:
+        return json.loads(p.read_text(encoding="utf-8"))
+    except (FileNotFoundError, json.JSONDecodeError):
+        return None
+
+
+def cell_status(cell: Cell, ev: EvalSpec | None = None) -> str:
+    """``completed``, ``new`` (nothing there), or the half-finished run's status (``stopped``,
+    ``failed``, ``unfinished`` when it has no summary). An eval cell is completed when its
+    ``eval/eval.json`` is there for its seed and episode count (written last, only on success)."""
+    if ev is not None:
+        doc = read_json(cell.dir / EVAL_DIR / "eval.json")
+        if doc is not None and doc.get("episodes") == ev.episodes and doc.get("seed") == cell.seed:
+            return "completed"
+        return "unfinished" if (cell.dir / EVAL_DIR).exists() else "new"
+    s = read_json(cell.dir / "summary.json")
+    if s is not None:
+        return str(s.get("status"))
+    return "unfinished" if (cell.dir / "episodes.csv").exists() or (cell.dir / "config.toml").exists() else "new"

@@ -36,8 +36,8 @@ def color(i: int) -> str:
 
 
 def _figure(size_px: tuple[int, int]):
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
+    from matplotlib.backends.backend_agg import FigureCanvasAgg  # lazy: matplotlib, only when something is drawn
+    from matplotlib.figure import Figure  # lazy: matplotlib, only when something is drawn
 
     fig = Figure(figsize=(size_px[0] / DPI, size_px[1] / DPI), dpi=DPI)
     FigureCanvasAgg(fig)

@@ -27,11 +27,16 @@ from __future__ import annotations
 import csv
 import hashlib
 import io
+import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from fedmarl.coordinator.experiments import stats
+from fedmarl.coordinator.experiments import evaluate, plots, stats
+from fedmarl.sim.render import save_episode_png
+
+from fedmarl import config as fconfig
+from fedmarl.rundir import RunDir
 
 CURVES = "curves"
 TRAJ = "trajectories"
@@ -59,10 +64,6 @@ def _outcome_from_header(header: list[str]) -> list[str]:
 
 def load_run(path) -> RunData:
     """Read ``episodes.csv``, ``summary.json`` and ``config.toml`` of a run directory."""
-    import json
-
-    from fedmarl import config as fconfig
-
     p = Path(path)
     ep = p / "episodes.csv"
     if not (p / "config.toml").is_file():
@@ -154,10 +155,6 @@ def make_report(
     run_dirs, out=None, last="0.2", eval_episodes: int = 10, seed: int | None = None, sets=(), say=print
 ) -> dict:
     """Write the report; returns the paths made and the comparison rows."""
-    from fedmarl.coordinator.experiments import evaluate, plots
-
-    from fedmarl.rundir import RunDir
-
     if not run_dirs:
         raise FileNotFoundError("fedmarl report: give at least one run directory")
     last_v = stats.parse_last(last)
@@ -225,8 +222,6 @@ def make_report(
             continue
         best = max(chosen, key=lambda x: float(x["mean_return"]))
         worst = min(chosen, key=lambda x: float(x["mean_return"]))
-        from fedmarl.sim.render import save_episode_png
-
         traj[r.name] = {}
         for tag, row in (("best", best), ("worst", worst)):
             w, k = int(row["world"]), int(row["episode"])

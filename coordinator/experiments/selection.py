@@ -26,8 +26,11 @@ import json
 import shutil
 from pathlib import Path
 
+from fedmarl.coordinator.experiments import evaluate
+from fedmarl.coordinator.experiments.plots import metric_vs_param
 from fedmarl.coordinator.runfiles import replace_dir
 
+from fedmarl import config as fconfig
 from fedmarl import streams
 from fedmarl.config import ConfigError
 
@@ -57,11 +60,6 @@ def candidates(run_dir: Path) -> list[tuple[str, Path, int | None]]:
 def select(run_dir, episodes: int = 100, seed: int | None = None, metric: str | None = None, say=print) -> dict:
     """Evaluate every candidate of ``run_dir``, copy the best to ``checkpoints/best``; returns
     what selection.json holds."""
-    from fedmarl.coordinator.experiments import evaluate
-    from fedmarl.coordinator.experiments.plots import metric_vs_param
-
-    from fedmarl import config as fconfig
-
     run_dir = Path(run_dir).resolve()
     if not (run_dir / "config.toml").is_file():
         raise FileNotFoundError(f"{run_dir}: not a run directory (no config.toml)")

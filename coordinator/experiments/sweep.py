@@ -54,62 +54,39 @@ import signal
 import subprocess
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
-from fedmarl.coordinator.experiments import stats
+from fedmarl.agents.process import can_pin, cores, cpu_sets
+from fedmarl.coordinator.experiments import evaluate, stats
 from fedmarl.coordinator.experiments.grid import (
+    EVAL_DIR,
     Cell,
+    EvalSpec,
+    Sweep,
     cell_overrides,
+    cell_status,
     key_of,
     make_cells,
     parse_grid,
     parse_seeds,
     point_name,
+    read_json,
 )
+from fedmarl.coordinator.experiments.tables import write_results
+from fedmarl.coordinator.plan import plan_from_config
+from fedmarl.coordinator.policy_sources import resolve_source
 
 from fedmarl import config as fconfig
 from fedmarl.config import ConfigError
+from fedmarl.rundir import RunDir
 
 MANIFEST = "sweep.json"
 CELL_LOG = "cell.log"
 CELL_JSON = "cell.json"
-EVAL_DIR = "eval"  # an eval cell's `fedmarl eval --out`, beside cell.log and cell.json
 
 
 # --------------------------------------------------------------------------- the sweep
-
-
-@dataclass
-class EvalSpec:
-    """Eval mode: what every cell evaluates, and how."""
-
-    source: str  # RUN_DIR|CHECKPOINT, resolved
-    episodes: int
-    policy: str = "uav"
-    sample: bool = False  # `fedmarl eval --sample`: actions drawn from a stochastic policy
-
-    def doc(self) -> dict:
-        doc = {"source": self.source, "episodes": self.episodes, "policy": self.policy}
-        return doc | ({"sample": True} if self.sample else {})  # (a greedy sweep keeps its old digest)
-
-
-@dataclass
-class Sweep:
-    """A validated sweep: what to run and where (``eval`` set: every cell evaluates, trains nothing)."""
-
-    config: str | None  # CONFIG as given to the cells (a file made absolute)
-    sets: list[str]
-    grid: dict[str, list[str]]
-    seeds: list[int]
-    mode: str
-    root: Path
-    cells: list[Cell]
-    jobs: int
-    procs_per_cell: int
-    last: float | int = 0.2
-    outcome_keys: list[str] = field(default_factory=list)
-    eval: EvalSpec | None = None
 
 
 def _config_arg(source: str | None) -> str | None:
@@ -127,13 +104,6 @@ def _blame(exc: ConfigError, keys) -> ConfigError:
         if exc.path and (k == exc.path or k.startswith(exc.path + ".") or exc.path.startswith(k + ".")):
             return ConfigError(f"--grid {k}", str(exc))
     return exc
-
-
-def cores() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        return os.cpu_count() or 1
 
 
 def _check_modes(config, mode, last, eval_source, episodes, policy, sample=False) -> str:
@@ -223,9 +193,6 @@ def plan_sweep(
 ) -> Sweep:
     """Parse and validate everything (every cell's config); create nothing yet. ``eval_source``
     (RUN_DIR|CHECKPOINT) makes it an eval sweep of that policy (``sample``: its actions drawn)."""
-    from fedmarl.coordinator import assemble
-    from fedmarl.coordinator.experiments import evaluate
-
     mode = _check_modes(config, mode, last, eval_source, episodes, policy, sample)
     if jobs < 1:
         raise ConfigError("--jobs", f"expected at least 1, got {jobs}")
@@ -239,7 +206,7 @@ def plan_sweep(
         raise ConfigError("--set run.seed", "use --seeds for seeds")
     ev, fixed, plan_mode = None, [], mode
     if mode == "eval":
-        src = evaluate.resolve_source(eval_source)
+        src = resolve_source(eval_source)
         ev = EvalSpec(
             str(src.path), evaluate.DEFAULT_EPISODES if episodes is None else int(episodes), policy or "uav", sample
         )
@@ -248,7 +215,7 @@ def plan_sweep(
     else:
         cfg_arg = _config_arg(config)
     base = fconfig.load_config(cfg_arg, sets + fixed)  # a bad base --set is not the grid's fault
-    base_plan = assemble.plan_from_config(base, None, plan_mode)
+    base_plan = plan_from_config(base, None, plan_mode)
     if seeds is None:
         first = base.run.seed + evaluate.EVAL_SEED_OFFSET if ev else 0  # eval: not the training episodes
         seeds = ",".join(str(first + i) for i in range(3))
@@ -263,7 +230,7 @@ def plan_sweep(
         params = dict(zip(keys, combo))
         try:
             cfg = fconfig.load_config(cfg_arg, cell_overrides(sets, params) + fixed)
-            plan = assemble.plan_from_config(cfg, None, plan_mode)
+            plan = plan_from_config(cfg, None, plan_mode)
         except ConfigError as exc:
             raise _blame(exc, keys) from None
         outcome += [k for k in plan.scenario.outcome_keys if k not in outcome]
@@ -306,28 +273,6 @@ def plan_sweep(
         jobs = cap
     cells = make_cells(grid, seed_list, root)
     return Sweep(None if ev else cfg_arg, sets, grid, seed_list, mode, root, cells, jobs, procs, last_v, outcome, ev)
-
-
-def read_json(p: Path):
-    try:
-        return json.loads(p.read_text(encoding="utf-8"))
-    except (FileNotFoundError, json.JSONDecodeError):
-        return None
-
-
-def cell_status(cell: Cell, ev: EvalSpec | None = None) -> str:
-    """``completed``, ``new`` (nothing there), or the half-finished run's status (``stopped``,
-    ``failed``, ``unfinished`` when it has no summary). An eval cell is completed when its
-    ``eval/eval.json`` is there for its seed and episode count (written last, only on success)."""
-    if ev is not None:
-        doc = read_json(cell.dir / EVAL_DIR / "eval.json")
-        if doc is not None and doc.get("episodes") == ev.episodes and doc.get("seed") == cell.seed:
-            return "completed"
-        return "unfinished" if (cell.dir / EVAL_DIR).exists() else "new"
-    s = read_json(cell.dir / "summary.json")
-    if s is not None:
-        return str(s.get("status"))
-    return "unfinished" if (cell.dir / "episodes.csv").exists() or (cell.dir / "config.toml").exists() else "new"
 
 
 def _resumable(cell: Cell, mode: str) -> bool:
@@ -395,8 +340,6 @@ def _check_manifest(sw: Sweep) -> None:
 
 
 def write_manifest(sw: Sweep, status: dict[str, str]) -> None:
-    from fedmarl.rundir import RunDir
-
     doc = {
         "format": "fedmarl.sweep",
         "version": 1,
@@ -436,16 +379,12 @@ class _Running:
 def cpu_slots(sw: Sweep) -> list[tuple[int, ...]] | None:
     """Disjoint CPUs for each of ``sw.jobs`` run-mode cells at once (``None``: leave placement
     to the cells). The cap on ``--jobs`` makes ``jobs`` × processes fit in the cores."""
-    from fedmarl.agents.process import can_pin, cpu_sets
-
     if sw.mode != "run" or sw.jobs < 2 or not can_pin():
         return None
     return cpu_sets(sw.jobs, sw.procs_per_cell, sorted(os.sched_getaffinity(0)))
 
 
 def _record_attempt(cell: Cell, action: str, rc: int, wall: float, status: str, cmd: list[str]) -> None:
-    from fedmarl.rundir import RunDir
-
     meta = read_json(cell.dir / CELL_JSON) or {
         "name": cell.name,
         "params": cell.params,
@@ -555,8 +494,6 @@ def run_sweep(sw: Sweep, say=print) -> int:
     if interrupted:
         say(f"sweep: interrupted; rerun the same command (or --out {sw.root}) to continue")
         return 130
-    from fedmarl.coordinator.experiments.tables import write_results  # (it reads this module's cells)
-
     res = write_results(sw)
     say(f"sweep: results in {res['csv']} and {res['md']}; {len(res['plots'])} plots in {sw.root / 'plots'}")
     if failed:

@@ -10,9 +10,11 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from fedmarl.coordinator.experiments import stats
-from fedmarl.coordinator.experiments.grid import point_name, safe_name
-from fedmarl.coordinator.experiments.sweep import EVAL_DIR, Cell, Sweep, cell_status
+from fedmarl.coordinator.experiments import evaluate, plots, report, stats
+from fedmarl.coordinator.experiments.grid import EVAL_DIR, Cell, Sweep, cell_status, point_name, safe_name
+from fedmarl.coordinator.plan import NO_LEARNER
+
+from fedmarl.rundir import RunDir
 
 RESULT_METRICS_FIRST = ("mean_return", "std_return")
 
@@ -48,21 +50,16 @@ def _read_rows(path: Path) -> list[dict]:
 
 
 def _load_done(sw: Sweep, c: Cell) -> _Done:
-    from fedmarl.coordinator import assemble
-    from fedmarl.coordinator.experiments import evaluate, report
-
     if sw.eval is not None:
         doc, rows = evaluate.evaluated_rows(c.dir / EVAL_DIR)
         return _Done(rows, eval=doc)
     run = report.load_run(c.dir)
     cfg = run.config  # federating: fed on and something that learns (a random team sends no updates)
-    fed = cfg is not None and bool(cfg.fed.enabled) and cfg.learner.algo != assemble.NO_LEARNER
+    fed = cfg is not None and bool(cfg.fed.enabled) and cfg.learner.algo != NO_LEARNER
     return _Done(stats.tail(run.rows, sw.last), run=run, rounds=_read_rows(c.dir / "rounds.csv"), fed=fed)
 
 
 def _cell_metrics(sw: Sweep, d: _Done, kinds: dict[str, str], fed: bool) -> dict:
-    from fedmarl.coordinator.experiments import report
-
     if d.eval is not None:  # every evaluated episode, with the kinds of the whole sweep
         timing = d.eval.get("timing") or {}
         return {
@@ -93,10 +90,6 @@ def _pm(iv: stats.Interval) -> str:
 
 def write_results(sw: Sweep) -> dict:
     """``cells.csv``, ``results.csv``, ``results.md`` and the plots, from the finished cells."""
-    from fedmarl.coordinator.experiments import plots
-
-    from fedmarl.rundir import RunDir
-
     rd = RunDir(sw.root)
     done = {c.name: _load_done(sw, c) for c in sw.cells if cell_status(c, sw.eval) == "completed"}
     kinds = stats.outcome_kinds([r for d in done.values() for r in d.rows], sw.outcome_keys)
@@ -188,8 +181,6 @@ def write_results(sw: Sweep) -> dict:
 
 def _curves(sw: Sweep, points: dict, runs: dict) -> list[Path]:
     """Training only: learning curves per grid point, one line per seed."""
-    from fedmarl.coordinator.experiments import plots, report
-
     made = []
     success = next((k for k in sw.outcome_keys if k == "success"), None)
     for point, d in points.items():

@@ -11,8 +11,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from fedmarl.agents.decisions import DecisionAssembler, DecisionClock
-from fedmarl.coordinator import assemble
+from fedmarl.coordinator.build import build_agent, build_coordinator
 from fedmarl.coordinator.debug import drive
+from fedmarl.coordinator.plan import plan_from_config
 
 from fedmarl.bus import MemoryBus, MemoryHub
 from fedmarl.config import ConfigError, load_config, loads_config
@@ -65,10 +66,10 @@ class Spy:
 
 @pytest.fixture(scope="module")
 def swarm(tmp_path_factory):
-    plan = assemble.plan_from_config(load_config(None, SETS), tmp_path_factory.mktemp("k4") / "run", "debug")
+    plan = plan_from_config(load_config(None, SETS), tmp_path_factory.mktemp("k4") / "run", "debug")
     hub = MemoryHub()
-    coord = assemble.build_coordinator(plan, MemoryBus(hub))
-    agents = [assemble.build_agent(plan, u, MemoryBus(hub)) for u in plan.entities]
+    coord = build_coordinator(plan, MemoryBus(hub))
+    agents = [build_agent(plan, u, MemoryBus(hub)) for u in plan.entities]
     spies = {a.spec.uav: Spy(a) for a in agents if a.learner is not None}
     drive(coord, agents)
     assert coord.status == "completed"
@@ -144,8 +145,8 @@ def test_the_clock_and_the_assembler_at_one_tick_are_todays():
     clock = DecisionClock(1, 3, 2)
     assert clock.due(np.array([0, 5, 7])) is None
     assert clock.act(None, lambda: np.ones((3, 2), np.float32)).sum() == 6
-    plan = assemble.plan_from_config(load_config(None, [*TINY, "learner.decision_interval=1"]), None, "debug")
-    agent = assemble.build_agent(plan, "defender_0", MemoryBus(MemoryHub()))
+    plan = plan_from_config(load_config(None, [*TINY, "learner.decision_interval=1"]), None, "debug")
+    agent = build_agent(plan, "defender_0", MemoryBus(MemoryHub()))
     assert agent.decisions.k == 1 and type(agent.transitions) is not DecisionAssembler
     with pytest.raises(ValueError, match="integer >= 1"):
         DecisionClock(0, 3, 2)
@@ -154,9 +155,9 @@ def test_the_clock_and_the_assembler_at_one_tick_are_todays():
 def _plan(*sets, algo=None):
     """The plan of the default config with ``sets``, or of a bare encircle config of ``algo``."""
     if algo is None:
-        return assemble.plan_from_config(load_config(None, list(sets)), None, "run")
+        return plan_from_config(load_config(None, list(sets)), None, "run")
     src = f'[scenario]\nname = "encircle_v0"\n[learner]\nalgo = "{algo}"\n'
-    return assemble.plan_from_config(loads_config(src, list(sets)), None, "run")
+    return plan_from_config(loads_config(src, list(sets)), None, "run")
 
 
 @pytest.mark.parametrize("bad", ["0", "-2", "2.5", '"4"', "true"])

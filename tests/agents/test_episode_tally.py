@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 from fedmarl.agents.uav import EpisodeTally
-from fedmarl.coordinator import assemble
+from fedmarl.coordinator.build import build_agent
+from fedmarl.coordinator.plan import plan_from_config
 
 from fedmarl import sim
 from fedmarl.config import load_config
@@ -45,6 +46,6 @@ def test_without_peak_keys_the_row_is_the_last_ticks():
 def test_the_uav_tallies_the_peak_keys_its_scenario_names(tmp_path):
     for ends, want in (("true", {}), ("false", {"collision"})):
         cfg = load_config(None, [*TINY, f"scenario.collision_ends={ends}"])
-        plan = assemble.plan_from_config(cfg, tmp_path / ends, "debug")
-        agent = assemble.build_agent(plan, "defender_0", None)
+        plan = plan_from_config(cfg, tmp_path / ends, "debug")
+        agent = build_agent(plan, "defender_0", None)
         assert set(agent.tally.peaks) == set(want)

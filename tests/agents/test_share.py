@@ -13,8 +13,9 @@ import numpy as np
 import pytest
 from fedmarl.agents import share as share_mod
 from fedmarl.agents.share import TickShare, rows_exact, same_world
-from fedmarl.coordinator import assemble
+from fedmarl.coordinator.build import build_agent, build_coordinator
 from fedmarl.coordinator.debug import drive
+from fedmarl.coordinator.plan import plan_from_config
 
 from fedmarl import sim
 from fedmarl.bus import MemoryBus, MemoryHub
@@ -36,12 +37,12 @@ AVOID = [
 
 def _run(tmp_path, name, extra, share, config="avoid_4uav", base=AVOID):
     cfg = load_config(config, [*base, *extra])
-    plan = assemble.plan_from_config(cfg, tmp_path / name, "debug")
+    plan = plan_from_config(cfg, tmp_path / name, "debug")
     hub = MemoryHub()
-    coord = assemble.build_coordinator(plan, MemoryBus(hub))
+    coord = build_coordinator(plan, MemoryBus(hub))
     agents, team = [], None
     for u in plan.entities:
-        a = assemble.build_agent(plan, u, MemoryBus(hub), shared_learner=team if plan.shared else None)
+        a = build_agent(plan, u, MemoryBus(hub), shared_learner=team if plan.shared else None)
         team = team or a.learner
         agents.append(a)
     drive(coord, agents, share=share)

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import pytest
-from fedmarl.coordinator import assemble
+from fedmarl.coordinator.build import build_agent
+from fedmarl.coordinator.plan import plan_from_config
 
 from fedmarl.bus import MemoryHub
 from fedmarl.config import load_config
@@ -12,9 +13,9 @@ from tests.fedmarl.test_mailbox import _CountingBus
 
 
 def test_building_a_uav_touches_no_network_and_open_starts_its_io(tmp_path):
-    plan = assemble.plan_from_config(load_config(None, TINY), tmp_path / "run", "debug")
+    plan = plan_from_config(load_config(None, TINY), tmp_path / "run", "debug")
     bus = _CountingBus(MemoryHub())
-    agent = assemble.build_agent(plan, "defender_0", bus)
+    agent = build_agent(plan, "defender_0", bus)
     assert bus.calls == []
     with pytest.raises(RuntimeError, match="defender_0.*not open"):
         agent.step()

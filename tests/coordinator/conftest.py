@@ -89,9 +89,10 @@ def tiny():
 def untrained_success(config: str, out: Path, episodes: int) -> float:
     """Greedy test success of ``config``'s initial networks (one episode, no gradient step):
     the no-learning level a slow learning test checks before it trains."""
-    from fedmarl.coordinator import assemble
     from fedmarl.coordinator.experiments import evaluate
+    from fedmarl.coordinator.plan import plan_new
+    from fedmarl.coordinator.runners import run_debug
 
-    plan = assemble.plan_new(config, ["run.episodes=1", "learner.learning_starts=1000000"], out / "untrained", "debug")
-    assert assemble.run_debug(plan, show_progress=False) == 0
+    plan = plan_new(config, ["run.episodes=1", "learner.learning_starts=1000000"], out / "untrained", "debug")
+    assert run_debug(plan, show_progress=False) == 0
     return evaluate.evaluate(plan.run_dir, episodes=episodes, out=out / "e0")["metrics"]["success_rate"]

@@ -14,8 +14,9 @@ the untrained network (checked below, so a pass means something was learned).
 from __future__ import annotations
 
 import pytest
-from fedmarl.coordinator import assemble
 from fedmarl.coordinator.experiments import evaluate, selection
+from fedmarl.coordinator.plan import plan_new
+from fedmarl.coordinator.runners import run_debug
 
 from tests.coordinator.conftest import untrained_success
 
@@ -29,9 +30,9 @@ EPISODES = 5000
 def test_shared_mad3qn_flies_two_uavs_home_within_the_papers_budget(tmp_path):
     before = untrained_success("avoid_mad3qn_n2", tmp_path, episodes=64)
     assert before < 0.2
-    plan = assemble.plan_new("avoid_mad3qn_n2", [f"run.episodes={EPISODES}"], tmp_path / "run", "debug")
+    plan = plan_new("avoid_mad3qn_n2", [f"run.episodes={EPISODES}"], tmp_path / "run", "debug")
     assert plan.shared and plan.config.run.snapshot_every == 250
-    assert assemble.run_debug(plan, show_progress=False) == 0
+    assert run_debug(plan, show_progress=False) == 0
     chosen = selection.select(plan.run_dir, episodes=100, say=lambda *_: None)
     best = plan.run_dir / "checkpoints" / "best"
     after = evaluate.evaluate(best, episodes=200, out=tmp_path / "e1")["metrics"]["success_rate"]

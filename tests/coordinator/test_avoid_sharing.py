@@ -9,8 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 from fedmarl.agents.learners.dqn import DQNLearner
-from fedmarl.coordinator import assemble
 from fedmarl.coordinator.experiments import evaluate
+from fedmarl.coordinator.plan import plan_from_config, plan_new
+from fedmarl.coordinator.runners import run_debug
 
 from fedmarl.config import load_config
 from tests.coordinator.conftest import rows
@@ -52,8 +53,8 @@ def _recorded_run(tmp_path: Path, name: str, sets: list[str], monkeypatch) -> tu
     monkeypatch.setattr(DQNLearner, "act", lambda self, obs, explore, stream=0: _fly_home(np.asarray(obs)))
     monkeypatch.setattr(DQNLearner, "observe", observe)
     cfg = load_config("avoid_mad3qn_n2", sets)
-    plan = assemble.plan_from_config(cfg, tmp_path / name, "debug")
-    assert assemble.run_debug(plan, show_progress=False) == 0
+    plan = plan_from_config(cfg, tmp_path / name, "debug")
+    assert run_debug(plan, show_progress=False) == 0
     return seen, plan
 
 
@@ -94,8 +95,8 @@ def test_epsilon_counts_each_uav_episodes_once_shared_or_federated(tmp_path, mon
     monkeypatch.setattr(DQNLearner, "observe", observe)
     for name, extra in (("shared", []), ("fed", ["learner.shared=false"])):
         learners.clear()
-        plan = assemble.plan_from_config(load_config("avoid_mad3qn_n2", [*SMALL, *extra]), tmp_path / name, "debug")
-        assert assemble.run_debug(plan, show_progress=False) == 0
+        plan = plan_from_config(load_config("avoid_mad3qn_n2", [*SMALL, *extra]), tmp_path / name, "debug")
+        assert run_debug(plan, show_progress=False) == 0
         done = len([r for r in rows(plan.run_dir / "episodes.csv") if r["status"] == "done"])
         # Each UAV's episode ends once per world-episode (at its arrival or at the world's end).
         # At the stop, the learner has not yet seen the last tick's transitions (a tick's
@@ -108,15 +109,15 @@ def test_epsilon_counts_each_uav_episodes_once_shared_or_federated(tmp_path, mon
 
 def test_rounds_on_the_tick_clock(tmp_path):
     cfg = load_config("avoid_mad3qn_n2", [*SMALL, "learner.shared=false", "fed.round_every_ticks=7", "run.episodes=2"])
-    plan = assemble.plan_from_config(cfg, tmp_path / "r", "debug")
-    assert assemble.run_debug(plan, show_progress=False) == 0
+    plan = plan_from_config(cfg, tmp_path / "r", "debug")
+    assert run_debug(plan, show_progress=False) == 0
     ticks = [int(r["tick"]) for r in rows(plan.run_dir / "rounds.csv")]
     assert len(ticks) >= 5 and ticks == [7 * k - 1 for k in range(1, len(ticks) + 1)]
 
 
 def test_eval_of_a_shared_learner_flies_it_for_every_uav_the_same_twice(tmp_path):
-    plan = assemble.plan_new("avoid_mad3qn_n2", [*SMALL, "run.episodes=4"], tmp_path / "t", "debug")
-    assert assemble.run_debug(plan, show_progress=False) == 0
+    plan = plan_new("avoid_mad3qn_n2", [*SMALL, "run.episodes=4"], tmp_path / "t", "debug")
+    assert run_debug(plan, show_progress=False) == 0
     a = evaluate.evaluate(plan.run_dir, episodes=6, out=tmp_path / "a")
     b = evaluate.evaluate(plan.run_dir, episodes=6, out=tmp_path / "b")
     assert a["metrics"] == b["metrics"]

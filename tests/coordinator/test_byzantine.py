@@ -8,8 +8,9 @@ import math
 import numpy as np
 import pytest
 from fedmarl.agents.attack import poison
-from fedmarl.coordinator import assemble
 from fedmarl.coordinator.experiments import evaluate
+from fedmarl.coordinator.plan import plan_from_config, plan_new
+from fedmarl.coordinator.runners import run_debug
 
 from fedmarl.config import ConfigError, load_config
 from fedmarl.rundir import RunDir
@@ -50,8 +51,8 @@ SMALL = [
 
 
 def _run(tmp_path, name, sets):
-    plan = assemble.plan_new("avoid_mad3qn_n3", [*SMALL, *sets], tmp_path / name, "debug")
-    assert assemble.run_debug(plan, show_progress=False) == 0
+    plan = plan_new("avoid_mad3qn_n3", [*SMALL, *sets], tmp_path / name, "debug")
+    assert run_debug(plan, show_progress=False) == 0
     return plan.run_dir
 
 
@@ -82,9 +83,9 @@ def test_an_unscreened_federation_is_taken_over_and_the_screen_holds_the_attacke
 
 def test_byzantine_members_must_be_federated_and_an_attacked_run_evaluates(tmp_path):
     with pytest.raises(ConfigError, match="fed.byzantine"):
-        assemble.plan_from_config(load_config("avoid_mad3qn_n3", [*SMALL, 'fed.byzantine=["uav_7"]']), None, "debug")
+        plan_from_config(load_config("avoid_mad3qn_n3", [*SMALL, 'fed.byzantine=["uav_7"]']), None, "debug")
     with pytest.raises(ConfigError, match="federation is off"):  # debug's shared learner has no federation
-        assemble.plan_from_config(load_config("avoid_mad3qn_n3", ['fed.byzantine=["uav_0"]']), None, "debug")
+        plan_from_config(load_config("avoid_mad3qn_n3", ['fed.byzantine=["uav_0"]']), None, "debug")
     run = _run(tmp_path, "attacked", ['fed.byzantine=["uav_1"]', "fed.byzantine_attack=sign_flip"])
     res = evaluate.evaluate(run, episodes=2, out=tmp_path / "ev")
     assert "fed.byzantine=[]" in res["overrides"]

@@ -6,8 +6,10 @@ they can kill a member mid-run and look inside the learners.
 
 import numpy as np
 import pytest
-from fedmarl.coordinator import assemble
+from fedmarl.coordinator.build import build_agent, build_coordinator, random_policy
 from fedmarl.coordinator.debug import drive
+from fedmarl.coordinator.plan import plan_from_config, plan_resume
+from fedmarl.coordinator.runners import run_debug
 
 from fedmarl.bus import MemoryBus, MemoryHub
 from fedmarl.config import load_config
@@ -16,10 +18,10 @@ from tests.coordinator.conftest import FAULTY, TINY, drive_with_a_death, rows
 
 def build(tmp_path, extra=(), name="d"):
     cfg = load_config(None, [*TINY, *extra])
-    plan = assemble.plan_from_config(cfg, tmp_path / name, "debug")
+    plan = plan_from_config(cfg, tmp_path / name, "debug")
     hub = MemoryHub()
-    coord = assemble.build_coordinator(plan, MemoryBus(hub))
-    agents = [assemble.build_agent(plan, u, MemoryBus(hub)).open() for u in plan.entities]
+    coord = build_coordinator(plan, MemoryBus(hub))
+    agents = [build_agent(plan, u, MemoryBus(hub)).open() for u in plan.entities]
     return plan, coord, agents
 
 
@@ -111,16 +113,16 @@ def test_unknown_keys_fail_before_anything_starts(tmp_path):
     from fedmarl.config import ConfigError
 
     with pytest.raises(ConfigError, match="scenario.n_defenderz"):
-        assemble.plan_from_config(load_config(None, ["scenario.n_defenderz=2"]), tmp_path / "x", "debug")
+        plan_from_config(load_config(None, ["scenario.n_defenderz=2"]), tmp_path / "x", "debug")
     with pytest.raises(ConfigError, match="learner.actor_lrr"):
-        assemble.plan_from_config(load_config(None, ["learner.actor_lrr=1e-3"]), tmp_path / "x", "debug")
+        plan_from_config(load_config(None, ["learner.actor_lrr=1e-3"]), tmp_path / "x", "debug")
 
 
 def test_centralized_parameter_sharing_is_one_learner_fed_by_every_defender(tmp_path):
     cfg = load_config(None, [*TINY, "fed.enabled=false", "learner.shared=true"])
-    plan = assemble.plan_from_config(cfg, tmp_path / "s", "debug")
+    plan = plan_from_config(cfg, tmp_path / "s", "debug")
     assert plan.shared and not plan.groups
-    assert assemble.run_debug(plan, show_progress=False) == 0
+    assert run_debug(plan, show_progress=False) == 0
     # The learner's buffer holds every defender's transitions; it was trained once per tick.
     eps = [r for r in rows(plan.run_dir / "episodes.csv") if r["status"] == "done"]
     assert len(eps) >= 8 and all(r[f"return_defender_{i}"] for r in eps for i in range(3))
@@ -130,31 +132,31 @@ def test_centralized_parameter_sharing_is_one_learner_fed_by_every_defender(tmp_
 
 def test_shared_learner_object_and_its_errors(tmp_path):
     cfg = load_config(None, [*TINY, "fed.enabled=false", "learner.shared=true"])
-    plan = assemble.plan_from_config(cfg, tmp_path / "s2", "debug")
-    first = assemble.build_agent(plan, "defender_0", MemoryBus(MemoryHub()))
-    other = assemble.build_agent(plan, "defender_1", MemoryBus(MemoryHub()), shared_learner=first.learner)
+    plan = plan_from_config(cfg, tmp_path / "s2", "debug")
+    first = build_agent(plan, "defender_0", MemoryBus(MemoryHub()))
+    other = build_agent(plan, "defender_1", MemoryBus(MemoryHub()), shared_learner=first.learner)
     assert other.learner is first.learner and first.spec.updates and not other.spec.updates
     from fedmarl.schema import ConfigError
 
     with pytest.raises(ConfigError, match="learner.shared.*fed.enabled=true"):
-        assemble.plan_from_config(cfg, tmp_path / "s3", "run")
+        plan_from_config(cfg, tmp_path / "s3", "run")
     # With federation on, debug shares one learner (nothing left to average) and the
     # one-process-per-UAV modes federate the team instead.
     fed_cfg = load_config(None, [*TINY, "learner.shared=true"])
-    in_debug = assemble.plan_from_config(fed_cfg, tmp_path / "s4", "debug")
+    in_debug = plan_from_config(fed_cfg, tmp_path / "s4", "debug")
     assert in_debug.shared and not in_debug.groups
     for mode in ("run", "agent"):
-        spread = assemble.plan_from_config(fed_cfg, None, mode)
+        spread = plan_from_config(fed_cfg, None, mode)
         assert not spread.shared and spread.groups == {"defender": ["defender_0", "defender_1", "defender_2"]}
     from fedmarl.config import loads_config
 
     ppo = loads_config(
         '[scenario]\nname = "encircle_v0"\n[learner]\nalgo = "ppo"\nshared = true\n[fed]\nenabled = false\n'
     )
-    assert assemble.plan_from_config(ppo, tmp_path / "s5", "debug").shared  # on-policy too: stacked per tick
+    assert plan_from_config(ppo, tmp_path / "s5", "debug").shared  # on-policy too: stacked per tick
     # `--set learner.algo=random` on a shared config (its no-learning level): nothing to share.
     rnd = load_config(None, [*TINY, "learner.shared=true", "fed.enabled=false", "learner.algo=random"])
-    assert not assemble.plan_from_config(rnd, tmp_path / "s6", "run").shared
+    assert not plan_from_config(rnd, tmp_path / "s6", "run").shared
 
 
 def test_a_uav_without_a_coordinator_gives_up_instead_of_waiting_for_ever(tmp_path):
@@ -163,8 +165,8 @@ def test_a_uav_without_a_coordinator_gives_up_instead_of_waiting_for_ever(tmp_pa
     from fedmarl.agents.process import serve
 
     cfg = load_config(None, [*TINY, "learner.algo=random"])
-    plan = assemble.plan_from_config(cfg, tmp_path / "alone", "debug")
-    agent = assemble.build_agent(plan, "defender_0", MemoryBus(MemoryHub()))
+    plan = plan_from_config(cfg, tmp_path / "alone", "debug")
+    agent = build_agent(plan, "defender_0", MemoryBus(MemoryHub()))
     t0 = time.monotonic()
     assert serve(agent, find_coordinator_s=0.3, linger_s=0.0) == "stopped"
     assert time.monotonic() - t0 < 5.0
@@ -188,7 +190,7 @@ def test_resume_may_extend_the_budget_and_nothing_else(tmp_path):
     assert len(done) >= 14 and len(set(done)) == len(done)
     assert load_config(out / "config.toml").run.episodes == 14
     with pytest.raises(ConfigError) as e:
-        assemble.plan_resume(out, ["scenario.worlds=4"])
+        plan_resume(out, ["scenario.worlds=4"])
     assert e.value.path == "scenario.worlds" and "budget" in str(e.value)
     for verb in ("run", "debug"):
         assert cli.main([verb, "--resume", str(out), "--out", str(tmp_path / "elsewhere")]) == 2
@@ -198,7 +200,7 @@ def test_resume_may_extend_the_budget_and_nothing_else(tmp_path):
 def test_random_actions_are_numpys_uniform_draws_in_the_action_box(tmp_path):
     plan = build(tmp_path, ["learner.algo=random"])[0]
     space = plan.scenario.action_space(plan.scenario.entity_index("defender_0"))
-    policy = assemble.random_policy(plan, "defender_0")
+    policy = random_policy(plan, "defender_0")
     rng = np.random.default_rng(
         np.random.SeedSequence([plan.config.run.seed, 13, plan.scenario.entity_index("defender_0")])
     )
@@ -233,8 +235,8 @@ def test_an_interrupted_run_keeps_its_replay_buffers_and_a_resume_learns_on_from
     plan, agents = _stopped_after(tmp_path, 300, ["run.episodes=1000"])
     held = len(agents[0].learner.buffer)
     assert held > 64 and _saved(plan)["has_buffer"] is True
-    resumed = assemble.plan_from_config(plan.config, plan.run_dir, "debug")  # what --resume builds on
-    again = assemble.build_agent(resumed, "defender_0", MemoryBus(MemoryHub()))
+    resumed = plan_from_config(plan.config, plan.run_dir, "debug")  # what --resume builds on
+    again = build_agent(resumed, "defender_0", MemoryBus(MemoryHub()))
     assert len(again.learner.buffer) == held  # no warm-up from empty
     np.testing.assert_array_equal(again.learner.buffer.data[:held], agents[0].learner.buffer.data[:held])
 

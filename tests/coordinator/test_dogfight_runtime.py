@@ -11,8 +11,9 @@ import json
 
 import numpy as np
 import pytest
-from fedmarl.coordinator import assemble
+from fedmarl.coordinator.build import build_agent, build_coordinator
 from fedmarl.coordinator.debug import drive
+from fedmarl.coordinator.plan import plan_from_config
 from fedmarl.sim.scenarios.dogfight_v0 import TEAM_TERMS
 
 from fedmarl import sim
@@ -182,10 +183,10 @@ BLACKOUT = ["faults.team.blackout_every_s=2.0", "faults.team.blackout_duration_s
 def _judged(tmp_path, name, extra):
     """A debug run; what blue_0's referee was given and decided, tick by tick: ``(tick, alive
     [W, E], cut_off or None, info)``."""
-    plan = assemble.plan_from_config(load_config("dogfight_5v5", [*TEAM3, *extra]), tmp_path / name, "debug")
+    plan = plan_from_config(load_config("dogfight_5v5", [*TEAM3, *extra]), tmp_path / name, "debug")
     hub = MemoryHub()
-    coord = assemble.build_coordinator(plan, MemoryBus(hub))
-    agents = [assemble.build_agent(plan, u, MemoryBus(hub)) for u in plan.entities]
+    coord = build_coordinator(plan, MemoryBus(hub))
+    agents = [build_agent(plan, u, MemoryBus(hub)) for u in plan.entities]
     a, seen = agents[0], []
     cut_off, judge = a.team_links.cut_off, a.stepper.judge
 

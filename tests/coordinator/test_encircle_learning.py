@@ -16,8 +16,9 @@ seed of three stayed at 19.5 %).
 from __future__ import annotations
 
 import pytest
-from fedmarl.coordinator import assemble
 from fedmarl.coordinator.experiments import evaluate
+from fedmarl.coordinator.plan import plan_new
+from fedmarl.coordinator.runners import run_debug
 
 from tests.coordinator.conftest import untrained_success
 
@@ -32,9 +33,9 @@ EPISODES = 3000
 def test_matd3_recipe_captures_on_2v1_within_3000_episodes(tmp_path):
     before = untrained_success("encircle_matd3_2v1", tmp_path, episodes=200)
     assert before < NO_LEARNING
-    plan = assemble.plan_new("encircle_matd3_2v1", [f"run.episodes={EPISODES}"], tmp_path / "run", "debug")
+    plan = plan_new("encircle_matd3_2v1", [f"run.episodes={EPISODES}"], tmp_path / "run", "debug")
     assert plan.decision_interval == 4
-    assert assemble.run_debug(plan, show_progress=False) == 0
+    assert run_debug(plan, show_progress=False) == 0
     metrics = evaluate.evaluate(plan.run_dir, episodes=200, out=tmp_path / "e1")["metrics"]
     assert metrics["success_rate"] >= THRESHOLD, (
         f"greedy test success {metrics['success_rate']:.0%} (collision {metrics['collision_rate']:.0%}, "

@@ -18,7 +18,9 @@ import typing
 from typing import Any
 
 import pytest
-from fedmarl.coordinator import assemble
+from fedmarl.coordinator.build import build_agent, build_coordinator, fault_model, open_bus
+from fedmarl.coordinator.plan import RUNTIME_LEARNER_KEYS, plan_from_config
+from fedmarl.coordinator.runners import learn_workers
 
 from fedmarl import config as fconfig
 from fedmarl.bus import MemoryBus, MemoryHub
@@ -127,7 +129,7 @@ def leaves() -> list[tuple[str, Any]]:
                 out.append((key, t))
 
     walk(fconfig.Config, "")
-    for k in assemble.RUNTIME_LEARNER_KEYS:
+    for k in RUNTIME_LEARNER_KEYS:
         if ("learner." + k, None) not in out:
             out.append(("learner." + k, None))
     return out
@@ -180,10 +182,9 @@ class _Recorded(Exception):
 def facts(cfg, mode: str, monkeypatch) -> dict:
     """What the processes of a run of ``cfg`` are given, as plain values."""
     import torch
-    from fedmarl.coordinator import coordinator as coord_mod
+    from fedmarl.coordinator import build
     from fedmarl.coordinator.launcher import Launcher, agent_command
 
-    from fedmarl import zenoh_bus
     from fedmarl.security import identity_of
 
     def outcome(fn):
@@ -192,7 +193,7 @@ def facts(cfg, mode: str, monkeypatch) -> dict:
         except (ConfigError, ValueError) as exc:
             return f"refused: {exc}"
 
-    plan = assemble.plan_from_config(cfg, None, mode)
+    plan = plan_from_config(cfg, None, mode)
     out: dict[str, Any] = {
         "plan": (
             plan.run_id,
@@ -219,7 +220,7 @@ def facts(cfg, mode: str, monkeypatch) -> dict:
     hub = MemoryHub()
     try:
         for u in dict.fromkeys([plan.entities[0], plan.entities[-1]]):
-            a = assemble.build_agent(plan, u, MemoryBus(hub))
+            a = build_agent(plan, u, MemoryBus(hub))
             out[f"agent {u}"] = (
                 dataclasses.asdict(a.spec),
                 a.learner.made if a.learner is not None else None,
@@ -230,26 +231,26 @@ def facts(cfg, mode: str, monkeypatch) -> dict:
     finally:
         torch.set_num_threads(threads)
     got = {}
-    monkeypatch.setattr(coord_mod, "Coordinator", lambda spec, bus, rd, **kw: got.setdefault("spec", spec))
-    spec = assemble.build_coordinator(plan, None)
+    monkeypatch.setattr(build, "Coordinator", lambda spec, bus, rd, **kw: got.setdefault("spec", spec))
+    spec = build_coordinator(plan, None)
     fed = spec.fed
     out["coordinator"] = (
         {k: v for k, v in dataclasses.asdict(dataclasses.replace(spec, fed=None, success=None)).items()},
         (fed.max_update_norm, fed.update_norm, fed.norm_action),
         spec.success.__qualname__,
     )
-    out["federation"] = _federation_facts(spec, assemble.fault_model(plan))
+    out["federation"] = _federation_facts(spec, fault_model(plan))
 
     class Bus:
         def __init__(self, **kw):
             got["bus"] = kw
             raise _Recorded
 
-    monkeypatch.setattr(zenoh_bus, "ZenohBus", Bus)
+    monkeypatch.setattr(build, "ZenohBus", Bus)
     ident = outcome(lambda: identity_of(plan, "coordinator"))
     ident = ident if isinstance(ident, str) or ident is None else (str(ident.ca), str(ident.cert), str(ident.key))
     try:
-        assemble.open_bus(plan.config, [], [])
+        open_bus(plan.config, [], [])
         out["bus"] = "opened without a session?"
     except _Recorded:
         out["bus"] = got["bus"]
@@ -261,8 +262,8 @@ def facts(cfg, mode: str, monkeypatch) -> dict:
     if not plan.config.transport.base_port and not isinstance(eps, str):  # free ports: any
         eps = re.sub(r":\d+", ":*", repr(eps))
     out["launcher"] = (eps, launcher.placement(), agent_command(plan, plan.entities[0], "EP", ["C"]))
-    out["debug learn workers"] = assemble.learn_workers(plan.config)
-    fm = assemble.fault_model(plan)
+    out["debug learn workers"] = learn_workers(plan.config)
+    fm = fault_model(plan)
     a, b = plan.entities[0], plan.entities[1]
     for cls in LINK_CLASSES:
         for src, dst in ((a, b), ("coordinator", a)):
@@ -379,7 +380,7 @@ def test_the_walk_catches_a_knob_that_is_read_by_nothing(monkeypatch):
 def test_retired_knobs_fail_naming_them():
     for key in ("faults.team.range_m=100", "learner.share_parameters=true"):
         with pytest.raises(ConfigError, match=key.split("=")[0].rsplit(".", 1)[-1]):
-            assemble.plan_from_config(load_config(None, [key]), None, "run")
+            plan_from_config(load_config(None, [key]), None, "run")
 
 
 # ---------------------------------------------------------------------------- the effects, one by one
@@ -397,18 +398,18 @@ def test_log_every_spaces_the_plain_progress_lines(tmp_path):
     assert [ln.split("]")[1].split(" episodes")[0].strip() for ln in lines] == ["5/12", "10/12"]
     p.close({"episodes": 12, "budget": 12, "success_rate": 0.0, "mean_return": 0.0, "rounds": 0, "wall_s": 1.0})
     assert len(buf.getvalue().splitlines()) == 3  # and the last word at the end
-    plan = assemble.plan_from_config(load_config(None, ["run.log_every=7"]), None, "run")
+    plan = plan_from_config(load_config(None, ["run.log_every=7"]), None, "run")
     assert Launcher(plan).progress.every_episodes == 7  # (pytest's stderr is not a terminal)
 
 
 def test_listen_and_connect_are_the_defaults_of_the_flags(monkeypatch):
-    from fedmarl import zenoh_bus
+    from fedmarl.coordinator import build
 
     seen = []
-    monkeypatch.setattr(zenoh_bus, "ZenohBus", lambda **kw: seen.append(kw) or kw)
+    monkeypatch.setattr(build, "ZenohBus", lambda **kw: seen.append(kw) or kw)
     cfg = load_config(None, ['transport.listen=["tcp/0.0.0.0:7447"]', 'transport.connect=["tcp/10.0.0.1:7447"]'])
-    assemble.open_bus(cfg, [], [])
-    assemble.open_bus(cfg, ["tcp/0.0.0.0:9000"], ["tcp/10.0.0.2:9000"])
+    open_bus(cfg, [], [])
+    open_bus(cfg, ["tcp/0.0.0.0:9000"], ["tcp/10.0.0.2:9000"])
     assert (seen[0]["listen"], seen[0]["connect"]) == (["tcp/0.0.0.0:7447"], ["tcp/10.0.0.1:7447"])
     assert (seen[1]["listen"], seen[1]["connect"]) == (["tcp/0.0.0.0:9000"], ["tcp/10.0.0.2:9000"])
 
@@ -416,10 +417,10 @@ def test_listen_and_connect_are_the_defaults_of_the_flags(monkeypatch):
 def test_base_port_places_the_coordinator_and_the_uavs_on_consecutive_ports():
     from fedmarl.coordinator.launcher import Launcher
 
-    plan = assemble.plan_from_config(load_config(None, ["transport.base_port=17400"]), None, "run")
+    plan = plan_from_config(load_config(None, ["transport.base_port=17400"]), None, "run")
     coord, uavs = Launcher(plan).endpoints()
     assert coord == "tcp/127.0.0.1:17400"
     assert uavs == {u: f"tcp/127.0.0.1:{17401 + k}" for k, u in enumerate(plan.entities)}
-    plan = assemble.plan_from_config(load_config(None, ["transport.base_port=65534"]), None, "run")
+    plan = plan_from_config(load_config(None, ["transport.base_port=65534"]), None, "run")
     with pytest.raises(ConfigError, match="base_port"):
         Launcher(plan).endpoints()

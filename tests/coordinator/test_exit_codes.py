@@ -10,7 +10,9 @@ import json
 import time
 
 import pytest
-from fedmarl.coordinator import assemble
+from fedmarl.coordinator import runners
+from fedmarl.coordinator.build import build_agent, build_coordinator
+from fedmarl.coordinator.plan import plan_from_config
 
 from fedmarl import cli
 from fedmarl.bus import MemoryBus, MemoryHub
@@ -19,10 +21,10 @@ from tests.coordinator.conftest import TINY
 
 
 def _swarm(tmp_path, mode="debug"):
-    plan = assemble.plan_from_config(load_config(None, TINY), tmp_path / "run", mode)
+    plan = plan_from_config(load_config(None, TINY), tmp_path / "run", mode)
     hub = MemoryHub()
-    coord = assemble.build_coordinator(plan, MemoryBus(hub))
-    agents = [assemble.build_agent(plan, u, MemoryBus(hub)).open() for u in plan.entities]
+    coord = build_coordinator(plan, MemoryBus(hub))
+    agents = [build_agent(plan, u, MemoryBus(hub)).open() for u in plan.entities]
     return plan, coord, agents
 
 
@@ -45,7 +47,7 @@ def test_a_run_whose_every_uav_left_fails_naming_them(tmp_path, capsys):
             time.sleep(0.001)
         passes += 1
     assert coord.status == "failed"
-    assert assemble.exit_status(plan, coord) == 1
+    assert runners.exit_status(plan, coord) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "run failed: every UAV is gone" in err[0] and "defender_0" in err[0], err
     events = [json.loads(x) for x in (plan.run_dir / "events.jsonl").read_text().splitlines()]
@@ -55,11 +57,11 @@ def test_a_run_whose_every_uav_left_fails_naming_them(tmp_path, capsys):
 def test_a_stopped_run_exits_130_with_the_resume_command(tmp_path, capsys):
     plan, coord, agents = _swarm(tmp_path)
     coord.request_stop("interrupted")
-    assert assemble.exit_status(plan, coord) == 130
+    assert runners.exit_status(plan, coord) == 130
     err = capsys.readouterr().err
     assert f"fedmarl debug --resume {plan.run_dir}" in err and "interrupted" in err
     coord.status = "completed"
-    assert assemble.exit_status(plan, coord) == 0
+    assert runners.exit_status(plan, coord) == 0
     assert capsys.readouterr().err == ""
 
 
@@ -78,17 +80,15 @@ class _Agent:
     ],
 )
 def test_an_agent_exits_by_how_its_uav_ended(monkeypatch, capsys, status, reason, code):
-    from fedmarl.agents import process as agents_process
-
     class Bus:
         def close(self):
             pass
 
-    monkeypatch.setattr(assemble, "open_bus", lambda *a, **k: Bus())
-    monkeypatch.setattr(assemble, "build_agent", lambda plan, uav, bus: _Agent(reason))
-    monkeypatch.setattr(agents_process, "serve", lambda agent: status)
-    plan = assemble.plan_from_config(load_config(None, TINY), None, "agent", uav="intruder_0")
-    assert assemble.run_agent(plan, "intruder_0", [], []) == code
+    monkeypatch.setattr(runners, "open_bus", lambda *a, **k: Bus())
+    monkeypatch.setattr(runners, "build_agent", lambda plan, uav, bus: _Agent(reason))
+    monkeypatch.setattr(runners, "serve", lambda agent: status)
+    plan = plan_from_config(load_config(None, TINY), None, "agent", uav="intruder_0")
+    assert runners.run_agent(plan, "intruder_0", [], []) == code
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith(f"intruder_0: {status}")
     if code:

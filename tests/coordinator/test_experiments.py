@@ -7,8 +7,9 @@ import sys
 
 import numpy as np
 import pytest
-from fedmarl.coordinator import assemble
 from fedmarl.coordinator.experiments import evaluate, grid, plots, report, stats, sweep, tables
+from fedmarl.coordinator.plan import plan_new
+from fedmarl.coordinator.runners import run_debug
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -33,8 +34,8 @@ def _sets(items):
 def trained(tmp_path_factory):
     """A tiny federated MATD3 run (debug mode) with learner checkpoints and global models."""
     out = tmp_path_factory.mktemp("trained") / "run"
-    plan = assemble.plan_new(None, TINY, str(out), mode="debug")
-    assert assemble.run_debug(plan, show_progress=False) == 0
+    plan = plan_new(None, TINY, str(out), mode="debug")
+    assert run_debug(plan, show_progress=False) == 0
     return out
 
 
@@ -382,8 +383,8 @@ def test_recorded_first_episodes_match_the_parallel_env(trained, tmp_path):
 def test_report_curves_table_and_trajectories(trained, tmp_path):
     other = tmp_path / "random"
     sets = [s for s in TINY if not s.startswith("learner.")] + ["learner.algo=random", "run.episodes=6"]
-    plan = assemble.plan_new(None, sets, str(other), mode="debug")
-    assert assemble.run_debug(plan, show_progress=False) == 0
+    plan = plan_new(None, sets, str(other), mode="debug")
+    assert run_debug(plan, show_progress=False) == 0
     res = report.make_report([trained, other], out=tmp_path / "rep", eval_episodes=3, say=lambda *_: None)
     root = tmp_path / "rep"
     comp = rows(root / "comparison.csv")

@@ -5,7 +5,8 @@ from __future__ import annotations
 import json
 
 import pytest
-from fedmarl.coordinator import assemble
+from fedmarl.coordinator.build import build_agent, build_coordinator
+from fedmarl.coordinator.plan import plan_from_config
 
 from fedmarl.bus import MemoryBus, MemoryHub
 from fedmarl.config import load_config
@@ -13,10 +14,10 @@ from tests.coordinator.conftest import TINY, drive_with_a_death, rows
 
 
 def _swarm(tmp_path, extra=()):
-    plan = assemble.plan_from_config(load_config(None, TINY + list(extra)), tmp_path / "run", "debug")
+    plan = plan_from_config(load_config(None, TINY + list(extra)), tmp_path / "run", "debug")
     hub = MemoryHub()
-    coord = assemble.build_coordinator(plan, MemoryBus(hub))
-    agents = [assemble.build_agent(plan, u, MemoryBus(hub)).open() for u in plan.entities]
+    coord = build_coordinator(plan, MemoryBus(hub))
+    agents = [build_agent(plan, u, MemoryBus(hub)).open() for u in plan.entities]
     return plan, coord, agents
 
 

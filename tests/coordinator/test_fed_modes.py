@@ -7,8 +7,9 @@ import math
 
 import numpy as np
 import pytest
-from fedmarl.coordinator import assemble
+from fedmarl.coordinator.build import build_coordinator
 from fedmarl.coordinator.federation import FederationServer, RoundState
+from fedmarl.coordinator.plan import plan_resume
 
 from fedmarl import wire
 from fedmarl.asynchronous import mix, staleness_factor
@@ -170,8 +171,8 @@ def test_members_adopt_a_version_when_the_downlink_delivers_it(tmp_path):
 def test_resume_keeps_the_server_state(tmp_path, extra):
     out = tmp_path / "r"
     fedmarl("debug", "--quiet", "--out", str(out), *sets(TINY, ["run.episodes=6", *extra]))
-    plan = assemble.plan_resume(out, [], mode="debug")
-    coord = assemble.build_coordinator(plan, __import__("fedmarl.bus", fromlist=["MemoryBus"]).MemoryBus())
+    plan = plan_resume(out, [], mode="debug")
+    coord = build_coordinator(plan, __import__("fedmarl.bus", fromlist=["MemoryBus"]).MemoryBus())
     last = rows(out / "rounds.csv")[-1]
     srv = coord.fed
     if "fed.mode=buffered" in extra:

@@ -16,7 +16,8 @@ import time
 import msgpack
 import numpy as np
 import pytest
-from fedmarl.coordinator import assemble
+from fedmarl.coordinator.build import build_agent, build_coordinator
+from fedmarl.coordinator.plan import plan_from_config
 
 from fedmarl import keys, wire
 from fedmarl.bus import MemoryBus, MemoryHub
@@ -262,10 +263,10 @@ def test_episode_rows_follow_the_columns_and_each_worlds_counter():
 
 
 def _swarm(tmp_path, name):
-    plan = assemble.plan_from_config(load_config(None, TINY), tmp_path / name, "debug")
+    plan = plan_from_config(load_config(None, TINY), tmp_path / name, "debug")
     hub = MemoryHub()
-    coord = assemble.build_coordinator(plan, MemoryBus(hub))
-    agents = [assemble.build_agent(plan, u, MemoryBus(hub)).open() for u in plan.entities]
+    coord = build_coordinator(plan, MemoryBus(hub))
+    agents = [build_agent(plan, u, MemoryBus(hub)).open() for u in plan.entities]
     return plan, hub, coord, agents
 
 

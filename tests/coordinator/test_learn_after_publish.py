@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import pytest
 from fedmarl.agents.uav import UavAgent
-from fedmarl.coordinator import assemble
+from fedmarl.coordinator.build import build_agent, build_coordinator
+from fedmarl.coordinator.plan import plan_from_config, plan_new
+from fedmarl.coordinator.runners import run_debug
 
 from fedmarl.bus import MemoryBus, MemoryHub
 from fedmarl.config import load_config
@@ -27,8 +29,8 @@ def _tensors(run_dir):
 
 def _run(tmp_path, name, sets, after: bool, monkeypatch):
     monkeypatch.setattr(UavAgent, "LEARN_AFTER_PUBLISH", after)
-    plan = assemble.plan_new(None, sets, str(tmp_path / f"{name}_{int(after)}"), mode="debug")
-    assert assemble.run_debug(plan, show_progress=False) == 0
+    plan = plan_new(None, sets, str(tmp_path / f"{name}_{int(after)}"), mode="debug")
+    assert run_debug(plan, show_progress=False) == 0
     files = {f: (plan.run_dir / f).read_bytes() for f in ("episodes.csv", "rounds.csv") if (plan.run_dir / f).exists()}
     return files, _tensors(plan.run_dir)
 
@@ -72,10 +74,10 @@ def test_a_step_pending_when_a_member_dies_is_taken_before_the_restart(tmp_path,
     def run(after):
         monkeypatch.setattr(UavAgent, "LEARN_AFTER_PUBLISH", after)
         cfg = load_config(None, [*TINY, "run.episodes=16"])
-        plan = assemble.plan_from_config(cfg, tmp_path / f"dies_{int(after)}", "debug")
+        plan = plan_from_config(cfg, tmp_path / f"dies_{int(after)}", "debug")
         hub = MemoryHub()
-        coord = assemble.build_coordinator(plan, MemoryBus(hub))
-        agents = [assemble.build_agent(plan, u, MemoryBus(hub)).open() for u in plan.entities]
+        coord = build_coordinator(plan, MemoryBus(hub))
+        agents = [build_agent(plan, u, MemoryBus(hub)).open() for u in plan.entities]
         # defender_2 dies after defender_0's 100th tick: learning and rounds are under way, so
         # the restart hands defender_0 a global model right after its pending step.
         _drive_killing_right_after_a_tick(coord, agents, agents[0], agents[2], after_ticks=100)
@@ -101,10 +103,10 @@ class _Spy:
 
 def test_the_gradient_step_comes_after_the_state_message(tmp_path, monkeypatch):
     cfg = load_config(None, [*TINY, "fed.enabled=false"])
-    plan = assemble.plan_from_config(cfg, tmp_path / "order", "debug")
+    plan = plan_from_config(cfg, tmp_path / "order", "debug")
     hub = MemoryHub()
-    coord = assemble.build_coordinator(plan, MemoryBus(hub))
-    agents = [assemble.build_agent(plan, u, MemoryBus(hub)).open() for u in plan.entities]
+    coord = build_coordinator(plan, MemoryBus(hub))
+    agents = [build_agent(plan, u, MemoryBus(hub)).open() for u in plan.entities]
     a = agents[0]
     log: list[str] = []
     a.learner = _Spy(a.learner, log)

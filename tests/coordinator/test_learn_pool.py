@@ -5,8 +5,10 @@ import threading
 from types import SimpleNamespace
 
 import numpy as np
-from fedmarl.coordinator import assemble
+from fedmarl.coordinator.build import build_agent, build_coordinator
 from fedmarl.coordinator.debug import _learn_pool, _learns_alone, drive
+from fedmarl.coordinator.plan import plan_from_config
+from fedmarl.coordinator.runners import learn_workers, run_debug
 
 from fedmarl.bus import MemoryBus, MemoryHub
 from fedmarl.config import load_config
@@ -15,10 +17,10 @@ from tests.coordinator.conftest import FAULTY, TINY
 
 def _run(tmp_path, name, workers, extra=()):
     cfg = load_config(None, [*TINY, *FAULTY, *extra])
-    plan = assemble.plan_from_config(cfg, tmp_path / name, "debug")
+    plan = plan_from_config(cfg, tmp_path / name, "debug")
     hub = MemoryHub()
-    coord = assemble.build_coordinator(plan, MemoryBus(hub))
-    agents = [assemble.build_agent(plan, u, MemoryBus(hub)).open() for u in plan.entities]
+    coord = build_coordinator(plan, MemoryBus(hub))
+    agents = [build_agent(plan, u, MemoryBus(hub)).open() for u in plan.entities]
     threads: list[str] = []
     for a in agents:
         if a.learner is not None:
@@ -51,11 +53,11 @@ def test_side_by_side_steps_write_the_same_bytes_and_learn_the_same_bits(tmp_pat
 
 def test_the_pool_takes_only_learners_that_one_agent_alone_reads(tmp_path):
     shared = load_config(None, [*TINY, "learner.shared=true"])
-    plan = assemble.plan_from_config(shared, tmp_path / "s", "debug")
+    plan = plan_from_config(shared, tmp_path / "s", "debug")
     hub = MemoryHub()
     agents, team = [], None  # as `run_debug` builds a team on one learner
     for u in plan.entities:
-        agents.append(assemble.build_agent(plan, u, MemoryBus(hub), shared_learner=team))
+        agents.append(build_agent(plan, u, MemoryBus(hub), shared_learner=team))
         team = team or agents[-1].learner
     assert sum(a.learner is team for a in agents) == 3
     assert not any(_learns_alone(a, agents) for a in agents)  # the team acts with one learner
@@ -82,23 +84,23 @@ def test_learn_workers_resolves_to_the_cpus_and_refuses_a_negative():
 
     from fedmarl.config import ConfigError
 
-    assert assemble.learn_workers(load_config(None, ["run.learn_workers=3"])) == 3
-    assert assemble.learn_workers(load_config(None, [])) == len(os.sched_getaffinity(0))
+    assert learn_workers(load_config(None, ["run.learn_workers=3"])) == 3
+    assert learn_workers(load_config(None, [])) == len(os.sched_getaffinity(0))
     with pytest.raises(ConfigError, match="learn_workers"):
         load_config(None, ["run.learn_workers=-1"])
 
 
 def test_fedmarl_debug_hands_its_learn_workers_to_the_scheduler(tmp_path, monkeypatch):
-    import fedmarl.coordinator.debug as debug
+    import fedmarl.coordinator.runners as runners
 
     got = []
-    real = debug.drive
+    real = runners.drive
 
     def spy(*a, **kw):
         got.append(kw.get("learn_workers"))
         return real(*a, **kw)
 
-    monkeypatch.setattr(debug, "drive", spy)
-    plan = assemble.plan_from_config(load_config(None, [*TINY, "run.learn_workers=3"]), tmp_path / "r", "debug")
-    assert assemble.run_debug(plan, show_progress=False) == 0
+    monkeypatch.setattr(runners, "drive", spy)
+    plan = plan_from_config(load_config(None, [*TINY, "run.learn_workers=3"]), tmp_path / "r", "debug")
+    assert run_debug(plan, show_progress=False) == 0
     assert got == [3]

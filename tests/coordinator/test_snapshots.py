@@ -8,8 +8,9 @@ from pathlib import Path
 
 import pytest
 from fedmarl.agents.checkpoint import read_meta
-from fedmarl.coordinator import assemble
 from fedmarl.coordinator.experiments import evaluate, selection
+from fedmarl.coordinator.plan import plan_new
+from fedmarl.coordinator.runners import run_debug
 
 from fedmarl.cli import main
 from fedmarl.config import ConfigError, load_config
@@ -29,8 +30,8 @@ SMALL = [
 
 
 def _train(tmp_path: Path, name: str, sets: list[str], cfg_name: str = "avoid_mad3qn_n2"):
-    plan = assemble.plan_new(cfg_name, [*SMALL, *sets], tmp_path / name, "debug")
-    assert assemble.run_debug(plan, show_progress=False) == 0
+    plan = plan_new(cfg_name, [*SMALL, *sets], tmp_path / name, "debug")
+    assert run_debug(plan, show_progress=False) == 0
     return plan.run_dir
 
 

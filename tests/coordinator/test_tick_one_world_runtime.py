@@ -12,7 +12,9 @@ from __future__ import annotations
 import pytest
 from fedmarl.agents.stepper import OneWorldStepper
 from fedmarl.agents.uav import UavAgent
-from fedmarl.coordinator import assemble
+from fedmarl.coordinator.build import build_agent, build_coordinator
+from fedmarl.coordinator.plan import plan_from_config, plan_new
+from fedmarl.coordinator.runners import run_debug
 
 from fedmarl.bus import MemoryBus, MemoryHub
 from fedmarl.config import load_config
@@ -24,8 +26,8 @@ FILES = ("episodes.csv", "comm.csv")
 
 def _run(tmp_path, name: str, sets: list[str], fast: bool, monkeypatch, config=None) -> dict[str, bytes]:
     monkeypatch.setattr(UavAgent, "USE_ONE_WORLD", fast)
-    plan = assemble.plan_new(config, sets, str(tmp_path / f"{name}_{int(fast)}"), mode="debug")
-    assert assemble.run_debug(plan, show_progress=False) == 0
+    plan = plan_new(config, sets, str(tmp_path / f"{name}_{int(fast)}"), mode="debug")
+    assert run_debug(plan, show_progress=False) == 0
     return {f: (plan.run_dir / f).read_bytes() for f in FILES + ("rounds.csv",) if (plan.run_dir / f).exists()}
 
 
@@ -69,10 +71,10 @@ def test_fast_path_with_a_decision_interval(tmp_path, monkeypatch):
 def _member_dies(tmp_path, fast: bool, monkeypatch) -> dict[str, bytes]:
     monkeypatch.setattr(UavAgent, "USE_ONE_WORLD", fast)
     cfg = load_config(None, RANDOM + ["scenario.n_defenders=3", "run.max_ticks=400", "scenario.max_steps=60"])
-    plan = assemble.plan_from_config(cfg, tmp_path / f"dies_{int(fast)}", "debug")
+    plan = plan_from_config(cfg, tmp_path / f"dies_{int(fast)}", "debug")
     hub = MemoryHub()
-    coord = assemble.build_coordinator(plan, MemoryBus(hub))
-    agents = [assemble.build_agent(plan, u, MemoryBus(hub)).open() for u in plan.entities]
+    coord = build_coordinator(plan, MemoryBus(hub))
+    agents = [build_agent(plan, u, MemoryBus(hub)).open() for u in plan.entities]
     assert all(isinstance(a.stepper, OneWorldStepper) == fast for a in agents)
     drive_with_a_death(coord, agents, victim=agents[1], at_pass=120)
     assert coord.members == ["defender_0", "defender_2", "intruder_0"]

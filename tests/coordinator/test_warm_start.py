@@ -3,7 +3,9 @@
 import numpy as np
 import pytest
 from fedmarl.agents.learners import make_learner
-from fedmarl.coordinator import assemble
+from fedmarl.coordinator.build import build_agent
+from fedmarl.coordinator.plan import plan_new
+from fedmarl.coordinator.runners import run_debug
 
 from fedmarl.bus import MemoryBus, MemoryHub
 from fedmarl.config import ConfigError
@@ -14,14 +16,14 @@ from tests.coordinator.conftest import TINY
 def trained(tmp_path_factory):
     """A tiny encircle 3v1 run that has learned something (its actors moved from their init)."""
     out = tmp_path_factory.mktemp("src") / "a"
-    plan = assemble.plan_new(None, TINY, out, "debug")
-    assert assemble.run_debug(plan, show_progress=False) == 0
+    plan = plan_new(None, TINY, out, "debug")
+    assert run_debug(plan, show_progress=False) == 0
     return out
 
 
 def _agent(tmp_path, sets, uav):
-    plan = assemble.plan_new(None, [*TINY, *sets], tmp_path / "b", "debug")
-    return assemble.build_agent(plan, uav, MemoryBus(MemoryHub()))
+    plan = plan_new(None, [*TINY, *sets], tmp_path / "b", "debug")
+    return build_agent(plan, uav, MemoryBus(MemoryHub()))
 
 
 def _actor(learner):
@@ -55,14 +57,12 @@ def test_a_larger_team_hands_the_extra_uav_a_teammates_policy(trained, tmp_path)
 
 def test_a_source_that_does_not_fit_is_refused_naming_the_key(trained, tmp_path):
     with pytest.raises(ConfigError, match=r"run\.init_from.*obs_teammates"):
-        assemble.plan_new(
-            None, [*TINY, f'run.init_from="{trained}"', "scenario.n_defenders=2"], tmp_path / "c", "debug"
-        )
+        plan_new(None, [*TINY, f'run.init_from="{trained}"', "scenario.n_defenders=2"], tmp_path / "c", "debug")
     assert not (tmp_path / "c").exists()  # no run directory left behind
     with pytest.raises(ConfigError, match=r"run\.init_from.*no such run"):
-        assemble.plan_new(None, [*TINY, f'run.init_from="{tmp_path / "nothing"}"'], tmp_path / "d", "debug")
+        plan_new(None, [*TINY, f'run.init_from="{tmp_path / "nothing"}"'], tmp_path / "d", "debug")
     with pytest.raises(ConfigError, match=r"run\.init_from.*learner\.algo"):
-        assemble.plan_new(
+        plan_new(
             None,
             [*TINY, f'run.init_from="{trained}"', 'learner.algo="maddpg"', "learner.twin_min_weight=1"],
             tmp_path / "e",

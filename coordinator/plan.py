@@ -1,27 +1,28 @@
-"""From a config to running objects: validate everything, then build agents and coordinator.
+"""From a config to a plan: validate everything, resolve what follows from it, once.
 
-All validation happens in :func:`plan_new` — an unknown key or bad value anywhere (the
-scenario's and the learner's own keys included) fails here, naming the key, before any
-process starts.
+All validation happens here — an unknown key or bad value anywhere (the scenario's and the
+learner's own keys included, and ``run.init_from``'s source) fails in :func:`plan_new`,
+naming the key, before any process starts. A :class:`Plan` is what the builder
+(``fedmarl.coordinator.build``) makes the parts of a run from; nothing here builds a part.
 """
 
 from __future__ import annotations
 
 import math
 import re
-import sys
+import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
 from fedmarl.agents.learners import learner_config_cls  # torch-free: the configs and the registry
+from fedmarl.coordinator.policy_sources import KEY as INIT_FROM
+from fedmarl.coordinator.policy_sources import Source, initial_policies, resolve_source
 from fedmarl.coordinator.runfiles import RunFiles
 
 from fedmarl import config as fconfig
-from fedmarl import sim, strategies, streams
+from fedmarl import sim
 from fedmarl.config import Config, ConfigError
-from fedmarl.faults import FaultModel
 from fedmarl.schema import build_dataclass
 
 # `learner.algo` for UAVs that act uniformly at random and learn nothing (baselines, benchmarks).
@@ -64,7 +65,7 @@ class Plan:
     """UAVs that fly a frozen copy of the first team's policy (``run.self_play_every``): in
     ``learning`` (their returns are columns) but learning nothing."""
     initial_policies: dict | None = field(default=None, repr=False, compare=False)
-    """``run.init_from``'s policies per learning UAV, once loaded (``fedmarl.coordinator.warm_start``)."""
+    """``run.init_from``'s policies per learning UAV, once loaded (:func:`warm_start`)."""
 
     @property
     def dt(self) -> float:
@@ -266,9 +267,7 @@ def plan_from_config(
             f"rounds after updates are for on-policy learners (ppo, ippo, mappo), not {cfg.learner.algo}: "
             "an off-policy learner updates every tick, so use fed.round_every_ticks",
         )
-    from fedmarl.agents.uav import process_entities  # no torch: agents.uav imports numpy and fedmarl only
-
-    entities = [scenario.entities[e] for e in process_entities(scenario)]
+    entities = [scenario.entities[e] for e in scenario.process_entities]
     learning = [scenario.entities[e] for e in scenario.learning if scenario.entities[e] in entities]
     _validate_byzantine(cfg, groups)
     rid = run_id or _run_id(run_dir.name if run_dir is not None else cfg.run.name)
@@ -329,14 +328,10 @@ def plan_new(
     existed = run_dir.exists()
     plan = plan_from_config(cfg, run_dir, mode)
     if cfg.run.init_from and cfg.learner.algo != NO_LEARNER:  # refused here, not in every UAV process
-        from fedmarl.coordinator.warm_start import initial_policies
-
         try:
-            initial_policies(plan)
+            warm_start(plan)
         except ConfigError:
             if not existed:
-                import shutil
-
                 shutil.rmtree(run_dir, ignore_errors=True)  # (nothing was written in it yet)
             raise
     plan.rundir.write_text("config.toml", fconfig.dump_toml(cfg))
@@ -381,304 +376,21 @@ def plan_resume(run_dir: Path, sets, mode: str = "run") -> Plan:
     return plan
 
 
-# --------------------------------------------------------------------------- building
+def source_plan(arg: str | Path) -> tuple[Source, Plan]:
+    """A trained policy's source (``fedmarl.coordinator.policy_sources.resolve_source``) and the
+    plan of the run that trained it (its config.toml, as ``fedmarl debug`` would fly it)."""
+    src = resolve_source(arg)
+    return src, plan_from_config(fconfig.load_config(src.run_dir / "config.toml"), None, "debug")
 
 
-def open_bus(cfg: Config, listen, connect, zenoh_config=None, identity=None):
-    """A Zenoh session on ``listen`` / ``connect`` (the command line's ``--listen`` / ``--connect``),
-    or, where those are empty, on ``transport.listen`` / ``transport.connect``."""
-    if cfg.transport.bus == "memory":
-        raise ConfigError(
-            "transport.bus", "the in-memory bus joins processes of one interpreter only: use `fedmarl debug` for it"
-        )
-    from fedmarl.zenoh_bus import ZenohBus
-
-    return ZenohBus(
-        listen=list(listen) or list(cfg.transport.listen),
-        connect=list(connect) or list(cfg.transport.connect),
-        zenoh_config=zenoh_config or cfg.transport.zenoh_config,
-        shared_memory=cfg.transport.shared_memory,
-        lease_ms=cfg.transport.lease_ms,
-        mode=cfg.transport.mode,
-        identity=identity,
-    )
-
-
-def fault_model(plan: Plan) -> FaultModel:
-    return FaultModel(plan.config.run.seed, plan.config.faults)
-
-
-def learner_seed(plan: Plan, uav: str) -> int:
-    e = plan.scenario.entity_index(uav)
-    return int(streams.sequence(plan.config.run.seed, streams.LEARNER, e).generate_state(1)[0])
-
-
-def build_learner(plan: Plan, uav: str):
-    import torch
-    from fedmarl.agents.learners import make_learner
-
-    torch.set_num_threads(plan.config.run.threads)
-    sc = plan.scenario
-    e = plan.scenario.entity_index(uav)
-    team = sc.teams[e]
-    peers = [j for j in sc.learning if sc.teams[j] == team]
-    return make_learner(
-        plan.config.learner.algo,
-        obs_dim=sc.observation_space(e).shape[0],
-        action_space=sc.action_space(e),
-        state_dim=sc.state_dim,
-        n_agents=len(peers),
-        seed=learner_seed(plan, uav),
-        **plan.learner_params,
-    )
-
-
-def build_agent(plan: Plan, uav: str, bus, policy=None, shared_learner=None):
-    """The UAV state machine for ``uav``: a learner for learning entities, else scripted.
-
-    ``policy(obs) -> actions`` replaces the learner (evaluation of a trained policy: nothing
-    is learned, nothing federated). ``shared_learner`` (debug mode, ``learner.shared``): the
-    team's one learner, built by its first member; this UAV feeds it but does not train it.
-    """
-    from fedmarl.agents.uav import AgentSpec, UavAgent
-
-    cfg = plan.config
-    if uav not in plan.entities:
-        raise ConfigError("--uav", f"no UAV {uav!r} in this scenario; UAVs are {plan.entities}")
-    learning = uav in plan.learning and cfg.learner.algo != NO_LEARNER and policy is None
-    learner = None
-    if uav in plan.learning and not learning and policy is None:
-        policy = random_policy(plan, uav)
-    if learning and shared_learner is not None:
-        learner = shared_learner
-    elif learning:
-        learner = build_learner(plan, uav)
-        saved = plan.rundir.latest_agent_checkpoint(uav) if plan.rundir is not None else None
-        if saved is not None:
-            from fedmarl.agents.learners import load_learner
-
-            learner = load_learner(saved)
-        elif cfg.run.init_from:
-            _start_from(learner, plan, uav)
-    group = plan.group_of(uav) if learning else None
-    spec = AgentSpec(
-        run_id=plan.run_id,
-        uav=uav,
-        seed=cfg.run.seed,
-        worlds=cfg.scenario.worlds,
-        episodes_budget=cfg.run.episodes,
-        max_ticks=cfg.run.max_ticks or 0,
-        group=group,
-        round_every=cfg.fed.round_every,
-        round_every_ticks=cfg.fed.round_every_ticks,
-        round_every_updates=cfg.fed.round_every_updates,
-        deadline_ticks=plan.deadline_ticks,
-        fed_params=tuple(cfg.fed.params),
-        critic_input=plan.critic_input,
-        learn=learning,
-        updates=shared_learner is None,
-        save_buffers=cfg.run.save_buffers,
-        snapshot_every=cfg.run.snapshot_every,
-        byzantine=cfg.fed.byzantine_attack if learning and uav in cfg.fed.byzantine else None,
-        byzantine_scale=cfg.fed.byzantine_scale,
-        coordinator_grace_s=cfg.transport.coordinator_grace_ms / 1000,
-        fed_mode=cfg.fed.mode,
-        opponents=tuple(plan.opponents),
-        decision_interval=plan.decision_interval,
-    )
-    keeps = plan.rundir is not None and learning and shared_learner is None  # a shared learner: its first member
-    saver = plan.rundir.agent_saver(uav) if keeps else None
-    snapshot = plan.rundir.snapshot_saver(uav) if keeps and cfg.run.snapshot_every else None
-    return UavAgent(
-        spec,
-        plan.scenario,
-        bus,
-        learner=learner,
-        policy=policy,
-        fault_model=fault_model(plan),
-        saver=saver,
-        snapshot=snapshot,
-    )
-
-
-def random_policy(plan: Plan, uav: str):
-    """Uniform random actions from the UAV's action space, seeded per UAV (``learner.algo = "random"``)."""
-    space = plan.scenario.action_space(plan.scenario.entity_index(uav))
-    rng = streams.generator(plan.config.run.seed, streams.RANDOM_POLICY, plan.scenario.entity_index(uav))
-    if hasattr(space, "n"):
-        return lambda obs: rng.integers(0, space.n, size=(len(obs), 1)).astype(np.float32)
-    # rng.uniform(lo, hi) is lo + (hi - lo) * U in float64, written out: the same numbers,
-    # without uniform's broadcasting set-up (4x faster; this runs every tick of benchmark (a)).
-    lo = space.low.astype(np.float32).astype(np.float64)
-    span = space.high.astype(np.float32).astype(np.float64) - lo
-    return lambda obs: (lo + span * rng.random((len(obs),) + lo.shape)).astype(np.float32)
-
-
-def build_coordinator(plan: Plan, bus, on_progress=None):
-    from fedmarl.coordinator.coordinator import Coordinator, CoordinatorSpec
-
-    cfg = plan.config
-    kwargs = strategies.strategy_knobs(cfg.fed.strategy, cfg.fed)
-    spec = CoordinatorSpec(
-        run_id=plan.run_id,
-        expected=list(plan.entities),
-        groups=plan.groups,
-        success=plan.scenario.episode_success,
-        worlds=cfg.scenario.worlds,
-        episodes_budget=cfg.run.episodes,
-        dt=plan.dt,
-        strategy=cfg.fed.strategy,
-        strategy_kwargs=kwargs,
-        quorum=cfg.fed.quorum,
-        deadline_s=cfg.fed.deadline_ms / 1000.0,
-        checkpoint_every=cfg.run.checkpoint_every,
-        fed=cfg.fed,
-    )
-    return Coordinator(
-        spec, bus, plan.rundir, fault_model=fault_model(plan), resume=plan.resume, on_progress=on_progress
-    )
-
-
-# --------------------------------------------------------------------------- runners
-
-
-def run_debug(plan: Plan, show_progress: bool = True) -> int:
-    """Everything in this process on the in-memory bus (`fedmarl debug`)."""
-    import signal
-
-    from fedmarl.coordinator.debug import drive
-    from fedmarl.coordinator.progress import Progress
-    from fedmarl.coordinator.summary import write_summary
-
-    from fedmarl.bus import MemoryBus, MemoryHub
-
-    hub = MemoryHub()  # one medium; one bus handle per simulated process, as with Zenoh sessions
-    buses = [MemoryBus(hub) for _ in range(len(plan.entities) + 1)]
-    progress = Progress(enabled=show_progress, every_episodes=plan.config.run.log_every)
-    t0 = time.monotonic()
-    coord = build_coordinator(plan, buses[0], on_progress=progress)
-    if plan.opponents and not plan.shared:
-        raise ConfigError("run.self_play_every", SELF_PLAY_NEEDS)
-    built, team_learner, opponent = {}, {}, None
-    for u, b in zip(plan.entities, buses[1:]):
-        if u in plan.opponents:
-            continue  # below, once the first team's learner exists
-        team = plan.scenario.teams[plan.scenario.entity_index(u)]
-        agent = build_agent(plan, u, b, shared_learner=team_learner.get(team) if plan.shared else None)
-        if plan.shared and agent.learner is not None and team not in team_learner:
-            team_learner[team] = agent.learner  # the first member builds and trains it
-            feed = getattr(agent.learner, "feed_streams", None)
-            if feed is not None:  # on-policy: the members' batches of a tick make one rollout step
-                sc = plan.scenario
-                feed([j for j in sc.learning if sc.teams[j] == team and sc.entities[j] in plan.learning])
-        built[u] = agent
-    for u, b in zip(plan.entities, buses[1:]):
-        if u in plan.opponents:
-            from fedmarl.agents.self_play import SelfPlayOpponent
-
-            if opponent is None:
-                opponent = SelfPlayOpponent(next(iter(team_learner.values())), plan.config.run.self_play_every)
-            built[u] = build_agent(plan, u, b, policy=opponent)
-            opponent.follow(built[u])
-    agents = [built[u] for u in plan.entities]
-    plan.rundir.write_json(
-        "processes.json",
-        {
-            "coordinator_endpoint": "memory",
-            "processes": [{"role": "debug", "uav": None, "pid": __import__("os").getpid(), "endpoint": "memory"}],
-        },
-    )
-    interrupted = []
-    old = signal.signal(signal.SIGINT, lambda *a: interrupted.append(1))
-    try:
-        drive(coord, agents, stop_check=lambda: bool(interrupted), learn_workers=learn_workers(plan.config))
-    finally:
-        signal.signal(signal.SIGINT, old)
-        for b in buses:
-            b.close()
-    progress.close(coord.progress())
-    write_summary(plan, coord, wall_s=time.monotonic() - t0)
-    return exit_status(plan, coord)
-
-
-def _start_from(learner, plan: Plan, uav: str) -> None:
-    """``run.init_from``: the learner's acting network from the trained policy given to ``uav``."""
-    from fedmarl.coordinator.warm_start import KEY, initial_policies
-
-    policy = initial_policies(plan)[uav]
-    try:
-        learner.start_from(policy)
-    except ValueError as exc:
-        raise ConfigError(KEY, f"{plan.config.run.init_from} for {uav}: {exc}") from exc
-
-
-def learn_workers(cfg: Config) -> int:
-    """The threads `fedmarl debug` takes gradient steps in (``run.learn_workers``; 0: one per CPU)."""
-    if cfg.run.learn_workers > 0:
-        return cfg.run.learn_workers
-    from fedmarl.coordinator.experiments.sweep import cores
-
-    return cores()
-
-
-def exit_status(plan: Plan, coord) -> int:
-    """The exit code of a verb that ran a coordinator, and one line on stderr unless it completed:
-    0 completed, 130 stopped (resumable), 1 failed."""
-    if coord.status == "stopped":
-        print(
-            f"stopped ({coord.stop_reason or 'stop'}); resume with: fedmarl {plan.mode} --resume {plan.run_dir}",
-            file=sys.stderr,
-        )
-        return 130
-    if coord.status != "completed":
-        why = getattr(coord, "fail_reason", None) or "see events.jsonl"
-        print(f"run {coord.status}: {why} ({plan.run_dir})", file=sys.stderr)
-        return 1
-    return 0
-
-
-def run_agent(plan: Plan, uav: str, listen, connect, zenoh_config=None) -> int:
-    """One UAV process (`fedmarl agent`)."""
-    from fedmarl.agents.process import serve
-
-    from fedmarl.security import identity_of
-
-    bus = open_bus(plan.config, listen, connect, zenoh_config, identity=identity_of(plan, uav))
-    try:
-        agent = build_agent(plan, uav, bus)
-        status = serve(agent)
-    finally:
-        bus.close()
-    reason = agent.stop_reason
-    print(f"{uav}: {status}" + (f" ({reason})" if reason and status != "completed" else ""), file=sys.stderr)
-    if status == "completed":
-        return 0
-    if status == "stopped" and reason and not reason.startswith("no coordinator"):
-        return 130  # the coordinator stopped the run before its budget: resumable
-    return 1
-
-
-def run_coordinator_only(plan: Plan, listen, connect, show_progress: bool = True) -> int:
-    """The coordinator without launching agents (`fedmarl coordinator`; agents are started by hand)."""
-    import signal
-
-    from fedmarl.coordinator.progress import Progress
-    from fedmarl.coordinator.summary import write_summary
-
-    from fedmarl.security import identity_of
-
-    bus = open_bus(plan.config, listen, connect, identity=identity_of(plan, "coordinator"))
-    progress = Progress(enabled=show_progress, every_episodes=plan.config.run.log_every)
-    t0 = time.monotonic()
-    interrupted = []
-    old = signal.signal(signal.SIGINT, lambda *a: interrupted.append(1))
-    try:
-        coord = build_coordinator(plan, bus, on_progress=progress)
-        coord.spec.start_timeout_s = 3600.0
-        coord.serve(stop_check=lambda: bool(interrupted))  # a stop finishes within 30 s (Coordinator)
-    finally:
-        signal.signal(signal.SIGINT, old)
-        bus.close()
-    progress.close(coord.progress())
-    write_summary(plan, coord, wall_s=time.monotonic() - t0)
-    return exit_status(plan, coord)
+def warm_start(plan: Plan) -> dict:
+    """``{learning UAV: agents.policy.Policy}`` of ``plan.config.run.init_from``; ConfigError
+    naming the key when the source is missing, or one of its policies does not fit this run.
+    Loaded once per plan (~0.8 s for an encircle run), then kept on it for every UAV it builds."""
+    if plan.initial_policies is None:
+        try:
+            src, trained = source_plan(plan.config.run.init_from)
+        except FileNotFoundError as exc:
+            raise ConfigError(INIT_FROM, str(exc)) from exc
+        plan.initial_policies = initial_policies(plan, src, trained)
+    return plan.initial_policies
