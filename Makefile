@@ -13,7 +13,7 @@ $(VENV)/.installed: pyproject.toml requirements/torch-cpu.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -c "import torch" 2>/dev/null || $(PY) -m pip install -q $(TORCH_SPEC)
-	$(PY) -m pip install -q -e ".[test]"
+	$(PY) -m pip install -q -e ".[test,watch]"
 	touch $@
 
 run: setup
@@ -33,5 +33,5 @@ clean:
 	rm -rf $(VENV) runs .pytest_cache
 
 bench: setup
-	$(PY) -m pip install -q -e ".[test,bench]"
+	$(PY) -m pip install -q -e ".[test,watch,bench]"
 	$(PY) benchmarks/bench_sim.py

@@ -23,7 +23,7 @@ from fedmarl.coordinator.progress import Progress
 from fedmarl.coordinator.summary import write_summary
 
 from fedmarl.config import ConfigError
-from fedmarl.keys import COORDINATOR
+from fedmarl.keys import COORDINATOR, OBSERVER
 from fedmarl.security import identity_of, make_certs
 from fedmarl.zenoh_bus import free_tcp_ports, tcp_endpoint
 
@@ -105,10 +105,10 @@ class Launcher:
         uavs = list(plan.entities)
         secure = plan.config.transport.secure
         coord_ep, eps = self.endpoints()
-        if secure:  # a run CA and a certificate per process, unless the config names its own
+        if secure:  # a run CA and a certificate per process (and the watcher's), unless the config names its own
             make_certs(
                 plan.config.transport.certs or plan.run_dir / "certs",
-                [COORDINATOR, *uavs],
+                [COORDINATOR, *uavs, OBSERVER],
                 hosts=sorted({host, "127.0.0.1", "localhost"}),
             )
         bus = open_bus(plan.config, listen=[coord_ep], connect=[], identity=identity_of(plan, COORDINATOR))

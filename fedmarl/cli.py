@@ -11,6 +11,7 @@
     fedmarl eval RUN_DIR|CHECKPOINT [--episodes N] [--seed S] [--set k=v ...] [--out DIR]
     fedmarl select RUN_DIR [--episodes N] [--seed S] [--metric KEY]
     fedmarl report RUN_DIR... [--out DIR]
+    fedmarl watch [RUN_DIR] [--port N] [--connect EP]
 
 CONFIG is a TOML file or the name of a shipped config (`fedmarl configs` lists them); none
 means the embedded default (encircle_v0 3v1, three federated MATD3 defenders, APF intruder).
@@ -32,7 +33,7 @@ from fedmarl.config import ConfigError, shipped_configs
 from fedmarl.coordinator import plan as planner
 from fedmarl.coordinator import runners
 from fedmarl.coordinator.launcher import Launcher
-from fedmarl.keys import COORDINATOR
+from fedmarl.keys import COORDINATOR, OBSERVER
 from fedmarl.security import CertError, access_control, make_certs
 
 
@@ -226,6 +227,18 @@ def parser() -> argparse.ArgumentParser:
         help="episodes evaluated per run for the trajectories (0: none; default 10)",
     )
     p.add_argument("--seed", type=int, help="seed of the evaluation episodes (default: the run's seed + 1000)")
+
+    p = sub.add_parser("watch", help="a live view of a running swarm in the browser, read off its bus (read-only)")
+    p.add_argument("run_dir", nargs="?", metavar="RUN_DIR", help="the run (default: the newest under runs/)")
+    p.add_argument("--port", type=int, default=8765, help="port on 127.0.0.1 (default 8765; 0: any free one)")
+    p.add_argument("--fps", type=float, default=15.0, help="frames per second sent to the page at most (default 15)")
+    p.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="EP",
+        help="a Zenoh endpoint of the run (default: the coordinator's, from RUN_DIR/processes.json)",
+    )
     return ap
 
 
@@ -259,7 +272,7 @@ def cmd_configs(args) -> int:
 
 def cmd_certs(args) -> int:
     plan = planner.plan_from_config(fconfig.load_config(args.run_config, args.sets), None, "run")
-    names = [COORDINATOR, *plan.entities]
+    names = [COORDINATOR, *plan.entities, OBSERVER]
     try:
         d = make_certs(Path(args.dir), names, hosts=args.host or ("127.0.0.1", "localhost"))
     except CertError as exc:
@@ -413,6 +426,12 @@ def cmd_report(args) -> int:
     return 0
 
 
+def cmd_watch(args) -> int:
+    from fedmarl.coordinator.watch import watch
+
+    return watch(args.run_dir, port=args.port, fps=args.fps, connect=args.connect, say=_say)
+
+
 VERBS = {
     "run": cmd_run,
     "debug": cmd_debug,
@@ -424,6 +443,7 @@ VERBS = {
     "eval": cmd_eval,
     "select": cmd_select,
     "report": cmd_report,
+    "watch": cmd_watch,
 }
 
 

@@ -70,6 +70,11 @@ COORDINATOR = "coordinator"
 """The coordinator's name: the ``sender`` of its messages, its control keys and its token."""
 
 
+OBSERVER = "observer"
+"""The name of a read-only watcher (``fedmarl watch``): its certificate's common name in secure
+mode. It owns no key and declares no liveliness token, so the swarm never counts it."""
+
+
 def ctl(run: str, sender: str, kind: str) -> str:
     """``ctl/<sender>/<kind>``: a control message of kind ``kind`` sent by ``sender``."""
     return f"{run_prefix(run)}/ctl/{_n(sender, 'sender')}/{_n(kind, 'kind')}"
@@ -98,6 +103,12 @@ def alive(run: str, uav: str) -> str:
 
 def alive_all(run: str) -> str:
     return alive(run, "*")
+
+
+def observed(run: str) -> list[str]:
+    """What an observer subscribes to: every UAV's state and episodes, the federation's updates
+    and global models, and what the coordinator says (the access control grants it these only)."""
+    return [state_all(run), episodes_all(run), fed_up_all(run), fed_global_all(run), ctl_from(run, COORDINATOR)]
 
 
 class Key(NamedTuple):

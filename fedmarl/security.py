@@ -8,7 +8,8 @@ access control, generated from the run's plan (issue 15; docs/security.md).
   Default deny. A peer, known by its certificate's common name, may put only on its own keys
   (a UAV: ``state/<uav>``, ``fed/up/<group>/<uav>``, ``episodes/<uav>``, ``ctl/<uav>/*``;
   the coordinator: ``fed/global/*``, ``ctl/coordinator/*``), declare only
-  its own liveliness token, and subscribe only to what its role reads. Each process applies
+  its own liveliness token, and subscribe only to what its role reads. The ``observer``
+  (``fedmarl watch``) may subscribe to what it shows and nothing else: no put, no token. Each process applies
   it to what comes in on its links (``ingress``), so a member's certificate cannot speak as
   another member or as the coordinator, and a session without a certificate of the run's CA
   never gets a link at all.
@@ -35,6 +36,7 @@ from fedmarl.schema import ConfigError
 __all__ = ["Identity", "make_certs", "access_control", "identity", "identity_of", "CertError", "cert_files"]
 
 COORDINATOR = keys.COORDINATOR
+OBSERVER = keys.OBSERVER
 DAYS = 825  # certificate lifetime (days); a run's CA is made per run, so it needs no rotation here
 
 
@@ -173,6 +175,10 @@ def access_control(run: str, uavs: Iterable[str], groups: Mapping[str, Iterable[
     what it may subscribe to.
     """
     uavs = list(uavs)
+    if OBSERVER in uavs or COORDINATOR in uavs:
+        raise ValueError(
+            f"a UAV may not be named {OBSERVER!r} or {COORDINATOR!r}: those are the run's other identities"
+        )
     group_of = {m: g for g, ms in groups.items() for m in ms}
     rules: list[dict] = [
         {
@@ -238,6 +244,20 @@ def access_control(run: str, uavs: Iterable[str], groups: Mapping[str, Iterable[
             puts.append(keys.fed_up(run, g, u))
             reads.append(keys.fed_global(run, g))
         own(u, puts, reads)
+    # The watcher reads and never speaks: no put rule and no token rule, so default deny holds.
+    rules.append(
+        {
+            "id": f"{OBSERVER}:read",
+            "permission": "allow",
+            "flows": ["ingress"],
+            "messages": ["declare_subscriber"],
+            "key_exprs": keys.observed(run),
+        }
+    )
+    subjects.append({"id": OBSERVER, "cert_common_names": [OBSERVER]})
+    policies.append(
+        {"id": f"policy:{OBSERVER}", "subjects": [OBSERVER], "rules": ["egress", "watch", f"{OBSERVER}:read"]}
+    )
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
 
 

@@ -79,11 +79,14 @@ def make_zenoh_config(
     lease_ms: int | None = 1000,
     mode: str = "peer",
     identity: Any = None,
+    no_listen: bool = False,
 ) -> zenoh.Config:
     """The ``zenoh.Config`` a :class:`ZenohBus` opens with (exposed for inspection and tests).
 
     ``identity`` (a ``fedmarl.security.Identity``): secure mode, mutual TLS and the run's
-    access control; every endpoint must then be a ``tls/`` one (no plain link beside it)."""
+    access control; every endpoint must then be a ``tls/`` one (no plain link beside it).
+    ``no_listen``: listen nowhere, only connect (an observer), instead of Zenoh's default
+    listener when ``listen`` is empty."""
     if zenoh_config:
         conf = zenoh.Config.from_file(str(zenoh_config))
     else:
@@ -93,7 +96,7 @@ def make_zenoh_config(
     listen, connect = list(listen), list(connect)
     if zenoh_config and mode != "peer":
         conf.insert_json5("mode", json.dumps(mode))
-    if listen:
+    if listen or no_listen:
         conf.insert_json5("listen/endpoints", json.dumps(listen))
     if connect:
         conf.insert_json5("connect/endpoints", json.dumps(connect))
@@ -134,6 +137,7 @@ class ZenohBus:
         lease_ms: link lease (``transport/link/tx/lease``); ``None`` keeps Zenoh's (10 s).
         mode: ``peer`` (mesh) or ``client`` (through a router).
         identity: a ``fedmarl.security.Identity`` for secure mode (mutual TLS, access control).
+        no_listen: listen nowhere (with ``listen`` empty), only connect: an observer's session.
     """
 
     def __init__(
@@ -146,6 +150,7 @@ class ZenohBus:
         lease_ms: int | None = 1000,
         mode: str = "peer",
         identity: Any = None,
+        no_listen: bool = False,
     ):
         conf = make_zenoh_config(
             listen=listen,
@@ -155,6 +160,7 @@ class ZenohBus:
             lease_ms=lease_ms,
             mode=mode,
             identity=identity,
+            no_listen=no_listen,
         )
         self._session = zenoh.open(conf)
         self._lock = threading.Lock()

@@ -43,6 +43,7 @@ def test_the_wheel_installs_one_top_level_module(wheel):
     for sub in ("sim/core.py", "sim/scenarios/avoid_v0.py", "agents/uav.py", "coordinator/coordinator.py"):
         assert f"fedmarl/{sub}" in names
     assert "fedmarl/configs/default.toml" in names
+    assert "fedmarl/coordinator/watch/page.html" in names  # `fedmarl watch`'s page
 
 
 def test_fedmarl_debug_runs_from_the_wheel_in_a_fresh_venv(wheel, tmp_path):

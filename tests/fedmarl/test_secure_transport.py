@@ -63,7 +63,7 @@ with zenoh.open(c) as s:
 COORD_READS = [keys.episodes_all(RUN), keys.fed_up_all(RUN), keys.ctl_all(RUN)]
 
 
-def _listener(certs, name, ep, acl, seconds):
+def _listener(certs, name, ep, acl, seconds, subs=None):
     p = subprocess.Popen(
         [
             sys.executable,
@@ -75,7 +75,7 @@ def _listener(certs, name, ep, acl, seconds):
             ep,
             str(acl),
             str(seconds),
-            json.dumps(COORD_READS + ["fedmarl/**"]),
+            json.dumps(COORD_READS + ["fedmarl/**"] if subs is None else subs),
         ],
         cwd=ROOT,
         stdout=subprocess.PIPE,
@@ -107,7 +107,7 @@ def _result(p):
 @pytest.fixture(scope="module")
 def certs(tmp_path_factory):
     d = tmp_path_factory.mktemp("certs")
-    make_certs(d / "run", ["coordinator", *UAVS])
+    make_certs(d / "run", ["coordinator", *UAVS, keys.OBSERVER])
     make_certs(d / "other", ["defender_0"])  # a CA of its own: certificates the run does not know
     acl = d / "acl.json"
     acl.write_text(json.dumps(access_control(RUN, UAVS, GROUPS)))
@@ -176,3 +176,42 @@ def test_a_member_can_put_on_its_own_keys_only(certs):
     assert sent["peers"] == 1 and got["peers"] == 0  # (the member left before the listener printed)
     assert sorted({k for k, who in got["got"]}) == sorted(own), got  # (some twice: two subscribers match)
     assert all(who == "defender_1" for _, who in got["got"])
+
+
+def test_the_observer_may_read_what_it_shows_and_put_nowhere(certs):
+    """`fedmarl watch`'s certificate: its puts on the run's keys are refused by a coordinator
+    and by a member that read those keys; its subscriptions to what it shows are served."""
+    # Each listener subscribes to what its role may read, so each put below is one it would
+    # get if the access control let the observer put there.
+    uav_reads = [keys.state_all(RUN), keys.ctl_from(RUN, "coordinator"), keys.fed_global(RUN, "defender")]
+    for name, subs, puts in [
+        (
+            "coordinator",
+            None,
+            [
+                keys.episodes(RUN, "defender_0"),
+                keys.fed_up(RUN, "defender", "defender_0"),
+                keys.ctl(RUN, "defender_0", "done"),
+                keys.ctl(RUN, keys.OBSERVER, "ready"),
+            ],
+        ),
+        (
+            "defender_1",
+            uav_reads,
+            [keys.state(RUN, "defender_0"), keys.fed_global(RUN, "defender"), keys.ctl(RUN, "coordinator", "stop")],
+        ),
+    ]:
+        (port,) = free_tcp_ports(1)
+        ep = f"tls/127.0.0.1:{port}"
+        lis = _listener(certs / "run", name, ep, certs / "acl.json", 9, subs)
+        sent = _put(certs / "run", keys.OBSERVER, ep, certs / "acl.json", puts)
+        got = _result(lis)
+        assert sent["peers"] == 1 and got["got"] == [], (name, got)
+    # Reading: the observer listens on what it shows; a member puts on its own keys.
+    (port,) = free_tcp_ports(1)
+    ep = f"tls/127.0.0.1:{port}"
+    obs = _listener(certs / "run", keys.OBSERVER, ep, certs / "acl.json", 9, keys.observed(RUN))
+    own = [keys.state(RUN, "defender_1"), keys.episodes(RUN, "defender_1"), keys.fed_up(RUN, "defender", "defender_1")]
+    _put(certs / "run", "defender_1", ep, certs / "acl.json", own)
+    got = _result(obs)
+    assert sorted(k for k, _ in got["got"]) == sorted(own), got
