@@ -15,6 +15,9 @@ decoder, then attribution to the process the key names); no Zenoh, no web server
   quorum, stale or screened out), ``staleness`` the mean number of versions the accepted
   updates' base missed, counted over the versions this observer saw. ``rounds.csv`` is the
   record; this is the live view of it.
+
+A watcher that comes to a run already going starts its curves from the run's files
+(:meth:`WatchModel.backfill`) and goes on from the bus.
 """
 
 from __future__ import annotations
@@ -123,6 +126,7 @@ class WatchModel:
         self._pending: deque[tuple[float, tuple[str, int], dict, dict]] = deque()
         self._versions: dict[str, int] = {}  # group -> versions of its model seen made
         self._version_of: dict[str, dict[int, int]] = {}  # group -> round -> the version it made (sync)
+        self._seen_rounds: set[tuple[str, int]] = set()
         self.bytes_heard = 0
         # the run's course
         self.alive: set[str] = set()
@@ -298,10 +302,45 @@ class WatchModel:
         """Rounds closed ``round_grace_s`` ago or more become points."""
         now = self.clock()
         while self._pending and now - self._pending[0][0] >= self.round_grace_s:
-            _, _, point, _ = self._pending.popleft()
+            _, key, point, _ = self._pending.popleft()
             point.pop("_tau", None)
-            point["n"] = len(self.rounds) + 1
-            self.rounds.append(point)
+            self._add_round(key, point)
+
+    def _add_round(self, key: tuple[str, int], point: dict) -> None:
+        if key in self._seen_rounds:
+            return
+        self._seen_rounds.add(key)
+        point["n"] = len(self.rounds) + 1
+        self.rounds.append(point)
+
+    def backfill(self, episodes: list[dict], rounds: list[dict]) -> None:
+        """What the run wrote before this observer came (rows of ``episodes.csv`` and
+        ``rounds.csv``), so the curves start at the run's start; the bus's copies of the
+        same episodes and rounds are not counted twice. A round from the file has its
+        ``accepted`` and ``staleness`` columns; what the bus would add (bytes, the updates
+        heard) it has not."""
+        self._on_episodes(episodes)
+        for row in rounds:
+            try:
+                key = (row["group"], int(row["round"]))
+                accepted = int(row["accepted"])
+                members = int(row["members"])
+                taus = [int(x.rsplit(":", 1)[1]) for x in (row.get("staleness") or "").split()]
+            except (KeyError, TypeError, ValueError):
+                continue
+            point = {
+                "group": key[0],
+                "round": key[1],
+                "participants": (row.get("participants") or "").split(),
+                "new_model": row.get("quorum_met") == "1",
+                "heard": None,
+                "accepted": accepted,
+                "refused": max(members - accepted, 0),
+                "staleness": float(np.mean(taus)) if taus else None,
+                "bytes": None,
+                "source": "rounds.csv",
+            }
+            self._add_round(key, point)
 
     # ------------------------------------------------------------------ output
     def frame(self) -> dict | None:

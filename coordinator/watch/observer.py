@@ -10,6 +10,8 @@ endpoint and meets the others through Zenoh's gossip.
 
 from __future__ import annotations
 
+import csv
+import io
 import json
 import time
 from pathlib import Path
@@ -42,6 +44,8 @@ class Observer:
         self._summary = Path(run_dir) / "summary.json" if run_dir is not None else None
         self._summary_seen = self._mtime()
         self._summary_at = -1e9
+        if run_dir is not None:  # (subscribed first: what is written from now on comes on the bus too)
+            self.model.backfill(read_rows(Path(run_dir) / "episodes.csv"), read_rows(Path(run_dir) / "rounds.csv"))
 
     def _mtime(self) -> float | None:
         try:
@@ -81,6 +85,15 @@ class Observer:
     def close(self) -> None:
         for q in (self._queue, self._tokens):
             q.close()
+
+
+def read_rows(path: Path) -> list[dict]:
+    """The complete rows of a CSV the run is appending to (a last line still being written is left out)."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError:
+        return []
+    return list(csv.DictReader(io.StringIO(text[: text.rfind("\n") + 1])))
 
 
 def _summary_status(path: Path) -> str | None:

@@ -221,6 +221,14 @@ def test_an_observer_of_a_debug_swarm_sees_its_episodes_and_rounds_and_says_noth
     assert [p["staleness"] for p in got] == staleness
     assert all(p["bytes"] > 0 for p in got)
     assert m.status() == "ended: completed" and m.screen.dropped == 0
+    # A watcher that comes later starts its curves from the run's files.
+    late = Observer(plan, MemoryBus(hub), plan.run_dir).model
+    assert [(p["world"], p["episode"], p["ret"]) for p in late.episodes.since(0)[0]] == [
+        (int(r["world"]), int(r["episode"]), float(r["mean_return"])) for r in done
+    ]
+    assert [(p["round"], p["accepted"], p["staleness"]) for p in late.rounds.since(0)[0]] == [
+        (int(r["round"]), int(r["accepted"]), s) for r, s in zip(rounds, staleness)
+    ]
 
 
 def test_watch_refuses_a_debug_run_and_a_missing_directory(tmp_path, capsys):
@@ -234,6 +242,14 @@ def test_watch_refuses_a_debug_run_and_a_missing_directory(tmp_path, capsys):
     assert "nowhere" in capsys.readouterr().err
     assert cli.main(["watch", str(tmp_path / "d"), "--port", "70000"]) == 2
     assert "--port" in capsys.readouterr().err
+
+
+def test_watch_without_its_extra_says_what_to_install(tmp_path, capsys, monkeypatch):
+    from fedmarl import cli
+
+    monkeypatch.setitem(sys.modules, "fastapi", None)  # `import fastapi` raises ImportError
+    assert cli.main(["watch", str(tmp_path)]) == 2
+    assert "pip install 'fedmarl[watch]'" in capsys.readouterr().err
 
 
 # ---------------------------------------------------------------------------- real processes
