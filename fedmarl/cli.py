@@ -33,6 +33,7 @@ from fedmarl.config import ConfigError, shipped_configs
 from fedmarl.coordinator import plan as planner
 from fedmarl.coordinator import runners
 from fedmarl.coordinator.launcher import Launcher
+from fedmarl.coordinator.watch import watch
 from fedmarl.keys import COORDINATOR, OBSERVER
 from fedmarl.security import CertError, access_control, make_certs
 
@@ -427,8 +428,6 @@ def cmd_report(args) -> int:
 
 
 def cmd_watch(args) -> int:
-    from fedmarl.coordinator.watch import watch
-
     return watch(args.run_dir, port=args.port, fps=args.fps, connect=args.connect, say=_say)
 
 

@@ -12,6 +12,10 @@ import socket
 import sys
 from pathlib import Path
 
+from fedmarl.coordinator.plan import plan_existing
+from fedmarl.coordinator.watch.observer import Observer, coordinator_endpoint, newest_run, open_bus
+from fedmarl.coordinator.watch.server import make_app
+
 from fedmarl.config import ConfigError
 
 __all__ = ["watch"]
@@ -31,23 +35,19 @@ def watch(
     """Serve the live view of ``run_dir`` (default: the newest run under ``runs``) until Ctrl-C."""
     say = say or (lambda s: print(s, file=sys.stderr, flush=True))
     try:
-        import fastapi  # noqa: F401
-        import uvicorn
-        import websockets  # noqa: F401
+        import fastapi  # noqa: F401  # lazy: the watch extra is optional
+        import uvicorn  # lazy: the watch extra is optional
+        import websockets  # noqa: F401  # lazy: the watch extra is optional (uvicorn's websocket protocol)
     except ImportError as exc:
         raise ConfigError("fedmarl watch", f"{NEEDS} ({exc})") from None
     if not 0 <= int(port) <= 65535:
         raise ConfigError("--port", f"{port} is not a TCP port (0: any free one)")
     if not fps > 0:
         raise ConfigError("--fps", f"{fps}: frames per second must be > 0")
-    from fedmarl.coordinator import assemble
-    from fedmarl.coordinator.watch.observer import Observer, coordinator_endpoint, newest_run, open_bus
-    from fedmarl.coordinator.watch.server import make_app
-
     run_dir = Path(run_dir) if run_dir else newest_run(runs)
     if not run_dir.is_dir():
         raise FileNotFoundError(f"{run_dir}: no such run directory")
-    plan = assemble.plan_existing(run_dir)
+    plan = plan_existing(run_dir)
     endpoints = list(connect or []) or [coordinator_endpoint(run_dir)]
     sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)

@@ -69,7 +69,7 @@ class Series:
 
 
 class WatchModel:
-    """Frames and curves of one run, from its messages (``plan``: a ``fedmarl.coordinator.assemble.Plan``)."""
+    """Frames and curves of one run, from its messages (``plan``: a ``fedmarl.coordinator.plan.Plan``)."""
 
     def __init__(self, plan: Any, clock: Callable[[], float] = time.monotonic, round_grace_s: float = ROUND_GRACE_S):
         sc = plan.scenario

@@ -19,8 +19,9 @@ from typing import Any
 
 from fedmarl.coordinator.watch.model import WatchModel
 
-from fedmarl import keys
+from fedmarl import keys, security
 from fedmarl.config import ConfigError
+from fedmarl.zenoh_bus import ZenohBus
 
 SUMMARY_EVERY_S = 1.0  # how often summary.json is looked at
 
@@ -142,9 +143,6 @@ def coordinator_endpoint(run_dir: Path, wait_s: float = 30.0) -> str:
 def open_bus(plan: Any, connect: list[str]) -> Any:
     """A Zenoh session of the ``observer`` identity: no listener, connected to ``connect``;
     TLS with the observer's certificate in a secure run (made from the run CA when missing)."""
-    from fedmarl import security
-    from fedmarl.zenoh_bus import ZenohBus
-
     t = plan.config.transport
     ident = None
     if t.secure:

@@ -24,8 +24,8 @@ KEEPALIVE_S = 1.0
 def make_app(observer: Any, fps: float = 15.0, poll_s: float = POLL_S):
     """The app over ``observer`` (a :class:`fedmarl.coordinator.watch.observer.Observer`), which
     it polls on its event loop (one thread: nothing else touches the model)."""
-    from fastapi import FastAPI, WebSocket, WebSocketDisconnect
-    from fastapi.responses import HTMLResponse, JSONResponse
+    from fastapi import FastAPI, WebSocket, WebSocketDisconnect  # lazy: the watch extra is optional
+    from fastapi.responses import HTMLResponse, JSONResponse  # lazy: the watch extra is optional
 
     model = observer.model
     page = PAGE.read_text(encoding="utf-8")

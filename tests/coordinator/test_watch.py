@@ -22,18 +22,20 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from fedmarl.coordinator import assemble
+from fedmarl.coordinator import build
+from fedmarl.coordinator import plan as planner
+from fedmarl.coordinator.debug import drive
 from fedmarl.coordinator.watch.model import WatchModel
 from fedmarl.coordinator.watch.observer import Observer
 
+from fedmarl import cli, keys, wire
 from fedmarl import config as fconfig
-from fedmarl import keys, wire
 from fedmarl.bus import MemoryBus, MemoryHub
 from tests.coordinator.conftest import ROOT, TINY, sets
 
 
 def _plan(extra=()):
-    return assemble.plan_from_config(fconfig.load_config(None, [*TINY, *extra]), None, "run")
+    return planner.plan_from_config(fconfig.load_config(None, [*TINY, *extra]), None, "run")
 
 
 def _state(plan, uav, tick, xy, epoch=0):
@@ -180,13 +182,11 @@ class _Recording:
 
 
 def test_an_observer_of_a_debug_swarm_sees_its_episodes_and_rounds_and_says_nothing(tmp_path):
-    from fedmarl.coordinator.debug import drive
-
-    plan = assemble.plan_new(None, TINY, tmp_path / "run", mode="debug")
+    plan = planner.plan_new(None, TINY, tmp_path / "run", mode="debug")
     hub = MemoryHub()
     buses = [MemoryBus(hub) for _ in range(len(plan.entities) + 1)]
-    coord = assemble.build_coordinator(plan, buses[0])
-    agents = [assemble.build_agent(plan, u, b) for u, b in zip(plan.entities, buses[1:])]
+    coord = build.build_coordinator(plan, buses[0])
+    agents = [build.build_agent(plan, u, b) for u, b in zip(plan.entities, buses[1:])]
     bus = _Recording(MemoryBus(hub))
     observer = Observer(plan, bus, plan.run_dir, model=WatchModel(plan, round_grace_s=0.0))
     frames = []
@@ -233,8 +233,6 @@ def test_an_observer_of_a_debug_swarm_sees_its_episodes_and_rounds_and_says_noth
 
 def test_watch_refuses_a_debug_run_and_a_missing_directory(tmp_path, capsys):
     pytest.importorskip("fastapi")
-    from fedmarl import cli
-
     assert cli.main(["debug", "--quiet", "--out", str(tmp_path / "d"), *sets(TINY, ["run.episodes=2"])]) == 0
     assert cli.main(["watch", str(tmp_path / "d"), "--port", "0"]) == 2
     assert "fedmarl debug" in capsys.readouterr().err
@@ -245,8 +243,6 @@ def test_watch_refuses_a_debug_run_and_a_missing_directory(tmp_path, capsys):
 
 
 def test_watch_without_its_extra_says_what_to_install(tmp_path, capsys, monkeypatch):
-    from fedmarl import cli
-
     monkeypatch.setitem(sys.modules, "fastapi", None)  # `import fastapi` raises ImportError
     assert cli.main(["watch", str(tmp_path)]) == 2
     assert "pip install 'fedmarl[watch]'" in capsys.readouterr().err
