@@ -343,9 +343,14 @@ def test_the_page_shows_a_real_run_live_in_a_browser_and_survives_its_end(tmp_pa
                 " episodes: w.episodes.length, rounds: w.rounds, status: w.status && w.status.status};"
             )
 
-        first = _until(lambda: (s := state())["frames"] >= 2 and s, 120, "frames on the page")
+        everyone = {"defender_0", "defender_1", "defender_2", "intruder_0"}
+
+        def all_heard():
+            s = state()
+            return s if s["last"] and {a["name"] for a in s["last"]["agents"]} == everyone else None
+
+        first = _until(all_heard, 120, "frames on the page with every UAV in them")
         assert first["status"] == "live"
-        assert {a["name"] for a in first["last"]["agents"]} == {"defender_0", "defender_1", "defender_2", "intruder_0"}
 
         def moved():
             s = state()
@@ -373,7 +378,7 @@ def test_the_page_shows_a_real_run_live_in_a_browser_and_survives_its_end(tmp_pa
         with open(out / "rounds.csv", newline="") as f:
             accepted = {int(r["round"]): int(r["accepted"]) for r in csv.DictReader(f)}
         assert again["rounds"] and all(accepted[p["round"]] == p["accepted"] for p in again["rounds"])
-        _no_observer_in(out / "events.jsonl", ["defender_0", "defender_1", "defender_2", "intruder_0"])
+        _no_observer_in(out / "events.jsonl", sorted(everyone))
         assert _stop(watch) == 0
     finally:
         browser.quit()
