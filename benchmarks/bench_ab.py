@@ -2,6 +2,10 @@
 
     .venv/bin/python benchmarks/bench_ab.py BEFORE_TREE AFTER_TREE [--pairs 12]
 
+Each tree runs under its own virtualenv's interpreter, ``TREE/.venv/bin/python``, in which that
+tree is installed (``python -m venv TREE/.venv && TREE/.venv/bin/pip install -e TREE``); a child
+checks that the ``fedmarl.sim`` it imported is the tree's.
+
 On a loaded 2-core machine the figures of `bench_sim.py` swing by more than a refactor changes
 them. Here each measurement is a short run in a fresh subprocess of one tree, the two trees
 alternate (ABBA order), and the figure is the median over pairs of after / before, so a slow
@@ -19,18 +23,16 @@ import argparse
 import os
 import statistics
 import subprocess
-import sys
 
-# One child run: `python bench_ab.py --child TREE PATH` prints one figure.
+# One child run, under the tree's own interpreter: `python -c _CHILD TREE PATH` prints one figure.
 _CHILD = r"""
-import sys, time
-root, path = sys.argv[1], sys.argv[2]
-sys.path.insert(0, root)
+import os, sys, time
+root, path = os.path.realpath(sys.argv[1]), sys.argv[2]
 import numpy as np
 from fedmarl import sim
 
 from fedmarl.sim.core import World
-assert sim.__file__.startswith(root), sim.__file__
+assert os.path.realpath(sim.__file__).startswith(root + os.sep), (sim.__file__, root)
 rng = np.random.default_rng(0)
 clock = time.process_time
 if path == "parallel":
@@ -78,10 +80,14 @@ PATHS = ("parallel", "process", "vector")
 
 def _one(tree: str, path: str) -> float:
     env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
-    out = subprocess.run([sys.executable, "-c", _CHILD, tree, path], capture_output=True, text=True, env=env)
+    out = subprocess.run([_python(tree), "-c", _CHILD, tree, path], capture_output=True, text=True, env=env)
     if out.returncode != 0:
         raise SystemExit(f"bench_ab: {path} in {tree} failed:\n{out.stderr.strip()}")
     return float(out.stdout)
+
+
+def _python(tree: str) -> str:
+    return os.path.join(tree, ".venv", "bin", "python")
 
 
 def main() -> None:
@@ -93,6 +99,11 @@ def main() -> None:
     for tree in (args.before, args.after):
         if not os.path.isfile(os.path.join(tree, "sim", "__init__.py")):
             ap.error(f"{tree} is not a source tree (no sim/__init__.py)")
+        if not os.path.isfile(_python(tree)):
+            ap.error(
+                f"{tree} has no .venv/bin/python; make one with the tree installed: "
+                f"python -m venv {tree}/.venv && {tree}/.venv/bin/pip install -e {tree}"
+            )
     for path in PATHS:
         before, after = [], []
         for k in range(args.pairs):

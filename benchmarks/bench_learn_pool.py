@@ -8,6 +8,8 @@ For each config: every learner of the swarm is fed one W-row batch per tick and 
 each update handed to a pool of ``--workers`` threads and awaited. Torch releases the GIL inside
 its kernels, so the ratio says how much of an update is kernel time that can overlap; the
 Python around the kernels (dispatch, autograd, the optimizer) runs one thread at a time.
+The swarm's plan and the learners' batches are bench_training.py's, imported from this folder
+(Python puts a script's own folder first on its path).
 """
 
 from __future__ import annotations
@@ -18,14 +20,9 @@ import statistics
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
-from pathlib import Path
 
 import numpy as np
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from bench_training import _transition, plan_of  # noqa: E402
+from bench_training import _transition, plan_of
 
 
 def learners_of(config: str):

@@ -1,6 +1,6 @@
 """Milliseconds per learner update and per policy inference, one CPU thread, papers' sizes.
 
-    PYTHONPATH=. .venv/bin/python benchmarks/bench_learners.py [--quick]
+    .venv/bin/python benchmarks/bench_learners.py [--quick]
 
 Sizes (the papers' networks and batches; observation/state widths are this project's
 scenarios or, where those are not fixed yet, stated guesses):

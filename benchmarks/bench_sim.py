@@ -26,14 +26,12 @@ import argparse
 import os
 import sys
 import time
-from pathlib import Path
 
 # One thread everywhere, before numpy / torch load their thread pools.
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS"):
     os.environ[_var] = "1"
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import numpy as np  # noqa: E402
+import numpy as np  # noqa: E402  (after the thread settings above)
 
 from fedmarl import sim  # noqa: E402
 

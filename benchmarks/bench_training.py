@@ -23,8 +23,9 @@ issue's bar) it prints
   over the bound. The bounds are timed in CPU seconds of this process (one thread: the same
   as wall seconds on a quiet machine), so they hold on a busy one too.
 
-With ``--base DIR`` every runtime figure is measured for that tree too (``PYTHONPATH=DIR``),
-the two interleaved repeat by repeat so that a busy machine slows both alike; ``x base`` is
+With ``--base DIR`` every runtime figure is measured for that tree too, with the interpreter
+of its own virtualenv (``DIR/.venv/bin/python``, in which DIR is installed: ``python -m venv
+DIR/.venv && DIR/.venv/bin/pip install -e DIR``), the two interleaved repeat by repeat so that a busy machine slows both alike; ``x base`` is
 the ratio of the medians. The machine this was written on has 2 CPUs shared with other jobs:
 read the ratios, not the absolute figures.
 """
@@ -44,7 +45,6 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 SHARED = "avoid_4uav+shared"
 EXTRA = {SHARED: ("avoid_4uav", ["fed.enabled=false", "learner.shared=true"], ("debug",))}
@@ -128,13 +128,27 @@ sys.exit(main(sys.argv[1:]))
 """
 
 
+def python_of(tree: Path) -> str:
+    """The interpreter that imports ``tree``'s fedmarl: this one for this tree, else the tree's
+    own ``.venv`` (where it is installed)."""
+    if tree.resolve() == ROOT:
+        return sys.executable
+    py = tree / ".venv" / "bin" / "python"
+    if not py.is_file():
+        raise SystemExit(
+            f"--base {tree}: no {py}; make one with fedmarl installed from that tree: "
+            f"python -m venv {tree}/.venv && {tree}/.venv/bin/pip install -e {tree}"
+        )
+    return str(py)
+
+
 def runtime_ws(tree: Path, mode: str, cfg_name: str, sets: list[str], ticks: int, timeout: float):
     """``(steady world-steps/s, world-steps per CPU second or None)`` of one `fedmarl MODE` run
     of ``tree``; None when it failed. The CPU figure is for debug only (one process)."""
     with tempfile.TemporaryDirectory(prefix="bench_training_") as d:
         out = Path(d) / "run"
         cmd = [
-            sys.executable,
+            python_of(tree),
             "-c",
             DRIVER,
             mode,
@@ -151,7 +165,7 @@ def runtime_ws(tree: Path, mode: str, cfg_name: str, sets: list[str], ticks: int
         ]
         for s in sets:
             cmd += ["--set", s]
-        env = dict(os.environ, PYTHONPATH=str(tree))
+        env = dict(os.environ)
         try:
             p = subprocess.run(cmd, cwd=str(tree), env=env, capture_output=True, text=True, timeout=timeout)
         except subprocess.TimeoutExpired:

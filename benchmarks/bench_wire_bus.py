@@ -19,15 +19,11 @@ import statistics
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from fedmarl import wire  # noqa: E402
-from fedmarl.zenoh_bus import ZenohBus, free_tcp_ports, tcp_endpoint  # noqa: E402
+from fedmarl import wire
+from fedmarl.zenoh_bus import ZenohBus, free_tcp_ports, tcp_endpoint
 
 W, D, OBS, ACT = 16, 5, 24, 2
 MB = 1024 * 1024
@@ -101,7 +97,7 @@ def echo(endpoint: str, shm: bool) -> None:
 def bench_zenoh(shm: bool, quick: bool) -> None:
     (port,) = free_tcp_ports(1)
     ep = tcp_endpoint(port)
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    env = dict(os.environ)
     child = subprocess.Popen(
         [sys.executable, __file__, "--echo", ep, "1" if shm else "0"], stdout=subprocess.PIPE, text=True, env=env
     )

@@ -19,7 +19,7 @@ it senses no hostile.
 
 Why these and not more (the paper gives only the tolerances, "retreating maneuvers" and "range
 optimization"; the rest is ours, chosen so that the levels are ordered by strength, issue 13,
-measured by `docs/results/dogfight/roundrobin.py`): the missile's seeker acquires less often
+measured by `scripts/dogfight/roundrobin.py`): the missile's seeker acquires less often
 the farther the target is off the nose at launch (`seeker_half_angle_deg`), so a wide firing
 tolerance buys volume of fire with duds; and a missile turns no faster than a fighter, so a
 beam turn started in time defeats it some of the time. A retreat that turns the tail to a
