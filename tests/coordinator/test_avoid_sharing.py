@@ -126,8 +126,8 @@ def test_eval_of_a_shared_learner_flies_it_for_every_uav_the_same_twice(tmp_path
 
 
 def test_eval_stops_once_every_world_has_played_its_episodes(tmp_path, monkeypatch):
-    # The committed 2-UAV policy (docs/results/avoid) flies home in ~40 of the 500 ticks.
-    trained = CONFIGS.parents[1] / "docs" / "results" / "avoid" / "avoid_mad3qn_n2_s0"
+    # The committed 2-UAV policy (Table 2's selected snapshot) flies home in ~40 of the 500 ticks.
+    trained = CONFIGS.parents[1] / "docs" / "results" / "avoid" / "avoid_mad3qn_n2_s0" / "checkpoints" / "best"
     short = evaluate.evaluate(trained, ["scenario.worlds=4"], episodes=8, out=tmp_path / "a")
     assert short["timing"]["world_steps"] < 4 * 200, "2 episodes per world, not 2 x 500 ticks"
     monkeypatch.setattr(evaluate, "STOP_WHEN_PLAYED", False)
@@ -136,7 +136,7 @@ def test_eval_stops_once_every_world_has_played_its_episodes(tmp_path, monkeypat
     assert full["metrics"] == short["metrics"] and full["rows"] == short["rows"]
 
 
-# Keys a table config may set differently from avoid_mad3qn_n6 (docs/results.md says why).
+# Keys a table config may set differently from avoid_mad3qn_n6 (docs/results/avoid.md says why).
 TABLE_KEYS = {
     "scenario.n_uavs",
     "learner.algo",

@@ -199,11 +199,3 @@ def test_a_config_from_before_the_modes_still_loads_and_the_old_values_are_refus
         load_config(None, ["fed.staleness=drop"])
 
 
-@pytest.mark.parametrize(
-    "cell", ["docs/results/fedmodes/async-loss/faults.fed.loss_p=0.3__seed=0", "docs/results/byzantine/1of3_honest_s0"]
-)
-def test_the_committed_studies_cells_evaluate_with_their_global_model(tmp_path, cell):
-    from fedmarl.coordinator.experiments import evaluate
-
-    res = evaluate.evaluate(ROOT / cell, ["scenario.worlds=2"], episodes=2, out=tmp_path / "e", policy="global")
-    assert res["episodes"] == 2

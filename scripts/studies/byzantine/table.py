@@ -4,11 +4,10 @@
     python scripts/studies/byzantine/table.py collect          # each finished cell's artifacts: docs/results/byzantine
     python scripts/studies/byzantine/table.py                  # results.csv, table.md and byzantine.png there
 
-Every sub-folder `<setting>_<cell>_s<seed>/` is what one cell left, laid out as a run directory
-`fedmarl eval --policy global` takes: `config.toml`, `summary.json`, the group's last global
-model (`checkpoints/round_<last>/uav.safetensors`), `eval_test/eval.json` (200 test episodes,
-seed 1000, every UAV flying the last global model) and `screen.json` (the update screen's
-counts over the run, from its rounds.csv). A row is one cell; each figure is the mean over its
+Every sub-folder `<setting>_<cell>_s<seed>/` is what one cell left: `config.toml`,
+`summary.json`, `eval_test/eval.json` (200 test episodes, seed 1000, every UAV flying the last
+global model) and `screen.json` (the update screen's counts over the run, from its rounds.csv);
+the trained models stay in runs/byzantine (``fedmarl eval CELL --policy global``). A row is one cell; each figure is the mean over its
 seeds with the 95 % Student-t half-width (n/a below two seeds).
 """
 
@@ -51,14 +50,7 @@ def collect(runs: Path = RUNS) -> None:
         for f in ("config.toml", "summary.json"):
             shutil.copy2(run / f, dst / f)
         shutil.copy2(run / "eval_test" / "eval.json", dst / "eval_test" / "eval.json")
-        last = max((d for d in (run / "checkpoints").glob("round_*") if d.is_dir()), key=lambda d: d.name)
-        shutil.copytree(last, dst / "checkpoints" / last.name)
-        # What `fedmarl eval --policy global` reads beside it: the pointer to the last global
-        # model and a member's checkpoint meta for the actor's shape (the weights stay behind).
-        shutil.copy2(run / "checkpoints" / "latest.json", dst / "checkpoints" / "latest.json")
-        for meta in sorted((run / "checkpoints" / "agents").glob("*/meta.json")):
-            (dst / "checkpoints" / "agents" / meta.parent.name).mkdir(parents=True, exist_ok=True)
-            shutil.copy2(meta, dst / "checkpoints" / "agents" / meta.parent.name / "meta.json")
+        # (no weights: docs/ keeps the study's tables and configs, under its size budget)
         with open(run / "rounds.csv", newline="") as f:
             rounds = list(csv.DictReader(f))
         screen = {k: sum(int(r[k] or 0) for r in rounds) for k in ("capped", "clipped", "rejected", "dropped")}

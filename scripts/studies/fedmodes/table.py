@@ -7,8 +7,8 @@
 Each sub-folder `<variant>-<factor>/` is what one `fedmarl sweep` left: its `results.csv` /
 `results.md` (mean and 95 % CI over the seeds per grid point, the last 20 % of each cell's
 episodes), `cells.csv` (one row per cell), `staleness.csv` (how many aggregated updates had
-each staleness, per cell, from its rounds.csv) and, per cell, the run directory `fedmarl eval`
-takes with `--policy global`: `config.toml`, `summary.json`, the group's final global model and each member's checkpoint meta (the actor's shape; its weights stay behind) under `checkpoints/`.
+each staleness, per cell, from its rounds.csv) and, per cell, its `config.toml` and
+`summary.json`. The trained models stay in runs/fedmodes (``fedmarl eval CELL --policy global``).
 The latency sweeps have no 0 point: it is the loss sweep's loss 0 cell (no fault at all).
 """
 
@@ -69,21 +69,7 @@ def collect(runs: Path = RUNS) -> None:
             out.mkdir()
             for f in ("config.toml", "summary.json"):
                 shutil.copy2(src / f, out / f)
-            pointer = src / "checkpoints" / "latest.json"
-            latest = json.loads(pointer.read_text()) if pointer.is_file() else {}  # none: no model was ever made
-            if latest:
-                (out / "checkpoints").mkdir()
-                shutil.copy2(pointer, out / "checkpoints" / "latest.json")
-            for entry in latest.values():
-                for key in ("file", "server_file"):
-                    if entry.get(key):
-                        (out / entry[key]).parent.mkdir(parents=True, exist_ok=True)
-                        shutil.copy2(src / entry[key], out / entry[key])
-            # `fedmarl eval --policy global` reads the actor's shape from a member's checkpoint meta
-            # (its weights stay behind: 264 kB a member)
-            for meta in sorted((src / "checkpoints" / "agents").glob("*/meta.json")):
-                (out / "checkpoints" / "agents" / meta.parent.name).mkdir(parents=True, exist_ok=True)
-                shutil.copy2(meta, out / "checkpoints" / "agents" / meta.parent.name / "meta.json")
+            # (no weights: docs/ keeps the study's tables and configs, under its size budget)
             counts = Counter(staleness_values(_read(src / "rounds.csv")))
             value = next(iter(cell["params"].values()))
             hist += [
