@@ -1,8 +1,8 @@
 """Work that the in-process agents of ``fedmarl debug`` share: done once per tick, not once per UAV.
 
 In ``fedmarl run`` every UAV process referees the joint truth, resets the worlds that ended
-and observes on its own: identical inputs, identical code, identical results (DESIGN.md, "The
-world"). In ``debug`` the same agents sit side by side in one interpreter and would repeat that
+and observes on its own: identical inputs, identical code, identical results (docs/internals.md,
+§1). In ``debug`` the same agents sit side by side in one interpreter and would repeat that
 work once per UAV. A :class:`TickShare`, handed to them by ``fedmarl.coordinator.debug.drive``,
 memoizes those pure functions. A result is reused only for inputs that are the same bytes as
 the ones it was computed from, so every agent gets exactly what it would have computed itself

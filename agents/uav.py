@@ -12,7 +12,7 @@ transitions come from ``fedmarl.agents.transitions``, the federation's rounds an
 ``fedmarl.agents.federation_client``, and what it receives from its mailbox (``fedmarl.mailbox``).
 Building an agent touches no network; :meth:`UavAgent.open` subscribes and declares its token.
 
-One tick ``t`` (DESIGN.md, "The world"):
+One tick ``t`` (docs/internals.md, §1, "One tick of the runtime"):
 1. publish the state message of tick t: own truth ``s_i(t)``, the action ``a_i(t-1)`` that led
    there, and the arrival observation ``ô_i(t-1)`` (what the critics' targets need of us);
 2. wait until every member's message of tick t is here (the physical barrier);

@@ -102,7 +102,7 @@ def _validate_shared(cfg: Config, mode: str) -> bool:
     The papers' shared network and replay exist only where the whole team lives in one
     process (debug), and there it replaces federation. Where every UAV is its own process
     (run, agent, coordinator), the team's federation stands in for it: ``fed.enabled`` must be
-    on, and its rounds (``fed.round_every_ticks``) should be frequent (docs/results.md says how
+    on, and its rounds (``fed.round_every_ticks``) should be frequent (docs/results/avoid.md says how
     often the avoid configs federate and why)."""
     shared = cfg.learner.params.get("shared", False)
     if not isinstance(shared, bool):

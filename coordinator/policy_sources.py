@@ -2,7 +2,8 @@
 
 A source (``resolve_source``) is a run directory, a directory of learner checkpoints (one per
 UAV: ``checkpoints/agents``, a snapshot, ``checkpoints/best``), one learner checkpoint, or a
-group's global model. ``trained_policies`` loads the inference-only policies it holds per
+group's global model; a zoo name ``zoo:<row>/<seed>`` (``fedmarl.coordinator.zoo``) stands for
+its entry's path. ``trained_policies`` loads the inference-only policies it holds per
 trained UAV (``fedmarl.agents.policy``: no learner, critic, buffer or noise), and ``assign``
 hands them to the UAVs of another plan: a UAV of the trained run flies its own, any other the
 k-th mod n of its team's (zero-shot team sizes).
@@ -26,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 from fedmarl.agents.checkpoint import read_meta
+from fedmarl.coordinator import zoo
 
 from fedmarl.config import ConfigError
 from fedmarl.rundir import RunDir
@@ -53,7 +55,9 @@ def _find_run_dir(p: Path) -> Path:
 
 
 def resolve_source(arg: str | Path) -> Source:
-    """Classify RUN_DIR|CHECKPOINT; FileNotFoundError naming the path when it is neither."""
+    """Classify RUN_DIR|CHECKPOINT (or a zoo name: its path); FileNotFoundError naming the path when it is neither."""
+    if zoo.is_ref(arg):
+        arg = zoo.lookup(arg).path
     p = Path(arg).resolve()
     if not p.exists():
         raise FileNotFoundError(f"{arg}: no such run directory or checkpoint")

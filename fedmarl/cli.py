@@ -8,7 +8,7 @@
     fedmarl certs DIR [--run CONFIG] [--set ...] [--host H ...]
     fedmarl sweep [CONFIG] --grid KEY=V1,V2,... [--seeds 0,1,2] [--mode run|debug] [--jobs J] [--out DIR]
     fedmarl sweep --eval RUN_DIR|CHECKPOINT [--episodes N] --grid KEY=V1,V2,... [--seeds S1,S2] [--jobs J]
-    fedmarl eval RUN_DIR|CHECKPOINT [--episodes N] [--seed S] [--set k=v ...] [--out DIR]
+    fedmarl eval RUN_DIR|CHECKPOINT|zoo:ROW/SEED [--episodes N] [--seed S] [--set k=v ...] [--out DIR]
     fedmarl select RUN_DIR [--episodes N] [--seed S] [--metric KEY]
     fedmarl report RUN_DIR... [--out DIR]
 
@@ -30,7 +30,7 @@ from fedmarl.agents.checkpoint import CheckpointError
 from fedmarl.agents.process import ignore_sigint_when_supervised, pin_to_cpus
 from fedmarl.config import ConfigError, shipped_configs
 from fedmarl.coordinator import plan as planner
-from fedmarl.coordinator import runners
+from fedmarl.coordinator import runners, zoo
 from fedmarl.coordinator.launcher import Launcher
 from fedmarl.keys import COORDINATOR
 from fedmarl.security import CertError, access_control, make_certs
@@ -183,17 +183,19 @@ def parser() -> argparse.ArgumentParser:
     p = sub.add_parser("eval", help="run a trained policy without learning and tabulate the outcomes")
     p.add_argument(
         "source",
-        metavar="RUN_DIR|CHECKPOINT",
+        metavar="RUN_DIR|CHECKPOINT|zoo:ROW/SEED",
         help="a run directory, a learner checkpoint (checkpoints/agents/<uav>), a directory of them "
-        "(checkpoints/best, checkpoints/snapshots/e_NNNNNNN) or a global model",
+        "(checkpoints/best, checkpoints/snapshots/e_NNNNNNN), a global model, or a published policy "
+        "of docs/results/zoo.toml by name, flown with the evaluation arguments of its figure",
     )
     _config_flags(p, positional=False)
-    p.add_argument("--episodes", type=int, default=100, help="evaluated episodes (default 100)")
-    p.add_argument("--seed", type=int, help="seed of the evaluation episodes (default: the run's seed + 1000)")
+    p.add_argument("--episodes", type=int, help="evaluated episodes (default 100, or the zoo entry's)")
+    p.add_argument(
+        "--seed", type=int, help="seed of the evaluation episodes (default: the run's seed + 1000, or the zoo entry's)"
+    )
     p.add_argument(
         "--policy",
         choices=("uav", "global"),
-        default="uav",
         help="each UAV's own learner (default) or its federation group's latest global model",
     )
     p.add_argument(
@@ -202,7 +204,10 @@ def parser() -> argparse.ArgumentParser:
         help="draw each action from a stochastic policy's distribution (PPO), as in training; "
         "default: its most likely action",
     )
-    p.add_argument("--out", metavar="DIR", help="output directory (default RUN_DIR/eval/<digest>)")
+    p.add_argument(
+        "--out", metavar="DIR", help="output directory (default RUN_DIR/eval/<digest>; zoo: runs/zoo/<row>_s<seed>/...)"
+    )
+    p.add_argument("--zoo", metavar="PATH", help="the zoo manifest (default: docs/results/zoo.toml, or $FEDMARL_ZOO)")
 
     p = sub.add_parser(
         "select", help="evaluate a run's snapshots on validation episodes, keep the best as checkpoints/best"
@@ -338,6 +343,16 @@ def _say(text: str) -> None:
 def cmd_sweep(args) -> int:
     from fedmarl.coordinator.experiments import sweep, tables  # lazy: the experiment tooling, not in a UAV process
 
+    if zoo.is_ref(args.eval_source):  # its evaluation arguments would not reach the cells
+        e = zoo.lookup(args.eval_source)
+        raise ConfigError(
+            "--eval",
+            f"{e.ref} is a zoo name; give its path and arguments: --eval {e.path} --episodes {e.episodes} "
+            f"--seeds {e.eval_seed}"
+            + (f" --policy {e.policy}" if e.policy != "uav" else "")
+            + (" --sample" if e.sample else "")
+            + "".join(f" --set {s}" for s in e.sets),
+        )
     sw = sweep.plan_sweep(
         args.config,
         args.grid,
@@ -363,15 +378,27 @@ def cmd_sweep(args) -> int:
 def cmd_eval(args) -> int:
     from fedmarl.coordinator.experiments import evaluate  # lazy: the experiment tooling, not in a UAV process
 
+    given = {"episodes": args.episodes, "seed": args.seed, "policy": args.policy, "sample": args.sample}
+    if zoo.is_ref(args.source):  # the entry's arguments, as if given here, then the user's own
+        entry = zoo.lookup(args.source, args.zoo)
+        kw = entry.eval_args(**given, sets=args.sets)
+        out = args.out or entry.default_out(kw)
+        _say(f"eval: {entry.ref} is {entry.path} ({entry.table}, docs/results/{entry.page})")
+    elif args.zoo:
+        raise ConfigError("--zoo", "goes with a zoo:<row>/<seed> SOURCE")
+    else:
+        episodes = evaluate.DEFAULT_EPISODES if args.episodes is None else args.episodes
+        kw = {**given, "source": args.source, "sets": args.sets, "episodes": episodes, "policy": args.policy or "uav"}
+        out = args.out
     try:
         res = evaluate.evaluate(
-            args.source,
-            args.sets,
-            episodes=args.episodes,
-            seed=args.seed,
-            out=args.out,
-            policy=args.policy,
-            sample=args.sample,
+            kw["source"],
+            kw["sets"],
+            episodes=kw["episodes"],
+            seed=kw["seed"],
+            out=out,
+            policy=kw["policy"],
+            sample=kw["sample"],
         )
     except CheckpointError as exc:
         return _fail(f"bad checkpoint: {exc}")

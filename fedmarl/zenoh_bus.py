@@ -7,9 +7,9 @@ peer is noticed within about a second. Publishers are declared once per key with
 back-pressure); our own bounded queues do the shedding on the receiving side, so a slow
 reader never stalls the Zenoh threads.
 
-Closing (see ZENOH-NOTES.md): subscribers, liveliness subscribers and tokens are undeclared
-before the session closes, and every bus still open at interpreter exit is closed by an
-``atexit`` hook, so a process never hangs at exit.
+Closing: subscribers, liveliness subscribers and tokens are undeclared before the session
+closes (a callback still declared then can hang the interpreter's exit), and every bus still
+open at interpreter exit is closed by an ``atexit`` hook, so a process never hangs at exit.
 """
 
 from __future__ import annotations
@@ -285,7 +285,7 @@ class ZenohBus:
         for q in subs:
             q._on_close = None
             q.close()
-        # Pitfall 1 of ZENOH-NOTES.md: callbacks still declared can hang exit; undeclare first.
+        # Callbacks still declared when the session closes can hang the exit: undeclare first.
         for z in zsubs:
             _quiet(z.undeclare)
         for t in tokens:

@@ -29,7 +29,7 @@ so medium's retreat stops at the beam; medium no longer retreats from a hostile 
 100 games, without it 43-40, before the beam). Hard aims at the target, not a lead point: the
 missile flies pure pursuit and its seeker is keyed to the target's angle off the nose, so a
 lead angle is an off-boresight launch (hard beat easy 45-33 leading, 57-21 not). The figures
-and the rest of what was tried: docs/results.md, "Results: air combat".
+and the rest of what was tried: docs/notebook/dogfight.md.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """`fedmarl eval`: fly a trained policy without learning and tabulate the scenario's outcomes.
 
-    fedmarl eval RUN_DIR|CHECKPOINT [--episodes N] [--seed S] [--set k=v ...] [--out DIR]
+    fedmarl eval RUN_DIR|CHECKPOINT|zoo:ROW/SEED [--episodes N] [--seed S] [--set k=v ...] [--out DIR]
 
 What is evaluated (``fedmarl.coordinator.policy_sources.resolve_source``):
 - a run directory: each learning UAV flies its own learner's actor (``checkpoints/agents/<uav>``),
@@ -11,7 +11,9 @@ What is evaluated (``fedmarl.coordinator.policy_sources.resolve_source``):
 - a directory of learner checkpoints, one per UAV (``checkpoints/agents``, a snapshot
   ``checkpoints/snapshots/e_0002000`` or ``checkpoints/best`` made by ``fedmarl select``): each
   learning UAV flies its own, as from a run directory;
-- a global model (``.../round_000012/defender.safetensors`` or the ``round_000012`` folder).
+- a global model (``.../round_000012/defender.safetensors`` or the ``round_000012`` folder);
+- ``zoo:<row>/<seed>``: a published policy of docs/results/zoo.toml (``fedmarl.coordinator.zoo``),
+  resolved to its path; ``fedmarl eval`` also applies the entry's evaluation arguments.
 The run's ``config.toml`` (found in the nearest parent) is the base config; ``--set`` changes
 it (faults, team size, worlds, ...). The policies are inference-only (``fedmarl.agents.policy``):
 no learner, critic, buffer or exploration noise is built.

@@ -1,7 +1,7 @@
 """The runtime in one process (the debug mode): agents and coordinator stepped by hand.
 
-These build the whole federation on the in-memory bus, as CONVENTIONS.md item 7 asks, so
-they can kill a member mid-run and look inside the learners.
+These build the whole federation on the in-memory bus, so they can kill a member mid-run and
+look inside the learners.
 """
 
 import numpy as np

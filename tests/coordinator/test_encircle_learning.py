@@ -1,4 +1,4 @@
-"""Slow: the encircle recipe learns to capture on 2v1 (issue 14; docs/results.md, "The configs").
+"""Slow: the encircle recipe learns to capture on 2v1 (docs/results/encircle.md, "The configs").
 
 Run with ``pytest tests/coordinator/test_encircle_learning.py -m slow`` (~6-12 min on one core).
 ``encircle_matd3_2v1`` (k = 4, γ 0.9 per second, OU σ 0.5, a collision that does not end the

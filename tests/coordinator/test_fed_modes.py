@@ -197,5 +197,3 @@ def test_a_config_from_before_the_modes_still_loads_and_the_old_values_are_refus
     )
     with pytest.raises(ConfigError, match="fed.staleness"):
         load_config(None, ["fed.staleness=drop"])
-
-

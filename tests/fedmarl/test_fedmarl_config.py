@@ -21,7 +21,7 @@ def test_default_config():
     assert c == load_config(None) == load_config("default")
     assert c.scenario.name == "encircle_v0" and c.scenario.worlds == 16
     # Table 3's limits are the scenario's own; a collision does not end the episode and costs 200
-    # per second of contact (docs/results.md, "The configs")
+    # per second of contact (docs/results/encircle.md, "The configs")
     assert c.scenario.params == {"n_defenders": 2, "n_intruders": 1, "collision_ends": False, "R_collision": 200.0}
     assert c.learner.algo == "matd3" and c.fed.enabled and c.fed.grouping == "team"
     assert c.learner.params == {
@@ -54,7 +54,7 @@ def _differ(a: str, b: str) -> set[str]:
 
 
 def test_the_default_run_is_a_shorter_table5_run_of_the_same_recipe():
-    """docs/results.md ("The configs"): the default run is encircle_matd3_2v1 with its own name and
+    """docs/results/encircle.md ("The configs"): the default run is encircle_matd3_2v1 with its own name and
     budget; the four Table 5 configs differ in the algorithm and the team size only (MATD3's
     twin-critic target weight is part of its algorithm: MADDPG has no twins to weigh)."""
     assert _differ("default", "encircle_matd3_2v1") == {"run.name", "run.episodes"}
