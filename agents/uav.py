@@ -34,6 +34,7 @@ One tick ``t`` (docs/internals.md, §1, "One tick of the runtime"):
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -85,6 +86,7 @@ class AgentSpec:
     fed_mode: str = "sync"  # sync rounds, or async / buffered folding (fed.mode; agents.federation_client)
     opponents: tuple[str, ...] = ()  # UAVs flown by a self-play copy: their returns stay out of mean_return
     decision_interval: int = 1  # physics ticks per decision of a learning entity (learner.decision_interval)
+    learner_every: int = 0  # world-episodes between learner summaries to the coordinator (log.learner_every; 0 = none)
 
 
 @dataclass
@@ -294,7 +296,9 @@ class UavAgent:
         self.ticks_run = 0
         self.compute_s = 0.0  # wall time inside our own tick work (publish + advance), for the sync-cost figure
         self.bad_messages = 0
-        self.stats: dict[str, float] = {}
+        self.stats: dict[str, float] = {}  # the latest gradient step's statistics
+        self._stat_sums: dict[str, list] = {}  # name -> [sum, count] since the last learner summary
+        self._stat_updates = 0
 
     @property
     def world(self) -> World | None:
@@ -505,10 +509,47 @@ class UavAgent:
         for `learn_pool` to finish it."""
         if self._pending_update is not None:
             pending, self._pending_update = self._pending_update, None
-            self.stats = pending.result() or self.stats
+            self._took(pending.result())
         if self._update_due:
             self._update_due = False
-            self.stats = self.learner.update() or self.stats
+            self._took(self.learner.update())
+
+    def _took(self, stats: dict | None) -> None:
+        """A gradient step's statistics (``{}``: none was due): the latest, and into the sums
+        of the next learner summary (finite values only: the wire carries no NaN)."""
+        if not stats:
+            return
+        self.stats = stats
+        if not self.spec.learner_every:
+            return
+        self._stat_updates += 1
+        sums = self._stat_sums
+        for k, v in stats.items():
+            v = float(v)
+            if math.isfinite(v):
+                acc = sums.get(k)
+                if acc is None:
+                    sums[k] = [v, 1]
+                else:
+                    acc[0] += v
+                    acc[1] += 1
+
+    def _learner_summary(self, t: int, before: int) -> dict | None:
+        """What goes to the coordinator once the world-episodes pass a multiple of
+        ``spec.learner_every`` (``before``: the count before this tick's episodes), if a
+        gradient step was taken since the last: the mean of each statistic over those steps."""
+        every = self.spec.learner_every
+        if not every or not self._stat_updates or self.prog.e_done // every <= before // every:
+            return None
+        names = sorted(self._stat_sums)[: wire.MAX_LEARNER_VALUES]
+        out = {
+            "episodes": int(self.prog.e_done),
+            "tick": int(t),
+            "updates": self._stat_updates,
+            "values": {k: self._stat_sums[k][0] / self._stat_sums[k][1] for k in names},
+        }
+        self._stat_sums, self._stat_updates = {}, 0
+        return out
 
     def _learn_soon(self) -> None:
         """Step 7: the pending gradient step now, or handed to `learn_pool`."""
@@ -700,9 +741,16 @@ class UavAgent:
     def _close_episodes(self, t: int, j_, ended: np.ndarray) -> None:
         if not ended.any():
             return
+        before = self.prog.e_done
         self.prog.e_done += int(ended.sum())
-        self._take_snapshot(self.prog.e_done - int(ended.sum()))
+        self._take_snapshot(before)
+        learner = self._learner_summary(t, before)
         if self.spec.uav != self.reporter:
+            if learner is not None:  # a learner's summary without rows
+                self._publish(
+                    keys.episodes(self.spec.run_id, self.spec.uav),
+                    wire.EpisodeReport(run=self.spec.run_id, sender=self.spec.uav, rows=[], learner=learner),
+                )
             return
         rows = []
         learners = [j for j in self.sc.learning if self.active[j] and self.ents[j] not in self.spec.opponents]
@@ -724,7 +772,7 @@ class UavAgent:
             rows.append(row)
         self._publish(
             keys.episodes(self.spec.run_id, self.spec.uav),
-            wire.EpisodeReport(run=self.spec.run_id, sender=self.spec.uav, rows=rows),
+            wire.EpisodeReport(run=self.spec.run_id, sender=self.spec.uav, rows=rows, learner=learner),
         )
 
     def _take_snapshot(self, before: int) -> None:

@@ -113,6 +113,7 @@ def build_agent(plan: Plan, uav: str, bus, policy=None, shared_learner=None):
         fed_mode=cfg.fed.mode,
         opponents=tuple(plan.opponents),
         decision_interval=plan.decision_interval,
+        learner_every=cfg.log.learner_every if learning and shared_learner is None else 0,
     )
     keeps = plan.rundir is not None and learning and shared_learner is None  # a shared learner: its first member
     saver = plan.rundir.agent_saver(uav) if keeps else None
@@ -142,7 +143,7 @@ def random_policy(plan: Plan, uav: str):
     return lambda obs: (lo + span * rng.random((len(obs),) + lo.shape)).astype(np.float32)
 
 
-def build_coordinator(plan: Plan, bus, on_progress=None):
+def build_coordinator(plan: Plan, bus, on_progress=None, loggers=None):
     cfg = plan.config
     kwargs = strategies.strategy_knobs(cfg.fed.strategy, cfg.fed)
     spec = CoordinatorSpec(
@@ -159,9 +160,16 @@ def build_coordinator(plan: Plan, bus, on_progress=None):
         deadline_s=cfg.fed.deadline_ms / 1000.0,
         checkpoint_every=cfg.run.checkpoint_every,
         fed=cfg.fed,
+        learners=tuple(u for u in plan.learning if u not in plan.opponents),
     )
     return Coordinator(
-        spec, bus, plan.rundir, fault_model=fault_model(plan), resume=plan.resume, on_progress=on_progress
+        spec,
+        bus,
+        plan.rundir,
+        fault_model=fault_model(plan),
+        resume=plan.resume,
+        on_progress=on_progress,
+        loggers=loggers,
     )
 
 

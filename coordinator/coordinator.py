@@ -24,7 +24,7 @@ from fedmarl.coordinator.federation import FederationServer, RoundState
 from fedmarl.coordinator.runfiles import EPISODE_KEY
 from fedmarl.sim.core import success_outcome
 
-from fedmarl import keys, wire
+from fedmarl import keys, strategies, wire
 from fedmarl.mailbox import Mailbox
 from fedmarl.screen import Screen, episode_row_problem
 
@@ -33,6 +33,8 @@ JOIN_WAIT_S = 5.0  # how long a restart waits for a UAV that is back (token seen
 EMPTY_WAIT_S = 3.0  # how long a swarm with every member gone waits for one to come back before it fails
 
 ROUND_KEY = ("group", "round")
+LEARNER_CSV = "learner.csv"  # the learners' summaries: one row per (UAV, world-episodes, statistic)
+LEARNER_KEY = ("uav", "episodes", "stat")
 EPISODES_AHEAD = 8  # how many episodes per world a member's counters may be past the rows held
 ROUNDS_AHEAD = 64  # how far past the rounds it has seen an update's round may be (a bound on what is held)
 
@@ -57,6 +59,8 @@ class CoordinatorSpec:
     fed: object | None = None
     """The ``[fed]`` config (``fedmarl.config.FedConfig``): its update screen (``max_update_norm``,
     ``update_norm``, ``norm_action``); ``None``: no norm bound."""
+    learners: tuple[str, ...] = ()
+    """The UAVs whose learner summaries (``EpisodeReport.learner``) are taken: the learning ones."""
 
 
 class Coordinator:
@@ -80,8 +84,10 @@ class Coordinator:
         resume: dict | None = None,
         clock: Callable[[], float] = time.monotonic,
         on_progress: Callable[[dict], None] | None = None,
+        loggers=None,
     ):
         self.spec = spec
+        self.loggers = loggers  # fedmarl.coordinator.loggers.Loggers, or None: the CSV files only
         self.bus = bus
         self.rd = rundir
         self.faults = fault_model
@@ -132,7 +138,9 @@ class Coordinator:
         self.start_tick = 0
         # The federation: every group's global model and server state (restored with the rows).
         self.fed = FederationServer.for_spec(spec, fault_model)
+        self._last_summary: dict[str, int] = {}  # UAV -> the world-episodes of its latest learner summary
         self._restore(resume)
+        self._e_done_start = self.e_done
         self.fed.start_tick = self.start_tick
         self.rd.event("start", members_expected=spec.expected, resume=resume is not None)
 
@@ -157,6 +165,9 @@ class Coordinator:
                 self.successes.append(self.success(row))
                 self.returns.append(float(row["mean_return"]))
                 self.last_tick = max(self.last_tick, int(row["end_tick"]))
+        for row in self.rd.read_csv(LEARNER_CSV):
+            u, e = row["uav"], int(row["episodes"])
+            self._last_summary[u] = max(self._last_summary.get(u, -1), e)
         old = self.rd.read_csv("rounds.csv")
         for row in old:
             self.next_round = max(self.next_round, int(row["round"]) + 1)
@@ -204,7 +215,10 @@ class Coordinator:
         for _, msg in self.mailbox.messages():
             busy = True
             if isinstance(msg, wire.EpisodeReport):
-                self._on_episodes(msg.rows)
+                if msg.rows:
+                    self._on_episodes(msg.rows)
+                if msg.learner is not None:
+                    self._on_learner(msg.sender, msg.learner)
             elif isinstance(msg, wire.LocalUpdate):
                 self._on_update(msg)
             elif isinstance(msg, wire.Control):
@@ -358,7 +372,38 @@ class Coordinator:
                 self.successes.append(self.success(row))
                 self.returns.append(float(row["mean_return"]))
                 self.last_tick = max(self.last_tick, int(row["end_tick"]))
+                if self.loggers:
+                    self._log_episode(row)
         self._progress()
+
+    def _log_episode(self, row: dict) -> None:
+        """One done row's numbers, at step = the world-episodes it completes, and the moving
+        averages the progress line shows."""
+        skip = {"world", "episode", "status", "end_tick", "mean_return"}
+        scalars = {k: v for k, v in row.items() if k not in skip}  # length, ends, outcomes, returns
+        scalars["return"] = row["mean_return"]
+        scalars["success"] = self.successes[-1]  # the scenario's (dogfight: a blue win)
+        scalars["success_ma100"] = float(np.mean(self.successes[-100:]))
+        scalars["return_ma100"] = float(np.mean(self.returns[-100:]))
+        self.loggers.log_scalars(self.e_done, scalars, "episode")
+
+    def _on_learner(self, sender: str, summary: dict) -> None:
+        """A learning UAV's learner summary: into learner.csv and the loggers. Only from a
+        learning UAV, at world-episodes past its last and within reach of the rows held."""
+        e = int(summary["episodes"])
+        if sender not in self.spec.learners:
+            self.screen.drop("learner", f"a learner summary from {sender}, which has no learner")
+            return
+        if e <= self._last_summary.get(sender, -1) or e > self.e_done + EPISODES_AHEAD * self.spec.worlds:
+            self.screen.drop("learner", f"summary of {sender} at {e} world-episodes (rows hold {self.e_done})")
+            return
+        self._last_summary[sender] = e
+        head = {"uav": sender, "episodes": e, "tick": summary["tick"], "updates": summary["updates"]}
+        rows = [{**head, "stat": k, "value": v} for k, v in summary["values"].items()]
+        if rows:
+            self.rd.append_csv(LEARNER_CSV, rows, key=LEARNER_KEY)
+        if self.loggers:
+            self.loggers.log_scalars(e, {"updates": summary["updates"], **summary["values"]}, f"learner/{sender}")
 
     def _on_update(self, msg) -> None:
         if msg.sender not in self.spec.groups.get(msg.group, ()):
@@ -405,6 +450,7 @@ class Coordinator:
     def _aggregate(self, rs: RoundState, members: list[str]) -> None:
         """Close a complete round (the federation server decides it in simulated time), publish
         its result, write its row, its screen entries and its checkpoint."""
+        before = self.globals.get(rs.group) if self.loggers else None
         out = self.fed.close(rs, members)
         self.bus.publish(
             keys.fed_global(self.spec.run_id, rs.group),
@@ -438,9 +484,44 @@ class Coordinator:
             self.rd.event("screened", group=rs.group, round=rs.round, uav=m, action=what, detail=detail)
         self.rounds_done += 1
         self.next_round = max(self.next_round, rs.round + 1)
+        if self.loggers:
+            self._log_round(rs, out, row, before)
         if out.new_model and self.spec.checkpoint_every and rs.round % self.spec.checkpoint_every == 0:
             self._checkpoint(rs.group)
         self._progress()
+
+    def _log_round(self, rs: RoundState, out, row: dict, before) -> None:
+        """A round's counts (rounds.csv's numbers, the screen's caps and clips), how far each
+        update and the new global model moved from the global before it (L2, over the averaged
+        tensors), and the coordinator's refusals so far by reason."""
+        scalars = {k: v for k, v in row.items() if isinstance(v, (int, float)) and k not in ("round", "tick")}
+        taus = [int(x.rsplit(":", 1)[1]) for x in str(row.get("staleness", "")).split()]
+        if taus:
+            scalars["staleness_mean"] = float(np.mean(taus))
+        if before is not None:
+            ref = before[1]
+            norms = [
+                strategies.update_distance(u.params, ref) for u in rs.updates.values() if set(ref) <= set(u.params)
+            ]
+            if norms:
+                scalars["update_norm_mean"] = float(np.mean(norms))
+                scalars["update_norm_max"] = float(np.max(norms))
+            if out.new_model and set(ref) <= set(out.params):
+                scalars["global_step_norm"] = strategies.update_distance(out.params, ref)
+        self.loggers.log_scalars(rs.round, scalars, f"round/{rs.group}")
+        if self.screen.drops:
+            self.loggers.log_scalars(self.e_done, dict(self.screen.drops), "refused")
+
+    def _log_end(self, comm: list[dict]) -> None:
+        """At the end: each link's counters (comm.csv's numbers) and every refusal by reason."""
+        for r in comm:
+            group = f"link/{r.get('class', 'link')}/{r.get('src', '?')}_to_{r.get('dst', '?')}"
+            nums = {k: v for k, v in r.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
+            self.loggers.log_scalars(self.e_done, nums, group)
+        self.loggers.log_scalars(self.e_done, dict(self.screen.drops), "refused")
+        for m, d in sorted(self._done.items()):
+            if d.get("dropped"):
+                self.loggers.log_scalars(self.e_done, d["dropped"], f"refused/{m}")
 
     def _checkpoint(self, group: str) -> None:
         """The group's global model and server state, unless this one is on disk already."""
@@ -460,6 +541,7 @@ class Coordinator:
         recent = self.successes[-100:]
         return {
             "episodes": self.e_done,
+            "episodes_this_session": self.e_done - self._e_done_start,
             "budget": self.spec.episodes_budget,
             "success_rate": float(np.mean(recent)) if recent else 0.0,
             "mean_return": float(np.mean(self.returns[-100:])) if self.returns else 0.0,
@@ -595,6 +677,8 @@ class Coordinator:
             comm.extend(self.faults.counter_rows())  # the uplinks of the federation
         if comm:
             self.rd.write_csv("comm.csv", comm)
+        if self.loggers:
+            self._log_end(comm)
         nxt = [d["next_episode"] for d in self._done.values() if "next_episode" in d]
         if self.status == "stopped" and nxt:
             self._write_aborted(np.max(nxt, axis=0))

@@ -18,6 +18,7 @@ import time
 
 from fedmarl.agents.process import can_pin, cpu_sets
 from fedmarl.coordinator.build import build_coordinator, open_bus
+from fedmarl.coordinator.loggers import open_loggers
 from fedmarl.coordinator.plan import Plan
 from fedmarl.coordinator.progress import Progress
 from fedmarl.coordinator.summary import write_summary
@@ -117,8 +118,9 @@ class Launcher:
         logs.mkdir(exist_ok=True)
         t0 = time.monotonic()
         coord = None
+        loggers = open_loggers(plan)
         try:
-            coord = build_coordinator(plan, bus, on_progress=self.progress)
+            coord = build_coordinator(plan, bus, on_progress=self.progress, loggers=loggers)
             procs = [{"role": "coordinator", "uav": None, "pid": os.getpid(), "endpoint": coord_ep}]
             for k, (u, cpus) in enumerate(zip(uavs, self.placement())):
                 connect = [coord_ep] + [eps[v] for v in uavs[:k]]
@@ -192,6 +194,7 @@ class Launcher:
             self._reap(timeout=10.0)
             signal.signal(signal.SIGINT, old)
             bus.close()
+            loggers.close()
 
     def _reap(self, timeout: float) -> None:
         deadline = time.monotonic() + timeout

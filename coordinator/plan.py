@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from fedmarl.agents.learners import learner_config_cls  # torch-free: the configs and the registry
+from fedmarl.coordinator.loggers import check as check_log_packages
 from fedmarl.coordinator.policy_sources import KEY as INIT_FROM
 from fedmarl.coordinator.policy_sources import Source, initial_policies, resolve_source
 from fedmarl.coordinator.runfiles import RunFiles
@@ -314,6 +315,7 @@ def plan_new(
     cfg = fconfig.load_config(source, sets)
     if mode == "agent":
         return plan_from_config(cfg, None, mode, run_id=run_id, uav=uav)
+    check_loggers(cfg)
     if out:
         run_dir = Path(out)
     else:
@@ -371,9 +373,15 @@ def plan_resume(run_dir: Path, sets, mode: str = "run") -> Plan:
         plan = plan_from_config(cfg, run_dir, mode)
         plan.rundir.write_text("config.toml", fconfig.dump_toml(cfg))
         plan.rundir.event("budget", episodes=cfg.run.episodes, max_ticks=cfg.run.max_ticks)
+    check_loggers(plan.config)
     plan.resume = plan.rundir.read_resume() or {}
     plan.rundir.event("resume", state=bool(plan.resume))
     return plan
+
+
+def check_loggers(cfg: Config) -> None:
+    """A ``[log]`` sink whose package is missing fails here, before anything runs."""
+    check_log_packages(cfg.log)
 
 
 def source_plan(arg: str | Path) -> tuple[Source, Plan]:

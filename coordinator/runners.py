@@ -12,6 +12,7 @@ import time
 from fedmarl.agents.process import cores, serve
 from fedmarl.coordinator.build import build_agent, build_coordinator, open_bus
 from fedmarl.coordinator.debug import drive
+from fedmarl.coordinator.loggers import open_loggers
 from fedmarl.coordinator.plan import SELF_PLAY_NEEDS, Plan
 from fedmarl.coordinator.progress import Progress
 from fedmarl.coordinator.summary import write_summary
@@ -27,9 +28,10 @@ def run_debug(plan: Plan, show_progress: bool = True) -> int:
     buses = [MemoryBus(hub) for _ in range(len(plan.entities) + 1)]
     progress = Progress(enabled=show_progress, every_episodes=plan.config.run.log_every)
     t0 = time.monotonic()
-    coord = build_coordinator(plan, buses[0], on_progress=progress)
     if plan.opponents and not plan.shared:
         raise ConfigError("run.self_play_every", SELF_PLAY_NEEDS)
+    loggers = open_loggers(plan)
+    coord = build_coordinator(plan, buses[0], on_progress=progress, loggers=loggers)
     built, team_learner, opponent = {}, {}, None
     for u, b in zip(plan.entities, buses[1:]):
         if u in plan.opponents:
@@ -67,6 +69,7 @@ def run_debug(plan: Plan, show_progress: bool = True) -> int:
         signal.signal(signal.SIGINT, old)
         for b in buses:
             b.close()
+        loggers.close()
     progress.close(coord.progress())
     write_summary(plan, coord, wall_s=time.monotonic() - t0)
     return exit_status(plan, coord)
@@ -119,13 +122,15 @@ def run_coordinator_only(plan: Plan, listen, connect, show_progress: bool = True
     t0 = time.monotonic()
     interrupted = []
     old = signal.signal(signal.SIGINT, lambda *a: interrupted.append(1))
+    loggers = open_loggers(plan)
     try:
-        coord = build_coordinator(plan, bus, on_progress=progress)
+        coord = build_coordinator(plan, bus, on_progress=progress, loggers=loggers)
         coord.spec.start_timeout_s = 3600.0
         coord.serve(stop_check=lambda: bool(interrupted))  # a stop finishes within 30 s (Coordinator)
     finally:
         signal.signal(signal.SIGINT, old)
         bus.close()
+        loggers.close()
     progress.close(coord.progress())
     write_summary(plan, coord, wall_s=time.monotonic() - t0)
     return exit_status(plan, coord)

@@ -37,6 +37,7 @@ __all__ = [
     "TransportConfig",
     "FaultsConfig",
     "RunConfig",
+    "LogConfig",
     "load_config",
     "loads_config",
     "dump_toml",
@@ -363,6 +364,44 @@ class RunConfig:
 
 
 @dataclass(frozen=True, kw_only=True)
+class LogConfig:
+    """``[log]``: where the run's scalars go. The CSV files are always written (``episodes.csv``,
+    ``rounds.csv``, ``comm.csv`` and ``learner.csv``); these add other sinks of the same scalars,
+    each a package of its own, checked before anything runs (``coordinator/loggers.py``)."""
+
+    tensorboard: bool = False
+    """TensorBoard event files in ``<run dir>/tb/``: per episode (step = completed world-episodes)
+    its return, success, length, outcomes, per-UAV returns and the moving averages of the
+    progress line; per federation round (step = round) the accepted, dropped, late, rejected,
+    stale and screened updates; per learner summary (step = world-episodes) each learning UAV's
+    losses, Q values or entropy; at the end each link's counters. Needs ``pip install
+    fedmarl[tb]``; ``tensorboard --logdir runs`` shows them."""
+    wandb: bool = False
+    """The same scalars to Weights & Biases (``pip install wandb``; ``wandb login`` or
+    ``WANDB_MODE=offline``), in project ``wandb_project``, run named after the run directory."""
+    wandb_project: str = "fedmarl"
+    """The W&B project of ``wandb``."""
+    mlflow: bool = False
+    """The same scalars to MLflow (``pip install mlflow``), as metrics of an MLflow run named after
+    the run directory, in experiment ``mlflow_experiment``."""
+    mlflow_experiment: str = "fedmarl"
+    """The MLflow experiment of ``mlflow``."""
+    mlflow_uri: str = ""
+    """The MLflow tracking URI; empty: MLflow's own default (``MLFLOW_TRACKING_URI`` or ``./mlruns``)."""
+    learner_every: int = 10
+    """World-episodes between the learner summaries each learning UAV sends the coordinator with
+    its episode reports: the mean of every statistic its learner returned (losses, Q values, PPO's
+    entropy, DQN's epsilon, ...) over its gradient steps since the last, into ``learner.csv`` and
+    every logger (0 = none). Never in ``episodes.csv`` or ``rounds.csv``."""
+
+    def __post_init__(self) -> None:
+        _at_least("learner_every", self.learner_every, 0)
+        for name in ("wandb_project", "mlflow_experiment"):
+            if not getattr(self, name).strip():
+                raise ConfigError(name, "expected a non-empty name")
+
+
+@dataclass(frozen=True, kw_only=True)
 class Config:
     """A whole run."""
 
@@ -378,6 +417,8 @@ class Config:
     """Link-fault models."""
     run: RunConfig = field(default_factory=RunConfig)
     """Run identity, budget and outputs."""
+    log: LogConfig = field(default_factory=LogConfig)
+    """Where the run's scalars go besides its CSV files."""
 
 
 # --------------------------------------------------------------------------- loading

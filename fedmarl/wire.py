@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import zlib
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
@@ -60,6 +61,7 @@ MAX_TEXT = 65536  # any other string
 MAX_DIMS = 8
 MAX_ITEMS = 1 << 20  # entries of any list or map
 MAX_DEPTH = 4  # nesting of Control.data values
+MAX_LEARNER_VALUES = 32  # statistics in one learner summary (EpisodeReport.learner)
 
 #: Allowed array dtypes, by wire name; all are carried little-endian.
 DTYPES: dict[str, np.dtype] = {
@@ -80,6 +82,7 @@ DTYPES: dict[str, np.dtype] = {
     )
 }
 _CODES: dict[np.dtype, str] = {dt: name for name, dt in DTYPES.items()}
+_STAT_NAME = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
 _F32 = np.dtype("<f4")
 _F64 = np.dtype("<f8")
 
@@ -381,6 +384,11 @@ class EpisodeReport(_Message):
     sender: str
     rows: list[dict[str, Any]]
     """Each a map of column name to None, bool, int, float or str."""
+    learner: dict[str, Any] | None = None
+    """A learning UAV's summary of its gradient steps since its last (``log.learner_every``):
+    ``{"episodes": e, "tick": t, "updates": n, "values": {name: mean}}`` — the swarm's completed
+    world-episodes and the tick it was made at, the steps it covers, the mean of each statistic
+    the learner returned over them (at most :data:`MAX_LEARNER_VALUES`, finite). ``None``: none."""
 
 
 MESSAGE_TYPES: dict[str, type] = {c.TYPE: c for c in (StateMsg, LocalUpdate, GlobalModel, Control, EpisodeReport)}
@@ -532,6 +540,8 @@ def _enc_control(m: Control) -> dict:
 def _enc_episodes(m: EpisodeReport) -> dict:
     d = _head(m)
     d["rows"] = _plain(m.rows, "rows", 0)
+    if m.learner is not None:
+        d["learner"] = _learner(_plain(m.learner, "learner", 0))
     return d
 
 
@@ -825,11 +835,38 @@ def _dec_episodes(m: dict) -> EpisodeReport:
     rows = _get(m, "rows")
     if type(rows) is not list:
         _fail("rows: expected a list of maps")
+    learner = m.get("learner")
     return EpisodeReport(
         run=_name(m, "run"),
         sender=_name(m, "sender"),
         rows=[_scalar_map(r, f"rows[{i}]", False) for i, r in enumerate(rows)],
+        learner=None if learner is None else _learner(learner),
     )
+
+
+def _learner(x: Any) -> dict:
+    """A learner summary checked (``EpisodeReport.learner``): three counters and at most
+    ``MAX_LEARNER_VALUES`` finite numbers under short names."""
+    if type(x) is not dict or set(x) != {"episodes", "tick", "updates", "values"}:
+        raise WireError(f"learner: expected a map of episodes, tick, updates and values, got {_show(x)}")
+    out: dict[str, Any] = {}
+    for k in ("episodes", "tick", "updates"):
+        v = x[k]
+        if type(v) is not int or not 0 <= v < 1 << 53:
+            raise WireError(f"learner.{k}: expected an int >= 0, got {_show(v)}")
+        out[k] = v
+    values = x["values"]
+    if type(values) is not dict or len(values) > MAX_LEARNER_VALUES:
+        raise WireError(f"learner.values: expected a map of at most {MAX_LEARNER_VALUES} numbers, got {_show(values)}")
+    vals = {}
+    for k, v in values.items():
+        if type(k) is not str or not _STAT_NAME.match(k):
+            raise WireError(f"learner.values: names are 1-64 letters, digits, '_', '.', '-', got {_show(k)}")
+        if type(v) not in (int, float) or not math.isfinite(v):
+            raise WireError(f"learner.values.{k}: expected a finite number, got {_show(v)}")
+        vals[k] = float(v)
+    out["values"] = vals
+    return out
 
 
 _DECODERS = {
@@ -939,6 +976,12 @@ def _samples() -> tuple:
             rows=[
                 {"world": 0, "episode": 3, "success": 1.0, "status": "done", "truncated": False, "capture_time": None}
             ],
+        ),
+        EpisodeReport(
+            run="demo",
+            sender="defender_1",
+            rows=[],
+            learner={"episodes": 20, "tick": 410, "updates": 37, "values": {"critic_loss": 0.25, "q1": -3.5}},
         ),
     )
 
