@@ -81,7 +81,7 @@ def parser() -> argparse.ArgumentParser:
         metavar="DIR",
         help="continue a stopped run from its last checkpoint; --set may then only extend run.episodes / run.max_ticks",
     )
-    p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.add_argument("--quiet", action="store_true", help="no progress bar or line")
 
     p = sub.add_parser("debug", help="the whole swarm in one process on the in-memory bus")
     _config_flags(p)
@@ -89,7 +89,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--resume", metavar="DIR", help="continue a stopped run (made by run or debug) from its last checkpoint"
     )
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--quiet", action="store_true", help="no progress bar or line")
 
     p = sub.add_parser("coordinator", help="only the coordinator (agents are started by hand)")
     _config_flags(p)
@@ -181,6 +181,9 @@ def parser() -> argparse.ArgumentParser:
         "a rerun with the same DIR skips finished cells",
     )
     p.add_argument("--results-only", action="store_true", help="only (re)write the results of finished cells")
+    p.add_argument(
+        "--quiet", action="store_true", help="no progress (bar, a line per cell); results and failures still"
+    )
 
     p = sub.add_parser("eval", help="run a trained policy without learning and tabulate the outcomes")
     p.add_argument(
@@ -210,6 +213,7 @@ def parser() -> argparse.ArgumentParser:
         "--out", metavar="DIR", help="output directory (default RUN_DIR/eval/<digest>; zoo: runs/zoo/<row>_s<seed>/...)"
     )
     p.add_argument("--zoo", metavar="PATH", help="the zoo manifest (default: docs/results/zoo.toml, or $FEDMARL_ZOO)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar or line (the table is still printed)")
 
     p = sub.add_parser(
         "select", help="evaluate a run's snapshots on validation episodes, keep the best as checkpoints/best"
@@ -218,6 +222,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=int, default=100, help="validation episodes per candidate (default 100)")
     p.add_argument("--seed", type=int, help="seed of the validation episodes (default: the run's seed + 2000)")
     p.add_argument("--metric", help="evaluation metric to maximise (default success_rate, else mean_return)")
+    p.add_argument("--quiet", action="store_true", help="no progress (bar, a line per candidate); the choice still")
 
     p = sub.add_parser("report", help="learning curves, a comparison table and best/worst trajectories of runs")
     p.add_argument("runs", nargs="+", metavar="RUN_DIR")
@@ -386,11 +391,12 @@ def cmd_sweep(args) -> int:
         res = tables.write_results(sw)
         _say(f"sweep: results in {res['csv']} and {res['md']}")
         return 0
-    return sweep.run_sweep(sw, say=_say)
+    return sweep.run_sweep(sw, say=_say, quiet=args.quiet)
 
 
 def cmd_eval(args) -> int:
     from fedmarl.coordinator.experiments import evaluate  # lazy: the experiment tooling, not in a UAV process
+    from fedmarl.coordinator.progress import Progress  # lazy: the experiment tooling, not in a UAV process
 
     given = {"episodes": args.episodes, "seed": args.seed, "policy": args.policy, "sample": args.sample}
     if zoo.is_ref(args.source):  # the entry's arguments, as if given here, then the user's own
@@ -413,6 +419,7 @@ def cmd_eval(args) -> int:
             out=out,
             policy=kw["policy"],
             sample=kw["sample"],
+            progress=Progress(enabled=not args.quiet, total=kw["episodes"], desc="eval"),
         )
     except CheckpointError as exc:
         return _fail(f"bad checkpoint: {exc}")
@@ -425,7 +432,9 @@ def cmd_select(args) -> int:
     from fedmarl.coordinator.experiments import selection  # lazy: the experiment tooling, not in a UAV process
 
     try:
-        res = selection.select(args.run_dir, episodes=args.episodes, seed=args.seed, metric=args.metric, say=_say)
+        res = selection.select(
+            args.run_dir, episodes=args.episodes, seed=args.seed, metric=args.metric, say=_say, quiet=args.quiet
+        )
     except CheckpointError as exc:
         return _fail(f"bad checkpoint: {exc}")
     _say(

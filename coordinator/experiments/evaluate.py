@@ -293,9 +293,10 @@ class _Recording:
 STOP_WHEN_PLAYED = True
 
 
-def run(ep: EvalPlan, recorder: TrajectoryRecorder | None = None) -> dict:
+def run(ep: EvalPlan, recorder: TrajectoryRecorder | None = None, progress=None) -> dict:
     """Run the evaluation, write ``eval.json`` / ``eval.md``; returns what eval.json holds plus
-    ``rows``, the evaluated episodes' ``episodes.csv`` rows."""
+    ``rows``, the evaluated episodes' ``episodes.csv`` rows. ``progress``: a
+    ``fedmarl.coordinator.progress.Progress`` shown the coordinator's progress (None: none)."""
     import torch  # lazy: torch, which the tooling that only plans or reads evaluations never loads
 
     plan = ep.plan
@@ -303,7 +304,7 @@ def run(ep: EvalPlan, recorder: TrajectoryRecorder | None = None) -> dict:
     hub = MemoryHub()
     buses = [MemoryBus(hub) for _ in range(len(plan.entities) + 1)]
     t0 = time.monotonic()
-    coord = build_coordinator(plan, buses[0])
+    coord = build_coordinator(plan, buses[0], on_progress=progress)
     agents = []
     for i, (u, b) in enumerate(zip(plan.entities, buses[1:])):
         p = plan
@@ -327,6 +328,8 @@ def run(ep: EvalPlan, recorder: TrajectoryRecorder | None = None) -> dict:
     finally:
         for b in buses:
             b.close()
+        if progress is not None:
+            progress.close(coord.progress())
     wall = time.monotonic() - t0
     summary = write_summary(plan, coord, wall_s=wall)
     rows = selected_rows(plan.rundir.read_csv("episodes.csv"), ep.per_world, ep.episodes)
@@ -409,6 +412,7 @@ def evaluate(
     policy: str = "uav",
     recorder: TrajectoryRecorder | None = None,
     sample: bool = False,
+    progress=None,
 ) -> dict:
     """:func:`prepare` then :func:`run`."""
-    return run(prepare(arg, sets, episodes, seed, out, policy, sample), recorder)
+    return run(prepare(arg, sets, episodes, seed, out, policy, sample), recorder, progress)

@@ -28,6 +28,7 @@ from pathlib import Path
 
 from fedmarl.coordinator.experiments import evaluate
 from fedmarl.coordinator.experiments.plots import metric_vs_param
+from fedmarl.coordinator.progress import Bar
 from fedmarl.coordinator.runfiles import replace_dir
 
 from fedmarl import config as fconfig
@@ -57,20 +58,8 @@ def candidates(run_dir: Path) -> list[tuple[str, Path, int | None]]:
     return out
 
 
-def select(run_dir, episodes: int = 100, seed: int | None = None, metric: str | None = None, say=print) -> dict:
-    """Evaluate every candidate of ``run_dir``, copy the best to ``checkpoints/best``; returns
-    what selection.json holds."""
-    run_dir = Path(run_dir).resolve()
-    if not (run_dir / "config.toml").is_file():
-        raise FileNotFoundError(f"{run_dir}: not a run directory (no config.toml)")
-    cands = candidates(run_dir)
-    if not cands:
-        raise FileNotFoundError(
-            f"{run_dir}: no learner checkpoints to choose from (train with run.snapshot_every > 0 to keep snapshots)"
-        )
-    cfg = fconfig.load_config(run_dir / "config.toml")
-    s = cfg.run.seed + VALIDATION_SEED_OFFSET if seed is None else int(seed)
-    rows = []
+def _evaluate_all(cands, rows: list, episodes: int, s: int, metric: str | None, run_dir: Path, bar) -> None:
+    """Every candidate on the validation episodes, a row each into ``rows``."""
     for i, (label, path, e_done) in enumerate(cands):
         res = evaluate.evaluate(path, [], episodes=episodes, seed=s, out=run_dir / "select" / label)
         m = res["metrics"]
@@ -87,7 +76,32 @@ def select(run_dir, episodes: int = 100, seed: int | None = None, metric: str | 
                 "path": str(path),
             }
         )
-        say(f"select: {i + 1}/{len(cands)} {label}: {key} {m[key]:.4g}")
+        bar.say(f"select: {i + 1}/{len(cands)} {label}: {key} {m[key]:.4g}")
+        bar.update(1)
+
+
+def select(
+    run_dir, episodes: int = 100, seed: int | None = None, metric: str | None = None, say=print, quiet: bool = False
+) -> dict:
+    """Evaluate every candidate of ``run_dir``, copy the best to ``checkpoints/best``; returns
+    what selection.json holds. Its progress (a bar over the candidates on a terminal, a line per
+    candidate) goes to ``say``, none of it with ``quiet``."""
+    run_dir = Path(run_dir).resolve()
+    if not (run_dir / "config.toml").is_file():
+        raise FileNotFoundError(f"{run_dir}: not a run directory (no config.toml)")
+    cands = candidates(run_dir)
+    if not cands:
+        raise FileNotFoundError(
+            f"{run_dir}: no learner checkpoints to choose from (train with run.snapshot_every > 0 to keep snapshots)"
+        )
+    cfg = fconfig.load_config(run_dir / "config.toml")
+    s = cfg.run.seed + VALIDATION_SEED_OFFSET if seed is None else int(seed)
+    rows = []
+    bar = Bar(len(cands), "snapshot", desc="select", enabled=not quiet, say=say)
+    try:
+        _evaluate_all(cands, rows, episodes, s, metric, run_dir, bar)
+    finally:
+        bar.close()
     best = max(range(len(rows)), key=lambda i: (rows[i]["value"], rows[i]["mean_return"], i))
     chosen = rows[best]
     replace_dir(run_dir / "checkpoints" / "best", lambda tmp: shutil.copytree(chosen["path"], tmp))

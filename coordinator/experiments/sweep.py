@@ -76,6 +76,7 @@ from fedmarl.coordinator.experiments.grid import (
 from fedmarl.coordinator.experiments.tables import write_results
 from fedmarl.coordinator.plan import plan_from_config
 from fedmarl.coordinator.policy_sources import resolve_source
+from fedmarl.coordinator.progress import Bar, hms
 
 from fedmarl import config as fconfig
 from fedmarl.config import ConfigError
@@ -405,9 +406,12 @@ def _record_attempt(cell: Cell, action: str, rc: int, wall: float, status: str, 
     RunDir(cell.dir).write_json_atomic(CELL_JSON, meta)
 
 
-def run_sweep(sw: Sweep, say=print) -> int:
+def run_sweep(sw: Sweep, say=print, quiet: bool = False) -> int:
     """Run every unfinished cell (``sw.jobs`` at a time), then write the results. Exit code:
-    0 when every cell completed, 1 when some failed, 130 when interrupted."""
+    0 when every cell completed, 1 when some failed, 130 when interrupted. Its progress (a bar
+    over the cells on a terminal, a line per cell started and finished) goes to ``say``, none
+    of it with ``quiet``; the results' line and the failures always."""
+
     sw.root.mkdir(parents=True, exist_ok=True)
     _check_manifest(sw)
     status = {c.name: cell_status(c, sw.eval) for c in sw.cells}
@@ -417,10 +421,13 @@ def run_sweep(sw: Sweep, say=print) -> int:
             raise ConfigError("--out", f"{c.dir} was made with overrides {meta.get('overrides')}, not {c.sets}")
     write_manifest(sw, status)
     todo = [c for c in sw.cells if status[c.name] != "completed"]
-    say(
+    bar = Bar(len(todo), "cell", desc="sweep", enabled=not quiet, say=say)
+    tell = bar.say
+    tell(
         f"sweep: {len(sw.cells)} cells in {sw.root} ({len(sw.cells) - len(todo)} done before, {len(todo)} to run; "
         f"mode {sw.mode}, {sw.jobs} at a time)"
     )
+    t_start = time.monotonic()
     interrupted = []
     old = signal.signal(signal.SIGINT, lambda *a: interrupted.append(1))
     running: list[_Running] = []
@@ -456,7 +463,7 @@ def run_sweep(sw: Sweep, say=print) -> int:
                     preexec_fn=pin,
                 )
                 running.append(_Running(c, proc, action, time.monotonic(), log, slot))
-                say(f"sweep: {action} {c.name}")
+                tell(f"sweep: {action} {c.name}")
             time.sleep(0.05)
             for r in list(running):
                 rc = r.proc.poll()
@@ -470,18 +477,24 @@ def run_sweep(sw: Sweep, say=print) -> int:
                 _record_attempt(r.cell, r.action, rc, wall, st, r.proc.args)
                 finished += 1
                 head = f"sweep: [{finished}/{len(todo)}] {r.cell.name}"
+                left = len(todo) - finished
+                eta = f"; ETA {hms((time.monotonic() - t_start) / finished * left)}" if left else ""
                 if st == "completed":
                     s = _brief(sw, r.cell)
-                    say(
+                    tell(
                         f"{head}: completed in {wall:.1f}s, {s.get('episodes', '?')} episodes, "
                         f"success {s['success_rate']:.3f}, return {s['mean_return']:.2f}"
                         + (f", {s['rounds']} rounds" if "rounds" in s else "")
+                        + eta
                     )
                 else:
                     failed.append(r.cell)
-                    say(f"{head}: {st} (exit {rc}) after {wall:.1f}s; see {r.cell.dir / CELL_LOG}")
+                    msg = f"{head}: {st} (exit {rc}) after {wall:.1f}s; see {r.cell.dir / CELL_LOG}"
+                    tell(msg, always=True)
+                bar.update(1, postfix=f"{len(failed)} failed" if failed else None)
                 write_manifest(sw, status)
     finally:
+        bar.close()
         signal.signal(signal.SIGINT, old)
         if running:
             _stop(running, say)

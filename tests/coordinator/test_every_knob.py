@@ -33,6 +33,13 @@ BASE = ["learner.buffer_size=4096", "learner.learning_starts=1000", "scenario.n_
 OUTPUT_ONLY = {
     "run.out": "the directory that holds run directories (where the files go, not what runs)",
     "run.log_every": "how often a progress line is written to a log (test_log_every_spaces_the_plain_progress_lines)",
+    # where the scalars go besides the CSV files (tests/coordinator/test_loggers.py)
+    "log.tensorboard": "TensorBoard event files in the run directory (test_debug_writes_event_files_*)",
+    "log.wandb": "the scalars to W&B (test_wandb_and_mlflow_get_every_scalar)",
+    "log.wandb_project": "the W&B project (test_wandb_and_mlflow_get_every_scalar)",
+    "log.mlflow": "the scalars to MLflow (test_wandb_and_mlflow_get_every_scalar)",
+    "log.mlflow_experiment": "the MLflow experiment (test_wandb_and_mlflow_get_every_scalar)",
+    "log.mlflow_uri": "the MLflow tracking URI (test_wandb_and_mlflow_get_every_scalar)",
 }
 
 NOT_OURS: set[str] = set()  # keys another issue owns (none now)
