@@ -299,6 +299,7 @@ class UavAgent:
         self.stats: dict[str, float] = {}  # the latest gradient step's statistics
         self._stat_sums: dict[str, list] = {}  # name -> [sum, count] since the last learner summary
         self._stat_updates = 0
+        self._last_summary: int | None = None  # the world-episodes of the last one sent
 
     @property
     def world(self) -> World | None:
@@ -500,6 +501,7 @@ class UavAgent:
                 ticks_run=self.ticks_run,
                 run_wall_s=busy_s,
                 compute_s=self.compute_s,
+                last_summary=self._last_summary,
                 **self._where(),
             )
         )
@@ -549,6 +551,7 @@ class UavAgent:
             "values": {k: self._stat_sums[k][0] / self._stat_sums[k][1] for k in names},
         }
         self._stat_sums, self._stat_updates = {}, 0
+        self._last_summary = out["episodes"]
         return out
 
     def _learn_soon(self) -> None:

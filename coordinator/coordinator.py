@@ -661,9 +661,17 @@ class Coordinator:
 
     def _rows_in(self) -> bool:
         """Every episode the members counted as done has its row here: the reporter's last rows
-        travel on another key than its Done record, and under load they can come after it."""
+        travel on another key than its Done record, and under load they can come after it;
+        and every learner summary a member says it sent."""
         counted = [int(d["e_done"]) for d in self._done.values() if "e_done" in d]
-        return not counted or self.e_done >= max(counted)
+        if counted and self.e_done < max(counted):
+            return False
+        # and so does each learner's last summary (another key again)
+        return all(
+            self._last_summary.get(m, -1) >= int(d["last_summary"])
+            for m, d in self._done.items()
+            if d.get("last_summary") is not None
+        )
 
     def _close(self) -> None:
         if self.status == "running":

@@ -367,6 +367,7 @@ class Done(ControlRecord):
     ticks_run: int | None = _opt(NAT)
     run_wall_s: float | None = _opt(NUM)
     compute_s: float | None = _opt(NUM)
+    last_summary: int | None = _opt(NAT)  # the world-episodes of its last learner summary (EpisodeReport.learner)
 
 
 CONTROL_RECORDS: dict[str, type[ControlRecord]] = {

@@ -417,3 +417,41 @@ def test_a_crc_entry_that_is_not_last_or_not_an_int_is_refused():
     with pytest.raises(WireError, match="crc"):
         wire.decode(_bad({**m, "crc": "x"}))
     assert wire.decode(_bad(m)) == wire.SAMPLE_MESSAGES[1]  # none: a third party's map, unchecked
+
+
+def _summary(**kw):
+    s = {"episodes": 20, "tick": 410, "updates": 37, "values": {"critic_loss": 0.25, "q1": -3.5}}
+    s.update(kw)
+    return s
+
+
+@pytest.mark.parametrize(
+    "summary, why",
+    [
+        (_summary(values={f"s{i}": 1.0 for i in range(wire.MAX_LEARNER_VALUES + 1)}), "at most"),
+        (_summary(values={"loss": float("nan")}), "finite"),
+        (_summary(values={"loss": float("inf")}), "finite"),
+        (_summary(values={"loss": "high"}), "finite"),
+        (_summary(values={"a b": 1.0}), "names"),
+        (_summary(values={"x" * 65: 1.0}), "names"),
+        (_summary(updates=-1), "updates"),
+        (_summary(episodes=1.5), "episodes"),
+        ({"episodes": 1, "tick": 1, "values": {}}, "episodes, tick, updates and values"),
+        (_summary(extra=1), "episodes, tick, updates and values"),
+    ],
+)
+def test_a_learner_summary_is_bounded_and_checked_both_ways(summary, why):
+    """The summary a learning UAV sends with its episode reports: three counters and a few
+    finite numbers under short names, refused by the encoder and, from a third party, the decoder."""
+    msg = wire.EpisodeReport(run="r", sender="defender_0", rows=[], learner=summary)
+    with pytest.raises(WireError, match=why):
+        wire.encode(msg)
+    raw = {"v": 1, "type": "episodes", "run": "r", "sender": "defender_0", "rows": [], "learner": summary}
+    with pytest.raises(WireError, match=why):
+        wire.decode(msgpack.packb(raw, use_bin_type=True))
+
+
+def test_a_report_without_a_learner_summary_has_no_learner_key():
+    msg = wire.EpisodeReport(run="r", sender="defender_0", rows=[{"world": 0}])
+    assert "learner" not in msgpack.unpackb(wire.encode(msg))
+    assert wire.decode(wire.encode(msg)).learner is None
