@@ -13,7 +13,7 @@ $(VENV)/.installed: pyproject.toml requirements/torch-cpu.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -c "import torch" 2>/dev/null || $(PY) -m pip install -q $(TORCH_SPEC)
-	$(PY) -m pip install -q -e ".[test,watch]"
+	$(PY) -m pip install -q -e ".[test,watch,tb]"
 	touch $@
 
 run: setup

@@ -99,7 +99,10 @@ SPECIAL = {  # TOML literals to try, where the generic rule below does not fit
     "run.max_ticks": ["100"],
     "run.save_buffers": ['"always"', '"never"'],
     "run.pin_cpus": ['"always"', '"never"'],
-    "run.init_from": ['"/nonexistent/run"'],  # (a real source: tests/coordinator/test_warm_start.py)
+    "run.init_from": ['"/nonexistent/run"'],
+    "log.wandb_project": ['"other"'],
+    "log.mlflow_experiment": ['"other"'],
+    "log.mlflow_uri": ['"file:///tmp/mlruns"'],  # (a real source: tests/coordinator/test_warm_start.py)
     "faults.links": ['[{src = "defender_0", latency_ms = 200.0}]'],
     "faults.blackouts": ['[{nodes = ["defender_0"], windows = [[1.0, 2.0]]}]'],
     "faults.partitions": ['[{groups = [["defender_0"], ["defender_1"]], start_s = 1.0, end_s = 3.0}]'],

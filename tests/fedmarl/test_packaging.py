@@ -20,7 +20,7 @@ REPO = Path(__file__).resolve().parents[2]
 def wheel(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("dist")
     p = subprocess.run(
-        [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w", str(out), str(REPO)],
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-w", str(out), str(REPO)],
         capture_output=True,
         text=True,
         timeout=300,
@@ -28,8 +28,19 @@ def wheel(tmp_path_factory) -> Path:
     if p.returncode != 0 and "No module named pip" in p.stderr:
         pytest.skip("this interpreter has no pip to build a wheel with")
     assert p.returncode == 0, p.stderr
+    (out / "build.log").write_text(p.stdout + p.stderr)
     (whl,) = out.glob("fedmarl-*.whl")
     return whl
+
+
+def test_the_build_warns_of_nothing(wheel):
+    """No deprecation or configuration warning of setuptools (an SPDX license, every package listed)."""
+    log = (wheel.parent / "build.log").read_text()
+    assert not [ln for ln in log.splitlines() if "Warning" in ln], log
+    with zipfile.ZipFile(wheel) as z:
+        meta = z.read(next(n for n in z.namelist() if n.endswith(".dist-info/METADATA"))).decode()
+        assert "License-Expression: Apache-2.0" in meta and "License-File: LICENSE" in meta
+        assert any(n.endswith(".dist-info/licenses/LICENSE") for n in z.namelist())
 
 
 def test_the_wheel_installs_one_top_level_module(wheel):
