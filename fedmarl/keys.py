@@ -6,7 +6,7 @@ Everything of run ``<run>`` lives under ``fedmarl/<run>/``::
     fed/up/<group>/<uav>     LocalUpdate of one member
     fed/global/<group>       GlobalModel of one group
     ctl/<sender>/<kind>      Control messages of one sender (``coordinator`` or a UAV): start, stop, ready, ...
-    episodes/<uav>           EpisodeReport rows of the UAV that reports them
+    episodes/<uav>           EpisodeReport rows of the UAV that reports them, and learner summaries
     alive/<uav>              liveliness token of one process (``coordinator`` for the coordinator)
 
 Names (run, UAV, group, kind) are single key chunks of letters, digits, ``_``, ``.`` and ``-``;
