@@ -8,7 +8,8 @@ off and on alternate (ABBA order), so a slow spell of a shared machine hits both
 figures are each run's ``summary.json``: ``world_steps_per_s`` (wall time of the whole run,
 start-up included) and ``steady_world_steps_per_s`` (the UAVs' own ticks, first to last), the
 median of each side and the ratio on / off. Learner summaries (``log.learner_every``, on by
-default) are sent in both: what differs is the event files alone.
+default) are sent in both: what differs is the event files alone. Then, in this process, the
+coordinator's CPU time per episode for its TensorBoard scalars beside its episodes.csv append.
 """
 
 from __future__ import annotations
@@ -55,6 +56,47 @@ def one(out: Path, tensorboard: bool, episodes: int) -> dict:
     }
 
 
+def per_call(root: Path, n: int = 2000) -> dict:
+    """The coordinator's own cost of one episode's scalars: ``Loggers.log_scalars`` into a
+    TensorBoard writer beside the episodes.csv append of the same row (the peer: what every run
+    pays), both in CPU µs per episode, in this process."""
+    from fedmarl.coordinator.loggers import Loggers, TensorBoardLogger
+    from fedmarl.coordinator.runfiles import RunFiles
+
+    d = root / "per-call"
+    if d.exists():
+        shutil.rmtree(d)
+    row = {
+        "world": 0,
+        "episode": 0,
+        "status": "done",
+        "end_tick": 200,
+        "length": 200,
+        "terminated": True,
+        "truncated": False,
+        "mean_return": -12.5,
+        **{k: 0.0 for k in ("success", "collision", "intrusion", "timeout")},
+        "capture_time": float("nan"),
+        "return_defender_0": -12.0,
+        "return_defender_1": -13.0,
+    }
+    rf = RunFiles(d, episode_columns=list(row))
+    lg = Loggers([TensorBoardLogger(d / "tb")])
+    skip = {"world", "episode", "status", "end_tick", "mean_return"}
+    t0 = time.process_time()
+    for k in range(n):
+        rf.append_csv("episodes.csv", [{**row, "episode": k}], key=("world", "episode"))
+    csv_us = (time.process_time() - t0) / n * 1e6
+    t0 = time.process_time()
+    for k in range(n):
+        scalars = {c: v for c, v in row.items() if c not in skip}
+        scalars.update({"return": -12.5, "success": 0.0, "success_ma100": 0.1, "return_ma100": -12.0})
+        lg.log_scalars(k + 1, scalars, "episode")
+    lg.close()  # (the writer's thread writes; closing waits for it, so its work is in the figure)
+    tb_us = (time.process_time() - t0) / n * 1e6
+    return {"episodes": n, "csv_append_us": round(csv_us, 1), "tensorboard_us": round(tb_us, 1)}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--episodes", type=int, default=160, help="world-episodes per run (default 160)")
@@ -76,12 +118,18 @@ def main() -> int:
             f"event files {r['event_bytes']} B",
             flush=True,
         )
+    pc = per_call(root)
+    print(
+        f"\nper episode, CPU in this process: episodes.csv append {pc['csv_append_us']:.1f} µs, "
+        f"TensorBoard scalars {pc['tensorboard_us']:.1f} µs ({pc['episodes']} episodes)"
+    )
     print(f"\ndefault config, run.episodes={a.episodes}, {a.repeats} runs per side, interleaved")
     for key in ("world_steps_per_s", "steady_world_steps_per_s"):
         off = statistics.median(r[key] for r in runs if not r["tensorboard"] and r[key])
         on = statistics.median(r[key] for r in runs if r["tensorboard"] and r[key])
         print(f"{key:26s} median off {off:9.1f}  on {on:9.1f}  on/off {on / off:.3f}")
-    (root / "bench_logging.json").write_text(json.dumps({"episodes": a.episodes, "runs": runs}, indent=1) + "\n")
+    out = {"episodes": a.episodes, "runs": runs, "per_call": pc}
+    (root / "bench_logging.json").write_text(json.dumps(out, indent=1) + "\n")
     return 0
 
 

@@ -139,6 +139,7 @@ class Coordinator:
         # The federation: every group's global model and server state (restored with the rows).
         self.fed = FederationServer.for_spec(spec, fault_model)
         self._last_summary: dict[str, int] = {}  # UAV -> the world-episodes of its latest learner summary
+        self._summary_seen: dict[str, int] = {}  # UAV -> the most world-episodes of any summary that came
         self._restore(resume)
         self._e_done_start = self.e_done
         self.fed.start_tick = self.start_tick
@@ -394,6 +395,8 @@ class Coordinator:
         if sender not in self.spec.learners:
             self.screen.drop("learner", f"a learner summary from {sender}, which has no learner")
             return
+        # (arrived, taken or not: the finish waits for no later one)
+        self._summary_seen[sender] = max(self._summary_seen.get(sender, -1), e)
         if e <= self._last_summary.get(sender, -1) or e > self.e_done + EPISODES_AHEAD * self.spec.worlds:
             self.screen.drop("learner", f"summary of {sender} at {e} world-episodes (rows hold {self.e_done})")
             return
@@ -668,7 +671,7 @@ class Coordinator:
             return False
         # and so does each learner's last summary (another key again)
         return all(
-            self._last_summary.get(m, -1) >= int(d["last_summary"])
+            max(self._last_summary.get(m, -1), self._summary_seen.get(m, -1)) >= int(d["last_summary"])
             for m, d in self._done.items()
             if d.get("last_summary") is not None
         )

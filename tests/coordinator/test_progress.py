@@ -110,10 +110,25 @@ def test_a_bar_of_steps_on_a_terminal_and_its_lines_elsewhere():
     assert said == ["sweep: [1/3] a: completed"]
 
 
-def test_debug_quiet_prints_no_progress_and_plain_lines_otherwise(tmp_path):
-    p = fedmarl("debug", "--quiet", "--out", str(tmp_path / "q"), *sets(TINY))
-    assert [ln for ln in p.stderr.splitlines() if ln.strip()] == [f"run directory: {tmp_path / 'q'}"]
+def test_the_verbs_say_plain_lines_off_a_terminal_and_nothing_with_quiet(tmp_path):
+    from fedmarl.coordinator.experiments import selection
+
+    q = tmp_path / "q"
+    p = fedmarl("debug", "--quiet", "--out", str(q), *sets(TINY, ["run.snapshot_every=4"]))
+    assert [ln for ln in p.stderr.splitlines() if ln.strip()] == [f"run directory: {q}"]
     p = fedmarl("debug", "--out", str(tmp_path / "v"), *sets(TINY, ["run.log_every=4"]))
     lines = [ln for ln in p.stderr.splitlines() if "episodes |" in ln]
     assert [ln.split("]")[1].split(" episodes")[0].strip() for ln in lines] == ["4/8", "8/8", "8/8"]
     assert all("episodes/s" in ln for ln in lines)
+    # eval: a line at its end (its own episodes), none with --quiet; the table either way
+    p = fedmarl("eval", str(q), "--episodes", "4", "--out", str(tmp_path / "e1"))
+    assert "4/4 episodes" in p.stderr and "| success_rate |" in p.stdout
+    p = fedmarl("eval", str(q), "--episodes", "4", "--out", str(tmp_path / "e2"), "--quiet")
+    assert "episodes |" not in p.stderr and "| success_rate |" in p.stdout
+    # select: a line per candidate, none when quiet
+    said: list[str] = []
+    selection.select(q, episodes=2, say=said.append)
+    assert [ln.split(" ")[1] for ln in said] == ["1/3", "2/3", "3/3"]
+    said.clear()
+    res = selection.select(q, episodes=2, say=said.append, quiet=True)
+    assert said == [] and res["chosen"]
