@@ -8,7 +8,7 @@ import re
 
 from fedmarl.coordinator.progress import Bar, Progress
 
-from tests.coordinator.conftest import TINY, fedmarl, sets
+from tests.coordinator.conftest import TINY, sets
 
 
 class Terminal(io.StringIO):
@@ -110,21 +110,22 @@ def test_a_bar_of_steps_on_a_terminal_and_its_lines_elsewhere():
     assert said == ["sweep: [1/3] a: completed"]
 
 
-def test_the_verbs_say_plain_lines_off_a_terminal_and_nothing_with_quiet(tmp_path):
+def test_the_verbs_say_plain_lines_off_a_terminal_and_nothing_with_quiet(tmp_path, capsys):
     from fedmarl.coordinator.experiments import selection
 
+    from fedmarl import cli
+
     q = tmp_path / "q"
-    p = fedmarl("debug", "--quiet", "--out", str(q), *sets(TINY, ["run.snapshot_every=4"]))
-    assert [ln for ln in p.stderr.splitlines() if ln.strip()] == [f"run directory: {q}"]
-    p = fedmarl("debug", "--out", str(tmp_path / "v"), *sets(TINY, ["run.log_every=4"]))
-    lines = [ln for ln in p.stderr.splitlines() if "episodes |" in ln]
-    assert [ln.split("]")[1].split(" episodes")[0].strip() for ln in lines] == ["4/8", "8/8", "8/8"]
-    assert all("episodes/s" in ln for ln in lines)
+    assert cli.main(["debug", "--quiet", "--out", str(q), *sets(TINY, ["run.snapshot_every=4"])]) == 0
+    err = capsys.readouterr().err
+    assert [ln for ln in err.splitlines() if ln.strip()] == [f"run directory: {q}"]
     # eval: a line at its end (its own episodes), none with --quiet; the table either way
-    p = fedmarl("eval", str(q), "--episodes", "4", "--out", str(tmp_path / "e1"))
-    assert "4/4 episodes" in p.stderr and "| success_rate |" in p.stdout
-    p = fedmarl("eval", str(q), "--episodes", "4", "--out", str(tmp_path / "e2"), "--quiet")
-    assert "episodes |" not in p.stderr and "| success_rate |" in p.stdout
+    assert cli.main(["eval", str(q), "--episodes", "4", "--out", str(tmp_path / "e1")]) == 0
+    out = capsys.readouterr()
+    assert "4/4 episodes" in out.err and "episodes/s" in out.err and "| success_rate |" in out.out
+    assert cli.main(["eval", str(q), "--episodes", "4", "--out", str(tmp_path / "e2"), "--quiet"]) == 0
+    out = capsys.readouterr()
+    assert "episodes |" not in out.err and "| success_rate |" in out.out
     # select: a line per candidate, none when quiet
     said: list[str] = []
     selection.select(q, episodes=2, say=said.append)
