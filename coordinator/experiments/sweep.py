@@ -74,7 +74,7 @@ from fedmarl.coordinator.experiments.grid import (
     read_json,
 )
 from fedmarl.coordinator.experiments.tables import write_results
-from fedmarl.coordinator.plan import plan_from_config
+from fedmarl.coordinator.plan import check_loggers, plan_from_config
 from fedmarl.coordinator.policy_sources import resolve_source
 from fedmarl.coordinator.progress import Bar, hms
 
@@ -232,6 +232,8 @@ def plan_sweep(
         try:
             cfg = fconfig.load_config(cfg_arg, cell_overrides(sets, params) + fixed)
             plan = plan_from_config(cfg, None, plan_mode)
+            if mode != "eval":  # (a training cell opens its loggers; an evaluation none)
+                check_loggers(cfg)
         except ConfigError as exc:
             raise _blame(exc, keys) from None
         outcome += [k for k in plan.scenario.outcome_keys if k not in outcome]

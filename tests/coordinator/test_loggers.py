@@ -116,6 +116,10 @@ def test_a_missing_tensorboard_fails_before_anything_runs(tmp_path, monkeypatch,
     err = capsys.readouterr().err
     assert rc == 2 and "log.tensorboard" in err and "pip install fedmarl[tb]" in err
     assert not out.exists()
+    grid = ["--grid", "fed.round_every=1,2", "--seeds", "0", "--out", str(tmp_path / "sw")]
+    rc = cli.main(["sweep", *grid, *sets(TINY), "--set", "log.tensorboard=true"])
+    assert rc == 2 and "pip install fedmarl[tb]" in capsys.readouterr().err
+    assert not (tmp_path / "sw").exists()
     for key, install in (("wandb", "pip install wandb"), ("mlflow", "pip install mlflow")):
         if real(key) is None:
             with pytest.raises(assemble.ConfigError, match=install.replace("[", r"\[")):
