@@ -11,10 +11,14 @@ from importlib.machinery import ModuleSpec
 
 import numpy as np
 import pytest
-from fedmarl.coordinator import assemble, loggers
+from fedmarl.coordinator import loggers
+from fedmarl.coordinator.build import build_coordinator
+from fedmarl.coordinator.plan import plan_new
+from fedmarl.coordinator.runners import run_debug
 
 from fedmarl import cli, keys, wire
 from fedmarl.bus import MemoryBus, MemoryHub
+from fedmarl.config import ConfigError
 from tests.coordinator.conftest import TINY, fedmarl, rows, sets
 
 pytest.importorskip("tensorboard")  # the `tb` extra, which `make setup` installs
@@ -38,8 +42,8 @@ def _f32(x) -> float:
 @pytest.fixture(scope="module")
 def logged_debug(tmp_path_factory):
     out = tmp_path_factory.mktemp("logged") / "run"
-    plan = assemble.plan_new(None, LOGGED, out, "debug")
-    assert assemble.run_debug(plan, show_progress=False) == 0
+    plan = plan_new(None, LOGGED, out, "debug")
+    assert run_debug(plan, show_progress=False) == 0
     return out
 
 
@@ -84,8 +88,8 @@ def test_debug_writes_event_files_whose_scalars_are_the_csv_rows(logged_debug):
 
 def test_logging_changes_no_byte_of_episodes_and_rounds(logged_debug, tmp_path):
     """The loggers and the learner summaries leave the simulation facts as they were."""
-    plan = assemble.plan_new(None, [*BASE, "log.learner_every=0"], tmp_path / "plain", "debug")
-    assert assemble.run_debug(plan, show_progress=False) == 0
+    plan = plan_new(None, [*BASE, "log.learner_every=0"], tmp_path / "plain", "debug")
+    assert run_debug(plan, show_progress=False) == 0
     for f in ("episodes.csv", "rounds.csv"):
         assert (tmp_path / "plain" / f).read_bytes() == (logged_debug / f).read_bytes(), f
     assert not (tmp_path / "plain" / "learner.csv").exists()
@@ -122,14 +126,14 @@ def test_a_missing_tensorboard_fails_before_anything_runs(tmp_path, monkeypatch,
     assert not (tmp_path / "sw").exists()
     for key, install in (("wandb", "pip install wandb"), ("mlflow", "pip install mlflow")):
         if real(key) is None:
-            with pytest.raises(assemble.ConfigError, match=install.replace("[", r"\[")):
-                assemble.plan_new(None, [f"log.{key}=true"], tmp_path / key, "debug")
+            with pytest.raises(ConfigError, match=install.replace("[", r"\[")):
+                plan_new(None, [f"log.{key}=true"], tmp_path / key, "debug")
 
 
 def test_the_coordinator_takes_learner_summaries_from_learners_only(tmp_path):
-    plan = assemble.plan_new(None, TINY, tmp_path / "r", "debug")
+    plan = plan_new(None, TINY, tmp_path / "r", "debug")
     hub = MemoryHub()
-    coord = assemble.build_coordinator(plan, MemoryBus(hub))
+    coord = build_coordinator(plan, MemoryBus(hub))
     outsider = MemoryBus(hub)
 
     def send(uav, episodes, values=None):
@@ -185,7 +189,7 @@ def test_wandb_and_mlflow_get_every_scalar(tmp_path, monkeypatch):
         "log.mlflow_experiment=exp",
         "log.mlflow_uri=file:///tmp/x",
     ]
-    plan = assemble.plan_new(None, sets_, tmp_path / "r", "debug")
+    plan = plan_new(None, sets_, tmp_path / "r", "debug")
     lg = loggers.open_loggers(plan)
     lg.log_scalars(3, {"return": -1.5, "capture_time": float("nan"), "terminated": True}, "episode")
     lg.log_scalars(2, {"accepted": 3}, "round/defender")
