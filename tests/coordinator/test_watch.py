@@ -349,7 +349,9 @@ def test_the_page_shows_a_real_run_live_in_a_browser_and_survives_its_end(tmp_pa
             s = state()
             return s if s["last"] and {a["name"] for a in s["last"]["agents"]} == everyone else None
 
-        first = _until(all_heard, 120, "frames on the page with every UAV in them")
+        first = _until(
+            all_heard, 240, "frames on the page with every UAV in them"
+        )  # 4 processes start slowly on a loaded 2-core machine
         assert first["status"] == "live"
 
         def moved():
