@@ -22,6 +22,22 @@ import numpy as np
 from fedmarl.faults import FaultModel
 
 
+def message_state(d, dt: float, history: int) -> str:
+    """What :meth:`ViewTracker.record` makes of one message's :class:`~fedmarl.faults.Delivery`,
+    as a ``fedmarl.sim.render.LINK_STATES`` name: ``delivered`` (visible at its own tick),
+    ``delayed`` (visible later: the view holds an older message meanwhile), ``lost`` (a loss,
+    a full queue, a corrupted copy, or later than the history reaches) or ``partitioned`` (a
+    partition or a blackout). The rules are ``record``'s, kept apart so its loop stays as it is."""
+    if d.dropped in ("partition", "blackout"):
+        return "partitioned"
+    if d.dropped is not None or d.corrupt:
+        return "lost"
+    lag = math.ceil(d.delay_s / dt - 1e-9) if d.delay_s > 0 else 0
+    if lag >= history:
+        return "lost"
+    return "delayed" if lag > 0 else "delivered"
+
+
 class ViewTracker:
     """Builds entity ``ego``'s view of the other entities, tick by tick.
 

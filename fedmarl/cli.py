@@ -8,7 +8,7 @@
     fedmarl certs DIR [--run CONFIG] [--set ...] [--host H ...]
     fedmarl sweep [CONFIG] --grid KEY=V1,V2,... [--seeds 0,1,2] [--mode run|debug] [--jobs J] [--out DIR]
     fedmarl sweep --eval RUN_DIR|CHECKPOINT [--episodes N] --grid KEY=V1,V2,... [--seeds S1,S2] [--jobs J]
-    fedmarl eval RUN_DIR|CHECKPOINT|zoo:ROW/SEED [--episodes N] [--seed S] [--set k=v ...] [--out DIR]
+    fedmarl eval RUN_DIR|CHECKPOINT|zoo:ROW/SEED [--episodes N] [--seed S] [--set k=v ...] [--out DIR] [--video X.gif]
     fedmarl select RUN_DIR [--episodes N] [--seed S] [--metric KEY]
     fedmarl report RUN_DIR... [--out DIR]
     fedmarl watch [RUN_DIR] [--port N] [--connect EP]
@@ -214,6 +214,21 @@ def parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--zoo", metavar="PATH", help="the zoo manifest (default: docs/results/zoo.toml, or $FEDMARL_ZOO)")
     p.add_argument("--quiet", action="store_true", help="no progress bar or line (the table is still printed)")
+    p.add_argument(
+        "--video",
+        metavar="PATH",
+        help="also write the first evaluated episodes to a video (.gif, or .mp4 with imageio-ffmpeg): the "
+        "arena, the team links by state (delivered, delayed, lost, partitioned) and the policy's round",
+    )
+    p.add_argument(
+        "--video-episodes", type=int, metavar="K", help="with --video: episodes in the video (default 4, at most N)"
+    )
+    p.add_argument(
+        "--video-every",
+        type=int,
+        metavar="TICKS",
+        help="with --video: ticks per frame (default: 0.1 s of simulated time); 10 frames a second",
+    )
 
     p = sub.add_parser(
         "select", help="evaluate a run's snapshots on validation episodes, keep the best as checkpoints/best"
@@ -398,6 +413,18 @@ def cmd_eval(args) -> int:
     from fedmarl.coordinator.experiments import evaluate  # lazy: the experiment tooling, not in a UAV process
     from fedmarl.coordinator.progress import Progress  # lazy: the experiment tooling, not in a UAV process
 
+    if args.video is None and (args.video_episodes is not None or args.video_every is not None):
+        raise ConfigError("--video-episodes", "--video-episodes and --video-every need --video PATH")
+    if args.video is not None:
+        from fedmarl.sim.video import VideoError, check_writer
+
+        try:
+            check_writer(args.video)  # a missing imageio is said before anything runs
+        except VideoError as exc:
+            return _fail(f"--video: {exc}")
+        for flag, v in (("--video-episodes", args.video_episodes), ("--video-every", args.video_every)):
+            if v is not None and v < 1:
+                raise ConfigError(flag, f"expected at least 1, got {v}")
     given = {"episodes": args.episodes, "seed": args.seed, "policy": args.policy, "sample": args.sample}
     if zoo.is_ref(args.source):  # the entry's arguments, as if given here, then the user's own
         entry = zoo.lookup(args.source, args.zoo)
@@ -411,20 +438,20 @@ def cmd_eval(args) -> int:
         kw = {**given, "source": args.source, "sets": args.sets, "episodes": episodes, "policy": args.policy or "uav"}
         out = args.out
     try:
-        res = evaluate.evaluate(
-            kw["source"],
-            kw["sets"],
-            episodes=kw["episodes"],
-            seed=kw["seed"],
-            out=out,
-            policy=kw["policy"],
-            sample=kw["sample"],
-            progress=Progress(enabled=not args.quiet, total=kw["episodes"], desc="eval"),
-        )
+        ep = evaluate.prepare(kw["source"], kw["sets"], kw["episodes"], kw["seed"], out, kw["policy"], kw["sample"])
+        rec, shown = None, 0
+        if args.video is not None:
+            from fedmarl.coordinator.experiments import video  # lazy: drawing, only when asked for
+
+            rec, shown = video.prepare_recorder(ep, args.video_episodes)
+        res = evaluate.run(ep, rec, Progress(enabled=not args.quiet, total=kw["episodes"], desc="eval"))
     except CheckpointError as exc:
         return _fail(f"bad checkpoint: {exc}")
     print(evaluate.markdown(res), end="")
     _say(f"eval: eval.json and eval.md in {res['out']}")
+    if args.video is not None:
+        v = video.write(ep, res, rec, shown, args.video, args.video_every)
+        _say(f"eval: {v['path']}: {v['episodes']} episodes, {v['frames']} frames, {v['bytes'] / 1024:.0f} KiB")
     return 0
 
 

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 from fedmarl.sim.core import Scenario, World
-from fedmarl.sim.render import render_frame
+from fedmarl.sim.render import render_frame, team_pairs
 from gymnasium import logger
 from pettingzoo import ParallelEnv
 
@@ -182,7 +182,10 @@ class ScenarioParallelEnv(ParallelEnv):
         if self.render_mode is None:
             logger.warn("render() without render_mode: make the env with render_mode='rgb_array'")
             return None
-        return render_frame(self._history)
+        # This env's links are perfect: every team link delivers each tick's state at once.
+        links = [(s, d, "delivered") for s, d in team_pairs(self.core)]
+        t = int(self._history[-1].get("t", len(self._history) - 1))
+        return render_frame(self._history, links=links, caption=f"episode {self._episode} · t {t * self.core.dt:.1f} s")
 
     def close(self):
         self._history = []

@@ -11,8 +11,14 @@ and ends at the point where it stopped being so (where a fighter was shot down, 
 missile hit or expired). `entity_kind` "missile" rows are small markers with a short trail
 (their whole flights in the episode picture); other rows are a dot with a heading arrow.
 
+Team links (`links`: a list of `(src, dst, state)` with entity names and a state of
+`LINK_STATES`) are lines between the two craft coloured by `LINK_COLORS`: the half of the
+segment nearest `dst` shows what `dst` received from `src` that tick, so a pair whose two
+directions differ shows both. A link with an end not drawn (inactive, shot down) is left out.
+
 Every artist carries a `gid` naming what it shows (`body:<name>`, `trail:<name>`,
-`circle:<kind>`, `arena`), so a test can check what `draw` put on an axes.
+`circle:<kind>`, `arena`, `link:<src>><dst>:<state>`), so a test can check what `draw` put on
+an axes.
 """
 
 from __future__ import annotations
@@ -43,6 +49,13 @@ _CIRCLE_STYLE = {
 }
 MISSILE_TAIL = 8
 """Ticks of trail behind a missile in flight in `render_frame` (the episode PNG draws whole flights)."""
+
+LINK_STATES = ("delivered", "delayed", "lost", "partitioned")
+"""What a receiver got of a teammate's state message of a tick: on time; late (the view still
+holds an older message); lost (a loss, a full queue, corruption); cut by a partition or blackout."""
+# Exact colours none of the team or entity colours above use, so a frame's pixels say the state.
+LINK_COLORS = {"delivered": "#00b050", "delayed": "#ffb000", "lost": "#ff0000", "partitioned": "#303030"}
+_LINK_STYLE = {"delivered": "-", "delayed": "--", "lost": ":", "partitioned": "-."}
 
 
 def _figure(size_px: tuple[int, int], dpi: int = 100):
@@ -80,11 +93,13 @@ def _colors(last: dict, shown: np.ndarray) -> tuple[list[str], dict[str, str]]:
     return [team_col[t] for t in teams], team_col
 
 
-def draw(ax, snapshots, missile_tail: int | None = MISSILE_TAIL) -> None:
+def draw(ax, snapshots, missile_tail: int | None = MISSILE_TAIL, links=None, caption: str | None = None) -> None:
     """Draw an episode (a list of snapshots, or one) on matplotlib axes `ax`.
 
     `missile_tail`: ticks of trail behind each missile now in flight; None draws every
     flight of the episode instead (and nothing else marks a missile that is gone).
+    `links`: the team links of the last snapshot's tick, `[(src, dst, state)]` (module doc);
+    their legend lists every state. `caption`: the title (default `t = <tick>`).
     """
     from matplotlib.patches import Circle, Rectangle  # lazy: matplotlib, only when something is drawn
 
@@ -154,24 +169,90 @@ def draw(ax, snapshots, missile_tail: int | None = MISSILE_TAIL) -> None:
             length_includes_head=True,
             gid=f"body:{names[e]}",
         )
+    if links is not None:
+        _draw_links(ax, last, names, shown[-1], links)
     for label, col in legend.items():
         ax.plot([], [], color=col, label=label, gid=f"legend:{label}")
-    ax.legend(loc="upper right", fontsize=7)
+    first = ax.legend(loc="upper right", fontsize=7)
+    if links is not None:
+        from matplotlib.lines import Line2D
+
+        handles = [Line2D([], [], color=LINK_COLORS[k], linestyle=_LINK_STYLE[k], linewidth=1.6) for k in LINK_STATES]
+        ax.add_artist(first)
+        ax.legend(handles, LINK_STATES, loc="lower left", fontsize=6, ncol=2, handlelength=1.6, columnspacing=0.8)
     ax.set_aspect("equal")
-    ax.set_title(f"t = {int(last.get('t', len(snaps) - 1))}", fontsize=9)
+    ax.set_title(caption if caption is not None else f"t = {int(last.get('t', len(snaps) - 1))}", fontsize=8)
 
 
-def render_frame(snapshots, size_px: tuple[int, int] = (480, 480)) -> np.ndarray:
-    """An RGB image `[H, W, 3]` uint8 of the last snapshot with the trails of all before it."""
+def _draw_links(ax, last: dict, names: list[str], shown: np.ndarray, links) -> None:
+    """The half of each link's segment nearest its receiver, in the colour of its state."""
+    row = {n: e for e, n in enumerate(names)}
+    pos = np.asarray(last["pos"], dtype=np.float64)
+    for src, dst, state in links:
+        if state not in LINK_COLORS:
+            raise ValueError(f"link {src}->{dst}: state {state!r} is not one of {LINK_STATES}")
+        a, b = row.get(src), row.get(dst)
+        if a is None or b is None:
+            raise ValueError(f"link {src}->{dst}: no entity of that name (entities: {names})")
+        if not (shown[a] and shown[b]):
+            continue
+        mid = (pos[a] + pos[b]) / 2.0
+        ax.plot(
+            [mid[0], pos[b, 0]],
+            [mid[1], pos[b, 1]],
+            color=LINK_COLORS[state],
+            linestyle=_LINK_STYLE[state],
+            linewidth=1.6,
+            zorder=1.5,  # over the arena and trails, under the bodies
+            gid=f"link:{src}>{dst}:{state}",
+        )
+
+
+def render_frame(
+    snapshots,
+    size_px: tuple[int, int] = (480, 480),
+    links=None,
+    caption: str | None = None,
+    compact: bool = False,
+) -> np.ndarray:
+    """An RGB image `[H, W, 3]` uint8 of the last snapshot with the trails of all before it.
+
+    `links` and `caption` as in `draw`. `compact=True` makes a video frame: everything in solid
+    colours (under a GIF's 256 colours, so a GIF keeps them exactly and every link shows its
+    exact colour), no axis ticks, fixed margins.
+    """
     snaps = [snapshots] if isinstance(snapshots, dict) else list(snapshots)
     if not snaps:
         raise ValueError("render_frame needs at least one snapshot")
-    fig = _figure(size_px)
-    ax = fig.add_subplot(1, 1, 1)
-    draw(ax, snaps)
-    fig.tight_layout()
-    fig.canvas.draw()
+    from matplotlib import rc_context
+
+    # Smoothed text alone would bring hundreds of grey shades, more than a GIF's palette holds.
+    flat = {"lines.antialiased": False, "patch.antialiased": False, "text.antialiased": False}
+    flat = {**flat, "legend.framealpha": 1.0} if compact else {}
+    with rc_context(flat):
+        fig = _figure(size_px)
+        ax = fig.add_subplot(1, 1, 1)
+        draw(ax, snaps, links=links, caption=caption)
+        if compact:
+            ax.set_xticks([])
+            ax.set_yticks([])
+            ax.set_frame_on(False)  # the arena's rectangle is the frame
+            title = ax.get_title()
+            ax.set_title("")  # the caption goes above the axes, in a strip of its own
+            fig.text(0.5, 1.0 - 2.0 / size_px[1], title, ha="center", va="top", fontsize=8, linespacing=1.1)
+            lines = 1 + title.count("\n")  # the caption's lines, 11 px each
+            fig.subplots_adjust(left=0.01, right=0.99, bottom=0.01, top=1.0 - (4.0 + 11.0 * lines) / size_px[1])
+        else:
+            fig.tight_layout()
+        fig.canvas.draw()
     return np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
+
+
+def team_pairs(scenario) -> list[tuple[str, str]]:
+    """Every directed team link `(src, dst)` of a scenario: two processes of one team."""
+    names, teams = list(scenario.entities), list(scenario.teams)
+    procs = list(scenario.process_entities)
+    return [(names[j], names[i]) for i in procs for j in procs if j != i and teams[j] == teams[i]]
 
 
 def save_episode_png(frames_or_snapshots, path, size_px: tuple[int, int] = (720, 720)) -> Path:

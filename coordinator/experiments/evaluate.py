@@ -69,6 +69,29 @@ OBS_KEYS = ("obs_teammates", "obs_intruders")
 MARKER = ".eval"
 
 
+def policy_round(src: Source) -> int | None:
+    """The federation round of what is flown: a global model's own round (``round_NNNNNN``); for
+    a run's learners (the run directory, ``checkpoints/agents`` or one of them) the run's last
+    kept round (``checkpoints/latest.json``), which they had adopted; None where the run kept no
+    round (it did not federate) or the policy is a snapshot taken between rounds."""
+    import re
+
+    if src.kind == "global":
+        m = re.fullmatch(r"round_(\d+)", next(iter(src.files.values())).parent.name)
+        return int(m.group(1)) if m else None
+    agents_dir = src.run_dir / "checkpoints" / "agents"
+    if src.kind == "agents" and src.path != agents_dir.resolve():
+        return None
+    if src.kind == "learner" and src.path.parent != agents_dir.resolve():
+        return None
+    latest = src.run_dir / "checkpoints" / "latest.json"
+    try:
+        rounds = [int(v["round"]) for v in json.loads(latest.read_text()).values()]
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return None
+    return max(rounds) if rounds else None
+
+
 # --------------------------------------------------------------------------- config
 
 
@@ -229,38 +252,48 @@ class TrajectoryRecorder:
     Wraps the scenario of ONE agent (every agent judges the same joint truth): ``wrap(sc)``
     returns a stand-in that forwards everything and records ``judge``'s result per
     ``(world, episode)``; ``bind(agent)`` tells it which episode each world is in.
+    ``links=True`` also keeps every directed team link's state per tick (:class:`LinkRecorder`,
+    attached by ``bind(agent, agents)`` to every agent's view).
     """
 
-    def __init__(self, want: set[tuple[int, int]] | None = None):
+    def __init__(self, want: set[tuple[int, int]] | None = None, links: bool = False):
         self.want = want
         self.agent = None
         self.sc = None
-        self.frames: dict[tuple[int, int], list] = {}  # (w, k) -> [(ent [E, D], t, active [E])]
+        self.frames: dict[tuple[int, int], list] = {}  # (w, k) -> [(ent [E, D], t, active [E], tick)]
         self.static: dict[tuple[int, int], dict] = {}
+        self.links = LinkRecorder() if links else None
 
     def wrap(self, scenario):
         self.sc = scenario
         return _Recording(scenario, self)
 
-    def bind(self, agent) -> None:
+    def bind(self, agent, agents=()) -> None:
         self.agent = agent
+        if self.links is not None:
+            self.links.attach(agents)
 
-    def _take(self, world, w: int):
-        return (world.ent[w].copy(), int(world.t[w]), np.asarray(world.active[w]).copy())
+    def _take(self, world, w: int, tick: int):
+        return (world.ent[w].copy(), int(world.t[w]), np.asarray(world.active[w]).copy(), tick)
 
     def on_judge(self, prev, j) -> None:
         if self.agent is None:
             return
         eps = self.agent.episode_index
+        tick = int(self.agent.prog.tick)  # the swarm's tick being judged (agents.uav: _tick(prog.tick))
         for w in range(prev.ent.shape[0]):
             key = (w, int(eps[w]))
             if self.want is not None and key not in self.want:
                 continue
             fr = self.frames.get(key)
             if fr is None:
-                fr = self.frames[key] = [self._take(prev, w)]  # the episode's start state
+                fr = self.frames[key] = [self._take(prev, w, tick - 1)]  # the episode's start state
                 self.static[key] = {k: np.asarray(v)[w : w + 1].copy() for k, v in prev.static.items()}
-            fr.append(self._take(j.world, w))
+            fr.append(self._take(j.world, w, tick))
+
+    def ticks(self, world: int, episode: int) -> list[int]:
+        """The swarm tick of every snapshot of the episode (the index of the state messages sent with it)."""
+        return [f[3] for f in self.frames[(world, episode)]]
 
     def snapshots(self, world: int, episode: int) -> list[dict]:
         """The episode as ``sim`` snapshots (one per tick), for ``fedmarl.sim.render.save_episode_png``."""
@@ -270,8 +303,50 @@ class TrajectoryRecorder:
         st = self.static[key]
         return [
             self.sc.snapshot(World(ent=e[None], t=np.array([t]), static=st, active=a[None]), 0)
-            for e, t, a in self.frames[key]
+            for e, t, a, _ in self.frames[key]
         ]
+
+
+class LinkRecorder:
+    """Every directed team link's state, tick by tick, as the receivers' views took it.
+
+    ``attach(agents)`` puts a recording stand-in in front of each team link of every agent's
+    view (``agents.view.ViewTracker.links``), so the evaluation's own messages are classified
+    (``agents.view.message_state``) as they pass; nothing runs where no recorder is attached.
+    One message carries every world, so a tick's states hold for all W worlds alike.
+    """
+
+    def __init__(self):
+        self.states: dict[int, list[tuple[str, str, str]]] = {}  # tick -> [(src, dst, state)]
+
+    def attach(self, agents) -> None:
+        for a in agents:
+            tr = a.tracker
+            for j, lk in list(tr.links.items()):
+                if tr.link_class[j] == "team":
+                    tr.links[j] = _RecordingLink(lk, self, tr.dt, tr.history)
+
+    def at(self, tick: int) -> list[tuple[str, str, str]]:
+        """The team links' states of ``tick`` (sorted; empty where no team message was sent)."""
+        return sorted(self.states.get(tick, []))
+
+
+class _RecordingLink:
+    """A view's ``fedmarl.faults.Link`` that also tells a :class:`LinkRecorder` what each message became."""
+
+    def __init__(self, link, rec: LinkRecorder, dt: float, history: int):
+        self._link, self._rec, self._dt, self._history = link, rec, dt, history
+
+    def __getattr__(self, name):
+        return getattr(self._link, name)
+
+    def send(self, index: int, send_time_s: float, size_bytes: int = 0):
+        from fedmarl.agents.view import message_state
+
+        d = self._link.send(index, send_time_s, size_bytes)
+        lk = self._link
+        self._rec.states.setdefault(index, []).append((lk.src, lk.dst, message_state(d, self._dt, self._history)))
+        return d
 
 
 class _Recording:
@@ -312,7 +387,7 @@ def run(ep: EvalPlan, recorder: TrajectoryRecorder | None = None, progress=None)
             p = dataclasses.replace(plan, scenario=recorder.wrap(plan.scenario))
         agents.append(build_agent(p, u, b, policy=_acting(ep, u, ep.policies.get(u))))
     if recorder is not None:
-        recorder.bind(agents[0])
+        recorder.bind(agents[0], agents)
     lead = agents[0]
 
     def played_enough() -> bool:
