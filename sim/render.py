@@ -93,13 +93,23 @@ def _colors(last: dict, shown: np.ndarray) -> tuple[list[str], dict[str, str]]:
     return [team_col[t] for t in teams], team_col
 
 
-def draw(ax, snapshots, missile_tail: int | None = MISSILE_TAIL, links=None, caption: str | None = None) -> None:
+def draw(
+    ax,
+    snapshots,
+    missile_tail: int | None = MISSILE_TAIL,
+    links=None,
+    caption: str | None = None,
+    trail: int | None = None,
+    bounds=None,
+) -> None:
     """Draw an episode (a list of snapshots, or one) on matplotlib axes `ax`.
 
     `missile_tail`: ticks of trail behind each missile now in flight; None draws every
     flight of the episode instead (and nothing else marks a missile that is gone).
     `links`: the team links of the last snapshot's tick, `[(src, dst, state)]` (module doc);
     their legend lists every state. `caption`: the title (default `t = <tick>`).
+    `trail`: ticks of trail behind every craft (None: since the episode began).
+    `bounds`: `(x0, y0, x1, y1)`, the part of the plane shown (default: the arena).
     """
     from matplotlib.patches import Circle, Rectangle  # lazy: matplotlib, only when something is drawn
 
@@ -130,15 +140,17 @@ def draw(ax, snapshots, missile_tail: int | None = MISSILE_TAIL, links=None, cap
 
     names = last["name"].tolist() if "name" in last else [str(e) for e in range(E)]
     kind = last.get("entity_kind")
-    trail = np.stack([np.asarray(s["pos"], dtype=np.float64) for s in snaps])  # [T, E, 2]
+    track = np.stack([np.asarray(s["pos"], dtype=np.float64) for s in snaps])  # [T, E, 2]
     T = len(snaps)
     for e in range(E):
         col, missile = row_col[e], kind is not None and str(kind[e]) == "missile"
         runs = _runs(shown[:, e])
         if missile and missile_tail is not None:  # only the flight under way, its last ticks
             runs = [(max(a, b - missile_tail), b) for a, b in runs if b == T]
+        elif trail is not None:
+            runs = [(max(a, T - 1 - trail), b) for a, b in runs if b > T - 1 - trail]
         for a, b in runs:
-            seg = trail[a : min(b + 1, T), e]  # + the point where it stopped being drawn
+            seg = track[a : min(b + 1, T), e]  # + the point where it stopped being drawn
             if missile:
                 ax.plot(
                     seg[:, 0],
@@ -169,6 +181,10 @@ def draw(ax, snapshots, missile_tail: int | None = MISSILE_TAIL, links=None, cap
             length_includes_head=True,
             gid=f"body:{names[e]}",
         )
+    if bounds is not None:
+        x0, y0, x1, y1 = (float(v) for v in bounds)
+        ax.set_xlim(x0, x1)
+        ax.set_ylim(y0, y1)
     if links is not None:
         _draw_links(ax, last, names, shown[-1], links)
     for label, col in legend.items():
@@ -214,10 +230,12 @@ def render_frame(
     links=None,
     caption: str | None = None,
     compact: bool = False,
+    trail: int | None = None,
+    bounds=None,
 ) -> np.ndarray:
     """An RGB image `[H, W, 3]` uint8 of the last snapshot with the trails of all before it.
 
-    `links` and `caption` as in `draw`. `compact=True` makes a video frame: everything in solid
+    `links`, `caption`, `trail` and `bounds` as in `draw`. `compact=True` makes a video frame: everything in solid
     colours (under a GIF's 256 colours, so a GIF keeps them exactly and every link shows its
     exact colour), no axis ticks, fixed margins.
     """
@@ -232,7 +250,7 @@ def render_frame(
     with rc_context(flat):
         fig = _figure(size_px)
         ax = fig.add_subplot(1, 1, 1)
-        draw(ax, snaps, links=links, caption=caption)
+        draw(ax, snaps, links=links, caption=caption, trail=trail, bounds=bounds)
         if compact:
             ax.set_xticks([])
             ax.set_yticks([])
@@ -246,6 +264,28 @@ def render_frame(
             fig.tight_layout()
         fig.canvas.draw()
     return np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
+
+
+def extent(snapshots, margin: float = 0.08) -> tuple[float, float, float, float]:
+    """A square `(x0, y0, x1, y1)` around everything an episode shows (every craft drawn at any
+    tick, every circle), `margin` of its side around it, no larger than the arena: a camera
+    that stays put through the episode and is close where the action is."""
+    snaps = [snapshots] if isinstance(snapshots, dict) else list(snapshots)
+    pts = []
+    for sn in snaps:
+        on = np.ones(len(sn["team"]), dtype=bool)
+        on &= np.asarray(sn.get("active", on), bool) & np.asarray(sn.get("alive", on), bool)
+        pts.append(np.asarray(sn["pos"], np.float64)[on])
+    c = np.asarray(snaps[-1].get("circles", np.zeros((0, 3))), np.float64).reshape(-1, 3)
+    pts += [c[:, :2] - c[:, 2:], c[:, :2] + c[:, 2:]]
+    pts = np.concatenate([p.reshape(-1, 2) for p in pts])
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    side = float(max(hi - lo)) * (1 + 2 * margin) or 1.0
+    if "arena" in snaps[-1]:
+        x0, y0, x1, y1 = (float(v) for v in snaps[-1]["arena"])
+        side = min(side, 1.03 * max(x1 - x0, y1 - y0))  # (the arena's own padding in `draw`)
+    mid = (lo + hi) / 2
+    return (mid[0] - side / 2, mid[1] - side / 2, mid[0] + side / 2, mid[1] + side / 2)
 
 
 def team_pairs(scenario) -> list[tuple[str, str]]:

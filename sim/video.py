@@ -12,8 +12,8 @@ through imageio-ffmpeg. imageio is an optional dependency (`pip install fedmarl[
 `check_writer` says before anything runs whether a path can be written, and why not.
 
 `side_by_side` puts videos next to each other, each under a label, the shorter ones holding
-their last frame; `python -m fedmarl.sim.video stack A.gif B.gif --label a --label b --out C.gif`
-does it to files.
+their last frame; `python -m fedmarl.sim.video stack A.gif B.gif --label a --label b --out C.gif
+[--seconds S]` does it to files (and cuts the result after S seconds).
 
 Imports numpy only at import; imageio and Pillow when something is written.
 """
@@ -210,6 +210,7 @@ def main(argv=None) -> int:
     s.add_argument("--label", action="append", help="one per video, in order")
     s.add_argument("--out", required=True, metavar="PATH", help=".gif or .mp4")
     s.add_argument("--fps", type=float, default=DEFAULT_FPS)
+    s.add_argument("--seconds", type=float, help="end the video after this long (default: when the longest ends)")
     args = p.parse_args(argv)
     try:
         check_writer(args.out)
@@ -217,6 +218,10 @@ def main(argv=None) -> int:
             if not Path(v).is_file():
                 raise VideoError(f"{v}: no such file")
         frames = side_by_side([read_video(v, fps=args.fps) for v in args.videos], args.label)
+        if args.seconds is not None:
+            if not args.seconds > 0:
+                raise VideoError(f"--seconds must be > 0, got {args.seconds}")
+            frames = frames[: max(1, round(args.seconds * args.fps))]
         write_video(frames, args.out, fps=args.fps)
     except (VideoError, ValueError) as exc:
         print(f"video: {exc}", file=sys.stderr)

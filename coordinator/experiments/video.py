@@ -5,10 +5,11 @@ The evaluation runs as always (``evaluate.run``) with a
 of the episodes the video shows and, through its ``LinkRecorder``, every directed team link's
 state at every tick as the receivers' views took it (delivered, delayed, lost, partitioned:
 ``agents.view.message_state``). Each frame is ``fedmarl.sim.render.render_frame`` of one
-episode up to a tick, the team links of that tick drawn by state, under a caption: the
-episode (and its world), the simulated time, the federation round of the policy flown
-(``evaluate.policy_round``; "—" where it has none) and, on the episode's last frame, held for
-a second, its outcome.
+episode up to a tick, the team links of that tick drawn by state, the last 10 s of every
+craft's trail, under a caption: the episode (and its world), the simulated time, the federation
+round of the policy flown (``evaluate.policy_round``; "—" where it has none) and, on the
+episode's last frame, held for a second, its outcome. The camera stays put through an
+episode, close on what it shows (``fedmarl.sim.render.extent``).
 
 Which episodes: the first ``video_episodes`` (default 4, at most ``--episodes``) of the
 evaluated ones, in the order ``eval.json`` counts them ((episode, world) order), one after
@@ -29,6 +30,7 @@ FPS = 10.0
 FRAME_S = 0.1  # default simulated seconds per frame
 SIZE = (320, 320)
 HOLD_S = 1.0  # the last frame of an episode, with its outcome
+TRAIL_S = 10.0  # simulated seconds of trail behind each craft
 NO_ROUND = "—"
 
 
@@ -43,19 +45,20 @@ def default_every(dt: float) -> int:
 
 
 def outcome(row: dict, keys) -> str:
-    """A short word for how an evaluated episode ended: success, timeout or failure, and any
-    collision or intrusion flag it raised, with its mean return."""
+    """How an evaluated episode ended, in words, with its mean return: the scenario's outcome
+    flags it raised (success, intrusion, collision, timeout), else a duel's winner (won, defeat,
+    draw), else "failure"."""
 
-    def flag(k):
+    def value(k):
         try:
-            return k in keys and float(row.get(k) or 0.0) == 1.0
+            return float(row.get(k) or 0.0) if k in keys else None
         except ValueError:
-            return False
+            return None
 
-    word = "success" if flag("success") else "timeout" if flag("timeout") else "failure"
-    extra = [k for k in ("collision", "intrusion") if flag(k)]
-    ret = float(row["mean_return"])
-    return f"{word}{' + ' + ', '.join(extra) if extra else ''}, return {ret:.1f}"
+    words = [k for k in ("success", "intrusion", "collision", "timeout") if value(k) == 1.0]
+    if not words:
+        words = [{1.0: "won", -1.0: "defeat", 0.0: "draw"}.get(value("winner"), "failure")]
+    return f"{', '.join(words)}, return {float(row['mean_return']):.1f}"
 
 
 def prepare_recorder(ep: evaluate.EvalPlan, video_episodes: int | None) -> tuple[evaluate.TrajectoryRecorder, int]:
@@ -67,9 +70,10 @@ def prepare_recorder(ep: evaluate.EvalPlan, video_episodes: int | None) -> tuple
 
 def frames(ep: evaluate.EvalPlan, res: dict, rec: evaluate.TrajectoryRecorder, n: int, every: int | None = None):
     """The video's frames (a generator of RGB arrays) from a finished evaluation."""
-    from fedmarl.sim.render import render_frame
+    from fedmarl.sim.render import extent, render_frame
 
     dt = float(ep.plan.scenario.dt)
+    trail = max(1, round(TRAIL_S / dt))
     every = default_every(dt) if every is None else int(every)
     rnd = evaluate.policy_round(ep.source)
     rnd_s = NO_ROUND if rnd is None or not res["policies"] else str(rnd)
@@ -80,10 +84,12 @@ def frames(ep: evaluate.EvalPlan, res: dict, rec: evaluate.TrajectoryRecorder, n
         end = outcome(rows[(w, k)], res["outcome_keys"]) if (w, k) in rows else "not finished"
         last = len(snaps) - 1
         shown = [*range(0, last, every), last]
+        view = extent(snaps)  # one camera for the episode, close on what it shows
         for i in shown:
             t = int(snaps[i].get("t", i)) * dt
             cap = f"episode {k} (world {w}) · {t:.1f} s · round {rnd_s}\n{end if i == last else ''}"
-            img = render_frame(snaps[: i + 1], SIZE, links=rec.links.at(ticks[i]), caption=cap, compact=True)
+            links = rec.links.at(ticks[i])
+            img = render_frame(snaps[: i + 1], SIZE, links=links, caption=cap, compact=True, trail=trail, bounds=view)
             for _ in range(hold if i == last else 1):
                 yield img
 

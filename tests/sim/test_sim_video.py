@@ -114,6 +114,8 @@ def test_stack_command_keeps_each_videos_timing(tmp_path):
     assert [int(x[..., 0].mean()) for x in left] == [255] * 5 + [0]
     assert [int(x[..., 2].mean()) for x in right] == [255] + [0] * 5  # b's red held to the end
     assert video.main(["stack", str(tmp_path / "missing.gif"), "--out", str(out)]) == 2
+    assert video.main(["stack", str(tmp_path / "a.gif"), "--seconds", "0.3", "--out", str(out)]) == 0
+    assert video.read_video(out, fps=video.DEFAULT_FPS).shape[0] == 3
 
 
 @needs_imageio
@@ -139,3 +141,23 @@ def test_import_of_the_video_module_stays_light():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
+
+
+def test_trail_and_camera_of_a_video_frame():
+    env = sim.make("encircle_v0", render_mode="rgb_array", max_steps=30)
+    env.reset(seed=2)
+    for _ in range(25):
+        env.step({a: env.action_space(a).sample() for a in env.agents})
+    snaps = env._history
+    fig = render._figure((300, 300))
+    ax = fig.add_subplot(1, 1, 1)
+    x0, y0, x1, y1 = view = render.extent(snaps)
+    render.draw(ax, snaps, trail=5, bounds=view)
+    seg = [np.column_stack(ln.get_data()) for ln in ax.lines if ln.get_gid() == "trail:defender_0"]
+    assert len(seg) == 1 and len(seg[0]) == 6  # the last 5 ticks' moves
+    assert ax.get_xlim() == (x0, x1) and ax.get_ylim() == (y0, y1)
+    assert np.isclose(x1 - x0, y1 - y0)  # square
+    pos = np.concatenate([s["pos"] for s in snaps])
+    assert (pos >= [x0, y0]).all() and (pos <= [x1, y1]).all()
+    arena = snaps[-1]["arena"]
+    assert x1 - x0 <= 1.03 * (arena[2] - arena[0]) + 1e-9
