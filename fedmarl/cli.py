@@ -36,6 +36,7 @@ from fedmarl.coordinator.launcher import Launcher
 from fedmarl.coordinator.watch import watch
 from fedmarl.keys import COORDINATOR, OBSERVER
 from fedmarl.security import CertError, access_control, make_certs
+from fedmarl.sim.video import VideoError, check_writer
 
 
 def _zenoh_flags(p: argparse.ArgumentParser) -> None:
@@ -416,8 +417,6 @@ def cmd_eval(args) -> int:
     if args.video is None and (args.video_episodes is not None or args.video_every is not None):
         raise ConfigError("--video-episodes", "--video-episodes and --video-every need --video PATH")
     if args.video is not None:
-        from fedmarl.sim.video import VideoError, check_writer
-
         try:
             check_writer(args.video)  # a missing imageio is said before anything runs
         except VideoError as exc:

@@ -191,7 +191,7 @@ def draw(
         ax.plot([], [], color=col, label=label, gid=f"legend:{label}")
     first = ax.legend(loc="upper right", fontsize=7)
     if links is not None:
-        from matplotlib.lines import Line2D
+        from matplotlib.lines import Line2D  # lazy: matplotlib, only when something is drawn
 
         handles = [Line2D([], [], color=LINK_COLORS[k], linestyle=_LINK_STYLE[k], linewidth=1.6) for k in LINK_STATES]
         ax.add_artist(first)
@@ -242,7 +242,7 @@ def render_frame(
     snaps = [snapshots] if isinstance(snapshots, dict) else list(snapshots)
     if not snaps:
         raise ValueError("render_frame needs at least one snapshot")
-    from matplotlib import rc_context
+    from matplotlib import rc_context  # lazy: matplotlib, only when something is drawn
 
     # Smoothed text alone would bring hundreds of grey shades, more than a GIF's palette holds.
     flat = {"lines.antialiased": False, "patch.antialiased": False, "text.antialiased": False}

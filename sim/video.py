@@ -42,19 +42,19 @@ def check_writer(path) -> str:
     if suffix not in SUFFIXES:
         raise VideoError(f"{path}: a video is .gif or .mp4, not {suffix or 'no suffix'!r}")
     try:
-        import imageio  # noqa: F401
+        import imageio  # noqa: F401  # lazy: imageio, the optional video extra: is it there?
     except ImportError:
         raise VideoError(f"{path}: writing a video needs imageio: {INSTALL}") from None
     if suffix == ".mp4":
         try:
-            import imageio_ffmpeg  # noqa: F401
+            import imageio_ffmpeg  # noqa: F401  # lazy: the optional video extra: is it there?
         except ImportError:
             raise VideoError(
                 f"{path}: an .mp4 needs imageio-ffmpeg (pip install imageio-ffmpeg, or {INSTALL}); or write a .gif"
             ) from None
     else:
         try:
-            import PIL  # noqa: F401
+            import PIL  # noqa: F401  # lazy: Pillow: is it there?
         except ImportError:
             raise VideoError(f"{path}: a .gif needs Pillow: pip install pillow") from None
     return suffix[1:]
@@ -93,13 +93,13 @@ def write_video(frames: Iterable[np.ndarray], path, fps: float = DEFAULT_FPS) ->
                 raise ValueError(f"{path}: a frame of shape {f.shape} after frames of {first.shape}")
             yield f
 
-    import imageio.v3 as iio
+    import imageio.v3 as iio  # lazy: imageio, the optional video extra, only when a video is written
 
     if kind == "gif":
         # Pillow turns each RGB frame into a palette image; frames of few colours stay exact.
         iio.imwrite(path, list(checked()), extension=".gif", plugin="pillow", duration=1000.0 / fps, loop=0)
     else:
-        import imageio.v2 as iio2
+        import imageio.v2 as iio2  # lazy: imageio, the optional video extra, only when a video is written
 
         with iio2.get_writer(path, format="FFMPEG", mode="I", fps=fps, codec="libx264", macro_block_size=16) as w:
             for f in checked():
@@ -114,7 +114,7 @@ def read_video(path, fps: float | None = None) -> np.ndarray:
     GIF is repeated for as many frames of `fps` as it is shown (so its timing survives a
     `side_by_side`); without, each stored frame comes once.
     """
-    import imageio.v3 as iio
+    import imageio.v3 as iio  # lazy: imageio, the optional video extra, only when a video is read
 
     path = Path(path)
     if path.suffix.lower() != ".gif":
@@ -166,7 +166,7 @@ def rollout_frames(
 
 
 def _label_strip(width: int, text: str, height: int = 18) -> np.ndarray:
-    from PIL import Image, ImageDraw, ImageFont
+    from PIL import Image, ImageDraw, ImageFont  # lazy: Pillow, only when a label is drawn
 
     im = Image.new("RGB", (width, height), "white")
     draw = ImageDraw.Draw(im)

@@ -44,12 +44,14 @@ import dataclasses
 import hashlib
 import json
 import math
+import re
 import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from fedmarl.agents.view import message_state
 from fedmarl.coordinator.build import build_agent, build_coordinator
 from fedmarl.coordinator.debug import drive
 from fedmarl.coordinator.experiments import stats
@@ -74,8 +76,6 @@ def policy_round(src: Source) -> int | None:
     a run's learners (the run directory, ``checkpoints/agents`` or one of them) the run's last
     kept round (``checkpoints/latest.json``), which they had adopted; None where the run kept no
     round (it did not federate) or the policy is a snapshot taken between rounds."""
-    import re
-
     if src.kind == "global":
         m = re.fullmatch(r"round_(\d+)", next(iter(src.files.values())).parent.name)
         return int(m.group(1)) if m else None
@@ -341,8 +341,6 @@ class _RecordingLink:
         return getattr(self._link, name)
 
     def send(self, index: int, send_time_s: float, size_bytes: int = 0):
-        from fedmarl.agents.view import message_state
-
         d = self._link.send(index, send_time_s, size_bytes)
         lk = self._link
         self._rec.states.setdefault(index, []).append((lk.src, lk.dst, message_state(d, self._dt, self._history)))

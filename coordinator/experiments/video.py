@@ -24,6 +24,8 @@ import math
 from pathlib import Path
 
 from fedmarl.coordinator.experiments import evaluate
+from fedmarl.sim.render import extent, render_frame
+from fedmarl.sim.video import write_video
 
 DEFAULT_EPISODES = 4
 FPS = 10.0
@@ -70,8 +72,6 @@ def prepare_recorder(ep: evaluate.EvalPlan, video_episodes: int | None) -> tuple
 
 def frames(ep: evaluate.EvalPlan, res: dict, rec: evaluate.TrajectoryRecorder, n: int, every: int | None = None):
     """The video's frames (a generator of RGB arrays) from a finished evaluation."""
-    from fedmarl.sim.render import extent, render_frame
-
     dt = float(ep.plan.scenario.dt)
     trail = max(1, round(TRAIL_S / dt))
     every = default_every(dt) if every is None else int(every)
@@ -96,8 +96,6 @@ def frames(ep: evaluate.EvalPlan, res: dict, rec: evaluate.TrajectoryRecorder, n
 
 def write(ep: evaluate.EvalPlan, res: dict, rec, n: int, path, every: int | None = None) -> dict:
     """Write the video to ``path``; returns what was written (path, frames, episodes, bytes)."""
-    from fedmarl.sim.video import write_video
-
     count = 0
 
     def counted():
