@@ -23,8 +23,8 @@ gif() {
     shift 4
     "$PY" -m fedmarl debug "$run/config.toml" --set run.max_ticks=8 --set run.episodes=0 \
         --set scenario.worlds=1 --set run.init_from= --set run.threads=1 --quiet --out "$TMP/$name-untrained"
-    "$PY" -m fedmarl eval "$src" --episodes 1 "$@" --out "$TMP/$name-eval-trained" --video "$TMP/$name-trained.gif"
-    "$PY" -m fedmarl eval "$TMP/$name-untrained" --episodes 1 "$@" --out "$TMP/$name-eval-untrained" \
+    "$PY" -m fedmarl eval "$src" --episodes 1 --quiet "$@" --out "$TMP/$name-eval-trained" --video "$TMP/$name-trained.gif"
+    "$PY" -m fedmarl eval "$TMP/$name-untrained" --episodes 1 --quiet "$@" --out "$TMP/$name-eval-untrained" \
         --video "$TMP/$name-untrained.gif"
     "$PY" -m fedmarl.sim.video stack "$TMP/$name-trained.gif" "$TMP/$name-untrained.gif" \
         --label trained --label untrained ${seconds:+--seconds "$seconds"} --out "$OUT/$name.gif"
